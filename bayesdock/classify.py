@@ -189,6 +189,54 @@ def component_features(comp: dict, P: np.ndarray, sensor: dict | None = None) ->
     ])
 
 
+def em_equivalent(comp: dict, P: np.ndarray, priors=None) -> dict:
+    """The component as MAP-EM would summarise its points: the fixed family's (yaw, a, b).
+
+    The classifier's class-conditionals were learned from MAP-EM components of
+    the paper's fixed-thickness family (t = gamma a, inverse-gamma priors on a
+    and b centred at the expected sizes), whose a, b and yaw carry that
+    family's and those priors' imprint: a small leg's a is mostly prior, its
+    yaw the visibility prior's mode.  A free-thickness component from the
+    RJ sampler (one with a ``t``) describes the same points differently, so
+    before its features are taken it is summarised as EM would: the
+    conditional M-step of ``bayesdock.em`` (yaw by the phasor with the
+    visibility prior, then a, repeated to a fixed point; b) on the points it is
+    most responsible for, about its mean.  The partition (which points, how
+    many components) is the sampler's; only the summary is EM's.
+    """
+    from bayesdock.priors import PlanePriors
+
+    pr = priors or PlanePriors()
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    n = P.shape[0]
+    if n == 0:
+        return dict(comp)
+    mu = np.asarray(comp["mean"], dtype=float)
+    u = P - mu
+    sxx, sxy, syy, szz = (float(np.sum(u[:, 0] ** 2)), float(np.sum(u[:, 0] * u[:, 1])),
+                          float(np.sum(u[:, 1] ** 2)), float(np.sum(u[:, 2] ** 2)))
+    g1 = 1.0 / pr.gamma - 1.0
+    kap = float(pr.kappa_vis)
+    phi = math.atan2(mu[1], mu[0]) + 0.5 * math.pi
+    a = max(pr.a_crit, float(comp["a"]))
+    th = float(comp["yaw"])
+    for _ in range(20):
+        cc = g1 / (2.0 * a)
+        px = cc * 0.5 * (sxx - syy) + kap * math.cos(2 * phi)
+        py = cc * sxy + kap * math.sin(2 * phi)
+        if px != 0.0 or py != 0.0:
+            th = (0.5 * math.atan2(py, px)) % math.pi
+        c0, s0 = math.cos(th), math.sin(th)
+        nsn = max(sxx * s0 * s0 - 2 * sxy * s0 * c0 + syy * c0 * c0, 0.0)
+        a_new = max(pr.a_crit, (0.5 * (sxx + syy + g1 * nsn) + pr.a_shape * pr.a_expected) / (n + pr.a_shape + 1.0))
+        if abs(a_new - a) <= 1e-9 * a:
+            a = a_new
+            break
+        a = a_new
+    b = max(pr.b_crit, (0.5 * szz + pr.b_shape * pr.b_expected) / (0.5 * n + pr.b_shape + 1.0))
+    return {**comp, "yaw": th, "a": a, "b": b}
+
+
 def assign_points(points, components: list[dict], junk_weight: float = 0.05, diagnostics: dict | None = None):
     """Most responsible component per point (-1 = junk) for a list of component dicts."""
     from bayesdock.pipeline import component_labels
@@ -390,7 +438,14 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
-    F = np.array([component_features(c, X[labels == j], sensor) for j, c in enumerate(components)])
+    pri = None
+    if any("t" in c for c in components):
+        from bayesdock.priors import PlanePriors
+
+        d = (diagnostics or {}).get("priors", {})
+        pri = PlanePriors(**{k: v for k, v in d.items() if k in PlanePriors.__dataclass_fields__})
+    F = np.array([component_features(em_equivalent(c, X[labels == j], pri) if "t" in c else c, X[labels == j],
+                                     sensor) for j, c in enumerate(components)])
     P = clf.predict_proba(F)
     order = [clf.labels.index(c) for c in LABELS]
     return P[:, order], labels

@@ -6,7 +6,8 @@
     model = PlaneMixtureModel()                      # default priors and sampler settings
     em = model.fit_em("scan.npz")                    # EM fits over K (the RJ sampler's starts)
     post = model.sample("scan.npz", chains=4, sweeps=2000, init=em)
-    post.k_posterior()                               # {k: p(k | data)}
+    post.k_occupied_posterior()                      # {k: p(k | data)}, k = surfaces holding points
+    post.k_posterior()                               # R&G's k (empty components counted too)
     post.model_set()                                 # distinct models with probabilities
     post.trace                                       # ArviZ data (InferenceData / DataTree)
     print(post.summary())
@@ -67,11 +68,16 @@ class PlaneMixtureModel:
     sampler : SamplerSettings, optional
     k_range : range, optional
         K values for the EM fits (default 1..priors.k_max).
+    thickness : {"free", "fixed"}
+        The sampler's component family: ``"free"`` (default), each plane's
+        thickness a parameter; ``"fixed"``, the paper's thickness gamma a
+        (docs/rjmcmc_plane.md §8, §10).  EM always fits the paper's family.
     """
 
     priors: PlanePriors | str | Path | None = None
     sampler: SamplerSettings = field(default_factory=SamplerSettings)
     k_range: range | None = None
+    thickness: str = "free"
 
     def __post_init__(self):
         if self.priors is None:
@@ -96,4 +102,4 @@ class PlaneMixtureModel:
             init = self.fit_em(X, seed=seed, progress=progress)
         return sample_planes(X, self.priors, chains=chains or s.chains, sweeps=sweeps or s.sweeps, burn=s.burn,
                              thin=s.thin, seed=seed, init=init, processes=s.processes, progress=progress,
-                             prior_only=prior_only)
+                             prior_only=prior_only, thickness=self.thickness)

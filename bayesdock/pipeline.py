@@ -92,8 +92,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         best = posterior.best_model()
         comps = best.components()
-        k_map = int(max(posterior.k_posterior().items(), key=lambda kv: kv[1])[0])
-        k_post = posterior.k_posterior()
+        # k: the occupied components (R&G's k, which counts empty ones too, is in diagnostics)
+        k_post = posterior.k_occupied_posterior()
+        k_map = int(max(k_post.items(), key=lambda kv: kv[1])[0])
         junk = best.junk_weight
         diag.update(posterior.diagnostics())
         if trace_path is not None:
@@ -186,6 +187,21 @@ def component_labels(points, result: dict) -> np.ndarray:
     pri = PlanePriors(**{k: v for k, v in result.get("diagnostics", {}).get("priors", {}).items()
                          if k in PlanePriors.__dataclass_fields__})
     jm, jv = _junk_params(X, pri)
+    if all("t" in c for c in comps):
+        # free-thickness components (RJMCMC): variances a along d, t along n, b along z
+        mu = np.array([c["mean"] for c in comps], float)
+        th = np.array([c["yaw"] for c in comps], float)
+        a, t, b, w = (np.array([c[key] for c in comps], float) for key in ("a", "t", "b", "weight"))
+        u = X[:, None, :] - mu[None]
+        cs, sn = np.cos(th), np.sin(th)
+        ud = cs * u[..., 0] + sn * u[..., 1]
+        un = cs * u[..., 1] - sn * u[..., 0]
+        L = np.empty((X.shape[0], len(comps) + 1))
+        L[:, 1:] = (np.log(w) - 0.5 * (3 * np.log(2 * np.pi) + np.log(a * t * b))
+                    - 0.5 * (ud ** 2 / a + un ** 2 / t + u[..., 2] ** 2 / b))
+        L[:, 0] = (np.log(max(float(result.get("junk_weight", 0.05)), 1e-300))
+                   - 0.5 * (3 * np.log(2 * np.pi) + np.sum(np.log(jv))) - 0.5 * np.sum((X - jm) ** 2 / jv, axis=1))
+        return np.argmax(L, axis=1) - 1
     fit = EMResult(mu=np.array([c["mean"] for c in comps], float), theta=np.array([c["yaw"] for c in comps], float),
                    a=np.array([c["a"] for c in comps], float), b=np.array([c["b"] for c in comps], float),
                    weights=np.array([c["weight"] for c in comps], float),

@@ -65,6 +65,12 @@ class PlanePriors:
     b_expected: float = _f(0.05, "expected vertical size b (m^2, a variance along z)")
     b_shape: float = _f(1.0, "shape of the inverse-gamma prior on b")
     b_crit: float = _f(4e-4, "lower truncation of b (m^2)")
+    t_expected: float = _f(
+        4e-4, "RJMCMC free-thickness family: expected thickness t (m^2, variance along the normal; "
+        "4e-4 = (2 cm)^2, the order of a LIDAR's range noise)"
+    )
+    t_shape: float = _f(2.0, "RJMCMC free-thickness family: shape of the inverse-gamma prior on t")
+    t_crit: float = _f(1e-6, "RJMCMC free-thickness family: lower truncation of t (m^2)")
     kappa_vis: float = _f(
         2.0, "concentration of the visibility prior on yaw (0 = off)", positive=False
     )

@@ -34,7 +34,8 @@ def main(argv=None):
     em = model.fit_em(scan)
     print(f"EM picks K = {em.best_k} by {em.criterion}")
     post = model.sample(scan, init=em, seed=1)
-    print("p(k | data):", {k: round(p, 3) for k, p in post.k_posterior().items()})
+    print("p(k | data), occupied components:", {k: round(p, 3) for k, p in post.k_occupied_posterior().items()})
+    print("p(k | data), R&G's k (empty components too):", {k: round(p, 3) for k, p in post.k_posterior().items()})
     print(post.summary())
     for m in post.model_set()[:3]:
         print(f"model k={m.k}: probability {m.probability:.3f}")
@@ -43,7 +44,7 @@ def main(argv=None):
     import matplotlib
 
     matplotlib.use("Agg")
-    axes = az.plot_trace(post.trace, var_names=["k"])
+    axes = az.plot_trace(post.trace, var_names=["k_occupied", "k"])
     fig = axes.ravel()[0].figure
     fig.savefig(a.out, dpi=90)
     print(f"wrote {a.out}")

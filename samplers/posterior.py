@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from samplers import arviz_adapter
-from samplers.families.plane3d import A, B, MOVES, MX, MZ, TH, W
+from samplers.families.plane3d import A, B, MOVES, MX, MZ, N_ALLOC, TH, W, T
 
 __all__ = ["PlanePosterior", "PosteriorModel", "relabel", "component_distance"]
 
@@ -43,9 +43,9 @@ def component_distance(comp, ref) -> np.ndarray:
 
     Parameters
     ----------
-    comp : ndarray of shape (k, 7)
-        Rows ``(mx, my, mz, theta, a, b, w)``.
-    ref : ndarray of shape (k2, 7)
+    comp : ndarray of shape (k, >= 6)
+        Rows ``(mx, my, mz, theta, a, b, ...)``.
+    ref : ndarray of shape (k2, >= 6)
 
     Returns
     -------
@@ -105,14 +105,15 @@ class PosteriorModel:
     mean : ndarray of shape (k, 3)
     yaw : ndarray of shape (k,)
         Axial means in ``[0, pi)``.
-    a, b, weight : ndarray of shape (k,)
-        Posterior means.
+    a, b, weight, t : ndarray of shape (k,)
+        Posterior means (``t``: the thickness, variance along the normal).
     sd_mean : ndarray of shape (k, 3)
-    sd_yaw, sd_a, sd_b, sd_weight : ndarray of shape (k,)
+    sd_yaw, sd_a, sd_b, sd_weight, sd_t : ndarray of shape (k,)
         Posterior standard deviations (yaw: circular sd of the axis).
     junk_weight, sd_junk_weight : float
-    draws : ndarray of shape (n_draws, k, 7)
-        The relabelled draws.
+    draws : ndarray of shape (n_draws, k, 9)
+        The relabelled draws (columns as ``plane3d.par`` plus ``N_ALLOC``, the
+        points allocated to the component in that draw).
     """
 
     k: int
@@ -128,24 +129,38 @@ class PosteriorModel:
     sd_a: np.ndarray
     sd_b: np.ndarray
     sd_weight: np.ndarray
+    t: np.ndarray
+    sd_t: np.ndarray
     junk_weight: float
     sd_junk_weight: float
     draws: np.ndarray = field(repr=False)
 
     def components(self) -> list[dict]:
-        """Components as dictionaries (``mean, yaw, a, b, weight`` and ``sd``), sorted by weight."""
+        """Components as dictionaries (``mean, yaw, a, b, t, weight`` and ``sd``), sorted by weight."""
         order = np.argsort(-self.weight)
         return [
             {"mean": [float(v) for v in self.mean[j]], "yaw": float(self.yaw[j]), "a": float(self.a[j]),
-             "b": float(self.b[j]), "weight": float(self.weight[j]),
+             "b": float(self.b[j]), "t": float(self.t[j]), "weight": float(self.weight[j]),
              "sd": {"mean": [float(v) for v in self.sd_mean[j]], "yaw": float(self.sd_yaw[j]),
-                    "a": float(self.sd_a[j]), "b": float(self.sd_b[j]), "weight": float(self.sd_weight[j])}}
+                    "a": float(self.sd_a[j]), "b": float(self.sd_b[j]), "t": float(self.sd_t[j]),
+                    "weight": float(self.sd_weight[j])}}
             for j in order
         ]
 
+    def rows(self) -> np.ndarray:
+        """The posterior-mean components as ``plane3d.par`` rows, ndarray of shape (k, 8)."""
+        r = np.empty((self.k, 8))
+        r[:, MX:MZ + 1] = self.mean
+        r[:, TH] = self.yaw
+        r[:, A] = self.a
+        r[:, B] = self.b
+        r[:, W] = self.weight
+        r[:, T] = self.t
+        return r
+
     @classmethod
     def from_draws(cls, draws, junk, probability):
-        """Summarise relabelled draws (n, k, 7) and junk weights (n,)."""
+        """Summarise relabelled draws (n, k, 9) and junk weights (n,)."""
         draws = np.asarray(draws)
         k = draws.shape[1]
         yaw = np.empty(k)
@@ -156,7 +171,8 @@ class PosteriorModel:
         m = draws.mean(axis=0)
         return cls(k=k, probability=float(probability), n_draws=draws.shape[0], mean=m[:, MX:MZ + 1],
                    yaw=yaw, a=m[:, A], b=m[:, B], weight=m[:, W], sd_mean=sd[:, MX:MZ + 1], sd_yaw=sd_yaw,
-                   sd_a=sd[:, A], sd_b=sd[:, B], sd_weight=sd[:, W], junk_weight=float(np.mean(junk)),
+                   sd_a=sd[:, A], sd_b=sd[:, B], sd_weight=sd[:, W], t=m[:, T], sd_t=sd[:, T],
+                   junk_weight=float(np.mean(junk)),
                    sd_junk_weight=float(np.std(junk)), draws=draws)
 
 
@@ -168,15 +184,16 @@ class PlanePosterior:
     ----------
     k, log_lik, log_post : ndarray of shape (C, S)
         Every sweep (burn-in included; ``burn`` says where it ends).
-    hyp : ndarray of shape (C, S, 2)
-        ``beta_a, beta_b``.
-    info : ndarray of shape (C, S, 9)
-        Split/merge, birth/death and merge-split records per sweep (move id,
-        accepted, log ratio).
-    par : ndarray of shape (C, D, k_max + 1, 7)
+    hyp : ndarray of shape (C, S, 3)
+        ``beta_a, beta_b, beta_t`` (``beta_t`` constant in the fixed-thickness family).
+    info : ndarray of shape (C, S, 12)
+        Split/merge, birth/death, merge-split and junk birth/death records per
+        sweep (move id, accepted, log ratio).
+    par : ndarray of shape (C, D, k_max + 1, 9)
         Kept draws (post-burn, thinned); row 0 the junk (weight only), rows
-        beyond k NaN.
-    counts : ndarray of shape (C, 13, 2)
+        beyond k NaN; columns as ``plane3d.par`` plus ``N_ALLOC`` (the points
+        allocated to the row in that draw: 0 for an empty component).
+    counts : ndarray of shape (C, len(MOVES), 2)
         Proposed and accepted counts per move (:data:`MOVES`).
     burn, thin : int
     """
@@ -238,18 +255,34 @@ class PlanePosterior:
         """k of each kept draw, ndarray of shape (C, D)."""
         return self.k[:, self.draw_index]
 
+    @property
+    def k_occupied_draws(self) -> np.ndarray:
+        """Components holding at least one point in each kept draw, ndarray of shape (C, D).
+
+        k in Richardson & Green's model counts empty components too (born
+        from the prior, they hold no data and die again); the occupied count
+        is the number of surfaces the data support in that draw.
+        """
+        return np.sum(np.nan_to_num(self.par[:, :, 1:, N_ALLOC], nan=0.0) > 0, axis=2)
+
+    def k_occupied_posterior(self) -> dict[int, float]:
+        """Posterior of the occupied-component count over the kept draws: ``{k: p}``."""
+        kk = self.k_occupied_draws.ravel()
+        vals, cnt = np.unique(kk, return_counts=True)
+        return {int(v): float(c) / kk.size for v, c in zip(vals, cnt)}
+
     def component_draws(self, name: str) -> np.ndarray:
         """Padded draws of one component quantity.
 
         Parameters
         ----------
-        name : {"mean", "yaw", "a", "b", "weight"}
+        name : {"mean", "yaw", "a", "b", "t", "weight"}
 
         Returns
         -------
         ndarray of shape (C, D, k_max) (``mean``: (C, D, k_max, 3)), NaN beyond k.
         """
-        cols = {"yaw": TH, "a": A, "b": B, "weight": W}
+        cols = {"yaw": TH, "a": A, "b": B, "t": T, "weight": W}
         if name == "mean":
             return self.par[:, :, 1:, MX:MZ + 1]
         return self.par[:, :, 1:, cols[name]]
@@ -287,15 +320,35 @@ class PlanePosterior:
         """Bulk ESS of the log likelihood."""
         return arviz_adapter.ess(self._post(self.log_lik))
 
+    @property
+    def rhat_k_occupied(self) -> float:
+        """R-hat of the occupied-component count across chains (kept draws)."""
+        return arviz_adapter.rhat(self.k_occupied_draws.astype(float))
+
+    @property
+    def ess_k_occupied(self) -> float:
+        """Bulk ESS of the occupied-component count (kept draws)."""
+        return arviz_adapter.ess(self.k_occupied_draws.astype(float))
+
     def acceptance(self) -> dict[str, float]:
         """Acceptance rate of every move over all chains and sweeps: ``{move: rate}``."""
         c = self.counts.sum(axis=0)
         return {m: (float(c[i, 1]) / c[i, 0] if c[i, 0] else float("nan")) for i, m in enumerate(MOVES)}
 
     def diagnostics(self) -> dict:
-        """R-hat / ESS of k and of the log likelihood, acceptance rates, timing."""
-        return {"rhat_k": self.rhat_k, "ess_k": self.ess_k, "rhat_log_lik": self.rhat_log_lik,
-                "ess_log_lik": self.ess_log_lik, "acceptance": self.acceptance(), "chains": self.chains,
+        """R-hat / ESS of k and of the log likelihood, acceptance rates, timing.
+
+        ``rhat_k`` / ``ess_k`` are those of the *occupied* count (the k of the
+        model set and of RESULT.json); ``rhat_k_sampled`` / ``ess_k_sampled``
+        and ``k_sampled_posterior`` those of R&G's k, which counts empty
+        components too (:attr:`rhat_k`, :meth:`k_posterior`).
+        """
+        return {"rhat_k": self.rhat_k_occupied, "ess_k": self.ess_k_occupied,
+                "rhat_k_sampled": self.rhat_k, "ess_k_sampled": self.ess_k,
+                "k_sampled_posterior": {str(k): p for k, p in self.k_posterior().items()},
+                "rhat_log_lik": self.rhat_log_lik,
+                "ess_log_lik": self.ess_log_lik, "acceptance": self.acceptance(),
+                "chains": self.chains,
                 "sweeps": self.sweeps, "burn": self.burn, "thin": self.thin, "seconds": self.seconds}
 
     # ------------------------------------------------------------ ArviZ
@@ -303,12 +356,12 @@ class PlanePosterior:
     def trace(self):
         """ArviZ data (via :mod:`samplers.arviz_adapter`) of the kept draws.
 
-        ``posterior``: ``k``, ``junk_weight``, ``beta_a``, ``beta_b``,
+        ``posterior``: ``k``, ``k_occupied``, ``junk_weight``, ``beta_a``, ``beta_b``, ``beta_t``,
         ``yaw_sorted`` (C, D, k_max; NaN-padded), ``n_large`` (components with
         ``a > LARGE_A``), ``total_object_weight``.  ``sample_stats``:
         ``k``, ``log_likelihood``, ``log_posterior`` (= ``lp``), ``acceptance``
-        (mean of the sweep's split/merge, birth/death and merge-split accept
-        flags) and each flag.
+        (mean of the sweep's split/merge, birth/death, merge-split and junk
+        birth/death accept flags) and each flag.
         """
         if self._trace is None:
             di = self.draw_index
@@ -316,9 +369,11 @@ class PlanePosterior:
             a = self.component_draws("a")
             post = {
                 "k": self.k_draws,
+                "k_occupied": self.k_occupied_draws,
                 "junk_weight": self.par[:, :, 0, W],
                 "beta_a": self.hyp[:, di, 0],
                 "beta_b": self.hyp[:, di, 1],
+                "beta_t": self.hyp[:, di, 2],
                 "yaw_sorted": yaw,
                 "n_large": np.sum(np.nan_to_num(a, nan=0.0) > LARGE_A, axis=2),
                 "total_object_weight": np.nansum(self.component_draws("weight"), axis=2),
@@ -326,10 +381,11 @@ class PlanePosterior:
             sm = self.info[:, di, 1]
             bd = self.info[:, di, 4]
             ms = self.info[:, di, 7]
+            jk = self.info[:, di, 10] if self.info.shape[2] > 10 else np.zeros_like(sm)
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
                      "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
-                     "acceptance": (sm + bd + ms) / 3.0, "accept_split_merge": sm, "accept_birth_death": bd,
-                     "accept_merge_split": ms}
+                     "acceptance": (sm + bd + ms + jk) / 4.0, "accept_split_merge": sm, "accept_birth_death": bd,
+                     "accept_merge_split": ms, "accept_junk_birth_death": jk}
             with warnings.catch_warnings():
                 # ArviZ 0.x pends a deprecation of log_likelihood in sample_stats;
                 # it is a trace of the mixture log likelihood here, not pointwise values
@@ -348,7 +404,11 @@ class PlanePosterior:
                   max_draws: int = 8000) -> list[PosteriorModel]:
         """The distinct models of the posterior, most probable first.
 
-        Conditional on k, the highest-posterior draw is the first reference;
+        Models are made of each draw's *occupied* components (those holding
+        at least one point; empty components, which R&G's k also counts, are
+        dropped), so a model's ``k`` is the occupied count
+        (:meth:`k_occupied_posterior`).  Conditional on that k, the
+        highest-posterior draw is the first reference;
         draws whose Hungarian-matched components all lie within
         ``MATCH_THRESHOLD`` of it form its model; the best remaining draw is
         the next reference, up to ``max_per_k`` models per k (draws left over
@@ -367,18 +427,24 @@ class PlanePosterior:
         return [m for m in self._models if m.probability >= min_probability]
 
     def _build_models(self, max_per_k, max_draws):
-        kd = self.k_draws.ravel()
         par = self.par.reshape(-1, self.par.shape[2], self.par.shape[3])
         lp = self.log_post[:, self.draw_index].ravel()
-        if kd.size > max_draws:
-            sel = np.linspace(0, kd.size - 1, max_draws).astype(int)
-            kd, par, lp = kd[sel], par[sel], lp[sel]
-        total = kd.size
+        if par.shape[0] > max_draws:
+            sel = np.linspace(0, par.shape[0] - 1, max_draws).astype(int)
+            par, lp = par[sel], lp[sel]
+        total = par.shape[0]
+        # each draw's occupied components (empty ones carry no information about the scene)
+        occ = np.nan_to_num(par[:, 1:, N_ALLOC], nan=0.0) > 0
+        kd = occ.sum(axis=1)
         models = []
         for k in np.unique(kd):
             idx = np.flatnonzero(kd == k)
-            comps = par[idx, 1:k + 1, :]
             junk = par[idx, 0, W]
+            if k == 0:
+                models.append(PosteriorModel.from_draws(np.zeros((idx.size, 0, par.shape[2])), junk,
+                                                        idx.size / total))
+                continue
+            comps = np.stack([par[d, 1:][occ[d]] for d in idx])
             free = np.ones(len(idx), dtype=bool)
             groups = []  # (ref comps, member positions, relabelled draws)
             best_cost = np.full(len(idx), np.inf)
@@ -419,8 +485,8 @@ class PlanePosterior:
 
         Parameters
         ----------
-        components : ndarray of shape (m, 7) or PosteriorModel
-            Rows ``(mx, my, mz, theta, a, b, w)``.
+        components : ndarray of shape (m, >= 6) or PosteriorModel
+            Rows ``(mx, my, mz, theta, a, b, ...)``.
 
         Returns
         -------
@@ -428,12 +494,12 @@ class PlanePosterior:
         """
         if isinstance(components, PosteriorModel):
             m = components
-            components = np.column_stack([m.mean, m.yaw, m.a, m.b, m.weight])
+            components = m.rows()
         ref = np.asarray(components, dtype=float)
         par = self.par.reshape(-1, self.par.shape[2], self.par.shape[3])[:, 1:, :]
         flat = par.reshape(-1, par.shape[2])
         D = component_distance(np.nan_to_num(flat, nan=1e6), ref).reshape(par.shape[0], par.shape[1], -1)
-        D[np.isnan(par[:, :, 0])] = np.inf
+        D[np.isnan(par[:, :, 0]) | ~(np.nan_to_num(par[:, :, N_ALLOC], nan=0.0) > 0)] = np.inf
         return np.mean(np.min(D, axis=1) < MATCH_THRESHOLD, axis=0)
 
     def best_model(self) -> PosteriorModel:
@@ -447,13 +513,15 @@ class PlanePosterior:
         kp = self.k_posterior()
         lines.append(f"RJMCMC plane mixture: {self.chains} chains x {self.sweeps} sweeps "
                      f"(burn {self.burn}, thin {self.thin}), N = {self.n_points}, {self.seconds:.1f} s")
-        lines.append("p(k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(kp.items())))
+        lines.append("p(k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(kp.items())) + "   (k counts empty components)")
+        lines.append("p(occupied k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
+                     + f"   R-hat = {self.rhat_k_occupied:.3f}  ESS = {self.ess_k_occupied:.0f}")
         lines.append(f"R-hat(k) = {self.rhat_k:.3f}  ESS(k) = {self.ess_k:.0f}  "
                      f"R-hat(loglik) = {self.rhat_log_lik:.3f}  ESS(loglik) = {self.ess_log_lik:.0f}")
         acc = self.acceptance()
         lines.append("acceptance: " + "  ".join(f"{m} {acc[m]:.3f}" for m in
-                                                ("mean", "beta_a", "beta_b", "split", "merge", "birth", "death",
-                                                 "merge_split")))
+                                                ("mean", "beta_a", "beta_b", "beta_t", "split", "merge", "birth",
+                                                 "death", "junk_birth", "junk_death", "merge_split") if m in acc))
         ms = self.model_set()
         lines.append(f"models: {len(ms)}; most probable: " + ", ".join(
             f"k={m.k} p={m.probability:.3f}" for m in ms[:5]))
@@ -461,11 +529,12 @@ class PlanePosterior:
             m = ms[0]
             lines.append(f"best model (k = {m.k}, p = {m.probability:.3f}, junk weight {m.junk_weight:.3f}):")
             lines.append(f"{'#':>3} {'x':>7} {'y':>7} {'z':>7} {'yaw deg':>8} {'sd':>5} {'sqrt a':>7} "
-                         f"{'sqrt b':>7} {'weight':>7}")
+                         f"{'sqrt b':>7} {'sqrt t':>7} {'weight':>7}")
             for i, c in enumerate(m.components()):
                 lines.append(f"{i:>3} {c['mean'][0]:7.3f} {c['mean'][1]:7.3f} {c['mean'][2]:7.3f} "
                              f"{math.degrees(c['yaw']):8.1f} {math.degrees(c['sd']['yaw']):5.1f} "
-                             f"{math.sqrt(c['a']):7.3f} {math.sqrt(c['b']):7.3f} {c['weight']:7.3f}")
+                             f"{math.sqrt(c['a']):7.3f} {math.sqrt(c['b']):7.3f} {math.sqrt(c['t']):7.3f} "
+                             f"{c['weight']:7.3f}")
         return "\n".join(lines)
 
     def __str__(self) -> str:

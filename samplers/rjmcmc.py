@@ -98,6 +98,13 @@ def em_starts(points, priors: PlanePriors, init=None, *, seed=0, n_init: int = 4
     return [fits[k] for k in ks]
 
 
+def _all_fits(init, starts) -> list[EMResult]:
+    """Every EM fit available: all K of a selection (not only the chains' starts)."""
+    if isinstance(init, EMSelection):
+        return [init.fits[k] for k in sorted(init.fits)]
+    return list(starts)
+
+
 def _worker(rng, chain, task, report):
     """One chain: start from its EM fit, run the compiled sweeps."""
     import numba
@@ -123,7 +130,8 @@ def _worker(rng, chain, task, report):
 
 def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4, sweeps: int = 2000,
                   burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
-                  progress: bool | None = None, prior_only: bool = False, box=None) -> PlanePosterior:
+                  progress: bool | None = None, prior_only: bool = False, box=None,
+                  thickness: str = "free") -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
 
     Parameters
@@ -153,6 +161,10 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     box : ndarray of shape (2, 3), optional
         The means' uniform prior box (default: the bounding box enlarged by
         10 % of the range + 0.1 m per side).
+    thickness : {"free", "fixed"}
+        The component family: ``"free"`` (default) samples each component's
+        thickness t; ``"fixed"`` is the paper's t = gamma a, whose p(k) runs to
+        k_max on real scenes (``docs/rjmcmc_plane.md`` §8, §10).
 
     Returns
     -------
@@ -166,8 +178,12 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     burn = sweeps // 4 if burn is None else int(burn)
     if not 0 <= burn < sweeps:
         raise InputError(f"burn must be in [0, sweeps), got {burn}")
-    model = plane3d.make_model(X, priors, box=box, prior_only=prior_only)
+    if thickness not in plane3d.THICKNESS:
+        raise InputError(f"thickness must be one of {', '.join(plane3d.THICKNESS)}, got {thickness!r}")
     starts = em_starts(X, priors, init, seed=seed)
+    # the junk birth/death move proposes components like those of the EM fits
+    library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
+    model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library)
     nproc = default_processes(chains) if processes is None else max(1, int(processes))
     threads = max(1, (os.cpu_count() or 1) // nproc)
     task = {"model": model, "starts": starts, "sweeps": int(sweeps), "burn": burn, "thin": int(thin),

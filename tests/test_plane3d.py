@@ -43,14 +43,35 @@ def _scene(rng, n_wall=300, noise=0.01, n_junk=10):
     return np.vstack(parts), planes, labels
 
 
-def _random_parent(rng):
-    return np.array([rng.uniform(-2, 2), rng.uniform(0.5, 4), rng.uniform(-0.4, 0.4), rng.uniform(0, np.pi),
-                     rng.uniform(0.005, 0.5), rng.uniform(0.005, 0.2), rng.uniform(0.05, 0.6)])
+def _family(thickness, gamma=0.1):
+    """A model carrying the thickness family (the maps read only its prior constants)."""
+    return P.make_model(np.random.default_rng(0).normal(size=(20, 3)), PlanePriors(gamma=gamma),
+                        thickness=thickness)
+
+
+def _random_parent(rng, thickness="free", gamma=0.1):
+    p = np.array([rng.uniform(-2, 2), rng.uniform(0.5, 4), rng.uniform(-0.4, 0.4), rng.uniform(0, np.pi),
+                  rng.uniform(0.005, 0.5), rng.uniform(0.005, 0.2), rng.uniform(0.05, 0.6),
+                  math.exp(rng.uniform(math.log(1e-5), math.log(1e-2)))])
+    if thickness == "fixed":
+        p[P.T] = gamma * p[P.A]
+    return p
 
 
 def _random_u(rng, tune=P.DEFAULT_TUNE):
     return np.array([rng.beta(2, 2), rng.beta(2, 2), rng.uniform(), rng.standard_normal(), rng.standard_normal(),
-                     rng.uniform(-1, 1) * math.pi / (4 * tune[P.T_SDTH]) * 0.9, rng.standard_normal()])
+                     rng.uniform(-1, 1) * math.pi / (4 * tune[P.T_SDTH]) * 0.9, rng.standard_normal(),
+                     rng.standard_normal()])
+
+
+def _logpdf(X, c):
+    """NumPy log density of points X (n, 3) under component rows c (k, NPAR): (n, k)."""
+    u = X[:, None, :] - c[None, :, 0:3]
+    cs, sn = np.cos(c[:, P.TH]), np.sin(c[:, P.TH])
+    ud = cs * u[..., 0] + sn * u[..., 1]
+    un = cs * u[..., 1] - sn * u[..., 0]
+    return (-0.5 * (3 * math.log(2 * math.pi) + np.log(c[:, P.A] * c[:, P.T] * c[:, P.B]))
+            - 0.5 * (ud ** 2 / c[:, P.A] + un ** 2 / c[:, P.T] + u[..., 2] ** 2 / c[:, P.B]))
 
 
 def _chi2_k(k_trace, logpk, ess):
@@ -114,45 +135,79 @@ def test_von_mises_sampler(kappa):
 # ----------------------------------------------------------------------------- split / merge maps
 
 
-def test_split_jacobian_finite_differences():
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_split_jacobian_finite_differences(thickness):
+    """The analytic log |J| against a finite-difference Jacobian of the map's free coordinates:
+    16 x 16 in the free family, 14 x 14 in the fixed one (there t = gamma a and u8 is unused)."""
     rng = np.random.default_rng(3)
+    fam = _family(thickness)
+    npar, nu = (8, 8) if thickness == "free" else (7, 7)
     gamma = 0.1
 
+    def full(v):
+        p = np.empty(P.NPAR)
+        p[:npar] = v[:npar]
+        if thickness == "fixed":
+            p[P.T] = gamma * p[P.A]
+        u = np.zeros(P.NU)
+        u[:nu] = v[npar:]
+        return p, u
+
     def f(v):
-        c1, c2, _ = P.split_transform(v[:7], v[7:], gamma)
+        p, u = full(v)
+        c1, c2, _ = P.split_transform(p, u, fam)
         # unwrap the children's yaws (the map is smooth before the mod-pi wrap)
-        th = v[P.TH]
         sd = P.DEFAULT_TUNE[P.T_SDTH]
         c1 = c1.copy()
         c2 = c2.copy()
-        c1[P.TH] = th - sd * v[7 + 5]
-        c2[P.TH] = th + sd * v[7 + 5]
-        return np.concatenate([c1, c2])
+        c1[P.TH] = p[P.TH] - sd * u[5]
+        c2[P.TH] = p[P.TH] + sd * u[5]
+        return np.concatenate([c1[:npar], c2[:npar]])
 
+    d = npar + nu
     for _ in range(20):
-        v = np.concatenate([_random_parent(rng), _random_u(rng)])
-        J = np.empty((14, 14))
-        for i in range(14):
-            h = 1e-6 * max(1.0, abs(v[i]))
-            e = np.zeros(14)
+        v = np.concatenate([_random_parent(rng, thickness)[:npar], _random_u(rng)[:nu]])
+        J = np.empty((d, d))
+        for i in range(d):
+            h = 1e-6 * v[i] if (thickness == "free" and i == P.T) else 1e-6 * max(1.0, abs(v[i]))
+            e = np.zeros(d)
             e[i] = h
             J[:, i] = (f(v + e) - f(v - e)) / (2 * h)
         _, logdet = np.linalg.slogdet(J)
-        _, _, lj = P.split_transform(v[:7], v[7:], gamma)
+        _, _, lj = P.split_transform(*full(v), fam)
         assert lj == pytest.approx(logdet, abs=1e-5)
 
 
-def test_split_then_merge_is_identity():
+def test_jacobian_check_detects_a_wrong_term():
+    """Negative control: dropping the free family's 2 sigma_t t factor is visible to the same check."""
+    fam_free, fam_fixed = _family("free"), _family("fixed")
+    rng = np.random.default_rng(3)
+    p, u = _random_parent(rng), _random_u(rng)
+    _, _, lj_free = P.split_transform(p, u, fam_free)
+    q = p.copy()
+    q[P.T] = 0.1 * q[P.A]
+    _, _, lj_fixed = P.split_transform(q, u, fam_fixed)
+    extra = math.log(2 * P.DEFAULT_TUNE[P.T_SDT] * p[P.T]) + 0.5 * math.log(p[P.T] / q[P.T])
+    assert lj_free - lj_fixed == pytest.approx(extra, abs=1e-9)
+    assert abs(extra) > 1.0
+
+
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_split_then_merge_is_identity(thickness):
     rng = np.random.default_rng(4)
+    fam = _family(thickness)
+    nu = 8 if thickness == "free" else 7
     for _ in range(200):
-        p = _random_parent(rng)
+        p = _random_parent(rng, thickness)
         u = _random_u(rng)
-        c1, c2, _ = P.split_transform(p, u, 0.1)
+        c1, c2, _ = P.split_transform(p, u, fam)
+        if thickness == "fixed":
+            assert c1[P.T] == pytest.approx(0.1 * c1[P.A]) and c2[P.T] == pytest.approx(0.1 * c2[P.A])
         for a_, b_, swapped in ((c1, c2, False), (c2, c1, True)):
-            q, v, sw = P.merge_transform(a_, b_, 0.1)
+            q, v, sw = P.merge_transform(a_, b_, fam)
             assert sw == swapped
             assert np.allclose(q, p, rtol=1e-10, atol=1e-10)
-            assert np.allclose(v, u, rtol=1e-8, atol=1e-9)
+            assert np.allclose(v[:nu], u[:nu], rtol=1e-8, atol=1e-9)
         # children keep the plane form and theta's axial nature
         assert 0 <= c1[P.TH] < np.pi and 0 <= c2[P.TH] < np.pi
         assert c1[P.A] > 0 and c2[P.A] > 0 and c1[P.B] > 0 and c2[P.B] > 0
@@ -162,22 +217,23 @@ def test_split_outside_domain_is_refused():
     p = _random_parent(np.random.default_rng(5))
     u = _random_u(np.random.default_rng(6))
     u[5] = math.pi / (4 * P.DEFAULT_TUNE[P.T_SDTH]) * 1.01
-    c1, c2, lj = P.split_transform(p, u, 0.1)
+    c1, c2, lj = P.split_transform(p, u, _family("free"))
     assert c1 is None and lj == -np.inf
 
 
-def _data_state(seed=7, k=3):
+def _data_state(seed=7, k=3, thickness="free"):
     rng = np.random.default_rng(seed)
     X, _, _ = _scene(rng, n_wall=120)
-    model = P.make_model(X, PlanePriors(k_max=8))
+    model = P.make_model(X, PlanePriors(k_max=8), thickness=thickness)
     from bayesdock.em import fit_em
 
     fit = fit_em(X, k, model.priors, n_init=2, seed=seed, warn=False)
     return rng, model, P.state_from_em(rng, model, fit)
 
 
-def test_split_ratio_is_minus_merge_ratio():
-    rng, model, state = _data_state()
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_split_ratio_is_minus_merge_ratio(thickness):
+    rng, model, state = _data_state(thickness=thickness)
     n_checked = 0
     for _ in range(60):
         j = int(rng.integers(1, state.k + 1))
@@ -212,11 +268,16 @@ def test_moves_do_not_change_their_input():
                 assert np.array_equal(new.z, state.z)
 
 
-def test_allocation_pass_matches_numpy():
-    rng, model, state = _data_state(seed=9)
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_allocation_pass_matches_numpy(thickness):
+    rng, model, state = _data_state(seed=9, thickness=thickness)
     k = state.k
     c = state.par[1:k + 1]
-    lf = logpdf(model.points(), c[:, 0:3], c[:, P.TH], c[:, P.A], c[:, P.B], model.pri[P.P_GAMMA])
+    if thickness == "fixed":  # the paper's density, t = gamma a
+        lf = logpdf(model.points(), c[:, 0:3], c[:, P.TH], c[:, P.A], c[:, P.B], model.pri[P.P_GAMMA])
+        assert np.allclose(lf, _logpdf(model.points(), c), rtol=1e-12, atol=1e-9)
+    else:
+        lf = _logpdf(model.points(), c)
     lf = np.column_stack([model.lj + np.log(state.par[0, P.W]), lf + np.log(c[:, P.W])])
     ll_ref = float(np.sum(special.logsumexp(lf, axis=1)))
     # one sweep with every transdimensional and parameter move rejected is hard to force;
@@ -240,17 +301,36 @@ def test_allocation_pass_matches_numpy():
 def _tune(**kw):
     t = P.DEFAULT_TUNE.copy()
     t[P.T_MSPROB] = 1.0  # exercise the fixed-k merge-split move too
+    # children's normal offset ~ tau_n sqrt(t): in the free family t is ~1e-4
+    # (a piece of one wall sits within its thickness), so under the prior, where
+    # means are uniform on the box, a default split is accepted ~10x less often
+    # than in the fixed family; a wider offset keeps the prior test exploring
+    t[P.T_TAUN] = 10.0
     for k, v in kw.items():
         t[k] = v
     return t
 
 
-def _prior_run(sweeps, seed, tune=None, k_max=5, kappa=2.0):
+def _library(rng, box, n=4):
+    """A fixed, broad candidate library for the junk birth/death move (any fixed library is valid)."""
+    lo, hi = np.asarray(box)
+    lib = np.full((n, P.NPAR), np.nan)
+    lib[:, 0:3] = rng.uniform(lo, hi, (n, 3))
+    lib[:, P.TH] = rng.uniform(0, np.pi, n)
+    lib[:, P.A] = np.exp(rng.uniform(np.log(0.01), np.log(0.3), n))
+    lib[:, P.B] = np.exp(rng.uniform(np.log(0.005), np.log(0.1), n))
+    lib[:, P.T] = np.exp(rng.uniform(np.log(1e-4), np.log(1e-2), n))
+    sd = np.tile([0.4, 0.3, 0.6, 0.8, 0.8, 0.8], (n, 1))
+    return lib, sd
+
+
+def _prior_run(sweeps, seed, tune=None, k_max=5, kappa=2.0, thickness="free"):
     tune = _tune() if tune is None else tune
     rng = np.random.default_rng(seed)
     X, _, _ = _scene(rng, n_wall=40)
     pr = PlanePriors(k_max=k_max, kappa_vis=kappa)
-    model = P.make_model(X, pr, prior_only=True, tune=tune)
+    model = P.make_model(X, pr, prior_only=True, tune=tune, thickness=thickness,
+                         library=_library(rng, P.default_box(X)))
     out = P.run_chain(rng, model, P.state_from_prior(rng, model), sweeps, burn=1000, thin=25)
     return model, out
 
@@ -271,6 +351,12 @@ def _prior_pvalues(model, out, kappa_ref=None, h_scale=1.0):
     res["beta_a"] = stats.kstest(stats.gamma.cdf(beta[:, 0], pri[P.P_G], scale=1 / (pri[P.P_HA] * h_scale)),
                                  "uniform").pvalue
     res["beta_b"] = stats.kstest(stats.gamma.cdf(beta[:, 1], pri[P.P_G], scale=1 / pri[P.P_HB]), "uniform").pvalue
+    if pri[P.P_FREE]:
+        res["t"] = stats.kstest(_tig_cdf(first[:, P.T], pri[P.P_ST], beta[:, 2], pri[P.P_TCRIT]), "uniform").pvalue
+        res["beta_t"] = stats.kstest(stats.gamma.cdf(beta[:, 2], pri[P.P_G], scale=1 / pri[P.P_HT]),
+                                     "uniform").pvalue
+    else:
+        assert np.allclose(first[:, P.T], pri[P.P_GAMMA] * first[:, P.A])
     box = model.box
     res["mu_x"] = stats.kstest((first[:, 0] - box[0, 0]) / (box[1, 0] - box[0, 0]), "uniform").pvalue
     kd = np.sum(np.isfinite(par[:, 1:, P.A]), axis=1)
@@ -279,13 +365,22 @@ def _prior_pvalues(model, out, kappa_ref=None, h_scale=1.0):
     return res
 
 
-def test_prior_recovery():
-    model, out = _prior_run(80_000, seed=10)
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_prior_recovery(thickness):
+    model, out = _prior_run(80_000, seed=10, thickness=thickness)
     pv = _prior_pvalues(model, out)
+    assert ("t" in pv) == (thickness == "free")
     assert min(pv.values()) > 1e-3, pv
     acc = out["counts"]
     assert acc[P.M_SPLIT, 1] > 20 and acc[P.M_MERGE, 1] > 20 and acc[P.M_BIRTH, 1] > 100
-    assert acc[P.M_MERGESPLIT, 1] > 5
+    assert acc[P.M_JBIRTH, 1] >= 10 and acc[P.M_JDEATH, 1] >= 10
+    # detailed balance per move pair: at stationarity each pair's accepted
+    # jumps up and down balance (k is bounded); a junk birth that ignored the
+    # means' box broke this (57 births vs 24 deaths) before the p-values noticed
+    for up, down in ((P.M_SPLIT, P.M_MERGE), (P.M_BIRTH, P.M_DEATH), (P.M_JBIRTH, P.M_JDEATH)):
+        nu, nd = acc[up, 1], acc[down, 1]
+        assert abs(nu - nd) <= 4 * math.sqrt(nu + nd) + 5, (P.MOVES[up], nu, nd)
+    assert acc[P.M_MERGESPLIT, 1] > 2  # exercised (it is rare under the prior)
 
 
 def test_prior_recovery_negative_controls():
@@ -299,7 +394,7 @@ def test_prior_recovery_negative_controls():
     pr = PlanePriors(k_max=5)
     rng = np.random.default_rng(11)
     X, _, _ = _scene(rng, n_wall=40)
-    bad = P.make_model(X, pr, prior_only=True, tune=tune)
+    bad = P.make_model(X, pr, prior_only=True, tune=tune, library=_library(rng, P.default_box(X)))
     out_bad = P.run_chain(rng, bad, P.state_from_prior(rng, bad), 80_000, burn=1000, thin=25)
     pv_bad = _prior_pvalues(bad, out_bad)
     assert min(pv_bad.values()) < 1e-3, pv_bad
@@ -318,8 +413,8 @@ def test_prior_only_through_public_api():
 
 @pytest.mark.slow
 def test_prior_recovery_long():
-    for seed, kappa in ((20, 2.0), (21, 0.0), (22, 8.0)):
-        model, out = _prior_run(600_000, seed=seed, k_max=8, kappa=kappa)
+    for seed, kappa, th in ((20, 2.0, "free"), (21, 0.0, "free"), (22, 8.0, "free"), (23, 2.0, "fixed")):
+        model, out = _prior_run(600_000, seed=seed, k_max=8, kappa=kappa, thickness=th)
         pv = _prior_pvalues(model, out)
         assert min(pv.values()) > 1e-4, (kappa, pv)
 
@@ -330,7 +425,7 @@ GEWEKE_BOX = np.array([[0.5, 1.0, -0.5], [2.5, 3.0, 0.5]])
 GEWEKE_JUNK = (np.array([1.5, 2.0, 0.0]), np.array([0.5, 0.5, 0.1]))
 
 
-def _simulate(rng, state, n, gamma):
+def _simulate(rng, state, n):
     X = np.empty((n, 3))
     jm, jv = GEWEKE_JUNK
     for i in range(n):
@@ -338,8 +433,8 @@ def _simulate(rng, state, n, gamma):
         if j == 0:
             X[i] = jm + np.sqrt(jv) * rng.standard_normal(3)
         else:
-            mx, my, mz, th, a, b, _ = state.par[j]
-            e = rng.standard_normal(3) * np.sqrt([a, gamma * a, b])
+            mx, my, mz, th, a, b, _, t = state.par[j]
+            e = rng.standard_normal(3) * np.sqrt([a, t, b])
             c, s = math.cos(th), math.sin(th)
             X[i] = [mx + c * e[0] - s * e[1], my + s * e[0] + c * e[1], mz + e[2]]
     return X
@@ -349,46 +444,55 @@ def _g(state, X):
     k = state.k
     c = state.par[1:k + 1]
     phi = np.arctan2(c[:, 1], c[:, 0]) + 0.5 * np.pi
-    return np.array([k, math.log(state.hyp[0]), math.log(state.hyp[1]), state.par[0, P.W],
+    return np.array([k, math.log(state.hyp[0]), math.log(state.hyp[1]), math.log(state.hyp[2]), state.par[0, P.W],
                      np.mean(state.z == 0), np.mean(np.log(c[:, P.A])), np.mean(np.log(c[:, P.B])),
-                     np.mean(np.cos(2 * (c[:, P.TH] - phi))), np.mean(c[:, 0]), X[:, 0].mean(), X[:, 2].var()])
+                     np.mean(np.log(c[:, P.T])), np.mean(np.cos(2 * (c[:, P.TH] - phi))), np.mean(c[:, 0]),
+                     X[:, 0].mean(), X[:, 2].var(), np.mean(np.log1p(X[:, 1] ** 2))])
 
 
-def _geweke(m, seed, n=8):
-    pr = PlanePriors(k_max=4, a_expected=0.1, b_expected=0.05)
+def _geweke(m, seed, n=8, thickness="free"):
+    # t's prior nearer the a's so that the data inform it on a few points
+    pr = PlanePriors(k_max=4, a_expected=0.1, b_expected=0.05, t_expected=0.01)
     rng = np.random.default_rng(seed)
     dummy = np.zeros((n, 3))
-    m0 = P.make_model(dummy, pr, box=GEWEKE_BOX, junk=GEWEKE_JUNK, tune=_tune())
+    lib = _library(np.random.default_rng(99), GEWEKE_BOX)
+    m0 = P.make_model(dummy, pr, box=GEWEKE_BOX, junk=GEWEKE_JUNK, tune=_tune(), thickness=thickness, library=lib)
     g_mc = []
     for _ in range(m):
         s = P.state_from_prior(rng, m0)
-        g_mc.append(_g(s, _simulate(rng, s, n, pr.gamma)))
+        g_mc.append(_g(s, _simulate(rng, s, n)))
     g_mc = np.array(g_mc)
     s = P.state_from_prior(rng, m0)
-    X = _simulate(rng, s, n, pr.gamma)
+    X = _simulate(rng, s, n)
     g_sc = []
     for _ in range(m):
-        model = P.make_model(X, pr, box=GEWEKE_BOX, junk=GEWEKE_JUNK, tune=_tune())
+        model = P.make_model(X, pr, box=GEWEKE_BOX, junk=GEWEKE_JUNK, tune=_tune(), thickness=thickness,
+                             library=lib)
         P._stats_from_z(model.xc, model.yc, model.zc, s.z, s.k, s.stats)
         s, _ = P.sweep(rng, model, s)
-        X = _simulate(rng, s, n, pr.gamma)
+        X = _simulate(rng, s, n)
         g_sc.append(_g(s, X))
     g_sc = np.array(g_sc)
     from samplers.arviz_adapter import ess
 
     n_eff = np.array([ess(g_sc[None, :, i]) for i in range(g_sc.shape[1])])
     se = np.sqrt(g_mc.var(axis=0) / m + g_sc.var(axis=0) / n_eff)
-    return (g_mc.mean(axis=0) - g_sc.mean(axis=0)) / se
+    z = (g_mc.mean(axis=0) - g_sc.mean(axis=0)) / se
+    if thickness == "fixed":  # beta_t and t = gamma a carry no separate information
+        z = np.delete(z, [3, 8])
+    return z
 
 
-def test_geweke_joint_distribution():
-    zs = _geweke(20_000, seed=14)
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_geweke_joint_distribution(thickness):
+    zs = _geweke(20_000, seed=14, thickness=thickness)
     assert np.all(np.abs(zs) < 4.0), zs
 
 
 @pytest.mark.slow
-def test_geweke_joint_distribution_long():
-    zs = _geweke(200_000, seed=14, n=12)
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_geweke_joint_distribution_long(thickness):
+    zs = _geweke(200_000, seed=14, n=12, thickness=thickness)
     assert np.all(np.abs(zs) < 4.0), zs
 
 
@@ -444,7 +548,7 @@ def test_scene_posterior_is_sensible(tmp_path):
     m = post.best_model()
     assert m.probability > 0
     # assign every point to the best model's most responsible component
-    lf = logpdf(X, m.mean, m.yaw, m.a, m.b, 0.1) + np.log(m.weight)
+    lf = _logpdf(X, m.rows()) + np.log(m.weight)
     owner = np.argmax(lf, axis=1)
     for i, (centre, yaw, half) in enumerate(planes):
         pts = labels == i
@@ -474,3 +578,41 @@ def test_scene_posterior_is_sensible(tmp_path):
     assert {"k", "yaw_sorted", "n_large", "beta_a"} <= set(ds.data_vars)
     post.to_netcdf(tmp_path / "trace.nc")
     assert (tmp_path / "trace.nc").stat().st_size > 0
+
+
+# ----------------------------------------------------------------------------- junk birth / death
+
+
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_junk_birth_ratio_is_minus_death_ratio(thickness):
+    """A junk birth and the death of the component it made have opposite log ratios, and the
+    junk birth of a candidate that matches points in the junk is favourable."""
+    rng = np.random.default_rng(31)
+    X, _, labels = _scene(rng, n_wall=120)
+    from bayesdock.em import fit_em
+
+    pr = PlanePriors(k_max=8)
+    fits = [fit_em(X, k, pr, n_init=2, seed=1, warn=False) for k in (2, 3)]
+    model = P.make_model(X, pr, thickness=thickness, library=P.library_from_fits(X, fits, pr))
+    assert model.lib.shape[0] >= 3
+    state = P.state_from_em(rng, model, fits[0])
+    # send the box face's points to the junk, as if the fit had missed it
+    z = state.z.copy()
+    z[labels == 2] = 0
+    state = P.make_state(model, state.par[1:state.k + 1, 0:3], state.par[1:state.k + 1, P.TH],
+                         state.par[1:state.k + 1, P.A], state.par[1:state.k + 1, P.B], state.par[:state.k + 1, P.W],
+                         z=z, hyp=state.hyp, t=state.par[1:state.k + 1, P.T])
+    n_checked, best = 0, -np.inf
+    for _ in range(200):
+        row = np.empty(P.NPAR)
+        P._lib_draw(rng, model.lib, model.libsd, model.pri, row)
+        wstar = rng.beta(1.0, state.k + 1.0)
+        lr_b, prop = P.junk_birth_log_ratio(model, state, row, wstar, rng.random(model.n))
+        if not np.isfinite(lr_b):
+            continue
+        best = max(best, lr_b)
+        lr_d = P.junk_death_log_ratio(model, prop, prop.k)
+        assert lr_b == pytest.approx(-lr_d, rel=1e-9, abs=1e-8)
+        n_checked += 1
+    assert n_checked >= 50
+    assert best > 0.0  # the box face's candidate takes its points back from the junk

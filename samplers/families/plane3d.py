@@ -10,18 +10,24 @@ The model (derivations and the split/merge Jacobian in
 * :math:`\theta_j \mid \mu_j` the visibility prior (von Mises in :math:`2\theta`);
 * :math:`a_j \sim \mathrm{IG}(s_a, \beta_a)` truncated to :math:`a_j \ge a_{crit}`,
   :math:`b_j \sim \mathrm{IG}(s_b, \beta_b)` truncated to :math:`b_j \ge b_{crit}`;
-* :math:`\beta_a \sim \Gamma(g, h_a)`, :math:`\beta_b \sim \Gamma(g, h_b)`;
+* the thickness (variance along the normal) :math:`t_j`: in the *free*
+  family (default) :math:`t_j \sim \mathrm{IG}(s_t, \beta_t)` truncated to
+  :math:`t_j \ge t_{crit}`; in the *fixed* family (the paper's)
+  :math:`t_j = \gamma a_j`;
+* :math:`\beta_a \sim \Gamma(g, h_a)`, :math:`\beta_b \sim \Gamma(g, h_b)`,
+  :math:`\beta_t \sim \Gamma(g, h_t)` (free family);
 * allocations :math:`z_n \in \{0, 1..k\}`, 0 the junk (a fixed broad Gaussian).
 
 State layout (fixed size, so nothing is allocated per move):
 
-* ``par`` : float64 (k_max + 1, 7), columns ``MX, MY, MZ, TH, A, B, W``; row 0
-  is the junk (only ``W`` used), rows ``1..k`` the object components;
+* ``par`` : float64 (k_max + 1, 8), columns ``MX, MY, MZ, TH, A, B, W, T``;
+  row 0 is the junk (only ``W`` used), rows ``1..k`` the object components
+  (in the fixed family ``T`` is kept equal to ``gamma A``);
 * ``z`` : int64 (N,), allocations in ``0..k``;
 * ``stats`` : float64 (k_max + 1, 8), per component ``n, sx, sy, sz, sxx, sxy,
   syy, szz`` of the allocated points, moments about the data centre ``c0``
   (always consistent with ``z``);
-* ``hyp`` : float64 (2,), ``beta_a, beta_b``;
+* ``hyp`` : float64 (3,), ``beta_a, beta_b, beta_t`` (``beta_t`` unused in the fixed family);
 * ``k`` : int.
 
 Each move is a compiled function of ``(rng, model arrays, state arrays)``
@@ -42,44 +48,58 @@ from bayesdock._jit import njit_exact as njit
 from bayesdock._jit import pjit_exact as pjit
 from bayesdock._jit import prange
 from bayesdock.em import _exp_neg_block, _junk_params
-from bayesdock.plane import log_norm_const
 from bayesdock.priors import PlanePriors
 
 __all__ = [
-    "MX", "MY", "MZ", "TH", "A", "B", "W",
+    "MX", "MY", "MZ", "TH", "A", "B", "W", "T", "NPAR", "N_ALLOC", "NU", "THICKNESS",
     "MOVES", "PlaneModel", "PlaneState", "make_model", "state_from_em", "state_from_prior",
     "split_transform", "merge_transform", "split_move", "merge_move", "birth_move",
-    "death_move", "merge_split_move", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
+    "death_move", "merge_split_move", "junk_move", "junk_birth_log_ratio", "junk_death_log_ratio",
+    "library_from_fits", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
     "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE",
 ]
 
-MX, MY, MZ, TH, A, B, W = 0, 1, 2, 3, 4, 5, 6
-NPAR = 7
+MX, MY, MZ, TH, A, B, W, T = 0, 1, 2, 3, 4, 5, 6, 7
+NPAR = 8
+#: column of the kept draws (``run_chain(...)["par"]``) holding each row's allocated point count
+N_ALLOC = 8
 NSTAT = 8
 CHUNK = 2048
 SUB = 128
 
 #: move ids (rows of the proposed/accepted counts)
 MOVES = ("weights", "mean", "yaw", "a", "b", "allocation", "beta_a", "beta_b",
-         "split", "merge", "birth", "death", "merge_split")
+         "split", "merge", "birth", "death", "merge_split", "t", "beta_t", "junk_birth", "junk_death")
 (M_WEIGHTS, M_MEAN, M_YAW, M_A, M_B, M_ALLOC, M_BETA_A, M_BETA_B, M_SPLIT, M_MERGE, M_BIRTH, M_DEATH,
- M_MERGESPLIT) = range(13)
+ M_MERGESPLIT, M_T, M_BETA_T, M_JBIRTH, M_JDEATH) = range(17)
+#: length of a sweep's move record: (move, accepted, log ratio) for split/merge,
+#: birth/death, merge-split and junk birth/death
+NINFO = 12
 NMOVES = len(MOVES)
 
 # prior constants vector ``pri``
-P_GAMMA, P_ALPHA, P_SA, P_ACRIT, P_SB, P_BCRIT, P_KAPPA, P_G, P_HA, P_HB, P_LOGV, P_LVNORM = range(12)
-NPRI = 12
+(P_GAMMA, P_ALPHA, P_SA, P_ACRIT, P_SB, P_BCRIT, P_KAPPA, P_G, P_HA, P_HB, P_LOGV, P_LVNORM,
+ P_FREE, P_ST, P_TCRIT, P_HT) = range(16)
+NPRI = 16
+#: the thickness families: "free" (t sampled, its own truncated IG prior with
+#: a hierarchical scale beta_t) and "fixed" (the paper's t = gamma a)
+THICKNESS = ("fixed", "free")
 
 #: split/merge proposal constants: yaw sd, log-b sd, normal and vertical offset
 #: scales (relative to the parent's sd in that direction), weight of the broad
 #: (uniform) part of the yaw perturbation, merge-pair proposal floor, a test
 #: hook: the factor on the log Jacobian in the split/merge ratio (1 is
-#: correct; the tests set 0 as a negative control that must fail), and the
+#: correct; the tests set 0 as a negative control that must fail), the
 #: probability per sweep of the fixed-k merge-split move (g) (off by default:
-#: valid, but on the test scenes never accepted, max log ratio -9 in 2e4 tries)
-DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0])
-T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB = range(8)
+#: valid, but on the test scenes never accepted, max log ratio -9 in 2e4
+#: tries), the log-t sd of the split (free thickness only), and the probability
+#: that a split draws u from the data-driven proposal (:func:`_dd_target`)
+DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0, 0.25, 0.5])
+T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB, T_SDT, T_DD = range(10)
+NTUNE = 10
+#: length of the split's u vector (u[7] is used by the free family only)
+NU = 8
 
 _PI = math.pi
 _HALF_LOG_2PI = 0.9189385332046727
@@ -244,12 +264,30 @@ def _log_vis(th, mx, my, kappa, lnorm):
 
 @njit
 def _log_comp_prior(p, hyp, pri):
-    """Log prior of one component's (mu, theta, a, b) given the hyperparameters."""
+    """Log prior of one component's (mu, theta, a, b[, t]) given the hyperparameters."""
     if p[A] < pri[P_ACRIT] or p[B] < pri[P_BCRIT]:
         return -np.inf
-    return (-pri[P_LOGV] + _log_vis(p[TH], p[MX], p[MY], pri[P_KAPPA], pri[P_LVNORM])
-            + _log_tig(p[A], pri[P_SA], hyp[0], pri[P_ACRIT])
-            + _log_tig(p[B], pri[P_SB], hyp[1], pri[P_BCRIT]))
+    lp = (-pri[P_LOGV] + _log_vis(p[TH], p[MX], p[MY], pri[P_KAPPA], pri[P_LVNORM])
+          + _log_tig(p[A], pri[P_SA], hyp[0], pri[P_ACRIT])
+          + _log_tig(p[B], pri[P_SB], hyp[1], pri[P_BCRIT]))
+    if pri[P_FREE] != 0.0:
+        if not p[T] >= pri[P_TCRIT]:
+            return -np.inf
+        lp += _log_tig(p[T], pri[P_ST], hyp[2], pri[P_TCRIT])
+    return lp
+
+
+@njit
+def _tie_thickness(p, pri):
+    """Fixed family: the thickness follows a (``t = gamma a``); free: nothing."""
+    if pri[P_FREE] == 0.0:
+        p[T] = pri[P_GAMMA] * p[A]
+
+
+@njit
+def _log_norm(a, t, b):
+    """Log normalising constant of N(0, diag(a, t, b))."""
+    return -0.5 * (3.0 * 1.8378770664093453 + math.log(a) + math.log(t) + math.log(b))
 
 
 @njit
@@ -258,15 +296,16 @@ def _in_box(mx, my, mz, box):
 
 
 @njit
-def _logf(x, y, zz, p, g1, gamma):
-    """Log density of a point under component row ``p``."""
+def _logf(x, y, zz, p):
+    """Log density of a point under component row ``p`` (variances a along d, t along n, b along z)."""
     c = math.cos(p[TH])
     s = math.sin(p[TH])
     ux = x - p[MX]
     uy = y - p[MY]
     uz = zz - p[MZ]
+    ud = c * ux + s * uy
     un = c * uy - s * ux
-    return log_norm_const(p[A], p[B], gamma) - 0.5 * ((ux * ux + uy * uy + g1 * un * un) / p[A] + uz * uz / p[B])
+    return _log_norm(p[A], p[T], p[B]) - 0.5 * (ud * ud / p[A] + un * un / p[T] + uz * uz / p[B])
 
 
 @njit
@@ -293,7 +332,20 @@ def _dk(k, kmax):
 
 
 @njit
-def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1, z, cstats, cll):
+def _add_stats(row, px, py, pz, sg):
+    """Add (sg = 1) or remove (sg = -1) one point's sufficient statistics to a ``stats`` row."""
+    row[0] += sg
+    row[1] += sg * px
+    row[2] += sg * py
+    row[3] += sg * pz
+    row[4] += sg * px * px
+    row[5] += sg * px * py
+    row[6] += sg * py * py
+    row[7] += sg * pz * pz
+
+
+@njit
+def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll):
     """Allocations of one fixed block of points (its partial sums to ``cstats[ch]``)."""
     n = xs.shape[0]
     k1 = logc.shape[0]
@@ -318,14 +370,16 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1
             c0 = cs[j]
             s1 = sn[j]
             iaj = ia[j]
+            itj = it[j]
             ibj = ib[j]
             lcj = logc[j]
             for i in range(m):
                 ux = xs[s0 + i] - mxj
                 uy = ys[s0 + i] - myj
                 uz = zs[s0 + i] - mzj
+                ud = c0 * ux + s1 * uy
                 un = c0 * uy - s1 * ux
-                v = lcj - 0.5 * ((ux * ux + uy * uy + g1 * un * un) * iaj + uz * uz * ibj)
+                v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
                 buf[j, i] = v
                 mx[i] = max(mx[i], v)
         for j in range(k1):
@@ -349,14 +403,7 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1
             px = xc[s0 + i]
             py = yc[s0 + i]
             pz = zc[s0 + i]
-            acc[sel, 0] += 1.0
-            acc[sel, 1] += px
-            acc[sel, 2] += py
-            acc[sel, 3] += pz
-            acc[sel, 4] += px * px
-            acc[sel, 5] += px * py
-            acc[sel, 6] += py * py
-            acc[sel, 7] += pz * pz
+            _add_stats(acc[sel], px, py, pz, 1.0)
     for j in range(k1):
         for q in range(8):
             cstats[ch, j, q] = acc[j, q]
@@ -364,10 +411,10 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1
 
 
 @pjit
-def _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1, z, cstats, cll):
+def _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll):
     """All chunks in parallel (results independent of the thread count)."""
     for ch in prange(cll.shape[0]):
-        _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1, z, cstats, cll)
+        _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
 
 
 @njit
@@ -379,8 +426,6 @@ def _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, k, par, stats, pri, U, cstat
     first, so the result does not depend on the number of threads.
     """
     n = xs.shape[0]
-    gamma = pri[P_GAMMA]
-    g1 = 1.0 / gamma - 1.0
     for i in range(n):
         U[i] = rng.random()
     k1 = k + 1
@@ -388,6 +433,7 @@ def _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, k, par, stats, pri, U, cstat
     cs = np.empty(k1)
     sn = np.empty(k1)
     ia = np.empty(k1)
+    it = np.empty(k1)
     ib = np.empty(k1)
     logc = np.empty(k1)
     logc[0] = math.log(par[0, W])
@@ -398,16 +444,17 @@ def _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, k, par, stats, pri, U, cstat
         cs[j] = math.cos(par[j, TH])
         sn[j] = math.sin(par[j, TH])
         ia[j] = 1.0 / par[j, A]
+        it[j] = 1.0 / par[j, T]
         ib[j] = 1.0 / par[j, B]
-        logc[j] = math.log(par[j, W]) + log_norm_const(par[j, A], par[j, B], gamma)
+        logc[j] = math.log(par[j, W]) + _log_norm(par[j, A], par[j, T], par[j, B])
     nch = cll.shape[0]
     if n == 0:
         stats[:, :] = 0.0
         return 0.0
     if nch == 1:  # no thread launch for small data
-        _alloc_chunk(0, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1, z, cstats, cll)
+        _alloc_chunk(0, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
     else:
-        _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, ib, logc, g1, z, cstats, cll)
+        _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
     stats[:, :] = 0.0
     ll = 0.0
     for ch in range(nch):
@@ -453,23 +500,25 @@ def _scatter(st, mx, my, mz, c0):
 
 @njit
 def _update_components(rng, k, par, stats, hyp, pri, box, c0, counts):
-    """(b) per component: mean (independence MH), yaw, a, b (exact Gibbs)."""
+    """(b) per component: mean (independence MH), yaw, a, b and (free family) t (exact Gibbs)."""
     gamma = pri[P_GAMMA]
     g1 = 1.0 / gamma - 1.0
     kappa = pri[P_KAPPA]
+    free = pri[P_FREE] != 0.0
     for j in range(1, k + 1):
         st = stats[j]
         n = st[0]
         th = par[j, TH]
         a = par[j, A]
         b = par[j, B]
+        t = par[j, T]
         # --- mean: propose from N(xbar, Sigma/n) (or the box if empty); accept
         # for the box and the visibility prior (the likelihood cancels)
         if n > 0.0:
             c = math.cos(th)
             s = math.sin(th)
             e1 = rng.standard_normal() * math.sqrt(a / n)
-            e2 = rng.standard_normal() * math.sqrt(gamma * a / n)
+            e2 = rng.standard_normal() * math.sqrt(t / n)
             e3 = rng.standard_normal() * math.sqrt(b / n)
             nx = c0[0] + st[1] / n + c * e1 - s * e2
             ny = c0[1] + st[2] / n + s * e1 + c * e2
@@ -489,8 +538,9 @@ def _update_components(rng, k, par, stats, hyp, pri, box, c0, counts):
                 par[j, MZ] = nz
                 counts[M_MEAN, 1] += 1
         sxx, sxy, syy, szz = _scatter(st, par[j, MX], par[j, MY], par[j, MZ], c0)
-        # --- yaw: 2 theta | rest ~ von Mises (data phasor + visibility phasor)
-        cc = g1 / (2.0 * a)
+        # --- yaw: 2 theta | rest ~ von Mises (data phasor + visibility phasor);
+        # the coefficient (1/t - 1/a)/2 is g1/(2a) in the fixed family
+        cc = 0.5 * (1.0 / t - 1.0 / a)
         px = cc * 0.5 * (sxx - syy)
         py = cc * sxy
         if kappa > 0.0:
@@ -506,8 +556,18 @@ def _update_components(rng, k, par, stats, hyp, pri, box, c0, counts):
         c = math.cos(th)
         s = math.sin(th)
         nsn = max(sxx * s * s - 2.0 * sxy * s * c + syy * c * c, 0.0)
-        srho = sxx + syy + g1 * nsn
-        par[j, A] = rtrunc_ig(rng, pri[P_SA] + n, hyp[0] + 0.5 * srho, pri[P_ACRIT])
+        if free:
+            # a | . ~ IG(s_a + n/2, beta_a + S_dd/2), t | . ~ IG(s_t + n/2, beta_t + S_nn/2)
+            sdd = max(sxx + syy - nsn, 0.0)
+            par[j, A] = rtrunc_ig(rng, pri[P_SA] + 0.5 * n, hyp[0] + 0.5 * sdd, pri[P_ACRIT])
+            par[j, T] = rtrunc_ig(rng, pri[P_ST] + 0.5 * n, hyp[2] + 0.5 * nsn, pri[P_TCRIT])
+            counts[M_T, 0] += 1
+            counts[M_T, 1] += 1
+        else:
+            # |Sigma| = gamma a^2 b: a | . ~ IG(s_a + n, beta_a + (S_dd + S_nn/gamma)/2)
+            srho = sxx + syy + g1 * nsn
+            par[j, A] = rtrunc_ig(rng, pri[P_SA] + n, hyp[0] + 0.5 * srho, pri[P_ACRIT])
+            par[j, T] = gamma * par[j, A]
         par[j, B] = rtrunc_ig(rng, pri[P_SB] + 0.5 * n, hyp[1] + 0.5 * szz, pri[P_BCRIT])
         counts[M_A, 0] += 1
         counts[M_A, 1] += 1
@@ -522,7 +582,7 @@ def _log_gamma_pdf(x, shape, rate):
 
 @njit
 def _update_hyper(rng, k, par, hyp, pri, counts):
-    """(d) beta_a, beta_b: independence MH.
+    """(d) beta_a, beta_b (and beta_t in the free family): independence MH.
 
     Target: ``beta^(g + k s - 1) exp(-(h + sum 1/a_j) beta) / P(s, beta/crit)^k``
     (the Gamma hyperprior times k truncated IG priors).  Proposal: an equal
@@ -532,11 +592,14 @@ def _update_hyper(rng, k, par, hyp, pri, counts):
     the conditional proposal alone mixes very slowly).
     """
     g = pri[P_G]
-    for q in range(2):
-        col = A if q == 0 else B
-        sh = pri[P_SA] if q == 0 else pri[P_SB]
-        crit = pri[P_ACRIT] if q == 0 else pri[P_BCRIT]
-        h = pri[P_HA] if q == 0 else pri[P_HB]
+    nq = 3 if pri[P_FREE] != 0.0 else 2
+    for q in range(nq):
+        if q == 0:
+            col, sh, crit, h, mid = A, pri[P_SA], pri[P_ACRIT], pri[P_HA], M_BETA_A
+        elif q == 1:
+            col, sh, crit, h, mid = B, pri[P_SB], pri[P_BCRIT], pri[P_HB], M_BETA_B
+        else:
+            col, sh, crit, h, mid = T, pri[P_ST], pri[P_TCRIT], pri[P_HT], M_BETA_T
         si = 0.0
         for j in range(1, k + 1):
             si += 1.0 / par[j, col]
@@ -546,7 +609,7 @@ def _update_hyper(rng, k, par, hyp, pri, counts):
             prop = rng.gamma(shc, 1.0 / rc)
         else:
             prop = rng.gamma(g, 1.0 / h)
-        counts[M_BETA_A + q, 0] += 1
+        counts[mid, 0] += 1
         if not (prop > 0.0):
             continue
         old = hyp[q]
@@ -561,7 +624,7 @@ def _update_hyper(rng, k, par, hyp, pri, counts):
         lr = lt_new - lt_old + lq_old - lq_new
         if lr >= 0.0 or math.log(rng.random()) < lr:
             hyp[q] = prop
-            counts[M_BETA_A + q, 1] += 1
+            counts[mid, 1] += 1
 
 
 # ----------------------------------------------------------------------------
@@ -570,22 +633,29 @@ def _update_hyper(rng, k, par, hyp, pri, counts):
 
 
 @njit
-def _split_logjac(p, u, gamma, tune):
-    """log |d(children) / d(parent, u)| of the split map (docs/rjmcmc_plane.md §3)."""
+def _split_logjac(p, u, pri, tune):
+    """log |d(children) / d(parent, u)| of the split map (docs/rjmcmc_plane.md §3).
+
+    ``tau_n sqrt(t)`` is ``tau_n sqrt(gamma a)`` in the fixed family; the free
+    family adds ``2 sigma_t t`` for ``(t, u8) -> (t1, t2)``.
+    """
     w = p[W]
     w1 = w * u[0]
     w2 = w * (1.0 - u[0])
     a = p[A]
     b = p[B]
-    return (math.log(w) + math.log(2.0 * tune[T_SDTH]) + math.log(2.0 * tune[T_SDB] * b)
-            + 3.0 * (math.log(w) - 0.5 * math.log(w1 * w2))
-            + 2.0 * math.log(w) - math.log(w1 * w2) + math.log(1.0 - u[1] * u[1]) + 1.5 * math.log(a)
-            + math.log(tune[T_TAUN] * math.sqrt(gamma * a)) + math.log(tune[T_TAUZ] * math.sqrt(b)))
+    lj = (math.log(w) + math.log(2.0 * tune[T_SDTH]) + math.log(2.0 * tune[T_SDB] * b)
+          + 3.0 * (math.log(w) - 0.5 * math.log(w1 * w2))
+          + 2.0 * math.log(w) - math.log(w1 * w2) + math.log(1.0 - u[1] * u[1]) + 1.5 * math.log(a)
+          + math.log(tune[T_TAUN] * math.sqrt(p[T])) + math.log(tune[T_TAUZ] * math.sqrt(b)))
+    if pri[P_FREE] != 0.0:
+        lj += math.log(2.0 * tune[T_SDT] * p[T])
+    return lj
 
 
 @njit
-def _split_map(p, u, gamma, tune, c1, c2):
-    """Children ``c1, c2`` (7,) from parent ``p`` (7,) and ``u`` (7,).
+def _split_map(p, u, pri, tune, c1, c2):
+    """Children ``c1, c2`` (NPAR,) from parent ``p`` (NPAR,) and ``u`` (NU,).
 
     Returns False where ``u`` is outside the map's domain (then the children
     are undefined).
@@ -602,6 +672,7 @@ def _split_map(p, u, gamma, tune, c1, c2):
     th = p[TH]
     a = p[A]
     b = p[B]
+    t = p[T]
     c1[W] = w1
     c2[W] = w2
     c1[TH] = _wrap_pi(th - sdth * u6)
@@ -611,8 +682,14 @@ def _split_map(p, u, gamma, tune, c1, c2):
     aa = (1.0 - u2 * u2) * a
     c1[A] = u3 * aa * w / w1
     c2[A] = (1.0 - u3) * aa * w / w2
+    if pri[P_FREE] != 0.0:
+        c1[T] = t * math.exp(tune[T_SDT] * u[7])
+        c2[T] = t * math.exp(-tune[T_SDT] * u[7])
+    else:
+        c1[T] = pri[P_GAMMA] * c1[A]
+        c2[T] = pri[P_GAMMA] * c2[A]
     td = u2 * math.sqrt(a)
-    tn = tune[T_TAUN] * u4 * math.sqrt(gamma * a)
+    tn = tune[T_TAUN] * u4 * math.sqrt(t)
     tz = tune[T_TAUZ] * u5 * math.sqrt(b)
     c = math.cos(th)
     s = math.sin(th)
@@ -631,7 +708,7 @@ def _split_map(p, u, gamma, tune, c1, c2):
 
 
 @njit
-def _merge_map(c1, c2, gamma, tune, p, u):
+def _merge_map(c1, c2, pri, tune, p, u):
     """Inverse of :func:`_split_map` for an *ordered* pair.
 
     Returns False if the pair is in the wrong order (``(mu2 - mu1).d <= 0``
@@ -666,10 +743,17 @@ def _merge_map(c1, c2, gamma, tune, p, u):
     sa = w1 * c1[A] + w2 * c2[A]
     a = sa / w + td * td
     p[A] = a
+    if pri[P_FREE] != 0.0:
+        t = math.sqrt(c1[T] * c2[T])
+        u[7] = math.log(c1[T] / c2[T]) / (2.0 * tune[T_SDT])
+    else:
+        t = pri[P_GAMMA] * a
+        u[7] = 0.0
+    p[T] = t
     u[0] = w1 / w
     u[1] = td / math.sqrt(a)
     u[2] = w1 * c1[A] / sa
-    u[3] = tn / (tune[T_TAUN] * math.sqrt(gamma * a))
+    u[3] = tn / (tune[T_TAUN] * math.sqrt(t))
     u[4] = oz / (tune[T_TAUZ] * math.sqrt(b))
     u[5] = dl / (2.0 * tune[T_SDTH])
     u[6] = math.log(c1[B] / c2[B]) / (2.0 * tune[T_SDB])
@@ -677,12 +761,14 @@ def _merge_map(c1, c2, gamma, tune, p, u):
 
 
 @njit
-def _log_q_u(u, tune):
-    """Log proposal density of the split's u (7,)."""
+def _log_q_u(u, pri, tune):
+    """Log proposal density of the split's u (u[7] enters in the free family only)."""
     u1, u2, u3 = u[0], u[1], u[2]
     lq = math.log(6.0 * u1 * (1.0 - u1)) + math.log(6.0 * u2 * (1.0 - u2))  # Be(2,2), Be(2,2); Be(1,1)=1
     lq += -0.5 * u[3] * u[3] - _HALF_LOG_2PI - 0.5 * u[4] * u[4] - _HALF_LOG_2PI
     lq += -0.5 * u[6] * u[6] - _HALF_LOG_2PI
+    if pri[P_FREE] != 0.0:
+        lq += -0.5 * u[7] * u[7] - _HALF_LOG_2PI
     eps = tune[T_EPSTH]
     sd = tune[T_SDTH]
     dens = (1.0 - eps) * math.exp(-0.5 * u[5] * u[5] - _HALF_LOG_2PI)
@@ -706,6 +792,174 @@ def _draw_u(rng, tune, u):
     else:
         u[5] = rng.standard_normal()
     u[6] = rng.standard_normal()
+    u[7] = rng.standard_normal()  # ignored by the fixed family
+
+
+#: fewest points of a parent (each half at least 3) for the data-driven split proposal
+DD_MIN_POINTS = 8
+
+
+@njit
+def _beta_logpdf(x, a, b):
+    if not (0.0 < x < 1.0):
+        return -np.inf
+    return ((a - 1.0) * math.log(x) + (b - 1.0) * math.log1p(-x)
+            + math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b))
+
+
+@njit
+def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
+    """The data-driven split proposal's centre ``ustar`` and scales ``usd`` (NU,).
+
+    From the parent's ``m`` points ``idx[:m]`` (ascending order) alone: they
+    are cut at the median of their projections on the parent's direction d;
+    each half's count, mean, scatter and principal yaw give the u that maps
+    the parent to children placed on the halves (inverting the split map's
+    definitions, docs/rjmcmc_plane.md §11), and the scales are those of the
+    halves' posterior (1.5 x the Laplace sds; Beta concentrations for u1..u3).
+    A deterministic function of (parent, point set), so the reverse merge
+    evaluates the same density.  Returns False when not available
+    (fewer than ``DD_MIN_POINTS`` points or a half with fewer than 3).
+    """
+    if m < DD_MIN_POINTS:
+        return False
+    c = math.cos(p[TH])
+    s = math.sin(p[TH])
+    proj = np.empty(m)
+    for q in range(m):
+        i = idx[q]
+        proj[q] = c * (xs[i] - p[MX]) + s * (ys[i] - p[MY])
+    srt = np.sort(proj)
+    med = 0.5 * (srt[(m - 1) // 2] + srt[m // 2])
+    acc = np.zeros((2, 10))  # n, sx, sy, sz, sxx, sxy, syy, szz (about the parent mean)
+    for q in range(m):
+        i = idx[q]
+        h = 0 if proj[q] < med else 1
+        dx = xs[i] - p[MX]
+        dy = ys[i] - p[MY]
+        dz = zs[i] - p[MZ]
+        _add_stats(acc[h], dx, dy, dz, 1.0)
+    n0 = acc[0, 0]
+    n1 = acc[1, 0]
+    if n0 < 3.0 or n1 < 3.0:
+        return False
+    free = pri[P_FREE] != 0.0
+    mean = np.empty((2, 3))
+    ah = np.empty(2)
+    th_ = np.empty(2)
+    bh = np.empty(2)
+    tt = np.empty(2)
+    for h in range(2):
+        n = acc[h, 0]
+        mx = acc[h, 1] / n
+        my = acc[h, 2] / n
+        mz = acc[h, 3] / n
+        mean[h, 0] = mx
+        mean[h, 1] = my
+        mean[h, 2] = mz
+        sxx = max(acc[h, 4] / n - mx * mx, 0.0)
+        sxy = acc[h, 5] / n - mx * my
+        syy = max(acc[h, 6] / n - my * my, 0.0)
+        szz = max(acc[h, 7] / n - mz * mz, 0.0)
+        th_[h] = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+        snn = max(sxx * s * s - 2.0 * sxy * s * c + syy * c * c, 0.0)
+        ah[h] = max(sxx + syy - snn, pri[P_ACRIT])
+        tt[h] = max(snn, pri[P_TCRIT] if free else 1e-12)
+        bh[h] = max(szz, pri[P_BCRIT])
+    r1 = math.sqrt(n1 / n0)
+    r2 = math.sqrt(n0 / n1)
+    dx = (mean[1, 0] - mean[0, 0]) / (r1 + r2)
+    dy = (mean[1, 1] - mean[0, 1]) / (r1 + r2)
+    dz = (mean[1, 2] - mean[0, 2]) / (r1 + r2)
+    td = c * dx + s * dy
+    tn = -s * dx + c * dy
+    nmin = min(n0, n1)
+    ntot = n0 + n1
+    ustar[0] = min(max(n0 / ntot, 0.02), 0.98)
+    ustar[1] = min(max(td / math.sqrt(p[A]), 0.02), 0.98)
+    ustar[2] = min(max(n0 * ah[0] / (n0 * ah[0] + n1 * ah[1]), 0.02), 0.98)
+    ustar[3] = tn / (tune[T_TAUN] * math.sqrt(p[T]))
+    ustar[4] = dz / (tune[T_TAUZ] * math.sqrt(p[B]))
+    dl = _wrap_half(th_[1] - th_[0])
+    ustar[5] = dl / (2.0 * tune[T_SDTH])
+    ustar[6] = math.log(bh[0] / bh[1]) / (2.0 * tune[T_SDB])
+    ustar[7] = math.log(tt[0] / tt[1]) / (2.0 * tune[T_SDT]) if free else 0.0
+    kap = min(max(0.25 * ntot, 10.0), 400.0)
+    usd[0] = kap
+    usd[1] = kap
+    usd[2] = kap
+    usd[3] = 1.5 / (tune[T_TAUN] * math.sqrt(nmin))
+    usd[4] = 1.5 / (tune[T_TAUZ] * math.sqrt(nmin))
+    sdth = math.sqrt(tt[0] / (ah[0] * n0) + tt[1] / (ah[1] * n1))
+    usd[5] = max(1.5 * sdth / (2.0 * tune[T_SDTH]), 0.01)
+    usd[6] = 1.5 * math.sqrt(2.0 / n0 + 2.0 / n1) / (2.0 * tune[T_SDB])
+    usd[7] = 1.5 * math.sqrt(2.0 / n0 + 2.0 / n1) / (2.0 * tune[T_SDT])
+    return True
+
+
+@njit
+def _log_q_dd(u, pri, ustar, usd):
+    """Log density of the data-driven proposal of u (Betas for u1..u3, normals for the rest)."""
+    lq = 0.0
+    for q in range(3):
+        kap = usd[q]
+        lq += _beta_logpdf(u[q], kap * ustar[q], kap * (1.0 - ustar[q]))
+    nq = 8 if pri[P_FREE] != 0.0 else 7
+    for q in range(3, nq):
+        e = (u[q] - ustar[q]) / usd[q]
+        lq += -0.5 * e * e - _HALF_LOG_2PI - math.log(usd[q])
+    return lq
+
+
+@njit
+def _draw_u_dd(rng, ustar, usd, u):
+    for q in range(3):
+        kap = usd[q]
+        u[q] = rng.beta(kap * ustar[q], kap * (1.0 - ustar[q]))
+    for q in range(3, 8):
+        u[q] = ustar[q] + usd[q] * rng.standard_normal()
+
+
+@njit
+def _log_q_mix(u, pri, tune, dd_ok, ustar, usd):
+    """Log density of the split's u under the mixture: blind with 1 - rho, data-driven with rho."""
+    lb = _log_q_u(u, pri, tune)
+    rho = tune[T_DD]
+    if not dd_ok or rho <= 0.0:
+        return lb
+    ld = _log_q_dd(u, pri, ustar, usd)
+    if rho >= 1.0:
+        return ld
+    x = math.log1p(-rho) + lb
+    y = math.log(rho) + ld
+    mx = max(x, y)
+    if mx == -np.inf:
+        return -np.inf
+    return mx + math.log(math.exp(x - mx) + math.exp(y - mx))
+
+
+@njit
+def _points_of(z, j, idx):
+    """Indices of the points allocated to ``j`` into ``idx`` (ascending); returns their count."""
+    m = 0
+    for i in range(z.shape[0]):
+        if z[i] == j:
+            idx[m] = i
+            m += 1
+    return m
+
+
+@njit
+def _draw_split_u(rng, xs, ys, zs, z, j, p, pri, tune, idx, u):
+    """Draw the split's u for component ``j`` (row ``p``) from the blind / data-driven mixture."""
+    m = _points_of(z, j, idx)
+    ustar = np.empty(NU)
+    usd = np.empty(NU)
+    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd)
+    if ok and rng.random() < tune[T_DD]:
+        _draw_u_dd(rng, ustar, usd, u)
+    else:
+        _draw_u(rng, tune, u)
 
 
 @njit
@@ -733,13 +987,13 @@ def _pair_weight(par, p, q, tune):
 
 
 @njit
-def _sm_log_ratio(k, p, c1, c2, u, logjac, llr, logpalloc, n1, n2, logq_pair, hyp, pri, logpk, kmax, tune):
+def _sm_log_ratio(k, p, c1, c2, lq_u, logjac, llr, logpalloc, n1, n2, logq_pair, hyp, pri, logpk, kmax, tune):
     """Log acceptance ratio of the split (k -> k+1) in the split direction.
 
     ``llr`` is the log likelihood ratio of the reallocated points (children
     over parent), ``logpalloc`` the log probability of their allocation
     proposal, ``logq_pair`` the log probability of the reverse merge choosing
-    this pair in the (k+1)-state.
+    this pair in the (k+1)-state, ``lq_u`` the log proposal density of u.
     """
     alpha = pri[P_ALPHA]
     w = p[W]
@@ -752,14 +1006,14 @@ def _sm_log_ratio(k, p, c1, c2, u, logjac, llr, logpalloc, n1, n2, logq_pair, hy
     lr += llr
     lr += _log_comp_prior(c1, hyp, pri) + _log_comp_prior(c2, hyp, pri) - _log_comp_prior(p, hyp, pri)
     lr += math.log(_dk(k + 1, kmax)) + logq_pair - math.log(_bk(k, kmax)) + math.log(k)
-    lr += -_log_q_u(u, tune) - logpalloc + tune[T_JACW] * logjac
+    lr += -lq_u - logpalloc + tune[T_JACW] * logjac
     return lr
 
 
 @njit
 def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
                 j, u, ualloc, newpar, newstats, idx, side):
-    """Deterministic split of component ``j`` given ``u`` (7,) and allocation uniforms.
+    """Deterministic split of component ``j`` given ``u`` (NU,) and allocation uniforms.
 
     Writes the proposed state to ``newpar``/``newstats`` (child 1 at row j,
     child 2 at row k+1) and, for the ``m`` points of j (``idx[:m]``), their
@@ -767,22 +1021,17 @@ def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax,
     point of j.  Returns ``(log ratio, m)``; the ratio is -inf if the
     proposal is outside the support.
     """
-    gamma = pri[P_GAMMA]
-    g1 = 1.0 / gamma - 1.0
     newpar[:, :] = par
     newstats[:, :] = stats
     p = par[j]
     c1 = newpar[j]
     c2 = newpar[k + 1]
-    m = 0
-    n = xs.shape[0]
-    for i in range(n):
-        if z[i] == j:
-            idx[m] = i
-            m += 1
-    if not _split_map(p, u, gamma, tune, c1, c2):
+    m = _points_of(z, j, idx)
+    if not _split_map(p, u, pri, tune, c1, c2):
         return -np.inf, m
     if c1[A] < pri[P_ACRIT] or c2[A] < pri[P_ACRIT] or c1[B] < pri[P_BCRIT] or c2[B] < pri[P_BCRIT]:
+        return -np.inf, m
+    if pri[P_FREE] != 0.0 and (c1[T] < pri[P_TCRIT] or c2[T] < pri[P_TCRIT]):
         return -np.inf, m
     if not (_in_box(c1[MX], c1[MY], c1[MZ], box) and _in_box(c2[MX], c2[MY], c2[MZ], box)):
         return -np.inf, m
@@ -796,9 +1045,9 @@ def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax,
     for t in range(m):
         i = idx[t]
         x, y, zz = xs[i], ys[i], zs[i]
-        l1 = _logf(x, y, zz, c1, g1, gamma)
-        l2 = _logf(x, y, zz, c2, g1, gamma)
-        lp = _logf(x, y, zz, p, g1, gamma)
+        l1 = _logf(x, y, zz, c1)
+        l2 = _logf(x, y, zz, c2)
+        lp = _logf(x, y, zz, p)
         v1 = lw1 + l1
         v2 = lw2 + l2
         mx = max(v1, v2)
@@ -814,17 +1063,14 @@ def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax,
             llr += l2 - lp
             row = k + 1
         px, py, pz = xc[i], yc[i], zc[i]
-        newstats[row, 0] += 1.0
-        newstats[row, 1] += px
-        newstats[row, 2] += py
-        newstats[row, 3] += pz
-        newstats[row, 4] += px * px
-        newstats[row, 5] += px * py
-        newstats[row, 6] += py * py
-        newstats[row, 7] += pz * pz
-    logjac = _split_logjac(p, u, gamma, tune)
+        _add_stats(newstats[row], px, py, pz, 1.0)
+    logjac = _split_logjac(p, u, pri, tune)
     lq = _pair_logq(k + 1, newpar, j, k + 1, tune)
-    lr = _sm_log_ratio(k, p, c1, c2, u, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq, hyp, pri,
+    ustar = np.empty(NU)
+    usd = np.empty(NU)
+    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd)
+    lqu = _log_q_mix(u, pri, tune, ok, ustar, usd)
+    lr = _sm_log_ratio(k, p, c1, c2, lqu, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq, hyp, pri,
                        logpk, kmax, tune)
     return lr, m
 
@@ -849,20 +1095,18 @@ def _merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l,
 
     Writes the merged parent into ``newpar`` row ``min(i, l)`` (other rows
     unchanged; the caller removes ``max(i, l)``), the split variables in
-    ``pu`` (7,).  Returns ``(log ratio, order)`` with ``order`` 0 when ``i`` is
+    ``pu`` (NU,).  Returns ``(log ratio, order)`` with ``order`` 0 when ``i`` is
     the first child, 1 when ``l`` is.
     """
-    gamma = pri[P_GAMMA]
-    g1 = 1.0 / gamma - 1.0
     newpar[:, :] = par
     lo = min(i, l)
     p = newpar[lo]
     ci = par[i]
     cl = par[l]
     order = 0
-    if not _merge_map(ci, cl, gamma, tune, p, pu):
+    if not _merge_map(ci, cl, pri, tune, p, pu):
         order = 1
-        if not _merge_map(cl, ci, gamma, tune, p, pu):
+        if not _merge_map(cl, ci, pri, tune, p, pu):
             return -np.inf, order
     first = i if order == 0 else l
     second = l if order == 0 else i
@@ -873,14 +1117,18 @@ def _merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l,
     llr = 0.0
     lpa = 0.0
     n = xs.shape[0]
+    pts = np.empty(int(stats[first, 0] + stats[second, 0]), dtype=np.int64)
+    m = 0
     for t in range(n):
         zt = z[t]
         if zt != first and zt != second:
             continue
+        pts[m] = t
+        m += 1
         x, y, zz = xs[t], ys[t], zs[t]
-        l1 = _logf(x, y, zz, c1, g1, gamma)
-        l2 = _logf(x, y, zz, c2, g1, gamma)
-        lp = _logf(x, y, zz, p, g1, gamma)
+        l1 = _logf(x, y, zz, c1)
+        l2 = _logf(x, y, zz, c2)
+        lp = _logf(x, y, zz, p)
         v1 = lw1 + l1
         v2 = lw2 + l2
         mx = max(v1, v2)
@@ -891,9 +1139,13 @@ def _merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l,
         else:
             lpa += v2 - lse
             llr += l2 - lp
-    logjac = _split_logjac(p, pu, gamma, tune)
+    logjac = _split_logjac(p, pu, pri, tune)
     lq = _pair_logq(k, par, i, l, tune)
-    lr = _sm_log_ratio(k - 1, p, c1, c2, pu, logjac, llr, lpa, stats[first, 0], stats[second, 0], lq, hyp, pri,
+    ustar = np.empty(NU)
+    usd = np.empty(NU)
+    ok = _dd_target(xs, ys, zs, pts, m, p, pri, tune, ustar, usd)
+    lqu = _log_q_mix(pu, pri, tune, ok, ustar, usd)
+    lr = _sm_log_ratio(k - 1, p, c1, c2, lqu, logjac, llr, lpa, stats[first, 0], stats[second, 0], lq, hyp, pri,
                        logpk, kmax, tune)
     return -lr, order
 
@@ -927,7 +1179,7 @@ def _split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
         return
     if rng.random() < bk:
         j = 1 + rng.integers(0, k)
-        _draw_u(rng, tune, u)
+        _draw_split_u(rng, xs, ys, zs, z, j, par[j], pri, tune, idx, u)
         for t in range(int(stats[j, 0])):
             ualloc[t] = rng.random()
         lr, m = _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
@@ -1000,7 +1252,7 @@ def _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
     mstats[hi, :] = 0.0
     _remove_row(mz, k, mpar, mstats, hi)
     j = 1 + rng.integers(0, k - 1)
-    _draw_u(rng, tune, u)
+    _draw_split_u(rng, xs, ys, zs, mz, j, mpar[j], pri, tune, idx, u)
     for t in range(int(mstats[j, 0])):
         ualloc[t] = rng.random()
     lr_s, m = _split_core(xs, ys, zs, xc, yc, zc, mz, k - 1, mpar, mstats, hyp, pri, logpk, kmax, tune, box,
@@ -1028,6 +1280,25 @@ def _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
 
 
 @njit
+def _add_component(par, stats, k, row, wstar):
+    """Append ``row`` as component k+1 with weight ``wstar``, the others' weights times 1 - wstar
+    (its statistics start empty)."""
+    for j in range(k + 1):
+        par[j, W] *= 1.0 - wstar
+    par[k + 1, :] = row
+    par[k + 1, W] = wstar
+    stats[k + 1, :] = 0.0
+
+
+@njit
+def _drop_component(z, par, stats, k, r, wstar):
+    """Remove component ``r`` (weight ``wstar``, no points left) of a k-state; the others' weights / (1 - wstar)."""
+    _remove_row(z, k, par, stats, r)
+    for j in range(k):
+        par[j, W] /= 1.0 - wstar
+
+
+@njit
 def _bd_log_ratio(k, wstar, n_points, k0, pri, logpk, kmax):
     """Log ratio of a birth k -> k+1 (new empty component of weight wstar, drawn
     with its parameters from the prior; k0 empty object components before)."""
@@ -1051,6 +1322,10 @@ def _draw_prior_component(rng, hyp, pri, box, row):
     row[TH] = _wrap_pi(0.5 * rvonmises(rng, 2.0 * phi, kappa))
     row[A] = rtrunc_ig(rng, pri[P_SA], hyp[0], pri[P_ACRIT])
     row[B] = rtrunc_ig(rng, pri[P_SB], hyp[1], pri[P_BCRIT])
+    if pri[P_FREE] != 0.0:
+        row[T] = rtrunc_ig(rng, pri[P_ST], hyp[2], pri[P_TCRIT])
+    else:
+        row[T] = pri[P_GAMMA] * row[A]
 
 
 @njit
@@ -1082,11 +1357,7 @@ def _birth_death(rng, z, kk, par, stats, hyp, pri, logpk, kmax, box, n_points, c
         row = np.empty(NPAR)
         _draw_prior_component(rng, hyp, pri, box, row)
         if lr >= 0.0 or math.log(rng.random()) < lr:
-            for j in range(k + 1):
-                par[j, W] *= 1.0 - wstar
-            par[k + 1, :] = row
-            par[k + 1, W] = wstar
-            stats[k + 1, :] = 0.0
+            _add_component(par, stats, k, row, wstar)
             kk[0] = k + 1
             counts[M_BIRTH, 1] += 1
             info[1] = 1.0
@@ -1112,11 +1383,226 @@ def _birth_death(rng, z, kk, par, stats, hyp, pri, logpk, kmax, box, n_points, c
         lr = -_bd_log_ratio(k - 1, wstar, n_points, k0 - 1, pri, logpk, kmax)
         info[2] = lr
         if lr >= 0.0 or math.log(rng.random()) < lr:
-            _remove_row(z, k, par, stats, r)
-            for j in range(k):
-                par[j, W] /= 1.0 - wstar
+            _drop_component(z, par, stats, k, r, wstar)
             kk[0] = k - 1
             counts[M_DEATH, 1] += 1
+            info[1] = 1.0
+        else:
+            info[1] = 0.0
+
+
+# ----------------------------------------------------------------------------
+# birth from the junk / death into the junk (data-driven, library proposals)
+# ----------------------------------------------------------------------------
+
+
+@njit
+def _lib_logq(p, lib, libsd, pri):
+    """Log density of component row ``p`` under the library proposal (equal mixture of the candidates).
+
+    Candidate c: mean ~ N(lib mean, diag(sd_xy, sd_xy, sd_z)^2), yaw ~ wrapped
+    normal (axial, period pi; three images) about its yaw, log a, log b (and
+    log t, free family) ~ normal about its values.  Weights are not part of it.
+    """
+    L = lib.shape[0]
+    if L == 0:
+        return -np.inf
+    free = pri[P_FREE] != 0.0
+    tot = -np.inf
+    for c in range(L):
+        q = lib[c]
+        sd = libsd[c]
+        dx = p[MX] - q[MX]
+        dy = p[MY] - q[MY]
+        dz = p[MZ] - q[MZ]
+        v = (-0.5 * (dx * dx + dy * dy) / (sd[0] * sd[0]) - 2.0 * math.log(sd[0])
+             - 0.5 * dz * dz / (sd[1] * sd[1]) - math.log(sd[1]) - 3.0 * _HALF_LOG_2PI)
+        dth = _wrap_half(p[TH] - q[TH])
+        wn = 0.0
+        for img in (-1.0, 0.0, 1.0):
+            e = (dth + img * _PI) / sd[2]
+            wn += math.exp(-0.5 * e * e)
+        v += math.log(wn) - math.log(sd[2]) - _HALF_LOG_2PI
+        la = math.log(p[A] / q[A]) / sd[3]
+        lb = math.log(p[B] / q[B]) / sd[4]
+        v += (-0.5 * la * la - math.log(sd[3]) - math.log(p[A]) - 0.5 * lb * lb - math.log(sd[4]) - math.log(p[B])
+              - 2.0 * _HALF_LOG_2PI)
+        if free:
+            lt = math.log(p[T] / q[T]) / sd[5]
+            v += -0.5 * lt * lt - math.log(sd[5]) - math.log(p[T]) - _HALF_LOG_2PI
+        if v > tot:
+            tot = v + math.log1p(math.exp(tot - v)) if tot > -np.inf else v
+        else:
+            tot = tot + math.log1p(math.exp(v - tot))
+    return tot - math.log(L)
+
+
+@njit
+def _lib_draw(rng, lib, libsd, pri, row):
+    """Draw a component's (mu, theta, a, b[, t]) from the library proposal into ``row``."""
+    c = rng.integers(0, lib.shape[0])
+    q = lib[c]
+    sd = libsd[c]
+    row[MX] = q[MX] + sd[0] * rng.standard_normal()
+    row[MY] = q[MY] + sd[0] * rng.standard_normal()
+    row[MZ] = q[MZ] + sd[1] * rng.standard_normal()
+    row[TH] = _wrap_pi(q[TH] + sd[2] * rng.standard_normal())
+    row[A] = q[A] * math.exp(sd[3] * rng.standard_normal())
+    row[B] = q[B] * math.exp(sd[4] * rng.standard_normal())
+    if pri[P_FREE] != 0.0:
+        row[T] = q[T] * math.exp(sd[5] * rng.standard_normal())
+    else:
+        row[T] = pri[P_GAMMA] * row[A]
+
+
+@njit
+def _jb_log_ratio(k, row, wstar, w0, n_points, n_new, llr, lpa, hyp, pri, logpk, kmax, lib, libsd):
+    """Log ratio of a birth from the junk (k -> k+1): component ``row`` of weight ``wstar``
+    takes ``n_new`` of the junk's points (log likelihood gain ``llr``, allocation
+    proposal log probability ``lpa``); ``w0`` the junk's weight before (docs/rjmcmc_plane.md §12)."""
+    alpha = pri[P_ALPHA]
+    m = k + 1
+    lr = logpk[k + 1] - logpk[k] + math.log(k + 1.0)
+    lr += math.lgamma((m + 1) * alpha) - math.lgamma(alpha) - math.lgamma(m * alpha)
+    lr += (alpha - 1.0) * math.log(wstar) + (alpha - 1.0) * m * math.log1p(-wstar)
+    lr += (n_points - n_new) * math.log1p(-wstar) + n_new * (math.log(wstar) - math.log(w0))
+    lr += llr + _log_comp_prior(row, hyp, pri)
+    lr += math.log(_dk(k + 1, kmax)) - math.log(_bk(k, kmax)) - math.log(k + 1.0)
+    lr += -_lib_logq(row, lib, libsd, pri) - math.log(m) - lpa
+    return lr
+
+
+@njit
+def _jbirth_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, box, lib, libsd, row, wstar, ualloc, idx,
+                 side):
+    """Deterministic junk birth of ``row`` with weight ``wstar`` given the junk points' uniforms.
+
+    ``idx[:m]`` gets the junk's points, ``side[:m]`` 1 for those that move to
+    the new component.  Returns ``(log ratio, m)``.
+    """
+    m = _points_of(z, 0, idx)
+    if (not (0.0 < wstar < 1.0) or not (row[A] >= pri[P_ACRIT] and row[B] >= pri[P_BCRIT])
+            or not _in_box(row[MX], row[MY], row[MZ], box)):
+        return -np.inf, m
+    w0 = par[0, W]
+    lw1 = math.log(wstar)
+    lw0 = math.log(w0) + math.log1p(-wstar)
+    llr = 0.0
+    lpa = 0.0
+    n_new = 0
+    for t in range(m):
+        i = idx[t]
+        lf = _logf(xs[i], ys[i], zs[i], row)
+        v1 = lw1 + lf
+        v0 = lw0 + lj[i]
+        mx = max(v1, v0)
+        lse = mx + math.log(math.exp(v1 - mx) + math.exp(v0 - mx))
+        if ualloc[t] < math.exp(v1 - lse):
+            side[t] = 1
+            lpa += v1 - lse
+            llr += lf - lj[i]
+            n_new += 1
+        else:
+            side[t] = 0
+            lpa += v0 - lse
+    lr = _jb_log_ratio(k, row, wstar, w0, float(xs.shape[0]), float(n_new), llr, lpa, hyp, pri, logpk, kmax,
+                       lib, libsd)
+    return lr, m
+
+
+@njit
+def _jdeath_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, lib, libsd, r):
+    """Log ratio of giving component ``r``'s points back to the junk (k -> k-1): minus the
+    ratio of the junk birth that would recreate it."""
+    row = par[r]
+    wstar = row[W]
+    w0 = par[0, W] / (1.0 - wstar)  # the junk's weight after the death
+    lw1 = math.log(wstar)
+    lw0 = math.log(par[0, W])
+    llr = 0.0
+    lpa = 0.0
+    n_new = 0
+    for i in range(xs.shape[0]):
+        zi = z[i]
+        if zi != 0 and zi != r:
+            continue
+        lf = _logf(xs[i], ys[i], zs[i], row)
+        v1 = lw1 + lf
+        v0 = lw0 + lj[i]
+        mx = max(v1, v0)
+        lse = mx + math.log(math.exp(v1 - mx) + math.exp(v0 - mx))
+        if zi == r:
+            lpa += v1 - lse
+            llr += lf - lj[i]
+            n_new += 1
+        else:
+            lpa += v0 - lse
+    return -_jb_log_ratio(k - 1, row, wstar, w0, float(xs.shape[0]), float(n_new), llr, lpa, hyp, pri, logpk,
+                          kmax, lib, libsd)
+
+
+@njit
+def _junk_move(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pri, logpk, kmax, box, lib, libsd,
+               idx, side, ualloc, counts, info):
+    """(h) birth of a component from the junk's points, or death of one into the junk.
+
+    Birth: a component drawn from the library proposal (candidates from the
+    EM fits), weight w* ~ Be(1, k + 1) with the others scaled by 1 - w*; each
+    junk point moves to it with its conditional probability.  Death: a
+    component chosen uniformly gives all its points back to the junk.  Unlike
+    (f), this creates and removes *occupied* components, so a chain can gain
+    a surface whose points sit in the junk (a leg, a box face) or lose one.
+    """
+    k = kk[0]
+    bk = _bk(k, kmax)
+    dk = _dk(k, kmax)
+    if lib.shape[0] == 0 or (bk == 0.0 and dk == 0.0):
+        info[0] = -1.0
+        info[1] = 0.0
+        info[2] = np.nan
+        return
+    if rng.random() < bk:
+        counts[M_JBIRTH, 0] += 1
+        info[0] = M_JBIRTH
+        row = np.empty(NPAR)
+        _lib_draw(rng, lib, libsd, pri, row)
+        wstar = rng.beta(1.0, k + 1.0)
+        m = int(stats[0, 0])
+        for t in range(m):
+            ualloc[t] = rng.random()
+        lr, m = _jbirth_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, box, lib, libsd, row, wstar,
+                             ualloc, idx, side)
+        info[2] = lr
+        if lr >= 0.0 or math.log(rng.random()) < lr:
+            _add_component(par, stats, k, row, wstar)
+            for t in range(m):
+                if side[t] == 1:
+                    i = idx[t]
+                    z[i] = k + 1
+                    _add_stats(stats[0], xc[i], yc[i], zc[i], -1.0)
+                    _add_stats(stats[k + 1], xc[i], yc[i], zc[i], 1.0)
+            kk[0] = k + 1
+            counts[M_JBIRTH, 1] += 1
+            info[1] = 1.0
+        else:
+            info[1] = 0.0
+    else:
+        counts[M_JDEATH, 0] += 1
+        info[0] = M_JDEATH
+        r = 1 + rng.integers(0, k)
+        wstar = par[r, W]
+        lr = _jdeath_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, lib, libsd, r)
+        info[2] = lr
+        if lr >= 0.0 or math.log(rng.random()) < lr:
+            for i in range(z.shape[0]):
+                if z[i] == r:
+                    z[i] = 0
+            for q in range(NSTAT):
+                stats[0, q] += stats[r, q]
+            stats[r, :] = 0.0
+            _drop_component(z, par, stats, k, r, wstar)
+            kk[0] = k - 1
+            counts[M_JDEATH, 1] += 1
             info[1] = 1.0
         else:
             info[1] = 0.0
@@ -1136,28 +1622,31 @@ def _log_prior(k, par, hyp, pri, logpk):
         lp += (alpha - 1.0) * math.log(par[j, W])
     for j in range(1, k + 1):
         lp += _log_comp_prior(par[j], hyp, pri)
-    for q in range(2):
-        h = pri[P_HA] if q == 0 else pri[P_HB]
-        g = pri[P_G]
+    nq = 3 if pri[P_FREE] != 0.0 else 2
+    g = pri[P_G]
+    for q in range(nq):
+        h = pri[P_HA] if q == 0 else (pri[P_HB] if q == 1 else pri[P_HT])
         lp += g * math.log(h) - math.lgamma(g) + (g - 1.0) * math.log(hyp[q]) - h * hyp[q]
     return lp
 
 
 @njit
-def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
+def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
            kk, par, z, stats, hyp,
            newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp, counts, info, mpar, mstats, mz, pu):
-    """One sweep: (e) split/merge, (f) birth/death, (g) merge-split, (a) weights, (b) component
-    parameters, (d) hyperparameters, (c) allocations.  Returns the log
-    likelihood (allocations integrated out) at the final parameters.
+    """One sweep: (e) split/merge, (f) birth/death, (h) junk birth/death, (g) merge-split,
+    (a) weights, (b) component parameters, (d) hyperparameters, (c) allocations.
+    Returns the log likelihood (allocations integrated out) at the final parameters.
 
-    ``info`` (9,): split/merge (move, accepted, log ratio), birth/death (same),
-    merge-split (same).  ``mpar``, ``mstats``, ``mz``, ``pu`` are scratch.
+    ``info`` (NINFO,): split/merge (move, accepted, log ratio), birth/death (same),
+    merge-split (same), junk birth/death (same).  ``mpar``, ``mstats``, ``mz``, ``pu`` are scratch.
     """
     n = xs.shape[0]
     _split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
                  newpar, newstats, idx, side, ualloc, u, counts, info[0:3])
     _birth_death(rng, z, kk, par, stats, hyp, pri, logpk, kmax, box, float(n), counts, info[3:6])
+    _junk_move(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pri, logpk, kmax, box, lib, libsd,
+               idx, side, ualloc, counts, info[9:12])
     _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
                  mpar, mstats, mz, newpar, newstats, idx, side, ualloc, u, pu, counts, info[6:9])
     k = kk[0]
@@ -1173,7 +1662,7 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
 
 
 @njit
-def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
+def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
          kk, par, z, stats, hyp, it0, n_sweeps, burn, thin,
          out_k, out_ll, out_lp, out_hyp, out_par, out_info, counts):
     """Run sweeps ``it0 .. it0 + n_sweeps - 1`` of a chain.
@@ -1181,7 +1670,9 @@ def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
     Records every sweep's k, log likelihood, log posterior, hyperparameters
     and trans-dimensional move records (``out_*[it]``), and the parameters of
     the kept draws (sweep ``it >= burn`` with ``(it - burn) % thin == 0`` goes
-    to ``out_par[(it - burn) // thin]``, NaN-padded beyond k).
+    to ``out_par[(it - burn) // thin]``, NaN-padded beyond k; its last
+    column, ``N_ALLOC``, holds the number of points allocated to the row, so
+    empty components can be told apart).
     """
     n = xs.shape[0]
     nch = max(1, -(-n // CHUNK))
@@ -1190,33 +1681,35 @@ def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
     idx = np.empty(n, dtype=np.int64)
     side = np.empty(n, dtype=np.int64)
     ualloc = np.empty(n)
-    u = np.empty(7)
+    u = np.empty(NU)
     U = np.empty(n)
     cstats = np.zeros((nch, kmax + 1, NSTAT))
     cll = np.zeros(nch)
     comp = np.zeros((kmax + 1, 8))
-    info = np.empty(9)
+    info = np.empty(NINFO)
     mpar = np.empty_like(par)
     mstats = np.empty_like(stats)
     mz = np.empty_like(z)
-    pu = np.empty(7)
+    pu = np.empty(NU)
     for it in range(it0, it0 + n_sweeps):
-        ll = _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune,
+        ll = _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
                     kk, par, z, stats, hyp, newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp,
                     counts, info, mpar, mstats, mz, pu)
         k = kk[0]
         out_k[it] = k
         out_ll[it] = ll
         out_lp[it] = ll + _log_prior(k, par, hyp, pri, logpk)
-        out_hyp[it, 0] = hyp[0]
-        out_hyp[it, 1] = hyp[1]
-        for q in range(9):
+        for q in range(hyp.shape[0]):
+            out_hyp[it, q] = hyp[q]
+        for q in range(NINFO):
             out_info[it, q] = info[q]
         if it >= burn and (it - burn) % thin == 0:
             d = (it - burn) // thin
             if d < out_par.shape[0]:
                 out_par[d, :, :] = np.nan
-                out_par[d, : k + 1, :] = par[: k + 1, :]
+                out_par[d, : k + 1, :NPAR] = par[: k + 1, :]
+                for j in range(k + 1):
+                    out_par[d, j, NPAR] = stats[j, 0]
 
 
 # ----------------------------------------------------------------------------
@@ -1239,14 +1732,19 @@ class PlaneModel:
     c0 : ndarray of shape (3,)
     box : ndarray of shape (2, 3)
         Lower and upper corners of the means' uniform prior.
-    pri : ndarray of shape (12,)
-        Prior constants (see ``P_*``).
+    pri : ndarray of shape (NPRI,)
+        Prior constants (see ``P_*``; ``pri[P_FREE]`` 1 for the free-thickness family).
     logpk : ndarray of shape (k_max + 1,)
         Log prior of k (``-inf`` at 0).
-    tune : ndarray of shape (8,)
+    tune : ndarray of shape (NTUNE,)
         Split/merge proposal constants (see :data:`DEFAULT_TUNE`).
     junk_mean, junk_var : ndarray of shape (3,)
     priors : PlanePriors
+    lib : ndarray of shape (L, NPAR)
+        Candidate components of the junk birth's proposal (L = 0: move off).
+    libsd : ndarray of shape (L, 6)
+        Their proposal scales: sd of the horizontal and vertical mean, of the
+        yaw, of log a, log b, log t.
     """
 
     xs: np.ndarray
@@ -1264,11 +1762,18 @@ class PlaneModel:
     junk_mean: np.ndarray
     junk_var: np.ndarray
     priors: PlanePriors
+    lib: np.ndarray
+    libsd: np.ndarray
 
     @property
     def k_max(self) -> int:
         """Largest k."""
         return int(self.priors.k_max)
+
+    @property
+    def thickness(self) -> str:
+        """``"free"`` or ``"fixed"`` (t = gamma a)."""
+        return THICKNESS[int(self.pri[P_FREE] != 0.0)]
 
     @property
     def n(self) -> int:
@@ -1282,7 +1787,7 @@ class PlaneModel:
     def kernel_args(self):
         """The model arrays in the order the kernels take them."""
         return (self.xs, self.ys, self.zs, self.xc, self.yc, self.zc, self.lj, self.c0, self.box, self.pri,
-                self.logpk, self.k_max, self.tune)
+                self.logpk, self.k_max, self.tune, self.lib, self.libsd)
 
 
 def default_box(points, margin_rel: float = 0.1, margin_abs: float = 0.1) -> np.ndarray:
@@ -1315,7 +1820,7 @@ def log_k_prior(priors: PlanePriors) -> np.ndarray:
 
 
 def make_model(points, priors: PlanePriors | None = None, *, box=None, junk=None, prior_only: bool = False,
-               tune=None) -> PlaneModel:
+               tune=None, thickness: str = "free", library=None) -> PlaneModel:
     """Build the :class:`PlaneModel` of a point set.
 
     Parameters
@@ -1328,11 +1833,24 @@ def make_model(points, priors: PlanePriors | None = None, *, box=None, junk=None
         The junk Gaussian (default: EM's, from the data).
     prior_only : bool
         Switch the likelihood off (the sampler then targets the prior).
-    tune : ndarray of shape (8,), optional
+    tune : ndarray of shape (NTUNE,), optional
         Split/merge proposal constants (default :data:`DEFAULT_TUNE`).
+    thickness : {"free", "fixed"}
+        ``"free"`` (default): each component's thickness t (variance along its
+        normal) is a parameter with a truncated inverse-gamma prior
+        (``priors.t_expected``, ``t_shape``, ``t_crit``) and a hierarchical
+        scale; ``"fixed"``: the paper's t = gamma a.  With t tied to a, cutting a
+        plane into collinear pieces makes each thinner and p(k) runs to k_max
+        (docs/rjmcmc_plane.md §8); the free family is the one whose k means
+        something.
+    library : (ndarray (L, NPAR), ndarray (L, 6)), optional
+        Candidates and scales of the junk birth/death move's proposal (see
+        :func:`library_from_fits`); default none (the move is off).
     """
     from scipy.special import i0e
 
+    if thickness not in THICKNESS:
+        raise ValueError(f"thickness must be one of {THICKNESS}, got {thickness!r}")
     p = priors or PlanePriors()
     X = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
     if box is None:
@@ -1351,8 +1869,22 @@ def make_model(points, priors: PlanePriors | None = None, *, box=None, junk=None
     lvnorm = math.log(math.pi) + math.log(i0e(kappa)) + kappa
     h_a = p.scale_h_rel / (p.a_shape * p.a_expected)
     h_b = p.scale_h_rel / (p.b_shape * p.b_expected)
+    h_t = p.scale_h_rel / (p.t_shape * p.t_expected)
     pri = np.array([p.gamma, p.alpha, p.a_shape, p.a_crit, p.b_shape, p.b_crit, kappa, p.scale_g, h_a, h_b,
-                    float(np.sum(np.log(box[1] - box[0]))), lvnorm])
+                    float(np.sum(np.log(box[1] - box[0]))), lvnorm,
+                    1.0 if thickness == "free" else 0.0, p.t_shape, p.t_crit, h_t])
+    if library is None:
+        lib, libsd = np.zeros((0, NPAR)), np.ones((0, 6))
+    else:
+        lib, libsd = (np.ascontiguousarray(np.asarray(v, dtype=np.float64)) for v in library)
+        if lib.ndim != 2 or lib.shape[1] != NPAR or libsd.shape != (lib.shape[0], 6):
+            raise ValueError(f"library must be (L, {NPAR}) candidates and (L, 6) scales")
+        if thickness == "fixed" and lib.shape[0]:
+            lib = lib.copy()
+            lib[:, T] = p.gamma * lib[:, A]
+    tune = np.array(DEFAULT_TUNE if tune is None else tune, dtype=float)
+    if tune.shape != (NTUNE,):
+        raise ValueError(f"tune must have {NTUNE} entries, got {tune.shape}")
     Xc = X - c0
 
     def col(A_, i):
@@ -1360,8 +1892,8 @@ def make_model(points, priors: PlanePriors | None = None, *, box=None, junk=None
 
     return PlaneModel(xs=col(X, 0), ys=col(X, 1), zs=col(X, 2), xc=col(Xc, 0), yc=col(Xc, 1), zc=col(Xc, 2),
                       lj=np.ascontiguousarray(lj), c0=np.ascontiguousarray(c0), box=box, pri=pri,
-                      logpk=log_k_prior(p), tune=np.array(DEFAULT_TUNE if tune is None else tune, dtype=float),
-                      junk_mean=jm, junk_var=jvar, priors=p)
+                      logpk=log_k_prior(p), tune=tune,
+                      junk_mean=jm, junk_var=jvar, priors=p, lib=lib, libsd=libsd)
 
 
 @dataclass
@@ -1371,10 +1903,11 @@ class PlaneState:
     Attributes
     ----------
     k : int
-    par : ndarray of shape (k_max + 1, 7)
+    par : ndarray of shape (k_max + 1, NPAR)
     z : ndarray of shape (N,), int64
     stats : ndarray of shape (k_max + 1, 8)
-    hyp : ndarray of shape (2,)
+    hyp : ndarray of shape (3,)
+        ``beta_a, beta_b, beta_t``.
     """
 
     k: int
@@ -1388,7 +1921,7 @@ class PlaneState:
         return PlaneState(int(self.k), self.par.copy(), self.z.copy(), self.stats.copy(), self.hyp.copy())
 
     def components(self) -> np.ndarray:
-        """Object component rows, ndarray of shape (k, 7)."""
+        """Object component rows, ndarray of shape (k, NPAR)."""
         return self.par[1:self.k + 1].copy()
 
 
@@ -1398,17 +1931,10 @@ def _stats_from_z(xc, yc, zc, z, k, stats):
     for i in range(xc.shape[0]):
         j = z[i]
         px, py, pz = xc[i], yc[i], zc[i]
-        stats[j, 0] += 1.0
-        stats[j, 1] += px
-        stats[j, 2] += py
-        stats[j, 3] += pz
-        stats[j, 4] += px * px
-        stats[j, 5] += px * py
-        stats[j, 6] += py * py
-        stats[j, 7] += pz * pz
+        _add_stats(stats[j], px, py, pz, 1.0)
 
 
-def make_state(model: PlaneModel, mu, theta, a, b, w_all, z=None, hyp=None) -> PlaneState:
+def make_state(model: PlaneModel, mu, theta, a, b, w_all, z=None, hyp=None, t=None) -> PlaneState:
     """Assemble a state from component arrays.
 
     Parameters
@@ -1419,8 +1945,12 @@ def make_state(model: PlaneModel, mu, theta, a, b, w_all, z=None, hyp=None) -> P
         Weights, junk first (renormalised here).
     z : ndarray of shape (N,), optional
         Allocations (default: all junk).
-    hyp : ndarray of shape (2,), optional
-        ``beta_a, beta_b`` (default: their conditional mean given a, b).
+    hyp : ndarray of shape (3,), optional
+        ``beta_a, beta_b, beta_t`` (default: their conditional mean given a, b, t).
+    t : ndarray of shape (k,), optional
+        Thicknesses (free family; the fixed family uses gamma a).  Default: the
+        point estimate ``(s_t t_expected + S_nn/2) / (s_t + n/2)`` from the
+        scatter along each normal of the points allocated to it.
     """
     km = model.k_max
     k = int(np.shape(mu)[0])
@@ -1437,11 +1967,27 @@ def make_state(model: PlaneModel, mu, theta, a, b, w_all, z=None, hyp=None) -> P
     z = np.zeros(model.n, dtype=np.int64) if z is None else np.ascontiguousarray(z, dtype=np.int64)
     stats = np.zeros((km + 1, NSTAT))
     _stats_from_z(model.xc, model.yc, model.zc, z, k, stats)
+    pr = model.pri
+    if pr[P_FREE] == 0.0:
+        par[1:k + 1, T] = pr[P_GAMMA] * par[1:k + 1, A]
+    elif t is not None:
+        par[1:k + 1, T] = np.maximum(np.asarray(t, dtype=float), pr[P_TCRIT])
+    else:
+        pri_obj = model.priors
+        for j in range(1, k + 1):
+            sxx, sxy, syy, _ = _scatter(stats[j], par[j, MX], par[j, MY], par[j, MZ], model.c0)
+            c, s_ = math.cos(par[j, TH]), math.sin(par[j, TH])
+            snn = max(sxx * s_ * s_ - 2.0 * sxy * s_ * c + syy * c * c, 0.0)
+            par[j, T] = max(pr[P_TCRIT], (pri_obj.t_shape * pri_obj.t_expected + 0.5 * snn)
+                            / (pri_obj.t_shape + 0.5 * stats[j, 0]))
     if hyp is None:
-        pr = model.pri
         hyp = np.array([(pr[P_G] + k * pr[P_SA]) / (pr[P_HA] + np.sum(1 / par[1:k + 1, A])),
-                        (pr[P_G] + k * pr[P_SB]) / (pr[P_HB] + np.sum(1 / par[1:k + 1, B]))])
-    return PlaneState(k, par, z, stats, np.asarray(hyp, dtype=float).copy())
+                        (pr[P_G] + k * pr[P_SB]) / (pr[P_HB] + np.sum(1 / par[1:k + 1, B])),
+                        (pr[P_G] + k * pr[P_ST]) / (pr[P_HT] + np.sum(1 / par[1:k + 1, T]))])
+    hyp = np.asarray(hyp, dtype=float).copy()
+    if hyp.shape != (3,):
+        raise ValueError(f"hyp must have 3 entries (beta_a, beta_b, beta_t), got {hyp.shape}")
+    return PlaneState(k, par, z, stats, hyp)
 
 
 def state_from_em(rng, model: PlaneModel, fit) -> PlaneState:
@@ -1469,13 +2015,66 @@ def state_from_em(rng, model: PlaneModel, fit) -> PlaneState:
     return make_state(model, fit.mu[order], fit.theta[order], fit.a[order], fit.b[order], w_all, z=z)
 
 
+def library_from_fits(points, fits, priors: PlanePriors | None = None, *, sd_pos_rel: float = 0.1,
+                      sd_pos_min: float = 0.03, sd_yaw: float = 0.05, sd_log: float = 0.3):
+    """Candidates for the junk birth's proposal: every component of the given EM fits.
+
+    Each candidate's thickness t is the scatter along its normal of the points
+    it is most responsible for (floored at ``t_crit``); its position scales are
+    ``max(sd_pos_min, sd_pos_rel * sqrt(a or b))``, yaw ``sd_yaw``, log sizes
+    ``sd_log``.  Near-duplicates (same place, yaw and size within the scales)
+    are kept once.
+
+    Returns
+    -------
+    (ndarray of shape (L, NPAR), ndarray of shape (L, 6))
+    """
+    pr = priors or PlanePriors()
+    X = np.asarray(points, dtype=float)
+    rows, sds = [], []
+    for f in fits:
+        lab = f.labels(X) if X.shape[0] else np.full(0, -1)
+        for j in range(f.k):
+            r = np.full(NPAR, np.nan)
+            r[MX:MZ + 1] = f.mu[j]
+            r[TH] = float(np.mod(f.theta[j], np.pi))
+            r[A] = max(float(f.a[j]), pr.a_crit)
+            r[B] = max(float(f.b[j]), pr.b_crit)
+            r[W] = float(f.weights[j])
+            P = X[lab == j]
+            if P.shape[0] >= 3:
+                u = P[:, :2] - f.mu[j, :2]
+                un = math.cos(r[TH]) * u[:, 1] - math.sin(r[TH]) * u[:, 0]
+                r[T] = max(float(np.mean(un ** 2)), pr.t_crit)
+                ud = math.cos(r[TH]) * u[:, 0] + math.sin(r[TH]) * u[:, 1]
+                r[A] = max(float(np.mean(ud ** 2)), pr.a_crit)
+            else:
+                r[T] = max(pr.t_expected, pr.t_crit)
+            sd = np.array([max(sd_pos_min, sd_pos_rel * math.sqrt(r[A])), max(sd_pos_min, sd_pos_rel * math.sqrt(r[B])),
+                           sd_yaw, sd_log, sd_log, sd_log])
+            dup = False
+            for q, qs in zip(rows, sds):
+                if (np.hypot(q[MX] - r[MX], q[MY] - r[MY]) < qs[0] and abs(q[MZ] - r[MZ]) < qs[1]
+                        and abs((q[TH] - r[TH] + np.pi / 2) % np.pi - np.pi / 2) < sd_yaw
+                        and abs(math.log(q[A] / r[A])) < sd_log and abs(math.log(q[B] / r[B])) < sd_log):
+                    dup = True
+                    break
+            if not dup:
+                rows.append(r)
+                sds.append(sd)
+    if not rows:
+        return np.zeros((0, NPAR)), np.ones((0, 6))
+    return np.array(rows), np.array(sds)
+
+
 def state_from_prior(rng, model: PlaneModel) -> PlaneState:
     """A draw from the prior (allocations: all junk, or drawn from the weights if N > 0)."""
     pr = model.pri
     km = model.k_max
     pk = np.exp(model.logpk[1:])
     k = int(rng.choice(np.arange(1, km + 1), p=pk / pk.sum()))
-    hyp = np.array([rng.gamma(pr[P_G], 1 / pr[P_HA]), rng.gamma(pr[P_G], 1 / pr[P_HB])])
+    hyp = np.array([rng.gamma(pr[P_G], 1 / pr[P_HA]), rng.gamma(pr[P_G], 1 / pr[P_HB]),
+                    rng.gamma(pr[P_G], 1 / pr[P_HT])])
     hyp = np.maximum(hyp, 1e-300)
     par = np.full((km + 1, NPAR), np.nan)
     row = np.empty(NPAR)
@@ -1485,7 +2084,7 @@ def state_from_prior(rng, model: PlaneModel) -> PlaneState:
     w = rng.dirichlet(np.full(k + 1, pr[P_ALPHA]))
     z = rng.choice(k + 1, size=model.n, p=w).astype(np.int64) if model.n else None
     return make_state(model, par[1:k + 1, 0:3], par[1:k + 1, TH], par[1:k + 1, A], par[1:k + 1, B], w, z=z,
-                      hyp=hyp)
+                      hyp=hyp, t=par[1:k + 1, T])
 
 
 def _info(move_id, accepted, log_ratio):
@@ -1493,49 +2092,64 @@ def _info(move_id, accepted, log_ratio):
     return {"move": MOVES[mid] if mid >= 0 else "none", "accepted": bool(accepted), "log_ratio": float(log_ratio)}
 
 
-def split_transform(parent, u, gamma: float, tune=None):
+def _pri_of(family) -> np.ndarray:
+    """The prior-constant vector of a :class:`PlaneModel`, or a gamma (fixed family) for the tests."""
+    if isinstance(family, PlaneModel):
+        return family.pri
+    if np.ndim(family) == 0:  # a bare gamma: the fixed family
+        pri = np.zeros(NPRI)
+        pri[P_GAMMA] = float(family)
+        return pri
+    return np.asarray(family, dtype=float)
+
+
+def split_transform(parent, u, family, tune=None):
     """The split map: children of ``parent`` given ``u``.
 
     Parameters
     ----------
-    parent : ndarray of shape (7,)
-        ``(mx, my, mz, theta, a, b, w)``.
-    u : ndarray of shape (7,)
-    gamma : float
+    parent : ndarray of shape (NPAR,)
+        ``(mx, my, mz, theta, a, b, w, t)``.
+    u : ndarray of shape (NU,)
+    family : PlaneModel or float
+        The model (its thickness family and gamma), or a bare gamma for the
+        fixed family.
 
     Returns
     -------
-    c1, c2 : ndarray of shape (7,), or None outside the map's domain
+    c1, c2 : ndarray of shape (NPAR,), or None outside the map's domain
     log_jacobian : float
     """
+    pri = _pri_of(family)
     tune = np.asarray(DEFAULT_TUNE if tune is None else tune, dtype=float)
     p = np.asarray(parent, dtype=float)
     u = np.asarray(u, dtype=float)
     c1 = np.empty(NPAR)
     c2 = np.empty(NPAR)
-    if not _split_map(p, u, float(gamma), tune, c1, c2):
+    if not _split_map(p, u, pri, tune, c1, c2):
         return None, None, -np.inf
-    return c1, c2, float(_split_logjac(p, u, float(gamma), tune))
+    return c1, c2, float(_split_logjac(p, u, pri, tune))
 
 
-def merge_transform(c1, c2, gamma: float, tune=None):
+def merge_transform(c1, c2, family, tune=None):
     """The merge map (inverse of :func:`split_transform`), for either order of the pair.
 
     Returns
     -------
-    parent : ndarray of shape (7,)
-    u : ndarray of shape (7,)
+    parent : ndarray of shape (NPAR,)
+    u : ndarray of shape (NU,)
     swapped : bool
         True if ``c2`` plays the first child.
     """
+    pri = _pri_of(family)
     tune = np.asarray(DEFAULT_TUNE if tune is None else tune, dtype=float)
     c1 = np.asarray(c1, dtype=float)
     c2 = np.asarray(c2, dtype=float)
     p = np.empty(NPAR)
-    u = np.empty(7)
-    if _merge_map(c1, c2, float(gamma), tune, p, u):
+    u = np.empty(NU)
+    if _merge_map(c1, c2, pri, tune, p, u):
         return p, u, False
-    if _merge_map(c2, c1, float(gamma), tune, p, u):
+    if _merge_map(c2, c1, pri, tune, p, u):
         return p, u, True
     raise ValueError("pair cannot be merged (coincident means)")
 
@@ -1567,7 +2181,7 @@ def merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int):
     """Log acceptance ratio of merging the pair {i, l}, and the proposed (k-1)-state."""
     s = state.copy()
     newpar = np.empty_like(s.par)
-    pu = np.empty(7)
+    pu = np.empty(NU)
     lr, order = _merge_core(model.xs, model.ys, model.zs, s.z, s.k, s.par, s.stats, s.hyp, model.pri,
                             model.logpk, model.k_max, model.tune, int(i), int(l), newpar, pu)
     lo, hi = min(i, l), max(i, l)
@@ -1583,7 +2197,7 @@ def merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int):
 def _scratch(model, state):
     n = model.n
     return (np.empty_like(state.par), np.empty_like(state.stats), np.empty(n, dtype=np.int64),
-            np.empty(n, dtype=np.int64), np.empty(n), np.empty(7))
+            np.empty(n, dtype=np.int64), np.empty(n), np.empty(NU))
 
 
 def _jump_move(state: PlaneState, call):
@@ -1627,14 +2241,14 @@ def sweep(rng, model: PlaneModel, state: PlaneState):
     n = model.n
     nch = max(1, -(-n // CHUNK))
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
-    info = np.empty(9)
+    info = np.empty(NINFO)
     km = model.k_max
     ll = _sweep(rng, *model.kernel_args(), kk, s.par, s.z, s.stats, s.hyp, *_scratch(model, s), np.empty(n),
                 np.zeros((nch, km + 1, NSTAT)), np.zeros(nch), np.zeros((km + 1, 8)), counts, info,
-                np.empty_like(s.par), np.empty_like(s.stats), np.empty_like(s.z), np.empty(7))
+                np.empty_like(s.par), np.empty_like(s.stats), np.empty_like(s.z), np.empty(NU))
     s.k = int(kk[0])
     return s, {"log_lik": float(ll), "split_merge": _info(*info[0:3]), "birth_death": _info(*info[3:6]),
-               "merge_split": _info(*info[6:9]),
+               "merge_split": _info(*info[6:9]), "junk": _info(*info[9:12]),
                "counts": counts}
 
 
@@ -1642,14 +2256,17 @@ def log_posterior(model: PlaneModel, state: PlaneState) -> float:
     """Log prior of the state's parameters plus the mixture log likelihood (z integrated out)."""
     from scipy.special import logsumexp
 
-    from bayesdock.plane import logpdf
-
     k = state.k
     lp = float(_log_prior(k, state.par, state.hyp, model.pri, model.logpk))
     if model.n:
         X = model.points()
         comp = state.par[1:k + 1]
-        lf = logpdf(X, comp[:, 0:3], comp[:, TH], comp[:, A], comp[:, B], model.pri[P_GAMMA])
+        u = X[:, None, :] - comp[None, :, 0:3]
+        c, s = np.cos(comp[:, TH]), np.sin(comp[:, TH])
+        ud = c * u[..., 0] + s * u[..., 1]
+        un = c * u[..., 1] - s * u[..., 0]
+        lf = (-0.5 * (3 * math.log(2 * math.pi) + np.log(comp[:, A]) + np.log(comp[:, T]) + np.log(comp[:, B]))
+              - 0.5 * (ud ** 2 / comp[:, A] + un ** 2 / comp[:, T] + u[..., 2] ** 2 / comp[:, B]))
         lf = lf + np.log(comp[:, W])
         lf = np.column_stack([model.lj + math.log(state.par[0, W]), lf])
         lp += float(np.sum(logsumexp(lf, axis=1)))
@@ -1675,9 +2292,10 @@ def run_chain(rng, model: PlaneModel, state: PlaneState, sweeps: int, *, burn: i
     Returns
     -------
     dict
-        ``k`` (S,), ``log_lik`` (S,), ``log_post`` (S,), ``hyp`` (S, 2),
+        ``k`` (S,), ``log_lik`` (S,), ``log_post`` (S,), ``hyp`` (S, 3),
         ``info`` (S, 9) (split/merge, birth/death, merge-split: move id,
-        accepted, log ratio), ``par`` (D, k_max + 1, 7) kept draws, ``counts`` (13, 2)
+        accepted, log ratio), ``par`` (D, k_max + 1, NPAR + 1) kept draws (the last column
+        ``N_ALLOC`` the points allocated to each row), ``counts`` (NMOVES, 2)
         proposed/accepted per move, ``state`` the final PlaneState.
     """
     s = state.copy()
@@ -1686,8 +2304,8 @@ def run_chain(rng, model: PlaneModel, state: PlaneState, sweeps: int, *, burn: i
     nd = max(0, -(-(sweeps - burn) // thin)) if sweeps > burn else 0
     out = {
         "k": np.zeros(sweeps, dtype=np.int64), "log_lik": np.zeros(sweeps), "log_post": np.zeros(sweeps),
-        "hyp": np.zeros((sweeps, 2)), "info": np.zeros((sweeps, 9)),
-        "par": np.full((nd, km + 1, NPAR), np.nan), "counts": np.zeros((NMOVES, 2), dtype=np.int64),
+        "hyp": np.zeros((sweeps, s.hyp.shape[0])), "info": np.zeros((sweeps, NINFO)),
+        "par": np.full((nd, km + 1, NPAR + 1), np.nan), "counts": np.zeros((NMOVES, 2), dtype=np.int64),
     }
     it = 0
     while it < sweeps:
@@ -1723,7 +2341,7 @@ def components_move(rng, model: PlaneModel, state: PlaneState):
 
 
 def hyper_move(rng, model: PlaneModel, state: PlaneState):
-    """(d) MH updates of beta_a and beta_b. Returns ``(new state, info)``."""
+    """(d) MH updates of beta_a, beta_b (and beta_t). Returns ``(new state, info)``."""
     s = state.copy()
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
     _update_hyper(rng, s.k, s.par, s.hyp, model.pri, counts)
@@ -1746,6 +2364,46 @@ def allocation_move(rng, model: PlaneModel, state: PlaneState):
     return s, info
 
 
+def junk_birth_log_ratio(model: PlaneModel, state: PlaneState, row, wstar: float, ualloc):
+    """Log ratio of a junk birth of component ``row`` (NPAR,) with weight ``wstar`` and the proposed state.
+
+    ``ualloc`` are the uniforms of the junk's points (ascending point order).
+    """
+    s = state.copy()
+    n = model.n
+    idx = np.empty(n, dtype=np.int64)
+    side = np.empty(n, dtype=np.int64)
+    ua = np.ascontiguousarray(np.broadcast_to(np.asarray(ualloc, dtype=float), (n,)))
+    row = np.asarray(row, dtype=float).copy()
+    _tie_thickness(row, model.pri)
+    lr, m = _jbirth_core(model.xs, model.ys, model.zs, model.lj, s.z, s.k, s.par, s.hyp, model.pri, model.logpk,
+                         model.k_max, model.box, model.lib, model.libsd, row, float(wstar), ua, idx, side)
+    par = s.par.copy()
+    par[:s.k + 1, W] *= 1.0 - wstar
+    par[s.k + 1] = row
+    par[s.k + 1, W] = wstar
+    z = s.z.copy()
+    z[idx[:m][side[:m] == 1]] = s.k + 1
+    stats = np.zeros_like(s.stats)
+    _stats_from_z(model.xc, model.yc, model.zc, z, s.k + 1, stats)
+    return float(lr), PlaneState(s.k + 1, par, z, stats, s.hyp.copy())
+
+
+def junk_death_log_ratio(model: PlaneModel, state: PlaneState, r: int) -> float:
+    """Log ratio of giving component ``r``'s points back to the junk."""
+    return float(_jdeath_core(model.xs, model.ys, model.zs, model.lj, state.z, state.k, state.par, state.hyp,
+                              model.pri, model.logpk, model.k_max, model.lib, model.libsd, int(r)))
+
+
+def junk_move(rng, model: PlaneModel, state: PlaneState):
+    """Junk birth-or-death move (h). Returns ``(new state, info)``; the input is not changed."""
+    n = model.n
+    return _jump_move(state, lambda s, kk, counts, info: _junk_move(
+        rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, s.z, kk, s.par, s.stats, s.hyp,
+        model.pri, model.logpk, model.k_max, model.box, model.lib, model.libsd, np.empty(n, dtype=np.int64),
+        np.empty(n, dtype=np.int64), np.empty(n), counts, info))
+
+
 def merge_split_move(rng, model: PlaneModel, state: PlaneState):
     """(g) fixed-k merge-then-split. Returns ``(new state, info)``; the input is not changed."""
 
@@ -1754,6 +2412,6 @@ def merge_split_move(rng, model: PlaneModel, state: PlaneState):
         _merge_split(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, s.z, kk, s.par, s.stats,
                      s.hyp, model.pri, model.logpk, model.k_max, model.tune, model.box, np.empty_like(s.par),
                      np.empty_like(s.stats), np.empty_like(s.z), newpar, newstats, idx, side, ualloc, u,
-                     np.empty(7), counts, info)
+                     np.empty(NU), counts, info)
 
     return _jump_move(state, call)
