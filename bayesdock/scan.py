@@ -3,8 +3,8 @@
 A *scan* is a cloud of ``N`` points in the sensor frame (sensor at the origin,
 x right, y forward, z up, metres).  This module turns a file into a
 :class:`Scan` (:func:`load_scan`) and cleans it for fitting
-(:func:`preprocess`): near-zero returns, range cropping, floor and ceiling
-removal and voxel downsampling.
+(:func:`preprocess`): near-zero returns, range cropping, self-returns, floor and
+ceiling removal and voxel downsampling.
 
 Formats (chosen by extension, case-insensitive):
 
@@ -46,8 +46,10 @@ one-line message naming the file.  Rows with NaN/inf coordinates are dropped
 with a :class:`ScanWarning`.
 
 :func:`preprocess` defaults: drop returns closer than 5 cm, no range crop,
+drop self-returns (a dense shell all around the sensor, :func:`find_self_returns`),
 remove the floor and the ceiling when found (:func:`find_horizontal_surface`),
-no fixed voxel, but at most 20 000 points (a voxel size is then chosen
+a 2 cm voxel grid (:data:`DEFAULT_VOXEL`: evens out the near field's ``1/r^2``
+oversampling) and at most 20 000 points (a larger voxel is then chosen
 automatically).  Vectorised NumPy throughout: 10^6 points take a second or two.
 """
 
@@ -59,6 +61,7 @@ import stat
 import struct
 import tempfile
 import time
+import tokenize
 import warnings
 import zipfile
 import zlib
@@ -79,6 +82,8 @@ __all__ = [
     "validate_points",
     "preprocess",
     "find_horizontal_surface",
+    "find_self_returns",
+    "DEFAULT_VOXEL",
     "voxel_downsample",
     "save_points_npz",
     "lzf_decompress",
@@ -399,7 +404,10 @@ def _npy_header(fp, path, what):
                 f"{version[0]}.{version[1]})",
                 path,
             )
-    except (ValueError, EOFError, SyntaxError, TypeError, AttributeError) as exc:
+    except (ValueError, EOFError, SyntaxError, TypeError, AttributeError, tokenize.TokenError,
+            RecursionError, MemoryError, OverflowError) as exc:
+        # numpy parses the header's dict with tokenize / ast: an unbalanced bracket
+        # raises tokenize.TokenError, deep nesting RecursionError
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{what} is not a valid .npy array ({msg})", path) from None
     return shape, fortran, dtype, fp.tell() - start
@@ -1789,6 +1797,101 @@ def find_horizontal_surface(
     }
 
 
+#: default voxel edge of :func:`preprocess` (metres); see its docstring for why 2 cm
+DEFAULT_VOXEL = 0.02
+
+# the self-return search of find_self_returns: ranges searched (m), window width
+# (m), window step (m), bearing bins, coverage needed, points per occupied bin
+_SELF_MAX_RANGE, _SELF_WINDOW, _SELF_STEP = 1.0, 0.10, 0.01
+_SELF_BEARING_BINS, _SELF_MIN_COVERAGE, _SELF_MIN_PER_BIN = 72, 0.8, 2
+
+
+def find_self_returns(
+    points: np.ndarray,
+    *,
+    max_range: float = _SELF_MAX_RANGE,
+    window: float = _SELF_WINDOW,
+    step: float = _SELF_STEP,
+    bearing_bins: int = _SELF_BEARING_BINS,
+    min_coverage: float = _SELF_MIN_COVERAGE,
+    min_per_bin: int = _SELF_MIN_PER_BIN,
+):
+    """Find returns from the sensor's own housing or mount: a dense shell all around it.
+
+    A sensor's mount, base plate or the robot's body returns a shell of
+    points at an almost constant range *in nearly every direction*; an object
+    in the scene, however close, covers only the sector it subtends (a
+    0.4 m box face at 0.5 m: about 45 deg of bearing), and nearby furniture
+    lies at ranges that change with bearing.  Method:
+
+    1. Ranges ``R = |p|`` (3-D) below ``max_range``; bearings
+       ``atan2(y, x)`` in ``bearing_bins`` equal sectors of the full circle
+       (5 deg by default).
+    2. Range windows ``[R0, R0 + window)`` for ``R0 = 0, step, 2 step, ...``: a window
+       *qualifies* when at least ``min_coverage`` of all sectors of the full
+       360 deg (not only of those the scan sees) hold at least ``min_per_bin``
+       of its points each.  A sensor with a narrower field of view never
+       qualifies, so a scene in front of it is never taken for a mount.
+    3. The innermost run of consecutive qualifying windows is the shell; its
+       outer edge is the 99.5th percentile of the ranges of the points in it
+       plus one ``step``.  The self-returns are the points at a range up to
+       that edge (the shell and anything inside it).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Sensor frame (sensor at the origin).
+
+    Returns
+    -------
+    dict
+        ``found`` (bool); if not, ``reason`` and ``coverage`` (the best
+        window's share of sectors); if so, ``inner`` (0.5th percentile of the
+        shell's ranges, m), ``outer`` (its outer edge, m), ``coverage`` (the
+        best qualifying window's share of sectors) and ``count`` (points at a
+        range up to ``outer``, i.e. those to remove: ``|p| <= outer``).
+    """
+    n = points.shape[0]
+    if n == 0:
+        return {"found": False, "reason": "no points", "coverage": 0.0}
+    R = np.sqrt(np.einsum("ij,ij->i", points, points))
+    near = R < max_range
+    if not near.any():
+        return {"found": False, "reason": f"no returns within {max_range:g} m", "coverage": 0.0}
+    Rn = R[near]
+    bear = np.arctan2(points[near, 1], points[near, 0]) % (2.0 * math.pi)
+    sector = np.minimum((bear * (bearing_bins / (2.0 * math.pi))).astype(np.int64),
+                        bearing_bins - 1)
+    # per (1-step range bin, sector) counts; a window sums consecutive range bins
+    nb = int(math.ceil(max_range / step))
+    rbin = np.minimum((Rn / step).astype(np.int64), nb - 1)
+    counts = np.zeros((nb, bearing_bins), dtype=np.int64)
+    np.add.at(counts, (rbin, sector), 1)
+    w = max(1, int(round(window / step)))
+    csum = np.vstack([np.zeros((1, bearing_bins), dtype=np.int64), np.cumsum(counts, axis=0)])
+    starts = np.arange(0, max(1, nb - w + 1))
+    win = csum[np.minimum(starts + w, nb)] - csum[starts]
+    cover = (win >= min_per_bin).sum(axis=1) / bearing_bins
+    best = float(cover.max())
+    ok = cover >= min_coverage
+    if not ok.any():
+        return {"found": False, "coverage": round(best, 3),
+                "reason": f"no shell around the sensor: the best {window:g} m range window within "
+                          f"{max_range:g} m holds returns in {best:.0%} of the bearings "
+                          f"(needs {min_coverage:.0%})"}
+    i0 = int(np.argmax(ok))
+    i1 = i0
+    while i1 + 1 < ok.size and ok[i1 + 1]:
+        i1 += 1
+    lo, hi = starts[i0] * step, (starts[i1] + w) * step
+    sel = (Rn >= lo) & (Rn < hi)
+    inner, outer = (float(v) for v in np.quantile(Rn[sel], [0.005, 0.995]))
+    outer += step
+    return {"found": True, "inner": inner, "outer": outer,
+            "coverage": round(float(cover[i0:i1 + 1].max()), 3),
+            "count": int(np.count_nonzero(R <= outer))}
+
+
 def _voxel_keys(points: np.ndarray, voxel: float):
     g = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
     dims = g.max(axis=0) + 1
@@ -1847,6 +1950,15 @@ def _auto_voxel(points: np.ndarray, max_points: int, start: float | None = None)
         v *= max(1.1, min(4.0, math.sqrt(cnt / max_points) * 1.05))
     if hi is None:
         return None
+    if lo <= 0:  # the first guess already fits: find a voxel below it that does not
+        for _ in range(40):
+            v = hi / 2.0
+            if v < 1e-4:
+                break
+            if _voxel_count(points, v) > max_points:
+                lo = v
+                break
+            hi = v
     for _ in range(12):  # bisection to within 3%
         if lo <= 0 or hi / lo < 1.03:
             break
@@ -1863,9 +1975,10 @@ def preprocess(
     *,
     max_range: float | None = None,
     min_range: float = 0.05,
+    remove_self: bool = True,
     remove_floor: bool = True,
     remove_ceiling: bool = True,
-    voxel: float | None = None,
+    voxel: float | None = DEFAULT_VOXEL,
     max_points: int | None = 20000,
     seed: int = 0,
     min_points: int = 10,
@@ -1876,13 +1989,34 @@ def preprocess(
 
     1. drop returns closer than ``min_range`` (zero / near-zero returns);
     2. drop returns beyond ``max_range`` (if given);
-    3. remove the floor (and points below it) and the ceiling (and points above
+    3. drop *self-returns*: a dense shell of returns all around the sensor
+       (its housing, mount or the robot's body) and anything inside it, found
+       by :func:`find_self_returns` -- only when the shell holds returns in at
+       least 80 % of the bearings of the full circle within 1 m; a docking
+       target, however close, covers a narrow sector and is kept;
+    4. remove the floor (and points below it) and the ceiling (and points above
        it), found by :func:`find_horizontal_surface`;
-    4. voxel downsampling (centroid per voxel) with edge ``voxel`` if given;
-       if more than ``max_points`` remain, a larger voxel is chosen
-       automatically (deterministic);
-    5. if still more than ``max_points`` (a pathological cloud), a random
+    5. voxel downsampling (centroid per voxel) with edge ``voxel``, by default
+       :data:`DEFAULT_VOXEL` = 2 cm (``None``: none); if more than ``max_points``
+       remain, a larger voxel is chosen automatically (deterministic);
+    6. if still more than ``max_points`` (a pathological cloud), a random
        subset drawn with ``seed``.
+
+    Why a 2 cm voxel by default: a LIDAR samples a fixed angular grid, so a
+    surface's point density grows as ``1/r^2`` toward the sensor, and a real
+    scan's near field (clutter on the desk or cart carrying the sensor, the
+    robot's own mount) can hold most of the points; every point weighs the
+    same in the mixture's likelihood.  Merging points closer than 2 cm loses
+    nothing the fit can resolve -- 2 cm is the priors' floor on a component's
+    size (``sqrt(a_crit) = sqrt(b_crit)``) and the order of a LIDAR's range noise
+    (VLP-16: about 3 cm; the simulator: 1.5 cm) -- and caps the density at
+    one point per 2 cm, which only the near field exceeds.  Measured: the
+    VLP-16 room frame (0.2 deg azimuth step) goes from 14 831 to 9 354 points,
+    its returns within 1 m from 44 % to 26 % of them; the simulator's sparse
+    scans (0.5 deg step) lose a median 0.4 % (at most 6 %) of their points;
+    a box face 0.5 m ahead (samples 4 mm apart along a scan line, 17 mm
+    between lines) keeps about one point per 2 cm cell of its face.
+    Pass ``voxel=None`` for the raw density.
 
     Parameters
     ----------
@@ -1890,14 +2024,17 @@ def preprocess(
         ``points`` of shape (N, 3).
     max_range, min_range : float
         Range limits (metres, distance from the sensor).
+    remove_self : bool
+        Whether to look for and remove self-returns (step 3).
     remove_floor, remove_ceiling : bool
         Whether to look for and remove the floor / ceiling.
-    voxel : float, optional
-        Voxel edge (metres).
+    voxel : float or None
+        Voxel edge (metres); default :data:`DEFAULT_VOXEL`; ``None``: no
+        fixed voxel (only the ``max_points`` budget may choose one).
     max_points : int or None
         Most points kept (None: no limit).
     seed : int
-        Seed of the final random subsampling (only used in step 5).
+        Seed of the final random subsampling (only used in step 6).
     min_points : int
         Fewest points that must survive; otherwise :class:`InputError`.
 
@@ -1905,8 +2042,12 @@ def preprocess(
     -------
     Scan
         ``points`` of shape (M, 3); ``diagnostics`` with ``n_in``, ``n_out``,
-        ``removed`` (per step), ``floor`` / ``ceiling`` (search results),
-        ``floor_z``, ``ceiling_z``, ``voxel_size``, ``voxel_auto``, ``seconds``.
+        ``removed`` (per step: ``near_zero``, ``max_range``, ``self_returns``,
+        ``floor``, ``below_floor``, ``ceiling``, ``above_ceiling``, ``voxel``,
+        ``subsample``), ``self_returns`` / ``floor`` / ``ceiling`` (search
+        results), ``floor_z``, ``ceiling_z``, ``voxel_size`` (edge used or
+        None), ``voxel_auto`` (chosen by the budget), ``voxel_default`` (the
+        default edge was used), ``params`` and ``seconds``.
 
     Raises
     ------
@@ -1926,9 +2067,9 @@ def preprocess(
     n_in = int(pts.shape[0])
     removed: dict = {}
     diag: dict = {"n_in": n_in, "removed": removed, "params": {
-        "max_range": max_range, "min_range": min_range, "remove_floor": remove_floor,
-        "remove_ceiling": remove_ceiling, "voxel": voxel, "max_points": max_points,
-        "seed": seed}}
+        "max_range": max_range, "min_range": min_range, "remove_self": remove_self,
+        "remove_floor": remove_floor, "remove_ceiling": remove_ceiling, "voxel": voxel,
+        "max_points": max_points, "seed": seed}}
 
     r = np.sqrt(np.einsum("ij,ij->i", pts, pts))
     keep = r >= max(min_range, 1e-9)
@@ -1940,6 +2081,18 @@ def preprocess(
     else:
         removed["max_range"] = 0
     pts = pts[keep]
+    r = r[keep]
+
+    removed["self_returns"] = 0
+    if remove_self:
+        res = find_self_returns(pts)
+        diag["self_returns"] = res
+        if res["found"]:
+            mine = r <= res["outer"]
+            removed["self_returns"] = int(np.count_nonzero(mine))
+            pts = pts[~mine]
+    else:
+        diag["self_returns"] = {"found": False, "reason": "not requested"}
 
     # both searches look at the same points; their removals are then combined
     covered = None
@@ -1970,17 +2123,19 @@ def preprocess(
         pts = pts[~drop]
 
     n_before_voxel = int(pts.shape[0])
+    unvoxelled = pts
     vsize = None
     auto = False
     if voxel is not None and pts.shape[0]:
         vsize = float(voxel)
         pts = voxel_downsample(pts, vsize)
     if max_points is not None and pts.shape[0] > max_points:
-        v = _auto_voxel(pts, max_points, start=vsize * 1.1 if vsize else None)
+        # the larger voxel is applied to the points before the fixed one (no centroids of centroids)
+        v = _auto_voxel(unvoxelled, max_points, start=vsize * 1.1 if vsize else None)
         if v is not None:
             vsize = float(v)
             auto = True
-            pts = voxel_downsample(pts, vsize)
+            pts = voxel_downsample(unvoxelled, vsize)
     removed["voxel"] = n_before_voxel - int(pts.shape[0])
     removed["subsample"] = 0
     if max_points is not None and pts.shape[0] > max_points:
@@ -1990,6 +2145,7 @@ def preprocess(
         pts = pts[idx]
     diag["voxel_size"] = vsize
     diag["voxel_auto"] = auto
+    diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
     diag["n_out"] = int(pts.shape[0])
     diag["seconds"] = time.perf_counter() - t0
     if pts.shape[0] < min_points:

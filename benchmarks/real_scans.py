@@ -1,9 +1,34 @@
 """EM on the two real LIDAR scans, checked against walls found independently.
 
-Run: ``python benchmarks/real_scans.py [--max-points N] [--threads T]``; writes
-``reports/real_scans.json`` (the walls table, timings, EM components).
+Run: ``python benchmarks/real_scans.py [--max-points N] [--threads T] [--variants ...]``;
+writes ``reports/real_scans.json`` (the walls table, timings, EM components).
 
-For each scan: load, :func:`bayesdock.scan.preprocess`, :func:`bayesdock.em.select_k`.
+For each scan: load, :func:`bayesdock.scan.preprocess`, :func:`bayesdock.em.select_k`,
+under each *variant* of the preprocessing (``--variants``, default all three):
+
+``defaults``
+    ``preprocess`` as the CLI calls it (self-returns dropped, 2 cm voxel,
+    20 000-point budget).
+``previous_defaults``
+    the defaults before the 2 cm voxel and the self-return filter
+    (``remove_self=False, voxel=None``): the "before" of the change (with the
+    budget's voxel search as fixed since: the smallest voxel that fits, 2.7 cm
+    for the PCL scan where the old search stopped at its first guess, 4.1 cm).
+``no_near_field``
+    the defaults, then every return within 1 m horizontally of the sensor
+    dropped: an ablation, not a pipeline setting (it would hide a docking
+    target).  It tests whether the near field is what keeps EM from the walls.
+
+For the ``defaults`` variant the scan is also fitted as ``bayesdock fit SCAN --method em``
+does (:func:`bayesdock.pipeline.fit_scan`: EM, then the classifier and the objects),
+and the result's *wall objects* (``probability >= 0.5``) are listed with their yaw and
+offset (distance from the sensor of the line through the object's centre along its
+yaw); a main wall is *found as a wall object* when one lies within 3 deg and 0.15 m
+of it (:func:`match_wall_objects`).
+
+Each wall row also lists the components holding most of its points with their
+yaw error, the distance of their mean from the wall's line, their length
+(``sqrt(12 a)``) and thickness (``sqrt(gamma a)``): why a wall was not found.
 
 **How the main walls are found independently of EM** (:func:`independent_walls`),
 on the same preprocessed points, using only their x-y positions, reduced to a
@@ -27,9 +52,9 @@ dominate):
 4. *Segmentation*: a wall's points are the fitted points within 0.10 m of its
    line.
 
-The walls are found on the full-resolution cloud (``preprocess`` with no voxel
-budget: floor and ceiling removed only), so they do not depend on the budget the
-EM fit uses.
+The walls are found on the full-resolution cloud (``preprocess`` with no voxel,
+no budget and no self-return filter: floor and ceiling removed only), so they do
+not depend on the preprocessing the EM fit uses.
 
 **The EM check** (:func:`em_wall_coverage`): an EM component covers a wall when
 its yaw is within 3 deg of the wall's and its mean lies within 0.15 m of the
@@ -57,6 +82,15 @@ SCANS = {
 }
 #: walls each scan must show (the VLP-16 frame's four walls are required)
 REQUIRED_WALLS = {"vlp16_room": 4, "pcl_room_scan1": 4}
+
+#: preprocessing variants (see the module docstring): preprocess keywords, near-field cut (m)
+VARIANTS = {
+    "defaults": ({}, None),
+    "previous_defaults": ({"remove_self": False, "voxel": None}, None),
+    "no_near_field": ({}, 1.0),
+}
+#: preprocess keywords of the independent wall estimate: floor and ceiling removal only
+RAW = {"remove_self": False, "voxel": None, "max_points": None}
 
 YAW_TOL_DEG = 3.0
 OFFSET_TOL = 0.15
@@ -187,6 +221,20 @@ def em_wall_coverage(fit, points, walls):
             c, s = math.cos(fit.theta[j]), math.sin(fit.theta[j])
             offs.append(abs(float(fit.mu[j, 1] * c - fit.mu[j, 0] * s)))
         best = max(comps, key=lambda j: np.count_nonzero(labels[m] == j)) if comps else None
+        # the components holding most of the wall's points, covering or not
+        js, cn = np.unique(labels[m], return_counts=True)
+        near = []
+        for j, c in sorted(zip(js.tolist(), cn.tolist()), key=lambda t: -t[1])[:3]:
+            if j < 0:
+                near.append({"component": "junk", "n_points": int(c)})
+                continue
+            dyaw = abs((float(fit.theta[j]) - w["yaw"] + math.pi / 2) % math.pi - math.pi / 2)
+            near.append({"component": int(j), "n_points": int(c),
+                         "yaw_error_deg": round(math.degrees(dyaw), 2),
+                         "mean_to_line_m": round(float(fit.mu[j, :2] @ w["normal"]
+                                                       - w["signed_offset"]), 3),
+                         "length_m": round(math.sqrt(12.0 * float(fit.a[j])), 2),
+                         "thickness_sd_m": round(math.sqrt(fit.gamma * float(fit.a[j])), 3)})
         rows.append({
             "yaw_deg": round(math.degrees(w["yaw"]), 2),
             "offset_m": round(w["offset"], 3),
@@ -198,40 +246,101 @@ def em_wall_coverage(fit, points, walls):
             "em_main_component": best,
             "coverage": round(cov, 3),
             "found": bool(comps) and cov >= COVER_MIN,
+            "most_points_in": near,
         })
     return rows
 
 
-def run_scan(name, path, *, max_points=20000, threads=None, seed=0):
-    """Load, preprocess, fit with EM and check the walls; a JSON-able dict."""
+def match_wall_objects(objects, walls):
+    """List the result's wall objects (p >= 0.5) and the main wall each matches (3 deg, 0.15 m)."""
+    rows = []
+    for i, o in enumerate(objects):
+        if o.get("kind") != "wall" or o.get("probability", 0.0) < 0.5:
+            continue
+        yaw = float(o["yaw"]) % math.pi
+        cx, cy = float(o["center"][0]), float(o["center"][1])
+        off = abs(cy * math.cos(yaw) - cx * math.sin(yaw))
+        match = None
+        for wi, w in enumerate(walls):
+            dyaw = abs((yaw - w["yaw"] + math.pi / 2) % math.pi - math.pi / 2)
+            dist = cx * w["normal"][0] + cy * w["normal"][1] - w["signed_offset"]
+            if math.degrees(dyaw) <= YAW_TOL_DEG and abs(dist) <= OFFSET_TOL:
+                match = wi
+        rows.append({"object": i, "yaw_deg": round(math.degrees(yaw), 2),
+                     "offset_m": round(off, 3), "center": [round(cx, 3), round(cy, 3)],
+                     "probability": round(o["probability"], 3), "n_points": o.get("n_points"),
+                     "main_wall": match})
+    return rows
+
+
+def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="defaults",
+             walls=None, objects=None):
+    """Load, preprocess (``variant``), fit with EM and check the walls; a JSON-able dict.
+
+    ``objects`` (default: for the ``defaults`` variant): also fit as ``bayesdock fit
+    --method em`` does and match the result's wall objects to the walls.
+    """
     import numpy as np
 
     from bayesdock.em import select_k
-    from bayesdock.scan import load_scan, preprocess
+    from bayesdock.scan import Scan, load_scan, preprocess
 
+    kw, near_cut = VARIANTS[variant]
     t0 = time.perf_counter()
     scan = load_scan(path)
     t1 = time.perf_counter()
-    pre = preprocess(scan, max_points=max_points)
-    t2 = time.perf_counter()
+    pre = preprocess(scan, max_points=max_points, **kw)
     P = pre.points
+    n_near_cut = 0
+    if near_cut is not None:
+        far = np.hypot(P[:, 0], P[:, 1]) >= near_cut
+        n_near_cut = int(np.count_nonzero(~far))
+        P = np.ascontiguousarray(P[far])
+    t2 = time.perf_counter()
     sel = select_k(P, seed=seed, threads=threads)
     t3 = time.perf_counter()
     fit = sel.best
-    # the walls from the full-resolution cloud (floor and ceiling removed, no voxel budget)
-    walls = independent_walls(preprocess(scan, max_points=None).points)
+    if walls is None:  # from the full-resolution cloud (floor and ceiling removed only)
+        walls = independent_walls(preprocess(Scan(scan.points), **RAW).points)
     rows = em_wall_coverage(fit, P, walls)
+    obj = None
+    if objects if objects is not None else variant == "defaults":
+        from bayesdock.pipeline import fit_scan
+
+        t4 = time.perf_counter()
+        res = fit_scan(P, method="em", seed=seed)
+        objs = match_wall_objects(res["objects"], walls)
+        found = sorted({o["main_wall"] for o in objs if o["main_wall"] is not None})
+        for wi, r in enumerate(rows):
+            r["found_as_wall_object"] = wi in found
+        obj = {"seconds": round(time.perf_counter() - t4, 3), "k": res["k"]["map"],
+               "kinds": [o["kind"] for o in res["objects"]], "wall_objects": objs,
+               "walls_found_as_objects": len(found),
+               "dock": {"found": bool(res["dock"]["found"]), "reason": res["dock"].get("reason"),
+                        "object": res["dock"].get("object")}}
     lab = fit.labels(P)
     behind = P[:, 1] < 0
+    rh = np.hypot(P[:, 0], P[:, 1])
+    d = pre.diagnostics
+    sr = {k: v for k, v in d["self_returns"].items()}
     return {
         "scan": name,
+        "variant": variant,
+        "preprocess_keywords": {**kw, "max_points": max_points},
+        "near_field_cut_m": near_cut,
+        "n_near_field_cut": n_near_cut,
         "file": str(path.relative_to(ROOT)),
         "n_points": scan.n_points,
         "n_fitted": int(P.shape[0]),
+        "fraction_fitted_within_1m": round(float((rh < 1.0).mean()), 3),
         "fraction_behind_sensor_y_lt_0": round(float(behind.mean()), 3),
         "fraction_behind_fitted_to_components": round(float((lab[behind] >= 0).mean()), 3),
-        "preprocess": {k: pre.diagnostics.get(k) for k in
-                       ("floor_z", "ceiling_z", "voxel_size", "removed")},
+        "preprocess": {"floor_z": d.get("floor_z"), "ceiling_z": d.get("ceiling_z"),
+                       "floor": d["floor"].get("reason", "found"),
+                       "ceiling": d["ceiling"].get("reason", "found"),
+                       "self_returns": sr, "voxel_size": d.get("voxel_size"),
+                       "voxel_auto": d.get("voxel_auto"), "voxel_default": d.get("voxel_default"),
+                       "removed": d.get("removed")},
         "seconds": {"load": round(t1 - t0, 3), "preprocess": round(t2 - t1, 3),
                     "em_select_k": round(t3 - t2, 3), "total": round(t3 - t0, 3)},
         "em": {"k": fit.k, "scores": {str(k): round(v, 1) for k, v in sel.scores.items()},
@@ -246,6 +355,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0):
         "walls": rows,
         "walls_found": sum(r["found"] for r in rows),
         "walls_required": REQUIRED_WALLS.get(name),
+        "pipeline": obj,
     }
 
 
@@ -256,7 +366,19 @@ def main(argv=None):
                     help="preprocess voxel budget (default 20000, as the CLI)")
     ap.add_argument("--threads", type=int, default=None, help="Numba threads")
     ap.add_argument("--out", default=str(ROOT / "reports" / "real_scans.json"))
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help="comma-separated preprocessing variants (default: "
+                         + ", ".join(VARIANTS) + ")")
+    ap.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan names")
     a = ap.parse_args(argv)
+    variants = [v for v in a.variants.split(",") if v]
+    names = [n for n in a.scans.split(",") if n]
+    for v in variants:
+        if v not in VARIANTS:
+            ap.error(f"unknown variant {v!r} (known: {', '.join(VARIANTS)})")
+    for n in names:
+        if n not in SCANS:
+            ap.error(f"unknown scan {n!r} (known: {', '.join(SCANS)})")
     import numba
 
     res = {"schema": "bayesdock.bench.real_scans/1", "method": METHOD,
@@ -265,28 +387,60 @@ def main(argv=None):
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                        "numba_threads": a.threads or numba.config.NUMBA_NUM_THREADS,
                        "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY")},
-           "max_points": a.max_points, "scans": []}
+           "max_points": a.max_points, "variants": {v: {"preprocess": VARIANTS[v][0],
+                                                         "near_field_cut_m": VARIANTS[v][1]}
+                                                     for v in variants},
+           "scans": []}
     print(METHOD, file=sys.stderr)
-    for name, path in SCANS.items():
-        r = run_scan(name, path, max_points=a.max_points, threads=a.threads)
-        res["scans"].append(r)
-        s = r["seconds"]
-        print(f"\n{name}: {r['n_points']} points, {r['n_fitted']} fitted, EM k = {r['em']['k']}; "
-              f"load {s['load']:.2f} s, preprocess {s['preprocess']:.2f} s, "
-              f"EM {s['em_select_k']:.2f} s, total {s['total']:.2f} s", file=sys.stderr)
-        print(f"  {'wall yaw':>9} {'offset':>7} {'points':>6}  {'EM yaw(s)':<22} "
-              f"{'EM offset(s)':<22} coverage found", file=sys.stderr)
-        for w in r["walls"]:
-            print(f"  {w['yaw_deg']:9.2f} {w['offset_m']:7.3f} {w['n_points']:6d}  "
-                  f"{str(w['em_yaw_deg']):<22} {str(w['em_offset_m']):<22} "
-                  f"{w['coverage']:8.2f} {w['found']}", file=sys.stderr)
-        print(f"  walls found: {r['walls_found']} of {len(r['walls'])} "
-              f"(required {r['walls_required']})", file=sys.stderr)
+    from bayesdock.scan import Scan, load_scan, preprocess
+
+    for name in names:
+        path = SCANS[name]
+        walls = independent_walls(preprocess(Scan(load_scan(path).points), **RAW).points)
+        for variant in variants:
+            r = run_scan(name, path, max_points=a.max_points, threads=a.threads,
+                         variant=variant, walls=walls)
+            res["scans"].append(r)
+            _print_scan(r)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
     print(f"wrote {out}", file=sys.stderr)
     return 0
+
+
+def _print_scan(r):
+    """Print one row of the table (stderr)."""
+    name = f"{r['scan']} [{r['variant']}]"
+    s = r["seconds"]
+    p = r["preprocess"]
+    print(f"\n{name}: {r['n_points']} points, {r['n_fitted']} fitted "
+          f"({r['fraction_fitted_within_1m']:.0%} within 1 m; voxel {p['voxel_size']}, "
+          f"self-returns removed {p['removed']['self_returns']}), EM k = {r['em']['k']}; "
+          f"load {s['load']:.2f} s, preprocess {s['preprocess']:.2f} s, "
+          f"EM {s['em_select_k']:.2f} s, total {s['total']:.2f} s", file=sys.stderr)
+    print(f"  {'wall yaw':>9} {'offset':>7} {'points':>6}  {'EM yaw(s)':<22} "
+          f"{'EM offset(s)':<22} coverage found", file=sys.stderr)
+    for w in r["walls"]:
+        print(f"  {w['yaw_deg']:9.2f} {w['offset_m']:7.3f} {w['n_points']:6d}  "
+              f"{str(w['em_yaw_deg']):<22} {str(w['em_offset_m']):<22} "
+              f"{w['coverage']:8.2f} {w['found']}", file=sys.stderr)
+        if not w["found"]:
+            why = "; ".join(
+                f"c{c['component']}: {c['n_points']} pts" if c["component"] == "junk" else
+                f"c{c['component']}: {c['n_points']} pts, yaw err {c['yaw_error_deg']} deg, "
+                f"mean {c['mean_to_line_m']:+.2f} m from line, length {c['length_m']} m, "
+                f"thickness sd {c['thickness_sd_m']} m" for c in w["most_points_in"])
+            print(f"      most of its points in: {why}", file=sys.stderr)
+    print(f"  walls found: {r['walls_found']} of {len(r['walls'])} "
+          f"(required {r['walls_required']})", file=sys.stderr)
+    o = r.get("pipeline")
+    if o:
+        objs = ", ".join(f"({w['yaw_deg']}, {w['offset_m']} -> {w['main_wall']})"
+                         for w in o["wall_objects"])
+        print(f"  bayesdock fit --method em: k = {o['k']}, objects {o['kinds']}; wall objects "
+              f"(yaw deg, offset m -> main wall): {objs}; main walls found as wall objects: "
+              f"{o['walls_found_as_objects']} of {len(r['walls'])}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -17,10 +17,12 @@ from hypothesis.extra import numpy as hnp
 
 from bayesdock.errors import InputError
 from bayesdock.scan import (
+    DEFAULT_VOXEL,
     SUPPORTED_EXTENSIONS,
     Scan,
     ScanWarning,
     find_horizontal_surface,
+    find_self_returns,
     load_scan,
     lzf_decompress,
     preprocess,
@@ -183,6 +185,15 @@ def _mk_npy(d: Path, name, arr, allow_pickle=False):
     p = d / name
     with open(p, "wb") as f:
         np.save(f, arr, allow_pickle=allow_pickle)
+    return p
+
+
+def _unbalanced_npy(d: Path):
+    p = _mk_npy(d, "unbalanced.npy", cloud(20))
+    b = bytearray(p.read_bytes())
+    i = b.index(b"(20, 3)")
+    b[i + 6] = ord(" ")  # "(20, 3 " : the shape's bracket never closes
+    p.write_bytes(bytes(b))
     return p
 
 
@@ -366,6 +377,8 @@ MALFORMED = {
     "npy_garbage": (lambda d: write(d / "junk.npy", b"\x93NUMPY garbage"), "not a valid .npy"),
     "npy_not_npy": (lambda d: write(d / "text.npy", "1 2 3\n" * 20), "not a valid .npy"),
     "npy_empty_array": (lambda d: _mk_npy(d, "none.npy", np.zeros((0, 3))), "no points"),
+    # an unbalanced bracket in the header: numpy's tokenizer raises tokenize.TokenError
+    "npy_header_unbalanced": (lambda d: _unbalanced_npy(d), "not a valid .npy"),
 }
 
 
@@ -719,7 +732,7 @@ def test_floor_and_ceiling_removed():
     assert abs(d["floor_z"] + 0.5) < 0.02 and abs(d["ceiling_z"] - 1.5) < 0.02
     assert d["removed"]["ceiling"] >= 1200
     d2 = preprocess(Scan(pts), max_points=None, remove_floor=False,
-                    remove_ceiling=False).diagnostics
+                    remove_ceiling=False, voxel=None).diagnostics
     assert d2["removed"]["floor"] == d2["removed"]["ceiling"] == 0 and d2["n_out"] == len(pts)
 
 
@@ -758,19 +771,24 @@ def test_real_room_floor_and_ceiling():
     assert d["n_out"] <= 20000 and d["voxel_auto"]
     assert out.points[:, 2].min() > -1.3 and out.points[:, 2].max() < 1.6
     v = preprocess(load_scan(REAL / "vlp16_room.pcd")).diagnostics
-    assert v["n_out"] > 10000  # no floor or ceiling in view: little removed
+    # no floor or ceiling in view (the lowest beam, -12.9 deg, reaches z = -0.71 m at
+    # most; the highest stays below 2.2 m): only the 2 cm voxel thins the near field
+    assert not v["floor"]["found"] and not v["ceiling"]["found"]
+    assert v["removed"]["floor"] == v["removed"]["ceiling"] == 0
+    assert v["voxel_default"] and v["voxel_size"] == DEFAULT_VOXEL
+    assert 8500 < v["n_out"] < 10500
 
 
 def test_ranges_and_diagnostics():
     pts = np.concatenate(list(room().values()))
     pts = np.r_[pts, np.zeros((5, 3)), np.full((3, 3), 0.01), [[30.0, 0, 0], [0, 40.0, 1]]]
-    out = preprocess(Scan(pts), max_range=10.0, max_points=None, remove_floor=False)
+    out = preprocess(Scan(pts), max_range=10.0, max_points=None, remove_floor=False, voxel=None)
     d = out.diagnostics
     assert d["removed"]["near_zero"] == 8
     assert d["removed"]["max_range"] == 2
     assert d["n_in"] == len(pts) and d["n_out"] == len(pts) - 10
-    for key in ("floor", "ceiling", "floor_z", "ceiling_z", "voxel_size", "voxel_auto",
-                "seconds", "params"):
+    for key in ("self_returns", "floor", "ceiling", "floor_z", "ceiling_z", "voxel_size",
+                "voxel_auto", "voxel_default", "seconds", "params"):
         assert key in d
     assert np.linalg.norm(out.points, axis=1).min() >= 0.05
 
@@ -787,9 +805,114 @@ def test_voxel_downsampling():
     assert a.diagnostics["n_out"] <= 500 and a.diagnostics["voxel_auto"]
     assert a.diagnostics["n_out"] > 250  # not over-coarsened
     np.testing.assert_array_equal(a.points, b.points)
+    # the budget's voxel is about the smallest that fits, also when the first guess fits
+    from bayesdock.scan import _voxel_count
+
+    kept = preprocess(Scan(pts), voxel=None, max_points=None).points  # floor, ceiling gone
+    for mp in (500, 2000):
+        d = preprocess(Scan(pts), voxel=None, max_points=mp).diagnostics
+        assert d["voxel_auto"] and d["n_out"] <= mp
+        assert _voxel_count(kept, d["voxel_size"] / 1.15) > mp  # counts are not monotonic
+    # the PCL room scan: the first guess (4.1 cm) fits the 20 000 budget; 2.7 cm is enough
+    pcl = load_scan(REAL / "pcl_room_scan1.pcd")
+    kept = preprocess(pcl, voxel=None, max_points=None, remove_self=False).points
+    d = preprocess(pcl, voxel=None, remove_self=False).diagnostics
+    assert d["voxel_auto"] and 19000 < d["n_out"] <= 20000
+    assert _voxel_count(kept, d["voxel_size"] / 1.15) > 20000
     # a given voxel that leaves too many is enlarged
     c = preprocess(Scan(pts), voxel=0.01, max_points=300)
     assert c.diagnostics["n_out"] <= 300 and c.diagnostics["voxel_size"] > 0.01
+
+
+def mount_ring(n=6000, seed=0):
+    """Returns of a sensor's base plate: a disc 6-12 cm below it, all around."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2 * np.pi, n)
+    r = rng.uniform(0.04, 0.16, n)
+    return np.c_[r * np.cos(a), r * np.sin(a), rng.uniform(-0.12, -0.06, n)]
+
+
+def test_self_returns_removed():
+    """A dense shell all around the sensor is dropped, with what lies inside it; the room stays."""
+    room_pts = np.concatenate(list(room(floor=False).values()))
+    ring = mount_ring()
+    pts = np.r_[room_pts, ring]
+    res = find_self_returns(pts)
+    assert res["found"] and res["coverage"] >= 0.95
+    assert 0.05 < res["inner"] < res["outer"] < 0.22
+    out = preprocess(Scan(pts), max_points=None, voxel=None)
+    d = out.diagnostics
+    assert d["self_returns"]["found"]
+    assert d["removed"]["self_returns"] >= 0.995 * len(ring)
+    assert d["removed"]["self_returns"] <= len(ring) + 5
+    assert np.count_nonzero(np.linalg.norm(out.points, axis=1) < 0.25) <= 0.005 * len(ring)
+    off = preprocess(Scan(pts), max_points=None, voxel=None, remove_self=False).diagnostics
+    assert off["removed"]["self_returns"] == 0 and off["self_returns"]["reason"] == "not requested"
+
+
+def _box_face(dist, width, n_az_deg=0.5, seed=0):
+    """A box face ``width`` wide at ``dist`` ahead (y) as the simulator scans it: 16 beams
+    over +-15 deg, ``n_az_deg`` azimuth steps, 5 mm noise."""
+    rng = np.random.default_rng(seed)
+    half = np.arctan2(width / 2, dist)
+    az = np.arange(-half, half, np.radians(n_az_deg))
+    el = np.radians(np.linspace(-15, 15, 16))
+    A, E = np.meshgrid(az, el)
+    t = dist / (np.cos(E) * np.cos(A))
+    P = np.c_[(t * np.cos(E) * np.sin(A)).ravel(), (t * np.cos(E) * np.cos(A)).ravel(),
+              (t * np.sin(E)).ravel()]
+    return P + rng.normal(0, 0.005, P.shape)
+
+
+def test_close_docking_target_is_not_a_self_return():
+    """A box face 0.5 m ahead (a narrow sector), with a wall behind, is kept, and so is a room
+    seen by a 180-deg sensor: only a shell around most of the full circle counts."""
+    box = _box_face(0.5, 0.4)
+    wall = _box_face(3.0, 6.0, seed=1)
+    pts = np.r_[box, wall]
+    res = find_self_returns(pts)
+    assert not res["found"] and res["coverage"] < 0.2, res
+    d = preprocess(Scan(pts), max_points=None, voxel=None).diagnostics
+    assert d["removed"]["self_returns"] == 0
+    # the default voxel thins the box face (samples 4 mm apart along a beam, 17 mm between
+    # beams) but keeps about one point per 2 cm cell of it, and its shape
+    out = preprocess(Scan(pts), max_points=None).points
+    near = out[np.linalg.norm(out, axis=1) < 0.7]
+    assert 0.4 * len(box) < len(near) < 0.8 * len(box)
+    assert np.ptp(near[:, 0]) > 0.38 and abs(np.median(near[:, 1]) - 0.5) < 0.01
+    # a half circle of dense returns at 0.3 m (a 180-deg sensor against a curved hull)
+    a = np.linspace(0, np.pi, 3000)
+    half = np.c_[0.3 * np.cos(a), 0.3 * np.sin(a), np.zeros_like(a)]
+    assert not find_self_returns(np.r_[half, wall])["found"]
+
+
+def test_real_scans_self_returns():
+    """The PCL scanner's base plate (all around, 0.1-0.2 m) goes; the VLP-16 frame's nearby
+    objects (0.5-1 m, ranges changing with bearing, 60 % of bearings at most) stay."""
+    pcl = preprocess(load_scan(REAL / "pcl_room_scan1.pcd"), voxel=None, max_points=None)
+    s = pcl.diagnostics["self_returns"]
+    assert s["found"] and s["coverage"] >= 0.95 and 0.08 < s["inner"] < s["outer"] < 0.25
+    assert 19000 < pcl.diagnostics["removed"]["self_returns"] < 21500
+    assert abs(pcl.diagnostics["floor_z"] + 1.26) < 0.02  # floor and ceiling as before
+    assert abs(pcl.diagnostics["ceiling_z"] - 1.68) < 0.02
+    vlp = preprocess(load_scan(REAL / "vlp16_room.pcd"), voxel=None, max_points=None)
+    s = vlp.diagnostics["self_returns"]
+    assert not s["found"] and 0.4 < s["coverage"] < 0.7
+    assert vlp.diagnostics["n_out"] == vlp.diagnostics["n_in"]
+
+
+def test_default_voxel_leaves_simulated_scans_alone():
+    """The 2 cm default voxel hardly touches the simulator's sparse scans (0.5 deg steps)."""
+    from sim import simulate
+
+    lost = []
+    for seed in range(5000, 5012):
+        sc = simulate("random", seed=seed)
+        out = preprocess(Scan(sc.points), max_points=None)
+        d = out.diagnostics
+        assert d["voxel_default"] and not d["self_returns"]["found"]
+        lost.append(1 - d["n_out"] / d["n_in"])
+    assert np.median(lost) < 0.01 and max(lost) < 0.08, lost
 
 
 def test_voxel_centroids():
