@@ -87,6 +87,11 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
     f.add_argument("--trace", default=None, help="write the RJMCMC trace as NetCDF (.nc)")
     f.add_argument("--no-preprocess", action="store_true", help="use the points as they are")
+    f.add_argument("--checkpoint", default=None, metavar="FILE",
+                   help="rjmcmc: keep the chains in FILE as they run, at the end and on Ctrl-C")
+    f.add_argument("--checkpoint-every", type=_pos_int("--checkpoint-every"), default=None, metavar="N",
+                   help="rewrite the checkpoint after every N sweeps of a chain (default 200, at most every 30 s)")
+    f.add_argument("--resume", action="store_true", help="continue the run kept in --checkpoint FILE")
     f.add_argument("--out", required=True, help="RESULT.json to write")
 
     r = sub.add_parser("report", help="HTML report of a result")
@@ -139,7 +144,7 @@ def _cmd_simulate(a):
 
 
 def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=None, trace=None,
-              preprocess=True, standoff=0.5, target="box"):
+              preprocess=True, standoff=0.5, target="box", **rj):
     from bayesdock.pipeline import fit_scan
     from bayesdock.priors import PriorsError, load_priors
     from bayesdock.result import write_json
@@ -153,7 +158,7 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
     scan = _load_points(scan_path, preprocess)
     res = fit_scan(scan.points, method=method, seed=seed, chains=chains, sweeps=sweeps, priors=priors,
                    standoff=standoff, target=target, trace_path=trace, progress=sys.stderr.isatty(),
-                   preprocess_info=scan.diagnostics or None)
+                   preprocess_info=scan.diagnostics or None, **rj)
     res["diagnostics"]["scan"] = str(scan_path)
     write_json(out, res)
     return res, scan
@@ -164,8 +169,28 @@ def _cmd_fit(a):
     trace = _out_path(a.trace, (".nc",)) if a.trace else None
     if a.standoff <= 0:
         raise InputError(f"--standoff must be > 0, got {a.standoff}")
-    res, _ = _fit_file(a, a.scan, out, a.method, a.seed, a.chains, a.sweeps, a.priors, trace,
-                       not a.no_preprocess, a.standoff, a.target)
+    rj = {}
+    if a.checkpoint or a.resume or a.checkpoint_every:
+        from samplers.checkpoint import precheck
+
+        if not a.checkpoint:
+            raise InputError("--resume and --checkpoint-every need --checkpoint FILE")
+        if a.method != "rjmcmc":
+            raise InputError("--checkpoint is for --method rjmcmc")
+        precheck(a.checkpoint, a.resume)
+        rj = {"checkpoint": a.checkpoint, "checkpoint_every": a.checkpoint_every, "resume": a.resume}
+    interrupted = ()
+    if a.method == "rjmcmc":
+        from samplers.rjmcmc import SamplingInterrupted as interrupted
+    try:
+        res, _ = _fit_file(a, a.scan, out, a.method, a.seed, a.chains, a.sweeps, a.priors, trace,
+                           not a.no_preprocess, a.standoff, a.target, **rj)
+    except interrupted as e:
+        kept = (f"kept in {e.checkpoint}; continue with the same command and --resume" if e.checkpoint else
+                "not kept (--checkpoint FILE keeps them)")
+        print(f"bayesdock: interrupted: chains finished {', '.join(map(str, e.done))} of {e.sweeps} sweeps, "
+              f"{kept}; {out} not written", file=sys.stderr)
+        return 130
     _say(res, out)
     return 0
 

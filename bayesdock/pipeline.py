@@ -23,7 +23,8 @@ __all__ = ["fit_scan", "component_labels"]
 def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps: int | None = None,
              standoff: float = 0.5, target: str = "box", priors: PlanePriors | None = None,
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
-             previous=None, feedback_rounds: int = 2, prefer_goal=None) -> dict:
+             previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
+             checkpoint_every=None, resume: bool = False) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -49,6 +50,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The previous scan's components (mean, yaw, a, b) moved into this
         frame by odometry: a start for EM (priors from the last scan); used
         by the closed loop.
+    checkpoint, checkpoint_every, resume
+        RJMCMC only: passed to :func:`samplers.rjmcmc.sample_planes`.
     """
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
@@ -87,6 +90,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
 
         t = time.perf_counter()
         kw = {} if sweeps is None else {"sweeps": int(sweeps)}
+        if checkpoint is not None or resume:
+            kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
         posterior = sample_planes(X, priors, chains=chains, seed=rng.integers(2**63), init=sel,
                                   progress=progress, **kw)
         timings["rjmcmc_seconds"] = time.perf_counter() - t

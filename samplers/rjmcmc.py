@@ -10,6 +10,15 @@ per chain, so the result depends only on the seed) and returns a
 Each sweep is (e) split/merge, (f) birth/death, (a) weights, (b) means, yaws
 and sizes, (d) the hyperparameters, (c) allocations; the derivations are in
 ``docs/rjmcmc_plane.md``.
+
+Long runs: each chain runs in blocks of ``checkpoint_every`` sweeps and hands
+every finished block (outputs, sampler state, generator state) to the parent,
+which can keep them in a checkpoint file (:mod:`samplers.checkpoint`).  A
+block boundary is invisible to the chain (the compiled sweeps draw from the
+chain's own ``numpy.random.Generator``, whose state is carried along with the
+sampler state), so a run resumed from a checkpoint (``resume=True``) is
+bit-identical to an uninterrupted one.  Ctrl-C stops the workers, keeps every
+finished block and raises :class:`SamplingInterrupted`.
 """
 
 from __future__ import annotations
@@ -23,11 +32,12 @@ import numpy as np
 from bayesdock.em import ConvergenceWarning, EMResult, EMSelection, select_k
 from bayesdock.errors import InputError
 from bayesdock.priors import PlanePriors
-from samplers.chains import default_processes, run_chains
+from samplers import checkpoint as ckpt
+from samplers.chains import ChainsInterrupted, chain_generators, default_processes, run_chains
 from samplers.families import plane3d
 from samplers.posterior import PlanePosterior
 
-__all__ = ["sample_planes", "em_starts"]
+__all__ = ["sample_planes", "em_starts", "SamplingInterrupted"]
 
 
 def _validate(points) -> np.ndarray:
@@ -105,8 +115,24 @@ def _all_fits(init, starts) -> list[EMResult]:
     return list(starts)
 
 
+def _block(rng, model, state, start: int, nb: int, burn: int, thin: int, report):
+    """Sweeps ``start .. start + nb - 1`` of a chain as one :func:`plane3d.run_chain` call.
+
+    The draws it keeps are those of the whole run (sweep ``it >= burn`` with
+    ``(it - burn) % thin == 0``): inside the block they start at the first such
+    sweep at or after ``start``.
+    """
+    first = burn if start <= burn else burn + -(-(start - burn) // thin) * thin
+    return plane3d.run_chain(rng, model, state, nb, burn=first - start, thin=thin, report=report)
+
+
 def _worker(rng, chain, task, report):
-    """One chain: start from its EM fit, run the compiled sweeps."""
+    """One chain in blocks of ``task["every"]`` sweeps, each sent to the parent when done.
+
+    Starts from its EM fit (or from ``task["resume"][chain]``: the state after
+    sweep ``done``, ``rng`` already moved on to match).  A block's message holds
+    its outputs, the state and generator state at its end and the sweep count.
+    """
     import numba
 
     from bayesdock._jit import set_threads
@@ -114,24 +140,94 @@ def _worker(rng, chain, task, report):
     prev = numba.get_num_threads()
     set_threads(task["threads"])
     try:
-        model = task["model"]
-        fit = task["starts"][chain % len(task["starts"])]
-        state = plane3d.state_from_em(rng, model, fit)
-        t0 = time.perf_counter()
-        out = plane3d.run_chain(rng, model, state, task["sweeps"], burn=task["burn"], thin=task["thin"],
-                                report=report)
+        model, sweeps, burn, thin = task["model"], task["sweeps"], task["burn"], task["thin"]
+        res = task["resume"][chain]
+        if res is not None and res["done"] > 0:
+            state, done, start_k = res["state"], int(res["done"]), int(res["start_k"])
+        else:
+            fit = task["starts"][chain % len(task["starts"])]
+            state, done, start_k = plane3d.state_from_em(rng, model, fit), 0, int(fit.k)
+        while done < sweeps:
+            nb = min(task["every"], sweeps - done)
+            t0 = time.perf_counter()
+            out = _block(rng, model, state, done, nb, burn, thin, report)
+            state = out.pop("state")
+            for key, v in out.items():
+                rows = np.shape(v)[0] if np.ndim(v) else None
+                if key not in ckpt.SUM_KEYS and key not in ckpt.DRAW_KEYS and rows != nb:
+                    raise RuntimeError(f"run_chain output {key!r} is neither per sweep nor known to "
+                                       "samplers.checkpoint (add it to SUM_KEYS or DRAW_KEYS)")
+            done += nb
+            report.send({"done": done, "start_k": start_k, "seconds": time.perf_counter() - t0,
+                         "rng": rng.bit_generator.state, "state": state, "block": out})
     finally:
         set_threads(prev)
-    out["seconds"] = time.perf_counter() - t0
-    out["start_k"] = fit.k
-    out.pop("state")
-    return out
+    return {"done": done}
+
+
+#: sweeps per block (and per checkpoint) when ``checkpoint_every`` is not given
+DEFAULT_CHECKPOINT_EVERY = 200
+#: with the default block size, the checkpoint file is rewritten at most this often (seconds)
+DEFAULT_CHECKPOINT_SECONDS = 30.0
+
+
+class SamplingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) stopped :func:`sample_planes`; what was sampled is kept.
+
+    Attributes
+    ----------
+    done : list of int
+        Sweeps each chain finished.
+    sweeps : int
+        Sweeps per chain the run was asked for.
+    checkpoint : str or None
+        The checkpoint holding every finished sweep (None when none was asked for).
+    posterior : PlanePosterior or None
+        The chains up to the sweep all of them reached (None if that is not past burn-in).
+    """
+
+    def __init__(self, message, *, done, sweeps, checkpoint, posterior):
+        super().__init__(message)
+        self.done, self.sweeps, self.checkpoint, self.posterior = done, sweeps, checkpoint, posterior
+
+
+def _settings(X, model, priors, *, seed, chains, sweeps, burn, thin, prior_only, thickness) -> dict:
+    return {"sampler": "samplers.rjmcmc/plane3d", "seed": ckpt.seed_key(seed), "chains": int(chains),
+            "sweeps": int(sweeps), "burn": int(burn), "thin": int(thin), "priors": priors.to_dict(),
+            "prior_only": bool(prior_only), "thickness": str(thickness), "n_points": int(X.shape[0]),
+            "data_sha256": ckpt.data_digest(X), "model_sha256": ckpt.model_digest(model)}
+
+
+class _Checkpointer:
+    """Collects the chains' blocks in the parent and writes the checkpoint file when due."""
+
+    def __init__(self, path, settings, records, min_interval):
+        self.path, self.settings, self.records = path, settings, records
+        self.min_interval = float(min_interval)
+        self.dirty, self.last = False, time.monotonic()
+
+    def on_message(self, chain, msg):
+        self.records[chain].add_block(msg)
+        self.dirty = True
+
+    def maybe_write(self):
+        if self.dirty and self.path is not None and time.monotonic() - self.last >= self.min_interval:
+            self.write()
+
+    def write(self):
+        if self.path is None:
+            return
+        from bayesdock import __version__
+
+        ckpt.save(self.path, self.settings, self.records, info={"bayesdock": __version__})
+        self.dirty, self.last = False, time.monotonic()
 
 
 def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4, sweeps: int = 2000,
                   burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
                   progress: bool | None = None, prior_only: bool = False, box=None,
-                  thickness: str = "free") -> PlanePosterior:
+                  thickness: str = "free", checkpoint=None, checkpoint_every: int | None = None,
+                  resume: bool = False) -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
 
     Parameters
@@ -165,10 +261,34 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         The component family: ``"free"`` (default) samples each component's
         thickness t; ``"fixed"`` is the paper's t = gamma a, whose p(k) runs to
         k_max on real scenes (``docs/rjmcmc_plane.md`` §8, §10).
+    checkpoint : str or Path, optional
+        Checkpoint file (see :mod:`samplers.checkpoint`), rewritten as the
+        chains go (after every ``checkpoint_every`` sweeps of a chain), when
+        the run ends, and on Ctrl-C.  Without ``resume`` it must not exist yet.
+    checkpoint_every : int, optional
+        Sweeps per block.  Default :data:`DEFAULT_CHECKPOINT_EVERY`, with the
+        file then rewritten at most every :data:`DEFAULT_CHECKPOINT_SECONDS`
+        seconds; given, the file is rewritten after every block.  Blocks do
+        not change the chains.
+    resume : bool
+        Continue the run in ``checkpoint``: the result equals that of one
+        uninterrupted run with these arguments, bit for bit.  The data, seed,
+        chains, priors, ``prior_only``, box, ``thickness`` and the EM fits (through
+        the model they shape) must be the checkpoint's (else ``InputError``);
+        ``sweeps`` may be larger than the checkpoint's (the run is extended) but
+        not smaller than a chain's finished sweeps; ``burn`` and ``thin`` may
+        change when the draws the checkpoint kept cover the new ones.
 
     Returns
     -------
     PlanePosterior
+
+    Raises
+    ------
+    SamplingInterrupted
+        On Ctrl-C (SIGINT) while the chains run: the workers are stopped, every
+        finished block is kept (in ``checkpoint`` when given) and the exception
+        says how far each chain got.
     """
     t0 = time.perf_counter()
     X = _validate(points)
@@ -178,17 +298,71 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     burn = sweeps // 4 if burn is None else int(burn)
     if not 0 <= burn < sweeps:
         raise InputError(f"burn must be in [0, sweeps), got {burn}")
+    if checkpoint_every is not None and int(checkpoint_every) < 1:
+        raise InputError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     if thickness not in plane3d.THICKNESS:
         raise InputError(f"thickness must be one of {', '.join(plane3d.THICKNESS)}, got {thickness!r}")
+    if resume and checkpoint is None:
+        raise InputError("resume needs a checkpoint file")
+    sweeps, thin = int(sweeps), int(thin)
+    if resume:  # before EM: a wrong or damaged file fails at once
+        saved, records = ckpt.load(checkpoint, plane3d.PlaneState)
+    elif checkpoint is not None:
+        ckpt.precheck(checkpoint, resume=False)
     starts = em_starts(X, priors, init, seed=seed)
     # the junk birth/death move proposes components like those of the EM fits
     library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
     model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library)
-    nproc = default_processes(chains) if processes is None else max(1, int(processes))
-    threads = max(1, (os.cpu_count() or 1) // nproc)
-    task = {"model": model, "starts": starts, "sweeps": int(sweeps), "burn": burn, "thin": int(thin),
-            "threads": threads}
-    res = run_chains(_worker, task, seed=seed, chains=chains, processes=nproc, total_sweeps_per_chain=sweeps,
-                     progress=progress, desc="RJMCMC")
-    return PlanePosterior.from_chains(res, model=model, burn=burn, thin=int(thin), seed=seed,
-                                      seconds=time.perf_counter() - t0, prior_only=prior_only)
+    settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
+                         prior_only=prior_only, thickness=thickness)
+    if resume:
+        ckpt.check_settings(checkpoint, saved, settings)
+        most = max(r.done for r in records)
+        if most > sweeps:
+            raise InputError(f"checkpoint has {most} sweeps of a chain, more than the {sweeps} asked for "
+                             "(ask for at least as many)", checkpoint)
+        for c, r in enumerate(records):
+            if not r.rebase_draws(int(saved["burn"]), int(saved["thin"]), burn, thin):
+                raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
+                                 f"{saved['thin']}) do not hold those of burn {burn}, thin {thin}", checkpoint)
+    else:
+        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in chain_generators(seed, chains)]
+    every = int(checkpoint_every) if checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
+    min_interval = 0.0 if checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
+    writer = _Checkpointer(checkpoint, settings, records, min_interval)
+    todo = [r.done < sweeps for r in records]
+    if any(todo):
+        nproc = default_processes(sum(todo)) if processes is None else max(1, int(processes))
+        threads = max(1, (os.cpu_count() or 1) // nproc)
+        task = {"model": model, "starts": starts, "sweeps": sweeps, "burn": burn, "thin": thin,
+                "threads": threads, "every": every,
+                "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
+                           for r in records]}
+        try:
+            run_chains(_worker, task, seed=seed, chains=chains, processes=nproc, total_sweeps_per_chain=sweeps,
+                       progress=progress, desc="RJMCMC", rng_states=[r.rng for r in records],
+                       initial_sweeps=[r.done for r in records], on_message=writer.on_message,
+                       on_idle=writer.maybe_write)
+        except ChainsInterrupted:
+            writer.write()
+            raise _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0) from None
+    writer.write()  # the finished run: resumable to extend it
+    return PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
+                                      seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
+
+
+def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0):
+    done = [r.done for r in records]
+    m = min(done)
+    post = None
+    if m > burn:
+        post = PlanePosterior.from_chains([r.result(m, burn, thin) for r in records], model=model, burn=burn,
+                                          thin=thin, seed=seed, seconds=time.perf_counter() - t0,
+                                          prior_only=prior_only)
+    msg = f"interrupted: chains finished {', '.join(map(str, done))} of {sweeps} sweeps; "
+    if checkpoint is not None:
+        msg += f"kept in checkpoint {checkpoint} (continue with the same settings and resume)"
+    else:
+        msg += "not kept in a file (no checkpoint was asked for)"
+    return SamplingInterrupted(msg, done=done, sweeps=sweeps, checkpoint=None if checkpoint is None else
+                               str(checkpoint), posterior=post)
