@@ -829,8 +829,7 @@ def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
     for q in range(m):
         i = idx[q]
         proj[q] = c * (xs[i] - p[MX]) + s * (ys[i] - p[MY])
-    srt = np.sort(proj)
-    med = 0.5 * (srt[(m - 1) // 2] + srt[m // 2])
+    med = np.median(proj)
     acc = np.zeros((2, 10))  # n, sx, sy, sz, sxx, sxy, syy, szz (about the parent mean)
     for q in range(m):
         i = idx[q]
@@ -950,14 +949,22 @@ def _points_of(z, j, idx):
 
 
 @njit
-def _draw_split_u(rng, xs, ys, zs, z, j, p, pri, tune, idx, u):
-    """Draw the split's u for component ``j`` (row ``p``) from the blind / data-driven mixture."""
+def _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd):
+    """The data-driven target into ``dd`` (2 NU + 1,): availability flag, u*, scales."""
+    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, dd[1:1 + NU], dd[1 + NU:])
+    dd[0] = 1.0 if ok else 0.0
+
+
+@njit
+def _draw_split_u(rng, xs, ys, zs, z, j, p, pri, tune, idx, u, dd):
+    """Draw the split's u for component ``j`` (row ``p``) from the blind / data-driven mixture.
+
+    The data-driven target is left in ``dd`` for :func:`_split_core` (computed once).
+    """
     m = _points_of(z, j, idx)
-    ustar = np.empty(NU)
-    usd = np.empty(NU)
-    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd)
-    if ok and rng.random() < tune[T_DD]:
-        _draw_u_dd(rng, ustar, usd, u)
+    _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd)
+    if dd[0] > 0.0 and rng.random() < tune[T_DD]:
+        _draw_u_dd(rng, dd[1:1 + NU], dd[1 + NU:], u)
     else:
         _draw_u(rng, tune, u)
 
@@ -1012,8 +1019,11 @@ def _sm_log_ratio(k, p, c1, c2, lq_u, logjac, llr, logpalloc, n1, n2, logq_pair,
 
 @njit
 def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
-                j, u, ualloc, newpar, newstats, idx, side):
+                j, u, ualloc, newpar, newstats, idx, side, dd):
     """Deterministic split of component ``j`` given ``u`` (NU,) and allocation uniforms.
+
+    ``dd`` holds the data-driven proposal's target for j (from
+    :func:`_draw_split_u`), or ``dd[0] < 0`` to compute it here.
 
     Writes the proposed state to ``newpar``/``newstats`` (child 1 at row j,
     child 2 at row k+1) and, for the ``m`` points of j (``idx[:m]``), their
@@ -1066,10 +1076,9 @@ def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax,
         _add_stats(newstats[row], px, py, pz, 1.0)
     logjac = _split_logjac(p, u, pri, tune)
     lq = _pair_logq(k + 1, newpar, j, k + 1, tune)
-    ustar = np.empty(NU)
-    usd = np.empty(NU)
-    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd)
-    lqu = _log_q_mix(u, pri, tune, ok, ustar, usd)
+    if dd[0] < 0.0:
+        _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd)
+    lqu = _log_q_mix(u, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
     lr = _sm_log_ratio(k, p, c1, c2, lqu, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq, hyp, pri,
                        logpk, kmax, tune)
     return lr, m
@@ -1179,11 +1188,12 @@ def _split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
         return
     if rng.random() < bk:
         j = 1 + rng.integers(0, k)
-        _draw_split_u(rng, xs, ys, zs, z, j, par[j], pri, tune, idx, u)
+        dd = np.empty(2 * NU + 1)
+        _draw_split_u(rng, xs, ys, zs, z, j, par[j], pri, tune, idx, u, dd)
         for t in range(int(stats[j, 0])):
             ualloc[t] = rng.random()
         lr, m = _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
-                            j, u, ualloc, newpar, newstats, idx, side)
+                            j, u, ualloc, newpar, newstats, idx, side, dd)
         counts[M_SPLIT, 0] += 1
         info[0] = M_SPLIT
         info[2] = lr
@@ -1252,11 +1262,12 @@ def _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
     mstats[hi, :] = 0.0
     _remove_row(mz, k, mpar, mstats, hi)
     j = 1 + rng.integers(0, k - 1)
-    _draw_split_u(rng, xs, ys, zs, mz, j, mpar[j], pri, tune, idx, u)
+    dd = np.empty(2 * NU + 1)
+    _draw_split_u(rng, xs, ys, zs, mz, j, mpar[j], pri, tune, idx, u, dd)
     for t in range(int(mstats[j, 0])):
         ualloc[t] = rng.random()
     lr_s, m = _split_core(xs, ys, zs, xc, yc, zc, mz, k - 1, mpar, mstats, hyp, pri, logpk, kmax, tune, box,
-                          j, u, ualloc, newpar, newstats, idx, side)
+                          j, u, ualloc, newpar, newstats, idx, side, dd)
     lr = lr_m + lr_s
     counts[M_MERGESPLIT, 0] += 1
     info[0] = M_MERGESPLIT
@@ -2171,7 +2182,7 @@ def split_log_ratio(model: PlaneModel, state: PlaneState, j: int, u, ualloc):
     ualloc = np.ascontiguousarray(np.broadcast_to(np.asarray(ualloc, dtype=float), (model.n,)))
     lr, m = _split_core(model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, s.z, s.k, s.par, s.stats,
                         s.hyp, model.pri, model.logpk, model.k_max, model.tune, model.box, int(j),
-                        np.asarray(u, dtype=float), ualloc, newpar, newstats, idx, side)
+                        np.asarray(u, dtype=float), ualloc, newpar, newstats, idx, side, np.full(2 * NU + 1, -1.0))
     z = s.z.copy()
     z[idx[:m][side[:m] == 1]] = s.k + 1
     return float(lr), PlaneState(s.k + 1, newpar, z, newstats, s.hyp.copy())
