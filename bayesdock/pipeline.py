@@ -24,7 +24,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              standoff: float = 0.5, target: str = "box", priors: PlanePriors | None = None,
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
-             checkpoint_every=None, resume: bool = False) -> dict:
+             checkpoint_every=None, resume: bool = False, thickness: str = "free") -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -50,7 +50,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The previous scan's components (mean, yaw, a, b) moved into this
         frame by odometry: a start for EM (priors from the last scan); used
         by the closed loop.
-    checkpoint, checkpoint_every, resume
+    checkpoint, checkpoint_every, resume, thickness
         RJMCMC only: passed to :func:`samplers.rjmcmc.sample_planes`.
     """
     if method not in ("em", "rjmcmc"):
@@ -93,8 +93,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         if checkpoint is not None or resume:
             kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
         posterior = sample_planes(X, priors, chains=chains, seed=rng.integers(2**63), init=sel,
-                                  progress=progress, **kw)
+                                  progress=progress, thickness=thickness, **kw)
         timings["rjmcmc_seconds"] = time.perf_counter() - t
+        diag["thickness"] = thickness
         best = posterior.best_model()
         comps = best.components()
         # k: the occupied components (R&G's k, which counts empty ones too, is in diagnostics)

@@ -118,6 +118,8 @@ def test_nan_rows_dropped_with_warning(tmp_path, capsys):
         (["fit", "x.npz", "--method", "magic", "--out", "o.json"], "invalid choice"),
         (["fit", "x.npz", "--standoff", "-1", "--out", "o.json"], "standoff"),
         (["fit", "x.npz", "--chains", "0", "--out", "o.json"], "chains"),
+        (["fit", "x.npz", "--thickness", "fixed", "--method", "em", "--out", "o.json"], "--thickness is for"),
+        (["fit", "x.npz", "--thickness", "thin", "--out", "o.json"], "invalid choice"),
         (["simulate", "--scene", "nowhere", "--out", "s.npz"], "unknown scene"),
         (["simulate", "--out", "s.txt"], ".npz"),
         (["report", "missing.json", "--out", "r.html"], "no such file"),
@@ -159,3 +161,20 @@ def test_rj1d_command(tmp_path, capsys):
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "bayesdock.cli", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and "bayesdock" in r.stdout
+
+
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_fit_rjmcmc_thickness_family(scan_file, tmp_path, capsys, thickness):
+    """``fit --method rjmcmc --thickness``: the family is used and said; k counts occupied components."""
+    out = tmp_path / "r.json"
+    rc, err = _run(["fit", str(scan_file), "--method", "rjmcmc", "--thickness", thickness, "--sweeps", "60",
+                    "--chains", "2", "--seed", "3", "--out", str(out)], capsys)
+    assert rc == 0, err
+    d = json.loads(out.read_text())
+    assert d["diagnostics"]["thickness"] == thickness
+    comps = d["components"]
+    assert comps and all("t" in c for c in comps)
+    gamma = d["diagnostics"]["priors"]["gamma"]
+    tied = [abs(c["t"] - gamma * c["a"]) <= 1e-9 * max(1.0, c["a"]) for c in comps]
+    assert all(tied) if thickness == "fixed" else not all(tied)
+    assert d["k"]["map"] == len(comps) or str(len(comps)) in d["k"]["posterior"]
