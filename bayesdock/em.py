@@ -28,6 +28,11 @@ One iteration is
    visibility prior's pull); :math:`a` and :math:`b` (closed form, truncated
    at :math:`a_{crit}`, :math:`b_{crit}`).
 
+:func:`select_k`'s free-thickness criterion (:meth:`EMResult.free_thickness_log_lik`)
+is two compiled passes with the same fixed blocks; on large scans the search
+over K runs on a fixed subsample and only the best K are refined on all the
+points (see :func:`select_k`).
+
 The exponential of the E-step is a branch-free polynomial (:func:`_exp_neg`)
 that LLVM vectorises; its relative error is below 2e-15 on :math:`[-10, 0]` and below 5e-14 on
 :math:`[-708, -10]` (fast-math re-association loosens the range reduction there).
@@ -263,6 +268,139 @@ def _log_resp(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, out):
 
 
 @njit
+def _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+    """Pass 1 of :func:`_free_thickness`: per component sum h, sum h (u.d)^2, sum h (u.n)^2 of one block."""
+    n = xs.shape[0]
+    k1 = logc.shape[0]
+    lo = c * 2048
+    hi = min(n, lo + 2048)
+    acc = np.zeros((k1, 3))
+    v = np.empty(k1)
+    for i in range(lo, hi):
+        x, y, z = xs[i], ys[i], zs[i]
+        dx = x - jm[0]
+        dy = y - jm[1]
+        dz = z - jm[2]
+        m = logc[0] - 0.5 * (dx * dx * jinv[0] + dy * dy * jinv[1] + dz * dz * jinv[2])
+        v[0] = m
+        for j in range(1, k1):
+            ux = x - mu[j - 1, 0]
+            uy = y - mu[j - 1, 1]
+            uz = z - mu[j - 1, 2]
+            un = cs[j - 1] * uy - sn[j - 1] * ux
+            q = logc[j] - 0.5 * ((ux * ux + uy * uy + g1 * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
+            v[j] = q
+            m = max(m, q)
+        s = 0.0
+        for j in range(k1):
+            v[j] = math.exp(v[j] - m)
+            s += v[j]
+        s = 1.0 / s
+        for j in range(1, k1):
+            h = v[j] * s
+            ux = x - mu[j - 1, 0]
+            uy = y - mu[j - 1, 1]
+            ud = cs[j - 1] * ux + sn[j - 1] * uy
+            un = cs[j - 1] * uy - sn[j - 1] * ux
+            acc[j, 0] += h
+            acc[j, 1] += h * ud * ud
+            acc[j, 2] += h * un * un
+    for j in range(k1):
+        for q in range(3):
+            mom[c, j, q] = acc[j, q]
+
+
+@njit
+def _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+    """Pass 2 of :func:`_free_thickness`: the free-thickness log likelihood of one block."""
+    n = xs.shape[0]
+    k1 = lc_free.shape[0]
+    lo = c * 2048
+    hi = min(n, lo + 2048)
+    v = np.empty(k1)
+    tot = 0.0
+    for i in range(lo, hi):
+        x, y, z = xs[i], ys[i], zs[i]
+        dx = x - jm[0]
+        dy = y - jm[1]
+        dz = z - jm[2]
+        m = lc_free[0] - 0.5 * (dx * dx * jinv[0] + dy * dy * jinv[1] + dz * dz * jinv[2])
+        v[0] = m
+        for j in range(1, k1):
+            ux = x - mu[j - 1, 0]
+            uy = y - mu[j - 1, 1]
+            uz = z - mu[j - 1, 2]
+            ud = cs[j - 1] * ux + sn[j - 1] * uy
+            un = cs[j - 1] * uy - sn[j - 1] * ux
+            q = lc_free[j] - 0.5 * (ud * ud * inv_ad[j - 1] + un * un * inv_t[j - 1] + uz * uz * inv_b[j - 1])
+            v[j] = q
+            m = max(m, q)
+        s = 0.0
+        for j in range(k1):
+            s += math.exp(v[j] - m)
+        tot += m + math.log(s)
+    ll[c] = tot
+
+
+@pjit
+def _ft_moments_par(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+    for c in prange(mom.shape[0]):
+        _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom)
+
+
+@njit
+def _ft_moments_serial(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+    for c in range(mom.shape[0]):
+        _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom)
+
+
+@pjit
+def _ft_loglik_par(xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+    for c in prange(ll.shape[0]):
+        _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll)
+
+
+@njit
+def _ft_loglik_serial(xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+    for c in range(ll.shape[0]):
+        _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll)
+
+
+@njit
+def _prep(mu, theta, a, b, w_all, gamma, jvar, cs, sn, inv_a, inv_b, logc, jinv, ref):
+    """:func:`_kernel_args` in place (arrays of a :class:`_Workspace`), and the moments' reference points."""
+    k = a.shape[0]
+    l2pi = 1.8378770664093453
+    logc[0] = math.log(w_all[0]) - 0.5 * (3.0 * l2pi + (math.log(jvar[0]) + math.log(jvar[1]) + math.log(jvar[2])))
+    for d in range(3):
+        jinv[d] = 1.0 / jvar[d]
+    lg = math.log(gamma)
+    for j in range(k):
+        cs[j] = math.cos(theta[j])
+        sn[j] = math.sin(theta[j])
+        inv_a[j] = 1.0 / a[j]
+        inv_b[j] = 1.0 / b[j]
+        logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + lg + 2.0 * math.log(a[j]) + math.log(b[j]))
+        for d in range(3):
+            ref[j + 1, d] = mu[j, d]
+
+
+@njit
+def _log_prior_terms(mu, theta, a, b, w_all, alpha, sa, ba, sb, bb, kappa):
+    """The parameter-dependent terms of :func:`log_prior` (its constants are :func:`_log_prior_const`)."""
+    lp = 0.0
+    if alpha != 1.0:
+        for j in range(w_all.shape[0]):
+            lp += (alpha - 1.0) * math.log(w_all[j])
+    for j in range(a.shape[0]):
+        lp -= (sa + 1.0) * math.log(a[j]) + ba / a[j]
+        lp -= (sb + 1.0) * math.log(b[j]) + bb / b[j]
+        if kappa > 0.0:
+            lp += kappa * math.cos(2.0 * (theta[j] - _vis_yaw(mu[j, 0], mu[j, 1])))
+    return lp
+
+
+@njit
 def _vis_yaw(mx, my):
     # yaw of the plane perpendicular to the bearing of (mx, my)
     return math.atan2(my, mx) + 0.5 * math.pi
@@ -379,6 +517,12 @@ class EMResult:
         At the returned parameters.
     history : ndarray of shape (n_iter + 1,)
         Log posterior at each iteration's parameters (non-decreasing).
+    search_points : int
+        0 when EM iterated on all ``n_points`` points.  Otherwise
+        :func:`select_k` found this fit on its search subsample of that many
+        points and did not refine it: ``log_lik``, ``log_post`` and the scores
+        are still those of all the points, but ``history`` and ``n_iter`` are
+        the subsample's.
     """
 
     mu: np.ndarray
@@ -401,6 +545,7 @@ class EMResult:
     best_init: int = 0
     all_log_post: list = field(default_factory=list)
     seconds: float = 0.0
+    search_points: int = 0
 
     @property
     def k(self) -> int:
@@ -424,25 +569,27 @@ class EMResult:
         (across: at least ``floor``, the sensor's range variance).  See
         :func:`select_k` for why this is the right likelihood for choosing K.
         """
-        X = np.ascontiguousarray(points, dtype=np.float64)
-        h = np.exp(self.log_responsibilities(X))
-        lp = np.empty_like(h)
-        jm, jv = self.junk_mean, self.junk_var
-        lp[:, 0] = math.log(self.junk_weight) + np.sum(-0.5 * (X - jm) ** 2 / jv - 0.5 * np.log(2 * np.pi * jv), axis=1)
-        for j in range(self.k):
-            u = X - self.mu[j]
-            c, s = math.cos(self.theta[j]), math.sin(self.theta[j])
-            ud = c * u[:, 0] + s * u[:, 1]
-            un = c * u[:, 1] - s * u[:, 0]
-            hj = h[:, j + 1]
-            nj = max(float(hj.sum()), 1e-12)
-            t = max(floor, float(hj @ (un * un)) / nj)
-            ad = max(self.priors.a_crit, float(hj @ (ud * ud)) / nj)
-            lp[:, j + 1] = (math.log(max(self.weights[j], 1e-300))
-                            - 0.5 * (3 * math.log(2 * math.pi) + math.log(ad) + math.log(t) + math.log(self.b[j]))
-                            - 0.5 * (ud * ud / ad + un * un / t + u[:, 2] ** 2 / self.b[j]))
-        m = lp.max(axis=1, keepdims=True)
-        return float(np.sum(m[:, 0] + np.log(np.exp(lp - m).sum(axis=1))))
+        xs, ys, zs = _soa(points)
+        w_all = np.concatenate([[self.junk_weight], self.weights])
+        mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv = _kernel_args(self.mu, self.theta, self.a, self.b, w_all,
+                                                                    self.gamma, self.junk_mean, self.junk_var)
+        nchunks = max(1, -(-xs.shape[0] // CHUNK))
+        par = nchunks >= PARALLEL_MIN_CHUNKS
+        mom = np.empty((nchunks, self.k + 1, 3))
+        (_ft_moments_par if par else _ft_moments_serial)(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv,
+                                                         mom)
+        mom = mom.sum(axis=0)[1:]  # chunk order: independent of the number of threads
+        nj = np.maximum(mom[:, 0], 1e-12)
+        t = np.maximum(floor, mom[:, 2] / nj)
+        ad = np.maximum(self.priors.a_crit, mom[:, 1] / nj)
+        lc = np.empty(self.k + 1)
+        lc[0] = logc[0]
+        lc[1:] = (np.log(np.maximum(self.weights, 1e-300))
+                  - 0.5 * (3 * math.log(2 * math.pi) + np.log(ad) + np.log(t) + np.log(self.b)))
+        ll = np.empty(nchunks)
+        (_ft_loglik_par if par else _ft_loglik_serial)(xs, ys, zs, mu, cs, sn, jm, jinv, lc, 1.0 / ad, 1.0 / t,
+                                                       inv_b, ll)
+        return float(ll.sum())
 
     def fbic(self, points) -> float:
         """BIC under the free-thickness likelihood (8 parameters per component)."""
@@ -479,6 +626,10 @@ class EMSelection:
     scores: dict
     criterion: str
     best_k: int
+    #: points the search over K ran on (the input's size when there was no subsample)
+    search_points: int = 0
+    #: the K whose fits were refined on all the points after a subsample search
+    refined: tuple = ()
 
     @property
     def best(self) -> EMResult:
@@ -530,6 +681,19 @@ def log_prior(mu, theta, a, b, w_all, priors: PlanePriors) -> float:
     return lp
 
 
+def _log_prior_const(k: int, priors: PlanePriors) -> float:
+    """The terms of :func:`log_prior` that depend on K only."""
+    p = priors
+    kk = k + 1
+    sa, sb = p.a_shape, p.b_shape
+    ba, bb = sa * p.a_expected, sb * p.b_expected
+    c = math.lgamma(kk * p.alpha) - kk * math.lgamma(p.alpha)
+    c += k * (sa * math.log(ba) - math.lgamma(sa)) + k * (sb * math.log(bb) - math.lgamma(sb))
+    if p.kappa_vis > 0:
+        c -= k * _log_vm_norm(p.kappa_vis)
+    return c
+
+
 def _log_vm_norm(kappa: float) -> float:
     """log(pi I0(kappa)): normaliser of the visibility prior on [0, pi)."""
     from scipy.special import i0e
@@ -547,12 +711,17 @@ class _Workspace:
         self.stats = np.empty((self.nchunks, k + 1, NSTAT))
         self.ll = np.empty(self.nchunks)
         self.ref = np.zeros((k + 1, 3))
+        self.cs, self.sn, self.inv_a, self.inv_b = (np.empty(k) for _ in range(4))
+        self.logc = np.empty(k + 1)
+        self.jinv = np.empty(3)
+        self.kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
 
     def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar):
-        args = _kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar)
-        self.ref[1:] = mu
-        kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
-        kern(self.xs, self.ys, self.zs, *args[:9], self.ref, self.stats, self.ll)
+        """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at these parameters."""
+        _prep(mu, theta, a, b, w_all, gamma, jvar, self.cs, self.sn, self.inv_a, self.inv_b, self.logc, self.jinv,
+              self.ref)
+        self.kern(self.xs, self.ys, self.zs, mu, self.cs, self.sn, self.inv_a, self.inv_b, self.logc,
+                  1.0 / gamma - 1.0, jm, self.jinv, self.ref, self.stats, self.ll)
         return float(self.ll.sum()), self.stats.sum(axis=0)
 
 
@@ -663,9 +832,12 @@ def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol):
     converged = False
     ll = -np.inf
     lp_prev = -np.inf
+    lp0 = _log_prior_const(len(a), p)
+    sa, sb = p.a_shape, p.b_shape
+    ba, bb = sa * p.a_expected, sb * p.b_expected
     for it in range(max_iter + 1):
         ll, st = ws.estep(mu, theta, a, b, w_all, p.gamma, jm, jvar)
-        lp = ll + log_prior(mu, theta, a, b, w_all, p)
+        lp = ll + lp0 + _log_prior_terms(mu, theta, a, b, w_all, p.alpha, sa, ba, sb, bb, p.kappa_vis)
         hist.append(lp)
         if it > 0 and (lp - lp_prev) <= tol * ws.n:
             converged = True
@@ -680,7 +852,7 @@ def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol):
 
 def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 10, max_iter: int = 300,
            tol: float = 1e-6, seed=0, init=None, threads: int | None = None, warn: bool = True,
-           extra_starts=None, score=None, screen_iter: int | None = 60) -> EMResult:
+           extra_starts=None, score=None, screen_iter: int | None = 60, junk=None) -> EMResult:
     """Fit the plane mixture by MAP-EM with random restarts.
 
     Parameters
@@ -712,6 +884,10 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     screen_iter : int or None
         With several starts, each runs this many iterations and only the
         best continues to convergence (None: every start runs to the end).
+    junk : tuple, optional
+        ``(mean (3,), var (3,))`` of the junk component (default: from
+        ``points``, see ``docs/derivations.md`` §2); :func:`select_k` passes
+        the full scan's when it searches on a subsample.
 
     Returns
     -------
@@ -724,7 +900,7 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     X = _validate(points, k)
     set_threads(threads)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    jm, jvar = _junk_params(X, priors)
+    jm, jvar = _junk_params(X, priors) if junk is None else (np.asarray(junk[0], float), np.asarray(junk[1], float))
     ws = _Workspace(X, k)
     starts = []
     if init is not None:
@@ -737,6 +913,17 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     while len(starts) < max(1, n_init):
         starts.append(_random_init(rng, X, k, priors))
     starts.extend(extra_starts or [])
+    best = _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score)
+    if warn and not best.converged:
+        warnings.warn(f"EM did not converge in {max_iter} iterations (K={k}); raise max_iter or tol",
+                      ConvergenceWarning, stacklevel=2)
+    best.seconds = time.perf_counter() - t0
+    return best
+
+
+def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score) -> EMResult:
+    """Screen ``starts`` and run the best to convergence (the body of :func:`fit_em`)."""
+
     def as_result(out):
         mu, theta, a, b, w_all, ll, lp, hist, conv, nit = out
         return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(),
@@ -763,17 +950,85 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
         best = as_result(out)
         best.history = np.concatenate([hist0[:-1], best.history])
         best.n_iter += nit0
-    if warn and not best.converged:
-        warnings.warn(f"EM did not converge in {max_iter} iterations (K={k}); raise max_iter or tol",
-                      ConvergenceWarning, stacklevel=2)
     best.n_init, best.best_init, best.all_log_post = len(starts), bi, all_lp
-    best.seconds = time.perf_counter() - t0
     return best
+
+
+#: :func:`select_k` searches over K on a fixed subsample of this many points when
+#: the scan has more than twice as many (then refines the best K on all of them)
+SEARCH_POINTS = 5000
+#: how many K (best scores first) :func:`select_k` refines on all points after a subsample search
+REFINE_K = 2
+_SUBSAMPLE_SEED = 20240607  # the search subsample depends on the data's size only, never on `seed`
+
+
+def _search_subsample(n: int, m: int) -> np.ndarray:
+    """Sorted indices of a fixed pseudo-random subset of ``m`` of ``n`` points.
+
+    Random rather than strided: preprocessed scans come voxel-ordered, and every
+    s-th voxel of a regular grid aliases with the grid.  Sorting keeps the
+    scan's spatial order (the E-step's blocks stay local).
+    """
+    idx = np.random.default_rng(_SUBSAMPLE_SEED).choice(n, size=m, replace=False)
+    idx.sort()
+    return idx
+
+
+def _on_points(fit: EMResult, X, search_points: int) -> EMResult:
+    """``fit`` (found on a subsample) with its log likelihood and log posterior on all of ``X``."""
+    w_all = np.concatenate([[fit.junk_weight], fit.weights])
+    ws = _Workspace(X, fit.k)
+    ll, _ = ws.estep(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.gamma, fit.junk_mean, fit.junk_var)
+    lp = ll + log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.priors)
+    return EMResult(mu=fit.mu, theta=fit.theta, a=fit.a, b=fit.b, weights=fit.weights, junk_weight=fit.junk_weight,
+                    junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
+                    n_iter=fit.n_iter, converged=fit.converged, history=fit.history, priors=fit.priors,
+                    n_points=X.shape[0], n_init=fit.n_init, best_init=fit.best_init, all_log_post=fit.all_log_post,
+                    seconds=fit.seconds, search_points=search_points)
+
+
+def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, tol: float, screen_iter,
+            score) -> EMResult:
+    """The fit for K on all of ``X`` after the search on the subsample ``S``.
+
+    Candidates: the search's fit (``fit``), the ``extra`` starts and, when the
+    refined fit for K - 1 (``prev``) is at hand, the cuts of its heaviest
+    components (:func:`_split_starts`, cut by its labels on all the points).
+    With several, each runs ``screen_iter`` iterations on ``S`` and ``score``
+    (on all the points) picks one; that one runs EM on all the points to
+    convergence.
+    """
+    t0 = time.perf_counter()
+    p = fit.priors
+    starts = [(fit.mu, fit.theta, fit.a, fit.b, np.concatenate([[fit.junk_weight], fit.weights]))]
+    starts += list(extra)
+    if prev is not None and prev.k == fit.k - 1:
+        starts += _split_starts(prev, X, max_children=6)
+    start, bi = starts[0], 0
+    if len(starts) > 1:
+        c = _best_of_starts(_Workspace(S, fit.k), S, starts, p, fit.junk_mean, fit.junk_var,
+                            screen_iter or max_iter, tol, None, score)
+        start, bi = (c.mu, c.theta, c.a, c.b, np.concatenate([[c.junk_weight], c.weights])), c.best_init
+    mu, theta, a, b, w_all, ll, lp, hist, conv, nit = _run_em(_Workspace(X, fit.k), X, start, p, fit.junk_mean,
+                                                             fit.junk_var, max_iter, tol)
+    return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(), junk_weight=float(w_all[0]),
+                    junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
+                    n_iter=nit, converged=conv, history=hist, priors=p, n_points=X.shape[0], n_init=len(starts),
+                    best_init=bi, seconds=fit.seconds + time.perf_counter() - t0)
+
+
+def _previous_start(previous, priors):
+    """A full start ``(mu, theta, a, b, w_all)`` from ``select_k``'s ``previous``."""
+    pm, pt, pa, pb = (np.asarray(v, dtype=np.float64) for v in previous)
+    k = len(pm)
+    w0 = priors.junk_weight_init
+    return (pm, pt, np.maximum(pa, priors.a_crit), np.maximum(pb, priors.b_crit),
+            np.concatenate([[w0], np.full(k, (1 - w0) / k)]))
 
 
 def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criterion: str = "fbic",
              n_init: int = 4, seed=0, progress=None, patience: int | None = 4, previous=None,
-             **kw) -> EMSelection:
+             search_points: int | None = SEARCH_POINTS, refine_k: int = REFINE_K, **kw) -> EMSelection:
     """Fit EM for every K in ``k_range`` and pick K by a BIC.
 
     ``criterion="bic"`` is the textbook ``-2 log L + 7K log N`` of the fitted
@@ -796,9 +1051,26 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     ``previous`` — ``(mu (K,3), theta, a, b)`` of an earlier fit moved into this
     scan's frame (the last scan's posterior carried by odometry) — is one more
     start at its K, and that K is always tried.
+
+    Large scans: with more than twice ``search_points`` points (None: never)
+    the search over K runs on a fixed random subsample of ``search_points``
+    points (the junk component is still the whole scan's), and every K's fit
+    is scored on *all* the points (the criterion's likelihood and its
+    ``log N`` are the scan's).  The ``refine_k`` best K are then refined,
+    smallest first: the search's fit and, when the refined K - 1 is at hand,
+    the cuts of its components (cut by its labels on all the points) are
+    screened on the subsample and ranked on all the points, and the winner
+    runs EM on all the points to convergence and is scored again.  Should an
+    unrefined K then score best, it is refined too, so the selected fit is
+    always one EM ran on all the points.  Fits left unrefined carry
+    ``search_points`` (see :class:`EMResult`).  The search's E-steps are linear
+    in N, so on 20,000 points it costs about a quarter of the full search;
+    over seeds and scans its criterion values scatter about the full
+    search's by about as much as the full search's own scatter over seeds
+    (``tests/test_em.py`` checks the coverage of the scenes' faces).
     """
     priors = priors or PlanePriors()
-    X = np.asarray(points, dtype=np.float64)
+    X = np.ascontiguousarray(points, dtype=np.float64)
     if k_range is None:
         k_range = range(1, int(priors.k_max) + 1)
     k_range = [k for k in k_range if 2 * k <= X.shape[0]]
@@ -807,29 +1079,40 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     if criterion not in ("bic", "fbic"):
         raise InputError(f"unknown criterion {criterion!r} (known: fbic, bic)")
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    n = X.shape[0]
+    sub = search_points is not None and n > 2 * search_points
+    if sub:
+        if search_points < 2 * max(k_range):
+            raise InputError(f"search_points = {search_points} is too few for K up to {max(k_range)}")
+        Xv = _validate(X, 1)
+        S = Xv[_search_subsample(n, search_points)]
+        kw["junk"] = _junk_params(Xv, priors)
+    else:
+        S = X
     fits, scores = {}, {}
     it = k_range
     if progress:
         from tqdm.auto import tqdm
 
         it = tqdm(k_range, desc="EM over K", leave=False)
+
+    def crit(f):
+        return f.bic() if criterion == "bic" else f.fbic(X)
+
     # candidates for one K are ranked by the same criterion that compares K
-    rank = None if criterion == "bic" else (lambda r: -r.fbic(X))
+    rank = None if criterion == "bic" else (lambda r: -r.fbic(S))
     prev = None
     best_score, since_best = np.inf, 0
     for k in it:
-        extra = _split_starts(prev, X, max_children=6) if prev is not None and prev.k == k - 1 else []
+        extra = _split_starts(prev, S, max_children=6) if prev is not None and prev.k == k - 1 else []
         if previous is not None and len(previous[0]) == k:
-            pm, pt, pa, pb = (np.asarray(v, dtype=np.float64) for v in previous)
-            w0 = priors.junk_weight_init
-            extra.append((pm, pt, np.maximum(pa, priors.a_crit), np.maximum(pb, priors.b_crit),
-                          np.concatenate([[w0], np.full(k, (1 - w0) / k)])))
+            extra.append(_previous_start(previous, priors))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            f = fit_em(X, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, **kw)
+            f = fit_em(S, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, **kw)
         prev = f
-        fits[k] = f
-        scores[k] = f.bic() if criterion == "bic" else f.fbic(X)
+        fits[k] = _on_points(f, X, search_points) if sub else f
+        scores[k] = crit(fits[k])
         if scores[k] < best_score:
             best_score, since_best = scores[k], 0
         else:
@@ -837,5 +1120,20 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
             if (patience is not None and since_best >= patience
                     and (previous is None or k >= len(previous[0]))):
                 break
+    refined = []
+    if sub:
+        max_iter, tol, screen_iter = kw.get("max_iter", 300), kw.get("tol", 1e-6), kw.get("screen_iter", 60)
+        rank_all = None if criterion == "bic" else (lambda r: -r.fbic(X))
+        todo = sorted(scores, key=scores.get)[:max(1, refine_k)]
+        while todo:
+            for k in sorted(todo):  # K - 1 first: its cuts are starts for K
+                ex = [] if previous is None or len(previous[0]) != k else [_previous_start(previous, priors)]
+                fits[k] = _refine(fits[k], X, S, fits[k - 1] if k - 1 in refined else None, ex, max_iter, tol,
+                                  screen_iter, rank_all)
+                scores[k] = crit(fits[k])
+                refined.append(k)
+            bk = min(scores, key=scores.get)
+            todo = [] if bk in refined else [bk]
     best_k = min(scores, key=scores.get)
-    return EMSelection(fits=fits, scores=scores, criterion=criterion, best_k=best_k)
+    return EMSelection(fits=fits, scores=scores, criterion=criterion, best_k=best_k,
+                       search_points=S.shape[0], refined=tuple(sorted(refined)))

@@ -1,7 +1,9 @@
 """Load + preprocess + EM fit (select_k) of a synthetic 10^6-point cloud.
 
-Run: ``python benchmarks/big_cloud.py [--quick] [--threads T]``; writes
-``reports/big_cloud.json``.  ``--quick``: 10^5 points.
+Run: ``python benchmarks/big_cloud.py [--quick] [--threads T] [--repeat R]``;
+writes ``reports/big_cloud.json``.  ``--quick``: 10^5 points.  ``--repeat``:
+time ``select_k`` R times per file (the machine may be shared: the report
+gives the best, the median and the largest; the stage's seconds are the best).
 
 The scene (sensor at the origin, 360 deg): a 7 x 12 m room (four walls, 2.6 m
 high), a floor at z = -0.8 m and a ceiling at 1.8 m, two boxes (one behind the
@@ -16,7 +18,9 @@ Targets: EM fit <= 10 s, peak <= 2 GB.
 
 The preprocessing's voxel budget bounds EM's cost: whatever the cloud's size,
 EM sees at most 20 000 points, so the fit costs the same for 10^5 and 10^6
-points; load and preprocess scale linearly.
+points; load and preprocess scale linearly.  Of those, ``select_k`` searches
+over K on a 5 000-point subsample and refines the best K on all of them
+(``em_search_points``, ``em_refined_k`` in the report).
 """
 
 from __future__ import annotations
@@ -109,13 +113,14 @@ def _stage(fn):
     return out, dt, int(peak)
 
 
-def run(n, threads=None, seed=0, workdir=None):
+def run(n, threads=None, seed=0, workdir=None, repeat=1):
     """Time the pipeline on ``.npz`` and ``.pcd`` files of an ``n``-point scene."""
     from bayesdock.em import select_k
     from bayesdock.scan import load_scan, preprocess, save_points_npz
 
-    # warm the Numba caches (compile or load) outside the timed stages
-    warm = scene(2000, seed=1)
+    # warm the Numba caches (compile or load) outside the timed stages; 50 000
+    # points leave enough after preprocessing for the parallel kernels too
+    warm = scene(50_000, seed=1)
     select_k(preprocess(load_scan_array(warm)).points, k_range=[1, 2], seed=0, threads=threads)
 
     P = scene(n, seed)
@@ -129,6 +134,12 @@ def run(n, threads=None, seed=0, workdir=None):
             scan, t_load, m_load = _stage(lambda: load_scan(path))
             pre, t_pre, m_pre = _stage(lambda: preprocess(scan))
             sel, t_em, m_em = _stage(lambda: select_k(pre.points, seed=seed, threads=threads))
+            t_ems = [t_em]
+            for _ in range(repeat - 1):  # the same conditions (tracemalloc on) as the first
+                _, t, m = _stage(lambda: select_k(pre.points, seed=seed, threads=threads))
+                t_ems.append(t)
+                m_em = max(m_em, m)
+            t_em = min(t_ems)
             fit = sel.best
             lab = fit.labels(pre.points)
             behind = pre.points[:, 1] < 0
@@ -142,8 +153,13 @@ def run(n, threads=None, seed=0, workdir=None):
                 "voxel_size": pre.diagnostics.get("voxel_size"),
                 "floor_z": pre.diagnostics.get("floor_z"),
                 "ceiling_z": pre.diagnostics.get("ceiling_z"),
+                "em_select_k_runs_s": {"best": round(min(t_ems), 3), "median": round(float(np.median(t_ems)), 3),
+                                       "max": round(max(t_ems), 3), "n": len(t_ems)},
                 "em_k": fit.k,
                 "em_k_tried": sorted(sel.fits),
+                "em_search_points": int(sel.search_points),
+                "em_refined_k": list(sel.refined),
+                "em_fbic": round(float(sel.scores[sel.best_k]), 1),
                 "fraction_fitted_behind_sensor": round(float(behind.mean()), 3),
                 "behind_sensor_to_components": round(float((lab[behind] >= 0).mean()), 3)
                 if behind.any() else None,
@@ -174,12 +190,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="10^5 points instead of 10^6")
     ap.add_argument("--n", type=int, default=None, help="points (overrides --quick)")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--repeat", type=int, default=1, help="time select_k this many times per file")
     ap.add_argument("--out", default=str(ROOT / "reports" / "big_cloud.json"))
     a = ap.parse_args(argv)
     import numba
 
     n = a.n or (100_000 if a.quick else 1_000_000)
-    res = run(n, threads=a.threads)
+    res = run(n, threads=a.threads, repeat=max(1, a.repeat))
     res.update({"schema": "bayesdock.bench.big_cloud/1", "quick": bool(a.quick),
                 "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                             "numba_threads": a.threads or numba.config.NUMBA_NUM_THREADS,
@@ -188,7 +205,10 @@ def main(argv=None):
         s, m = f["seconds"], f["tracemalloc_peak_bytes"]
         print(f"{kind}: {n} points ({f['bytes'] / 1e6:.1f} MB) -> {f['n_after_preprocess']} after "
               f"preprocess (voxel {f['voxel_size']}), EM k = {f['em_k']}; load {s['load']:.2f} s, "
-              f"preprocess {s['preprocess']:.2f} s, EM {s['em_select_k']:.2f} s; tracemalloc peak "
+              f"preprocess {s['preprocess']:.2f} s, EM {s['em_select_k']:.2f} s"
+              + (f" (of {f['em_select_k_runs_s']['n']}: median {f['em_select_k_runs_s']['median']:.2f}, "
+                 f"max {f['em_select_k_runs_s']['max']:.2f})" if f['em_select_k_runs_s']['n'] > 1 else "")
+              + f", search on {f['em_search_points']} points, refined K {f['em_refined_k']}; tracemalloc peak "
               f"load {m['load'] / 2**20:.0f} MiB, preprocess {m['preprocess'] / 2**20:.0f} MiB, "
               f"EM {m['em'] / 2**20:.0f} MiB", file=sys.stderr)
     t = res["targets"]

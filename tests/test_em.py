@@ -206,3 +206,164 @@ def test_bad_input(X, k, msg):
 def test_alpha_below_one_is_refused():
     with pytest.raises(InputError, match="alpha"):
         em.fit_em(np.random.default_rng(0).normal(size=(50, 3)), 2, PlanePriors(alpha=0.5))
+
+
+# ----------------------------------------------------------------------------
+# the free-thickness criterion's compiled kernel, and select_k's subsample search
+# ----------------------------------------------------------------------------
+
+
+def _free_thickness_ref(fit, X, floor=0.015**2):
+    """The NumPy implementation the compiled :meth:`EMResult.free_thickness_log_lik` replaced."""
+    h = np.exp(fit.log_responsibilities(X))
+    lp = np.empty_like(h)
+    jm, jv = fit.junk_mean, fit.junk_var
+    lp[:, 0] = math.log(fit.junk_weight) + np.sum(-0.5 * (X - jm) ** 2 / jv - 0.5 * np.log(2 * np.pi * jv), axis=1)
+    for j in range(fit.k):
+        u = X - fit.mu[j]
+        c, s = math.cos(fit.theta[j]), math.sin(fit.theta[j])
+        ud = c * u[:, 0] + s * u[:, 1]
+        un = c * u[:, 1] - s * u[:, 0]
+        hj = h[:, j + 1]
+        nj = max(float(hj.sum()), 1e-12)
+        t = max(floor, float(hj @ (un * un)) / nj)
+        ad = max(fit.priors.a_crit, float(hj @ (ud * ud)) / nj)
+        lp[:, j + 1] = (math.log(max(fit.weights[j], 1e-300))
+                        - 0.5 * (3 * math.log(2 * math.pi) + math.log(ad) + math.log(t) + math.log(fit.b[j]))
+                        - 0.5 * (ud * ud / ad + un * un / t + u[:, 2] ** 2 / fit.b[j]))
+    return float(np.sum(logsumexp(lp, axis=1)))
+
+
+@pytest.mark.parametrize("reps, k", [(1, 1), (1, 3), (30, 2), (30, 5)])  # 30 copies: 17k points, the parallel path
+def test_free_thickness_kernel_matches_numpy(reps, k):
+    rng = np.random.default_rng(11 + k)
+    X = np.vstack([_two_walls(rng) for _ in range(reps)])
+    fit = em.fit_em(X, k, n_init=1, seed=k, max_iter=15, warn=False)
+    ref = _free_thickness_ref(fit, X)
+    assert fit.free_thickness_log_lik(X) == pytest.approx(ref, rel=1e-11, abs=1e-8)
+    # a partition that leaves one component with (almost) no points
+    far = em.EMResult(**{**fit.__dict__, "mu": fit.mu + np.r_[[[50.0, 0, 0]], np.zeros((k - 1, 3))]})
+    assert far.free_thickness_log_lik(X) == pytest.approx(_free_thickness_ref(far, X), rel=1e-11, abs=1e-8)
+
+
+def test_free_thickness_is_thread_independent():
+    rng = np.random.default_rng(12)
+    X = np.vstack([_two_walls(rng) for _ in range(30)])
+    fit = em.fit_em(X, 4, n_init=1, seed=0, max_iter=10, warn=False)
+    assert -(-X.shape[0] // em.CHUNK) >= em.PARALLEL_MIN_CHUNKS
+    vals = []
+    for t in (1, numba.config.NUMBA_NUM_THREADS):
+        numba.set_num_threads(t)
+        vals.append(fit.fbic(X))
+    assert vals[0] == vals[1]
+
+
+def test_compiled_log_prior_matches_log_prior():
+    rng = np.random.default_rng(13)
+    for pri in (PlanePriors(), PlanePriors(alpha=1.5, kappa_vis=0.0, a_shape=2.0)):
+        for k in (1, 6):
+            mu, th = rng.normal(size=(k, 3)), rng.uniform(0, math.pi, k)
+            a, b, w = rng.uniform(0.01, 1, k), rng.uniform(0.01, 1, k), rng.dirichlet(np.ones(k + 1))
+            got = em._log_prior_const(k, pri) + em._log_prior_terms(
+                mu, th, a, b, w, pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected, pri.b_shape,
+                pri.b_shape * pri.b_expected, pri.kappa_vis)
+            assert got == pytest.approx(em.log_prior(mu, th, a, b, w, pri), rel=1e-12, abs=1e-12)
+    # and the history EM reports is log likelihood + log_prior
+    X = _two_walls(rng)
+    fit = em.fit_em(X, 2, n_init=1, seed=0)
+    w_all = np.r_[fit.junk_weight, fit.weights]
+    assert fit.log_post == pytest.approx(fit.log_lik + em.log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all,
+                                                                    fit.priors), rel=1e-12)
+
+
+def _dense(name):
+    from sim import simulate
+    from sim.lidar import LidarConfig
+
+    return simulate(name, seed=0, config=LidarConfig(hres_deg=0.25))  # about 4x the default returns
+
+
+def test_subsample_search_is_scored_and_refined_on_all_points():
+    sc = _dense("box-wall")
+    X = sc.points
+    n = X.shape[0]
+    sel = em.select_k(X, range(1, 7), seed=0, search_points=1000)
+    assert n > 2000 and sel.search_points == 1000
+    assert sel.best_k == min(sel.scores, key=sel.scores.get)
+    assert sel.best_k in sel.refined and len(sel.refined) >= 2
+    jm, jv = em._junk_params(X, PlanePriors())
+    for k, f in sel.fits.items():
+        assert f.n_points == n
+        assert f.search_points == (0 if k in sel.refined else 1000)
+        np.testing.assert_array_equal(f.junk_mean, jm)  # the whole scan's junk, also in the search
+        # scores, log likelihood and log posterior are those of all the points
+        assert sel.scores[k] == pytest.approx(f.fbic(X), rel=1e-12)
+        ll, _ = em._Workspace(X, k).estep(f.mu, f.theta, f.a, f.b, np.r_[f.junk_weight, f.weights], f.gamma,
+                                          f.junk_mean, f.junk_var)
+        assert f.log_lik == pytest.approx(ll, rel=1e-10)
+        if k in sel.refined:  # EM iterated on all the points: its history is monotone and ends at log_post
+            assert np.diff(f.history).min() >= -1e-9 * abs(f.log_post)
+            assert f.history[-1] == pytest.approx(f.log_post, rel=1e-12)
+    # below twice search_points there is no subsample: the same as never subsampling
+    small = X[:1900]
+    a = em.select_k(small, range(1, 4), seed=0, search_points=1000)
+    b = em.select_k(small, range(1, 4), seed=0, search_points=None)
+    assert a.search_points == 1900 and a.refined == ()
+    assert a.scores == b.scores
+
+
+def test_subsample_search_deterministic_and_thread_independent():
+    rng = np.random.default_rng(14)
+    X = np.vstack([_two_walls(rng) for _ in range(30)])  # 17k points: the refinement runs the parallel E-step
+    sels = [em.select_k(X, range(1, 4), seed=3, search_points=1500, threads=t)
+            for t in (1, numba.config.NUMBA_NUM_THREADS)]
+    assert sels[0].refined and sels[0].search_points == 1500
+    for s in sels[1:]:
+        assert s.scores == sels[0].scores
+        np.testing.assert_array_equal(s.best.mu, sels[0].best.mu)
+        np.testing.assert_array_equal(s.best.history, sels[0].best.history)
+
+
+@pytest.mark.parametrize("scene", ["box-wall", "corner-box"])
+def test_subsample_search_as_good_as_full_search(scene):
+    """On 4x dense named scenes the subsample search (a quarter to a fifth of the points) finds every face
+    and the box's faces apart from the wall, and its criterion is within 0.1 per point of the full search's."""
+    from test_em_accuracy import _face_coverage, _wall_components  # tests/test_em_accuracy.py
+
+    sc = _dense(scene)
+    X = sc.points
+    full = em.select_k(X, range(1, 9), seed=0, search_points=None)
+    sub = em.select_k(X, range(1, 9), seed=0, search_points=800)
+    assert sub.search_points == 800 and full.search_points == X.shape[0]
+    assert (sub.scores[sub.best_k] - full.scores[full.best_k]) / X.shape[0] < 0.1
+    rows, lab = _face_coverage(sc, sub.best)
+    assert rows and min(r["covered"] for r in rows) >= 0.8, rows
+    wallc = _wall_components(sc, lab)
+    for r in rows:
+        if r["kind"] == "box":
+            m = (sc.labels == r["object"]) & (sc.faces == r["face"]) & (lab >= 0)
+            assert np.bincount(lab[m]).argmax() not in wallc
+
+
+@pytest.mark.slow
+def test_subsample_search_dense_random_scenes_rate():
+    """The subsample search on 4x dense random scenes (6-12k returns, a 2,500-point search) covers >= 95 % of
+    the walls and docking faces (tests/test_em_accuracy.py's rule).
+
+    Seen: all 43 faces of seeds 0-11 covered; the full search misses one of them (seed 5).
+    """
+    from test_em_accuracy import _face_coverage  # tests/test_em_accuracy.py
+
+    from sim import simulate
+    from sim.lidar import LidarConfig
+
+    rows = []
+    for s in range(12):
+        sc = simulate("random", seed=s, config=LidarConfig(hres_deg=0.125))
+        sel = em.select_k(sc.points, range(1, 21), seed=0, search_points=2500)
+        assert sel.search_points == 2500 or sc.n_points <= 5000
+        got, _ = _face_coverage(sc, sel.best)
+        rows += [dict(r, seed=s) for r in got if r["kind"] == "wall" or (r["dock"] and r["n"] >= 30)]
+    missed = [r for r in rows if r["covered"] < 0.8]
+    assert len(rows) >= 40
+    assert len(missed) <= 0.05 * len(rows), missed
