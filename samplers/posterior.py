@@ -343,7 +343,11 @@ class PlanePosterior:
         and ``k_sampled_posterior`` those of R&G's k, which counts empty
         components too (:attr:`rhat_k`, :meth:`k_posterior`).
         """
+        kd = self.k_occupied_draws
+        modes = [int(np.bincount(kd[c]).argmax()) if kd.shape[1] else None for c in range(kd.shape[0])]
         return {"rhat_k": self.rhat_k_occupied, "ess_k": self.ess_k_occupied,
+                # R-hat is undefined (null in JSON) when every chain holds one k: these say whether they agree
+                "k_chain_modes": modes, "k_chains_agree": len(set(modes)) <= 1,
                 "rhat_k_sampled": self.rhat_k, "ess_k_sampled": self.ess_k,
                 "k_sampled_posterior": {str(k): p for k, p in self.k_posterior().items()},
                 "rhat_log_lik": self.rhat_log_lik,
