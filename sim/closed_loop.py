@@ -5,10 +5,13 @@ frame).  Each step it scans from its true pose, fits the scan with the last
 scan's components carried into the new frame by *odometry* (the commanded
 motion, which is what the robot knows) as an extra EM start, plans (keeping
 to the face it was approaching: the last goal, carried the same way, is the
-planner's preference), and
-executes the command with noise.  It stops when it believes it has docked (the
-new plan's command is below ``stop_distance`` and ``stop_angle``) or after
-``max_scans`` scans; success is judged against the simulator's truth: within
+planner's preference), turns the goal into a staged command
+(:func:`bayesdock.dock.approach`: a staging pose first, then the final straight
+approach, then straight corrections) and executes it with noise.  It stops when
+it believes it has docked (the correction near the goal is below
+``stop_distance`` and ``stop_angle``, or the face is out of sight after the
+final approach) or after ``max_scans`` scans; success is judged against the
+simulator's truth: within
 ``tol_distance`` (0.05 m, opennav_docking's default threshold) and
 ``tol_angle`` (3 degrees) of the true goal pose of the box face the robot
 chose to dock at in its first plan (the true face nearest to that plan: two
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.lidar import scan as lidar_scan
-from sim.scene import goal_pose, make_scene, pose_robot_to_world, random_scene, wrap_angle
+from sim.scene import Scene, goal_pose, make_scene, pose_robot_to_world, random_scene, wrap_angle
 
 __all__ = ["OdometryNoise", "execute", "run_closed_loop", "move_components"]
 
@@ -82,7 +85,16 @@ def move_goal(goal, command):
 
 
 def _scene(name, seed):
+    if isinstance(name, Scene):
+        return name
     return random_scene(seed) if name == "random" else make_scene(name)
+
+
+def _goal_error(goal, pose, goal_world):
+    """Compare a planned goal (robot frame at ``pose``) with the truth: ``{distance, heading}``."""
+    g = pose_robot_to_world(goal, pose)
+    return {"distance": math.hypot(g["x"] - goal_world["x"], g["y"] - goal_world["y"]),
+            "heading": abs(wrap_angle(g["yaw"] - goal_world["yaw"]))}
 
 
 def _errors(pose, goal):
@@ -93,27 +105,56 @@ def _errors(pose, goal):
 def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scans=6, standoff=0.5,
                     target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=0.05,
                     tol_angle=math.radians(3.0), stop_distance=0.03, stop_angle=math.radians(1.5),
-                    use_previous=True, progress=False, fit_kwargs=None) -> dict:
+                    use_previous=True, progress=False, fit_kwargs=None, stage_distance=None,
+                    near_lateral=None) -> dict:
     """Run the docking loop on a simulated scene and say how it went.
+
+    ``scene`` is a scene name (``"random"`` with ``seed``) or a :class:`sim.scene.Scene`.
+
+    The robot docks in stages (:func:`bayesdock.dock.approach`): from afar it
+    drives to a staging pose ``stage_distance`` (default
+    :data:`bayesdock.dock.STAGE_DISTANCE`) behind the goal, rescans, then
+    makes the final short straight approach; near the goal only straight
+    corrections along the dock axis, or, with a lateral offset above
+    ``near_lateral`` (default :data:`bayesdock.dock.NEAR_LATERAL`), a retry
+    from the staging pose.  A view that saw less of the face than two
+    earlier views agreed on keeps their centre along the face
+    (:class:`bayesdock.dock.FaceViews`).  It believes it has docked when a plan's
+    correction is below ``stop_distance`` and ``stop_angle``,
+    or when, after a final approach or a correction, the scan no longer
+    shows the face it was docking at (a low box passes under the LIDAR's
+    lowest line at the goal; a different face or no box there is no reason
+    to leave the pose odometry says is the goal).
 
     Returns
     -------
     dict
         ``docked`` (bool, judged against truth), ``scans`` used, per-step
-        records (pose, plan, errors), final errors, ``summary`` (one line).
+        records (pose, plan, ``phase``, errors, ``goal_error``: the plan's
+        goal against the truth, ``face_width`` and ``truncated_view``: see
+        :class:`bayesdock.dock.FaceViews`, with ``used_goal_error`` for the
+        goal planned with instead), ``stop_reason``, final errors,
+        ``summary`` (one line).
     """
+    from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach
     from bayesdock.pipeline import fit_scan
     from bayesdock.scan import Scan, preprocess
 
+    stage_distance = STAGE_DISTANCE if stage_distance is None else float(stage_distance)
+    near_lateral = NEAR_LATERAL if near_lateral is None else float(near_lateral)
     rng = np.random.default_rng(seed)
     world = _scene(scene, seed)
+    name = world.name if isinstance(scene, Scene) else scene
     pose = (0.0, 0.0, math.pi / 2)
     goal_world = None
     true_goals = []
     previous = None
     prev_goal = None
+    last_phase = None  # the phase of the last command executed
+    views = FaceViews()  # widths seen of the face docked at; the goal from its last full view
     steps = []
     docked_belief = False
+    stop_reason = None
     fit_kwargs = dict(fit_kwargs or {})
     for i in range(max_scans):
         sc = lidar_scan(world, pose=pose, rng=np.random.default_rng(rng.integers(2**63)), standoff=standoff)
@@ -124,7 +165,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                           for f in o["faces"] if f.get("normal") is not None and f.get("yaw") is not None
                           and f.get("n_points", 0) > 0]
         try:
-            pts = preprocess(Scan(points=sc.points, source=f"{scene}#scan{i}")).points
+            pts = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}")).points
         except Exception as e:  # noqa: BLE001 - an unusable scan: record it and rescan
             steps.append({"scan": i + 1, "pose": list(pose), "error": str(e)})
             continue
@@ -141,35 +182,57 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                              + 0.5 * abs(wrap_angle(g["yaw"] - planned["yaw"])))
         if goal_world is not None:
             rec["distance_error"], rec["heading_error"] = _errors(pose, goal_world)
+            if d["found"]:
+                rec["goal_error"] = _goal_error(d["goal"], pose, goal_world)
+        lost = not d["found"] or (use_previous and not d.get("preferred"))
+        if last_phase in ("final", "correct") and lost:
+            # just made the final approach: the face it docked at is out of sight (or another face
+            # or object is the planner's pick); the odometry says the robot is at the goal: stay
+            rec["reason"] = d.get("reason") if not d["found"] else "the plan is for another face"
+            steps.append(rec)
+            docked_belief = True
+            stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
+            break
         if not d["found"]:
             rec["reason"] = d.get("reason")
             steps.append(rec)
-            previous = None
-            prev_goal = None
+            # the robot does not move: the last components and goal still hold in this frame
             continue
-        cmd = d["command"]
-        rec["command"] = cmd
-        rec["probability"] = d["probability"]
+        if not d.get("preferred"):
+            views.reset()  # the first plan, or a plan for another face than the last one
+        width = (d.get("face") or {}).get("width")
+        goal, truncated = views.update(d["goal"], width)
+        if truncated and goal_world is not None:
+            rec["used_goal_error"] = _goal_error(goal, pose, goal_world)
+        ap = approach(goal, stage_distance=stage_distance, near_lateral=near_lateral)
+        cmd = ap["command"]
+        off = ap["offset"]
+        rec.update(command=cmd, phase=ap["phase"], offset=off, probability=d["probability"],
+                   preferred=bool(d.get("preferred")), face_width=width, truncated_view=truncated)
         steps.append(rec)
-        small = (abs(cmd["forward"]) < stop_distance and abs(wrap_angle(cmd["turn"] + cmd["final_turn"])) < stop_angle
-                 and abs(cmd["forward"] * math.sin(cmd["turn"])) < stop_distance)
-        if small and i > 0:
+        if i > 0 and ap["phase"] == "correct" and abs(cmd["forward"]) < stop_distance \
+                and abs(cmd["turn"]) < stop_angle:
             docked_belief = True
+            stop_reason = "the correction is below the stop thresholds"
             break
         pose = execute(pose, cmd, rng, noise)
+        last_phase = ap["phase"]
         previous = move_components(res["components"], cmd)
-        prev_goal = move_goal(d["goal"], cmd)
-    out = {"scene": scene, "seed": seed, "method": method, "scans": len(steps), "max_scans": max_scans,
-           "believes_docked": docked_belief, "steps": steps, "final_pose": list(pose),
-           "goal": goal_world, "tolerance": {"distance": tol_distance, "angle": tol_angle}}
+        prev_goal = move_goal(goal, cmd)
+        views.carry(lambda g, c=cmd: move_goal(g, c))
+    out = {"scene": name, "seed": seed, "method": method, "scans": len(steps), "max_scans": max_scans,
+           "believes_docked": docked_belief, "stop_reason": stop_reason, "steps": steps,
+           "final_pose": list(pose),
+           "goal": goal_world, "tolerance": {"distance": tol_distance, "angle": tol_angle},
+           "stage_distance": stage_distance}
     if goal_world is None:
         why = "no box in the scene" if not true_goals else "no box found in any scan"
-        out.update(docked=False, summary=f"closed loop on {scene!r}: {why}, nothing docked at")
+        out.update(docked=False, summary=f"closed loop on {name!r}: {why}, nothing docked at")
         return out
     de, he = _errors(pose, goal_world)
     ok = de <= tol_distance and he <= tol_angle
     out.update(docked=bool(ok), final_distance_error=de, final_heading_error=he)
-    out["summary"] = (f"closed loop on {scene!r}: {'docked' if ok else 'NOT docked'} after {len(steps)} scan(s); "
+    out["summary"] = (f"closed loop on {name!r}: {'docked' if ok else 'NOT docked'} after {len(steps)} scan(s); "
                       f"final error {de * 100:.1f} cm, {math.degrees(he):.1f} deg "
                       f"(tolerance {tol_distance * 100:.0f} cm, {math.degrees(tol_angle):.0f} deg)")
     return out

@@ -43,3 +43,155 @@ def test_no_box_means_no_docking():
     r = run_closed_loop("wall", seed=0, method="em", max_scans=2)
     assert not r["docked"] and "no box" in r["summary"]
     assert all(not s.get("found") for s in r["steps"])
+
+
+# ------------------------------------------------------------- the staged approach, with a fake fit
+
+
+class _FakePerception:
+    """Stand in for ``fit_scan``: box-wall's true dock goal, seen from the robot's true pose.
+
+    ``perturb(scan_number, goal, distance_to_goal)`` may change the goal, return
+    ``(goal, face width)`` (default width 0.5 m) or None (box not found).
+    """
+
+    def __init__(self, monkeypatch, perturb=None):
+        import sim.closed_loop as cl
+        from sim.lidar import scan as real_scan
+        from sim.scene import make_scene
+
+        sc = real_scan(make_scene("box-wall"))
+        # from the start pose the robot frame is the world frame
+        self.goal_world = next(t for t in sc.truth if t["kind"] == "box")["goal"]
+        self.poses = []
+        self.perturb = perturb
+
+        def scan(world, pose, rng, standoff):
+            self.poses.append(tuple(pose))
+            return real_scan(world, pose=pose, rng=rng, standoff=standoff)
+
+        monkeypatch.setattr(cl, "lidar_scan", scan)
+        monkeypatch.setattr("bayesdock.pipeline.fit_scan", self.fit)
+
+    def fit(self, points, *, prefer_goal=None, **kw):
+        from bayesdock.dock import command_to
+
+        g = pose_world_to_robot(self.goal_world, self.poses[-1])
+        width = 0.5
+        if self.perturb is not None:
+            g = self.perturb(len(self.poses), g, math.hypot(g["x"], g["y"]))
+            if isinstance(g, tuple):
+                g, width = g
+        if g is None:
+            dock = {"found": False, "goal": None, "command": None,
+                    "reason": "no box in the scene (fake)"}
+        else:
+            dock = {"found": True, "goal": g, "command": command_to(g), "probability": 0.99,
+                    "reason": None, "preferred": prefer_goal is not None, "face": {"width": width}}
+        return {"dock": dock, "k": {"map": 2}, "components": []}
+
+
+def test_perfect_perception_docks_in_stages(monkeypatch):
+    from bayesdock.dock import STAGE_DISTANCE
+
+    fake = _FakePerception(monkeypatch)
+    r = run_closed_loop("box-wall", seed=3)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    phases = [s.get("phase") for s in r["steps"]]
+    assert phases[:2] == ["stage", "final"] and r["scans"] <= 4
+    # the second scan is taken about STAGE_DISTANCE behind the goal (odometry noise: a few cm)
+    assert r["steps"][1]["distance_error"] == pytest.approx(STAGE_DISTANCE, abs=0.06)
+    assert len(fake.poses) == r["scans"]
+    assert r["final_distance_error"] < 0.03 and r["final_heading_error"] < math.radians(2)
+
+
+def test_box_out_of_sight_at_the_goal_stops_there(monkeypatch):
+    # a low box passes under the LIDAR's lowest line near the goal: the robot stays where odometry
+    # put it
+    _FakePerception(monkeypatch, perturb=lambda n, g, dist: None if dist < 0.3 else g)
+    r = run_closed_loop("box-wall", seed=4)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    assert r["scans"] == 3 and not r["steps"][-1]["found"] and "odometry" in r["stop_reason"]
+    assert r["final_pose"] == r["steps"][-1]["pose"]
+
+
+def test_another_face_after_the_final_approach_is_not_driven_to(monkeypatch):
+    def perturb(n, g, dist):
+        # after the final approach the fit's best face is another one, 0.9 m away, not the
+        # preferred one
+        return {"x": g["x"] + 0.9, "y": g["y"], "yaw": g["yaw"] - 1.5} if dist < 0.3 else g
+
+    fake = _FakePerception(monkeypatch, perturb=perturb)
+    orig = fake.fit
+
+    def fit(points, *, prefer_goal=None, **kw):
+        out = orig(points, prefer_goal=prefer_goal, **kw)
+        if len(fake.poses) >= 3:
+            out["dock"]["preferred"] = False
+        return out
+
+    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+    r = run_closed_loop("box-wall", seed=5)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    assert r["scans"] == 3 and r["final_pose"] == r["steps"][-1]["pose"]
+    assert "another face" in r["stop_reason"]
+
+
+def test_near_miss_backs_out_and_approaches_again(monkeypatch):
+    from bayesdock.dock import NEAR_LATERAL
+
+    def perturb(n, g, dist):
+        if n == 2:  # the staging scan puts the goal 6 cm to the side of the truth
+            u = (math.cos(g["yaw"]), math.sin(g["yaw"]))
+            return {"x": g["x"] - 0.06 * u[1], "y": g["y"] + 0.06 * u[0], "yaw": g["yaw"]}
+        return g
+
+    _FakePerception(monkeypatch, perturb=perturb)
+    r = run_closed_loop("box-wall", seed=6)
+    assert r["docked"], r["summary"]
+    s3 = r["steps"][2]
+    # at the goal it sees the miss (more than NEAR_LATERAL to the side) and backs out: a short
+    # reverse
+    assert abs(s3["offset"]["lateral"]) > NEAR_LATERAL and s3["phase"] == "stage"
+    assert s3["command"]["forward"] < 0 and abs(s3["command"]["turn"]) < math.radians(20)
+    assert [s["phase"] for s in r["steps"][3:5]] == ["final", "correct"] and r["scans"] <= 6
+
+
+def test_low_box_docks_in_stages():
+    # 0.38 m tall: its top is 0.12 m below the sensor, under the lowest line (-15 deg) within
+    # 0.45 m, so the last look that counts is the one from the staging pose
+    from sim.scene import Box, Scene, Wall
+
+    s = Scene(floor_z=-0.5, name="low-box")
+    s.add(Wall(0.0, 4.6, 0.1, 6.0, 1.2), 0.8)
+    s.add(Box(-0.6, 3.6, 0.2, 0.5, 0.4, 0.38), 0.85)
+    r = run_closed_loop(s, seed=1, method="em", fit_kwargs={"k_range": range(1, 9), "n_init": 4})
+    assert r["docked"], r["summary"]
+    assert r["scans"] <= 4 and r["steps"][0]["found"] and r["steps"][0]["phase"] == "stage"
+
+
+def _shifted(g, lateral):
+    u = (math.cos(g["yaw"]), math.sin(g["yaw"]))
+    return {"x": g["x"] - lateral * u[1], "y": g["y"] + lateral * u[0], "yaw": g["yaw"]}
+
+
+def test_a_partly_hidden_face_at_the_goal_does_not_send_the_robot_back(monkeypatch):
+    # at the goal the fit sees 0.3 m of the 0.5 m face and puts its goal 10 cm along the face; the
+    # two full views before it agreed on the width, so the robot keeps their centre and stays
+    def hidden(n, g, dist):
+        return (_shifted(g, 0.10), 0.3) if dist < 0.3 else g
+
+    _FakePerception(monkeypatch, perturb=hidden)
+    r = run_closed_loop("box-wall", seed=7)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    assert r["scans"] == 3 and r["steps"][2]["truncated_view"]
+    assert r["steps"][2]["phase"] == "correct"
+    assert abs(r["steps"][2]["offset"]["lateral"]) < 0.01
+
+    # without two agreeing full views (the first view here is narrower) the same view is a miss
+    def unconfirmed(n, g, dist):
+        return hidden(n, g, dist) if dist < 0.3 else (g, 0.5 if n == 2 else 0.25)
+
+    _FakePerception(monkeypatch, perturb=unconfirmed)
+    r = run_closed_loop("box-wall", seed=7)
+    assert not r["steps"][2]["truncated_view"] and r["steps"][2]["phase"] == "stage"

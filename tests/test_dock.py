@@ -6,7 +6,21 @@ import numba
 import numpy as np
 import pytest
 
-from bayesdock.dock import MIN_PROBABILITY, command_to, compose, plan, plan_into_result, wrap_angle
+from bayesdock.dock import (
+    MIN_PROBABILITY,
+    NEAR_LATERAL,
+    STAGE_DISTANCE,
+    WIDTH_SLACK,
+    FaceViews,
+    approach,
+    command_to,
+    compose,
+    goal_frame_offset,
+    plan,
+    plan_into_result,
+    slide_to_depth,
+    wrap_angle,
+)
 from sim import simulate
 
 
@@ -149,3 +163,149 @@ def test_posterior_goal_sd_combines_models():
     # the two models' goals differ by 4 cm along x: sd about 2 cm
     assert d["goal_sd"]["x"] == pytest.approx(math.hypot(0.02, plan([b1])["goal_sd"]["x"]), rel=1e-6)
     assert res["diagnostics"]["goal_sd_method"].startswith("posterior")
+
+
+def _aligned_goal(along, lateral, heading_error=0.0):
+    """Return the goal (robot frame) ``along`` ahead on its axis, the robot ``lateral`` to its left.
+
+    The robot's heading (+y) is ``heading_error`` more than the goal's.
+    """
+    psi = math.pi / 2 - heading_error
+    u = np.array([math.cos(psi), math.sin(psi)])
+    left = np.array([-u[1], u[0]])
+    g = along * u - lateral * left  # the robot, at the origin, is g - along * u + lateral * left
+    return {"x": float(g[0]), "y": float(g[1]), "yaw": float(psi)}
+
+
+def _moved(goal, pose):
+    """Return ``goal`` (frame of the robot at the origin, heading +y) seen from ``pose``."""
+    x, y, h = pose
+    dx, dy = goal["x"] - x, goal["y"] - y
+    rot = math.pi / 2 - h
+    c, s_ = math.cos(rot), math.sin(rot)
+    return {"x": c * dx - s_ * dy, "y": s_ * dx + c * dy, "yaw": wrap_angle(goal["yaw"] + rot)}
+
+
+def test_goal_frame_offset_signs():
+    assert goal_frame_offset({"x": 0.0, "y": 1.0, "yaw": math.pi / 2}) == pytest.approx((1, 0, 0))
+    # goal ahead and to the right, same heading: the robot is to the goal's left
+    got = goal_frame_offset({"x": 0.1, "y": 0.5, "yaw": math.pi / 2})
+    assert got == pytest.approx((0.5, 0.1, 0))
+    got = goal_frame_offset({"x": 0.0, "y": 0.0, "yaw": math.pi / 2 - 0.1})
+    assert got == pytest.approx((0.0, 0.0, 0.1))
+    for along, lat, he in ((2.0, 0.7, 0.5), (-0.1, -0.03, -0.2), (0.5, 0.0, 0.0)):
+        got = goal_frame_offset(_aligned_goal(along, lat, he))
+        assert got == pytest.approx((along, lat, he), abs=1e-12)
+
+
+def test_far_goal_goes_to_the_staging_pose_first():
+    g = {"x": -2.0, "y": 3.0, "yaw": 2.5}
+    ap = approach(g)
+    assert ap["phase"] == "stage" and ap["command"]["forward"] > 0
+    x, y, h = compose(ap["command"])
+    # the staging pose: STAGE_DISTANCE behind the goal on its axis, with the goal's heading
+    stage = (g["x"] - STAGE_DISTANCE * math.cos(2.5), g["y"] - STAGE_DISTANCE * math.sin(2.5))
+    assert (x, y) == pytest.approx(stage, abs=1e-12)
+    assert abs(wrap_angle(h - 2.5)) < 1e-12
+    # and from there the final approach is one straight drive of STAGE_DISTANCE
+    fin = approach({"x": 0.0, "y": STAGE_DISTANCE, "yaw": math.pi / 2})
+    assert fin["phase"] == "final"
+    want = {"turn": 0.0, "forward": STAGE_DISTANCE, "final_turn": 0.0}
+    assert fin["command"] == pytest.approx(want, abs=1e-12)
+
+
+def test_final_approach_tolerates_a_small_offset_only():
+    g = _aligned_goal(0.5, 0.06, math.radians(4.0))
+    ap = approach(g)
+    assert ap["phase"] == "final"
+    x, y, h = compose(ap["command"])
+    assert (x, y) == pytest.approx((g["x"], g["y"]), abs=1e-12)
+    assert abs(wrap_angle(h - g["yaw"])) < 1e-12
+    assert abs(ap["command"]["turn"]) < math.radians(12)
+    assert abs(ap["command"]["final_turn"]) < math.radians(12)
+    # too far to the side, turned away, or much too far back: stage again
+    for bad in (_aligned_goal(0.5, 0.3), _aligned_goal(0.5, 0.0, math.radians(40)),
+                _aligned_goal(2.0, 0.0)):
+        assert approach(bad)["phase"] == "stage"
+
+
+def test_near_the_goal_corrections_are_straight_and_turn_little():
+    # 2 cm short, 1.5 cm to the side, 2 degrees off: turn to the goal heading, drive 2 cm
+    g = _aligned_goal(0.02, 0.015, math.radians(2.0))
+    ap = approach(g)
+    assert ap["phase"] == "correct"
+    c = ap["command"]
+    assert c["turn"] == pytest.approx(-math.radians(2.0)) and c["forward"] == pytest.approx(0.02)
+    assert c["final_turn"] == 0.0
+    x, y, h = compose(c)
+    assert abs(wrap_angle(h - g["yaw"])) < 1e-12
+    # what is left is the lateral offset, unchanged
+    assert goal_frame_offset(_moved(g, (x, y, h)))[:2] == pytest.approx((0.0, 0.015), abs=1e-12)
+    # overshot: back up, no half turn
+    ap = approach(_aligned_goal(-0.04, 0.0, 0.0))
+    assert ap["phase"] == "correct" and ap["command"]["forward"] == pytest.approx(-0.04)
+    assert abs(ap["command"]["turn"]) < 1e-12
+
+
+def test_near_miss_backs_out_to_the_staging_pose():
+    g = _aligned_goal(0.01, NEAR_LATERAL + 0.02, math.radians(1.0))
+    ap = approach(g)
+    assert ap["phase"] == "stage"
+    c = ap["command"]
+    # backing up: two small turns, not two half turns
+    assert c["forward"] < 0
+    assert abs(c["turn"]) < math.radians(20) and abs(c["final_turn"]) < math.radians(20)
+    x, y, h = compose(c)
+    assert (x, y) == pytest.approx((ap["via"]["x"], ap["via"]["y"]), abs=1e-12)
+    assert abs(wrap_angle(h - g["yaw"])) < 1e-12
+    a, lat, dh = goal_frame_offset(_moved(g, (x, y, h)))
+    assert a == pytest.approx(STAGE_DISTANCE) and lat == pytest.approx(0.0, abs=1e-12)
+    # a staging pose far behind is driven to forwards
+    far = approach(_aligned_goal(-3.0, 0.0, 0.0))
+    assert far["phase"] == "stage" and far["command"]["forward"] > 0
+
+
+def test_a_narrower_view_of_the_face_keeps_the_full_views_centre():
+    full = _aligned_goal(0.5, 0.0, 0.0)
+    v = FaceViews()
+    assert v.update(full, 0.45) == (full, False)  # nothing to compare with yet
+    g2 = _aligned_goal(0.5, 0.004, 0.001)
+    assert v.update(g2, 0.452) == (g2, False)
+    assert v.confirmed_width() == pytest.approx(0.45)
+    # part of the face hidden: 9 cm narrower, 5 cm off along the face, 2 degrees off, 1 cm deeper
+    bad = _aligned_goal(0.51, 0.05, math.radians(2.0))
+    got, truncated = v.update(bad, 0.36)
+    assert truncated
+    a, lat, dh = goal_frame_offset(got)
+    a2, lat2, dh2 = goal_frame_offset(g2)
+    # the full view's position along the face and heading, the new view's distance to the face
+    assert lat == pytest.approx(lat2, abs=1e-12) and dh == pytest.approx(dh2, abs=1e-12)
+    assert a == pytest.approx(goal_frame_offset(bad)[0], abs=2e-3)
+    # a view within the slack of the confirmed width, or a wider one, is taken as it is
+    for w in (0.45 - WIDTH_SLACK + 0.005, 0.6):
+        g = _aligned_goal(0.5, 0.02, 0.0)
+        assert v.update(g, w) == (g, False)
+    # one earlier view confirms nothing
+    v.reset()
+    v.update(full, 0.6)
+    assert v.update(bad, 0.3) == (bad, False)
+
+
+def test_face_views_carry_the_full_goal_with_the_robot():
+    v = FaceViews()
+    g = _aligned_goal(0.5, 0.0, 0.0)
+    v.update(g, 0.5)
+    v.update(g, 0.5)
+    v.carry(lambda goal: {"x": goal["x"], "y": goal["y"] - 0.5, "yaw": goal["yaw"]})  # 0.5 m ahead
+    got, truncated = v.update(_aligned_goal(0.0, 0.08, 0.0), 0.3)
+    assert truncated and (got["x"], got["y"]) == pytest.approx((0.0, 0.0), abs=1e-12)
+
+
+def test_slide_to_depth_keeps_the_reference_axis():
+    ref = {"x": 0.3, "y": 1.0, "yaw": 1.2}
+    got = slide_to_depth(ref, {"x": 0.0, "y": 2.0, "yaw": 0.0})
+    assert got["yaw"] == 1.2
+    u = (math.cos(1.2), math.sin(1.2))
+    d = (got["x"] - ref["x"], got["y"] - ref["y"])
+    assert abs(d[0] * u[1] - d[1] * u[0]) < 1e-12  # on ref's axis
+    assert d[0] * u[0] + d[1] * u[1] == pytest.approx((0.0 - 0.3) * u[0] + (2.0 - 1.0) * u[1])
