@@ -1,7 +1,8 @@
 """How long the plane RJ sampler needs to converge: 4 chains on ~1,000-point scenes and a 15k-point frame.
 
 Run: ``python benchmarks/rj_convergence.py [--quick] [--ladder 250,500,1000,2000,4000]``;
-writes ``reports/rj_convergence.json`` and prints a table.
+writes ``reports/rj_convergence.json`` and prints a table.  ``--family-only``: just the
+free- vs fixed-thickness p(k) on the synthetic 3-plane scene of docs/rjmcmc_plane.md §8.
 
 Targets (issue #3): on a simulated scene of about 1,000 points, 4 chains
 converge — R-hat of k < 1.01 and bulk ESS of k >= 400 — in under 30 s; on a
@@ -150,6 +151,41 @@ def _frame(chains, seed, sweeps):
     return res
 
 
+def family_check(sweeps=2000, seed=17):
+    """docs/rjmcmc_plane.md §8's synthetic scene (2 walls, a box face: 3 planes, N = 520) under both
+    thickness families: one chain each from EM's selected K; occupied-k distribution after burn-in."""
+    import warnings
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_plane3d import _scene
+
+    from bayesdock.em import ConvergenceWarning, select_k
+    from bayesdock.priors import PlanePriors
+    from samplers.families import plane3d as P
+
+    X, _, _ = _scene(np.random.default_rng(seed))
+    pr = PlanePriors()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        sel = select_k(X, range(1, 9), pr, seed=0)
+    lib = P.library_from_fits(X, [sel.fits[k] for k in sorted(sel.fits)], pr)
+    out = {"scene": "tests/test_plane3d.py::_scene (2 walls 4 m and 2.5 m, a 0.4 m box face, 10 clutter points)",
+           "n_points": int(X.shape[0]), "true_planes": 3, "em_k": int(sel.best_k), "sweeps": sweeps, "families": {}}
+    for fam in ("free", "fixed"):
+        model = P.make_model(X, pr, thickness=fam, library=lib)
+        rng = np.random.default_rng(seed)
+        t0 = time.perf_counter()
+        o = P.run_chain(rng, model, P.state_from_em(rng, model, sel.fits[sel.best_k]), sweeps, burn=sweeps // 2)
+        ko = np.sum(np.nan_to_num(o["par"][:, 1:, P.N_ALLOC]) > 0, axis=1)
+        vals, cnt = np.unique(ko, return_counts=True)
+        out["families"][fam] = {"k_occupied_posterior": {str(int(v)): round(float(c) / ko.size, 4)
+                                                         for v, c in zip(vals, cnt)},
+                                "seconds": round(time.perf_counter() - t0, 2)}
+        print(f"  family {fam:5s}: EM K = {sel.best_k}, p(occupied k) = {out['families'][fam]['k_occupied_posterior']}",
+              flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two scenes, a shorter frame run")
@@ -157,10 +193,20 @@ def main(argv=None):
     ap.add_argument("--chains", type=int, default=4)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-frame", action="store_true", help="skip the 15k-point frame")
+    ap.add_argument("--family-only", action="store_true",
+                    help="only the free-vs-fixed thickness comparison on the synthetic 3-plane scene")
     ap.add_argument("--out", default=str(ROOT / "reports" / "rj_convergence.json"))
     a = ap.parse_args(argv)
     ladder = [int(v) for v in a.ladder.split(",") if v.strip()]
+    if a.family_only:
+        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check()}
+        from bayesdock.result import write_json
+
+        write_json(a.out, res)
+        print(f"wrote {a.out}")
+        return
     res = run(ladder, chains=a.chains, seed=a.seed, quick=a.quick, frame=not a.no_frame)
+    res["family"] = family_check()
     from bayesdock.result import write_json
 
     write_json(a.out, res)
