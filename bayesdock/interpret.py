@@ -115,6 +115,10 @@ def fit_piece(P: np.ndarray, yaw0: float | None = None) -> dict | None:
     return _piece_geometry(P, keep, d, S)
 
 
+#: points that must follow a wide gap (> 4 point spacings) for a face's end to cross it
+END_MIN_RUN = 3
+
+
 def _piece_geometry(P, keep, d, S=None):
     xy = P[:, :2]
     m = xy[keep].mean(axis=0)
@@ -128,12 +132,20 @@ def _piece_geometry(P, keep, d, S=None):
     gaps = np.diff(t)
     spacing = float(np.median(gaps)) if gaps.size else 0.0
     tol = max(0.15, 4.0 * spacing)
+    # the face's ends: walk out from the median point while the gaps stay within tol;
+    # a gap wider than 4 spacings is crossed only when at least END_MIN_RUN points
+    # follow it within tol (one stray return 12 cm past the end must not widen a face)
+    step = 4.0 * spacing
     imed = t.size // 2
     lo = imed
     while lo > 0 and t[lo] - t[lo - 1] <= tol:
+        if t[lo] - t[lo - 1] > step and lo - int(np.searchsorted(t, t[lo - 1] - tol, "left")) < END_MIN_RUN:
+            break
         lo -= 1
     hi = imed
     while hi < t.size - 1 and t[hi + 1] - t[hi] <= tol:
+        if t[hi + 1] - t[hi] > step and int(np.searchsorted(t, t[hi + 1] + tol, "right")) - (hi + 1) < END_MIN_RUN:
+            break
         hi += 1
     t_lo = float(t[lo]) - 0.5 * spacing
     t_hi = float(t[hi]) + 0.5 * spacing

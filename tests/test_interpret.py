@@ -191,3 +191,21 @@ def test_points_of_objects_are_where_the_object_is(fits):
     for o in res["objects"]:
         m = np.isin(lab, o["components"])
         np.testing.assert_allclose(o["center"], sc.points[m].mean(axis=0), atol=1e-9)
+
+
+@pytest.mark.parametrize("tail, widened", [(1, False), (4, True)])
+def test_one_stray_return_does_not_widen_a_face(tail, widened):
+    """A face's end crosses a wide gap only when a run of points follows it: one stray
+    return 13 cm past the end leaves the 0.5 m face 0.5 m; a run of four there extends it."""
+    rng = np.random.default_rng(5)
+    face = _plane_points(rng, (0.0, 1.5), 0.0, 0.5, z=(-0.5, -0.1), n=150, sd=0.004)
+    extra = np.column_stack([0.25 + 0.13 + 0.01 * np.arange(tail), np.full(tail, 1.5), np.full(tail, -0.3)])
+    X = np.vstack([face, extra])
+    lab = np.zeros(len(X), dtype=int)
+    objs, _ = scene_objects(X, [_comp_of(X)], _onehot(["box"]), lab)
+    b = next(o for o in objs if o["kind"] == "box")
+    w = max(f["width"] for f in b["faces"])
+    if widened:
+        assert w > 0.6, w
+    else:
+        assert w == pytest.approx(0.5, abs=0.03), w
