@@ -86,8 +86,9 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--target", default="box", choices=("box", "wall", "leg"))
     f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
     f.add_argument("--trace", default=None, help="write the RJMCMC trace as NetCDF (.nc)")
-    f.add_argument("--thickness", choices=("free", "fixed"), default="free",
-                   help="rjmcmc component family: free thickness (default) or the paper's gamma*a")
+    f.add_argument("--thickness", choices=("free", "fixed"), default=None,
+                   help="component family: free thickness or the paper's gamma*a "
+                        "(default: free)")
     f.add_argument("--no-preprocess", action="store_true", help="use the points as they are")
     f.add_argument("--checkpoint", default=None, metavar="FILE",
                    help="rjmcmc: keep the chains in FILE as they run, at the end and on Ctrl-C")
@@ -181,10 +182,8 @@ def _cmd_fit(a):
             raise InputError("--checkpoint is for --method rjmcmc")
         precheck(a.checkpoint, a.resume)
         rj = {"checkpoint": a.checkpoint, "checkpoint_every": a.checkpoint_every, "resume": a.resume}
-    if a.thickness != "free":
-        if a.method != "rjmcmc":
-            raise InputError("--thickness is for --method rjmcmc (EM fits the paper's family)")
-        rj["thickness"] = a.thickness
+    if a.thickness is not None:
+        rj["thickness" if a.method == "rjmcmc" else "em_thickness"] = a.thickness
     interrupted = ()
     if a.method == "rjmcmc":
         from samplers.rjmcmc import SamplingInterrupted as interrupted

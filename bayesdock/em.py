@@ -143,13 +143,14 @@ def _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, re
             s1 = sn[j - 1]
             ia = inv_a[j - 1]
             ib = inv_b[j - 1]
+            gj = g1[j - 1]
             lcj = logc[j]
             for i in range(m):
                 ux = xs[s0 + i] - mxj
                 uy = ys[s0 + i] - myj
                 uz = zs[s0 + i] - mzj
                 un = c0 * uy - s1 * ux
-                v = lcj - 0.5 * ((ux * ux + uy * uy + g1 * un * un) * ia + uz * uz * ib)
+                v = lcj - 0.5 * ((ux * ux + uy * uy + gj * un * un) * ia + uz * uz * ib)
                 buf[j, i] = v
                 mx[i] = max(mx[i], v)
         for j in range(k1):
@@ -218,8 +219,9 @@ def _estep_stats(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, 
         cos and sin of yaw, 1/a, 1/b.
     logc : ndarray of shape (K + 1,)
         log weight + log normaliser; index 0 is the junk component.
-    g1 : float
-        ``1/gamma - 1``.
+    g1 : ndarray of shape (K,)
+        ``a/t - 1`` per component, t its variance across the plane (the
+        fixed family's t = gamma a makes it ``1/gamma - 1`` for all).
     jm, jinv : ndarray of shape (3,)
         Junk mean and inverse variances (diagonal).
     ref : ndarray of shape (K + 1, 3)
@@ -256,7 +258,7 @@ def _log_resp(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, out):
             uy = ys[i] - mu[j - 1, 1]
             uz = zs[i] - mu[j - 1, 2]
             un = cs[j - 1] * uy - sn[j - 1] * ux
-            v = logc[j] - 0.5 * ((ux * ux + uy * uy + g1 * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
+            v = logc[j] - 0.5 * ((ux * ux + uy * uy + g1[j - 1] * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
             out[i, j] = v
             m = max(m, v)
         s = 0.0
@@ -288,7 +290,7 @@ def _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jin
             uy = y - mu[j - 1, 1]
             uz = z - mu[j - 1, 2]
             un = cs[j - 1] * uy - sn[j - 1] * ux
-            q = logc[j] - 0.5 * ((ux * ux + uy * uy + g1 * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
+            q = logc[j] - 0.5 * ((ux * ux + uy * uy + g1[j - 1] * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
             v[j] = q
             m = max(m, q)
         s = 0.0
@@ -367,8 +369,11 @@ def _ft_loglik_serial(xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, 
 
 
 @njit
-def _prep(mu, theta, a, b, w_all, gamma, jvar, cs, sn, inv_a, inv_b, logc, jinv, ref):
-    """:func:`_kernel_args` in place (arrays of a :class:`_Workspace`), and the moments' reference points."""
+def _prep(mu, theta, a, b, t, free, w_all, gamma, jvar, cs, sn, inv_a, inv_b, g1, logc, jinv, ref):
+    """:func:`_kernel_args` in place (arrays of a :class:`_Workspace`), and the moments' reference points.
+
+    ``free``: the thickness ``t`` is each component's own; otherwise t = gamma a.
+    """
     k = a.shape[0]
     l2pi = 1.8378770664093453
     logc[0] = math.log(w_all[0]) - 0.5 * (3.0 * l2pi + (math.log(jvar[0]) + math.log(jvar[1]) + math.log(jvar[2])))
@@ -380,13 +385,19 @@ def _prep(mu, theta, a, b, w_all, gamma, jvar, cs, sn, inv_a, inv_b, logc, jinv,
         sn[j] = math.sin(theta[j])
         inv_a[j] = 1.0 / a[j]
         inv_b[j] = 1.0 / b[j]
-        logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + lg + 2.0 * math.log(a[j]) + math.log(b[j]))
+        if free:
+            g1[j] = a[j] / t[j] - 1.0
+            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + math.log(a[j]) + math.log(t[j])
+                                                          + math.log(b[j]))
+        else:
+            g1[j] = 1.0 / gamma - 1.0
+            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + lg + 2.0 * math.log(a[j]) + math.log(b[j]))
         for d in range(3):
             ref[j + 1, d] = mu[j, d]
 
 
 @njit
-def _log_prior_terms(mu, theta, a, b, w_all, alpha, sa, ba, sb, bb, kappa):
+def _log_prior_terms(mu, theta, a, b, t, free, w_all, alpha, sa, ba, sb, bb, st, bt, kappa):
     """The parameter-dependent terms of :func:`log_prior` (its constants are :func:`_log_prior_const`)."""
     lp = 0.0
     if alpha != 1.0:
@@ -395,6 +406,8 @@ def _log_prior_terms(mu, theta, a, b, w_all, alpha, sa, ba, sb, bb, kappa):
     for j in range(a.shape[0]):
         lp -= (sa + 1.0) * math.log(a[j]) + ba / a[j]
         lp -= (sb + 1.0) * math.log(b[j]) + bb / b[j]
+        if free:
+            lp -= (st + 1.0) * math.log(t[j]) + bt / t[j]
         if kappa > 0.0:
             lp += kappa * math.cos(2.0 * (theta[j] - _vis_yaw(mu[j, 0], mu[j, 1])))
     return lp
@@ -412,10 +425,15 @@ def _log_ig(x, shape, scale):
 
 
 @njit
-def _mstep(stats_tot, ref, mu, theta, a, b, w, gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit, kappa):
-    """Conditional M-steps in place (weights, means, yaw, a, b); see module doc."""
+def _mstep(stats_tot, ref, mu, theta, a, b, t, free, w, gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit,
+           st_, t_bar, t_crit, kappa):
+    """Conditional M-steps in place (weights, means, yaw, a, [t,] b); see module doc.
+
+    ``free``: t is a parameter with the IG(st_, st_ t_bar) prior truncated at
+    ``t_crit`` (``docs/derivations.md`` §1b); otherwise t = gamma a.
+    """
     k = mu.shape[0]
-    g1 = 1.0 / gamma - 1.0
+    g1f = 1.0 / gamma - 1.0
     ntot = 0.0
     for j in range(k + 1):
         ntot += stats_tot[j, 0]
@@ -429,6 +447,8 @@ def _mstep(stats_tot, ref, mu, theta, a, b, w, gamma, alpha, sa, a_bar, a_crit, 
         if nj < 1e-10:
             continue  # no data: keep the component where it is
         rx, ry, rz = ref[j + 1, 0], ref[j + 1, 1], ref[j + 1, 2]
+        # (u.d^2 + g1 u.n^2) / a = u.d^2 / a + u.n^2 / t: the same forms serve both families
+        g1 = a[j] / t[j] - 1.0 if free else g1f
         # --- mean: weighted mean, backtracked if the visibility prior loses
         cx = rx + st[1] / nj
         cy = ry + st[2] / nj
@@ -445,12 +465,12 @@ def _mstep(stats_tot, ref, mu, theta, a, b, w, gamma, alpha, sa, a_bar, a_crit, 
             q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
                 2.0 * (theta[j] - _vis_yaw(ox, oy))
             )
-            t = 1.0
+            step = 1.0
             nx, ny, nz = cx, cy, cz
             for _ in range(30):
-                nx = ox + t * (cx - ox)
-                ny = oy + t * (cy - oy)
-                nz = oz + t * (cz - oz)
+                nx = ox + step * (cx - ox)
+                ny = oy + step * (cy - oy)
+                nz = oz + step * (cz - oz)
                 dx, dy, dz = nx - cx, ny - cy, nz - cz
                 dn = c0 * dy - s0 * dx
                 q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
@@ -458,7 +478,7 @@ def _mstep(stats_tot, ref, mu, theta, a, b, w, gamma, alpha, sa, a_bar, a_crit, 
                 )
                 if q_new >= q_old:
                     break
-                t *= 0.5
+                step *= 0.5
             else:
                 nx, ny, nz = ox, oy, oz
             mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
@@ -493,7 +513,12 @@ def _mstep(stats_tot, ref, mu, theta, a, b, w, gamma, alpha, sa, a_bar, a_crit, 
         nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
         srho = sxx + syy + g1 * nsn
         # --- sizes (inverse-gamma priors, truncated below)
-        a[j] = max(a_crit, (0.5 * srho + sa * a_bar) / (nj + sa + 1.0))
+        if free:
+            sdd = sxx * c0 * c0 + 2.0 * sxy * s0 * c0 + syy * s0 * s0
+            a[j] = max(a_crit, (0.5 * max(sdd, 0.0) + sa * a_bar) / (0.5 * nj + sa + 1.0))
+            t[j] = max(t_crit, (0.5 * max(nsn, 0.0) + st_ * t_bar) / (0.5 * nj + st_ + 1.0))
+        else:
+            a[j] = max(a_crit, (0.5 * srho + sa * a_bar) / (nj + sa + 1.0))
         b[j] = max(b_crit, (0.5 * szz + sb * b_bar) / (0.5 * nj + sb + 1.0))
 
 
@@ -546,6 +571,10 @@ class EMResult:
     all_log_post: list = field(default_factory=list)
     seconds: float = 0.0
     search_points: int = 0
+    #: variance across the plane per component (m^2) when ``thickness == "free"``, else None
+    t: np.ndarray | None = None
+    #: ``"fixed"``: the paper's t = gamma a; ``"free"``: t is each component's own parameter
+    thickness: str = "fixed"
 
     @property
     def k(self) -> int:
@@ -553,9 +582,19 @@ class EMResult:
         return int(self.mu.shape[0])
 
     @property
+    def free(self) -> bool:
+        """Whether the thickness is a free parameter of each component."""
+        return self.thickness == "free"
+
+    @property
+    def thickness_var(self) -> np.ndarray:
+        """Variance across each plane (m^2): ``t``, or ``gamma a`` in the fixed family."""
+        return np.asarray(self.t) if self.free else self.gamma * np.asarray(self.a)
+
+    @property
     def n_params(self) -> int:
-        """Free parameters: 3 mean + 3 shape + 1 weight per object component."""
-        return 7 * self.k
+        """Free parameters: 3 mean + 3 shape (4 with a free thickness) + 1 weight per object component."""
+        return (8 if self.free else 7) * self.k
 
     def bic(self) -> float:
         """Bayesian information criterion (lower is better)."""
@@ -572,7 +611,8 @@ class EMResult:
         xs, ys, zs = _soa(points)
         w_all = np.concatenate([[self.junk_weight], self.weights])
         mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv = _kernel_args(self.mu, self.theta, self.a, self.b, w_all,
-                                                                    self.gamma, self.junk_mean, self.junk_var)
+                                                                    self.gamma, self.junk_mean, self.junk_var,
+                                                                    self.t if self.free else None)
         nchunks = max(1, -(-xs.shape[0] // CHUNK))
         par = nchunks >= PARALLEL_MIN_CHUNKS
         mom = np.empty((nchunks, self.k + 1, 3))
@@ -600,7 +640,7 @@ class EMResult:
         xs, ys, zs = _soa(points)
         args = _kernel_args(self.mu, self.theta, self.a, self.b,
                             np.concatenate([[self.junk_weight], self.weights]),
-                            self.gamma, self.junk_mean, self.junk_var)
+                            self.gamma, self.junk_mean, self.junk_var, self.t if self.free else None)
         out = np.empty((xs.shape[0], self.k + 1))
         _log_resp(xs, ys, zs, args[0], args[1], args[2], args[3], args[4], args[5], args[6], args[7], args[8], out)
         return out
@@ -610,12 +650,20 @@ class EMResult:
         return np.argmax(self.log_responsibilities(points), axis=1) - 1
 
     def components(self) -> list[dict]:
-        """Components as dictionaries (mean, yaw, a, b, weight)."""
-        return [
-            {"mean": [float(v) for v in self.mu[j]], "yaw": float(self.theta[j]),
-             "a": float(self.a[j]), "b": float(self.b[j]), "weight": float(self.weights[j])}
-            for j in range(self.k)
-        ]
+        """Components as dictionaries (mean, yaw, a, b, weight; and t when the thickness is free)."""
+        out = []
+        for j in range(self.k):
+            c = {"mean": [float(v) for v in self.mu[j]], "yaw": float(self.theta[j]),
+                 "a": float(self.a[j]), "b": float(self.b[j]), "weight": float(self.weights[j])}
+            if self.free:
+                c["t"] = float(self.t[j])
+            out.append(c)
+        return out
+
+    def start(self) -> tuple:
+        """This fit as a full EM start ``(mu, theta, a, b, w_all, t)``."""
+        return (self.mu, self.theta, self.a, self.b, np.concatenate([[self.junk_weight], self.weights]),
+                self.thickness_var)
 
 
 @dataclass
@@ -644,24 +692,34 @@ def _soa(points):
     return (np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(X[:, 1]), np.ascontiguousarray(X[:, 2]))
 
 
-def _kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar):
+def _kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
+    """The kernels' arguments; ``t`` (free thickness per component) or None (t = gamma a)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
     cs = np.cos(theta)
     sn = np.sin(theta)
     with np.errstate(divide="ignore"):
         logw = np.log(w_all)
     logc = np.empty(len(w_all))
     logc[0] = logw[0] - 0.5 * (3 * math.log(2 * math.pi) + np.sum(np.log(jvar)))
-    for j in range(len(a)):
-        logc[j + 1] = logw[j + 1] + log_norm_const(a[j], b[j], gamma)
-    return (np.ascontiguousarray(mu), cs, sn, 1.0 / a, 1.0 / b, logc, 1.0 / gamma - 1.0,
+    if t is None:
+        for j in range(len(a)):
+            logc[j + 1] = logw[j + 1] + log_norm_const(a[j], b[j], gamma)
+        g1 = np.full(len(a), 1.0 / gamma - 1.0)
+    else:
+        t = np.asarray(t, dtype=np.float64)
+        logc[1:] = logw[1:] - 0.5 * (3 * math.log(2 * math.pi) + np.log(a) + np.log(t) + np.log(b))
+        g1 = a / t - 1.0
+    return (np.ascontiguousarray(mu), cs, sn, 1.0 / a, 1.0 / b, logc, g1,
             np.ascontiguousarray(jm), 1.0 / jvar)
 
 
-def log_prior(mu, theta, a, b, w_all, priors: PlanePriors) -> float:
+def log_prior(mu, theta, a, b, w_all, priors: PlanePriors, t=None) -> float:
     """Log prior density of the MAP-EM model (up to the truncation constants).
 
-    Dirichlet(alpha) on all K + 1 weights, truncated IG on a and b, the
-    visibility prior on each yaw; the means' flat prior is a constant.
+    Dirichlet(alpha) on all K + 1 weights, truncated IG on a and b (and on
+    the thickness t when it is free: ``t`` not None), the visibility prior
+    on each yaw; the means' flat prior is a constant.
     """
     p = priors
     w_all = np.asarray(w_all)
@@ -675,13 +733,17 @@ def log_prior(mu, theta, a, b, w_all, priors: PlanePriors) -> float:
     ba, bb = sa * p.a_expected, sb * p.b_expected
     lp += float(np.sum(sa * math.log(ba) - math.lgamma(sa) - (sa + 1.0) * np.log(a) - ba / a))
     lp += float(np.sum(sb * math.log(bb) - math.lgamma(sb) - (sb + 1.0) * np.log(b) - bb / b))
+    if t is not None:
+        t = np.asarray(t)
+        st, bt = p.t_shape, p.t_shape * p.t_expected
+        lp += float(np.sum(st * math.log(bt) - math.lgamma(st) - (st + 1.0) * np.log(t) - bt / t))
     if p.kappa_vis > 0:
         phi = np.arctan2(mu[:, 1], mu[:, 0]) + 0.5 * math.pi
         lp += float(np.sum(p.kappa_vis * np.cos(2.0 * (theta - phi)))) - len(a) * _log_vm_norm(p.kappa_vis)
     return lp
 
 
-def _log_prior_const(k: int, priors: PlanePriors) -> float:
+def _log_prior_const(k: int, priors: PlanePriors, free: bool = False) -> float:
     """The terms of :func:`log_prior` that depend on K only."""
     p = priors
     kk = k + 1
@@ -689,6 +751,9 @@ def _log_prior_const(k: int, priors: PlanePriors) -> float:
     ba, bb = sa * p.a_expected, sb * p.b_expected
     c = math.lgamma(kk * p.alpha) - kk * math.lgamma(p.alpha)
     c += k * (sa * math.log(ba) - math.lgamma(sa)) + k * (sb * math.log(bb) - math.lgamma(sb))
+    if free:
+        st = p.t_shape
+        c += k * (st * math.log(st * p.t_expected) - math.lgamma(st))
     if p.kappa_vis > 0:
         c -= k * _log_vm_norm(p.kappa_vis)
     return c
@@ -711,17 +776,21 @@ class _Workspace:
         self.stats = np.empty((self.nchunks, k + 1, NSTAT))
         self.ll = np.empty(self.nchunks)
         self.ref = np.zeros((k + 1, 3))
-        self.cs, self.sn, self.inv_a, self.inv_b = (np.empty(k) for _ in range(4))
+        self.cs, self.sn, self.inv_a, self.inv_b, self.g1 = (np.empty(k) for _ in range(5))
         self.logc = np.empty(k + 1)
         self.jinv = np.empty(3)
         self.kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
 
-    def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar):
-        """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at these parameters."""
-        _prep(mu, theta, a, b, w_all, gamma, jvar, self.cs, self.sn, self.inv_a, self.inv_b, self.logc, self.jinv,
-              self.ref)
+    def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
+        """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at these parameters.
+
+        ``t``: the free thickness per component (None: the fixed family, t = gamma a).
+        """
+        free = t is not None
+        _prep(mu, theta, a, b, t if free else a, free, w_all, gamma, jvar, self.cs, self.sn, self.inv_a,
+              self.inv_b, self.g1, self.logc, self.jinv, self.ref)
         self.kern(self.xs, self.ys, self.zs, mu, self.cs, self.sn, self.inv_a, self.inv_b, self.logc,
-                  1.0 / gamma - 1.0, jm, self.jinv, self.ref, self.stats, self.ll)
+                  self.g1, jm, self.jinv, self.ref, self.stats, self.ll)
         return float(self.ll.sum()), self.stats.sum(axis=0)
 
 
@@ -814,6 +883,7 @@ def _split_starts(fit: "EMResult", X, max_children: int, only=None):
                 continue
             mu = [np.delete(fit.mu, j, axis=0)]
             th, aa, bb = [np.delete(fit.theta, j)], [np.delete(fit.a, j)], [np.delete(fit.b, j)]
+            tt = [np.delete(fit.thickness_var, j)]
             for h in halves:
                 c = np.cov(h.T, bias=True)
                 t_, a_, b_ = plane_from_scatter(c[0, 0], c[0, 1], c[1, 1], c[2, 2], p.gamma)
@@ -821,23 +891,36 @@ def _split_starts(fit: "EMResult", X, max_children: int, only=None):
                 th.append([t_])
                 aa.append([max(a_, p.a_crit)])
                 bb.append([max(b_, p.b_crit)])
-            starts.append((np.vstack(mu), np.concatenate(th), np.concatenate(aa), np.concatenate(bb), w_all))
+                # the free family's start thickness: the half's scatter across its plane, at least t_expected
+                cn, sn_ = math.cos(t_), math.sin(t_)
+                nsn = c[0, 0] * sn_ * sn_ - 2 * c[0, 1] * sn_ * cn + c[1, 1] * cn * cn
+                tt.append([max(nsn, p.t_expected)])
+            starts.append((np.vstack(mu), np.concatenate(th), np.concatenate(aa), np.concatenate(bb), w_all,
+                           np.concatenate(tt)))
     return starts
 
 
-def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol):
-    mu, theta, a, b, w_all = (np.array(v, dtype=np.float64, copy=True) for v in init)
+def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
+    """EM from one start ``(mu, theta, a, b, w_all[, t])`` (a start without t begins at t = gamma a)."""
+    mu, theta, a, b, w_all = (np.array(v, dtype=np.float64, copy=True) for v in init[:5])
     p = priors
+    if free:
+        t = (np.array(init[5], dtype=np.float64, copy=True) if len(init) > 5 and init[5] is not None
+             else p.gamma * a)
+        t = np.maximum(t, p.t_crit)
+    else:
+        t = p.gamma * a  # not a parameter: kept for the kernels' signature
     hist = []
     converged = False
     ll = -np.inf
     lp_prev = -np.inf
-    lp0 = _log_prior_const(len(a), p)
-    sa, sb = p.a_shape, p.b_shape
-    ba, bb = sa * p.a_expected, sb * p.b_expected
+    lp0 = _log_prior_const(len(a), p, free)
+    sa, sb, stt = p.a_shape, p.b_shape, p.t_shape
+    ba, bb, bt = sa * p.a_expected, sb * p.b_expected, stt * p.t_expected
     for it in range(max_iter + 1):
-        ll, st = ws.estep(mu, theta, a, b, w_all, p.gamma, jm, jvar)
-        lp = ll + lp0 + _log_prior_terms(mu, theta, a, b, w_all, p.alpha, sa, ba, sb, bb, p.kappa_vis)
+        ll, st = ws.estep(mu, theta, a, b, w_all, p.gamma, jm, jvar, t if free else None)
+        lp = ll + lp0 + _log_prior_terms(mu, theta, a, b, t, free, w_all, p.alpha, sa, ba, sb, bb, stt, bt,
+                                         p.kappa_vis)
         hist.append(lp)
         if it > 0 and (lp - lp_prev) <= tol * ws.n:
             converged = True
@@ -845,14 +928,15 @@ def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol):
         if it == max_iter:
             break
         lp_prev = lp
-        _mstep(st, ws.ref, mu, theta, a, b, w_all, p.gamma, p.alpha, p.a_shape, p.a_expected, p.a_crit,
-               p.b_shape, p.b_expected, p.b_crit, p.kappa_vis)
-    return mu, theta, a, b, w_all, ll, hist[-1], np.array(hist), converged, len(hist) - 1
+        _mstep(st, ws.ref, mu, theta, a, b, t, free, w_all, p.gamma, p.alpha, p.a_shape, p.a_expected, p.a_crit,
+               p.b_shape, p.b_expected, p.b_crit, p.t_shape, p.t_expected, p.t_crit, p.kappa_vis)
+    return mu, theta, a, b, (t if free else None), w_all, ll, hist[-1], np.array(hist), converged, len(hist) - 1
 
 
 def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 10, max_iter: int = 300,
            tol: float = 1e-6, seed=0, init=None, threads: int | None = None, warn: bool = True,
-           extra_starts=None, score=None, screen_iter: int | None = 60, junk=None) -> EMResult:
+           extra_starts=None, score=None, screen_iter: int | None = 60, junk=None,
+           thickness: str = "fixed") -> EMResult:
     """Fit the plane mixture by MAP-EM with random restarts.
 
     Parameters
@@ -870,14 +954,14 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
         Stop when the log posterior gains less than ``tol * N`` in an iteration.
     seed : int or numpy.random.Generator
     init : tuple, optional
-        ``(mu (K,3), theta (K,), a (K,), b (K,))`` to start from (in addition
-        to ``n_init - 1`` random starts), e.g. the previous scan's fit moved by
-        odometry.
+        ``(mu (K,3), theta (K,), a (K,), b (K,)[, t (K,)])`` to start from (in
+        addition to ``n_init - 1`` random starts), e.g. the previous scan's fit
+        moved by odometry.
     threads : int, optional
         Numba threads (results do not depend on it).
     extra_starts : list of tuple, optional
-        Further full starts ``(mu, theta, a, b, w_all)`` (``w_all`` with the
-        junk's weight first), e.g. from :func:`_split_starts`.
+        Further full starts ``(mu, theta, a, b, w_all[, t])`` (``w_all`` with
+        the junk's weight first), e.g. from :func:`_split_starts`.
     score : callable, optional
         ``score(EMResult) -> float``, higher is better, to choose among the
         starts' fits (default: the log posterior).
@@ -888,12 +972,19 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
         ``(mean (3,), var (3,))`` of the junk component (default: from
         ``points``, see ``docs/derivations.md`` §2); :func:`select_k` passes
         the full scan's when it searches on a subsample.
+    thickness : {"fixed", "free"}
+        ``"fixed"``: the paper's family, variance gamma a across the plane;
+        ``"free"``: each component's own thickness t with a truncated
+        inverse-gamma prior (``priors.t_expected``, ``t_shape``, ``t_crit``;
+        ``docs/derivations.md`` §1b), so a long wall is one thin component.
 
     Returns
     -------
     EMResult
     """
     t0 = time.perf_counter()
+    if thickness not in ("fixed", "free"):
+        raise InputError(f"unknown thickness {thickness!r} (use fixed or free)")
     priors = priors or PlanePriors()
     if priors.alpha < 1.0:
         raise InputError(f"MAP-EM needs alpha >= 1 (got {priors.alpha}); use the RJ sampler for alpha < 1")
@@ -904,16 +995,18 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     ws = _Workspace(X, k)
     starts = []
     if init is not None:
-        mu0, th0, a0, b0 = (np.asarray(v, dtype=np.float64) for v in init)
+        mu0, th0, a0, b0 = (np.asarray(v, dtype=np.float64) for v in init[:4])
         if mu0.shape != (k, 3):
             raise InputError(f"init means must have shape ({k}, 3), got {mu0.shape}")
         w0 = priors.junk_weight_init
+        t0_ = None if len(init) < 5 or init[4] is None else np.asarray(init[4], dtype=np.float64)
         starts.append((mu0, th0, np.maximum(a0, priors.a_crit), np.maximum(b0, priors.b_crit),
-                       np.concatenate([[w0], np.full(k, (1 - w0) / k)])))
+                       np.concatenate([[w0], np.full(k, (1 - w0) / k)]), t0_))
     while len(starts) < max(1, n_init):
         starts.append(_random_init(rng, X, k, priors))
     starts.extend(extra_starts or [])
-    best = _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score)
+    best = _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score,
+                           thickness == "free")
     if warn and not best.converged:
         warnings.warn(f"EM did not converge in {max_iter} iterations (K={k}); raise max_iter or tol",
                       ConvergenceWarning, stacklevel=2)
@@ -921,14 +1014,11 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     return best
 
 
-def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score) -> EMResult:
+def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score, free=False) -> EMResult:
     """Screen ``starts`` and run the best to convergence (the body of :func:`fit_em`)."""
 
     def as_result(out):
-        mu, theta, a, b, w_all, ll, lp, hist, conv, nit = out
-        return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(),
-                        junk_weight=float(w_all[0]), junk_mean=jm, junk_var=jvar, gamma=priors.gamma, log_lik=ll,
-                        log_post=lp, n_iter=nit, converged=conv, history=hist, priors=priors, n_points=X.shape[0])
+        return _as_result(out, X, priors, jm, jvar, free)
 
     # Every start runs `screen_iter` iterations; the best of them (by `score`)
     # is then run to convergence.  Short runs rank starts almost as well as
@@ -938,20 +1028,29 @@ def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter,
     best, best_score, bi, best_out = None, -np.inf, 0, None
     all_lp = []
     for s_i, st in enumerate(starts):
-        out = _run_em(ws, X, st, priors, jm, jvar, short, tol)
+        out = _run_em(ws, X, st, priors, jm, jvar, short, tol, free)
         res = as_result(out)
         all_lp.append(res.log_post)
         sc = res.log_post if score is None else score(res)
         if best is None or sc > best_score:
             best, best_score, bi, best_out = res, sc, s_i, out
     if not best.converged and short < max_iter:
-        mu, theta, a, b, w_all, _, _, hist0, _, nit0 = best_out
-        out = _run_em(ws, X, (mu, theta, a, b, w_all), priors, jm, jvar, max_iter - short, tol)
+        mu, theta, a, b, t, w_all, _, _, hist0, _, nit0 = best_out
+        out = _run_em(ws, X, (mu, theta, a, b, w_all, t), priors, jm, jvar, max_iter - short, tol, free)
         best = as_result(out)
         best.history = np.concatenate([hist0[:-1], best.history])
         best.n_iter += nit0
     best.n_init, best.best_init, best.all_log_post = len(starts), bi, all_lp
     return best
+
+
+def _as_result(out, X, priors, jm, jvar, free, **extra) -> EMResult:
+    """An :class:`EMResult` from :func:`_run_em`'s output."""
+    mu, theta, a, b, t, w_all, ll, lp, hist, conv, nit = out
+    return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(),
+                    junk_weight=float(w_all[0]), junk_mean=jm, junk_var=jvar, gamma=priors.gamma, log_lik=ll,
+                    log_post=lp, n_iter=nit, converged=conv, history=hist, priors=priors, n_points=X.shape[0],
+                    t=t, thickness="free" if free else "fixed", **extra)
 
 
 #: :func:`select_k` searches over K on a fixed subsample of this many points when
@@ -978,13 +1077,14 @@ def _on_points(fit: EMResult, X, search_points: int) -> EMResult:
     """``fit`` (found on a subsample) with its log likelihood and log posterior on all of ``X``."""
     w_all = np.concatenate([[fit.junk_weight], fit.weights])
     ws = _Workspace(X, fit.k)
-    ll, _ = ws.estep(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.gamma, fit.junk_mean, fit.junk_var)
-    lp = ll + log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.priors)
+    tf = fit.t if fit.free else None
+    ll, _ = ws.estep(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.gamma, fit.junk_mean, fit.junk_var, tf)
+    lp = ll + log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.priors, tf)
     return EMResult(mu=fit.mu, theta=fit.theta, a=fit.a, b=fit.b, weights=fit.weights, junk_weight=fit.junk_weight,
                     junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
                     n_iter=fit.n_iter, converged=fit.converged, history=fit.history, priors=fit.priors,
                     n_points=X.shape[0], n_init=fit.n_init, best_init=fit.best_init, all_log_post=fit.all_log_post,
-                    seconds=fit.seconds, search_points=search_points)
+                    seconds=fit.seconds, search_points=search_points, t=fit.t, thickness=fit.thickness)
 
 
 def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, tol: float, screen_iter,
@@ -1000,35 +1100,34 @@ def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, to
     """
     t0 = time.perf_counter()
     p = fit.priors
-    starts = [(fit.mu, fit.theta, fit.a, fit.b, np.concatenate([[fit.junk_weight], fit.weights]))]
+    starts = [fit.start()]
     starts += list(extra)
     if prev is not None and prev.k == fit.k - 1:
         starts += _split_starts(prev, X, max_children=6)
     start, bi = starts[0], 0
     if len(starts) > 1:
         c = _best_of_starts(_Workspace(S, fit.k), S, starts, p, fit.junk_mean, fit.junk_var,
-                            screen_iter or max_iter, tol, None, score)
-        start, bi = (c.mu, c.theta, c.a, c.b, np.concatenate([[c.junk_weight], c.weights])), c.best_init
-    mu, theta, a, b, w_all, ll, lp, hist, conv, nit = _run_em(_Workspace(X, fit.k), X, start, p, fit.junk_mean,
-                                                             fit.junk_var, max_iter, tol)
-    return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(), junk_weight=float(w_all[0]),
-                    junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
-                    n_iter=nit, converged=conv, history=hist, priors=p, n_points=X.shape[0], n_init=len(starts),
-                    best_init=bi, seconds=fit.seconds + time.perf_counter() - t0)
+                            screen_iter or max_iter, tol, None, score, fit.free)
+        start, bi = c.start(), c.best_init
+    out = _run_em(_Workspace(X, fit.k), X, start, p, fit.junk_mean, fit.junk_var, max_iter, tol, fit.free)
+    return _as_result(out, X, p, fit.junk_mean, fit.junk_var, fit.free, n_init=len(starts), best_init=bi,
+                      seconds=fit.seconds + time.perf_counter() - t0)
 
 
 def _previous_start(previous, priors):
-    """A full start ``(mu, theta, a, b, w_all)`` from ``select_k``'s ``previous``."""
-    pm, pt, pa, pb = (np.asarray(v, dtype=np.float64) for v in previous)
+    """A full start ``(mu, theta, a, b, w_all[, t])`` from ``select_k``'s ``previous``."""
+    pm, pt, pa, pb = (np.asarray(v, dtype=np.float64) for v in previous[:4])
     k = len(pm)
     w0 = priors.junk_weight_init
+    tt = None if len(previous) < 5 or previous[4] is None else np.asarray(previous[4], dtype=np.float64)
     return (pm, pt, np.maximum(pa, priors.a_crit), np.maximum(pb, priors.b_crit),
-            np.concatenate([[w0], np.full(k, (1 - w0) / k)]))
+            np.concatenate([[w0], np.full(k, (1 - w0) / k)]), tt)
 
 
 def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criterion: str = "fbic",
              n_init: int = 4, seed=0, progress=None, patience: int | None = 4, previous=None,
-             search_points: int | None = SEARCH_POINTS, refine_k: int = REFINE_K, **kw) -> EMSelection:
+             search_points: int | None = SEARCH_POINTS, refine_k: int = REFINE_K, thickness: str = "fixed",
+             **kw) -> EMSelection:
     """Fit EM for every K in ``k_range`` and pick K by a BIC.
 
     ``criterion="bic"`` is the textbook ``-2 log L + 7K log N`` of the fitted
@@ -1048,7 +1147,10 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     (:func:`_split_starts`).  The search stops once the criterion has not
     improved for ``patience`` consecutive K (None: try them all).
 
-    ``previous`` — ``(mu (K,3), theta, a, b)`` of an earlier fit moved into this
+    ``thickness`` (``"fixed"`` or ``"free"``) is :func:`fit_em`'s: the
+    component family.
+
+    ``previous`` — ``(mu (K,3), theta, a, b[, t])`` of an earlier fit moved into this
     scan's frame (the last scan's posterior carried by odometry) — is one more
     start at its K, and that K is always tried.
 
@@ -1109,7 +1211,8 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
             extra.append(_previous_start(previous, priors))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            f = fit_em(S, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, **kw)
+            f = fit_em(S, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, thickness=thickness,
+                       **kw)
         prev = f
         fits[k] = _on_points(f, X, search_points) if sub else f
         scores[k] = crit(fits[k])

@@ -17,14 +17,21 @@ from bayesdock.errors import InputError
 from bayesdock.priors import PlanePriors
 from bayesdock.result import empty_dock, new_result
 
-__all__ = ["fit_scan", "component_labels"]
+__all__ = ["fit_scan", "component_labels", "EM_THICKNESS"]
+
+#: the component family of ``bayesdock fit --method em``: free thickness (``docs/derivations.md`` §1b;
+#: on the simulated scenes at least as accurate as the paper's gamma a, and it lies on real rooms' walls)
+EM_THICKNESS = "free"
+#: the family of the EM fits that start the RJ sampler (its starts were tuned with it)
+RJ_START_THICKNESS = "fixed"
 
 
 def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps: int | None = None,
              standoff: float = 0.5, target: str = "box", priors: PlanePriors | None = None,
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
-             checkpoint_every=None, resume: bool = False, thickness: str = "free") -> dict:
+             checkpoint_every=None, resume: bool = False, thickness: str = "free",
+             em_thickness: str | None = None) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -52,6 +59,10 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         by the closed loop.
     checkpoint, checkpoint_every, resume, thickness
         RJMCMC only: passed to :func:`samplers.rjmcmc.sample_planes`.
+    em_thickness : {"fixed", "free"}, optional
+        The EM fits' component family (:func:`bayesdock.em.fit_em`): with
+        ``method="em"`` the result's (default :data:`EM_THICKNESS`), otherwise
+        the sampler's starts' (default :data:`RJ_START_THICKNESS`).
     """
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
@@ -70,13 +81,18 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     prev = None
     if previous:
         prev = (np.array([c["mean"] for c in previous], float), np.array([c["yaw"] for c in previous], float),
-                np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float))
+                np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float),
+                np.array([c["t"] for c in previous], float) if all("t" in c for c in previous) else None)
         kr = range(min(kr), max(max(kr), len(previous)) + 1)
         diag["previous_components"] = len(previous)
-    sel = select_k(X, kr, priors, n_init=n_init, seed=rng, progress=progress, previous=prev)
+    if em_thickness is None:
+        em_thickness = EM_THICKNESS if method == "em" else RJ_START_THICKNESS
+    if em_thickness not in ("fixed", "free"):
+        raise InputError(f"unknown thickness {em_thickness!r} (use fixed or free)")
+    sel = select_k(X, kr, priors, n_init=n_init, seed=rng, progress=progress, previous=prev, thickness=em_thickness)
     timings["em_seconds"] = time.perf_counter() - t
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
-                  "best_k": sel.best_k, "n_init": n_init}
+                  "best_k": sel.best_k, "n_init": n_init, "thickness": em_thickness}
     if method == "em":
         fit = sel.best
         comps = fit.components()
@@ -85,6 +101,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
                      "converged": bool(fit.converged), "iterations": int(fit.n_iter),
                      "log_posterior": fit.log_post, "log_likelihood": fit.log_lik})
         posterior = None
+        diag["thickness"] = em_thickness
     else:
         from samplers.rjmcmc import sample_planes
 
@@ -139,7 +156,7 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
         if not starts:
             break
         cand = fit_em(X, fit.k + 1, priors, n_init=1, seed=rng, extra_starts=starts,
-                      score=lambda f: -f.fbic(X), warn=False)
+                      score=lambda f: -f.fbic(X), warn=False, thickness=fit.thickness)
         new = new_result("em", X.shape[0], cand.components(), cand.k, {cand.k: 1.0}, cand.junk_weight,
                          dict(res["diagnostics"]))
         new["diagnostics"].update(converged=bool(cand.converged), iterations=int(cand.n_iter),
@@ -193,11 +210,14 @@ def component_labels(points, result: dict) -> np.ndarray:
     pri = PlanePriors(**{k: v for k, v in result.get("diagnostics", {}).get("priors", {}).items()
                          if k in PlanePriors.__dataclass_fields__})
     jm, jv = _junk_params(X, pri)
-    if all("t" in c for c in comps):
-        # free-thickness components (RJMCMC): variances a along d, t along n, b along z
+    if any("t" in c for c in comps):
+        # free-thickness components (RJMCMC, EM's free family): variances a along d, t along n, b
+        # along z; a component without t in the list is the fixed family's, t = gamma a
+        gamma = float(result.get("diagnostics", {}).get("gamma", pri.gamma))
         mu = np.array([c["mean"] for c in comps], float)
         th = np.array([c["yaw"] for c in comps], float)
-        a, t, b, w = (np.array([c[key] for c in comps], float) for key in ("a", "t", "b", "weight"))
+        a, b, w = (np.array([c[key] for c in comps], float) for key in ("a", "b", "weight"))
+        t = np.array([c["t"] if "t" in c else gamma * c["a"] for c in comps], float)
         u = X[:, None, :] - mu[None]
         cs, sn = np.cos(th), np.sin(th)
         ud = cs * u[..., 0] + sn * u[..., 1]

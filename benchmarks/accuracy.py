@@ -125,8 +125,8 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None):
     for s in seeds:
         sc = simulate("random", s)
         t0 = time.perf_counter()
-        if method == "em":  # the fit may come from the cache; the interpretation is always redone
-            res = em_fit(sc, f"random_{s}", cache)
+        if method in ("em", "em-free", "em-fixed"):  # the fit may come from the cache; the interpretation is redone
+            res = em_fit(sc, f"random_{s}", cache, thickness=None if method == "em" else method[3:])
             P._interpret(res, sc.points, None, standoff, "box")
         else:
             res = P.fit_scan(sc.points, method=method, seed=0, standoff=standoff, chains=chains, sweeps=sweeps)
@@ -231,7 +231,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="5000-5059")
     ap.add_argument("--quick", action="store_true", help="8 scenes (seeds 5000-5007)")
-    ap.add_argument("--method", default="em", help="em, rjmcmc or both comma-separated")
+    ap.add_argument("--method", default="em",
+                    help="em, rjmcmc, em-free, em-fixed (EM with that thickness family), comma-separated")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--chains", type=int, default=4, help="rjmcmc chains")
     ap.add_argument("--sweeps", type=int, default=None, help="rjmcmc sweeps (default: the sampler's)")
@@ -252,8 +253,8 @@ def main(argv=None) -> int:
     for m in a.method.split(","):
         rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps)
         report["methods"][m] = {"summary": summarise(rows), "rows": rows,
-                                "settings": {"fit_seed": 0, "chains": a.chains if m != "em" else 1,
-                                             "sweeps": a.sweeps, "cached_fits": bool(cache) and m == "em"}}
+                                "settings": {"fit_seed": 0, "chains": 1 if m.startswith("em") else a.chains,
+                                             "sweeps": a.sweeps, "cached_fits": bool(cache) and m.startswith("em")}}
     from bayesdock.result import write_json
 
     write_json(out_path, report)

@@ -67,7 +67,7 @@ def time_ours(X, K, iters, threads, reps):
         t0 = time.perf_counter()
         out = em._run_em(ws, X, init, pri, jm, jv, iters, 0.0)
         dt = time.perf_counter() - t0
-        best = min(best, dt / (out[9] + 1))  # iterations + the final E-step
+        best = min(best, dt / (out[-1] + 1))  # iterations + the final E-step
     return best
 
 

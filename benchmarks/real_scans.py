@@ -234,7 +234,7 @@ def em_wall_coverage(fit, points, walls):
                          "mean_to_line_m": round(float(fit.mu[j, :2] @ w["normal"]
                                                        - w["signed_offset"]), 3),
                          "length_m": round(math.sqrt(12.0 * float(fit.a[j])), 2),
-                         "thickness_sd_m": round(math.sqrt(fit.gamma * float(fit.a[j])), 3)})
+                         "thickness_sd_m": round(math.sqrt(float(fit.thickness_var[j])), 3)})
         rows.append({
             "yaw_deg": round(math.degrees(w["yaw"]), 2),
             "offset_m": round(w["offset"], 3),
@@ -274,16 +274,20 @@ def match_wall_objects(objects, walls):
 
 
 def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="defaults",
-             walls=None, objects=None):
+             walls=None, objects=None, thickness=None):
     """Load, preprocess (``variant``), fit with EM and check the walls; a JSON-able dict.
 
     ``objects`` (default: for the ``defaults`` variant): also fit as ``bayesdock fit
     --method em`` does and match the result's wall objects to the walls.
+    ``thickness``: EM's component family (default: ``bayesdock fit``'s).
     """
     import numpy as np
 
     from bayesdock.em import select_k
+    from bayesdock.pipeline import EM_THICKNESS
     from bayesdock.scan import Scan, load_scan, preprocess
+
+    thickness = thickness or EM_THICKNESS
 
     kw, near_cut = VARIANTS[variant]
     t0 = time.perf_counter()
@@ -297,7 +301,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         n_near_cut = int(np.count_nonzero(~far))
         P = np.ascontiguousarray(P[far])
     t2 = time.perf_counter()
-    sel = select_k(P, seed=seed, threads=threads)
+    sel = select_k(P, seed=seed, threads=threads, thickness=thickness)
     t3 = time.perf_counter()
     fit = sel.best
     if walls is None:  # from the full-resolution cloud (floor and ceiling removed only)
@@ -308,7 +312,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         from bayesdock.pipeline import fit_scan
 
         t4 = time.perf_counter()
-        res = fit_scan(P, method="em", seed=seed)
+        res = fit_scan(P, method="em", seed=seed, em_thickness=thickness)
         objs = match_wall_objects(res["objects"], walls)
         found = sorted({o["main_wall"] for o in objs if o["main_wall"] is not None})
         for wi, r in enumerate(rows):
@@ -326,6 +330,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
     return {
         "scan": name,
         "variant": variant,
+        "thickness": thickness,
         "preprocess_keywords": {**kw, "max_points": max_points},
         "near_field_cut_m": near_cut,
         "n_near_field_cut": n_near_cut,
@@ -370,6 +375,8 @@ def main(argv=None):
                     help="comma-separated preprocessing variants (default: "
                          + ", ".join(VARIANTS) + ")")
     ap.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan names")
+    ap.add_argument("--thickness", choices=("fixed", "free"), default=None,
+                    help="EM's component family (default: bayesdock fit --method em's)")
     a = ap.parse_args(argv)
     variants = [v for v in a.variants.split(",") if v]
     names = [n for n in a.scans.split(",") if n]
@@ -399,7 +406,7 @@ def main(argv=None):
         walls = independent_walls(preprocess(Scan(load_scan(path).points), **RAW).points)
         for variant in variants:
             r = run_scan(name, path, max_points=a.max_points, threads=a.threads,
-                         variant=variant, walls=walls)
+                         variant=variant, walls=walls, thickness=a.thickness)
             res["scans"].append(r)
             _print_scan(r)
     out = Path(a.out)
@@ -411,7 +418,7 @@ def main(argv=None):
 
 def _print_scan(r):
     """Print one row of the table (stderr)."""
-    name = f"{r['scan']} [{r['variant']}]"
+    name = f"{r['scan']} [{r['variant']}, {r['thickness']} thickness]"
     s = r["seconds"]
     p = r["preprocess"]
     print(f"\n{name}: {r['n_points']} points, {r['n_fitted']} fitted "

@@ -64,18 +64,23 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
-def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0) -> dict:
-    """RESULT dict of ``fit_scan(points, method="em", seed=fit_seed)`` without interpretation (cached)."""
+def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: str | None = None) -> dict:
+    """RESULT dict of ``fit_scan(points, method="em", seed=fit_seed)`` without interpretation (cached).
+
+    ``thickness``: EM's component family (default: the pipeline's ``EM_THICKNESS``).
+    """
     import bayesdock.pipeline as P
     from bayesdock.result import read_json, write_json
 
-    path = None if cache is None else Path(cache) / f"{seed_key}_em.json"
+    thickness = thickness or P.EM_THICKNESS
+    suffix = "em" if thickness == "fixed" else f"em_{thickness}"
+    path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)
     saved = P._interpret
     P._interpret = lambda *a, **k: None
     try:
-        res = P.fit_scan(sc.points, method="em", seed=fit_seed)
+        res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness)
     finally:
         P._interpret = saved
     if path is not None:

@@ -89,6 +89,12 @@ def _size(x) -> float | None:
     return None if v is None or abs(v) > MAX_SIZE else v
 
 
+def _positive_size(x) -> float | None:
+    """A size that must be > 0 (a free thickness t); None when absent or invalid (then gamma a is drawn)."""
+    v = _size(x)
+    return v if v is not None and v > 0 else None
+
+
 def _vec(x, n: int) -> list[float] | None:
     if not isinstance(x, (list, tuple)) or len(x) != n:
         return None
@@ -108,6 +114,12 @@ class Component:
     b: float | None
     weight: float | None
     label_probs: dict[str, float]
+    #: variance across the plane (m^2) for free-thickness components; None: gamma a
+    t: float | None = None
+
+    def thickness(self, gamma: float) -> float:
+        """Variance across the plane: ``t`` when the component has one, else ``gamma a``."""
+        return self.t if self.t is not None else gamma * self.a
 
     @property
     def drawable(self) -> bool:
@@ -244,6 +256,7 @@ def normalise(result: dict) -> Model:
             b=_size(c.get("b")),
             weight=num(c.get("weight")),
             label_probs=probs,
+            t=_positive_size(c.get("t")),
         )
         if not comp.drawable:
             bad += 1

@@ -193,7 +193,7 @@ def scene_top(model: Model, points: np.ndarray | None, labels: np.ndarray | None
         if not comp.drawable:
             continue
         w = 2 * R_HALF * math.sqrt(comp.a)
-        h = 2 * R_HALF * math.sqrt(model.gamma * comp.a)
+        h = 2 * R_HALF * math.sqrt(comp.thickness(model.gamma))
         mx, my = comp.mean[0], comp.mean[1]
         ax.add_patch(Ellipse((mx, my), w, h, angle=math.degrees(comp.yaw), facecolor=(*col, 0.12),
                              edgecolor=col, lw=2.0, zorder=3))
@@ -302,7 +302,7 @@ def scene_side(model: Model, points: np.ndarray | None, labels: np.ndarray | Non
         if not comp.drawable:
             continue
         s, c = math.sin(comp.yaw), math.cos(comp.yaw)
-        vy = comp.a * (s * s + model.gamma * c * c)
+        vy = comp.a * s * s + comp.thickness(model.gamma) * c * c
         w, h = 2 * R_HALF * math.sqrt(vy), 2 * R_HALF * math.sqrt(comp.b)
         my, mz = comp.mean[1], comp.mean[2]
         ax.add_patch(Ellipse((my, mz), w, h, facecolor=(*col, 0.12), edgecolor=col, lw=2.0,

@@ -297,11 +297,13 @@ def _components_table(m: Model) -> str:
         mean = "—" if comp.mean is None else ", ".join(_fmt(v) for v in comp.mean)
         sa = "—" if comp.a is None or comp.a < 0 else _fmt(math.sqrt(comp.a))
         sb = "—" if comp.b is None or comp.b < 0 else _fmt(math.sqrt(comp.b))
+        tv = None if comp.a is None or comp.a < 0 else comp.thickness(m.gamma)
+        st = "—" if tv is None or tv < 0 else _fmt(math.sqrt(tv))
         rows.append(
             f"<tr><td>{comp.index}</td><td><span class='sw' style='background:{hexcol}'></span>"
             f"{_e(comp.label)}</td><td class='num'>{_e(_fmt(comp.weight, 3))}</td>"
             f"<td>{_e(mean)}</td><td class='num'>{_e(_deg(comp.yaw))}</td>"
-            f"<td class='num'>{_e(sa)}</td><td class='num'>{_e(sb)}</td>"
+            f"<td class='num'>{_e(sa)}</td><td class='num'>{_e(st)}</td><td class='num'>{_e(sb)}</td>"
             f"{_prob_bar(comp.label_probs)}</tr>"
         )
     if m.junk_weight is not None:
@@ -319,9 +321,10 @@ def _components_table(m: Model) -> str:
     return (
         "<h2>Components and class probabilities</h2><table class='grid comps'>"
         "<tr><th>#</th><th>label</th><th class='num'>weight</th><th>mean x, y, z (m)</th>"
-        "<th class='num'>yaw</th><th class='num'>√a</th><th class='num'>√b</th>"
+        "<th class='num'>yaw</th><th class='num'>√a</th><th class='num'>√t</th><th class='num'>√b</th>"
         f"<th>p(class)</th>{head}</tr>" + "".join(rows) + "</table>"
-        f"<p class='muted small'>Σ = R(θ) diag(a, γa, b) R(θ)ᵀ with γ = {_e(_fmt(m.gamma, 3))}; "
+        f"<p class='muted small'>Σ = R(θ) diag(a, t, b) R(θ)ᵀ: t is the component's own (free thickness) "
+        f"or γa with γ = {_e(_fmt(m.gamma, 3))} (the paper's family); "
         "ellipses drawn at probability 0.5 (Mahalanobis radius √(2 ln 2)).</p>"
     )
 

@@ -177,7 +177,7 @@ def test_fit_recovers_separated_classes():
 def test_posterior_averages_class_probabilities(fits):
     sc, res = fits["box-wall"]
     box = next(i for i, t in enumerate(sc.truth) if t["kind"] == "box")
-    comps = [{k: c[k] for k in ("mean", "yaw", "a", "b", "weight")} for c in res["components"]]
+    comps = [{k: c[k] for k in ("mean", "yaw", "a", "b", "weight", "t") if k in c} for c in res["components"]]
     j, _ = _main_component(sc, res, box)
     # model B: the box's component moved onto the box + wall (Figure 3)
     _, merged, _ = _merged_box_wall()

@@ -118,7 +118,6 @@ def test_nan_rows_dropped_with_warning(tmp_path, capsys):
         (["fit", "x.npz", "--method", "magic", "--out", "o.json"], "invalid choice"),
         (["fit", "x.npz", "--standoff", "-1", "--out", "o.json"], "standoff"),
         (["fit", "x.npz", "--chains", "0", "--out", "o.json"], "chains"),
-        (["fit", "x.npz", "--thickness", "fixed", "--method", "em", "--out", "o.json"], "--thickness is for"),
         (["fit", "x.npz", "--thickness", "thin", "--out", "o.json"], "invalid choice"),
         (["simulate", "--scene", "nowhere", "--out", "s.npz"], "unknown scene"),
         (["simulate", "--out", "s.txt"], ".npz"),
@@ -178,3 +177,21 @@ def test_fit_rjmcmc_thickness_family(scan_file, tmp_path, capsys, thickness):
     tied = [abs(c["t"] - gamma * c["a"]) <= 1e-9 * max(1.0, c["a"]) for c in comps]
     assert all(tied) if thickness == "fixed" else not all(tied)
     assert d["k"]["map"] == len(comps) or str(len(comps)) in d["k"]["posterior"]
+
+
+@pytest.mark.parametrize("thickness", [None, "free", "fixed"])
+def test_fit_em_thickness_family(scan_file, tmp_path, capsys, thickness):
+    """``fit --method em [--thickness]``: free by default (components carry t), the paper's gamma a on request."""
+    out = tmp_path / "r.json"
+    argv = ["fit", str(scan_file), "--method", "em", "--out", str(out)]
+    rc, err = _run(argv + ([] if thickness is None else ["--thickness", thickness]), capsys)
+    assert rc == 0, err
+    d = json.loads(out.read_text())
+    want = thickness or "free"
+    assert d["diagnostics"]["thickness"] == want and d["diagnostics"]["em"]["thickness"] == want
+    comps = d["components"]
+    assert comps
+    if want == "free":
+        assert all(0 < c["t"] < c["a"] for c in comps)  # thin planes
+    else:
+        assert not any("t" in c for c in comps)

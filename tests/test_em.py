@@ -29,6 +29,35 @@ def _naive(X, mu, theta, a, b, w_all, gamma, jm, jvar):
     return ll.sum(), h
 
 
+def _mstep(st, ref, mu, theta, a, b, t, w_all, pri):
+    """``em._mstep`` with the priors' hyperparameters; ``t`` None: the fixed family."""
+    free = t is not None
+    em._mstep(st, ref, mu, theta, a, b, t if free else a.copy(), free, w_all, pri.gamma, pri.alpha, pri.a_shape,
+              pri.a_expected, pri.a_crit, pri.b_shape, pri.b_expected, pri.b_crit, pri.t_shape, pri.t_expected,
+              pri.t_crit, pri.kappa_vis)
+
+
+def _free_logpdf(X, mu, theta, a, t, b):
+    """log N(x | mu, R(theta) diag(a, t, b) R(theta)') per component, (N, K), written out."""
+    out = np.empty((X.shape[0], len(a)))
+    for j in range(len(a)):
+        c, s = math.cos(theta[j]), math.sin(theta[j])
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        S = R @ np.diag([a[j], t[j], b[j]]) @ R.T
+        u = X - mu[j]
+        out[:, j] = (-0.5 * np.einsum("ni,ij,nj->n", u, np.linalg.inv(S), u)
+                     - 0.5 * (3 * math.log(2 * math.pi) + math.log(np.linalg.det(S))))
+    return out
+
+
+def _naive_free(X, mu, theta, a, t, b, w_all, jm, jvar):
+    lp = np.empty((X.shape[0], len(a) + 1))
+    lp[:, 0] = np.log(w_all[0]) + np.sum(-0.5 * (X - jm) ** 2 / jvar - 0.5 * np.log(2 * np.pi * jvar), axis=1)
+    lp[:, 1:] = np.log(w_all[1:]) + _free_logpdf(X, mu, theta, a, t, b)
+    ll = logsumexp(lp, axis=1)
+    return ll.sum(), np.exp(lp - ll[:, None])
+
+
 def test_exp_kernel_accuracy():
     x = np.concatenate([-np.logspace(-12, math.log10(600), 5000), [0.0, -600.0]])
     buf = x.copy()
@@ -98,8 +127,7 @@ def test_mstep_maximises_each_block(kappa):
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1, th1, a1, b1, w1 = mu.copy(), theta.copy(), a.copy(), b.copy(), w.copy()
-    em._mstep(st, ws.ref, mu1, th1, a1, b1, w1, pri.gamma, pri.alpha, pri.a_shape, pri.a_expected, pri.a_crit,
-              pri.b_shape, pri.b_expected, pri.b_crit, pri.kappa_vis)
+    _mstep(st, ws.ref, mu1, th1, a1, b1, None, w1, pri)
     q0 = _q(X, h, mu1, th1, a1, b1, w1, pri, jm, jv)
     assert q0 > _q(X, h, mu, theta, a, b, w, pri, jm, jv)
     for j in range(K):
@@ -131,8 +159,7 @@ def test_mean_step_without_visibility_is_weighted_mean():
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1 = mu.copy()
-    em._mstep(st, ws.ref, mu1, theta.copy(), a.copy(), b.copy(), w.copy(), pri.gamma, pri.alpha, pri.a_shape,
-              pri.a_expected, pri.a_crit, pri.b_shape, pri.b_expected, pri.b_crit, 0.0)
+    _mstep(st, ws.ref, mu1, theta.copy(), a.copy(), b.copy(), None, w.copy(), pri)
     np.testing.assert_allclose(mu1, (h[:, 1:].T @ X) / h[:, 1:].sum(0)[:, None], rtol=1e-10)
 
 
@@ -264,10 +291,13 @@ def test_compiled_log_prior_matches_log_prior():
         for k in (1, 6):
             mu, th = rng.normal(size=(k, 3)), rng.uniform(0, math.pi, k)
             a, b, w = rng.uniform(0.01, 1, k), rng.uniform(0.01, 1, k), rng.dirichlet(np.ones(k + 1))
-            got = em._log_prior_const(k, pri) + em._log_prior_terms(
-                mu, th, a, b, w, pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected, pri.b_shape,
-                pri.b_shape * pri.b_expected, pri.kappa_vis)
-            assert got == pytest.approx(em.log_prior(mu, th, a, b, w, pri), rel=1e-12, abs=1e-12)
+            for t in (None, rng.uniform(1e-4, 1e-2, k)):
+                free = t is not None
+                got = em._log_prior_const(k, pri, free) + em._log_prior_terms(
+                    mu, th, a, b, t if free else a, free, w, pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected,
+                    pri.b_shape, pri.b_shape * pri.b_expected, pri.t_shape, pri.t_shape * pri.t_expected,
+                    pri.kappa_vis)
+                assert got == pytest.approx(em.log_prior(mu, th, a, b, w, pri, t), rel=1e-12, abs=1e-12)
     # and the history EM reports is log likelihood + log_prior
     X = _two_walls(rng)
     fit = em.fit_em(X, 2, n_init=1, seed=0)
@@ -367,3 +397,118 @@ def test_subsample_search_dense_random_scenes_rate():
     missed = [r for r in rows if r["covered"] < 0.8]
     assert len(rows) >= 40
     assert len(missed) <= 0.05 * len(rows), missed
+
+
+# ----------------------------------------------------------------------------
+# the free-thickness family (thickness="free": t is each component's own)
+# ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [1, 129, 5000])
+def test_free_thickness_estep_matches_numpy(n):
+    rng = np.random.default_rng(100 + n)
+    X = rng.normal(size=(n, 3)) * [2, 2, 0.5] + [0, 3, 0]
+    K = 3
+    pri = PlanePriors()
+    mu, theta = rng.normal(size=(K, 3)) + [0, 3, 0], rng.uniform(0, math.pi, K)
+    a, t, b = rng.uniform(0.05, 0.5, K), rng.uniform(1e-4, 0.3, K), rng.uniform(0.02, 0.3, K)
+    w = rng.dirichlet(np.ones(K + 1))
+    jm, jv = em._junk_params(X, pri)
+    ll, st = em._Workspace(X, K).estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
+    ll_ref, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
+    assert ll == pytest.approx(ll_ref, rel=1e-12)
+    for j in range(1, K + 1):
+        u, hj = X - mu[j - 1], h[:, j]
+        ref = [hj.sum(), *(hj @ u), hj @ (u[:, 0] ** 2), hj @ (u[:, 0] * u[:, 1]), hj @ (u[:, 1] ** 2),
+               hj @ (u[:, 2] ** 2)]
+        np.testing.assert_allclose(st[j], ref, rtol=1e-9, atol=1e-9)
+    # the result object's responsibilities agree with the kernel's
+    fit = em.EMResult(mu=mu, theta=theta, a=a, b=b, weights=w[1:], junk_weight=w[0], junk_mean=jm, junk_var=jv,
+                      gamma=pri.gamma, log_lik=ll, log_post=0.0, n_iter=0, converged=True, history=np.zeros(1),
+                      priors=pri, n_points=n, t=t, thickness="free")
+    np.testing.assert_allclose(np.exp(fit.log_responsibilities(X)), h, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("kappa", [0.0, 3.0])
+def test_free_thickness_log_posterior_never_decreases(seed, kappa):
+    rng = np.random.default_rng(seed)
+    X = _two_walls(rng)
+    pri = PlanePriors(kappa_vis=kappa, alpha=1.5, a_shape=2.0)
+    fit = em.fit_em(X, 3, pri, n_init=3, seed=seed, max_iter=200, tol=0.0, warn=False, thickness="free")
+    d = np.diff(fit.history)
+    assert len(fit.history) > 20
+    assert d.min() >= -1e-9 * abs(fit.history[-1]), d.min()
+    # the reported log posterior is the log likelihood plus log_prior with t
+    w_all = np.r_[fit.junk_weight, fit.weights]
+    assert fit.log_post == pytest.approx(fit.log_lik + em.log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all, pri,
+                                                                    fit.t), rel=1e-10)
+    assert fit.free and fit.n_params == 8 * fit.k and np.all(fit.t >= pri.t_crit)
+
+
+def _q_free(X, h, mu, theta, a, t, b, w_all, pri, jm, jvar):
+    lp = np.empty_like(h)
+    lp[:, 0] = np.log(w_all[0]) + np.sum(-0.5 * (X - jm) ** 2 / jvar - 0.5 * np.log(2 * np.pi * jvar), axis=1)
+    lp[:, 1:] = np.log(w_all[1:]) + _free_logpdf(X, mu, theta, a, t, b)
+    return np.sum(h * lp) + em.log_prior(mu, theta, a, b, w_all, pri, t)
+
+
+@pytest.mark.parametrize("kappa", [0.0, 2.0])
+def test_free_thickness_mstep_maximises_each_block(kappa):
+    """The free family's conditional M-steps (yaw, then a and t, then b) are maxima of Q."""
+    rng = np.random.default_rng(7)
+    X = _two_walls(rng)
+    pri = PlanePriors(kappa_vis=kappa, alpha=2.0, a_shape=2.0, b_shape=1.5, t_shape=3.0)
+    K = 2
+    mu, theta, a, b, w = em._random_init(rng, X, K, pri)
+    t = pri.gamma * a
+    jm, jv = em._junk_params(X, pri)
+    ws = em._Workspace(X, K)
+    _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
+    _, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
+    mu1, th1, a1, t1, b1, w1 = mu.copy(), theta.copy(), a.copy(), t.copy(), b.copy(), w.copy()
+    _mstep(st, ws.ref, mu1, th1, a1, b1, t1, w1, pri)
+    q0 = _q_free(X, h, mu1, th1, a1, t1, b1, w1, pri, jm, jv)
+    assert q0 > _q_free(X, h, mu, theta, a, t, b, w, pri, jm, jv)
+    for j in range(K):
+        for eps in (1e-3, -1e-3):
+            th = th1.copy()
+            th[j] += eps  # yaw: given the new mean and the old a, t
+            assert (_q_free(X, h, mu1, th, a, t, b1, w1, pri, jm, jv)
+                    < _q_free(X, h, mu1, th1, a, t, b1, w1, pri, jm, jv))
+            for arr, pos in ((a1, 0), (t1, 1), (b1, 2)):
+                p = [a1.copy(), t1.copy(), b1.copy()]
+                p[pos][j] *= 1 + eps
+                assert _q_free(X, h, mu1, th1, p[0], p[1], p[2], w1, pri, jm, jv) < q0
+
+
+def test_free_thickness_long_wall_is_thin():
+    """A 5 m wall with 1 cm noise: the free family's thickness is the noise, the fixed family's gamma a."""
+    rng = np.random.default_rng(11)
+    n = 1500
+    X = np.c_[rng.uniform(-2.5, 2.5, n), 3 + 0.01 * rng.normal(size=n), rng.uniform(-0.5, 0.5, n)]
+    free = em.fit_em(X, 1, n_init=2, seed=0, thickness="free")
+    fixed = em.fit_em(X, 1, n_init=2, seed=0)
+    assert 0.008 < math.sqrt(free.t[0]) < 0.013
+    assert free.weights[0] > 0.9  # one thin component holds the wall
+    # the fixed family cannot be long and thin: one component covers a piece, the junk the rest
+    assert math.sqrt(fixed.thickness_var[0]) > 0.05 and fixed.junk_weight > 0.5
+    assert abs(math.sin(free.theta[0])) < 0.01
+    assert free.log_lik > fixed.log_lik + 2.0 * n  # thin: far more likely
+    c = free.components()[0]
+    assert c["t"] == free.t[0] and "t" not in fixed.components()[0]
+    # the pipeline's labels for a free component agree with the fit's own
+    from bayesdock.pipeline import component_labels
+
+    res = {"components": free.components(), "junk_weight": free.junk_weight, "diagnostics": {}}
+    np.testing.assert_array_equal(component_labels(X, res), free.labels(X))
+
+
+def test_free_thickness_select_k_and_bad_family():
+    rng = np.random.default_rng(12)
+    X = _two_walls(rng)
+    sel = em.select_k(X, range(1, 5), seed=0, thickness="free")
+    assert all(f.free for f in sel.fits.values())
+    assert sel.best_k >= 2  # two walls at right angles are never one plane
+    with pytest.raises(InputError, match="thickness"):
+        em.fit_em(X, 2, thickness="thin")

@@ -165,7 +165,7 @@ def test_error_components_make_no_object():
 
 def test_posterior_object_probability(fits):
     sc, res = fits["box-wall"]
-    comps = [{k: c[k] for k in ("mean", "yaw", "a", "b", "weight")} for c in res["components"]]
+    comps = [{k: c[k] for k in ("mean", "yaw", "a", "b", "weight", "t") if k in c} for c in res["components"]]
     box_obj = next(o for o in res["objects"] if o["kind"] == "box")
     no_box = [c for j, c in enumerate(comps) if j not in box_obj["components"]]
     post = FakePosterior([FakeModel(comps, 0.7, res["junk_weight"]), FakeModel(no_box, 0.3, res["junk_weight"])])

@@ -132,25 +132,28 @@ def test_vlp16_em_at_the_defaults(scans, one_thread):
     assert np.count_nonzero(fit.mu[:, 1] < -1.0) >= 2  # components sit behind the robot too
 
 
-_OPEN = ("open target (issue #6 item 3): at the preprocessing defaults (self-returns dropped, "
-         "2 cm voxel) EM covers 0-1 of the VLP-16 frame's 4 walls and 0-1 of 4 in the PCL scan "
-         "(as before the change); the components on the missed walls are long, thick (gamma 0.1) "
-         "and 0.2-0.4 m inside the wall line, pulled by furniture against it; dropping all "
-         "returns within 1 m does not help (benchmarks/real_scans.py, variant no_near_field). "
-         "Strict: this test fails loudly once EM meets the target.")
+_OPEN_PCL = ("open target (issue #6 item 3): with the free-thickness EM (the family of bayesdock fit "
+             "--method em) the PCL scan's components cover 2 of its 4 walls (3 with k_max = 20): K reaches "
+             "k_max = 12 on the room's clutter and the far wall (8 m, 289 points) is left to two long thick "
+             "components; the paper's fixed family covers 0 of 4 (benchmarks/real_scans.py --thickness "
+             "fixed|free). Strict: this test fails loudly once EM meets the target.")
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=_OPEN)
-@pytest.mark.parametrize("name", ["vlp16_room", "pcl_room_scan1"])
+@pytest.mark.parametrize("name", ["vlp16_room", pytest.param(
+    "pcl_room_scan1", marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason=_OPEN_PCL)])])
 def test_em_pieces_cover_each_main_wall(scans, name, one_thread):
     """EM components cover each main wall: yaw within 3 deg, offset 0.15 m, >= 70 % of its points.
 
     At the CLI's defaults (``preprocess`` defaults: self-returns dropped, 2 cm voxel,
-    20 000-point budget; ``select_k`` defaults).  The VLP-16 frame's four walls are required.
+    20 000-point budget; ``select_k`` defaults with ``bayesdock fit --method em``'s
+    free-thickness family).  The VLP-16 frame's four walls are required (with the
+    paper's gamma a, 1 of 4: its long components are 0.3-0.7 m thick and pulled off
+    the walls by the furniture against them).
     """
+    from bayesdock.pipeline import EM_THICKNESS
+
     pre = preprocess(scans[name])
-    sel = select_k(pre.points, seed=0, threads=one_thread)
+    sel = select_k(pre.points, seed=0, threads=one_thread, thickness=EM_THICKNESS)
     walls = rs.independent_walls(preprocess(scans[name], **rs.RAW).points)
     rows = rs.em_wall_coverage(sel.best, pre.points, walls)
     table = "; ".join(f"wall {r['yaw_deg']} deg {r['offset_m']} m: EM {r['em_yaw_deg']} "
