@@ -71,6 +71,7 @@ __all__ = [
     "component_features",
     "assign_points",
     "classify_components",
+    "features_of",
     "label_result",
 ]
 
@@ -426,6 +427,23 @@ def load_classifier(path=None) -> Classifier:
 # ----------------------------------------------------------------------------
 
 
+def features_of(points, components: list[dict], labels, diagnostics=None, sensor: dict | None = None) -> np.ndarray:
+    """Feature rows (K, F) of the components, given each point's component (``labels``, -1 junk).
+
+    A free-thickness component (one with ``t``) is summarised as EM's fixed
+    family first (:func:`em_equivalent`), as at training time.
+    """
+    X = np.asarray(points, dtype=float)
+    pri = None
+    if any("t" in c for c in components):
+        from bayesdock.priors import PlanePriors
+
+        d = (diagnostics or {}).get("priors", {})
+        pri = PlanePriors(**{k: v for k, v in d.items() if k in PlanePriors.__dataclass_fields__})
+    return np.array([component_features(em_equivalent(c, X[labels == j], pri) if "t" in c else c, X[labels == j],
+                                        sensor) for j, c in enumerate(components)]).reshape(len(components), -1)
+
+
 def classify_components(points, components: list[dict], labels=None, *, classifier: Classifier | None = None,
                         sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None):
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
@@ -438,15 +456,7 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
-    pri = None
-    if any("t" in c for c in components):
-        from bayesdock.priors import PlanePriors
-
-        d = (diagnostics or {}).get("priors", {})
-        pri = PlanePriors(**{k: v for k, v in d.items() if k in PlanePriors.__dataclass_fields__})
-    F = np.array([component_features(em_equivalent(c, X[labels == j], pri) if "t" in c else c, X[labels == j],
-                                     sensor) for j, c in enumerate(components)])
-    P = clf.predict_proba(F)
+    P = clf.predict_proba(features_of(X, components, labels, diagnostics, sensor))
     order = [clf.labels.index(c) for c in LABELS]
     return P[:, order], labels
 

@@ -1,10 +1,13 @@
 """Accuracy of the whole pipeline (classifier, objects, docking) on simulated scenes.
 
-    python benchmarks/accuracy.py [--quick] [--seeds 5000-5059] [--method em] [--cache DIR]
+    python benchmarks/accuracy.py [--quick] [--seeds 5000-5059] [--method em] [--cache DIR] [--scene room]
 
 Scenes: ``sim.simulate("random", seed)`` for seeds 5000-5059 (60 scenes;
-``--quick``: 5000-5007).  The classifier is trained on seeds 1000-1199 and
-jittered named scenes (``benchmarks/train_classifier.py``), never on these.
+``--quick``: 5000-5007); ``--scene room``: the 360-degree rooms of
+``sim.simulate("room", seed)`` seen by the training's room sensors
+(``train_classifier.training_scan``).  The classifier is trained on seeds
+1000-1199, jittered named scenes and rooms 1000-1059
+(``benchmarks/train_classifier.py``), never on these.
 Each scene is fitted as ``bayesdock fit --method METHOD --seed 0`` does
 (:func:`bayesdock.pipeline.fit_scan`; for EM the fit can be cached with
 ``--cache``, the interpretation is always recomputed).
@@ -117,16 +120,16 @@ def match_scene(sc, objects):
     return counts, pairs, det_done
 
 
-def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None):
+def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random"):
     import bayesdock.pipeline as P
-    from sim import simulate
+    from train_classifier import training_scan
 
     rows = []
     for s in seeds:
-        sc = simulate("random", s)
+        sc, _ = training_scan(scene, s)
         t0 = time.perf_counter()
         if method in ("em", "em-free", "em-fixed"):  # the fit may come from the cache; the interpretation is redone
-            res = em_fit(sc, f"random_{s}", cache, thickness=None if method == "em" else method[3:])
+            res = em_fit(sc, f"{scene}_{s}", cache, thickness=None if method == "em" else method[3:])
             P._interpret(res, sc.points, None, standoff, "box")
         else:
             res = P.fit_scan(sc.points, method=method, seed=0, standoff=standoff, chains=chains, sweeps=sweeps)
@@ -234,6 +237,8 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="em",
                     help="em, rjmcmc, em-free, em-fixed (EM with that thickness family), comma-separated")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
+    ap.add_argument("--scene", choices=("random", "room"), default="random",
+                    help="random: sim.simulate('random', seed); room: 360-degree rooms (the training's sensors)")
     ap.add_argument("--chains", type=int, default=4, help="rjmcmc chains")
     ap.add_argument("--sweeps", type=int, default=None, help="rjmcmc sweeps (default: the sampler's)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "accuracy.json"))
@@ -251,8 +256,8 @@ def main(argv=None) -> int:
                                "match_yaw_deg": MATCH_YAW_DEG, "doc": "benchmarks/accuracy.py module docstring"}
     report.setdefault("methods", {})
     for m in a.method.split(","):
-        rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps)
-        report["methods"][m] = {"summary": summarise(rows), "rows": rows,
+        rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps, scene=a.scene)
+        report["methods"][m if a.scene == "random" else f"{m} ({a.scene})"] = {"summary": summarise(rows), "rows": rows,
                                 "settings": {"fit_seed": 0, "chains": 1 if m.startswith("em") else a.chains,
                                              "sweeps": a.sweeps, "cached_fits": bool(cache) and m.startswith("em")}}
     from bayesdock.result import write_json

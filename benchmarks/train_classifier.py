@@ -5,7 +5,10 @@
 For every seed in the TRAINING range (default 1000–1199; the accuracy benchmark
 uses 5000+, never these) the script simulates ``sim.simulate("random", seed)``
 (plus the named scenes ``box-wall``, ``corner-box``, ``clutter``, ``legs``
-jittered with seeds 1000–1019, for more boxes, corners and legs),
+jittered with seeds 1000–1019, for more boxes, corners and legs, and the
+360-degree rooms ``sim.simulate("room", seed)`` for seeds 1000–1059, seen by
+the sensors of :data:`ROOM_SENSORS`: long floor-to-ceiling walls all around,
+as in the real scans),
 fits EM exactly as ``bayesdock fit --method em --seed 0`` does
 (:func:`bayesdock.pipeline.fit_scan`, interpretation switched off), assigns each
 point to its most responsible component and labels every component from the
@@ -22,8 +25,10 @@ simulator's truth:
 
 Features are :func:`bayesdock.classify.component_features`; the model is
 :meth:`bayesdock.classify.Classifier.fit` (per class a Gaussian mixture of
-1..--max-terms full-covariance terms chosen by BIC (default 1: a single Gaussian did
-as well in 2-fold CV as 2 or 3 terms; scikit-learn at training time only),
+1..--max-terms full-covariance terms chosen by BIC (default 2: with the rooms the walls
+are two populations, short walls in front and long tall walls all around; with one
+term per class the canonical box-wall scene's box face was p(box) = 0.77, with two
+0.97, at the same 2-fold CV accuracy, 0.977 vs 0.978; scikit-learn at training time only),
 shrunk covariances, smoothed class-frequency priors, temperature fitted to
 the labels).  The script also prints a 2-fold (even/odd seed) cross-validated
 confusion matrix.  ``--cache DIR`` keeps each EM fit as JSON so re-training
@@ -119,28 +124,44 @@ def truth_label(sc, idx: np.ndarray) -> tuple[str, dict]:
     return sc.truth[o]["kind"], info
 
 
+#: sensors of the room scenes, by seed: (horizontal step deg, range noise sd m); the real
+#: scans' sensors are not the simulator's default (a VLP-16 steps 0.1-0.4 deg)
+ROOM_SENSORS = ((0.2, 0.01), (0.5, 0.015), (0.33, 0.025), (0.2, 0.02), (0.5, 0.01))
+
+
 def training_scan(name: str, seed: int):
-    """A training scene: ``random`` with ``seed``, or a named scene jittered by ``seed``."""
-    from sim import simulate
+    """A training scene: ``random`` or ``room`` with ``seed``, or a named scene jittered by ``seed``.
+
+    Rooms are seen all around, by a sensor from :data:`ROOM_SENSORS` (by seed).
+    """
+    from sim import LidarConfig, simulate
 
     if name == "random":
         return simulate("random", seed), f"random_{seed}"
+    if name == "room":
+        hres, sd = ROOM_SENSORS[seed % len(ROOM_SENSORS)]
+        cfg = LidarConfig(hfov_deg=360.0, hres_deg=hres, range_sd=sd)
+        return simulate("room", seed, config=cfg), f"room_{seed}"
     return simulate(name, seed, jitter=True), f"{name}-j_{seed}"
 
 
-def scene_rows(seed: int, cache: Path | None, name: str = "random"):
-    """Feature rows and truth labels of every component of one training scene."""
-    from bayesdock.classify import assign_points, component_features
+def scene_rows(seed: int, cache: Path | None, name: str = "random", thickness: str | None = None):
+    """Feature rows and truth labels of every component of one training scene.
+
+    The features are the pipeline's (:func:`bayesdock.classify.features_of`: a
+    free-thickness component is summarised as the fixed family first).
+    """
+    from bayesdock.classify import assign_points, features_of
 
     sc, key = training_scan(name, seed)
-    res = em_fit(sc, key, cache)
+    res = em_fit(sc, key, cache, thickness=thickness)
     comps = res["components"]
     lab = assign_points(sc.points, comps, res.get("junk_weight", 0.05), res.get("diagnostics"))
-    F, y, info = [], [], []
+    F = list(features_of(sc.points, comps, lab, res.get("diagnostics")))
+    y, info = [], []
     for j, c in enumerate(comps):
         idx = np.flatnonzero(lab == j)
         lbl, inf = truth_label(sc, idx)
-        F.append(component_features(c, sc.points[idx]))
         y.append(lbl)
         info.append(dict(inf, seed=seed, component=j))
     return F, y, info
@@ -158,18 +179,26 @@ def main(argv=None) -> int:
     ap.add_argument("--named", default="box-wall,corner-box,clutter,legs",
                     help="named scenes added, jittered by --named-seeds ('' for none)")
     ap.add_argument("--named-seeds", default=f"{TRAIN_SEEDS[0]}-{TRAIN_SEEDS[0] + 19}")
+    ap.add_argument("--rooms", default=f"{TRAIN_SEEDS[0]}-{TRAIN_SEEDS[0] + 59}",
+                    help="seeds of the 360-degree room scenes (sim.simulate('room', seed); '' for none)")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--out", default=str(ROOT / "bayesdock" / "data" / "classifier.json"))
     ap.add_argument("--shrink", type=float, default=0.1)
     ap.add_argument("--prior-power", type=float, default=0.5)
-    ap.add_argument("--max-terms", type=int, default=1, help="most mixture terms per class")
+    ap.add_argument("--max-terms", type=int, default=2, help="most mixture terms per class")
+    ap.add_argument("--thickness", choices=("fixed", "free"), default=None,
+                    help="EM's component family (default: bayesdock fit --method em's)")
     a = ap.parse_args(argv)
+    import bayesdock.pipeline as P
+
+    thickness = a.thickness or P.EM_THICKNESS
     from bayesdock.classify import FEATURES, Classifier
 
     seeds = parse_seeds(a.seeds)
     named = [n for n in a.named.split(",") if n.strip()]
     nseeds = parse_seeds(a.named_seeds) if named else []
-    if any(s >= 5000 for s in seeds + nseeds):
+    rooms = parse_seeds(a.rooms)
+    if any(s >= 5000 for s in seeds + nseeds + rooms):
         print("refusing to train on seeds >= 5000 (the benchmark's)", file=sys.stderr)
         return 2
     cache = Path(a.cache) if a.cache else None
@@ -177,9 +206,10 @@ def main(argv=None) -> int:
         cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     F, y, seed_of = [], [], []
-    scenes = [("random", s) for s in seeds] + [(n, s) for s in nseeds for n in named]
+    scenes = ([("random", s) for s in seeds] + [(n, s) for s in nseeds for n in named]
+              + [("room", s) for s in rooms])
     for i, (n, s) in enumerate(scenes):
-        f, lbl, _ = scene_rows(s, cache, n)
+        f, lbl, _ = scene_rows(s, cache, n, thickness=thickness)
         F += f
         y += lbl
         seed_of += [i] * len(lbl)
@@ -203,7 +233,11 @@ def main(argv=None) -> int:
         print(f"{t:>9} " + " ".join(f"{cm[t][p]:>6}" for p in LABELS))
     meta = {"trained_on": f"sim.simulate('random', seed) for seeds {a.seeds}"
                           + (f" and sim.simulate(name, seed, jitter=True) for {', '.join(named)} with seeds "
-                             f"{a.named_seeds}" if named else "") + "; EM as bayesdock fit --method em --seed 0",
+                             f"{a.named_seeds}" if named else "")
+                          + (f" and sim.simulate('room', seed) (360 deg, sensors ROOM_SENSORS) for seeds {a.rooms}"
+                             if rooms else "")
+                          + f"; EM as bayesdock fit --method em --seed 0 --thickness {thickness}",
+            "thickness": thickness,
             "n_scenes": len(scenes), "n_components": int(len(y)), "class_counts": counts,
             "purity": PURITY, "shrink": a.shrink, "max_terms": a.max_terms, "prior_power": a.prior_power,
             "cv2_accuracy": acc, "cv2_confusion": cm, "script": "benchmarks/train_classifier.py"}

@@ -45,6 +45,7 @@ from sim.scene import (
     make_scene,
     object_faces,
     random_scene,
+    room_scene,
     robot_to_world,
     wrap_axis,
 )
@@ -518,8 +519,10 @@ def simulate(name: str = "box-wall", seed: int = 0,
     Parameters
     ----------
     name : str
-        A name in :data:`sim.scene.SCENE_NAMES`, or ``"random"`` for
-        :func:`sim.scene.random_scene` with ``seed``.
+        A name in :data:`sim.scene.SCENE_NAMES`, ``"random"`` for
+        :func:`sim.scene.random_scene` with ``seed``, or ``"room"`` for
+        :func:`sim.scene.room_scene` with ``seed`` (seen by a 360-degree sensor
+        unless ``config`` says otherwise).
     seed : int
         Seeds the sensor noise (unless ``config.seed`` is set) and, for
         ``"random"`` or with ``jitter``, the scene.
@@ -540,8 +543,10 @@ def simulate(name: str = "box-wall", seed: int = 0,
     """
     if name == "random":
         scene = random_scene(seed)
+    elif name == "room":
+        scene = room_scene(seed)
     else:
         scene = make_scene(name, seed if jitter else None)
-    cfg = config if config is not None else LidarConfig()
+    cfg = config if config is not None else (LidarConfig(hfov_deg=360.0) if name == "room" else LidarConfig())
     rng = np.random.default_rng(cfg.seed if cfg.seed is not None else [int(seed), 0x51D])
     return scan(scene, DEFAULT_POSE if pose is None else pose, cfg, rng, standoff)

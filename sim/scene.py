@@ -771,3 +771,72 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
                 s.add(lg, float(rng.uniform(0.6, 0.95)))
                 break
     return s
+
+
+def room_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT, max_tries: int = 300) -> Scene:
+    """A random closed room around the robot, for a 360-degree sensor (``simulate("room", seed)``).
+
+    Four floor-to-ceiling walls (2.4-3.0 m tall) of a rectangular room 3-10 m by
+    3-12 m at a random yaw, the robot at least 0.8 m from each wall; then 0-3
+    boxes (0.35-0.7 m wide, 0.3-0.6 m deep, 0.35-0.6 m tall, any yaw; some
+    against a wall) and 0-4 legs (radius 2-3 cm, 0.6-0.8 m tall) inside it,
+    footprints 0.15 m apart (0.05 m from the walls) and 0.8 m from the sensor,
+    centres in sight.  The real scans this imitates (``tests/data/real``) are
+    rooms seen all around, with long tall walls up to 8 m away: the random
+    scenes' walls (2-6 m long, 1-1.5 m tall, in front) do not cover them.
+
+    Returns
+    -------
+    Scene
+        ``name == "room"``.
+    """
+    rng = np.random.default_rng([int(seed), 0x800])
+    s = Scene(floor_z=-float(sensor_height), name="room", seed=int(seed))
+    width, depth = float(rng.uniform(3.0, 10.0)), float(rng.uniform(3.0, 12.0))
+    phi = float(rng.uniform(0.0, math.pi / 2.0))
+    # robot at (u, v) in the room's frame, whose corner (0, 0) is at the origin before the shift
+    u, v = float(rng.uniform(0.8, width - 0.8)), float(rng.uniform(0.8, depth - 0.8))
+    c, sn = math.cos(phi), math.sin(phi)
+
+    def world(p, q):
+        return (c * (p - u) - sn * (q - v), sn * (p - u) + c * (q - v))
+
+    height = float(rng.uniform(2.4, 3.0))
+    for (p, q), yaw, length in (((width / 2, 0.0), phi, width), ((width / 2, depth), phi, width),
+                                ((0.0, depth / 2), phi + math.pi / 2, depth),
+                                ((width, depth / 2), phi + math.pi / 2, depth)):
+        x, y = world(p, q)
+        s.add(Wall(x, y, wrap_axis(yaw), length, height), float(rng.uniform(0.5, 0.95)))
+    walls = list(s.objects)
+    robot = Leg(0.0, 0.0, 0.8, 1.0)
+    inside: list[SceneObject] = []
+
+    def placeable(o: SceneObject) -> bool:
+        if footprint_overlap(o, robot, 0.0) or any(footprint_overlap(o, w, 0.05) for w in walls):
+            return False
+        if any(footprint_overlap(o, q, 0.15) for q in inside):
+            return False
+        p = np.array([o.x, o.y])
+        return not any(_blocks(q, p) for q in inside) and not any(_blocks(o, np.array([q.x, q.y])) for q in inside)
+
+    def spot(margin: float):
+        return world(float(rng.uniform(margin, width - margin)), float(rng.uniform(margin, depth - margin)))
+
+    for _ in range(int(rng.integers(0, 4))):
+        for _ in range(max_tries):
+            x, y = spot(0.3)
+            bx = Box(x, y, float(rng.uniform(0.0, math.pi)), float(rng.uniform(0.35, 0.7)),
+                     float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.35, 0.6)))
+            if placeable(bx):
+                s.add(bx, float(rng.uniform(0.6, 0.95)))
+                inside.append(bx)
+                break
+    for _ in range(int(rng.integers(0, 5))):
+        for _ in range(max_tries):
+            x, y = spot(0.2)
+            lg = Leg(x, y, float(rng.uniform(0.02, 0.03)), float(rng.uniform(0.6, 0.8)))
+            if placeable(lg):
+                s.add(lg, float(rng.uniform(0.6, 0.95)))
+                inside.append(lg)
+                break
+    return s

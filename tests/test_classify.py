@@ -24,14 +24,14 @@ from sim import simulate
 from fakes import FakeModel, FakePosterior  # tests/fakes.py
 
 
-def _fit(name):
+def _fit(name, thickness=None):
     from bayesdock.pipeline import fit_scan
 
     sc = simulate(name, seed=0)
     old = numba.get_num_threads()
     numba.set_num_threads(1)  # results do not depend on threads; one is fastest for ~1500 points
     try:
-        res = fit_scan(sc.points, method="em", seed=0, n_init=4)
+        res = fit_scan(sc.points, method="em", seed=0, n_init=4, em_thickness=thickness)
     finally:
         numba.set_num_threads(old)
     return sc, res
@@ -178,11 +178,17 @@ def test_posterior_averages_class_probabilities(fits):
     sc, res = fits["box-wall"]
     box = next(i for i, t in enumerate(sc.truth) if t["kind"] == "box")
     comps = [{k: c[k] for k in ("mean", "yaw", "a", "b", "weight", "t") if k in c} for c in res["components"]]
-    j, _ = _main_component(sc, res, box)
-    # model B: the box's component moved onto the box + wall (Figure 3)
+    j, lab = _main_component(sc, res, box)
+    # model B (Figure 3): one component over the box and the part of the wall behind it, in place
+    # of the box's component and of the wall pieces with much of their points in that part
     _, merged, _ = _merged_box_wall()
-    comps_b = [dict(c) for c in comps]
-    comps_b[j] = merged
+    region = (sc.labels == box) | ((sc.labels >= 0) & (np.abs(sc.points[:, 0] - 0.15) < 1.0))
+    gone = {i for i in range(len(comps)) if i != j and np.mean(region[lab == i]) > 0.4}
+    comps_b = [merged if i == j else dict(c) for i, c in enumerate(comps) if i not in gone]
+    jb = sum(1 for i in range(j) if i not in gone)
+    lab_b = assign_points(sc.points, comps_b, res["junk_weight"])
+    held = sc.labels[lab_b == jb]
+    assert np.mean(held == box) < 0.75  # it really holds the box and the wall behind it
     post = FakePosterior([FakeModel(comps, 0.75, res["junk_weight"]), FakeModel(comps_b, 0.25, res["junk_weight"])])
     r1 = {"components": [dict(c) for c in comps], "junk_weight": res["junk_weight"], "diagnostics": {}}
     label_result(r1, sc.points, None)

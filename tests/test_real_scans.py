@@ -159,3 +159,23 @@ def test_em_pieces_cover_each_main_wall(scans, name, one_thread):
     table = "; ".join(f"wall {r['yaw_deg']} deg {r['offset_m']} m: EM {r['em_yaw_deg']} "
                       f"{r['em_offset_m']} coverage {r['coverage']}" for r in rows)
     assert sum(r["found"] for r in rows) >= rs.REQUIRED_WALLS[name], table
+
+
+@pytest.mark.parametrize("name", ["vlp16_room", pytest.param("pcl_room_scan1", marks=pytest.mark.slow)])
+def test_main_walls_come_out_as_wall_objects(scans, name, one_thread):
+    """``bayesdock fit --method em`` on the real frames: at least 3 of the 4 main walls are wall objects.
+
+    A wall object (probability >= 0.5) within 3 deg and 0.15 m of the independently found wall
+    (:func:`benchmarks.real_scans.match_wall_objects`).  The classifier learned walls from
+    simulated rooms too (``sim.simulate("room")``: long floor-to-ceiling walls all around, as
+    here); without them the VLP-16 frame's walls were labelled ``error`` (1 of 4).  All four
+    is the open target of issue #6 (``benchmarks/real_scans.py``).
+    """
+    from bayesdock.pipeline import fit_scan
+
+    pre = preprocess(scans[name])
+    res = fit_scan(pre.points, method="em", seed=0)
+    walls = rs.independent_walls(preprocess(scans[name], **rs.RAW).points)
+    objs = rs.match_wall_objects(res["objects"], walls)
+    found = {o["main_wall"] for o in objs if o["main_wall"] is not None}
+    assert len(found) >= 3, objs

@@ -19,6 +19,7 @@ from sim import (
     make_scene,
     pose_robot_to_world,
     random_scene,
+    room_scene,
     robot_to_world,
     scan,
     simulate,
@@ -527,3 +528,35 @@ def test_save_load_round_trip(tmp_path, monkeypatch):
         simulate("wall", seed=0).save(path)
     assert path.read_bytes() == before
     assert sorted(os.listdir(path.parent)) == ["scan.npz"]
+
+
+def test_room_scenes_enclose_the_robot():
+    """Rooms: four tall walls closing a rectangle around the robot, objects inside and clear of each other."""
+    n_box = n_leg = 0
+    for seed in range(12):
+        sc = room_scene(seed)
+        assert room_scene(seed).to_dict() == sc.to_dict()
+        walls = [o for o in sc.objects if o.kind == "wall"]
+        inner = [o for o in sc.objects if o.kind != "wall"]
+        assert len(walls) == 4 and all(2.4 <= w.height <= 3.0 for w in walls)
+        # two pairs of parallel walls, the pairs at right angles, the robot between each pair
+        yaws = sorted(w.yaw % math.pi for w in walls)
+        assert abs(yaws[1] - yaws[0]) < 1e-9 and abs(yaws[3] - yaws[2]) < 1e-9
+        assert abs(abs(yaws[2] - yaws[0]) - math.pi / 2) < 1e-9
+        for yaw in (yaws[0], yaws[2]):
+            n = np.array([-math.sin(yaw), math.cos(yaw)])
+            off = sorted(float(n @ [w.x, w.y]) for w in walls if abs(w.yaw % math.pi - yaw) < 1e-9)
+            assert off[0] <= -0.8 and off[1] >= 0.8  # the robot is inside, 0.8 m from each wall
+        for i, a in enumerate(inner):
+            assert not _inside(a, np.zeros((1, 2)), pad=0.5).any()
+            for w in walls:
+                assert not _inside(a, _sample_footprint(w), pad=0.02).any(), (seed, a, w)
+            for b in inner[i + 1:]:
+                assert not _inside(b, _sample_footprint(a), pad=0.02).any(), (seed, a, b)
+        n_box += sum(o.kind == "box" for o in inner)
+        n_leg += sum(o.kind == "leg" for o in inner)
+        # seen all around: the default sensor of a room is 360 degrees
+        s = simulate("room", seed)
+        assert (s.points[:, 1] < 0).mean() > 0.2 and (s.points[:, 1] > 0).mean() > 0.2
+        assert all(t["n_points"] > 100 for t in s.truth if t["kind"] == "wall"), seed
+    assert n_box > 5 and n_leg > 5
