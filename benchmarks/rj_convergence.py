@@ -81,7 +81,7 @@ def _attempt(X, sel, sweeps, chains, seed):
     }, post
 
 
-def run(ladder, chains=4, seed=1, quick=False, frame=True):
+def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="fixed"):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -97,7 +97,7 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True):
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            sel = select_k(X, range(1, 9), seed=0, threads=1)
+            sel = select_k(X, range(1, 9), seed=0, threads=1, thickness=em_thickness)
         em_s = time.perf_counter() - t0
         attempts = []
         for sw in ladder:
@@ -113,15 +113,16 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True):
                      "attempts": attempts, "converged_sweeps": conv["sweeps"] if conv else None,
                      "converged_seconds": conv["seconds"] if conv else None,
                      "target_met": bool(conv and conv["seconds"] <= 30.0)})
-    out = {"schema": "bayesdock.bench.rj_convergence/1", "criteria": {"rhat_k_max": RHAT_MAX, "ess_k_min": ESS_MIN},
+    out = {"schema": "bayesdock.bench.rj_convergence/1", "em_thickness": em_thickness,
+           "criteria": {"rhat_k_max": RHAT_MAX, "ess_k_min": ESS_MIN},
            "chains": chains, "ladder": list(ladder), "scenes": rows,
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
     if frame:
-        out["frame"] = _frame(chains, seed, 500 if quick else 1000)
+        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness)
     return out
 
 
-def _frame(chains, seed, sweeps):
+def _frame(chains, seed, sweeps, em_thickness="fixed"):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -133,7 +134,7 @@ def _frame(chains, seed, sweeps):
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        sel = select_k(X, range(1, 9), seed=0)
+        sel = select_k(X, range(1, 9), seed=0, thickness=em_thickness)
     em_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     post = sample_planes(X, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False)
@@ -195,6 +196,8 @@ def main(argv=None):
     ap.add_argument("--no-frame", action="store_true", help="skip the 15k-point frame")
     ap.add_argument("--family-only", action="store_true",
                     help="only the free-vs-fixed thickness comparison on the synthetic 3-plane scene")
+    ap.add_argument("--em-thickness", choices=("fixed", "free"), default="fixed",
+                    help="family of the EM fits the chains start from (default: the pipeline's, fixed)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "rj_convergence.json"))
     a = ap.parse_args(argv)
     ladder = [int(v) for v in a.ladder.split(",") if v.strip()]
@@ -205,7 +208,8 @@ def main(argv=None):
         write_json(a.out, res)
         print(f"wrote {a.out}")
         return
-    res = run(ladder, chains=a.chains, seed=a.seed, quick=a.quick, frame=not a.no_frame)
+    res = run(ladder, chains=a.chains, seed=a.seed, quick=a.quick, frame=not a.no_frame,
+              em_thickness=a.em_thickness)
     res["family"] = family_check()
     from bayesdock.result import write_json
 

@@ -2023,7 +2023,9 @@ def state_from_em(rng, model: PlaneModel, fit) -> PlaneState:
         z = np.minimum((p.cumsum(axis=1) < u[:, None]).sum(axis=1), k).astype(np.int64)
     else:
         z = None
-    return make_state(model, fit.mu[order], fit.theta[order], fit.a[order], fit.b[order], w_all, z=z)
+    # a free-thickness fit's own t (the fixed family's is gamma a; make_state re-estimates it from the scatter)
+    t = np.asarray(fit.t)[order] if getattr(fit, "free", False) else None
+    return make_state(model, fit.mu[order], fit.theta[order], fit.a[order], fit.b[order], w_all, z=z, t=t)
 
 
 def library_from_fits(points, fits, priors: PlanePriors | None = None, *, sd_pos_rel: float = 0.1,
