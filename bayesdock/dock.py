@@ -202,8 +202,12 @@ class FaceViews:
     *truncated*: the loop plans with the goal of the last full view, moved
     along its approach axis to the truncated view's distance from the face
     (:func:`slide_to_depth`; a shorter line also fits the heading worse).
-    Any other view is a full one and replaces the remembered goal; with no
-    two views agreeing yet, every view is taken as it is.
+    With no two views agreeing yet, a view more than ``slack`` narrower than
+    *every* one of at least two earlier views is truncated too (seed 7301: views
+    of 0.34 and 0.39 m, then 0.25 m from 0.5 m away, part of the face given to
+    another component, its heading 4.7 deg off); the narrowest earlier view,
+    not the widest, so that one spuriously wide view cannot discard good ones.
+    Any other view is a full one and replaces the remembered goal.
 
     The remembered goal is in the robot's frame: :meth:`carry` moves it with
     the robot (odometry); :meth:`reset` when the robot turns to another face.
@@ -229,9 +233,11 @@ class FaceViews:
         """Take one view: ``(goal to plan with, whether the view was truncated)``."""
         if width is None or not math.isfinite(float(width)):
             return goal, False
-        conf = self.confirmed_width()
-        truncated = (conf is not None and self.full_goal is not None
-                     and float(width) < conf - self.slack)
+        ref = self.confirmed_width()
+        if ref is None and len(self.widths) >= 2:
+            ref = min(self.widths)
+        truncated = (ref is not None and self.full_goal is not None
+                     and float(width) < ref - self.slack)
         self.widths.append(float(width))
         if truncated:
             return slide_to_depth(self.full_goal, goal), True

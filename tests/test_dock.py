@@ -291,6 +291,28 @@ def test_a_narrower_view_of_the_face_keeps_the_full_views_centre():
     assert v.update(bad, 0.3) == (bad, False)
 
 
+def test_a_view_narrower_than_every_earlier_one_is_truncated():
+    """Two earlier views that disagree (no confirmed width): narrower than both by the slack is truncated."""
+    v = FaceViews()
+    g1, g2 = _aligned_goal(2.0, 0.01, 0.0), _aligned_goal(0.5, 0.0, 0.001)
+    v.update(g1, 0.338)
+    assert v.update(g2, 0.392) == (g2, False)
+    assert v.confirmed_width() is None  # 5.4 cm apart: more than the slack
+    bad = _aligned_goal(0.0, 0.03, math.radians(4.7))  # seed 7301's close-up view
+    got, truncated = v.update(bad, 0.252)
+    assert truncated and goal_frame_offset(got)[2] == pytest.approx(goal_frame_offset(g2)[2], abs=1e-12)
+    # within the slack of the narrowest earlier view: taken as it is
+    v2 = FaceViews()
+    v2.update(g1, 0.338)
+    v2.update(g2, 0.392)
+    ok = _aligned_goal(0.0, 0.0, 0.0)
+    assert v2.update(ok, 0.338 - WIDTH_SLACK + 0.005) == (ok, False)
+    # one spuriously wide first view and a normal one: the normal one is not discarded
+    v3 = FaceViews()
+    v3.update(g1, 0.6)
+    assert v3.update(g2, 0.4) == (g2, False)
+
+
 def test_face_views_carry_the_full_goal_with_the_robot():
     v = FaceViews()
     g = _aligned_goal(0.5, 0.0, 0.0)
