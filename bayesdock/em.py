@@ -49,7 +49,7 @@ import numpy as np
 
 from bayesdock._jit import njit, pjit, prange, set_threads
 from bayesdock.errors import InputError
-from bayesdock.plane import log_norm_const, wrap_yaw
+from bayesdock.plane import wrap_yaw
 from bayesdock.priors import PlanePriors
 
 __all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior"]
@@ -571,10 +571,9 @@ class EMResult:
     all_log_post: list = field(default_factory=list)
     seconds: float = 0.0
     search_points: int = 0
-    #: variance across the plane per component (m^2) when ``thickness == "free"``, else None
+    #: variance across the plane per component (m^2) in the free-thickness family; None in the
+    #: paper's family (t = gamma a)
     t: np.ndarray | None = None
-    #: ``"fixed"``: the paper's t = gamma a; ``"free"``: t is each component's own parameter
-    thickness: str = "fixed"
 
     @property
     def k(self) -> int:
@@ -584,7 +583,12 @@ class EMResult:
     @property
     def free(self) -> bool:
         """Whether the thickness is a free parameter of each component."""
-        return self.thickness == "free"
+        return self.t is not None
+
+    @property
+    def thickness(self) -> str:
+        """``"free"`` (t is each component's own) or ``"fixed"`` (the paper's t = gamma a)."""
+        return "free" if self.free else "fixed"
 
     @property
     def thickness_var(self) -> np.ndarray:
@@ -693,25 +697,18 @@ def _soa(points):
 
 
 def _kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
-    """The kernels' arguments; ``t`` (free thickness per component) or None (t = gamma a)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    cs = np.cos(theta)
-    sn = np.sin(theta)
-    with np.errstate(divide="ignore"):
-        logw = np.log(w_all)
-    logc = np.empty(len(w_all))
-    logc[0] = logw[0] - 0.5 * (3 * math.log(2 * math.pi) + np.sum(np.log(jvar)))
-    if t is None:
-        for j in range(len(a)):
-            logc[j + 1] = logw[j + 1] + log_norm_const(a[j], b[j], gamma)
-        g1 = np.full(len(a), 1.0 / gamma - 1.0)
-    else:
-        t = np.asarray(t, dtype=np.float64)
-        logc[1:] = logw[1:] - 0.5 * (3 * math.log(2 * math.pi) + np.log(a) + np.log(t) + np.log(b))
-        g1 = a / t - 1.0
-    return (np.ascontiguousarray(mu), cs, sn, 1.0 / a, 1.0 / b, logc, g1,
-            np.ascontiguousarray(jm), 1.0 / jvar)
+    """The kernels' arguments (by :func:`_prep`); ``t`` (free thickness per component) or None (t = gamma a)."""
+    f64 = np.float64
+    mu = np.ascontiguousarray(mu, dtype=f64)
+    a, b, theta = (np.ascontiguousarray(v, dtype=f64) for v in (a, b, theta))
+    k = a.shape[0]
+    cs, sn, inv_a, inv_b, g1 = (np.empty(k) for _ in range(5))
+    logc, jinv = np.empty(k + 1), np.empty(3)
+    free = t is not None
+    _prep(mu, theta, a, b, np.ascontiguousarray(t, dtype=f64) if free else a, free,
+          np.ascontiguousarray(w_all, dtype=f64), gamma, np.ascontiguousarray(jvar, dtype=f64), cs, sn, inv_a,
+          inv_b, g1, logc, jinv, np.zeros((k + 1, 3)))
+    return mu, cs, sn, inv_a, inv_b, logc, g1, np.ascontiguousarray(jm, dtype=f64), jinv
 
 
 def log_prior(mu, theta, a, b, w_all, priors: PlanePriors, t=None) -> float:
@@ -859,7 +856,7 @@ def _split_starts(fit: "EMResult", X, max_children: int, only=None):
     fit.  This is how EM escapes the paper's Figure-3 optimum (one component
     over two faces of a box, or a box and part of a wall).
     """
-    from bayesdock.plane import plane_from_scatter
+    from bayesdock.plane import plane_from_scatter, plane_from_scatter_free
 
     lab = fit.labels(X)
     order = np.argsort(-fit.weights)[:max_children] if only is None else [int(j) for j in only]
@@ -887,14 +884,13 @@ def _split_starts(fit: "EMResult", X, max_children: int, only=None):
             for h in halves:
                 c = np.cov(h.T, bias=True)
                 t_, a_, b_ = plane_from_scatter(c[0, 0], c[0, 1], c[1, 1], c[2, 2], p.gamma)
+                # a free family's start thickness: the half's scatter across its plane, at least t_expected
+                # (its a stays the fixed family's, wider than d'Sd: EM's first M-step sets it)
+                tt.append([max(plane_from_scatter_free(c[0, 0], c[0, 1], c[1, 1], c[2, 2])[2], p.t_expected)])
                 mu.append(h.mean(axis=0)[None])
                 th.append([t_])
                 aa.append([max(a_, p.a_crit)])
                 bb.append([max(b_, p.b_crit)])
-                # the free family's start thickness: the half's scatter across its plane, at least t_expected
-                cn, sn_ = math.cos(t_), math.sin(t_)
-                nsn = c[0, 0] * sn_ * sn_ - 2 * c[0, 1] * sn_ * cn + c[1, 1] * cn * cn
-                tt.append([max(nsn, p.t_expected)])
             starts.append((np.vstack(mu), np.concatenate(th), np.concatenate(aa), np.concatenate(bb), w_all,
                            np.concatenate(tt)))
     return starts
@@ -1050,7 +1046,7 @@ def _as_result(out, X, priors, jm, jvar, free, **extra) -> EMResult:
     return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(),
                     junk_weight=float(w_all[0]), junk_mean=jm, junk_var=jvar, gamma=priors.gamma, log_lik=ll,
                     log_post=lp, n_iter=nit, converged=conv, history=hist, priors=priors, n_points=X.shape[0],
-                    t=t, thickness="free" if free else "fixed", **extra)
+                    t=t, **extra)
 
 
 #: :func:`select_k` searches over K on a fixed subsample of this many points when
@@ -1084,7 +1080,7 @@ def _on_points(fit: EMResult, X, search_points: int) -> EMResult:
                     junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
                     n_iter=fit.n_iter, converged=fit.converged, history=fit.history, priors=fit.priors,
                     n_points=X.shape[0], n_init=fit.n_init, best_init=fit.best_init, all_log_post=fit.all_log_post,
-                    seconds=fit.seconds, search_points=search_points, t=fit.t, thickness=fit.thickness)
+                    seconds=fit.seconds, search_points=search_points, t=fit.t)
 
 
 def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, tol: float, screen_iter,

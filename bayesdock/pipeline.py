@@ -210,29 +210,16 @@ def component_labels(points, result: dict) -> np.ndarray:
     pri = PlanePriors(**{k: v for k, v in result.get("diagnostics", {}).get("priors", {}).items()
                          if k in PlanePriors.__dataclass_fields__})
     jm, jv = _junk_params(X, pri)
+    gamma = float(result.get("diagnostics", {}).get("gamma", pri.gamma))
+    t = None
     if any("t" in c for c in comps):
-        # free-thickness components (RJMCMC, EM's free family): variances a along d, t along n, b
-        # along z; a component without t in the list is the fixed family's, t = gamma a
-        gamma = float(result.get("diagnostics", {}).get("gamma", pri.gamma))
-        mu = np.array([c["mean"] for c in comps], float)
-        th = np.array([c["yaw"] for c in comps], float)
-        a, b, w = (np.array([c[key] for c in comps], float) for key in ("a", "b", "weight"))
+        # free-thickness components (RJMCMC, EM's free family); one without t in the list is the
+        # fixed family's, t = gamma a
         t = np.array([c["t"] if "t" in c else gamma * c["a"] for c in comps], float)
-        u = X[:, None, :] - mu[None]
-        cs, sn = np.cos(th), np.sin(th)
-        ud = cs * u[..., 0] + sn * u[..., 1]
-        un = cs * u[..., 1] - sn * u[..., 0]
-        L = np.empty((X.shape[0], len(comps) + 1))
-        L[:, 1:] = (np.log(w) - 0.5 * (3 * np.log(2 * np.pi) + np.log(a * t * b))
-                    - 0.5 * (ud ** 2 / a + un ** 2 / t + u[..., 2] ** 2 / b))
-        L[:, 0] = (np.log(max(float(result.get("junk_weight", 0.05)), 1e-300))
-                   - 0.5 * (3 * np.log(2 * np.pi) + np.sum(np.log(jv))) - 0.5 * np.sum((X - jm) ** 2 / jv, axis=1))
-        return np.argmax(L, axis=1) - 1
     fit = EMResult(mu=np.array([c["mean"] for c in comps], float), theta=np.array([c["yaw"] for c in comps], float),
                    a=np.array([c["a"] for c in comps], float), b=np.array([c["b"] for c in comps], float),
                    weights=np.array([c["weight"] for c in comps], float),
-                   junk_weight=float(result.get("junk_weight", 0.05)), junk_mean=jm, junk_var=jv,
-                   gamma=float(result.get("diagnostics", {}).get("gamma", pri.gamma)), log_lik=0.0,
-                   log_post=0.0, n_iter=0, converged=True, history=np.zeros(1), priors=pri,
-                   n_points=X.shape[0])
+                   junk_weight=max(float(result.get("junk_weight", 0.05)), 1e-300), junk_mean=jm, junk_var=jv,
+                   gamma=gamma, log_lik=0.0, log_post=0.0, n_iter=0, converged=True, history=np.zeros(1),
+                   priors=pri, n_points=X.shape[0], t=t)
     return fit.labels(X)

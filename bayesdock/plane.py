@@ -108,6 +108,18 @@ def plane_from_scatter(sxx: float, sxy: float, syy: float, szz: float, gamma: fl
     return float(wrap_yaw(theta)), float(a), float(szz)
 
 
+def plane_from_scatter_free(sxx: float, sxy: float, syy: float, szz: float):
+    """Maximum-likelihood ``(theta, a, t, b)`` of the free-thickness family for a centred scatter.
+
+    Per unit weight, as :func:`plane_from_scatter`: ``d`` the leading eigenvector,
+    ``a = d'Sd``, ``t = n'Sn`` (the variance across the plane), ``b = szz``.
+    """
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    s, c = math.sin(theta), math.cos(theta)
+    nsn = sxx * s * s - 2.0 * sxy * s * c + syy * c * c
+    return float(wrap_yaw(theta)), float(max(sxx + syy - nsn, 0.0)), float(max(nsn, 0.0)), float(szz)
+
+
 def from_covariance(cov: np.ndarray, gamma: float):
     """The plane component ``(theta, a, b)`` closest in likelihood to ``cov``.
 

@@ -425,7 +425,7 @@ def test_free_thickness_estep_matches_numpy(n):
     # the result object's responsibilities agree with the kernel's
     fit = em.EMResult(mu=mu, theta=theta, a=a, b=b, weights=w[1:], junk_weight=w[0], junk_mean=jm, junk_var=jv,
                       gamma=pri.gamma, log_lik=ll, log_post=0.0, n_iter=0, converged=True, history=np.zeros(1),
-                      priors=pri, n_points=n, t=t, thickness="free")
+                      priors=pri, n_points=n, t=t)
     np.testing.assert_allclose(np.exp(fit.log_responsibilities(X)), h, rtol=1e-9, atol=1e-12)
 
 

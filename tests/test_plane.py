@@ -72,3 +72,14 @@ def test_visibility_prior_is_normalised_and_peaks_perpendicular(kappa):
     assert abs(abs(n @ mu[:2]) / np.linalg.norm(mu[:2]) - 1) < 1e-12
     grid = np.linspace(0, math.pi, 721)
     assert plane.yaw_difference(grid[np.argmax(plane.log_visibility_prior(grid, mu, kappa))], phi) < 0.01
+
+
+def test_plane_from_scatter_free_inverts_the_free_covariance():
+    """The free family's ML plane of a scatter R diag(a, t, b) R' is (theta, a, t, b)."""
+    for th, a, t, b in ((0.3, 2.0, 1e-4, 0.5), (2.9, 0.04, 0.01, 0.2), (1.5707, 1.0, 0.5, 1.0)):
+        c, s = math.cos(th), math.sin(th)
+        R = np.array([[c, -s], [s, c]])
+        S = R @ np.diag([a, t]) @ R.T
+        got = plane.plane_from_scatter_free(S[0, 0], S[0, 1], S[1, 1], b)
+        assert got[0] == pytest.approx(th, abs=1e-9)
+        assert got[1:] == pytest.approx((a, t, b), rel=1e-9, abs=1e-15)
