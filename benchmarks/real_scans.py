@@ -28,7 +28,8 @@ of it (:func:`match_wall_objects`).
 
 Each wall row also lists the components holding most of its points with their
 yaw error, the distance of their mean from the wall's line, their length
-(``sqrt(12 a)``) and thickness (``sqrt(gamma a)``): why a wall was not found.
+(``sqrt(12 a)``) and thickness (``sqrt(t)``, or ``sqrt(gamma a)`` in the paper's
+family): why a wall was not found.  ``--k-max`` raises the largest K tried (both fits).
 
 **How the main walls are found independently of EM** (:func:`independent_walls`),
 on the same preprocessed points, using only their x-y positions, reduced to a
@@ -274,20 +275,23 @@ def match_wall_objects(objects, walls):
 
 
 def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="defaults",
-             walls=None, objects=None, thickness=None):
+             walls=None, objects=None, thickness=None, k_max=None):
     """Load, preprocess (``variant``), fit with EM and check the walls; a JSON-able dict.
 
     ``objects`` (default: for the ``defaults`` variant): also fit as ``bayesdock fit
     --method em`` does and match the result's wall objects to the walls.
-    ``thickness``: EM's component family (default: ``bayesdock fit``'s).
+    ``thickness``: EM's component family (default: ``bayesdock fit``'s); ``k_max``:
+    the largest K tried (default: ``PlanePriors``').
     """
     import numpy as np
 
     from bayesdock.em import select_k
     from bayesdock.pipeline import EM_THICKNESS
+    from bayesdock.priors import PlanePriors
     from bayesdock.scan import Scan, load_scan, preprocess
 
     thickness = thickness or EM_THICKNESS
+    priors = PlanePriors() if k_max is None else PlanePriors(k_max=int(k_max))
 
     kw, near_cut = VARIANTS[variant]
     t0 = time.perf_counter()
@@ -301,7 +305,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         n_near_cut = int(np.count_nonzero(~far))
         P = np.ascontiguousarray(P[far])
     t2 = time.perf_counter()
-    sel = select_k(P, seed=seed, threads=threads, thickness=thickness)
+    sel = select_k(P, priors=priors, seed=seed, threads=threads, thickness=thickness)
     t3 = time.perf_counter()
     fit = sel.best
     if walls is None:  # from the full-resolution cloud (floor and ceiling removed only)
@@ -312,7 +316,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         from bayesdock.pipeline import fit_scan
 
         t4 = time.perf_counter()
-        res = fit_scan(P, method="em", seed=seed, em_thickness=thickness)
+        res = fit_scan(P, method="em", seed=seed, em_thickness=thickness, priors=priors)
         objs = match_wall_objects(res["objects"], walls)
         found = sorted({o["main_wall"] for o in objs if o["main_wall"] is not None})
         for wi, r in enumerate(rows):
@@ -331,6 +335,7 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         "scan": name,
         "variant": variant,
         "thickness": thickness,
+        "k_max": priors.k_max,
         "preprocess_keywords": {**kw, "max_points": max_points},
         "near_field_cut_m": near_cut,
         "n_near_field_cut": n_near_cut,
@@ -377,6 +382,7 @@ def main(argv=None):
     ap.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan names")
     ap.add_argument("--thickness", choices=("fixed", "free"), default=None,
                     help="EM's component family (default: bayesdock fit --method em's)")
+    ap.add_argument("--k-max", type=int, default=None, help="largest K tried (default 12)")
     a = ap.parse_args(argv)
     variants = [v for v in a.variants.split(",") if v]
     names = [n for n in a.scans.split(",") if n]
@@ -406,7 +412,7 @@ def main(argv=None):
         walls = independent_walls(preprocess(Scan(load_scan(path).points), **RAW).points)
         for variant in variants:
             r = run_scan(name, path, max_points=a.max_points, threads=a.threads,
-                         variant=variant, walls=walls, thickness=a.thickness)
+                         variant=variant, walls=walls, thickness=a.thickness, k_max=a.k_max)
             res["scans"].append(r)
             _print_scan(r)
     out = Path(a.out)

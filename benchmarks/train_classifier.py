@@ -27,8 +27,9 @@ Features are :func:`bayesdock.classify.component_features`; the model is
 :meth:`bayesdock.classify.Classifier.fit` (per class a Gaussian mixture of
 1..--max-terms full-covariance terms chosen by BIC (default 2: with the rooms the walls
 are two populations, short walls in front and long tall walls all around; with one
-term per class the canonical box-wall scene's box face was p(box) = 0.77, with two
-0.97, at the same 2-fold CV accuracy, 0.977 vs 0.978; scikit-learn at training time only),
+term per class the canonical box-wall scene's box face falls below the p(box) > 0.8
+that ``tests/test_classify.py::test_box_in_box_wall_is_box`` asks for, at about the same
+2-fold CV accuracy, which the script prints; scikit-learn at training time only),
 shrunk covariances, smoothed class-frequency priors, temperature fitted to
 the labels).  The script also prints a 2-fold (even/odd seed) cross-validated
 confusion matrix.  ``--cache DIR`` keeps each EM fit as JSON so re-training
