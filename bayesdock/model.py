@@ -85,14 +85,17 @@ class PlaneMixtureModel:
         elif isinstance(self.priors, (str, Path)):
             self.priors = load_priors(self.priors)
 
-    def fit_em(self, scan, *, seed=0, progress=None, thickness: str = "fixed") -> EMSelection:
+    def fit_em(self, scan, *, seed=0, progress=None, thickness: str | None = None) -> EMSelection:
         """MAP-EM fits across K; ``.best`` is the fit the criterion picks.
 
-        ``thickness``: the EM family (:func:`bayesdock.em.fit_em`); the default,
-        the paper's fixed gamma a, is what the sampler's starts were tuned with;
-        ``"free"`` is ``bayesdock fit --method em``'s family.
+        ``thickness``: the EM family (:func:`bayesdock.em.fit_em`); the default is
+        the sampler's starts' (``pipeline.RJ_START_THICKNESS``, the paper's fixed
+        gamma a); ``"free"`` is ``bayesdock fit --method em``'s family.
         """
+        from bayesdock.pipeline import RJ_START_THICKNESS
+
         X = as_points(scan)
+        thickness = thickness or RJ_START_THICKNESS
         kr = self.k_range or range(1, int(self.priors.k_max) + 1)
         return select_k(X, kr, self.priors, n_init=self.sampler.n_init, seed=seed, progress=progress,
                         thickness=thickness)
