@@ -905,7 +905,7 @@ def _run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
              else p.gamma * a)
         t = np.maximum(t, p.t_crit)
     else:
-        t = p.gamma * a  # not a parameter: kept for the kernels' signature
+        t = a  # not a parameter (t = gamma a); only fills the kernels' argument, never read
     hist = []
     converged = False
     ll = -np.inf

@@ -61,6 +61,8 @@ MIN_POINTS = {"wall": 30, "box": 20, "leg": 8}
 MATCH_DIST = {"wall": 0.3, "box": 0.3, "leg": 0.15}
 MATCH_YAW_DEG = 10.0
 MIN_PROB = 0.5
+#: EM methods: name -> EM's thickness family (None: the pipeline's default)
+EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
 KINDS = ("wall", "box", "leg")
 
 
@@ -128,8 +130,8 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
     for s in seeds:
         sc, _ = training_scan(scene, s)
         t0 = time.perf_counter()
-        if method in ("em", "em-free", "em-fixed"):  # the fit may come from the cache; the interpretation is redone
-            res = em_fit(sc, f"{scene}_{s}", cache, thickness=None if method == "em" else method[3:])
+        if method in EM_METHODS:  # the fit may come from the cache; the interpretation is redone
+            res = em_fit(sc, f"{scene}_{s}", cache, thickness=EM_METHODS[method])
             P._interpret(res, sc.points, None, standoff, "box")
         else:
             res = P.fit_scan(sc.points, method=method, seed=0, standoff=standoff, chains=chains, sweeps=sweeps)
@@ -258,8 +260,8 @@ def main(argv=None) -> int:
     for m in a.method.split(","):
         rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps, scene=a.scene)
         report["methods"][m if a.scene == "random" else f"{m} ({a.scene})"] = {"summary": summarise(rows), "rows": rows,
-                                "settings": {"fit_seed": 0, "chains": 1 if m.startswith("em") else a.chains,
-                                             "sweeps": a.sweeps, "cached_fits": bool(cache) and m.startswith("em")}}
+                                "settings": {"fit_seed": 0, "chains": 1 if m in EM_METHODS else a.chains,
+                                             "sweeps": a.sweeps, "cached_fits": bool(cache) and m in EM_METHODS}}
     from bayesdock.result import write_json
 
     write_json(out_path, report)
