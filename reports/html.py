@@ -359,6 +359,16 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
             "</td></tr>"
         )
     note = ""
+    cw = diag.get("chain_weighting")
+    wts = diag.get("chain_weights")
+    if isinstance(cw, dict) and str(cw.get("method", "")).startswith("stacking") and isinstance(wts, list):
+        ws = ", ".join(_fmt(num(w), 3) for w in wts)
+        note = (
+            "<p class='small'>The chains explore different modes (" + _e(str(cw.get("why", ""))) + "): p(k), "
+            "the model set and the class and goal averages weight them by stacking their leave-one-out "
+            "predictive densities (docs/rjmcmc_plane.md §13), chain weights " + _e(ws) + ". That is a "
+            "predictive combination of the modes found, not the exact posterior.</p>"
+        )
     if m.method == "em" or (rh is None and not arrays):
         note = (
             "<p class='muted small'>EM gives a single MAP fit: no posterior over k beyond a "

@@ -100,7 +100,7 @@ class PosteriorModel:
     ----------
     k : int
     probability : float
-        Posterior probability (share of the kept draws).
+        Posterior probability (share of the kept draws, each chain weighted by ``chain_weights``).
     n_draws : int
     mean : ndarray of shape (k, 3)
     yaw : ndarray of shape (k,)
@@ -196,6 +196,14 @@ class PlanePosterior:
     counts : ndarray of shape (C, len(MOVES), 2)
         Proposed and accepted counts per move (:data:`MOVES`).
     burn, thin : int
+    chain_weights : ndarray of shape (C,) or None
+        Weights of the chains in every posterior summary (p(k), the model
+        set, presence probabilities); None: equal (the draws are pooled).
+        :func:`samplers.rjmcmc.sample_planes` sets stacking weights when the
+        chains disagree (:mod:`samplers.stacking`).
+    chain_weighting : dict or None
+        How the weights came about (method, the R-hat that triggered them, each
+        chain's LOO elpd).
     """
 
     k: np.ndarray
@@ -216,6 +224,8 @@ class PlanePosterior:
     chain_seconds: np.ndarray | None = None
     start_k: np.ndarray | None = None
     prior_only: bool = False
+    chain_weights: np.ndarray | None = None
+    chain_weighting: dict | None = None
     _models: list | None = field(default=None, repr=False)
     _trace: object = field(default=None, repr=False)
 
@@ -246,6 +256,32 @@ class PlanePosterior:
         return np.asarray(x)[:, self.burn:]
 
     @property
+    def weights(self) -> np.ndarray:
+        """Weight of each chain, ndarray of shape (C,), summing to 1."""
+        if self.chain_weights is None:
+            return np.full(self.chains, 1.0 / self.chains)
+        w = np.asarray(self.chain_weights, dtype=float)
+        return w / w.sum()
+
+    def set_chain_weights(self, weights, info: dict | None = None) -> None:
+        """Weight the chains (None: equal); clears the cached model set."""
+        self.chain_weights = None if weights is None else np.asarray(weights, dtype=float)
+        self.chain_weighting = info
+        self._models = None
+
+    def _cell_weights(self, n_per_chain: int) -> np.ndarray:
+        """Weights of the (C, n) cells of a per-chain array: chain weight / n, shape (C, n)."""
+        return np.repeat(self.weights[:, None] / max(n_per_chain, 1), n_per_chain, axis=1)
+
+    @staticmethod
+    def _weighted_counts(values, weights) -> dict[int, float]:
+        v = np.asarray(values).ravel()
+        w = np.asarray(weights, dtype=float).ravel()
+        keys = np.unique(v)
+        tot = w.sum()
+        return {int(k): float(w[v == k].sum() / tot) for k in keys}
+
+    @property
     def draw_index(self) -> np.ndarray:
         """Sweep index of each kept draw, ndarray of shape (D,)."""
         return self.burn + self.thin * np.arange(self.par.shape[1])
@@ -266,10 +302,9 @@ class PlanePosterior:
         return np.sum(np.nan_to_num(self.par[:, :, 1:, N_ALLOC], nan=0.0) > 0, axis=2)
 
     def k_occupied_posterior(self) -> dict[int, float]:
-        """Posterior of the occupied-component count over the kept draws: ``{k: p}``."""
-        kk = self.k_occupied_draws.ravel()
-        vals, cnt = np.unique(kk, return_counts=True)
-        return {int(v): float(c) / kk.size for v, c in zip(vals, cnt)}
+        """Posterior of the occupied-component count over the kept draws: ``{k: p}`` (chains weighted)."""
+        kk = self.k_occupied_draws
+        return self._weighted_counts(kk, self._cell_weights(kk.shape[1]))
 
     def component_draws(self, name: str) -> np.ndarray:
         """Padded draws of one component quantity.
@@ -289,10 +324,9 @@ class PlanePosterior:
 
     # ------------------------------------------------------------ k and diagnostics
     def k_posterior(self) -> dict[int, float]:
-        """Posterior of k from every post-burn sweep of every chain: ``{k: p}``."""
-        kk = self._post(self.k).ravel()
-        vals, cnt = np.unique(kk, return_counts=True)
-        return {int(v): float(c) / kk.size for v, c in zip(vals, cnt)}
+        """Posterior of k from every post-burn sweep of every chain: ``{k: p}`` (chains weighted)."""
+        kk = self._post(self.k)
+        return self._weighted_counts(kk, self._cell_weights(kk.shape[1]))
 
     @property
     def k_map(self) -> int:
@@ -353,6 +387,8 @@ class PlanePosterior:
                 "rhat_log_lik": self.rhat_log_lik,
                 "ess_log_lik": self.ess_log_lik, "acceptance": self.acceptance(),
                 "chains": self.chains,
+                "chain_weights": self.weights.tolist(),
+                "chain_weighting": self.chain_weighting or {"method": "equal (draws pooled)"},
                 "sweeps": self.sweeps, "burn": self.burn, "thin": self.thin, "seconds": self.seconds}
 
     # ------------------------------------------------------------ ArviZ
@@ -433,10 +469,13 @@ class PlanePosterior:
     def _build_models(self, max_per_k, max_draws):
         par = self.par.reshape(-1, self.par.shape[2], self.par.shape[3])
         lp = self.log_post[:, self.draw_index].ravel()
+        dw = self._cell_weights(self.par.shape[1]).ravel()
         if par.shape[0] > max_draws:
             sel = np.linspace(0, par.shape[0] - 1, max_draws).astype(int)
-            par, lp = par[sel], lp[sel]
-        total = par.shape[0]
+            par, lp, dw = par[sel], lp[sel], dw[sel]
+        keep = dw > 1e-9 * dw.max()  # chains stacked out of the mixture carry no model
+        par, lp, dw = par[keep], lp[keep], dw[keep]
+        total = dw.sum()
         # each draw's occupied components (empty ones carry no information about the scene)
         occ = np.nan_to_num(par[:, 1:, N_ALLOC], nan=0.0) > 0
         kd = occ.sum(axis=1)
@@ -446,7 +485,7 @@ class PlanePosterior:
             junk = par[idx, 0, W]
             if k == 0:
                 models.append(PosteriorModel.from_draws(np.zeros((idx.size, 0, par.shape[2])), junk,
-                                                        idx.size / total))
+                                                        float(dw[idx].sum() / total)))
                 continue
             comps = np.stack([par[d, 1:][occ[d]] for d in idx])
             free = np.ones(len(idx), dtype=bool)
@@ -476,7 +515,7 @@ class PlanePosterior:
                 if sel.size == 0:
                     continue
                 draws = np.stack([comps[t][perms[t]] for t in sel])
-                models.append(PosteriorModel.from_draws(draws, junk[sel], sel.size / total))
+                models.append(PosteriorModel.from_draws(draws, junk[sel], float(dw[idx[sel]].sum() / total)))
         models.sort(key=lambda m: -m.probability)
         return models
 
@@ -504,7 +543,8 @@ class PlanePosterior:
         flat = par.reshape(-1, par.shape[2])
         D = component_distance(np.nan_to_num(flat, nan=1e6), ref).reshape(par.shape[0], par.shape[1], -1)
         D[np.isnan(par[:, :, 0]) | ~(np.nan_to_num(par[:, :, N_ALLOC], nan=0.0) > 0)] = np.inf
-        return np.mean(np.min(D, axis=1) < MATCH_THRESHOLD, axis=0)
+        dw = self._cell_weights(self.par.shape[1]).ravel()
+        return (dw @ (np.min(D, axis=1) < MATCH_THRESHOLD)) / dw.sum()
 
     def best_model(self) -> PosteriorModel:
         """The most probable model of :meth:`model_set`."""

@@ -37,7 +37,7 @@ from samplers.chains import ChainsInterrupted, chain_generators, default_process
 from samplers.families import plane3d
 from samplers.posterior import PlanePosterior
 
-__all__ = ["sample_planes", "em_starts", "SamplingInterrupted"]
+__all__ = ["sample_planes", "em_starts", "stack_chains", "SamplingInterrupted"]
 
 
 def _validate(points) -> np.ndarray:
@@ -347,8 +347,37 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
             writer.write()
             raise _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0) from None
     writer.write()  # the finished run: resumable to extend it
-    return PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
+    post = PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
                                       seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
+    return stack_chains(post, model)
+
+
+def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = None) -> PlanePosterior:
+    """Weight chains that explore different modes by stacking (:mod:`samplers.stacking`).
+
+    When the R-hat of the log likelihood exceeds ``rhat_threshold`` (default
+    :data:`samplers.stacking.STACK_RHAT`) the chains are given the stacking
+    weights of their LOO predictive densities (from up to
+    :data:`samplers.stacking.STACK_DRAWS` kept draws each); otherwise, with one
+    chain, or with the likelihood off, they keep equal weights.  Returns
+    ``post`` (weighted in place).
+    """
+    from samplers import stacking
+
+    thr = stacking.STACK_RHAT if rhat_threshold is None else float(rhat_threshold)
+    if post.chains < 2 or post.prior_only or model.n == 0 or post.par.shape[1] < 2:
+        return post
+    rhat = float(post.rhat_log_lik)
+    if not (rhat > thr):  # NaN (constant log likelihood) counts as agreeing
+        return post
+    D = post.par.shape[1]
+    sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
+    ll = [plane3d.pointwise_log_lik(model, post.par[c, sel]) for c in range(post.chains)]
+    w, elpd = stacking.chain_weights(ll)
+    post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
+                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
+                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": int(sel.size)})
+    return post
 
 
 def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0):
@@ -359,6 +388,7 @@ def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_onl
         post = PlanePosterior.from_chains([r.result(m, burn, thin) for r in records], model=model, burn=burn,
                                           thin=thin, seed=seed, seconds=time.perf_counter() - t0,
                                           prior_only=prior_only)
+        post = stack_chains(post, model)
     msg = f"interrupted: chains finished {', '.join(map(str, done))} of {sweeps} sweeps; "
     if checkpoint is not None:
         msg += f"kept in checkpoint {checkpoint} (continue with the same settings and resume)"

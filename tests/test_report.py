@@ -155,6 +155,20 @@ def test_em_result_without_traces(tmp_path):
     assert "restarts" in text and "iterations" in text
 
 
+def test_stacked_chains_are_said(tmp_path):
+    """A result whose chains were weighted by stacking says so, with the weights; a pooled one does not."""
+    res = make_result()
+    plain = build_report(res, None, tmp_path / "pooled.html").read_text(encoding="utf-8")
+    assert "stacking" not in plain
+    res["diagnostics"].update(chain_weights=[0.7, 0.3, 0.0, 0.0], chain_weighting={
+        "method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
+        "why": "chains disagree: R-hat(log lik) = 2.000 > 1.05 <b>", "loo_elpd": [1.0, 0.5, -3.0, -9.0]})
+    text = build_report(res, None, tmp_path / "stacked.html").read_text(encoding="utf-8")
+    assert_self_contained(text)
+    assert "weight them by stacking" in text and "0.700, 0.300, 0.000, 0.000" in text
+    assert "&lt;b&gt;" in text and "1.05 <b>" not in text
+
+
 def test_no_dock_target(tmp_path):
     res = make_result(found=False)
     out = build_report(res, None, tmp_path / "nodock.html")

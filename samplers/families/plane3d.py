@@ -55,7 +55,7 @@ __all__ = [
     "MOVES", "PlaneModel", "PlaneState", "make_model", "state_from_em", "state_from_prior",
     "split_transform", "merge_transform", "split_move", "merge_move", "birth_move",
     "death_move", "merge_split_move", "junk_move", "junk_birth_log_ratio", "junk_death_log_ratio",
-    "library_from_fits", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
+    "library_from_fits", "pointwise_log_lik", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
     "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE",
 ]
@@ -288,6 +288,56 @@ def _tie_thickness(p, pri):
 def _log_norm(a, t, b):
     """Log normalising constant of N(0, diag(a, t, b))."""
     return -0.5 * (3.0 * 1.8378770664093453 + math.log(a) + math.log(t) + math.log(b))
+
+
+@njit
+def _pointwise_kernel(xs, ys, zs, lj, par, out):
+    """``out[s, i]`` = log of the mixture density of point i under draw ``par[s]`` (NaN rows absent)."""
+    n = xs.shape[0]
+    for s in range(par.shape[0]):
+        k1 = par.shape[1]
+        logc0 = math.log(par[s, 0, W])
+        for i in range(n):
+            out[s, i] = logc0 + lj[i]
+        for j in range(1, k1):
+            if math.isnan(par[s, j, MX]):
+                continue
+            mxj, myj, mzj = par[s, j, MX], par[s, j, MY], par[s, j, MZ]
+            c0, s1 = math.cos(par[s, j, TH]), math.sin(par[s, j, TH])
+            iaj, itj, ibj = 1.0 / par[s, j, A], 1.0 / par[s, j, T], 1.0 / par[s, j, B]
+            lcj = math.log(par[s, j, W]) + _log_norm(par[s, j, A], par[s, j, T], par[s, j, B])
+            for i in range(n):
+                ux = xs[i] - mxj
+                uy = ys[i] - myj
+                uz = zs[i] - mzj
+                ud = c0 * ux + s1 * uy
+                un = c0 * uy - s1 * ux
+                v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
+                m = max(out[s, i], v)
+                out[s, i] = m + math.log(math.exp(out[s, i] - m) + math.exp(v - m))
+
+
+def pointwise_log_lik(model: "PlaneModel", draws) -> np.ndarray:
+    """Log density of every point under each kept draw: the terms of the sampler's log likelihood.
+
+    Parameters
+    ----------
+    model : PlaneModel
+    draws : ndarray of shape (S, k_max + 1, >= NPAR)
+        Kept draws as :class:`samplers.posterior.PlanePosterior` holds them
+        (row 0 the junk, rows beyond k NaN).
+
+    Returns
+    -------
+    ndarray of shape (S, N)
+        ``log(pi_0 p_junk(x_i) + sum_j w_j N(x_i | mu_j, Sigma_j))``; each row
+        sums to the log likelihood the sampler recorded for that sweep.
+    """
+    par = np.ascontiguousarray(np.asarray(draws, dtype=np.float64)[:, :, :NPAR])
+    out = np.empty((par.shape[0], model.n))
+    if model.n:
+        _pointwise_kernel(model.xs, model.ys, model.zs, model.lj, par, out)
+    return out
 
 
 @njit
