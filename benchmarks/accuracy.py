@@ -63,7 +63,15 @@ MATCH_YAW_DEG = 10.0
 MIN_PROB = 0.5
 #: EM methods: name -> EM's thickness family (None: the pipeline's default)
 EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
+#: RJMCMC methods: name -> the thickness family of the EM fits that start the chains (None: the pipeline's)
+RJ_METHODS = {"rjmcmc": None, "rjmcmc-free-starts": "free", "rjmcmc-fixed-starts": "fixed"}
 KINDS = ("wall", "box", "leg")
+
+
+def _prior_k_max() -> int:
+    from bayesdock.priors import PlanePriors
+
+    return int(PlanePriors().k_max)
 
 
 def _yaw_err(a, b, kind):
@@ -122,8 +130,10 @@ def match_scene(sc, objects):
     return counts, pairs, det_done
 
 
-def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random"):
+def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random",
+               k_max: int | None = None):
     import bayesdock.pipeline as P
+    from bayesdock.priors import PlanePriors
     from train_classifier import training_scan
 
     rows = []
@@ -131,10 +141,14 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
         sc, _ = training_scan(scene, s)
         t0 = time.perf_counter()
         if method in EM_METHODS:  # the fit may come from the cache; the interpretation is redone
-            res = em_fit(sc, f"{scene}_{s}", cache, thickness=EM_METHODS[method])
+            res = em_fit(sc, f"{scene}_{s}", cache, thickness=EM_METHODS[method], k_max=k_max)
             P._interpret(res, sc.points, None, standoff, "box")
         else:
-            res = P.fit_scan(sc.points, method=method, seed=0, standoff=standoff, chains=chains, sweeps=sweeps)
+            if method not in RJ_METHODS:
+                raise SystemExit(f"unknown method {method!r} (known: {', '.join([*EM_METHODS, *RJ_METHODS])})")
+            res = P.fit_scan(sc.points, method="rjmcmc", seed=0, standoff=standoff, chains=chains, sweeps=sweeps,
+                             em_thickness=RJ_METHODS[method],
+                             priors=None if k_max is None else PlanePriors(k_max=int(k_max)))
         sec = time.perf_counter() - t0
         counts, pairs, det_to_truth = match_scene(sc, res["objects"])
         wall_err, face_err = [], []
@@ -237,12 +251,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="5000-5059")
     ap.add_argument("--quick", action="store_true", help="8 scenes (seeds 5000-5007)")
     ap.add_argument("--method", default="em",
-                    help="em, rjmcmc, em-free, em-fixed (EM with that thickness family), comma-separated")
+                    help="em, em-free, em-fixed (EM with that thickness family), rjmcmc, rjmcmc-free-starts, "
+                         "rjmcmc-fixed-starts (the chains started from EM fits of that family), comma-separated")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--scene", choices=("random", "room"), default="random",
                     help="random: sim.simulate('random', seed); room: 360-degree rooms (the training's sensors)")
     ap.add_argument("--chains", type=int, default=4, help="rjmcmc chains")
     ap.add_argument("--sweeps", type=int, default=None, help="rjmcmc sweeps (default: the sampler's)")
+    ap.add_argument("--k-max", type=int, default=None, help="largest K (default PlanePriors().k_max)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "accuracy.json"))
     a = ap.parse_args(argv)
     seeds = parse_seeds("5000-5007" if a.quick else a.seeds)
@@ -258,10 +274,11 @@ def main(argv=None) -> int:
                                "match_yaw_deg": MATCH_YAW_DEG, "doc": "benchmarks/accuracy.py module docstring"}
     report.setdefault("methods", {})
     for m in a.method.split(","):
-        rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps, scene=a.scene)
+        rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps, scene=a.scene, k_max=a.k_max)
         report["methods"][m if a.scene == "random" else f"{m} ({a.scene})"] = {"summary": summarise(rows), "rows": rows,
                                 "settings": {"fit_seed": 0, "chains": 1 if m in EM_METHODS else a.chains,
-                                             "sweeps": a.sweeps, "cached_fits": bool(cache) and m in EM_METHODS}}
+                                             "sweeps": a.sweeps, "k_max": a.k_max or _prior_k_max(),
+                                             "cached_fits": bool(cache) and m in EM_METHODS}}
     from bayesdock.result import write_json
 
     write_json(out_path, report)

@@ -29,7 +29,7 @@ of it (:func:`match_wall_objects`).
 Each wall row also lists the components holding most of its points with their
 yaw error, the distance of their mean from the wall's line, their length
 (``sqrt(12 a)``) and thickness (``sqrt(t)``, or ``sqrt(gamma a)`` in the paper's
-family): why a wall was not found.  ``--k-max`` raises the largest K tried (both fits).
+family): why a wall was not found.  ``--k-max`` sets the largest K tried (both fits; default the priors' k_max).
 
 **How the main walls are found independently of EM** (:func:`independent_walls`),
 on the same preprocessed points, using only their x-y positions, reduced to a
@@ -275,13 +275,15 @@ def match_wall_objects(objects, walls):
 
 
 def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="defaults",
-             walls=None, objects=None, thickness=None, k_max=None):
+             walls=None, objects=None, thickness=None, k_max=None, rjmcmc=False):
     """Load, preprocess (``variant``), fit with EM and check the walls; a JSON-able dict.
 
     ``objects`` (default: for the ``defaults`` variant): also fit as ``bayesdock fit
     --method em`` does and match the result's wall objects to the walls.
     ``thickness``: EM's component family (default: ``bayesdock fit``'s); ``k_max``:
-    the largest K tried (default: ``PlanePriors``').
+    the largest K tried (default: ``PlanePriors``').  ``rjmcmc``: also fit as
+    ``bayesdock fit --method rjmcmc`` does (timed from the preprocessed points:
+    EM starts plus the chains) and match its wall objects the same way.
     """
     import numpy as np
 
@@ -321,11 +323,20 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         found = sorted({o["main_wall"] for o in objs if o["main_wall"] is not None})
         for wi, r in enumerate(rows):
             r["found_as_wall_object"] = wi in found
-        obj = {"seconds": round(time.perf_counter() - t4, 3), "k": res["k"]["map"],
-               "kinds": [o["kind"] for o in res["objects"]], "wall_objects": objs,
-               "walls_found_as_objects": len(found),
-               "dock": {"found": bool(res["dock"]["found"]), "reason": res["dock"].get("reason"),
-                        "object": res["dock"].get("object")}}
+        obj = _pipeline_row(res, objs, found, time.perf_counter() - t4)
+    obj_rj = None
+    if rjmcmc:
+        from bayesdock.pipeline import fit_scan
+
+        t4 = time.perf_counter()
+        res = fit_scan(P, method="rjmcmc", seed=seed, priors=priors, progress=False)
+        objs = match_wall_objects(res["objects"], walls)
+        found = sorted({o["main_wall"] for o in objs if o["main_wall"] is not None})
+        obj_rj = _pipeline_row(res, objs, found, time.perf_counter() - t4)
+        dg = res["diagnostics"]
+        obj_rj.update(k_posterior=res["k"]["posterior"], rhat_log_lik=dg.get("rhat_log_lik"),
+                      k_chain_modes=dg.get("k_chain_modes"), chain_weights=dg.get("chain_weights"),
+                      timings=dg.get("timings"))
     lab = fit.labels(P)
     behind = P[:, 1] < 0
     rh = np.hypot(P[:, 0], P[:, 1])
@@ -366,7 +377,16 @@ def run_scan(name, path, *, max_points=20000, threads=None, seed=0, variant="def
         "walls_found": sum(r["found"] for r in rows),
         "walls_required": REQUIRED_WALLS.get(name),
         "pipeline": obj,
+        "pipeline_rjmcmc": obj_rj,
     }
+
+
+def _pipeline_row(res, objs, found, seconds):
+    return {"seconds": round(seconds, 3), "k": res["k"]["map"],
+            "kinds": [o["kind"] for o in res["objects"]], "wall_objects": objs,
+            "walls_found_as_objects": len(found),
+            "dock": {"found": bool(res["dock"]["found"]), "reason": res["dock"].get("reason"),
+                     "object": res["dock"].get("object")}}
 
 
 def main(argv=None):
@@ -382,7 +402,9 @@ def main(argv=None):
     ap.add_argument("--scans", default=",".join(SCANS), help="comma-separated scan names")
     ap.add_argument("--thickness", choices=("fixed", "free"), default=None,
                     help="EM's component family (default: bayesdock fit --method em's)")
-    ap.add_argument("--k-max", type=int, default=None, help="largest K tried (default 12)")
+    ap.add_argument("--k-max", type=int, default=None, help="largest K tried (default PlanePriors().k_max)")
+    ap.add_argument("--rjmcmc", action="store_true",
+                    help="also run bayesdock fit --method rjmcmc (the defaults variant) and time it")
     a = ap.parse_args(argv)
     variants = [v for v in a.variants.split(",") if v]
     names = [n for n in a.scans.split(",") if n]
@@ -412,7 +434,8 @@ def main(argv=None):
         walls = independent_walls(preprocess(Scan(load_scan(path).points), **RAW).points)
         for variant in variants:
             r = run_scan(name, path, max_points=a.max_points, threads=a.threads,
-                         variant=variant, walls=walls, thickness=a.thickness, k_max=a.k_max)
+                         variant=variant, walls=walls, thickness=a.thickness, k_max=a.k_max,
+                         rjmcmc=a.rjmcmc and variant == "defaults")
             res["scans"].append(r)
             _print_scan(r)
     out = Path(a.out)
@@ -454,6 +477,16 @@ def _print_scan(r):
         print(f"  bayesdock fit --method em: k = {o['k']}, objects {o['kinds']}; wall objects "
               f"(yaw deg, offset m -> main wall): {objs}; main walls found as wall objects: "
               f"{o['walls_found_as_objects']} of {len(r['walls'])}", file=sys.stderr)
+    o = r.get("pipeline_rjmcmc")
+    if o:
+        objs = ", ".join(f"({w['yaw_deg']}, {w['offset_m']} -> {w['main_wall']})"
+                         for w in o["wall_objects"])
+        t = o.get("timings") or {}
+        print(f"  bayesdock fit --method rjmcmc: {o['seconds']:.1f} s (EM starts {t.get('em_seconds', 0):.1f} s, "
+              f"chains {t.get('rjmcmc_seconds', 0):.1f} s), k = {o['k']}, chain modes {o['k_chain_modes']}, "
+              f"weights {[round(w, 3) for w in o['chain_weights'] or []]}, objects {o['kinds']}; wall objects: "
+              f"{objs}; main walls found as wall objects: {o['walls_found_as_objects']} of {len(r['walls'])}",
+              file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -70,23 +70,29 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
-def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: str | None = None) -> dict:
+def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: str | None = None,
+           k_max: int | None = None) -> dict:
     """RESULT dict of ``fit_scan(points, method="em", seed=fit_seed)`` without interpretation (cached).
 
-    ``thickness``: EM's component family (default: the pipeline's ``EM_THICKNESS``).
+    ``thickness``: EM's component family (default: the pipeline's ``EM_THICKNESS``);
+    ``k_max``: the largest K (default: ``PlanePriors``'; the cache file names a non-default one).
     """
     import bayesdock.pipeline as P
+    from bayesdock.priors import PlanePriors
     from bayesdock.result import read_json, write_json
 
     thickness = thickness or P.EM_THICKNESS
+    priors = PlanePriors() if k_max is None else PlanePriors(k_max=int(k_max))
     suffix = "em" if thickness == "fixed" else f"em_{thickness}"
+    if priors.k_max != PlanePriors().k_max:
+        suffix += f"_k{priors.k_max}"
     path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)
     saved = P._interpret
     P._interpret = lambda *a, **k: None
     try:
-        res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness)
+        res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness, priors=priors)
     finally:
         P._interpret = saved
     if path is not None:
