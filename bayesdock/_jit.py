@@ -51,6 +51,24 @@ pjit_exact = numba.njit(cache=True, nogil=True, parallel=True)
 prange = numba.prange
 
 
+def cache_is_warm(source) -> bool:
+    """Whether Numba's disk cache holds code compiled from ``source`` (a module's file) as it is now.
+
+    A heuristic for telling a user that the first run will compile: some cache
+    index of the module exists and is newer than the source file (Numba
+    recompiles when the source changed).  False when unsure.
+    """
+    src = Path(source)
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if not root or not src.exists():
+        return False
+    try:
+        stamp = src.stat().st_mtime
+        return any(p.stat().st_mtime >= stamp for p in Path(root).glob(f"*/{src.stem}.*.nbi"))
+    except OSError:
+        return False
+
+
 def set_threads(n: int | None) -> None:
     """Set the number of Numba threads (``None`` keeps the default)."""
     if n is not None:

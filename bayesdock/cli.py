@@ -159,6 +159,13 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
         except PriorsError as e:
             raise InputError(str(e)) from None
     scan = _load_points(scan_path, preprocess)
+    if method == "rjmcmc":
+        from bayesdock._jit import cache_is_warm
+        from samplers.families import plane3d
+
+        if not cache_is_warm(plane3d.__file__):
+            print("bayesdock: first RJMCMC run with this code on this machine: the sampler is compiled "
+                  "first (1-2 minutes, once; later runs load it from the cache)", file=sys.stderr)
     res = fit_scan(scan.points, method=method, seed=seed, chains=chains, sweeps=sweeps, priors=priors,
                    standoff=standoff, target=target, trace_path=trace, progress=sys.stderr.isatty(),
                    preprocess_info=scan.diagnostics or None, **rj)
