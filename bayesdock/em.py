@@ -60,6 +60,8 @@ NSTAT = 8  # N, sx, sy, sz, sxx, sxy, syy, szz
 #: below this many chunks (of CHUNK points) the E-step runs on one thread: a
 #: parallel launch costs more than it saves there, and far more on a busy machine
 PARALLEL_MIN_CHUNKS = 8
+#: most threads that screen EM starts at once (on data small enough for the serial E-step)
+SCREEN_THREADS = 8
 
 
 class ConvergenceWarning(UserWarning):
@@ -1023,8 +1025,7 @@ def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter,
     short = max_iter if (screen_iter is None or len(starts) == 1) else min(screen_iter, max_iter)
     best, best_score, bi, best_out = None, -np.inf, 0, None
     all_lp = []
-    for s_i, st in enumerate(starts):
-        out = _run_em(ws, X, st, priors, jm, jvar, short, tol, free)
+    for s_i, out in enumerate(_screen(ws, X, starts, priors, jm, jvar, short, tol, free)):
         res = as_result(out)
         all_lp.append(res.log_post)
         sc = res.log_post if score is None else score(res)
@@ -1038,6 +1039,39 @@ def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter,
         best.n_iter += nit0
     best.n_init, best.best_init, best.all_log_post = len(starts), bi, all_lp
     return best
+
+
+def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
+    """``_run_em`` from every start, in start order; the runs share nothing, so on small data
+    (the E-step's serial path) they go to a pool of threads (the compiled kernels release the
+    GIL), one workspace each.  The outputs are those of the serial loop, bit for bit: each run
+    is deterministic and independent of the others (``tests/test_em.py``).
+    """
+    import numba
+
+    workers = min(len(starts), numba.get_num_threads(), SCREEN_THREADS)
+    if workers < 2 or ws.nchunks >= PARALLEL_MIN_CHUNKS:  # parallel kernels must not run concurrently
+        return [_run_em(ws, X, st, priors, jm, jvar, iters, tol, free) for st in starts]
+    from concurrent.futures import ThreadPoolExecutor
+
+    k = len(starts[0][1])
+    pool_ws = [ws] + [_Workspace(X, k) for _ in range(workers - 1)]
+    free_ws = list(range(workers))
+    import threading
+
+    lock = threading.Lock()
+
+    def one(st):
+        with lock:
+            w = free_ws.pop()
+        try:
+            return _run_em(pool_ws[w], X, st, priors, jm, jvar, iters, tol, free)
+        finally:
+            with lock:
+                free_ws.append(w)
+
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        return list(ex.map(one, starts))
 
 
 def _as_result(out, X, priors, jm, jvar, free, **extra) -> EMResult:

@@ -197,6 +197,36 @@ def test_deterministic_and_thread_independent():
     assert not np.array_equal(f1.history, f4.history)
 
 
+@pytest.mark.parametrize("thickness", ["fixed", "free"])
+def test_threaded_screening_equals_the_serial_loop(thickness, monkeypatch):
+    """Starts screened by a pool of threads (small data) give the serial loop's fits bit for bit."""
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one Numba thread: the pool is never used")
+    rng = np.random.default_rng(9)
+    X = _two_walls(rng)
+    calls = []
+    real = em._run_em
+
+    def spy(*a, **k):
+        import threading
+
+        calls.append(threading.current_thread().name)
+        return real(*a, **k)
+
+    monkeypatch.setattr(em, "_run_em", spy)
+    fits = {}
+    for n in (1, 4):
+        monkeypatch.setattr(em, "SCREEN_THREADS", n)
+        calls.clear()
+        fits[n] = em.fit_em(X, 3, n_init=8, seed=5, thickness=thickness, threads=2)
+        fits[n, "threads"] = set(calls)
+    assert len(fits[1, "threads"]) == 1 and len(fits[4, "threads"]) >= 2  # the pool really ran
+    a, b = fits[1], fits[4]
+    for name in ("mu", "theta", "a", "b", "weights", "history"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert a.best_init == b.best_init and a.all_log_post == b.all_log_post
+
+
 def test_init_from_previous_fit_is_used():
     rng = np.random.default_rng(9)
     X = _two_walls(rng)
