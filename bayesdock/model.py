@@ -89,8 +89,8 @@ class PlaneMixtureModel:
         """MAP-EM fits across K; ``.best`` is the fit the criterion picks.
 
         ``thickness``: the EM family (:func:`bayesdock.em.fit_em`); the default is
-        the sampler's starts' (``pipeline.RJ_START_THICKNESS``, the paper's fixed
-        gamma a); ``"free"`` is ``bayesdock fit --method em``'s family.
+        the sampler's starts' (``pipeline.RJ_START_THICKNESS``, the free thickness,
+        as ``bayesdock fit --method em``); ``"fixed"`` is the paper's gamma a.
         """
         from bayesdock.pipeline import RJ_START_THICKNESS
 

@@ -22,8 +22,10 @@ __all__ = ["fit_scan", "component_labels", "EM_THICKNESS"]
 #: the component family of ``bayesdock fit --method em``: free thickness (``docs/derivations.md`` §1b;
 #: on the simulated scenes at least as accurate as the paper's gamma a, and it lies on real rooms' walls)
 EM_THICKNESS = "free"
-#: the family of the EM fits that start the RJ sampler (its starts were tuned with it)
-RJ_START_THICKNESS = "fixed"
+#: the family of the EM fits that start the RJ sampler: the sampler's own (free t); on the accuracy
+#: benchmark's 60 scenes free starts found more boxes and legs than the paper's family's
+#: (``python benchmarks/accuracy.py --method rjmcmc-free-starts,rjmcmc-fixed-starts``)
+RJ_START_THICKNESS = "free"
 
 
 def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps: int | None = None,
