@@ -78,7 +78,10 @@ class PlanePriors:
         4.0, "junk component: covariance = junk_scale * per-axis data variance"
     )
     junk_weight_init: float = _f(0.05, "initial weight of the junk component in EM")
-    k_max: int = _f(12, "largest number of object components considered")
+    k_max: int = _f(
+        24, "largest number of object components considered (EM's K search stops earlier, once its criterion "
+        "has not improved for 4 K; real rooms need more than 12: benchmarks/real_scans.py --k-max)"
+    )
     # RJMCMC hyperpriors (R&G-style hierarchical scales)
     scale_g: float = _f(0.2, "RJMCMC: shape g of the Gamma hyperprior on the IG scales")
     scale_h_rel: float = _f(

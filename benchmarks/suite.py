@@ -75,7 +75,7 @@ def settings_for(args) -> dict:
     """The run's settings from the command line (``--quick`` picks the small defaults)."""
     q = args.quick
     st = {
-        "k_max": args.k_max or (8 if q else 12),
+        "k_max": args.k_max or (8 if q else _prior_k_max()),
         "n_init": args.n_init or (2 if q else 4),
         "rj_chains": args.rj_chains or 2,
         "rj_sweeps": args.rj_sweeps or (150 if q else 1000),
@@ -365,7 +365,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: one per core)")
     ap.add_argument("--dask", metavar="ADDRESS", default=None, help="run the cases on this Dask scheduler")
     ap.add_argument("--seed-base", type=int, default=SEED_BASE, help="first scene seed (default 7000)")
-    ap.add_argument("--k-max", type=int, default=None, help="largest K tried (default 12; quick 8)")
+    ap.add_argument("--k-max", type=int, default=None, help="largest K tried (default PlanePriors().k_max; quick 8)")
     ap.add_argument("--n-init", type=int, default=None, help="EM random starts per K (default 4; quick 2)")
     ap.add_argument("--rj-sweeps", type=int, default=None, help="RJMCMC sweeps per chain (default 1000; quick 150)")
     ap.add_argument("--rj-chains", type=int, default=None, help="RJMCMC chains (default 2)")

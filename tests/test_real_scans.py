@@ -17,13 +17,15 @@ Measured walls (yaw deg, offset m), 2026-12: VLP-16 frame (88.1, 2.16),
 
 The default tests check the independent estimate, the 360 deg handling, and EM at
 the CLI's preprocessing defaults on the VLP-16 frame (self-returns dropped, 2 cm
-voxel: 9 354 of 14 831 points fitted, within 30 s).  The check that EM covers
-every main wall is ``slow`` and still an open target (strict xfail), see
-``benchmarks/real_scans.py``: the EM components holding most of a missed wall's
-points are long and thick (gamma = 0.1 ties a piece's thickness to its length)
-and sit 0.2-0.4 m inside the wall's line, pulled by the furniture standing
-against it, or are a long piece crossing the room; dropping every return within
-1 m of the sensor does not change that.
+voxel: 9 354 of 14 831 points fitted): its components cover all four main walls and
+``bayesdock fit --method em`` makes each a wall object.  The same on the PCL scan,
+and RJMCMC's wall objects on the VLP-16 frame, are ``slow`` (times:
+``python benchmarks/real_scans.py --variants defaults --rjmcmc``).  Before k_max was
+raised from 12 to 24 (a real room's clutter takes components: K runs to the limit)
+the PCL scan's far wall was left to long thick components, and with the paper's
+gamma a (a piece's thickness tied to its length) the VLP-16 walls' components sat
+0.2-0.4 m inside the walls, pulled by the furniture against them
+(``--thickness fixed``, ``--k-max 12``).
 """
 
 from __future__ import annotations
@@ -132,23 +134,17 @@ def test_vlp16_em_at_the_defaults(scans, one_thread):
     assert np.count_nonzero(fit.mu[:, 1] < -1.0) >= 2  # components sit behind the robot too
 
 
-_OPEN_PCL = ("open target (issue #6 item 3): with the free-thickness EM (the family of bayesdock fit "
-             "--method em) the PCL scan's components cover 2 of its 4 walls (3 with k_max = 20): K reaches "
-             "k_max = 12 on the room's clutter and the far wall (8 m, 289 points) is left to two long thick "
-             "components; the paper's fixed family covers 0 of 4 (benchmarks/real_scans.py --thickness "
-             "fixed|free). Strict: this test fails loudly once EM meets the target.")
-
-
-@pytest.mark.parametrize("name", ["vlp16_room", pytest.param(
-    "pcl_room_scan1", marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason=_OPEN_PCL)])])
+@pytest.mark.parametrize("name", ["vlp16_room", pytest.param("pcl_room_scan1", marks=pytest.mark.slow)])
 def test_em_pieces_cover_each_main_wall(scans, name, one_thread):
     """EM components cover each main wall: yaw within 3 deg, offset 0.15 m, >= 70 % of its points.
 
     At the CLI's defaults (``preprocess`` defaults: self-returns dropped, 2 cm voxel,
     20 000-point budget; ``select_k`` defaults with ``bayesdock fit --method em``'s
-    free-thickness family).  The VLP-16 frame's four walls are required (with the
-    paper's gamma a, 1 of 4: its long components are 0.3-0.7 m thick and pulled off
-    the walls by the furniture against them).
+    free-thickness family).  All four walls of both frames are required (with the
+    paper's gamma a, 1 of 4 on the VLP-16 frame: its long components are 0.3-0.7 m
+    thick and pulled off the walls by the furniture against them; with k_max 12 the
+    PCL scan's far wall, 8 m away with 289 points, was left to two long thick
+    components: K runs to the limit on a real room's clutter).
     """
     from bayesdock.pipeline import EM_THICKNESS
 
@@ -163,13 +159,13 @@ def test_em_pieces_cover_each_main_wall(scans, name, one_thread):
 
 @pytest.mark.parametrize("name", ["vlp16_room", pytest.param("pcl_room_scan1", marks=pytest.mark.slow)])
 def test_main_walls_come_out_as_wall_objects(scans, name, one_thread):
-    """``bayesdock fit --method em`` on the real frames: at least 3 of the 4 main walls are wall objects.
+    """``bayesdock fit --method em`` on the real frames: all 4 main walls are wall objects.
 
     A wall object (probability >= 0.5) within 3 deg and 0.15 m of the independently found wall
     (:func:`benchmarks.real_scans.match_wall_objects`).  The classifier learned walls from
     simulated rooms too (``sim.simulate("room")``: long floor-to-ceiling walls all around, as
-    here); without them the VLP-16 frame's walls were labelled ``error`` (1 of 4).  All four
-    is the open target of issue #6 (``benchmarks/real_scans.py``).
+    here); without them the VLP-16 frame's walls were labelled ``error`` (1 of 4); with k_max 12
+    3 of 4 on both frames (``benchmarks/real_scans.py --k-max 12``).
     """
     from bayesdock.pipeline import fit_scan
 
@@ -178,4 +174,16 @@ def test_main_walls_come_out_as_wall_objects(scans, name, one_thread):
     walls = rs.independent_walls(preprocess(scans[name], **rs.RAW).points)
     objs = rs.match_wall_objects(res["objects"], walls)
     found = {o["main_wall"] for o in objs if o["main_wall"] is not None}
-    assert len(found) >= 3, objs
+    assert len(found) == 4, objs
+
+
+@pytest.mark.slow
+def test_vlp16_walls_as_rjmcmc_wall_objects(scans, one_thread):
+    """``bayesdock fit --method rjmcmc`` on the VLP-16 frame: its 4 main walls are wall objects too."""
+    from bayesdock.pipeline import fit_scan
+
+    pre = preprocess(scans["vlp16_room"])
+    res = fit_scan(pre.points, method="rjmcmc", seed=0)
+    walls = rs.independent_walls(preprocess(scans["vlp16_room"], **rs.RAW).points)
+    objs = rs.match_wall_objects(res["objects"], walls)
+    assert len({o["main_wall"] for o in objs if o["main_wall"] is not None}) == 4, objs
