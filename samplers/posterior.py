@@ -562,6 +562,9 @@ class PlanePosterior:
                      + f"   R-hat = {self.rhat_k_occupied:.3f}  ESS = {self.ess_k_occupied:.0f}")
         lines.append(f"R-hat(k) = {self.rhat_k:.3f}  ESS(k) = {self.ess_k:.0f}  "
                      f"R-hat(loglik) = {self.rhat_log_lik:.3f}  ESS(loglik) = {self.ess_log_lik:.0f}")
+        if self.chain_weighting:
+            lines.append("chains weighted by stacking (" + str(self.chain_weighting.get("why", "")) + "): "
+                         + "  ".join(f"{w:.3f}" for w in self.weights))
         acc = self.acceptance()
         lines.append("acceptance: " + "  ".join(f"{m} {acc[m]:.3f}" for m in
                                                 ("mean", "beta_a", "beta_b", "beta_t", "split", "merge", "birth",

@@ -128,6 +128,7 @@ def test_chains_in_different_modes_are_stacked_towards_the_better_one():
     assert np.all(pres > 0.99)
     d = post.diagnostics()
     assert d["chain_weights"] == pytest.approx(post.weights.tolist())
+    assert "chains weighted by stacking (chains disagree" in post.summary()
     # with the threshold out of reach the chains stay pooled
     post.set_chain_weights(None)
     stack_chains(post, model, rhat_threshold=math.inf)
