@@ -227,8 +227,10 @@ def test_training_script_runs(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "clf.json"
-    r = subprocess.run([sys.executable, str(root / "benchmarks" / "train_classifier.py"), "--seeds", "1000-1003", "--named", "",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    # one room, not the default 60 (at k_max 24 each takes ~30 s)
+    r = subprocess.run([sys.executable, str(root / "benchmarks" / "train_classifier.py"), "--seeds", "1000-1003",
+                        "--named", "", "--rooms", "1000", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     clf = load_classifier(out)
     assert clf.labels == tuple(json.loads(out.read_text())["labels"])
