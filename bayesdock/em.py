@@ -780,6 +780,15 @@ class _Workspace:
         self.jinv = np.empty(3)
         self.kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
 
+    def twin(self) -> "_Workspace":
+        """A workspace over the same points (shared, read-only) with scratch arrays of its own."""
+        new = object.__new__(_Workspace)
+        new.__dict__.update({key: (np.empty_like(v) if isinstance(v, np.ndarray) else v)
+                             for key, v in self.__dict__.items() if key not in ("xs", "ys", "zs")})
+        new.xs, new.ys, new.zs = self.xs, self.ys, self.zs
+        new.ref = np.zeros_like(self.ref)
+        return new
+
     def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
         """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at these parameters.
 
@@ -1044,8 +1053,9 @@ def _best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter,
 def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
     """``_run_em`` from every start, in start order; the runs share nothing, so on small data
     (the E-step's serial path) they go to a pool of threads (the compiled kernels release the
-    GIL), one workspace each.  The outputs are those of the serial loop, bit for bit: each run
-    is deterministic and independent of the others (``tests/test_em.py``).
+    GIL): thread w runs starts w, w + T, w + 2T, ... in its own workspace.  The outputs are
+    those of the serial loop, bit for bit: each run is deterministic and independent of the
+    others (``tests/test_em.py``).
     """
     import numba
 
@@ -1054,24 +1064,16 @@ def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
         return [_run_em(ws, X, st, priors, jm, jvar, iters, tol, free) for st in starts]
     from concurrent.futures import ThreadPoolExecutor
 
-    k = len(starts[0][1])
-    pool_ws = [ws] + [_Workspace(X, k) for _ in range(workers - 1)]
-    free_ws = list(range(workers))
-    import threading
+    out = [None] * len(starts)
 
-    lock = threading.Lock()
-
-    def one(st):
-        with lock:
-            w = free_ws.pop()
-        try:
-            return _run_em(pool_ws[w], X, st, priors, jm, jvar, iters, tol, free)
-        finally:
-            with lock:
-                free_ws.append(w)
+    def run(w):
+        wsw = ws if w == 0 else ws.twin()
+        for i in range(w, len(starts), workers):
+            out[i] = _run_em(wsw, X, starts[i], priors, jm, jvar, iters, tol, free)
 
     with ThreadPoolExecutor(max_workers=workers) as ex:
-        return list(ex.map(one, starts))
+        list(ex.map(run, range(workers)))
+    return out
 
 
 def _as_result(out, X, priors, jm, jvar, free, **extra) -> EMResult:
