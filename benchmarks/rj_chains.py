@@ -29,9 +29,8 @@ def run(scene: str, seed: int, k_max: int | None, sweeps: int | None, chains: in
     import bayesdock.pipeline as P
     from bayesdock.em import select_k
     from bayesdock.priors import PlanePriors
-    from samplers import stacking
     from samplers.families import plane3d
-    from samplers.rjmcmc import sample_planes
+    from samplers.rjmcmc import chain_loo, sample_planes
     from train_classifier import training_scan
 
     sc, _ = training_scan(scene, seed)
@@ -42,12 +41,8 @@ def run(scene: str, seed: int, k_max: int | None, sweeps: int | None, chains: in
     post = sample_planes(sc.points, pri, chains=chains, seed=rng.integers(2**63), init=sel, progress=False, **kw)
     weighted = post.k_occupied_posterior()
     stacked_info = post.chain_weighting
-    # the per-chain LOO elpd, computed whether or not the run stacked
-    model = plane3d.make_model(sc.points, pri, box=post.box)
-    D = post.par.shape[1]
-    idx = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
-    ll = [plane3d.pointwise_log_lik(model, post.par[c, idx]) for c in range(post.chains)]
-    w, elpd = stacking.chain_weights(ll)
+    # the per-chain LOO elpd, computed whether or not the run stacked (the density needs no move library)
+    w, elpd, _ = chain_loo(post, plane3d.make_model(sc.points, pri, box=post.box))
     post.set_chain_weights(None)
     pooled = post.k_occupied_posterior()
     kd = post.k_occupied_draws

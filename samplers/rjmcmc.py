@@ -37,7 +37,7 @@ from samplers.chains import ChainsInterrupted, chain_generators, default_process
 from samplers.families import plane3d
 from samplers.posterior import PlanePosterior
 
-__all__ = ["sample_planes", "em_starts", "stack_chains", "SamplingInterrupted"]
+__all__ = ["sample_planes", "em_starts", "stack_chains", "chain_loo", "SamplingInterrupted"]
 
 
 def _validate(points) -> np.ndarray:
@@ -370,14 +370,26 @@ def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = 
     rhat = float(post.rhat_log_lik)
     if not (rhat > thr):  # NaN (constant log likelihood) counts as agreeing
         return post
+    w, elpd, n_draws = chain_loo(post, model)
+    post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
+                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
+                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": n_draws})
+    return post
+
+
+def chain_loo(post: PlanePosterior, model):
+    """Each chain's stacking weight and LOO elpd, from up to ``STACK_DRAWS`` of its kept draws (evenly spaced).
+
+    Returns ``(weights (C,), elpd (C,), draws used per chain)``; :func:`stack_chains` applies
+    the weights, this only computes them.
+    """
+    from samplers import stacking
+
     D = post.par.shape[1]
     sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
     ll = [plane3d.pointwise_log_lik(model, post.par[c, sel]) for c in range(post.chains)]
     w, elpd = stacking.chain_weights(ll)
-    post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
-                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
-                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": int(sel.size)})
-    return post
+    return w, elpd, int(sel.size)
 
 
 def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0):

@@ -1,7 +1,7 @@
 r"""Weights for chains that do not mix: stacking of their leave-one-out predictive densities.
 
 Why.  The plane sampler's chains start from EM fits of different K and, on
-real-sized scans, rarely cross between them (``docs/rjmcmc_plane.md`` §11):
+real-sized scans, rarely cross between them (``docs/rjmcmc_plane.md`` §8, §13):
 each chain explores one mode.  Pooling their draws then gives each mode the
 weight 1/chains whatever its posterior mass — a chain at a k that explains
 the data 25 nats worse than another counts as much.  Following Yao, Vehtari
