@@ -14,7 +14,10 @@ which include the voxel budget of 20 000 points), ``select_k`` (defaults).
 Peak memory is reported two ways: ``tracemalloc`` (Python/NumPy allocations
 per stage) and ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (the process's
 peak resident set, which also counts Numba, libraries and the interpreter).
-Targets: EM fit <= 10 s, peak <= 2 GB.
+The times come from runs with tracemalloc off and the traced peaks from one
+more run of each stage: tracing hooks every Python allocation and made
+``select_k`` about 25 % slower (10.7 s against 8.6 s on this 2-core machine),
+a cost no user pays.  Targets: EM fit <= 10 s, peak <= 2 GB.
 
 The preprocessing's voxel budget bounds EM's cost: whatever the cloud's size,
 EM sees at most 20 000 points, so the fit costs the same for 10^5 and 10^6
@@ -101,16 +104,22 @@ def _rss_bytes():
     return int(r if sys.platform == "darwin" else r * 1024)
 
 
-def _stage(fn):
-    """Run ``fn`` under tracemalloc: (result, seconds, peak traced bytes)."""
+def _timed(fn, *args, **kw):
+    """Run ``fn(*args, **kw)``: (result, wall-clock seconds)."""
+    t = time.perf_counter()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - t
+
+
+def _traced_peak(fn, *args, **kw):
+    """Run ``fn(*args, **kw)`` under tracemalloc: the peak traced bytes (the run is not timed)."""
     tracemalloc.start()
     tracemalloc.reset_peak()
-    t = time.perf_counter()
-    out = fn()
-    dt = time.perf_counter() - t
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return out, dt, int(peak)
+    try:
+        fn(*args, **kw)
+        return int(tracemalloc.get_traced_memory()[1])
+    finally:
+        tracemalloc.stop()
 
 
 def run(n, threads=None, seed=0, workdir=None, repeat=1):
@@ -131,15 +140,16 @@ def run(n, threads=None, seed=0, workdir=None, repeat=1):
         write_pcd_binary(paths["pcd"], P)
         del P
         for kind, path in paths.items():
-            scan, t_load, m_load = _stage(lambda: load_scan(path))
-            pre, t_pre, m_pre = _stage(lambda: preprocess(scan))
-            sel, t_em, m_em = _stage(lambda: select_k(pre.points, seed=seed, threads=threads))
+            scan, t_load = _timed(load_scan, path)
+            pre, t_pre = _timed(preprocess, scan)
+            sel, t_em = _timed(select_k, pre.points, seed=seed, threads=threads)
             t_ems = [t_em]
-            for _ in range(repeat - 1):  # the same conditions (tracemalloc on) as the first
-                _, t, m = _stage(lambda: select_k(pre.points, seed=seed, threads=threads))
-                t_ems.append(t)
-                m_em = max(m_em, m)
+            for _ in range(repeat - 1):
+                t_ems.append(_timed(select_k, pre.points, seed=seed, threads=threads)[1])
             t_em = min(t_ems)
+            m_load = _traced_peak(load_scan, path)
+            m_pre = _traced_peak(preprocess, scan)
+            m_em = _traced_peak(select_k, pre.points, seed=seed, threads=threads)
             fit = sel.best
             lab = fit.labels(pre.points)
             behind = pre.points[:, 1] < 0
@@ -168,8 +178,10 @@ def run(n, threads=None, seed=0, workdir=None, repeat=1):
     out["ru_maxrss_bytes"] = _rss_bytes()
     em_max = max(f["seconds"]["em_select_k"] for f in out["files"].values())
     tm_max = max(max(f["tracemalloc_peak_bytes"].values()) for f in out["files"].values())
+    em_med = max(f["em_select_k_runs_s"]["median"] for f in out["files"].values())
     out["targets"] = {
-        "em_seconds_max": em_max, "em_target_s": TARGET_EM_S, "em_ok": em_max <= TARGET_EM_S,
+        "em_seconds_max": em_max, "em_seconds_median_max": em_med, "em_target_s": TARGET_EM_S,
+        "em_ok": em_max <= TARGET_EM_S,
         "peak_rss_bytes": out["ru_maxrss_bytes"], "peak_tracemalloc_bytes": tm_max,
         "peak_target_bytes": TARGET_PEAK_BYTES,
         "peak_ok": out["ru_maxrss_bytes"] <= TARGET_PEAK_BYTES,
@@ -197,7 +209,7 @@ def main(argv=None):
 
     n = a.n or (100_000 if a.quick else 1_000_000)
     res = run(n, threads=a.threads, repeat=max(1, a.repeat))
-    res.update({"schema": "bayesdock.bench.big_cloud/1", "quick": bool(a.quick),
+    res.update({"schema": "bayesdock.bench.big_cloud/2", "timed_under_tracemalloc": False, "quick": bool(a.quick),
                 "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                             "numba_threads": a.threads or numba.config.NUMBA_NUM_THREADS,
                             "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY")}})
@@ -214,7 +226,8 @@ def main(argv=None):
     t = res["targets"]
     print(f"peak RSS (ru_maxrss) {t['peak_rss_bytes'] / 2**20:.0f} MiB (target <= 2048: "
           f"{'ok' if t['peak_ok'] else 'MISSED'}); EM max {t['em_seconds_max']:.2f} s (target <= "
-          f"{TARGET_EM_S:g}: {'ok' if t['em_ok'] else 'MISSED'})", file=sys.stderr)
+          f"{TARGET_EM_S:g}: {'ok' if t['em_ok'] else 'MISSED'}; medians up to {t['em_seconds_median_max']:.2f} s)",
+          file=sys.stderr)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
