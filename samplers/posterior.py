@@ -451,8 +451,9 @@ class PlanePosterior:
         highest-posterior draw is the first reference;
         draws whose Hungarian-matched components all lie within
         ``MATCH_THRESHOLD`` of it form its model; the best remaining draw is
-        the next reference, up to ``max_per_k`` models per k (draws left over
-        join the model they match best).
+        the next reference, up to ``max_per_k`` models per k.  Draws left over
+        (matching no reference) add their probability to the model they match
+        best; a model's components are summarised from its members only.
 
         At most ``max_draws`` kept draws are used (evenly thinned), so the
         cost stays bounded for long runs.
@@ -489,33 +490,39 @@ class PlanePosterior:
                 continue
             comps = np.stack([par[d, 1:][occ[d]] for d in idx])
             free = np.ones(len(idx), dtype=bool)
-            groups = []  # (ref comps, member positions, relabelled draws)
+            member = np.zeros(len(idx), dtype=bool)  # within MATCH_THRESHOLD of its group's reference
+            n_groups = 0
             best_cost = np.full(len(idx), np.inf)
             best_group = np.full(len(idx), -1)
             perms = np.zeros((len(idx), k), dtype=int)
-            while free.any() and len(groups) < max_per_k:
+            while free.any() and n_groups < max_per_k:
                 r = np.flatnonzero(free)[np.argmax(lp[idx][free])]
                 ref = comps[r]
-                g = len(groups)
-                members = []
-                for t in range(len(idx)):
+                g = n_groups
+                for t in np.flatnonzero(free):  # a draw, once a member, stays in its group
                     perm, cost = relabel(comps[t], ref)
                     c = float(np.max(cost))
                     if c < best_cost[t]:
                         best_cost[t] = c
                         best_group[t] = g
                         perms[t] = perm
-                    if free[t] and c < MATCH_THRESHOLD:
-                        members.append(t)
-                free[members] = False
+                    if c < MATCH_THRESHOLD:
+                        member[t] = True
+                        free[t] = False
                 free[r] = False
-                groups.append(ref)
-            for g in range(len(groups)):
+                member[r] = True
+                best_group[r] = g
+                n_groups += 1
+            for g in range(n_groups):
+                # the draws left over (matching no reference) add their mass to the model they match
+                # best, but not their components: averaging a draw whose components are far from the
+                # reference's blurs the model (a box face matched to a wall piece, averaged in between)
                 sel = np.flatnonzero(best_group == g)
-                if sel.size == 0:
+                mem = sel[member[sel]]
+                if mem.size == 0:
                     continue
-                draws = np.stack([comps[t][perms[t]] for t in sel])
-                models.append(PosteriorModel.from_draws(draws, junk[sel], float(dw[idx[sel]].sum() / total)))
+                draws = np.stack([comps[t][perms[t]] for t in mem])
+                models.append(PosteriorModel.from_draws(draws, junk[mem], float(dw[idx[sel]].sum() / total)))
         models.sort(key=lambda m: -m.probability)
         return models
 
