@@ -57,10 +57,12 @@ for p in (ROOT, ROOT / "benchmarks"):
 
 from train_classifier import em_fit, parse_seeds  # noqa: E402
 
-MIN_POINTS = {"wall": 30, "box": 20, "leg": 8}
-MATCH_DIST = {"wall": 0.3, "box": 0.3, "leg": 0.15}
-MATCH_YAW_DEG = 10.0
-MIN_PROB = 0.5
+import metrics  # noqa: E402  (the matching rule, shared with the benchmark suite)
+
+MIN_POINTS = metrics.OBJ_MIN_POINTS
+MATCH_DIST = metrics.OBJ_MATCH_DIST
+MATCH_YAW_DEG = metrics.OBJ_MATCH_YAW_DEG
+MIN_PROB = metrics.OBJ_MIN_PROB
 #: EM methods: name -> EM's thickness family (None: the pipeline's default)
 EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
 #: RJMCMC methods: name -> the thickness family of the EM fits that start the chains (None: the pipeline's)
@@ -74,60 +76,12 @@ def _prior_k_max() -> int:
     return int(PlanePriors().k_max)
 
 
-def _yaw_err(a, b, kind):
-    from bayesdock.plane import yaw_difference
-
-    d = float(yaw_difference(a, b))
-    if kind == "box":
-        d = min(d, abs(math.pi / 2 - d))
-    return d
+_yaw_err = metrics.object_yaw_error
 
 
 def match_scene(sc, objects):
-    """Match detections to true objects; returns per-kind counts and matched pairs."""
-    dets = [(i, o) for i, o in enumerate(objects) if o.get("probability", 0.0) >= MIN_PROB]
-    counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in KINDS}
-    pairs = []
-    used_truth = set()
-    cand = []
-    for i, o in dets:
-        for t_i, t in enumerate(sc.truth):
-            if t["kind"] != o["kind"]:
-                continue
-            c = np.asarray(o["center"][:2])
-            if t["kind"] == "leg":
-                dist = float(np.linalg.norm(c - np.asarray(t["center"][:2])))
-            else:
-                P = sc.points[sc.labels == t_i, :2]
-                dist = float(np.min(np.linalg.norm(P - c, axis=1))) if len(P) else math.inf
-            if dist > MATCH_DIST[t["kind"]]:
-                continue
-            if t["kind"] != "leg" and o.get("yaw") is not None:
-                if math.degrees(_yaw_err(o["yaw"], t["yaw"], t["kind"])) > MATCH_YAW_DEG:
-                    continue
-            cand.append((dist, i, t_i))
-    cand.sort()
-    det_done = {}
-    for dist, i, t_i in cand:
-        if i in det_done or t_i in used_truth:
-            continue
-        det_done[i] = t_i
-        used_truth.add(t_i)
-    # detections that only match an already-used truth or a don't-care object
-    for i, o in dets:
-        k = o["kind"]
-        if i in det_done:
-            t = sc.truth[det_done[i]]
-            if t["n_points"] >= MIN_POINTS[k]:
-                counts[k]["tp"] += 1
-                pairs.append((i, det_done[i]))
-            # a match to a don't-care object: ignored
-        else:
-            counts[k]["fp"] += 1
-    for t_i, t in enumerate(sc.truth):
-        if t["n_points"] >= MIN_POINTS[t["kind"]] and t_i not in used_truth:
-            counts[t["kind"]]["fn"] += 1
-    return counts, pairs, det_done
+    """Match detections to true objects (:func:`metrics.match_objects`): counts, hits, detection -> truth."""
+    return metrics.match_objects(sc, objects, MIN_PROB)
 
 
 def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random",

@@ -16,13 +16,18 @@ Plane level (the rule of ``tests/test_em_accuracy.py``)
     neither right nor wrong at this level).  Recall = faces found / faces,
     precision = planes matched / planes, F1 their harmonic mean.
 
-Object level (when a method interprets objects)
-    A true object with >= 12 returns is matched by a predicted object of the
-    same kind whose centre is within 0.3 m (horizontally) of the centroid of
-    the object's returns and, for walls and boxes, whose yaw is within 10
-    degrees (walls modulo pi, boxes modulo pi/2: any face of a box gives its
-    yaw).  Matching is one-to-one (closest pairs first), so a wall split into
-    two collinear objects counts one match and one false object.
+Object level (when a method interprets objects; the rule of ``benchmarks/accuracy.py``)
+    Detections are the objects with ``probability >= 0.5``.  True objects
+    that must be found: walls with >= 30 returns, boxes >= 20, legs >= 8;
+    true objects with fewer returns are *don't care* (a detection matching one
+    is neither a hit nor a false object, and missing one is no miss).  A
+    detection matches a true object of the same kind when its centre lies
+    within 0.3 m (horizontally) of the object's returns (legs: within 0.15 m
+    of the leg's axis) and, for walls and boxes, its yaw is within 10 degrees
+    (boxes: of either face orientation).  Matching is one-to-one, closest
+    pairs first, so a wall split into two collinear objects is one hit and
+    one false object; a detection of the wrong kind is a false object of its
+    kind and a miss of the true one.
 """
 
 from __future__ import annotations
@@ -38,6 +43,9 @@ __all__ = [
     "true_faces",
     "face_metrics",
     "object_metrics",
+    "match_objects",
+    "object_yaw_error",
+    "OBJ_MIN_POINTS",
     "fit_from_truth",
     "yaw_from_normal",
     "pooled_summary",
@@ -48,8 +56,12 @@ MIN_FACE_POINTS = 12
 YAW_TOL = math.radians(5.0)
 DIST_TOL = 0.15
 COVER_FRAC = 0.8
-OBJ_DIST_TOL = 0.3
-OBJ_YAW_TOL = math.radians(10.0)
+#: returns a true object needs to be one that must be found (fewer: don't care)
+OBJ_MIN_POINTS = {"wall": 30, "box": 20, "leg": 8}
+#: largest horizontal distance (m) of a detection's centre from the object's returns (legs: its axis)
+OBJ_MATCH_DIST = {"wall": 0.3, "box": 0.3, "leg": 0.15}
+OBJ_MATCH_YAW_DEG = 10.0
+OBJ_MIN_PROB = 0.5
 #: a plane is "near-vertical" when its normal is within this angle of horizontal
 VERTICAL_TOL = math.radians(10.0)
 KINDS = ("wall", "box", "leg")
@@ -199,50 +211,73 @@ def true_objects(sc, min_points: int = MIN_FACE_POINTS) -> list[dict]:
     return out
 
 
-def _obj_ok(pred: dict, true: dict) -> float | None:
-    """Horizontal distance when ``pred`` matches ``true``, else None."""
-    if pred.get("kind") != true["kind"] or pred.get("center") is None:
-        return None
-    c = np.asarray(pred["center"], dtype=float)[:2]
-    if c.shape != (2,) or not np.all(np.isfinite(c)):
-        return None
-    d = float(np.linalg.norm(c - true["center"][:2]))
-    if d > OBJ_DIST_TOL:
-        return None
-    if true["kind"] in ("wall", "box"):
-        if pred.get("yaw") is None or true["yaw"] is None:
-            return None
-        period = math.pi if true["kind"] == "wall" else math.pi / 2
-        if _axis_diff(pred["yaw"], true["yaw"], period) > OBJ_YAW_TOL:
-            return None
+def object_yaw_error(a, b, kind) -> float:
+    """Yaw difference (rad) of a detection and a true object: walls modulo pi, boxes modulo pi/2."""
+    from bayesdock.plane import yaw_difference
+
+    d = float(yaw_difference(a, b))
+    if kind == "box":
+        d = min(d, abs(math.pi / 2 - d))
     return d
 
 
-def object_metrics(sc, objects: list[dict], min_probability: float = 0.5) -> dict:
-    """Object-level true/false positives per kind of a result's ``objects`` on SimScan ``sc``."""
-    truth = true_objects(sc)
-    preds = [o for o in objects if o.get("kind") in KINDS
-             and (o.get("probability") is None or o["probability"] >= min_probability)]
+def match_objects(sc, objects: list[dict], min_probability: float = OBJ_MIN_PROB):
+    """Match a result's ``objects`` to SimScan ``sc``'s truth by the rule in the module docstring.
+
+    Returns ``(counts, pairs, det_to_truth)``: per kind ``{"tp", "fp", "fn"}``; the
+    (detection index, truth index) hits; and every detection matched to a truth
+    object (don't-care ones included).
+    """
+    dets = [(i, o) for i, o in enumerate(objects)
+            if o.get("kind") in KINDS and o.get("probability", 0.0) >= min_probability]
+    counts = {k: {"tp": 0, "fp": 0, "fn": 0} for k in KINDS}
     pairs = []
-    for ti, t in enumerate(truth):
-        for pi, p in enumerate(preds):
-            d = _obj_ok(p, t)
-            if d is not None:
-                pairs.append((d, ti, pi))
-    pairs.sort()
-    used_t, used_p = set(), set()
-    for _, ti, pi in pairs:
-        if ti in used_t or pi in used_p:
+    used_truth = set()
+    cand = []
+    for i, o in dets:
+        for t_i, t in enumerate(sc.truth):
+            if t["kind"] != o["kind"]:
+                continue
+            c = np.asarray(o["center"][:2])
+            if t["kind"] == "leg":
+                dist = float(np.linalg.norm(c - np.asarray(t["center"][:2])))
+            else:
+                P = sc.points[sc.labels == t_i, :2]
+                dist = float(np.min(np.linalg.norm(P - c, axis=1))) if len(P) else math.inf
+            if dist > OBJ_MATCH_DIST[t["kind"]]:
+                continue
+            if t["kind"] != "leg" and o.get("yaw") is not None:
+                if math.degrees(object_yaw_error(o["yaw"], t["yaw"], t["kind"])) > OBJ_MATCH_YAW_DEG:
+                    continue
+            cand.append((dist, i, t_i))
+    cand.sort()
+    det_done = {}
+    for dist, i, t_i in cand:
+        if i in det_done or t_i in used_truth:
             continue
-        used_t.add(ti)
-        used_p.add(pi)
-    out = {}
-    for kind in KINDS:
-        tp = sum(1 for ti in used_t if truth[ti]["kind"] == kind)
-        nt = sum(1 for t in truth if t["kind"] == kind)
-        npred = sum(1 for p in preds if p["kind"] == kind)
-        out[kind] = {"tp": tp, "fp": npred - tp, "fn": nt - tp}
-    return out
+        det_done[i] = t_i
+        used_truth.add(t_i)
+    # detections that only match an already-used truth or a don't-care object
+    for i, o in dets:
+        k = o["kind"]
+        if i in det_done:
+            t = sc.truth[det_done[i]]
+            if t["n_points"] >= OBJ_MIN_POINTS[k]:
+                counts[k]["tp"] += 1
+                pairs.append((i, det_done[i]))
+            # a match to a don't-care object: ignored
+        else:
+            counts[k]["fp"] += 1
+    for t_i, t in enumerate(sc.truth):
+        if t["kind"] in KINDS and t["n_points"] >= OBJ_MIN_POINTS[t["kind"]] and t_i not in used_truth:
+            counts[t["kind"]]["fn"] += 1
+    return counts, pairs, det_done
+
+
+def object_metrics(sc, objects: list[dict], min_probability: float = OBJ_MIN_PROB) -> dict:
+    """Object-level true/false positives per kind of a result's ``objects`` on SimScan ``sc``
+    (:func:`match_objects`' counts)."""
+    return match_objects(sc, objects, min_probability)[0]
 
 
 def fit_from_truth(sc, drop_objects=()) -> PlaneFit:

@@ -74,6 +74,26 @@ def test_object_metrics_split_wall_is_one_match_and_one_false_object():
     assert m2["wall"]["tp"] == m["wall"]["tp"] and m2["wall"]["fp"] == 1
 
 
+def test_object_metrics_small_objects_are_dont_care():
+    """A leg seen by fewer than OBJ_MIN_POINTS["leg"] returns: finding it is no hit and no false
+    object, missing it no miss; the rule is accuracy.py's (one function for both benchmarks)."""
+    sc = next(sc for sc in (simulate("random", seed=s) for s in range(7000, 7060))
+              if any(o["kind"] == "leg" and 0 < o["n_points"] < metrics.OBJ_MIN_POINTS["leg"] for o in sc.truth))
+    i = next(i for i, o in enumerate(sc.truth) if o["kind"] == "leg" and 0 < o["n_points"] < metrics.OBJ_MIN_POINTS["leg"])
+    leg = {"kind": "leg", "center": list(sc.truth[i]["center"]), "yaw": None, "probability": 0.9}
+    assert metrics.object_metrics(sc, [leg])["leg"] == {"tp": 0, "fp": 0,
+                                                         "fn": sum(1 for o in sc.truth if o["kind"] == "leg"
+                                                                   and o["n_points"] >= metrics.OBJ_MIN_POINTS["leg"])}
+    assert metrics.object_metrics(sc, [])["leg"]["fn"] == metrics.object_metrics(sc, [leg])["leg"]["fn"]
+    # 0.2 m off the axis it matches nothing: a false leg
+    far = dict(leg, center=(np.asarray(leg["center"]) + [0.2, 0, 0]).tolist())
+    assert metrics.object_metrics(sc, [far])["leg"]["fp"] == 1
+    # and accuracy.py scores with the same function
+    from benchmarks import accuracy
+
+    assert accuracy.match_scene(sc, [leg])[0] == metrics.object_metrics(sc, [leg])
+
+
 def test_yaw_from_normal():
     assert metrics.yaw_from_normal([0, 1, 0]) == pytest.approx(0.0)
     assert metrics.yaw_from_normal([-1, 0, 0]) == pytest.approx(math.pi / 2)
