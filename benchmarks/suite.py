@@ -345,10 +345,12 @@ NOTES = [
     "Precision: fitted planes with ≥ 12 points that pass the same yaw/distance test for a face whose returns "
     "make up most of the plane's points; planes made mostly of table-leg returns are left out (legs are not "
     "planes). Counts are pooled over scenes before the ratios are taken.",
-    "Objects (only where the pipeline interprets them): same kind, centre within 0.3 m (horizontal) of the "
-    "centroid of the true object's returns, yaw within 10° (walls mod 180°, boxes mod 90°); one-to-one, so "
-    "a wall split in two counts one match and one false object; true objects with < 12 returns and "
-    "predicted objects with probability < 0.5 are left out.",
+    "Objects (only where the pipeline interprets them; benchmarks/accuracy.py's rule, "
+    "benchmarks/metrics.py::match_objects): objects with probability ≥ 0.5; same kind, centre within "
+    "0.3 m (horizontal) of the true object's returns (legs: 0.15 m of the leg's axis), yaw within 10° "
+    "(walls mod 180°, boxes mod 90°); one-to-one, so a wall split in two counts one match and one false "
+    "object; true walls with < 30 returns, boxes < 20 and legs < 8 are don't-care (finding one is neither "
+    "a hit nor a false object, missing one no miss).",
     "Times are wall-clock seconds per scan with one thread per case and one case per core, on a shared "
     "machine: compare methods within this run only.",
 ]
