@@ -769,24 +769,29 @@ class _Workspace:
     """Arrays reused across EM iterations for one data set."""
 
     def __init__(self, points, k):
-        self.xs, self.ys, self.zs = _soa(points)
+        self._points(*_soa(points))
+        self._scratch(k)
+
+    def _points(self, xs, ys, zs):
+        self.xs, self.ys, self.zs = xs, ys, zs
         self.n = self.xs.shape[0]
         self.nchunks = max(1, -(-self.n // CHUNK))
+        self.kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
+
+    def _scratch(self, k):
+        self.k = k
         self.stats = np.empty((self.nchunks, k + 1, NSTAT))
         self.ll = np.empty(self.nchunks)
         self.ref = np.zeros((k + 1, 3))
         self.cs, self.sn, self.inv_a, self.inv_b, self.g1 = (np.empty(k) for _ in range(5))
         self.logc = np.empty(k + 1)
         self.jinv = np.empty(3)
-        self.kern = _estep_stats if self.nchunks >= PARALLEL_MIN_CHUNKS else _estep_stats_serial
 
     def twin(self) -> "_Workspace":
         """A workspace over the same points (shared, read-only) with scratch arrays of its own."""
         new = object.__new__(_Workspace)
-        new.__dict__.update({key: (np.empty_like(v) if isinstance(v, np.ndarray) else v)
-                             for key, v in self.__dict__.items() if key not in ("xs", "ys", "zs")})
-        new.xs, new.ys, new.zs = self.xs, self.ys, self.zs
-        new.ref = np.zeros_like(self.ref)
+        new._points(self.xs, self.ys, self.zs)
+        new._scratch(self.k)
         return new
 
     def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
