@@ -510,8 +510,6 @@ class PlanePosterior:
                         member[t] = True
                         free[t] = False
                 free[r] = False
-                member[r] = True
-                best_group[r] = g
                 n_groups += 1
             for g in range(n_groups):
                 # the draws left over (matching no reference) add their mass to the model they match
