@@ -12,19 +12,11 @@ Each scene is fitted as ``bayesdock fit --method METHOD --seed 0`` does
 (:func:`bayesdock.pipeline.fit_scan`; for EM the fit can be cached with
 ``--cache``, the interpretation is always recomputed).
 
-Matching rule (per scene, per kind, one-to-one, greedy by distance):
-
-* detections: the result's ``objects`` with ``probability >= 0.5``;
-* true objects that must be found: walls with >= 30 returns, boxes >= 20,
-  legs >= 8; true objects with fewer returns are *don't care*: a detection
-  that matches one is neither a hit nor a false object, and missing one is no miss;
-* a detection matches a true object of the same kind when its centre lies
-  within 0.3 m (horizontally) of the true object's returns (legs: within
-  0.15 m of the leg's axis) and, for walls, its yaw is within 10 deg of the
-  wall's (boxes: of either face orientation);
-* each true object matches at most one detection: a wall found as two
-  collinear objects is one hit and one false object; a detection of the
-  wrong kind is a false object of its kind and a miss of the true one.
+Matching rule: :func:`metrics.match_objects` (``benchmarks/metrics.py``, whose module
+docstring states it; the benchmark suite scores objects with the same function): detections
+are objects with probability >= 0.5; walls with < 30 returns, boxes < 20 and legs < 8 are
+don't-care; matching is one-to-one, so a wall found as two collinear objects is one hit and
+one false object.
 
 Per kind: precision, recall, F1.  Yaw errors: matched walls (object yaw vs
 true yaw) and the faces of matched boxes (face yaw vs the nearer of the box's
@@ -59,15 +51,11 @@ from train_classifier import em_fit, parse_seeds  # noqa: E402
 
 import metrics  # noqa: E402  (the matching rule, shared with the benchmark suite)
 
-MIN_POINTS = metrics.OBJ_MIN_POINTS
-MATCH_DIST = metrics.OBJ_MATCH_DIST
-MATCH_YAW_DEG = metrics.OBJ_MATCH_YAW_DEG
-MIN_PROB = metrics.OBJ_MIN_PROB
 #: EM methods: name -> EM's thickness family (None: the pipeline's default)
 EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
 #: RJMCMC methods: name -> the thickness family of the EM fits that start the chains (None: the pipeline's)
 RJ_METHODS = {"rjmcmc": None, "rjmcmc-free-starts": "free", "rjmcmc-fixed-starts": "fixed"}
-KINDS = ("wall", "box", "leg")
+KINDS = metrics.KINDS
 
 
 def _prior_k_max() -> int:
@@ -76,12 +64,8 @@ def _prior_k_max() -> int:
     return int(PlanePriors().k_max)
 
 
-_yaw_err = metrics.object_yaw_error
-
-
-def match_scene(sc, objects):
-    """Match detections to true objects (:func:`metrics.match_objects`): counts, hits, detection -> truth."""
-    return metrics.match_objects(sc, objects, MIN_PROB)
+#: counts, hits and detection -> truth of one scene (the rule shared with the suite)
+match_scene = metrics.match_objects
 
 
 def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random",
@@ -109,12 +93,12 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
         for i, t_i in pairs:
             o, t = res["objects"][i], sc.truth[t_i]
             if o["kind"] == "wall":
-                wall_err.append(math.degrees(_yaw_err(o["yaw"], t["yaw"], "wall")))
+                wall_err.append(math.degrees(metrics.object_yaw_error(o["yaw"], t["yaw"], "wall")))
             elif o["kind"] == "box":
                 for f in o.get("faces") or []:
-                    face_err.append(math.degrees(_yaw_err(f["yaw"], t["yaw"], "box")))
+                    face_err.append(math.degrees(metrics.object_yaw_error(f["yaw"], t["yaw"], "box")))
         boxes = [t for t in sc.truth if t["kind"] == "box"]
-        dockable = [t for t in boxes if t["faces"][t["dock_face"]]["n_points"] >= MIN_POINTS["box"]]
+        dockable = [t for t in boxes if t["faces"][t["dock_face"]]["n_points"] >= metrics.OBJ_MIN_POINTS["box"]]
         d = res["dock"]
         row = {"seed": s, "seconds": sec, "k": res["k"]["map"], "n_points": int(sc.n_points),
                "counts": counts, "wall_yaw_err_deg": wall_err, "box_face_yaw_err_deg": face_err,
@@ -224,8 +208,9 @@ def main(argv=None) -> int:
     out_path = Path(a.out)
     report = json.loads(out_path.read_text()) if out_path.exists() else {}
     report.setdefault("schema", "bayesdock.accuracy/1")
-    report["matching_rule"] = {"min_probability": MIN_PROB, "min_points": MIN_POINTS, "match_dist_m": MATCH_DIST,
-                               "match_yaw_deg": MATCH_YAW_DEG, "doc": "benchmarks/accuracy.py module docstring"}
+    report["matching_rule"] = {"min_probability": metrics.OBJ_MIN_PROB, "min_points": metrics.OBJ_MIN_POINTS,
+                               "match_dist_m": metrics.OBJ_MATCH_DIST, "match_yaw_deg": metrics.OBJ_MATCH_YAW_DEG,
+                               "doc": "benchmarks/metrics.py module docstring (match_objects)"}
     report.setdefault("methods", {})
     for m in a.method.split(","):
         rows = run_method(m.strip(), seeds, cache, chains=a.chains, sweeps=a.sweeps, scene=a.scene, k_max=a.k_max)

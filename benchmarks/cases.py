@@ -163,8 +163,7 @@ def _scene_case(case):
         secs = time.perf_counter() - t0
     fm = metrics.face_metrics(sc, fit)
     out.update(status="ok", seconds=float(secs), k=int(fit.k), face=fm, extra=fit.extra,
-               n_true_objects=sum(1 for t in sc.truth if t["kind"] in metrics.KINDS
-                                  and t["n_points"] >= metrics.OBJ_MIN_POINTS[t["kind"]]))
+               n_true_objects=len(metrics.true_objects(sc)))
     if objects:
         out["objects"] = metrics.object_metrics(sc, objects)
         out["n_objects"] = len(objects)

@@ -41,6 +41,7 @@ __all__ = [
     "PlaneFit",
     "MIN_FACE_POINTS",
     "true_faces",
+    "true_objects",
     "face_metrics",
     "object_metrics",
     "match_objects",
@@ -199,12 +200,13 @@ def face_metrics(sc, fit: PlaneFit) -> dict:
             "yaw_error_deg": yaw_err, "rows": rows}
 
 
-def true_objects(sc, min_points: int = MIN_FACE_POINTS) -> list[dict]:
-    """Objects of a SimScan with at least ``min_points`` returns, centred on their returns."""
+def true_objects(sc) -> list[dict]:
+    """The objects of SimScan ``sc`` that must be found (:data:`OBJ_MIN_POINTS` returns or more),
+    centred on their returns."""
     out = []
     for oi, o in enumerate(sc.truth):
         m = sc.labels == oi
-        if int(m.sum()) < min_points:
+        if o["kind"] not in KINDS or int(m.sum()) < OBJ_MIN_POINTS[o["kind"]]:
             continue
         out.append({"object": oi, "kind": o["kind"], "center": sc.points[m].mean(axis=0),
                     "yaw": o.get("yaw"), "n": int(m.sum())})
