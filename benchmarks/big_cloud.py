@@ -15,9 +15,10 @@ Peak memory is reported two ways: ``tracemalloc`` (Python/NumPy allocations
 per stage) and ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (the process's
 peak resident set, which also counts Numba, libraries and the interpreter).
 The times come from runs with tracemalloc off and the traced peaks from one
-more run of each stage: tracing hooks every Python allocation and made
-``select_k`` about 25 % slower (10.7 s against 8.6 s on this 2-core machine),
-a cost no user pays.  Targets: EM fit <= 10 s, peak <= 2 GB.
+more run of each stage: tracing hooks every Python allocation and slows
+``select_k`` (the report's ``em_select_k_traced_s`` is that traced run's time,
+to set against ``em_select_k``), a cost no user pays.  Targets: EM fit <= 10 s,
+peak <= 2 GB.
 
 The preprocessing's voxel budget bounds EM's cost: whatever the cloud's size,
 EM sees at most 20 000 points, so the fit costs the same for 10^5 and 10^6
@@ -112,12 +113,12 @@ def _timed(fn, *args, **kw):
 
 
 def _traced_peak(fn, *args, **kw):
-    """Run ``fn(*args, **kw)`` under tracemalloc: the peak traced bytes (the run is not timed)."""
+    """Run ``fn(*args, **kw)`` under tracemalloc: (peak traced bytes, seconds under tracing)."""
     tracemalloc.start()
     tracemalloc.reset_peak()
     try:
-        fn(*args, **kw)
-        return int(tracemalloc.get_traced_memory()[1])
+        _, dt = _timed(fn, *args, **kw)
+        return int(tracemalloc.get_traced_memory()[1]), dt
     finally:
         tracemalloc.stop()
 
@@ -147,9 +148,9 @@ def run(n, threads=None, seed=0, workdir=None, repeat=1):
             for _ in range(repeat - 1):
                 t_ems.append(_timed(select_k, pre.points, seed=seed, threads=threads)[1])
             t_em = min(t_ems)
-            m_load = _traced_peak(load_scan, path)
-            m_pre = _traced_peak(preprocess, scan)
-            m_em = _traced_peak(select_k, pre.points, seed=seed, threads=threads)
+            m_load = _traced_peak(load_scan, path)[0]
+            m_pre = _traced_peak(preprocess, scan)[0]
+            m_em, t_em_traced = _traced_peak(select_k, pre.points, seed=seed, threads=threads)
             fit = sel.best
             lab = fit.labels(pre.points)
             behind = pre.points[:, 1] < 0
@@ -165,6 +166,7 @@ def run(n, threads=None, seed=0, workdir=None, repeat=1):
                 "ceiling_z": pre.diagnostics.get("ceiling_z"),
                 "em_select_k_runs_s": {"best": round(min(t_ems), 3), "median": round(float(np.median(t_ems)), 3),
                                        "max": round(max(t_ems), 3), "n": len(t_ems)},
+                "em_select_k_traced_s": round(t_em_traced, 3),
                 "em_k": fit.k,
                 "em_k_tried": sorted(sel.fits),
                 "em_search_points": int(sel.search_points),
@@ -220,6 +222,7 @@ def main(argv=None):
               f"preprocess {s['preprocess']:.2f} s, EM {s['em_select_k']:.2f} s"
               + (f" (of {f['em_select_k_runs_s']['n']}: median {f['em_select_k_runs_s']['median']:.2f}, "
                  f"max {f['em_select_k_runs_s']['max']:.2f})" if f['em_select_k_runs_s']['n'] > 1 else "")
+              + f"; under tracemalloc {f['em_select_k_traced_s']:.2f} s"
               + f", search on {f['em_search_points']} points, refined K {f['em_refined_k']}; tracemalloc peak "
               f"load {m['load'] / 2**20:.0f} MiB, preprocess {m['preprocess'] / 2**20:.0f} MiB, "
               f"EM {m['em'] / 2**20:.0f} MiB", file=sys.stderr)
