@@ -167,23 +167,22 @@ def test_main_walls_come_out_as_wall_objects(scans, name, one_thread):
     here); without them the VLP-16 frame's walls were labelled ``error`` (1 of 4); with k_max 12
     3 of 4 on both frames (``benchmarks/real_scans.py --k-max 12``).
     """
-    from bayesdock.pipeline import fit_scan
-
-    pre = preprocess(scans[name])
-    res = fit_scan(pre.points, method="em", seed=0)
-    walls = rs.independent_walls(preprocess(scans[name], **rs.RAW).points)
-    objs = rs.match_wall_objects(res["objects"], walls)
-    found = {o["main_wall"] for o in objs if o["main_wall"] is not None}
+    found, objs = _main_walls_as_objects(scans[name], "em")
     assert len(found) == 4, objs
 
 
 @pytest.mark.slow
 def test_vlp16_walls_as_rjmcmc_wall_objects(scans, one_thread):
     """``bayesdock fit --method rjmcmc`` on the VLP-16 frame: its 4 main walls are wall objects too."""
+    found, objs = _main_walls_as_objects(scans["vlp16_room"], "rjmcmc")
+    assert len(found) == 4, objs
+
+
+def _main_walls_as_objects(scan, method):
+    """The main walls (indices of the independent estimate) that ``fit_scan(method)`` makes wall
+    objects, and the matched objects."""
     from bayesdock.pipeline import fit_scan
 
-    pre = preprocess(scans["vlp16_room"])
-    res = fit_scan(pre.points, method="rjmcmc", seed=0)
-    walls = rs.independent_walls(preprocess(scans["vlp16_room"], **rs.RAW).points)
-    objs = rs.match_wall_objects(res["objects"], walls)
-    assert len({o["main_wall"] for o in objs if o["main_wall"] is not None}) == 4, objs
+    res = fit_scan(preprocess(scan).points, method=method, seed=0)
+    objs = rs.match_wall_objects(res["objects"], rs.independent_walls(preprocess(scan, **rs.RAW).points))
+    return {o["main_wall"] for o in objs if o["main_wall"] is not None}, objs
