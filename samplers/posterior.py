@@ -186,7 +186,7 @@ class PlanePosterior:
         Every sweep (burn-in included; ``burn`` says where it ends).
     hyp : ndarray of shape (C, S, 3)
         ``beta_a, beta_b, beta_t`` (``beta_t`` constant in the fixed-thickness family).
-    info : ndarray of shape (C, S, 12)
+    info : ndarray of shape (C, S, 15)
         Split/merge, birth/death, merge-split and junk birth/death records per
         sweep (move id, accepted, log ratio).
     par : ndarray of shape (C, D, k_max + 1, 9)
@@ -422,10 +422,12 @@ class PlanePosterior:
             bd = self.info[:, di, 4]
             ms = self.info[:, di, 7]
             jk = self.info[:, di, 10] if self.info.shape[2] > 10 else np.zeros_like(sm)
+            cs = self.info[:, di, 13] if self.info.shape[2] > 13 else np.zeros_like(sm)
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
                      "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
-                     "acceptance": (sm + bd + ms + jk) / 4.0, "accept_split_merge": sm, "accept_birth_death": bd,
-                     "accept_merge_split": ms, "accept_junk_birth_death": jk}
+                     "acceptance": (sm + bd + ms + jk + cs) / 5.0, "accept_split_merge": sm,
+                     "accept_birth_death": bd, "accept_merge_split": ms, "accept_junk_birth_death": jk,
+                     "accept_collapsed_split_merge": cs}
             with warnings.catch_warnings():
                 # ArviZ 0.x pends a deprecation of log_likelihood in sample_stats;
                 # it is a trace of the mixture log likelihood here, not pointwise values

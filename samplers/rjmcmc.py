@@ -7,8 +7,10 @@ fit's responsibilities), runs the compiled sweeps of
 per chain, so the result depends only on the seed) and returns a
 :class:`~samplers.posterior.PlanePosterior`.
 
-Each sweep is (e) split/merge, (f) birth/death, (a) weights, (b) means, yaws
-and sizes, (d) the hyperparameters, (c) allocations; the derivations are in
+Each sweep is (e) split/merge, (f) birth/death, (h) junk birth/death, (g)
+merge-split (off by default), (i) split/merge and (j) re-partition with the
+allocations summed out (off by default, ``collapsed=True``), (a) weights, (b) means, yaws and sizes, (d) the
+hyperparameters, (c) allocations; the derivations are in
 ``docs/rjmcmc_plane.md``.
 
 Long runs: each chain runs in blocks of ``checkpoint_every`` sweeps and hands
@@ -227,7 +229,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
                   burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
                   progress: bool | None = None, prior_only: bool = False, box=None,
                   thickness: str = "free", checkpoint=None, checkpoint_every: int | None = None,
-                  resume: bool = False) -> PlanePosterior:
+                  resume: bool = False, collapsed: bool = False) -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
 
     Parameters
@@ -278,6 +280,12 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         ``sweeps`` may be larger than the checkpoint's (the run is extended) but
         not smaller than a chain's finished sweeps; ``burn`` and ``thin`` may
         change when the draws the checkpoint kept cover the new ones.
+    collapsed : bool
+        Also run the split/merge and re-partition moves with the allocations
+        summed out, with the vertical split map (``docs/rjmcmc_plane.md`` §14).
+        Off by default: they let the chains leave their EM starts, and under
+        the default priors the chains then climb to pieces of single scan rings
+        (p(k) towards k_max), at an O(NK) pass per attempt.
 
     Returns
     -------
@@ -312,7 +320,8 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     starts = em_starts(X, priors, init, seed=seed)
     # the junk birth/death move proposes components like those of the EM fits
     library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
-    model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library)
+    model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library,
+                               tune=plane3d.collapsed_tune() if collapsed else None)
     settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
                          prior_only=prior_only, thickness=thickness)
     if resume:

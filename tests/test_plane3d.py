@@ -135,10 +135,12 @@ def test_von_mises_sampler(kappa):
 # ----------------------------------------------------------------------------- split / merge maps
 
 
+@pytest.mark.parametrize("vertical", [False, True], ids=["horizontal", "vertical"])
 @pytest.mark.parametrize("thickness", ["free", "fixed"])
-def test_split_jacobian_finite_differences(thickness):
+def test_split_jacobian_finite_differences(thickness, vertical):
     """The analytic log |J| against a finite-difference Jacobian of the map's free coordinates:
-    16 x 16 in the free family, 14 x 14 in the fixed one (there t = gamma a and u8 is unused)."""
+    16 x 16 in the free family, 14 x 14 in the fixed one (there t = gamma a and u8 is unused);
+    both maps (the vertical one of docs/rjmcmc_plane.md §14)."""
     rng = np.random.default_rng(3)
     fam = _family(thickness)
     npar, nu = (8, 8) if thickness == "free" else (7, 7)
@@ -155,7 +157,7 @@ def test_split_jacobian_finite_differences(thickness):
 
     def f(v):
         p, u = full(v)
-        c1, c2, _ = P.split_transform(p, u, fam)
+        c1, c2, _ = P.split_transform(p, u, fam, vertical=vertical)
         # unwrap the children's yaws (the map is smooth before the mod-pi wrap)
         sd = P.DEFAULT_TUNE[P.T_SDTH]
         c1 = c1.copy()
@@ -174,7 +176,7 @@ def test_split_jacobian_finite_differences(thickness):
             e[i] = h
             J[:, i] = (f(v + e) - f(v - e)) / (2 * h)
         _, logdet = np.linalg.slogdet(J)
-        _, _, lj = P.split_transform(*full(v), fam)
+        _, _, lj = P.split_transform(*full(v), fam, vertical=vertical)
         assert lj == pytest.approx(logdet, abs=1e-5)
 
 
@@ -192,19 +194,26 @@ def test_jacobian_check_detects_a_wrong_term():
     assert abs(extra) > 1.0
 
 
+@pytest.mark.parametrize("vertical", [False, True], ids=["horizontal", "vertical"])
 @pytest.mark.parametrize("thickness", ["free", "fixed"])
-def test_split_then_merge_is_identity(thickness):
+def test_split_then_merge_is_identity(thickness, vertical):
     rng = np.random.default_rng(4)
     fam = _family(thickness)
     nu = 8 if thickness == "free" else 7
     for _ in range(200):
         p = _random_parent(rng, thickness)
         u = _random_u(rng)
-        c1, c2, _ = P.split_transform(p, u, fam)
+        c1, c2, _ = P.split_transform(p, u, fam, vertical=vertical)
         if thickness == "fixed":
             assert c1[P.T] == pytest.approx(0.1 * c1[P.A]) and c2[P.T] == pytest.approx(0.1 * c2[P.A])
+        if vertical:  # the first child is the lower one; the vertical second moment is matched
+            assert c1[P.MZ] < c2[P.MZ]
+            w1, w2 = c1[P.W], c2[P.W]
+            mz = (w1 * c1[P.MZ] + w2 * c2[P.MZ]) / (w1 + w2)
+            m2 = (w1 * (c1[P.B] + (c1[P.MZ] - mz) ** 2) + w2 * (c2[P.B] + (c2[P.MZ] - mz) ** 2)) / (w1 + w2)
+            assert m2 == pytest.approx(p[P.B], rel=1e-10)
         for a_, b_, swapped in ((c1, c2, False), (c2, c1, True)):
-            q, v, sw = P.merge_transform(a_, b_, fam)
+            q, v, sw = P.merge_transform(a_, b_, fam, vertical=vertical)
             assert sw == swapped
             assert np.allclose(q, p, rtol=1e-10, atol=1e-10)
             assert np.allclose(v[:nu], u[:nu], rtol=1e-8, atol=1e-9)
@@ -254,10 +263,102 @@ def test_split_ratio_is_minus_merge_ratio(thickness):
     assert n_checked >= 20
 
 
+@pytest.mark.parametrize("vertical", [False, True], ids=["horizontal", "vertical"])
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_collapsed_split_ratio_is_minus_merge_ratio(thickness, vertical):
+    """Move (i): log A_split(s, u) = -log A_merge(s') and the merge gives back the parameters, for blind
+    and data-driven u (the reverse's data-driven density comes from the merged state's points)."""
+    rng, model, state = _data_state(thickness=thickness)
+    n_checked = n_dd = 0
+    for r in range(80):
+        j = int(rng.integers(1, state.k + 1))
+        u = _random_u(rng)
+        u[3:5] *= 0.3
+        if r % 2:  # a draw near the data-driven target of j's points
+            ll, amax = P._mix_ll(model, state.k, state.par)
+            idx = np.empty(model.n, dtype=np.int64)
+            m = P._points_of(amax, j, idx)
+            dd = np.empty(2 * P.NU + 1)
+            P._cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], model.pri, model.tune, dd, int(vertical))
+            if dd[0] > 0:
+                P._draw_u_dd(rng, dd[1:1 + P.NU], dd[1 + P.NU:], u)
+                n_dd += 1
+        lr_s, k1, par1 = P.collapsed_split_log_ratio(model, state, j, u, vertical=vertical)
+        if not np.isfinite(lr_s):
+            continue
+        prop = P.PlaneState(k1, par1, state.z.copy(), state.stats.copy(), state.hyp.copy())
+        lr_m, k0, par0, pu = P.collapsed_merge_log_ratio(model, prop, j, k1, vertical=vertical)
+        assert lr_s == pytest.approx(-lr_m, rel=1e-9, abs=1e-8)
+        assert k0 == state.k
+        assert np.allclose(par0, state.par, rtol=1e-10, atol=1e-12, equal_nan=True)
+        nu = P.NU if thickness == "free" else P.NU - 1
+        assert np.allclose(pu[:nu], u[:nu], rtol=1e-8, atol=1e-10)
+        n_checked += 1
+    assert n_checked >= 20 and n_dd >= 10
+
+
+@pytest.mark.parametrize("vertical", [False, True], ids=["horizontal", "vertical"])
+def test_collapsed_ratio_is_the_posterior_ratio_times_the_proposal_terms(vertical):
+    """The collapsed split's log ratio, assembled independently: the change of the NumPy log
+    posterior (z summed out), the unordered-set factor log(k + 1), the move choice (split b_k and
+    1/k, merge d_{k+1} and its pair probability), the Jacobian and the mixture density of u."""
+    rng, model, state = _data_state(seed=11)
+    v = int(vertical)
+    k = state.k
+    tune, pri = model.tune, model.pri
+    lp0 = P.log_posterior(model, state)
+    n_checked = 0
+    for _ in range(40):
+        j = int(rng.integers(1, k + 1))
+        u = _random_u(rng)
+        u[3:5] *= 0.3
+        lr, k1, par1 = P.collapsed_split_log_ratio(model, state, j, u, vertical=vertical)
+        if not np.isfinite(lr):
+            continue
+        lp1 = P.log_posterior(model, P.PlaneState(k1, par1, state.z, state.stats, state.hyp))
+        _, amax = P._mix_ll(model, k, state.par)
+        idx = np.empty(model.n, dtype=np.int64)
+        m = P._points_of(amax, j, idx)
+        dd = np.empty(2 * P.NU + 1)
+        P._cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], pri, tune, dd, v)
+        lq = P._log_q_mix(u, pri, tune, dd[0] > 0, dd[1:1 + P.NU], dd[1 + P.NU:])
+        want = (lp1 - lp0 + math.log(k + 1) + math.log(P._dk(k + 1, model.k_max))
+                + P._pair_logq(k1, par1, j, k1, tune) - math.log(P._bk(k, model.k_max)) + math.log(k)
+                + P.split_transform(state.par[j], u, model, vertical=vertical)[2] - lq)
+        assert lr == pytest.approx(want, rel=1e-9, abs=1e-7)
+        n_checked += 1
+    assert n_checked >= 15
+
+
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_collapsed_repartition_ratio_is_minus_its_reverse(thickness):
+    """Move (j): re-partitioning {i, l} with u, then the new pair with the u that rebuilds the old
+    one, gives opposite log ratios and the old components back; for every pairing of the maps
+    (the reverse of merge-by-m1-then-split-by-m2 merges by m2 and splits by m1)."""
+    rng, model, state = _data_state(seed=12, k=4, thickness=thickness)
+    k = state.k
+    n_checked = 0
+    for r in range(80):
+        vm, vs = bool(r % 2), bool((r // 2) % 2)
+        i, l = sorted(int(v) for v in rng.choice(np.arange(1, k + 1), 2, replace=False))
+        u = _random_u(rng)
+        u[3:5] *= 0.3
+        lr, par1, pu = P.collapsed_repartition_log_ratio(model, state, i, l, u, vmerge=vm, vsplit=vs)
+        if not np.isfinite(lr):
+            continue
+        s1 = P.PlaneState(k, par1, state.z, state.stats, state.hyp)
+        lr_back, par0, _ = P.collapsed_repartition_log_ratio(model, s1, i, k, pu, vmerge=vs, vsplit=vm)
+        assert lr == pytest.approx(-lr_back, rel=1e-9, abs=1e-7)
+        key = lambda p: np.round(p[1:k + 1][np.argsort(p[1:k + 1, P.MX])], 9)  # noqa: E731
+        assert np.allclose(key(par0), key(state.par), rtol=1e-8, atol=1e-10)
+        n_checked += 1
+    assert n_checked >= 30
+
+
 def test_moves_do_not_change_their_input():
     rng, model, state = _data_state(seed=8)
     ref = state.copy()
-    for move in (P.split_move, P.birth_move, P.merge_split_move, P.weights_move, P.components_move, P.hyper_move, P.allocation_move,
+    for move in (P.split_move, P.birth_move, P.merge_split_move, P.collapsed_move, P.weights_move, P.components_move, P.hyper_move, P.allocation_move,
                  P.sweep):
         for _ in range(20):
             new, info = move(rng, model, state)
@@ -299,7 +400,7 @@ def test_allocation_pass_matches_numpy(thickness):
 
 
 def _tune(**kw):
-    t = P.DEFAULT_TUNE.copy()
+    t = P.collapsed_tune()  # the collapsed split/merge and re-partition (i), (j) too
     t[P.T_MSPROB] = 1.0  # exercise the fixed-k merge-split move too
     # children's normal offset ~ tau_n sqrt(t): in the free family t is ~1e-4
     # (a piece of one wall sits within its thickness), so under the prior, where
@@ -377,10 +478,13 @@ def test_prior_recovery(thickness):
     # detailed balance per move pair: at stationarity each pair's accepted
     # jumps up and down balance (k is bounded); a junk birth that ignored the
     # means' box broke this (57 births vs 24 deaths) before the p-values noticed
-    for up, down in ((P.M_SPLIT, P.M_MERGE), (P.M_BIRTH, P.M_DEATH), (P.M_JBIRTH, P.M_JDEATH)):
+    for up, down in ((P.M_SPLIT, P.M_MERGE), (P.M_BIRTH, P.M_DEATH), (P.M_JBIRTH, P.M_JDEATH),
+                     (P.M_CSPLIT, P.M_CMERGE)):
         nu, nd = acc[up, 1], acc[down, 1]
         assert abs(nu - nd) <= 4 * math.sqrt(nu + nd) + 5, (P.MOVES[up], nu, nd)
     assert acc[P.M_MERGESPLIT, 1] > 2  # exercised (it is rare under the prior)
+    # the collapsed moves (both maps) run in every sweep
+    assert acc[P.M_CSPLIT, 1] > 100 and acc[P.M_CREPART, 1] > 5
 
 
 def test_prior_recovery_negative_controls():
@@ -483,9 +587,12 @@ def _geweke(m, seed, n=8, thickness="free"):
     return z
 
 
-@pytest.mark.parametrize("thickness", ["free", "fixed"])
-def test_geweke_joint_distribution(thickness):
-    zs = _geweke(20_000, seed=14, thickness=thickness)
+@pytest.mark.parametrize("thickness,m", [("free", 60_000), ("fixed", 20_000)])
+def test_geweke_joint_distribution(thickness, m):
+    # the free family runs longer: with the collapsed moves (i), (j) on, 20 000 iterations
+    # left one slow excursion of the junk weight in the successive-conditional chain (its z
+    # 6.8 for seed 14; -1.2 at 60 000, and every |z| <= 2.2 at 20 000 for seeds 15 and 16)
+    zs = _geweke(m, seed=14, thickness=thickness)
     assert np.all(np.abs(zs) < 4.0), zs
 
 
@@ -537,6 +644,24 @@ def test_same_seed_same_chains():
     assert np.allclose(p1.log_post[:, :100], p3.log_post[:, :100], rtol=1e-9, atol=1e-9)
     p4 = sample_planes(X, **{**kw, "seed": 8}, processes=1)
     assert not np.array_equal(p1.log_post, p4.log_post)
+
+
+def test_collapsed_moves_are_opt_in():
+    """sample_planes runs (i) and (j) only with collapsed=True; then they are proposed every sweep
+    and the same seed still gives the same chains."""
+    X, _, _ = _scene(np.random.default_rng(16), n_wall=80)
+    kw = dict(chains=2, sweeps=300, seed=7, progress=False, processes=1)
+    off = sample_planes(X, **kw)
+    on = sample_planes(X, **kw, collapsed=True)
+    on2 = sample_planes(X, **kw, collapsed=True)
+    c_off, c_on = off.counts.sum(axis=0), on.counts.sum(axis=0)
+    for m in (P.M_CSPLIT, P.M_CMERGE, P.M_CREPART):
+        assert c_off[m, 0] == 0
+    a, b = P.COLLAPSED_ATTEMPTS
+    assert c_on[P.M_CSPLIT, 0] + c_on[P.M_CMERGE, 0] == 2 * 300 * a
+    assert c_on[P.M_CREPART, 0] == 2 * 300 * b
+    assert np.array_equal(on.log_post, on2.log_post)
+    assert not np.array_equal(on.log_post, off.log_post)
 
 
 # ----------------------------------------------------------------------------- a simulated scene

@@ -57,7 +57,8 @@ __all__ = [
     "death_move", "merge_split_move", "junk_move", "junk_birth_log_ratio", "junk_death_log_ratio",
     "library_from_fits", "pointwise_log_lik", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
-    "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE",
+    "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE", "collapsed_split_log_ratio",
+    "collapsed_merge_log_ratio", "collapsed_repartition_log_ratio", "collapsed_move", "collapsed_tune",
 ]
 
 MX, MY, MZ, TH, A, B, W, T = 0, 1, 2, 3, 4, 5, 6, 7
@@ -70,12 +71,14 @@ SUB = 128
 
 #: move ids (rows of the proposed/accepted counts)
 MOVES = ("weights", "mean", "yaw", "a", "b", "allocation", "beta_a", "beta_b",
-         "split", "merge", "birth", "death", "merge_split", "t", "beta_t", "junk_birth", "junk_death")
+         "split", "merge", "birth", "death", "merge_split", "t", "beta_t", "junk_birth", "junk_death",
+         "csplit", "cmerge", "crepartition")
 (M_WEIGHTS, M_MEAN, M_YAW, M_A, M_B, M_ALLOC, M_BETA_A, M_BETA_B, M_SPLIT, M_MERGE, M_BIRTH, M_DEATH,
- M_MERGESPLIT, M_T, M_BETA_T, M_JBIRTH, M_JDEATH) = range(17)
+ M_MERGESPLIT, M_T, M_BETA_T, M_JBIRTH, M_JDEATH, M_CSPLIT, M_CMERGE, M_CREPART) = range(20)
 #: length of a sweep's move record: (move, accepted, log ratio) for split/merge,
-#: birth/death, merge-split and junk birth/death
-NINFO = 12
+#: birth/death, merge-split and junk birth/death; then the collapsed moves (i) and
+#: (j): (the last attempt's move, the fraction of attempts accepted, its log ratio)
+NINFO = 15
 NMOVES = len(MOVES)
 
 # prior constants vector ``pri``
@@ -94,10 +97,28 @@ THICKNESS = ("fixed", "free")
 #: probability per sweep of the fixed-k merge-split move (g) (off by default:
 #: valid, but on the test scenes never accepted, max log ratio -9 in 2e4
 #: tries), the log-t sd of the split (free thickness only), and the probability
-#: that a split draws u from the data-driven proposal (:func:`_dd_target`)
-DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0, 0.25, 0.5])
-T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB, T_SDT, T_DD = range(10)
-NTUNE = 10
+#: that a split draws u from the data-driven proposal (:func:`_dd_target`); then
+#: the numbers of collapsed split/merge attempts (i) and of collapsed re-partitions
+#: (j) per sweep (0: off, the default; :func:`collapsed_tune` switches them on)
+#: and the probability that (i) and (j) use the vertical map
+#: (:func:`_split_map_any`) instead of the horizontal one
+DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0, 0.25, 0.5, 0.0, 0.0, 0.5])
+T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB, T_SDT, T_DD, T_CSM, T_CRP, T_VERT = range(13)
+NTUNE = 13
+#: attempts per sweep of (i) and (j) when switched on (docs/rjmcmc_plane.md §14)
+COLLAPSED_ATTEMPTS = (4, 2)
+
+
+def collapsed_tune(tune=None) -> np.ndarray:
+    """A copy of ``tune`` (default :data:`DEFAULT_TUNE`) with the collapsed moves (i) and (j) on.
+
+    They are off by default: under the default priors they take the chains to pieces of
+    single scan rings (p(k) towards k_max on ring-scanned scenes; docs/rjmcmc_plane.md §14),
+    and each attempt costs an O(NK) pass over the points.
+    """
+    t = np.array(DEFAULT_TUNE if tune is None else tune, dtype=float)
+    t[T_CSM], t[T_CRP] = COLLAPSED_ATTEMPTS
+    return t
 #: length of the split's u vector (u[7] is used by the free family only)
 NU = 8
 
@@ -346,6 +367,16 @@ def _in_box(mx, my, mz, box):
 
 
 @njit
+def _children_ok(c1, c2, pri, box):
+    """Both children of a split inside the prior's support (size floors, the means' box)."""
+    if c1[A] < pri[P_ACRIT] or c2[A] < pri[P_ACRIT] or c1[B] < pri[P_BCRIT] or c2[B] < pri[P_BCRIT]:
+        return False
+    if pri[P_FREE] != 0.0 and (c1[T] < pri[P_TCRIT] or c2[T] < pri[P_TCRIT]):
+        return False
+    return _in_box(c1[MX], c1[MY], c1[MZ], box) and _in_box(c2[MX], c2[MY], c2[MZ], box)
+
+
+@njit
 def _logf(x, y, zz, p):
     """Log density of a point under component row ``p`` (variances a along d, t along n, b along z)."""
     c = math.cos(p[TH])
@@ -395,6 +426,72 @@ def _add_stats(row, px, py, pz, sg):
 
 
 @njit
+def _comp_consts(k, par):
+    """Per-component constants of the density passes: means (k+1, 3), cos/sin of the yaw,
+    inverse variances and log(w) + log normaliser (row 0: the junk's log weight)."""
+    k1 = k + 1
+    mu = np.empty((k1, 3))
+    cs = np.empty(k1)
+    sn = np.empty(k1)
+    ia = np.empty(k1)
+    it = np.empty(k1)
+    ib = np.empty(k1)
+    logc = np.empty(k1)
+    logc[0] = math.log(par[0, W])
+    for j in range(1, k1):
+        mu[j, 0] = par[j, MX]
+        mu[j, 1] = par[j, MY]
+        mu[j, 2] = par[j, MZ]
+        cs[j] = math.cos(par[j, TH])
+        sn[j] = math.sin(par[j, TH])
+        ia[j] = 1.0 / par[j, A]
+        it[j] = 1.0 / par[j, T]
+        ib[j] = 1.0 / par[j, B]
+        logc[j] = math.log(par[j, W]) + _log_norm(par[j, A], par[j, T], par[j, B])
+    return mu, cs, sn, ia, it, ib, logc
+
+
+@njit
+def _block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, amax):
+    """``flat[j m + i] = log w_j f_j(x_{s0+i})`` minus the row maximum ``mx[i]``, for the ``m``
+    points from ``s0`` (junk j = 0); the most probable component into ``amax[s0 + i]`` when
+    ``amax`` is not empty."""
+    k1 = logc.shape[0]
+    track = amax.shape[0] > 0
+    for i in range(m):
+        v = logc[0] + lj[s0 + i]
+        flat[i] = v
+        mx[i] = v
+        if track:
+            amax[s0 + i] = 0
+    for j in range(1, k1):
+        mxj = mu[j, 0]
+        myj = mu[j, 1]
+        mzj = mu[j, 2]
+        c0 = cs[j]
+        s1 = sn[j]
+        iaj = ia[j]
+        itj = it[j]
+        ibj = ib[j]
+        lcj = logc[j]
+        for i in range(m):
+            ux = xs[s0 + i] - mxj
+            uy = ys[s0 + i] - myj
+            uz = zs[s0 + i] - mzj
+            ud = c0 * ux + s1 * uy
+            un = c0 * uy - s1 * ux
+            v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
+            flat[j * m + i] = v
+            if v > mx[i]:
+                mx[i] = v
+                if track:
+                    amax[s0 + i] = j
+    for j in range(k1):
+        for i in range(m):
+            flat[j * m + i] -= mx[i]
+
+
+@njit
 def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll):
     """Allocations of one fixed block of points (its partial sums to ``cstats[ch]``)."""
     n = xs.shape[0]
@@ -402,39 +499,14 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc
     lo = ch * 2048
     hi = min(n, lo + 2048)
     acc = np.zeros((k1, 8))
-    buf = np.empty((k1, 128))
-    flat = np.empty(k1 * 128)
-    ibuf = np.empty(k1 * 128, dtype=np.int64)
-    mx = np.empty(128)
+    flat = np.empty(k1 * SUB)
+    ibuf = np.empty(k1 * SUB, dtype=np.int64)
+    mx = np.empty(SUB)
+    noarg = np.empty(0, dtype=np.int64)
     llc = 0.0
-    for s0 in range(lo, hi, 128):
-        m = min(128, hi - s0)
-        for i in range(m):
-            v = logc[0] + lj[s0 + i]
-            buf[0, i] = v
-            mx[i] = v
-        for j in range(1, k1):
-            mxj = mu[j, 0]
-            myj = mu[j, 1]
-            mzj = mu[j, 2]
-            c0 = cs[j]
-            s1 = sn[j]
-            iaj = ia[j]
-            itj = it[j]
-            ibj = ib[j]
-            lcj = logc[j]
-            for i in range(m):
-                ux = xs[s0 + i] - mxj
-                uy = ys[s0 + i] - myj
-                uz = zs[s0 + i] - mzj
-                ud = c0 * ux + s1 * uy
-                un = c0 * uy - s1 * ux
-                v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
-                buf[j, i] = v
-                mx[i] = max(mx[i], v)
-        for j in range(k1):
-            for i in range(m):
-                flat[j * m + i] = buf[j, i] - mx[i]
+    for s0 in range(lo, hi, SUB):
+        m = min(SUB, hi - s0)
+        _block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, noarg)
         _exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             tot = 0.0
@@ -479,24 +551,7 @@ def _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, k, par, stats, pri, U, cstat
     for i in range(n):
         U[i] = rng.random()
     k1 = k + 1
-    mu = np.empty((k1, 3))
-    cs = np.empty(k1)
-    sn = np.empty(k1)
-    ia = np.empty(k1)
-    it = np.empty(k1)
-    ib = np.empty(k1)
-    logc = np.empty(k1)
-    logc[0] = math.log(par[0, W])
-    for j in range(1, k1):
-        mu[j, 0] = par[j, MX]
-        mu[j, 1] = par[j, MY]
-        mu[j, 2] = par[j, MZ]
-        cs[j] = math.cos(par[j, TH])
-        sn[j] = math.sin(par[j, TH])
-        ia[j] = 1.0 / par[j, A]
-        it[j] = 1.0 / par[j, T]
-        ib[j] = 1.0 / par[j, B]
-        logc[j] = math.log(par[j, W]) + _log_norm(par[j, A], par[j, T], par[j, B])
+    mu, cs, sn, ia, it, ib, logc = _comp_consts(k, par)
     nch = cll.shape[0]
     if n == 0:
         stats[:, :] = 0.0
@@ -683,32 +738,41 @@ def _update_hyper(rng, k, par, hyp, pri, counts):
 
 
 @njit
-def _split_logjac(p, u, pri, tune):
-    """log |d(children) / d(parent, u)| of the split map (docs/rjmcmc_plane.md §3).
+def _split_logjac_any(p, u, pri, tune, vert):
+    """log |d(children) / d(parent, u)| of the split map (docs/rjmcmc_plane.md §3, §10, §14).
 
+    ``vert = 0``: the horizontal map (a moment-matched, b shared geometrically);
+    ``vert = 1``: the vertical map, the same determinant with a and b exchanged.
     ``tau_n sqrt(t)`` is ``tau_n sqrt(gamma a)`` in the fixed family; the free
     family adds ``2 sigma_t t`` for ``(t, u8) -> (t1, t2)``.
     """
     w = p[W]
     w1 = w * u[0]
     w2 = w * (1.0 - u[0])
-    a = p[A]
-    b = p[B]
-    lj = (math.log(w) + math.log(2.0 * tune[T_SDTH]) + math.log(2.0 * tune[T_SDB] * b)
+    vm = p[B] if vert else p[A]  # the moment-matched variance
+    vg = p[A] if vert else p[B]  # the geometrically shared one
+    lj = (math.log(w) + math.log(2.0 * tune[T_SDTH]) + math.log(2.0 * tune[T_SDB] * vg)
           + 3.0 * (math.log(w) - 0.5 * math.log(w1 * w2))
-          + 2.0 * math.log(w) - math.log(w1 * w2) + math.log(1.0 - u[1] * u[1]) + 1.5 * math.log(a)
-          + math.log(tune[T_TAUN] * math.sqrt(p[T])) + math.log(tune[T_TAUZ] * math.sqrt(b)))
+          + 2.0 * math.log(w) - math.log(w1 * w2) + math.log(1.0 - u[1] * u[1]) + 1.5 * math.log(vm)
+          + math.log(tune[T_TAUN] * math.sqrt(p[T])) + math.log(tune[T_TAUZ] * math.sqrt(vg)))
     if pri[P_FREE] != 0.0:
         lj += math.log(2.0 * tune[T_SDT] * p[T])
     return lj
 
 
 @njit
-def _split_map(p, u, pri, tune, c1, c2):
+def _split_map_any(p, u, pri, tune, c1, c2, vert):
     """Children ``c1, c2`` (NPAR,) from parent ``p`` (NPAR,) and ``u`` (NU,).
 
-    Returns False where ``u`` is outside the map's domain (then the children
-    are undefined).
+    ``vert = 0``, the horizontal map (§3): the second moment along d is matched
+    (offset t_d = u2 sqrt(a)), b is shared geometrically (b1 b2 = b^2) and the
+    vertical offset is t_z = tau_z u5 sqrt(b): collinear pieces of one wall.
+    ``vert = 1``, the vertical map (§14): the same with d and z exchanged, so the
+    vertical second moment is matched (t_z = u2 sqrt(b)), a is shared
+    geometrically and t_d = tau_z u5 sqrt(a): a wall band cut into a lower and an
+    upper band (scan rings).  The first child is the one at -d (horizontal) or
+    the lower one (vertical).  Returns False where ``u`` is outside the map's
+    domain (then the children are undefined).
     """
     u1, u2, u3, u4, u5, u6, u7 = u[0], u[1], u[2], u[3], u[4], u[5], u[6]
     if not (0.0 < u1 < 1.0 and 0.0 < u2 < 1.0 and 0.0 < u3 < 1.0):
@@ -716,31 +780,35 @@ def _split_map(p, u, pri, tune, c1, c2):
     sdth = tune[T_SDTH]
     if abs(2.0 * sdth * u6) >= 0.5 * _PI:
         return False
+    qm = B if vert else A  # column of the moment-matched variance
+    qg = A if vert else B  # column of the geometrically shared one
     w = p[W]
     w1 = w * u1
     w2 = w * (1.0 - u1)
     th = p[TH]
-    a = p[A]
-    b = p[B]
+    vm = p[qm]
+    vg = p[qg]
     t = p[T]
     c1[W] = w1
     c2[W] = w2
     c1[TH] = _wrap_pi(th - sdth * u6)
     c2[TH] = _wrap_pi(th + sdth * u6)
-    c1[B] = b * math.exp(tune[T_SDB] * u7)
-    c2[B] = b * math.exp(-tune[T_SDB] * u7)
-    aa = (1.0 - u2 * u2) * a
-    c1[A] = u3 * aa * w / w1
-    c2[A] = (1.0 - u3) * aa * w / w2
+    c1[qg] = vg * math.exp(tune[T_SDB] * u7)
+    c2[qg] = vg * math.exp(-tune[T_SDB] * u7)
+    mm = (1.0 - u2 * u2) * vm
+    c1[qm] = u3 * mm * w / w1
+    c2[qm] = (1.0 - u3) * mm * w / w2
     if pri[P_FREE] != 0.0:
         c1[T] = t * math.exp(tune[T_SDT] * u[7])
         c2[T] = t * math.exp(-tune[T_SDT] * u[7])
     else:
         c1[T] = pri[P_GAMMA] * c1[A]
         c2[T] = pri[P_GAMMA] * c2[A]
-    td = u2 * math.sqrt(a)
+    tmm = u2 * math.sqrt(vm)  # the moment-matched offset
+    tfr = tune[T_TAUZ] * u5 * math.sqrt(vg)  # the free one along the other in-plane axis
+    td = tfr if vert else tmm
+    tz = tmm if vert else tfr
     tn = tune[T_TAUN] * u4 * math.sqrt(t)
-    tz = tune[T_TAUZ] * u5 * math.sqrt(b)
     c = math.cos(th)
     s = math.sin(th)
     ox = td * c - tn * s
@@ -758,12 +826,14 @@ def _split_map(p, u, pri, tune, c1, c2):
 
 
 @njit
-def _merge_map(c1, c2, pri, tune, p, u):
-    """Inverse of :func:`_split_map` for an *ordered* pair.
+def _merge_map_any(c1, c2, pri, tune, p, u, vert):
+    """Inverse of :func:`_split_map_any` for an *ordered* pair.
 
-    Returns False if the pair is in the wrong order (``(mu2 - mu1).d <= 0``
-    for the merged yaw's direction ``d``): the caller swaps it.
+    Returns False if the pair is in the wrong order (the moment-matched offset,
+    along the merged yaw's d or along z, is not positive): the caller swaps it.
     """
+    qm = B if vert else A
+    qg = A if vert else B
     w1 = c1[W]
     w2 = c2[W]
     w = w1 + w2
@@ -780,7 +850,9 @@ def _merge_map(c1, c2, pri, tune, p, u):
     oy = dy / (r1 + r2)
     oz = dz / (r1 + r2)
     td = c * ox + s * oy
-    if not (td > 0.0):
+    tmm = oz if vert else td
+    tfr = td if vert else oz
+    if not (tmm > 0.0):
         return False
     tn = -s * ox + c * oy
     p[W] = w
@@ -788,26 +860,44 @@ def _merge_map(c1, c2, pri, tune, p, u):
     p[MX] = (w1 * c1[MX] + w2 * c2[MX]) / w
     p[MY] = (w1 * c1[MY] + w2 * c2[MY]) / w
     p[MZ] = (w1 * c1[MZ] + w2 * c2[MZ]) / w
-    b = math.sqrt(c1[B] * c2[B])
-    p[B] = b
-    sa = w1 * c1[A] + w2 * c2[A]
-    a = sa / w + td * td
-    p[A] = a
+    vg = math.sqrt(c1[qg] * c2[qg])
+    p[qg] = vg
+    sm = w1 * c1[qm] + w2 * c2[qm]
+    vm = sm / w + tmm * tmm
+    p[qm] = vm
     if pri[P_FREE] != 0.0:
         t = math.sqrt(c1[T] * c2[T])
         u[7] = math.log(c1[T] / c2[T]) / (2.0 * tune[T_SDT])
     else:
-        t = pri[P_GAMMA] * a
+        t = pri[P_GAMMA] * p[A]
         u[7] = 0.0
     p[T] = t
     u[0] = w1 / w
-    u[1] = td / math.sqrt(a)
-    u[2] = w1 * c1[A] / sa
+    u[1] = tmm / math.sqrt(vm)
+    u[2] = w1 * c1[qm] / sm
     u[3] = tn / (tune[T_TAUN] * math.sqrt(t))
-    u[4] = oz / (tune[T_TAUZ] * math.sqrt(b))
+    u[4] = tfr / (tune[T_TAUZ] * math.sqrt(vg))
     u[5] = dl / (2.0 * tune[T_SDTH])
-    u[6] = math.log(c1[B] / c2[B]) / (2.0 * tune[T_SDB])
+    u[6] = math.log(c1[qg] / c2[qg]) / (2.0 * tune[T_SDB])
     return True
+
+
+@njit
+def _split_logjac(p, u, pri, tune):
+    """log |J| of the horizontal split map (docs/rjmcmc_plane.md §3, §10)."""
+    return _split_logjac_any(p, u, pri, tune, 0)
+
+
+@njit
+def _split_map(p, u, pri, tune, c1, c2):
+    """The horizontal split map (§3); see :func:`_split_map_any`."""
+    return _split_map_any(p, u, pri, tune, c1, c2, 0)
+
+
+@njit
+def _merge_map(c1, c2, pri, tune, p, u):
+    """Inverse of :func:`_split_map` for an ordered pair; see :func:`_merge_map_any`."""
+    return _merge_map_any(c1, c2, pri, tune, p, u, 0)
 
 
 @njit
@@ -847,6 +937,8 @@ def _draw_u(rng, tune, u):
 
 #: fewest points of a parent (each half at least 3) for the data-driven split proposal
 DD_MIN_POINTS = 8
+#: EM iterations of the data-driven proposal's two children, from the median cut (collapsed moves)
+DD_EM_ITERS = 3
 
 
 @njit
@@ -858,11 +950,13 @@ def _beta_logpdf(x, a, b):
 
 
 @njit
-def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
+def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd, vert=0, em_iters=0):
     """The data-driven split proposal's centre ``ustar`` and scales ``usd`` (NU,).
 
     From the parent's ``m`` points ``idx[:m]`` (ascending order) alone: they
-    are cut at the median of their projections on the parent's direction d;
+    are cut at the median of their projections on the parent's direction d,
+    ``em_iters`` EM iterations of two plane components refine the halves
+    (soft counts; the collapsed moves use ``DD_EM_ITERS``, (e) and (g) none);
     each half's count, mean, scatter and principal yaw give the u that maps
     the parent to children placed on the halves (inverting the split map's
     definitions, docs/rjmcmc_plane.md §11), and the scales are those of the
@@ -870,6 +964,8 @@ def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
     A deterministic function of (parent, point set), so the reverse merge
     evaluates the same density.  Returns False when not available
     (fewer than ``DD_MIN_POINTS`` points or a half with fewer than 3).
+    ``vert = 1``: the target of the vertical map (:func:`_split_map_any`): the
+    cut is at the median height and u* inverts that map's definitions.
     """
     if m < DD_MIN_POINTS:
         return False
@@ -878,7 +974,7 @@ def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
     proj = np.empty(m)
     for q in range(m):
         i = idx[q]
-        proj[q] = c * (xs[i] - p[MX]) + s * (ys[i] - p[MY])
+        proj[q] = (zs[i] - p[MZ]) if vert else (c * (xs[i] - p[MX]) + s * (ys[i] - p[MY]))
     med = np.median(proj)
     acc = np.zeros((2, 10))  # n, sx, sy, sz, sxx, sxy, syy, szz (about the parent mean)
     for q in range(m):
@@ -888,11 +984,48 @@ def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
         dy = ys[i] - p[MY]
         dz = zs[i] - p[MZ]
         _add_stats(acc[h], dx, dy, dz, 1.0)
-    n0 = acc[0, 0]
-    n1 = acc[1, 0]
-    if n0 < 3.0 or n1 < 3.0:
+    if acc[0, 0] < 3.0 or acc[1, 0] < 3.0:
         return False
     free = pri[P_FREE] != 0.0
+    # a few EM iterations of two plane components from the cut, so that u* sits near the
+    # children the posterior prefers (the cut between two rings, not through one)
+    row = np.empty((2, NPAR))
+    for _ in range(em_iters):
+        for h in range(2):
+            n = acc[h, 0]
+            mx = acc[h, 1] / n
+            my = acc[h, 2] / n
+            mz = acc[h, 3] / n
+            sxx = max(acc[h, 4] / n - mx * mx, 0.0)
+            sxy = acc[h, 5] / n - mx * my
+            syy = max(acc[h, 6] / n - my * my, 0.0)
+            th = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+            ch = math.cos(th)
+            sh = math.sin(th)
+            snn = max(sxx * sh * sh - 2.0 * sxy * sh * ch + syy * ch * ch, 0.0)
+            row[h, MX] = mx
+            row[h, MY] = my
+            row[h, MZ] = mz
+            row[h, TH] = th
+            row[h, A] = max(sxx + syy - snn, pri[P_ACRIT])
+            row[h, T] = max(snn, pri[P_TCRIT] if free else 1e-8)
+            row[h, B] = max(acc[h, 7] / n - mz * mz, pri[P_BCRIT])
+            row[h, W] = n / m
+        acc[:, :] = 0.0
+        for q in range(m):
+            i = idx[q]
+            dx = xs[i] - p[MX]
+            dy = ys[i] - p[MY]
+            dz = zs[i] - p[MZ]
+            l0 = math.log(row[0, W]) + _logf(dx, dy, dz, row[0])
+            l1 = math.log(row[1, W]) + _logf(dx, dy, dz, row[1])
+            r1 = 1.0 / (1.0 + math.exp(min(l0 - l1, 700.0)))
+            _add_stats(acc[0], dx, dy, dz, 1.0 - r1)
+            _add_stats(acc[1], dx, dy, dz, r1)
+        if acc[0, 0] < 3.0 or acc[1, 0] < 3.0:
+            return False
+    n0 = acc[0, 0]
+    n1 = acc[1, 0]
     mean = np.empty((2, 3))
     ah = np.empty(2)
     th_ = np.empty(2)
@@ -925,13 +1058,19 @@ def _dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd):
     nmin = min(n0, n1)
     ntot = n0 + n1
     ustar[0] = min(max(n0 / ntot, 0.02), 0.98)
-    ustar[1] = min(max(td / math.sqrt(p[A]), 0.02), 0.98)
-    ustar[2] = min(max(n0 * ah[0] / (n0 * ah[0] + n1 * ah[1]), 0.02), 0.98)
     ustar[3] = tn / (tune[T_TAUN] * math.sqrt(p[T]))
-    ustar[4] = dz / (tune[T_TAUZ] * math.sqrt(p[B]))
+    if vert:  # moment-matched along z, the along-d offset and a's ratio free
+        ustar[1] = min(max(dz / math.sqrt(p[B]), 0.02), 0.98)
+        ustar[2] = min(max(n0 * bh[0] / (n0 * bh[0] + n1 * bh[1]), 0.02), 0.98)
+        ustar[4] = td / (tune[T_TAUZ] * math.sqrt(p[A]))
+        ustar[6] = math.log(ah[0] / ah[1]) / (2.0 * tune[T_SDB])
+    else:
+        ustar[1] = min(max(td / math.sqrt(p[A]), 0.02), 0.98)
+        ustar[2] = min(max(n0 * ah[0] / (n0 * ah[0] + n1 * ah[1]), 0.02), 0.98)
+        ustar[4] = dz / (tune[T_TAUZ] * math.sqrt(p[B]))
+        ustar[6] = math.log(bh[0] / bh[1]) / (2.0 * tune[T_SDB])
     dl = _wrap_half(th_[1] - th_[0])
     ustar[5] = dl / (2.0 * tune[T_SDTH])
-    ustar[6] = math.log(bh[0] / bh[1]) / (2.0 * tune[T_SDB])
     ustar[7] = math.log(tt[0] / tt[1]) / (2.0 * tune[T_SDT]) if free else 0.0
     kap = min(max(0.25 * ntot, 10.0), 400.0)
     usd[0] = kap
@@ -999,10 +1138,25 @@ def _points_of(z, j, idx):
 
 
 @njit
-def _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd):
+def _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert=0, em_iters=0):
     """The data-driven target into ``dd`` (2 NU + 1,): availability flag, u*, scales."""
-    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, dd[1:1 + NU], dd[1 + NU:])
+    ok = _dd_target(xs, ys, zs, idx, m, p, pri, tune, dd[1:1 + NU], dd[1 + NU:], vert, em_iters)
     dd[0] = 1.0 if ok else 0.0
+
+
+@njit
+def _cdd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert):
+    """The collapsed moves' data-driven target: map ``vert``, ``DD_EM_ITERS`` EM refinements."""
+    _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert, DD_EM_ITERS)
+
+
+@njit
+def _draw_dd_or_blind(rng, tune, dd, u):
+    """u from the data-driven target ``dd`` with probability rho (when available), else blind."""
+    if dd[0] > 0.0 and rng.random() < tune[T_DD]:
+        _draw_u_dd(rng, dd[1:1 + NU], dd[1 + NU:], u)
+    else:
+        _draw_u(rng, tune, u)
 
 
 @njit
@@ -1013,10 +1167,7 @@ def _draw_split_u(rng, xs, ys, zs, z, j, p, pri, tune, idx, u, dd):
     """
     m = _points_of(z, j, idx)
     _dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd)
-    if dd[0] > 0.0 and rng.random() < tune[T_DD]:
-        _draw_u_dd(rng, dd[1:1 + NU], dd[1 + NU:], u)
-    else:
-        _draw_u(rng, tune, u)
+    _draw_dd_or_blind(rng, tune, dd, u)
 
 
 @njit
@@ -1089,11 +1240,7 @@ def _split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax,
     m = _points_of(z, j, idx)
     if not _split_map(p, u, pri, tune, c1, c2):
         return -np.inf, m
-    if c1[A] < pri[P_ACRIT] or c2[A] < pri[P_ACRIT] or c1[B] < pri[P_BCRIT] or c2[B] < pri[P_BCRIT]:
-        return -np.inf, m
-    if pri[P_FREE] != 0.0 and (c1[T] < pri[P_TCRIT] or c2[T] < pri[P_TCRIT]):
-        return -np.inf, m
-    if not (_in_box(c1[MX], c1[MY], c1[MZ], box) and _in_box(c2[MX], c2[MY], c2[MZ], box)):
+    if not _children_ok(c1, c2, pri, box):
         return -np.inf, m
     lw1 = math.log(c1[W])
     lw2 = math.log(c2[W])
@@ -1333,6 +1480,197 @@ def _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
         info[1] = 1.0
     else:
         info[1] = 0.0
+
+
+# ----------------------------------------------------------------------------
+# split / merge with the allocations summed out (move (i))
+# ----------------------------------------------------------------------------
+
+
+@njit
+def _mix_pass(xs, ys, zs, lj, k, par, amax):
+    """Mixture log likelihood ``sum_i log sum_c w_c f_c(x_i)`` (junk c = 0, allocations summed out);
+    each point's most probable component (0..k) into ``amax`` (N,).  Blocks of ``SUB`` points with
+    the allocation pass's density block and vectorisable exponential."""
+    n = xs.shape[0]
+    k1 = k + 1
+    mu, cs, sn, ia, it, ib, logc = _comp_consts(k, par)
+    flat = np.empty(k1 * SUB)
+    ibuf = np.empty(k1 * SUB, dtype=np.int64)
+    mx = np.empty(SUB)
+    tot = 0.0
+    for s0 in range(0, n, SUB):
+        m = min(SUB, n - s0)
+        _block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, amax)
+        _exp_neg_block(flat, ibuf, k1 * m)
+        for i in range(m):
+            sm = 0.0
+            for j in range(k1):
+                sm += flat[j * m + i]
+            tot += mx[i] + math.log(sm)
+    return tot
+
+
+@njit
+def _csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, ll0, dd, newpar, amax2, vert):
+    """Collapsed split of component ``j`` of a k-state given ``u``: log ratio and the proposal.
+
+    ``ll0`` is the current state's mixture log likelihood, ``dd`` the
+    data-driven target of j's points (those whose most probable component is
+    j; :func:`_dd_fill`).  The proposed (k+1)-state goes to ``newpar`` (child 1
+    at row j, child 2 at row k+1), its mixture log likelihood is returned
+    second and its most probable components are left in ``amax2``.  ``vert``: the map
+    (0 horizontal, 1 vertical; :func:`_split_map_any`), ``dd`` must be its target.
+    """
+    newpar[:, :] = par
+    p = par[j]
+    c1 = newpar[j]
+    c2 = newpar[k + 1]
+    if not _split_map_any(p, u, pri, tune, c1, c2, vert):
+        return -np.inf, ll0
+    if not _children_ok(c1, c2, pri, box):
+        return -np.inf, ll0
+    ll1 = _mix_pass(xs, ys, zs, lj, k + 1, newpar, amax2)
+    logjac = _split_logjac_any(p, u, pri, tune, vert)
+    lq = _pair_logq(k + 1, newpar, j, k + 1, tune)
+    lqu = _log_q_mix(u, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
+    lr = _sm_log_ratio(k, p, c1, c2, lqu, logjac, ll1 - ll0, 0.0, 0.0, 0.0, lq, hyp, pri, logpk, kmax, tune)
+    return lr, ll1
+
+
+@njit
+def _cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, mpar, pu, amax2, idx, vert):
+    """Collapsed merge of the pair {i, l} of a k-state: log ratio and the proposal.
+
+    The merged (k-1)-state goes to ``mpar`` (the parent at row min(i, l),
+    row max(i, l) replaced by the last), the split variables to ``pu``; the
+    reverse split's data-driven target is computed from the merged state's
+    points of the parent, as the split computes it.  Returns
+    ``(log ratio, merged mixture log likelihood)``.
+    """
+    lo = min(i, l)
+    hi = max(i, l)
+    p = np.empty(NPAR)
+    first, second = i, l
+    if not _merge_map_any(par[i], par[l], pri, tune, p, pu, vert):
+        first, second = l, i
+        if not _merge_map_any(par[l], par[i], pri, tune, p, pu, vert):
+            return -np.inf, ll0
+    mpar[:, :] = par
+    mpar[lo, :] = p
+    if hi != k:
+        mpar[hi, :] = mpar[k, :]
+    mpar[k, :] = np.nan
+    llm = _mix_pass(xs, ys, zs, lj, k - 1, mpar, amax2)
+    m = _points_of(amax2, lo, idx)
+    dd = np.empty(2 * NU + 1)
+    _cdd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert)
+    logjac = _split_logjac_any(p, pu, pri, tune, vert)
+    lq = _pair_logq(k, par, i, l, tune)
+    lqu = _log_q_mix(pu, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
+    lr = _sm_log_ratio(k - 1, p, par[first], par[second], lqu, logjac, ll0 - llm, 0.0, 0.0, 0.0, lq, hyp, pri,
+                       logpk, kmax, tune)
+    return -lr, llm
+
+
+@njit
+def _collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune, box, llc, amax, amax2,
+                           idx, u, newpar, counts):
+    """One split-or-merge of (i) on the target with the allocations summed out.
+
+    ``llc[0]`` holds the current mixture log likelihood and ``amax`` the
+    current most probable components; both follow an accepted move.  The
+    allocations (``z``, ``stats``) are *not* updated: the caller redraws them
+    (Gibbs) after an accepted move.  Returns ``(move id, accepted, log ratio)``.
+    """
+    k = kk[0]
+    bk = _bk(k, kmax)
+    if bk == 0.0 and _dk(k, kmax) == 0.0:
+        return -1, False, np.nan
+    vert = 1 if rng.random() < tune[T_VERT] else 0
+    if rng.random() < bk:
+        j = 1 + rng.integers(0, k)
+        m = _points_of(amax, j, idx)
+        dd = np.empty(2 * NU + 1)
+        _cdd_fill(xs, ys, zs, idx, m, par[j], pri, tune, dd, vert)
+        _draw_dd_or_blind(rng, tune, dd, u)
+        lr, ll1 = _csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, llc[0], dd,
+                               newpar, amax2, vert)
+        counts[M_CSPLIT, 0] += 1
+        acc = lr >= 0.0 or math.log(rng.random()) < lr
+        if acc:
+            par[:, :] = newpar
+            kk[0] = k + 1
+            llc[0] = ll1
+            amax[:] = amax2
+            counts[M_CSPLIT, 1] += 1
+        return M_CSPLIT, acc, lr
+    i, l = _choose_pair(rng, k, par, tune)
+    lr, llm = _cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, llc[0], newpar, u, amax2,
+                           idx, vert)
+    counts[M_CMERGE, 0] += 1
+    acc = lr >= 0.0 or math.log(rng.random()) < lr
+    if acc:
+        par[:, :] = newpar
+        kk[0] = k - 1
+        llc[0] = llm
+        amax[:] = amax2
+        counts[M_CMERGE, 1] += 1
+    return M_CMERGE, acc, lr
+
+
+@njit
+def _crepart_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, i, l, u, ll0, mpar, pu, newpar,
+                  amax2, amax3, idx, rng, vmerge, vsplit):
+    """Collapsed re-partition (j) of the pair {i, l}: merge it, then split the merged parent again
+    (``u`` drawn here from the merged state's proposal when ``rng`` is given, else used as is).
+
+    The intermediate merged state is the same in both directions (split then merge is the
+    identity), so the log ratio is the merge's plus the split's: the k prior, the Dirichlet
+    constants and the move-choice probabilities cancel, leaving the two pair-choice
+    probabilities, both u densities, both Jacobians and the posterior ratio.  The merge
+    uses map ``vmerge`` and the split map ``vsplit`` (0 horizontal, 1 vertical); the reverse
+    exchanges them, and both are drawn with the same probabilities, so a horizontal pair
+    can become a vertical one (a band cut along the wall becomes two stacked bands).  Returns
+    ``(log ratio, new mixture log likelihood)``; the proposal is in ``newpar`` (children at rows
+    min(i, l) and k), its most probable components in ``amax3``.
+    """
+    lr_m, llm = _cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, mpar, pu, amax2,
+                             idx, vmerge)
+    if not lr_m > -np.inf:
+        return -np.inf, ll0
+    lo = min(i, l)
+    m = _points_of(amax2, lo, idx)
+    dd = np.empty(2 * NU + 1)
+    _cdd_fill(xs, ys, zs, idx, m, mpar[lo], pri, tune, dd, vsplit)
+    if rng is not None:
+        _draw_dd_or_blind(rng, tune, dd, u)
+    lr_s, ll1 = _csplit_core(xs, ys, zs, lj, k - 1, mpar, hyp, pri, logpk, kmax, tune, box, lo, u, llm, dd,
+                             newpar, amax3, vsplit)
+    return lr_m + lr_s, ll1
+
+
+@njit
+def _collapsed_repartition(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune, box, llc, amax, amax2,
+                           amax3, idx, u, pu, newpar, mpar, counts):
+    """One collapsed re-partition (j) of a pair chosen as the merge chooses it. Returns
+    ``(move id, accepted, log ratio)``; like (i), it leaves z and stats to the caller."""
+    k = kk[0]
+    if k < 2:
+        return -1, False, np.nan
+    i, l = _choose_pair(rng, k, par, tune)
+    vm = 1 if rng.random() < tune[T_VERT] else 0
+    vs = 1 if rng.random() < tune[T_VERT] else 0
+    lr, ll1 = _crepart_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, i, l, u, llc[0], mpar, pu,
+                            newpar, amax2, amax3, idx, rng, vm, vs)
+    counts[M_CREPART, 0] += 1
+    acc = lr >= 0.0 or math.log(rng.random()) < lr
+    if acc:
+        par[:, :] = newpar
+        llc[0] = ll1
+        amax[:] = amax3
+        counts[M_CREPART, 1] += 1
+    return M_CREPART, acc, lr
 
 
 # ----------------------------------------------------------------------------
@@ -1694,13 +2032,17 @@ def _log_prior(k, par, hyp, pri, logpk):
 @njit
 def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
            kk, par, z, stats, hyp,
-           newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp, counts, info, mpar, mstats, mz, pu):
+           newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp, counts, info, mpar, mstats, mz, pu,
+           amax, amax2, amax3, llc):
     """One sweep: (e) split/merge, (f) birth/death, (h) junk birth/death, (g) merge-split,
-    (a) weights, (b) component parameters, (d) hyperparameters, (c) allocations.
+    (i) collapsed split/merge and (j) collapsed re-partitions (``tune[T_CSM]`` and
+    ``tune[T_CRP]`` attempts, then the allocations redrawn if one was accepted), (a) weights, (b) component parameters, (d) hyperparameters, (c) allocations.
     Returns the log likelihood (allocations integrated out) at the final parameters.
 
     ``info`` (NINFO,): split/merge (move, accepted, log ratio), birth/death (same),
-    merge-split (same), junk birth/death (same).  ``mpar``, ``mstats``, ``mz``, ``pu`` are scratch.
+    merge-split (same), junk birth/death (same), collapsed split/merge (the last attempt's move,
+    the fraction accepted, its log ratio).  ``mpar``, ``mstats``, ``mz``, ``pu``, ``amax``, ``amax2``,
+    ``amax3`` (N,) int and ``llc`` (1,) are scratch.
     """
     n = xs.shape[0]
     _split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
@@ -1710,6 +2052,29 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib
                idx, side, ualloc, counts, info[9:12])
     _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
                  mpar, mstats, mz, newpar, newstats, idx, side, ualloc, u, pu, counts, info[6:9])
+    ncs = int(tune[T_CSM])
+    ncr = int(tune[T_CRP])
+    info[12] = -1.0
+    info[13] = 0.0
+    info[14] = np.nan
+    if ncs + ncr > 0 and kmax > 1:
+        llc[0] = _mix_pass(xs, ys, zs, lj, kk[0], par, amax)
+        nacc = 0
+        for r in range(ncs + ncr):
+            if r < ncs:
+                mid, acc, lr = _collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune,
+                                                      box, llc, amax, amax2, idx, u, newpar, counts)
+            else:
+                mid, acc, lr = _collapsed_repartition(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune,
+                                                      box, llc, amax, amax2, amax3, idx, u, pu, newpar, mpar,
+                                                      counts)
+            info[12] = mid
+            info[14] = lr
+            if acc:
+                nacc += 1
+        info[13] = nacc / (ncs + ncr)
+        if nacc > 0:  # the moves left z and stats behind: redraw them given the new parameters
+            _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, kk[0], par, stats, pri, U, cstats, cll, comp)
     k = kk[0]
     _gibbs_weights(rng, k, par, stats, pri)
     counts[M_WEIGHTS, 0] += 1
@@ -1752,10 +2117,14 @@ def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, 
     mstats = np.empty_like(stats)
     mz = np.empty_like(z)
     pu = np.empty(NU)
+    amax = np.empty(n, dtype=np.int64)
+    amax2 = np.empty(n, dtype=np.int64)
+    amax3 = np.empty(n, dtype=np.int64)
+    llc = np.empty(1)
     for it in range(it0, it0 + n_sweeps):
         ll = _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
                     kk, par, z, stats, hyp, newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp,
-                    counts, info, mpar, mstats, mz, pu)
+                    counts, info, mpar, mstats, mz, pu, amax, amax2, amax3, llc)
         k = kk[0]
         out_k[it] = k
         out_ll[it] = ll
@@ -2166,7 +2535,7 @@ def _pri_of(family) -> np.ndarray:
     return np.asarray(family, dtype=float)
 
 
-def split_transform(parent, u, family, tune=None):
+def split_transform(parent, u, family, tune=None, vertical=False):
     """The split map: children of ``parent`` given ``u``.
 
     Parameters
@@ -2177,6 +2546,9 @@ def split_transform(parent, u, family, tune=None):
     family : PlaneModel or float
         The model (its thickness family and gamma), or a bare gamma for the
         fixed family.
+    vertical : bool
+        The vertical map (moment-matched along z; docs/rjmcmc_plane.md §14)
+        instead of the horizontal one (§3).
 
     Returns
     -------
@@ -2189,12 +2561,13 @@ def split_transform(parent, u, family, tune=None):
     u = np.asarray(u, dtype=float)
     c1 = np.empty(NPAR)
     c2 = np.empty(NPAR)
-    if not _split_map(p, u, pri, tune, c1, c2):
+    v = int(bool(vertical))
+    if not _split_map_any(p, u, pri, tune, c1, c2, v):
         return None, None, -np.inf
-    return c1, c2, float(_split_logjac(p, u, pri, tune))
+    return c1, c2, float(_split_logjac_any(p, u, pri, tune, v))
 
 
-def merge_transform(c1, c2, family, tune=None):
+def merge_transform(c1, c2, family, tune=None, vertical=False):
     """The merge map (inverse of :func:`split_transform`), for either order of the pair.
 
     Returns
@@ -2210,9 +2583,10 @@ def merge_transform(c1, c2, family, tune=None):
     c2 = np.asarray(c2, dtype=float)
     p = np.empty(NPAR)
     u = np.empty(NU)
-    if _merge_map(c1, c2, pri, tune, p, u):
+    v = int(bool(vertical))
+    if _merge_map_any(c1, c2, pri, tune, p, u, v):
         return p, u, False
-    if _merge_map(c2, c1, pri, tune, p, u):
+    if _merge_map_any(c2, c1, pri, tune, p, u, v):
         return p, u, True
     raise ValueError("pair cannot be merged (coincident means)")
 
@@ -2255,6 +2629,93 @@ def merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int):
     stats[hi] = 0.0
     _remove_row(z, s.k, newpar, stats, hi)
     return float(lr), PlaneState(s.k - 1, newpar, z, stats, s.hyp.copy())
+
+
+def _mix_ll(model: PlaneModel, k: int, par):
+    amax = np.empty(model.n, dtype=np.int64)
+    return float(_mix_pass(model.xs, model.ys, model.zs, model.lj, int(k), par, amax)), amax
+
+
+def collapsed_split_log_ratio(model: PlaneModel, state: PlaneState, j: int, u, vertical: bool = False):
+    """Log ratio of the collapsed split (i) of component ``j`` with ``u``, and the proposed parameters.
+
+    Returns
+    -------
+    log_ratio : float
+    k : int
+        The proposed k (``state.k + 1``).
+    par : ndarray
+        Its parameters (child 1 at row j, child 2 at row k+1); the
+        allocations are not part of the move (they are redrawn after it).
+    """
+    v = int(bool(vertical))
+    ll0, amax = _mix_ll(model, state.k, state.par)
+    idx = np.empty(model.n, dtype=np.int64)
+    m = _points_of(amax, int(j), idx)
+    dd = np.empty(2 * NU + 1)
+    _cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[int(j)], model.pri, model.tune, dd, v)
+    newpar = np.empty_like(state.par)
+    lr, _ = _csplit_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
+                         model.logpk, model.k_max, model.tune, model.box, int(j), np.asarray(u, dtype=float), ll0,
+                         dd, newpar, np.empty(model.n, dtype=np.int64), v)
+    return float(lr), state.k + 1, newpar
+
+
+def collapsed_merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int, vertical: bool = False):
+    """Log ratio of the collapsed merge (i) of the pair {i, l}, the proposed k and parameters, and the
+    split variables ``u`` of the reverse split."""
+    ll0, _ = _mix_ll(model, state.k, state.par)
+    mpar = np.empty_like(state.par)
+    pu = np.empty(NU)
+    lr, _ = _cmerge_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
+                         model.logpk, model.k_max, model.tune, int(i), int(l), ll0, mpar, pu,
+                         np.empty(model.n, dtype=np.int64), np.empty(model.n, dtype=np.int64), int(bool(vertical)))
+    return float(lr), state.k - 1, mpar, pu
+
+
+def collapsed_repartition_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int, u,
+                                    vmerge: bool = False, vsplit: bool = False):
+    """Log ratio of the collapsed re-partition (j) of the pair {i, l} with the re-split's ``u``
+    (the merge by the vertical map if ``vmerge``, the split if ``vsplit``).
+
+    Returns ``(log ratio, par, pu)``: the proposed parameters (same k; children at rows
+    min(i, l) and k) and the u that splits the merged parent back into the pair.
+    """
+    n = model.n
+    ll0, _ = _mix_ll(model, state.k, state.par)
+    mpar = np.empty_like(state.par)
+    newpar = np.empty_like(state.par)
+    pu = np.empty(NU)
+    lr, _ = _crepart_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
+                          model.logpk, model.k_max, model.tune, model.box, int(i), int(l),
+                          np.array(u, dtype=float), ll0, mpar, pu, newpar, np.empty(n, dtype=np.int64),
+                          np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), None, int(bool(vmerge)),
+                          int(bool(vsplit)))
+    return float(lr), newpar, pu
+
+
+def collapsed_move(rng, model: PlaneModel, state: PlaneState):
+    """One collapsed split-or-merge (i), then (if accepted) the allocations redrawn given the new
+    parameters (the Gibbs step that makes the pair a valid kernel on the joint). Returns
+    ``(new state, info)``; the input is not changed."""
+    s = state.copy()
+    n = model.n
+    kk = np.array([s.k], dtype=np.int64)
+    counts = np.zeros((NMOVES, 2), dtype=np.int64)
+    llc = np.empty(1)
+    amax = np.empty(n, dtype=np.int64)
+    llc[0] = _mix_pass(model.xs, model.ys, model.zs, model.lj, s.k, s.par, amax)
+    mid, acc, lr = _collapsed_split_merge(rng, model.xs, model.ys, model.zs, model.lj, kk, s.par, s.hyp, model.pri,
+                                          model.logpk, model.k_max, model.tune, model.box, llc, amax,
+                                          np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(NU),
+                                          np.empty_like(s.par), counts)
+    s.k = int(kk[0])
+    if acc:
+        nch = max(1, -(-n // CHUNK))
+        _alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, s.z, s.k, s.par,
+                    s.stats, model.pri, np.empty(n), np.zeros((nch, model.k_max + 1, NSTAT)), np.zeros(nch),
+                    np.zeros((model.k_max + 1, 8)))
+    return s, _info(mid, acc, lr)
 
 
 def _scratch(model, state):
@@ -2308,10 +2769,13 @@ def sweep(rng, model: PlaneModel, state: PlaneState):
     km = model.k_max
     ll = _sweep(rng, *model.kernel_args(), kk, s.par, s.z, s.stats, s.hyp, *_scratch(model, s), np.empty(n),
                 np.zeros((nch, km + 1, NSTAT)), np.zeros(nch), np.zeros((km + 1, 8)), counts, info,
-                np.empty_like(s.par), np.empty_like(s.stats), np.empty_like(s.z), np.empty(NU))
+                np.empty_like(s.par), np.empty_like(s.stats), np.empty_like(s.z), np.empty(NU),
+                np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+                np.empty(1))
     s.k = int(kk[0])
     return s, {"log_lik": float(ll), "split_merge": _info(*info[0:3]), "birth_death": _info(*info[3:6]),
                "merge_split": _info(*info[6:9]), "junk": _info(*info[9:12]),
+               "collapsed": {**_info(info[12], info[13] > 0, info[14]), "accepted_fraction": float(info[13])},
                "counts": counts}
 
 
