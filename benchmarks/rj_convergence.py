@@ -1,8 +1,11 @@
 """How long the plane RJ sampler needs to converge: 4 chains on ~1,000-point scenes and a 15k-point frame.
 
-Run: ``python benchmarks/rj_convergence.py [--quick] [--ladder 250,500,1000,2000,4000]``;
-writes ``reports/rj_convergence.json`` and prints a table.  ``--family-only``: just the
-free- vs fixed-thickness p(k) on the synthetic 3-plane scene of docs/rjmcmc_plane.md §8.
+Run: ``python benchmarks/rj_convergence.py [--quick] [--ladder 250,...] [--collapsed] [--b-crit B]``;
+writes ``reports/rj_convergence.json`` and prints a table.  ``--collapsed`` switches on
+the moves of docs/rjmcmc_plane.md §14 (``sample_planes(collapsed=True)``).  ``--b-crit`` sets the
+lower truncation of the vertical variance b (``PlanePriors.b_crit``) for EM and the
+sampler alike.  ``--family-only``: just the free- vs fixed-thickness p(k) on the
+synthetic 3-plane scene of docs/rjmcmc_plane.md §8.
 
 Targets (issue #3): on a simulated scene of about 1,000 points, 4 chains
 converge — R-hat of k < 1.01 and bulk ESS of k >= 400 — in under 30 s; on a
@@ -56,11 +59,24 @@ def _scene_points(name, seed):
     return sc.points, (name if seed is None else f"random-{seed}")
 
 
-def _attempt(X, sel, sweeps, chains, seed):
+def _ring_pieces(post, priors=None):
+    """Mean number, per kept draw of each chain, of occupied components with b < 2 b_crit."""
+    from bayesdock.priors import PlanePriors
+    from samplers.families.plane3d import B, N_ALLOC
+
+    b_crit = (priors or PlanePriors()).b_crit
+    par = post.par[:, :, 1:, :]
+    occ = np.nan_to_num(par[..., N_ALLOC]) > 0
+    thin = occ & (np.nan_to_num(par[..., B], nan=np.inf) < 2.0 * b_crit)
+    return thin.sum(axis=2).mean(axis=1)
+
+
+def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False):
     from samplers.rjmcmc import sample_planes
 
     t0 = time.perf_counter()
-    post = sample_planes(X, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False)
+    post = sample_planes(X, priors, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False,
+                         collapsed=collapsed)
     dt = time.perf_counter() - t0
     kd = post.k_occupied_draws
     agree = bool(np.all(kd == kd.flat[0]))
@@ -76,12 +92,17 @@ def _attempt(X, sel, sweeps, chains, seed):
         "rhat_log_lik": round(float(post.rhat_log_lik), 4), "start_k": start_k,
         "per_chain_k_occupied_mode": [int(np.bincount(kd[c]).argmax()) for c in range(kd.shape[0])],
         "acceptance": {m: (None if math.isnan(v) else round(v, 4)) for m, v in post.acceptance().items()
-                       if m in ("split", "merge", "birth", "death", "junk_birth", "junk_death")},
+                       if m in ("split", "merge", "birth", "death", "junk_birth", "junk_death", "csplit", "cmerge",
+                                "crepartition")},
+        "mean_log_post_per_chain": [round(float(post.log_post[c, post.draw_index].mean()), 1)
+                                    for c in range(post.chains)],
+        # occupied components as thin as a single scan ring (b below twice its floor), per draw
+        "ring_pieces_per_chain": [round(float(v), 2) for v in _ring_pieces(post, priors)],
         "converged": bool(ok),
     }, post
 
 
-def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="fixed"):
+def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", priors=None, collapsed=False):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -97,11 +118,11 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="fixed")
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            sel = select_k(X, range(1, 9), seed=0, threads=1, thickness=em_thickness)
+            sel = select_k(X, range(1, 9), priors, seed=0, threads=1, thickness=em_thickness)
         em_s = time.perf_counter() - t0
         attempts = []
         for sw in ladder:
-            a, _ = _attempt(X, sel, sw, chains, seed)
+            a, _ = _attempt(X, sel, sw, chains, seed, priors, collapsed)
             attempts.append(a)
             print(f"  {label:12s} N={X.shape[0]:5d} sweeps={sw:5d} {a['seconds']:6.1f}s  R-hat(k)={a['rhat_k']} "
                   f"ESS(k)={a['ess_k']} agree={a['agree']} p(k)={a['k_occupied_posterior']} "
@@ -113,16 +134,19 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="fixed")
                      "attempts": attempts, "converged_sweeps": conv["sweeps"] if conv else None,
                      "converged_seconds": conv["seconds"] if conv else None,
                      "target_met": bool(conv and conv["seconds"] <= 30.0)})
+    from bayesdock.priors import PlanePriors
+
     out = {"schema": "bayesdock.bench.rj_convergence/1", "em_thickness": em_thickness,
+           "priors": (priors or PlanePriors()).to_dict(), "collapsed": bool(collapsed),
            "criteria": {"rhat_k_max": RHAT_MAX, "ess_k_min": ESS_MIN},
            "chains": chains, "ladder": list(ladder), "scenes": rows,
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
     if frame:
-        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness)
+        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness, priors, collapsed)
     return out
 
 
-def _frame(chains, seed, sweeps, em_thickness="fixed"):
+def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=False):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -134,10 +158,11 @@ def _frame(chains, seed, sweeps, em_thickness="fixed"):
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        sel = select_k(X, range(1, 9), seed=0, thickness=em_thickness)
+        sel = select_k(X, range(1, 9), priors, seed=0, thickness=em_thickness)
     em_s = time.perf_counter() - t0
     t1 = time.perf_counter()
-    post = sample_planes(X, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False)
+    post = sample_planes(X, priors, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False,
+                         collapsed=collapsed)
     rj_s = time.perf_counter() - t1
     ms = post.model_set()
     res = {"file": str(path.relative_to(ROOT)), "n_points": int(X.shape[0]), "sweeps": sweeps,
@@ -152,7 +177,7 @@ def _frame(chains, seed, sweeps, em_thickness="fixed"):
     return res
 
 
-def family_check(sweeps=2000, seed=17):
+def family_check(sweeps=2000, seed=17, collapsed=False):
     """docs/rjmcmc_plane.md §8's synthetic scene (2 walls, a box face: 3 planes, N = 520) under both
     thickness families: one chain each from EM's selected K; occupied-k distribution after burn-in."""
     import warnings
@@ -173,7 +198,7 @@ def family_check(sweeps=2000, seed=17):
     out = {"scene": "tests/test_plane3d.py::_scene (2 walls 4 m and 2.5 m, a 0.4 m box face, 10 clutter points)",
            "n_points": int(X.shape[0]), "true_planes": 3, "em_k": int(sel.best_k), "sweeps": sweeps, "families": {}}
     for fam in ("free", "fixed"):
-        model = P.make_model(X, pr, thickness=fam, library=lib)
+        model = P.make_model(X, pr, thickness=fam, library=lib, tune=P.collapsed_tune() if collapsed else None)
         rng = np.random.default_rng(seed)
         t0 = time.perf_counter()
         o = P.run_chain(rng, model, P.state_from_em(rng, model, sel.fits[sel.best_k]), sweeps, burn=sweeps // 2)
@@ -196,21 +221,31 @@ def main(argv=None):
     ap.add_argument("--no-frame", action="store_true", help="skip the 15k-point frame")
     ap.add_argument("--family-only", action="store_true",
                     help="only the free-vs-fixed thickness comparison on the synthetic 3-plane scene")
-    ap.add_argument("--em-thickness", choices=("fixed", "free"), default="fixed",
-                    help="family of the EM fits the chains start from (default: the pipeline's, fixed)")
+    ap.add_argument("--em-thickness", choices=("fixed", "free"), default=None,
+                    help="family of the EM fits the chains start from (default: the pipeline's, "
+                         "bayesdock.pipeline.RJ_START_THICKNESS)")
+    ap.add_argument("--collapsed", action="store_true",
+                    help="with the collapsed split/merge, re-partition and vertical split (docs/rjmcmc_plane.md §14)")
+    ap.add_argument("--b-crit", type=float, default=None,
+                    help="lower truncation of b (m^2) for EM and the sampler (default: PlanePriors')")
     ap.add_argument("--out", default=str(ROOT / "reports" / "rj_convergence.json"))
     a = ap.parse_args(argv)
     ladder = [int(v) for v in a.ladder.split(",") if v.strip()]
+    from bayesdock.pipeline import RJ_START_THICKNESS
+    from bayesdock.priors import PlanePriors
+
+    em_thickness = a.em_thickness or RJ_START_THICKNESS
+    priors = None if a.b_crit is None else PlanePriors(b_crit=a.b_crit)
     if a.family_only:
-        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check()}
+        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check(collapsed=a.collapsed)}
         from bayesdock.result import write_json
 
         write_json(a.out, res)
         print(f"wrote {a.out}")
         return
     res = run(ladder, chains=a.chains, seed=a.seed, quick=a.quick, frame=not a.no_frame,
-              em_thickness=a.em_thickness)
-    res["family"] = family_check()
+              em_thickness=em_thickness, priors=priors, collapsed=a.collapsed)
+    res["family"] = family_check(collapsed=a.collapsed)
     from bayesdock.result import write_json
 
     write_json(a.out, res)
