@@ -313,29 +313,14 @@ def _log_norm(a, t, b):
 
 @njit
 def _pointwise_kernel(xs, ys, zs, lj, par, out):
-    """``out[s, i]`` = log of the mixture density of point i under draw ``par[s]`` (NaN rows absent)."""
-    n = xs.shape[0]
+    """``out[s, i]`` = log of the mixture density of point i under draw ``par[s]`` (rows beyond the
+    draw's k are NaN)."""
+    noarg = np.empty(0, dtype=np.int64)
     for s in range(par.shape[0]):
-        k1 = par.shape[1]
-        logc0 = math.log(par[s, 0, W])
-        for i in range(n):
-            out[s, i] = logc0 + lj[i]
-        for j in range(1, k1):
-            if math.isnan(par[s, j, MX]):
-                continue
-            mxj, myj, mzj = par[s, j, MX], par[s, j, MY], par[s, j, MZ]
-            c0, s1 = math.cos(par[s, j, TH]), math.sin(par[s, j, TH])
-            iaj, itj, ibj = 1.0 / par[s, j, A], 1.0 / par[s, j, T], 1.0 / par[s, j, B]
-            lcj = math.log(par[s, j, W]) + _log_norm(par[s, j, A], par[s, j, T], par[s, j, B])
-            for i in range(n):
-                ux = xs[i] - mxj
-                uy = ys[i] - myj
-                uz = zs[i] - mzj
-                ud = c0 * ux + s1 * uy
-                un = c0 * uy - s1 * ux
-                v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
-                m = max(out[s, i], v)
-                out[s, i] = m + math.log(math.exp(out[s, i] - m) + math.exp(v - m))
+        k = 0
+        while k + 1 < par.shape[1] and not math.isnan(par[s, k + 1, MX]):
+            k += 1
+        _mix_points(xs, ys, zs, lj, k, par[s], noarg, out[s])
 
 
 def pointwise_log_lik(model: "PlaneModel", draws) -> np.ndarray:
@@ -1488,12 +1473,16 @@ def _merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk
 
 
 @njit
-def _mix_pass(xs, ys, zs, lj, k, par, amax):
-    """Mixture log likelihood ``sum_i log sum_c w_c f_c(x_i)`` (junk c = 0, allocations summed out);
-    each point's most probable component (0..k) into ``amax`` (N,).  Blocks of ``SUB`` points with
-    the allocation pass's density block and vectorisable exponential."""
+def _mix_points(xs, ys, zs, lj, k, par, amax, out):
+    """Mixture log likelihood ``sum_i log sum_c w_c f_c(x_i)`` (junk c = 0, allocations summed out).
+
+    Each point's most probable component (0..k) goes to ``amax`` and its log density to ``out``
+    (both (N,), or empty to skip).  Blocks of ``SUB`` points with the allocation pass's density
+    block and vectorisable exponential.
+    """
     n = xs.shape[0]
     k1 = k + 1
+    keep = out.shape[0] > 0
     mu, cs, sn, ia, it, ib, logc = _comp_consts(k, par)
     flat = np.empty(k1 * SUB)
     ibuf = np.empty(k1 * SUB, dtype=np.int64)
@@ -1507,8 +1496,17 @@ def _mix_pass(xs, ys, zs, lj, k, par, amax):
             sm = 0.0
             for j in range(k1):
                 sm += flat[j * m + i]
-            tot += mx[i] + math.log(sm)
+            v = mx[i] + math.log(sm)
+            tot += v
+            if keep:
+                out[s0 + i] = v
     return tot
+
+
+@njit
+def _mix_pass(xs, ys, zs, lj, k, par, amax):
+    """:func:`_mix_points` without the per-point densities."""
+    return _mix_points(xs, ys, zs, lj, k, par, amax, np.empty(0))
 
 
 @njit
@@ -2711,10 +2709,7 @@ def collapsed_move(rng, model: PlaneModel, state: PlaneState):
                                           np.empty_like(s.par), counts)
     s.k = int(kk[0])
     if acc:
-        nch = max(1, -(-n // CHUNK))
-        _alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, s.z, s.k, s.par,
-                    s.stats, model.pri, np.empty(n), np.zeros((nch, model.k_max + 1, NSTAT)), np.zeros(nch),
-                    np.zeros((model.k_max + 1, 8)))
+        s, _ = allocation_move(rng, model, s)
     return s, _info(mid, acc, lr)
 
 
