@@ -422,10 +422,13 @@ class PlanePosterior:
             bd = self.info[:, di, 4]
             ms = self.info[:, di, 7]
             jk = self.info[:, di, 10] if self.info.shape[2] > 10 else np.zeros_like(sm)
-            cs = self.info[:, di, 13] if self.info.shape[2] > 13 else np.zeros_like(sm)
+            # the collapsed moves (i), (j) record move -1 when they are off (the default)
+            ran = self.info.shape[2] > 13 and bool(np.any(self.info[:, di, 12] >= 0))
+            cs = self.info[:, di, 13] if ran else np.zeros_like(sm)
+            rates = (sm, bd, ms, jk, cs) if ran else (sm, bd, ms, jk)
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
                      "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
-                     "acceptance": (sm + bd + ms + jk + cs) / 5.0, "accept_split_merge": sm,
+                     "acceptance": sum(rates) / len(rates), "accept_split_merge": sm,
                      "accept_birth_death": bd, "accept_merge_split": ms, "accept_junk_birth_death": jk,
                      "accept_collapsed_split_merge": cs}
             with warnings.catch_warnings():
