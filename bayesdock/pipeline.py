@@ -33,7 +33,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
-             em_thickness: str | None = None, collapsed: bool = False) -> dict:
+             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -59,7 +59,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The previous scan's components (mean, yaw, a, b) moved into this
         frame by odometry: a start for EM (priors from the last scan); used
         by the closed loop.
-    checkpoint, checkpoint_every, resume, thickness, collapsed
+    checkpoint, checkpoint_every, resume, thickness, collapsed, mode_jump
         RJMCMC only: passed to :func:`samplers.rjmcmc.sample_planes`.
     em_thickness : {"fixed", "free"}, optional
         The EM fits' component family (:func:`bayesdock.em.fit_em`): with
@@ -112,7 +112,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         if checkpoint is not None or resume:
             kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
         posterior = sample_planes(X, priors, chains=chains, seed=rng.integers(2**63), init=sel,
-                                  progress=progress, thickness=thickness, collapsed=collapsed, **kw)
+                                  progress=progress, thickness=thickness, collapsed=collapsed,
+                                  mode_jump=mode_jump, **kw)
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         diag["thickness"] = thickness
         best = posterior.best_model()

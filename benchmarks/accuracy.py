@@ -55,10 +55,12 @@ import metrics  # noqa: E402  (the matching rule, shared with the benchmark suit
 EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
 #: RJMCMC methods: name -> the thickness family of the EM fits that start the chains (None: the pipeline's)
 RJ_METHODS = {"rjmcmc": None, "rjmcmc-free-starts": "free", "rjmcmc-fixed-starts": "fixed",
-              "rjmcmc-collapsed": None}
+              "rjmcmc-collapsed": None, "rjmcmc-jump": None}
 #: RJ methods that switch on the collapsed split/merge, re-partition and vertical split
 #: (``sample_planes(collapsed=True)``, docs/rjmcmc_plane.md §14)
 COLLAPSED_METHODS = {"rjmcmc-collapsed"}
+#: RJ methods that switch on the mode jump (``sample_planes(mode_jump=True)``, docs/rjmcmc_plane.md §15)
+JUMP_METHODS = {"rjmcmc-jump"}
 KINDS = metrics.KINDS
 
 
@@ -90,6 +92,7 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
                 raise SystemExit(f"unknown method {method!r} (known: {', '.join([*EM_METHODS, *RJ_METHODS])})")
             res = P.fit_scan(sc.points, method="rjmcmc", seed=0, standoff=standoff, chains=chains, sweeps=sweeps,
                              em_thickness=RJ_METHODS[method], collapsed=method in COLLAPSED_METHODS,
+                             mode_jump=method in JUMP_METHODS,
                              priors=None if k_max is None else PlanePriors(k_max=int(k_max)))
         sec = time.perf_counter() - t0
         counts, pairs, det_to_truth = match_scene(sc, res["objects"])
@@ -195,7 +198,8 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="em",
                     help="em, em-free, em-fixed (EM with that thickness family), rjmcmc, rjmcmc-free-starts, "
                          "rjmcmc-fixed-starts (the chains started from EM fits of that family), rjmcmc-collapsed "
-                         "(with the collapsed moves of docs/rjmcmc_plane.md §14), comma-separated")
+                         "(with the collapsed moves of docs/rjmcmc_plane.md §14), rjmcmc-jump (with the mode jump of §15), "
+                         "comma-separated")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--scene", choices=("random", "room"), default="random",
                     help="random: sim.simulate('random', seed); room: 360-degree rooms (the training's sensors)")

@@ -1,8 +1,9 @@
 """How long the plane RJ sampler needs to converge: 4 chains on ~1,000-point scenes and a 15k-point frame.
 
-Run: ``python benchmarks/rj_convergence.py [--quick] [--ladder 250,...] [--collapsed] [--b-crit B]``;
-writes ``reports/rj_convergence.json`` and prints a table.  ``--collapsed`` switches on
-the moves of docs/rjmcmc_plane.md §14 (``sample_planes(collapsed=True)``).  ``--b-crit`` sets the
+Run: ``python benchmarks/rj_convergence.py [--quick] [--ladder 250,...] [--collapsed] [--mode-jump]
+[--b-crit B]``; writes ``reports/rj_convergence.json`` and prints a table.  ``--collapsed`` switches on
+the moves of docs/rjmcmc_plane.md §14 (``sample_planes(collapsed=True)``), ``--mode-jump`` the mode
+jump of §15 (``sample_planes(mode_jump=True)``; its pilot runs are inside the timed attempt).  ``--b-crit`` sets the
 lower truncation of the vertical variance b (``PlanePriors.b_crit``) for EM and the
 sampler alike.  ``--family-only``: just the free- vs fixed-thickness p(k) on the
 synthetic 3-plane scene of docs/rjmcmc_plane.md §8.
@@ -11,7 +12,7 @@ Targets (issue #3): on a simulated scene of about 1,000 points, 4 chains
 converge — R-hat of k < 1.01 and bulk ESS of k >= 400 — in under 30 s; on a
 15,000-point frame a usable posterior in under 2 minutes.
 
-Method. Per scene, MAP-EM's ``select_k`` runs once (timed apart: it is the
+Method. Per scene, MAP-EM's ``select_k`` (K = 1..``--em-k-max``, default 8) runs once (timed apart: it is the
 chains' start, shared by every attempt). Then ``sample_planes`` runs with 4
 chains (one process per core, so 2 at a time on this 2-core machine) and
 ``sweeps`` from the ladder, each attempt from scratch, until the criteria hold;
@@ -71,12 +72,12 @@ def _ring_pieces(post, priors=None):
     return thin.sum(axis=2).mean(axis=1)
 
 
-def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False):
+def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False, mode_jump=False):
     from samplers.rjmcmc import sample_planes
 
     t0 = time.perf_counter()
     post = sample_planes(X, priors, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False,
-                         collapsed=collapsed)
+                         collapsed=collapsed, mode_jump=mode_jump)
     dt = time.perf_counter() - t0
     kd = post.k_occupied_draws
     agree = bool(np.all(kd == kd.flat[0]))
@@ -93,7 +94,7 @@ def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False):
         "per_chain_k_occupied_mode": [int(np.bincount(kd[c]).argmax()) for c in range(kd.shape[0])],
         "acceptance": {m: (None if math.isnan(v) else round(v, 4)) for m, v in post.acceptance().items()
                        if m in ("split", "merge", "birth", "death", "junk_birth", "junk_death", "csplit", "cmerge",
-                                "crepartition")},
+                                "crepartition", "jump")},
         "mean_log_post_per_chain": [round(float(post.log_post[c, post.draw_index].mean()), 1)
                                     for c in range(post.chains)],
         # occupied components as thin as a single scan ring (b below twice its floor), per draw
@@ -102,7 +103,8 @@ def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False):
     }, post
 
 
-def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", priors=None, collapsed=False):
+def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", priors=None, collapsed=False,
+        mode_jump=False, em_k_max=8):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -112,17 +114,18 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", 
     rows = []
     # warm-up: compile the sampler in this process and in the workers' cache
     Xw, _ = _scene_points("legs", None)
-    sample_planes(Xw[:300], chains=2, sweeps=20, seed=0, progress=False, processes=1)
+    sample_planes(Xw[:300], chains=2, sweeps=20, seed=0, progress=False, processes=1, collapsed=collapsed,
+                  mode_jump=mode_jump)
     for name, s in scenes:
         X, label = _scene_points(name, s)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            sel = select_k(X, range(1, 9), priors, seed=0, threads=1, thickness=em_thickness)
+            sel = select_k(X, range(1, em_k_max + 1), priors, seed=0, threads=1, thickness=em_thickness)
         em_s = time.perf_counter() - t0
         attempts = []
         for sw in ladder:
-            a, _ = _attempt(X, sel, sw, chains, seed, priors, collapsed)
+            a, _ = _attempt(X, sel, sw, chains, seed, priors, collapsed, mode_jump)
             attempts.append(a)
             print(f"  {label:12s} N={X.shape[0]:5d} sweeps={sw:5d} {a['seconds']:6.1f}s  R-hat(k)={a['rhat_k']} "
                   f"ESS(k)={a['ess_k']} agree={a['agree']} p(k)={a['k_occupied_posterior']} "
@@ -137,16 +140,17 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", 
     from bayesdock.priors import PlanePriors
 
     out = {"schema": "bayesdock.bench.rj_convergence/1", "em_thickness": em_thickness,
-           "priors": (priors or PlanePriors()).to_dict(), "collapsed": bool(collapsed),
+           "priors": (priors or PlanePriors()).to_dict(), "collapsed": bool(collapsed), "mode_jump": bool(mode_jump),
+           "em_k_max": int(em_k_max),
            "criteria": {"rhat_k_max": RHAT_MAX, "ess_k_min": ESS_MIN},
            "chains": chains, "ladder": list(ladder), "scenes": rows,
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
     if frame:
-        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness, priors, collapsed)
+        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness, priors, collapsed, mode_jump)
     return out
 
 
-def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=False):
+def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=False, mode_jump=False):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -162,7 +166,7 @@ def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=Fal
     em_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     post = sample_planes(X, priors, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False,
-                         collapsed=collapsed)
+                         collapsed=collapsed, mode_jump=mode_jump)
     rj_s = time.perf_counter() - t1
     ms = post.model_set()
     res = {"file": str(path.relative_to(ROOT)), "n_points": int(X.shape[0]), "sweeps": sweeps,
@@ -177,9 +181,10 @@ def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=Fal
     return res
 
 
-def family_check(sweeps=2000, seed=17, collapsed=False):
+def family_check(sweeps=2000, seed=17, collapsed=False, priors=None):
     """docs/rjmcmc_plane.md §8's synthetic scene (2 walls, a box face: 3 planes, N = 520) under both
-    thickness families: one chain each from EM's selected K; occupied-k distribution after burn-in."""
+    thickness families: one chain each from EM's selected K; occupied-k distribution after burn-in.
+    ``priors`` (default ``PlanePriors()``) serve EM and the sampler alike, as in :func:`run`."""
     import warnings
 
     sys.path.insert(0, str(ROOT / "tests"))
@@ -190,7 +195,7 @@ def family_check(sweeps=2000, seed=17, collapsed=False):
     from samplers.families import plane3d as P
 
     X, _, _ = _scene(np.random.default_rng(seed))
-    pr = PlanePriors()
+    pr = priors or PlanePriors()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         sel = select_k(X, range(1, 9), pr, seed=0)
@@ -226,6 +231,10 @@ def main(argv=None):
                          "bayesdock.pipeline.RJ_START_THICKNESS)")
     ap.add_argument("--collapsed", action="store_true",
                     help="with the collapsed split/merge, re-partition and vertical split (docs/rjmcmc_plane.md §14)")
+    ap.add_argument("--mode-jump", action="store_true",
+                    help="with the mode jump between pilot-run modes (docs/rjmcmc_plane.md §15)")
+    ap.add_argument("--em-k-max", type=int, default=8,
+                    help="largest K of the EM fits the chains start from (and the mode jump's pilots), default 8")
     ap.add_argument("--b-crit", type=float, default=None,
                     help="lower truncation of b (m^2) for EM and the sampler (default: PlanePriors')")
     ap.add_argument("--out", default=str(ROOT / "reports" / "rj_convergence.json"))
@@ -237,15 +246,16 @@ def main(argv=None):
     em_thickness = a.em_thickness or RJ_START_THICKNESS
     priors = None if a.b_crit is None else PlanePriors(b_crit=a.b_crit)
     if a.family_only:
-        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check(collapsed=a.collapsed)}
+        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check(collapsed=a.collapsed, priors=priors)}
         from bayesdock.result import write_json
 
         write_json(a.out, res)
         print(f"wrote {a.out}")
         return
     res = run(ladder, chains=a.chains, seed=a.seed, quick=a.quick, frame=not a.no_frame,
-              em_thickness=em_thickness, priors=priors, collapsed=a.collapsed)
-    res["family"] = family_check(collapsed=a.collapsed)
+              em_thickness=em_thickness, priors=priors, collapsed=a.collapsed, mode_jump=a.mode_jump,
+              em_k_max=a.em_k_max)
+    res["family"] = family_check(collapsed=a.collapsed, priors=priors)
     from bayesdock.result import write_json
 
     write_json(a.out, res)

@@ -425,12 +425,15 @@ class PlanePosterior:
             # the collapsed moves (i), (j) record move -1 when they are off (the default)
             ran = self.info.shape[2] > 13 and bool(np.any(self.info[:, di, 12] >= 0))
             cs = self.info[:, di, 13] if ran else np.zeros_like(sm)
-            rates = (sm, bd, ms, jk, cs) if ran else (sm, bd, ms, jk)
+            # the mode jump (k) likewise records move -1 when it is off (the default)
+            jran = self.info.shape[2] > 16 and bool(np.any(self.info[:, di, 15] >= 0))
+            mj = self.info[:, di, 16] if jran else np.zeros_like(sm)
+            rates = (sm, bd, ms, jk) + ((cs,) if ran else ()) + ((mj,) if jran else ())
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
                      "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
                      "acceptance": sum(rates) / len(rates), "accept_split_merge": sm,
                      "accept_birth_death": bd, "accept_merge_split": ms, "accept_junk_birth_death": jk,
-                     "accept_collapsed_split_merge": cs}
+                     "accept_collapsed_split_merge": cs, "accept_mode_jump": mj}
             with warnings.catch_warnings():
                 # ArviZ 0.x pends a deprecation of log_likelihood in sample_stats;
                 # it is a trace of the mixture log likelihood here, not pointwise values

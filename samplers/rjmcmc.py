@@ -229,7 +229,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
                   burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
                   progress: bool | None = None, prior_only: bool = False, box=None,
                   thickness: str = "free", checkpoint=None, checkpoint_every: int | None = None,
-                  resume: bool = False, collapsed: bool = False) -> PlanePosterior:
+                  resume: bool = False, collapsed: bool = False, mode_jump: bool = False) -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
 
     Parameters
@@ -286,6 +286,15 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         Off by default: they let the chains leave their EM starts, and under
         the default priors the chains then climb to pieces of single scan rings
         (p(k) towards k_max), at an O(NK) pass per attempt.
+    mode_jump : bool
+        Also run the mode jump (k) of ``docs/rjmcmc_plane.md`` §15: before the chains, a
+        short pilot run of the default sampler from each distinct EM start
+        (:data:`JUMP_PILOT_SWEEPS` sweeps, its own generator, a child of the seed's)
+        gives one mode each (:func:`plane3d.jump_library`); every sweep of every chain
+        then proposes a whole new state from one of those modes, which lets chains
+        started in different modes meet in the one the posterior prefers.  The pilots
+        are a deterministic function of the data and seed, so a resumed run rebuilds
+        the same library.
 
     Returns
     -------
@@ -322,6 +331,9 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
     model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library,
                                tune=plane3d.collapsed_tune() if collapsed else None)
+    if mode_jump:
+        model = plane3d.with_jump(model, jump_pilots(model, [starts[c % len(starts)] for c in range(chains)],
+                                                     np.random.default_rng(seed).spawn(chains + 1)[-1]))
     settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
                          prior_only=prior_only, thickness=thickness)
     if resume:
@@ -359,6 +371,26 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     post = PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
                                       seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
     return stack_chains(post, model)
+
+
+#: sweeps of each pilot run of the mode jump (the first third is its burn-in)
+JUMP_PILOT_SWEEPS = 300
+
+
+def jump_pilots(model, fits, rng, sweeps: int = JUMP_PILOT_SWEEPS):
+    """The mode jump's library (``docs/rjmcmc_plane.md`` §15) from pilot runs of ``model``'s sampler.
+
+    One run of ``sweeps`` sweeps from each distinct fit in ``fits`` (in order, all on ``rng``),
+    its last two thirds kept; :func:`plane3d.jump_library` turns each into a mode.
+    """
+    seen, runs = set(), []
+    for fit in fits:
+        if id(fit) in seen:
+            continue
+        seen.add(id(fit))
+        state = plane3d.state_from_em(rng, model, fit)
+        runs.append(plane3d.run_chain(rng, model, state, int(sweeps), burn=int(sweeps) // 3))
+    return plane3d.jump_library(model, runs)
 
 
 def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = None) -> PlanePosterior:

@@ -40,7 +40,7 @@ and so are pure: ``(rng, state) -> (new state, info)``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,6 +59,7 @@ __all__ = [
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
     "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE", "collapsed_split_log_ratio",
     "collapsed_merge_log_ratio", "collapsed_repartition_log_ratio", "collapsed_move", "collapsed_tune",
+    "jump_library", "with_jump", "jump_log_q", "jump_draw", "mode_jump_log_ratio", "mode_jump_move", "JLW",
 ]
 
 MX, MY, MZ, TH, A, B, W, T = 0, 1, 2, 3, 4, 5, 6, 7
@@ -72,13 +73,14 @@ SUB = 128
 #: move ids (rows of the proposed/accepted counts)
 MOVES = ("weights", "mean", "yaw", "a", "b", "allocation", "beta_a", "beta_b",
          "split", "merge", "birth", "death", "merge_split", "t", "beta_t", "junk_birth", "junk_death",
-         "csplit", "cmerge", "crepartition")
+         "csplit", "cmerge", "crepartition", "jump")
 (M_WEIGHTS, M_MEAN, M_YAW, M_A, M_B, M_ALLOC, M_BETA_A, M_BETA_B, M_SPLIT, M_MERGE, M_BIRTH, M_DEATH,
- M_MERGESPLIT, M_T, M_BETA_T, M_JBIRTH, M_JDEATH, M_CSPLIT, M_CMERGE, M_CREPART) = range(20)
+ M_MERGESPLIT, M_T, M_BETA_T, M_JBIRTH, M_JDEATH, M_CSPLIT, M_CMERGE, M_CREPART, M_JUMP) = range(21)
 #: length of a sweep's move record: (move, accepted, log ratio) for split/merge,
 #: birth/death, merge-split and junk birth/death; then the collapsed moves (i) and
-#: (j): (the last attempt's move, the fraction of attempts accepted, its log ratio)
-NINFO = 15
+#: (j): (the last attempt's move, the fraction of attempts accepted, its log ratio); then the
+#: mode jump (k): (its move id or -1 when it did not run, the fraction of attempts accepted, the last log ratio)
+NINFO = 18
 NMOVES = len(MOVES)
 
 # prior constants vector ``pri``
@@ -101,10 +103,12 @@ THICKNESS = ("fixed", "free")
 #: the numbers of collapsed split/merge attempts (i) and of collapsed re-partitions
 #: (j) per sweep (0: off, the default; :func:`collapsed_tune` switches them on)
 #: and the probability that (i) and (j) use the vertical map
-#: (:func:`_split_map_any`) instead of the horizontal one
-DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0, 0.25, 0.5, 0.0, 0.0, 0.5])
-T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB, T_SDT, T_DD, T_CSM, T_CRP, T_VERT = range(13)
-NTUNE = 13
+#: (:func:`_split_map_any`) instead of the horizontal one; last, the number of mode-jump
+#: attempts (k) per sweep (0: off, the default; they need a mode library, :func:`jump_library`)
+DEFAULT_TUNE = np.array([0.12, 0.25, 0.5, 0.5, 0.2, 0.05, 1.0, 0.0, 0.25, 0.5, 0.0, 0.0, 0.5, 0.0])
+(T_SDTH, T_SDB, T_TAUN, T_TAUZ, T_EPSTH, T_QFLOOR, T_JACW, T_MSPROB, T_SDT, T_DD, T_CSM, T_CRP, T_VERT,
+ T_JUMP) = range(14)
+NTUNE = 14
 #: attempts per sweep of (i) and (j) when switched on (docs/rjmcmc_plane.md §14)
 COLLAPSED_ATTEMPTS = (4, 2)
 
@@ -1672,6 +1676,216 @@ def _collapsed_repartition(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, 
 
 
 # ----------------------------------------------------------------------------
+# mode jump (k): an independence proposal from pilot-run modes, allocations summed out
+# ----------------------------------------------------------------------------
+
+#: columns of a mode-jump library row (one component of one mode): centre (mx, my, mz, yaw, log a,
+#: log b, log t), scales (sd along the centre's d, n and z, the yaw's sd, sds of log a, log b, log t),
+#: the row's constant log normaliser, its Dirichlet parameter, the yaw's von Mises concentration (in 2 theta)
+JC, JS, JK0, JALPHA, JKAPPA = 0, 7, 14, 15, 16
+JLW = 17
+#: columns of a mode row: first library row, k, the junk's Dirichlet parameter, the mode's constant
+JM_OFF, JM_K, JM_ALPHA0, JM_CONST = 0, 1, 2, 3
+#: largest k a mode may have (the proposal density sums over k! labellings by a 2^k subset recursion)
+JUMP_KMAX = 12
+
+
+@njit
+def _jump_comp_logq(p, jr, pri):
+    """Log density of one component row ``p`` under library row ``jr`` (NaN-free rows only)."""
+    th = jr[JC + 3]
+    c = math.cos(th)
+    s = math.sin(th)
+    dx = p[MX] - jr[JC + 0]
+    dy = p[MY] - jr[JC + 1]
+    dz = p[MZ] - jr[JC + 2]
+    ed = (c * dx + s * dy) / jr[JS + 0]
+    en = (-s * dx + c * dy) / jr[JS + 1]
+    ez = dz / jr[JS + 2]
+    lq = jr[JK0] - 0.5 * (ed * ed + en * en + ez * ez) + jr[JKAPPA] * math.cos(2.0 * (p[TH] - th))
+    if not (p[A] >= pri[P_ACRIT] and p[B] >= pri[P_BCRIT]):
+        return -np.inf
+    la = math.log(p[A])
+    lb = math.log(p[B])
+    ea = (la - jr[JC + 4]) / jr[JS + 4]
+    eb = (lb - jr[JC + 5]) / jr[JS + 5]
+    lq += -0.5 * (ea * ea + eb * eb) - la - lb
+    if pri[P_FREE] != 0.0:
+        if not p[T] >= pri[P_TCRIT]:
+            return -np.inf
+        lt = math.log(p[T])
+        et = (lt - jr[JC + 6]) / jr[JS + 6]
+        lq += -0.5 * et * et - lt
+    return lq
+
+
+@njit
+def _log_perm(G, k, f):
+    """log of the permanent of ``exp(G[:k, :k])`` (the sum over the k! labellings), by the subset
+    recursion log f(S) = logsumexp_{l in S} (log f(S - l) + G[|S| - 1, l]) in the log domain (no
+    under- or overflow whatever the entries' scale). ``f`` is scratch of length 2^k."""
+    full = (1 << k) - 1
+    f[0] = 0.0
+    for mask in range(1, full + 1):
+        j = -1
+        mm = mask
+        while mm:
+            j += mm & 1
+            mm >>= 1
+        mx = -np.inf
+        for l in range(k):
+            if mask & (1 << l):
+                v = f[mask ^ (1 << l)] + G[j, l]
+                if v > mx:
+                    mx = v
+        if mx == -np.inf:
+            f[mask] = -np.inf
+            continue
+        s = 0.0
+        for l in range(k):
+            if mask & (1 << l):
+                v = f[mask ^ (1 << l)] + G[j, l]
+                if v > -np.inf:
+                    s += math.exp(v - mx)
+        f[mask] = mx + math.log(s)
+    return f[full]
+
+
+@njit
+def _jump_logq(par, k, jlib, jmodes, pri):
+    """Log density of the state ``(k, par)`` (rows 0..k, junk first) under the mode-jump proposal:
+    an equal mixture over the modes with ``k`` components of Dirichlet weights times independent
+    components, each symmetrised over the k! labellings (docs/rjmcmc_plane.md §15)."""
+    nm = jmodes.shape[0]
+    if k > JUMP_KMAX or nm == 0:
+        return -np.inf
+    G = np.empty((k, k))
+    f = np.empty(1 << k)
+    lw0 = math.log(par[0, W])
+    best = -np.inf
+    vals = np.full(nm, -np.inf)
+    for m in range(nm):
+        if int(jmodes[m, JM_K]) != k:
+            continue
+        off = int(jmodes[m, JM_OFF])
+        for j in range(k):
+            lwj = math.log(par[j + 1, W])
+            for l in range(k):
+                jr = jlib[off + l]
+                G[j, l] = _jump_comp_logq(par[j + 1], jr, pri) + (jr[JALPHA] - 1.0) * lwj - math.lgamma(jr[JALPHA])
+        v = jmodes[m, JM_CONST] + (jmodes[m, JM_ALPHA0] - 1.0) * lw0 + _log_perm(G, k, f)
+        vals[m] = v
+        if v > best:
+            best = v
+    if best == -np.inf:
+        return -np.inf
+    s = 0.0
+    for m in range(nm):
+        if vals[m] > -np.inf:
+            s += math.exp(vals[m] - best)
+    return best + math.log(s) - math.log(nm)
+
+
+@njit
+def _rtrunc_lognormal(rng, m, s, lo):
+    """exp(x), x ~ N(m, s^2) truncated to x >= log(lo), by rejection (the library keeps m >= log lo)."""
+    llo = math.log(lo)
+    for _ in range(100000):
+        x = m + s * rng.standard_normal()
+        if x >= llo:
+            return max(math.exp(x), lo)  # exp(log lo) may round below lo
+    return lo  # not reached when m >= log lo (acceptance >= 1/2)
+
+
+@njit
+def _jump_draw(rng, jlib, jmodes, mi, pri, out):
+    """Draw a state of mode ``mi`` into ``out`` (rows 0..k; the rest NaN), components in a uniformly
+    random order. Returns k."""
+    k = int(jmodes[mi, JM_K])
+    off = int(jmodes[mi, JM_OFF])
+    out[:, :] = np.nan
+    perm = np.arange(k)
+    for i in range(k - 1, 0, -1):
+        r = rng.integers(0, i + 1)
+        tmp = perm[i]
+        perm[i] = perm[r]
+        perm[r] = tmp
+    g0 = rng.gamma(jmodes[mi, JM_ALPHA0], 1.0)
+    tot = g0
+    for j in range(k):
+        jr = jlib[off + perm[j]]
+        row = out[j + 1]
+        th = jr[JC + 3]
+        c = math.cos(th)
+        s = math.sin(th)
+        ed = jr[JS + 0] * rng.standard_normal()
+        en = jr[JS + 1] * rng.standard_normal()
+        row[MX] = jr[JC + 0] + c * ed - s * en
+        row[MY] = jr[JC + 1] + s * ed + c * en
+        row[MZ] = jr[JC + 2] + jr[JS + 2] * rng.standard_normal()
+        row[TH] = _wrap_pi(0.5 * rvonmises(rng, 2.0 * th, jr[JKAPPA]))
+        row[A] = _rtrunc_lognormal(rng, jr[JC + 4], jr[JS + 4], pri[P_ACRIT])
+        row[B] = _rtrunc_lognormal(rng, jr[JC + 5], jr[JS + 5], pri[P_BCRIT])
+        if pri[P_FREE] != 0.0:
+            row[T] = _rtrunc_lognormal(rng, jr[JC + 6], jr[JS + 6], pri[P_TCRIT])
+        else:
+            row[T] = pri[P_GAMMA] * row[A]
+        g = rng.gamma(jr[JALPHA], 1.0)
+        row[W] = g
+        tot += g
+    out[0, W] = g0 / tot
+    for j in range(k):
+        out[j + 1, W] /= tot
+    return k
+
+
+@njit
+def _modejump_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, box, jlib, jmodes, ll0, k2, newpar, amax2):
+    """Log ratio of the mode jump from ``(k, par)`` to the drawn ``(k2, newpar)``; and the latter's
+    mixture log likelihood. The ratio is p(theta') q(theta) / (p(theta) q(theta')): the proposal does not
+    depend on the current state, so no Jacobian enters (the pair (theta, theta') maps to (theta', theta))."""
+    for j in range(1, k2 + 1):
+        r = newpar[j]
+        if not _in_box(r[MX], r[MY], r[MZ], box) or not (r[W] > 0.0):
+            return -np.inf, ll0
+    if not (newpar[0, W] > 0.0):
+        return -np.inf, ll0
+    lq2 = _jump_logq(newpar, k2, jlib, jmodes, pri)
+    lq1 = _jump_logq(par, k, jlib, jmodes, pri)
+    if not (lq2 > -np.inf) or not (lq1 > -np.inf):
+        return -np.inf, ll0
+    lp2pr = _log_prior(k2, newpar, hyp, pri, logpk)
+    if not (lp2pr > -np.inf):
+        return -np.inf, ll0
+    ll2 = _mix_pass(xs, ys, zs, lj, k2, newpar, amax2)
+    lp1 = ll0 + _log_prior(k, par, hyp, pri, logpk)
+    return (ll2 + lp2pr - lq2) - (lp1 - lq1), ll2
+
+
+@njit
+def _modejump(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, box, jlib, jmodes, llc, amax, amax2,
+              newpar, counts):
+    """One mode jump (k). Like (i), it leaves z and stats to the caller. Returns ``(accepted, log ratio)``."""
+    nm = jmodes.shape[0]
+    if nm == 0:
+        return False, np.nan
+    mi = rng.integers(0, nm)
+    k2 = _jump_draw(rng, jlib, jmodes, mi, pri, newpar)
+    k = kk[0]
+    lr, ll2 = _modejump_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, box, jlib, jmodes, llc[0], k2, newpar,
+                             amax2)
+    counts[M_JUMP, 0] += 1
+    acc = lr >= 0.0 or math.log(rng.random()) < lr
+    if acc:
+        par[:, :] = newpar
+        kk[0] = k2
+        llc[0] = ll2
+        amax[:] = amax2
+        counts[M_JUMP, 1] += 1
+    return acc, lr
+
+
+# ----------------------------------------------------------------------------
 # birth / death of empty components
 # ----------------------------------------------------------------------------
 
@@ -2028,18 +2242,21 @@ def _log_prior(k, par, hyp, pri, logpk):
 
 
 @njit
-def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
+def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd, jlib, jmodes,
            kk, par, z, stats, hyp,
            newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp, counts, info, mpar, mstats, mz, pu,
            amax, amax2, amax3, llc):
     """One sweep: (e) split/merge, (f) birth/death, (h) junk birth/death, (g) merge-split,
-    (i) collapsed split/merge and (j) collapsed re-partitions (``tune[T_CSM]`` and
-    ``tune[T_CRP]`` attempts, then the allocations redrawn if one was accepted), (a) weights, (b) component parameters, (d) hyperparameters, (c) allocations.
+    (k) mode jumps (``tune[T_JUMP]`` attempts, when the model has a mode library), (i) collapsed
+    split/merge and (j) collapsed re-partitions (``tune[T_CSM]`` and ``tune[T_CRP]`` attempts);
+    then the allocations redrawn if one of (i), (j), (k) was accepted; (a) weights, (b) component
+    parameters, (d) hyperparameters, (c) allocations.
     Returns the log likelihood (allocations integrated out) at the final parameters.
 
     ``info`` (NINFO,): split/merge (move, accepted, log ratio), birth/death (same),
     merge-split (same), junk birth/death (same), collapsed split/merge (the last attempt's move,
-    the fraction accepted, its log ratio).  ``mpar``, ``mstats``, ``mz``, ``pu``, ``amax``, ``amax2``,
+    the fraction accepted, its log ratio), mode jump (its move id or -1, the fraction accepted,
+    the last log ratio).  ``mpar``, ``mstats``, ``mz``, ``pu``, ``amax``, ``amax2``,
     ``amax3`` (N,) int and ``llc`` (1,) are scratch.
     """
     n = xs.shape[0]
@@ -2052,12 +2269,29 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib
                  mpar, mstats, mz, newpar, newstats, idx, side, ualloc, u, pu, counts, info[6:9])
     ncs = int(tune[T_CSM])
     ncr = int(tune[T_CRP])
+    njp = int(tune[T_JUMP]) if jmodes.shape[0] > 0 else 0
     info[12] = -1.0
     info[13] = 0.0
     info[14] = np.nan
-    if ncs + ncr > 0 and kmax > 1:
+    info[15] = -1.0
+    info[16] = 0.0
+    info[17] = np.nan
+    nacc = 0
+    if ncs + ncr + njp > 0:
         llc[0] = _mix_pass(xs, ys, zs, lj, kk[0], par, amax)
-        nacc = 0
+    if njp > 0:
+        nj = 0
+        for r in range(njp):
+            acc, lr = _modejump(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, box, jlib, jmodes, llc,
+                                amax, amax2, newpar, counts)
+            info[17] = lr
+            if acc:
+                nj += 1
+        info[15] = M_JUMP
+        info[16] = nj / njp
+        nacc += nj
+    if ncs + ncr > 0 and kmax > 1:
+        ncol = 0
         for r in range(ncs + ncr):
             if r < ncs:
                 mid, acc, lr = _collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune,
@@ -2069,10 +2303,11 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib
             info[12] = mid
             info[14] = lr
             if acc:
-                nacc += 1
-        info[13] = nacc / (ncs + ncr)
-        if nacc > 0:  # the moves left z and stats behind: redraw them given the new parameters
-            _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, kk[0], par, stats, pri, U, cstats, cll, comp)
+                ncol += 1
+        info[13] = ncol / (ncs + ncr)
+        nacc += ncol
+    if nacc > 0:  # the moves left z and stats behind: redraw them given the new parameters
+        _alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, kk[0], par, stats, pri, U, cstats, cll, comp)
     k = kk[0]
     _gibbs_weights(rng, k, par, stats, pri)
     counts[M_WEIGHTS, 0] += 1
@@ -2086,7 +2321,7 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib
 
 
 @njit
-def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
+def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd, jlib, jmodes,
          kk, par, z, stats, hyp, it0, n_sweeps, burn, thin,
          out_k, out_ll, out_lp, out_hyp, out_par, out_info, counts):
     """Run sweeps ``it0 .. it0 + n_sweeps - 1`` of a chain.
@@ -2120,7 +2355,7 @@ def _run(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, 
     amax3 = np.empty(n, dtype=np.int64)
     llc = np.empty(1)
     for it in range(it0, it0 + n_sweeps):
-        ll = _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd,
+        ll = _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib, libsd, jlib, jmodes,
                     kk, par, z, stats, hyp, newpar, newstats, idx, side, ualloc, u, U, cstats, cll, comp,
                     counts, info, mpar, mstats, mz, pu, amax, amax2, amax3, llc)
         k = kk[0]
@@ -2173,6 +2408,11 @@ class PlaneModel:
     libsd : ndarray of shape (L, 6)
         Their proposal scales: sd of the horizontal and vertical mean, of the
         yaw, of log a, log b, log t.
+    jlib : ndarray of shape (R, JLW)
+        The mode jump's (k) library: one row per component of each mode (see ``JC`` ...;
+        R = 0: the move is off).
+    jmodes : ndarray of shape (M, 4)
+        Its modes: first row in ``jlib``, k, the junk's Dirichlet parameter, constant.
     """
 
     xs: np.ndarray
@@ -2192,6 +2432,8 @@ class PlaneModel:
     priors: PlanePriors
     lib: np.ndarray
     libsd: np.ndarray
+    jlib: np.ndarray = field(default_factory=lambda: np.zeros((0, JLW)))
+    jmodes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     @property
     def k_max(self) -> int:
@@ -2215,7 +2457,7 @@ class PlaneModel:
     def kernel_args(self):
         """The model arrays in the order the kernels take them."""
         return (self.xs, self.ys, self.zs, self.xc, self.yc, self.zc, self.lj, self.c0, self.box, self.pri,
-                self.logpk, self.k_max, self.tune, self.lib, self.libsd)
+                self.logpk, self.k_max, self.tune, self.lib, self.libsd, self.jlib, self.jmodes)
 
 
 def default_box(points, margin_rel: float = 0.1, margin_abs: float = 0.1) -> np.ndarray:
@@ -2692,17 +2934,24 @@ def collapsed_repartition_log_ratio(model: PlaneModel, state: PlaneState, i: int
     return float(lr), newpar, pu
 
 
+def _collapsed_setup(model: PlaneModel, state: PlaneState):
+    """A copy of ``state`` and the scratch of a move on the collapsed target: ``(s, kk, counts, llc, amax)``
+    with the copy's mixture log likelihood in ``llc[0]`` and its most probable components in ``amax``."""
+    s = state.copy()
+    kk = np.array([s.k], dtype=np.int64)
+    counts = np.zeros((NMOVES, 2), dtype=np.int64)
+    llc = np.empty(1)
+    amax = np.empty(model.n, dtype=np.int64)
+    llc[0] = _mix_pass(model.xs, model.ys, model.zs, model.lj, s.k, s.par, amax)
+    return s, kk, counts, llc, amax
+
+
 def collapsed_move(rng, model: PlaneModel, state: PlaneState):
     """One collapsed split-or-merge (i), then (if accepted) the allocations redrawn given the new
     parameters (the Gibbs step that makes the pair a valid kernel on the joint). Returns
     ``(new state, info)``; the input is not changed."""
-    s = state.copy()
+    s, kk, counts, llc, amax = _collapsed_setup(model, state)
     n = model.n
-    kk = np.array([s.k], dtype=np.int64)
-    counts = np.zeros((NMOVES, 2), dtype=np.int64)
-    llc = np.empty(1)
-    amax = np.empty(n, dtype=np.int64)
-    llc[0] = _mix_pass(model.xs, model.ys, model.zs, model.lj, s.k, s.par, amax)
     mid, acc, lr = _collapsed_split_merge(rng, model.xs, model.ys, model.zs, model.lj, kk, s.par, s.hyp, model.pri,
                                           model.logpk, model.k_max, model.tune, model.box, llc, amax,
                                           np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(NU),
@@ -2711,6 +2960,152 @@ def collapsed_move(rng, model: PlaneModel, state: PlaneState):
     if acc:
         s, _ = allocation_move(rng, model, s)
     return s, _info(mid, acc, lr)
+
+
+# ----------------------------------------------------------------------------
+# the mode jump (k): its library from pilot runs, and pure wrappers
+# ----------------------------------------------------------------------------
+
+#: the mode jump's proposal scales: the pilot draws' sds times this
+JUMP_INFLATE = 1.2
+#: the Dirichlet concentration of the weights: the pilot's (method of moments) times this
+JUMP_CONC = 0.7
+#: fewest pilot draws with the pilot's most frequent k for a mode to be kept
+JUMP_MIN_DRAWS = 20
+
+
+def _relabel_to(ref, rows):
+    """Order of ``rows`` (k, NPAR) that best matches ``ref`` (k, NPAR) (Hungarian on place: a leg's yaw is noise)."""
+    from scipy.optimize import linear_sum_assignment
+
+    d = ((rows[:, None, MX:MZ + 1] - ref[None, :, MX:MZ + 1]) ** 2).sum(axis=2)
+    r, c = linear_sum_assignment(d)
+    order = np.empty(ref.shape[0], dtype=int)
+    order[c] = r
+    return order
+
+
+def jump_library(model: PlaneModel, runs, *, inflate: float = JUMP_INFLATE, conc: float = JUMP_CONC,
+                 min_draws: int = JUMP_MIN_DRAWS):
+    """The mode jump's library from pilot runs (docs/rjmcmc_plane.md §15).
+
+    Each run (a :func:`run_chain` output whose kept draws sit in one mode) gives one mode:
+    its draws with the run's most frequent k, relabelled to the last of them, give per
+    component a centre (mean place, axial mean yaw, mean log sizes) and scales (the sds in
+    the centre's own d, n, z frame, of the yaw and of the log sizes, times ``inflate``); the
+    weights get a Dirichlet whose concentration is the draws' (method of moments) times
+    ``conc``.  A run with fewer than ``min_draws`` such draws, or k above ``JUMP_KMAX``, is
+    left out.
+
+    Returns
+    -------
+    (ndarray of shape (R, JLW), ndarray of shape (M, 4))
+        Library rows and mode rows (:class:`PlaneModel` ``jlib``, ``jmodes``).
+    """
+    from scipy.special import i0e, log_ndtr
+
+    pri = model.pri
+    free = pri[P_FREE] != 0.0
+    rows, modes = [], []
+    for run in runs:
+        par = np.asarray(run["par"])
+        ks = np.sum(np.isfinite(par[:, 1:, W]), axis=1)
+        if ks.size == 0:
+            continue
+        vals, cnt = np.unique(ks, return_counts=True)
+        k = int(vals[np.argmax(cnt)])
+        sel = par[ks == k, :k + 1, :NPAR]
+        if sel.shape[0] < min_draws or k > JUMP_KMAX or k < 1:
+            continue
+        ref = sel[-1, 1:]
+        D = np.empty_like(sel)
+        for s_ in range(sel.shape[0]):
+            D[s_, 0] = sel[s_, 0]
+            D[s_, 1:] = sel[s_, 1:][_relabel_to(ref, sel[s_, 1:])]
+        w = D[:, :, W]
+        wm = w.mean(axis=0)
+        wv = np.maximum(w.var(axis=0), 1e-300)
+        c = float(np.median(wm * (1 - wm) / wv - 1.0))
+        alpha = np.maximum(conc * max(c, 1.0) * wm, 0.5)
+        off = len(rows)
+        for l in range(1, k + 1):
+            C = D[:, l]
+            r = np.zeros(JLW)
+            th = float(np.mod(np.angle(np.mean(np.exp(2j * C[:, TH]))) / 2, np.pi))
+            r[JC:JC + 3] = C[:, MX:MZ + 1].mean(axis=0)
+            r[JC + 3] = th
+            ct, st = math.cos(th), math.sin(th)
+            dx, dy = C[:, MX] - r[JC], C[:, MY] - r[JC + 1]
+            sd = [np.std(ct * dx + st * dy), np.std(-st * dx + ct * dy), np.std(C[:, MZ])]
+            dth = (C[:, TH] - th + np.pi / 2) % np.pi - np.pi / 2
+            sd.append(np.sqrt(np.mean(dth ** 2)))
+            k0 = 0.0
+            crit = (pri[P_ACRIT], pri[P_BCRIT], pri[P_TCRIT])
+            for q, col in enumerate((A, B, T)):
+                lv = np.log(C[:, col]) if (free or col != T) else np.zeros(C.shape[0])
+                m = max(float(lv.mean()), math.log(crit[q]) if (free or col != T) else 0.0)
+                r[JC + 4 + q] = m
+                sd.append(float(np.std(lv)))
+            sd = np.maximum(inflate * np.array(sd), [1e-4, 1e-4, 1e-4, 1e-3, 0.01, 0.01, 0.01])
+            r[JS:JS + 7] = sd
+            kap = min(1.0 / (4.0 * sd[3] ** 2), 1e5)
+            r[JKAPPA] = kap
+            k0 = (-3 * _HALF_LOG_2PI - math.log(sd[0] * sd[1] * sd[2])
+                  - (math.log(math.pi) + math.log(i0e(kap)) + kap))
+            for q in range(3 if free else 2):
+                z = (math.log(crit[q]) - r[JC + 4 + q]) / sd[4 + q]
+                k0 += -_HALF_LOG_2PI - math.log(sd[4 + q]) - float(log_ndtr(-z))
+            r[JK0] = k0
+            r[JALPHA] = alpha[l]
+            rows.append(r)
+        modes.append([off, k, alpha[0], math.lgamma(alpha.sum()) - math.lgamma(alpha[0]) - math.lgamma(k + 1.0)])
+    if not modes:
+        return np.zeros((0, JLW)), np.zeros((0, 4))
+    return np.array(rows), np.array(modes, dtype=float)
+
+
+def with_jump(model: PlaneModel, library, attempts: int = 1) -> PlaneModel:
+    """``model`` with the mode jump (k) on: ``library`` from :func:`jump_library`, ``attempts`` per sweep."""
+    jlib, jmodes = (np.ascontiguousarray(np.asarray(v, dtype=np.float64)) for v in library)
+    if jlib.ndim != 2 or jlib.shape[1] != JLW or jmodes.ndim != 2 or jmodes.shape[1] != 4:
+        raise ValueError(f"jump library must be (R, {JLW}) rows and (M, 4) modes")
+    tune = model.tune.copy()
+    tune[T_JUMP] = float(attempts) if jmodes.shape[0] else 0.0
+    return replace(model, jlib=jlib, jmodes=jmodes, tune=tune)
+
+
+def jump_log_q(model: PlaneModel, k: int, par) -> float:
+    """Log density of the state ``(k, par)`` under the mode jump's proposal (-inf off its support)."""
+    return float(_jump_logq(np.asarray(par, dtype=float), int(k), model.jlib, model.jmodes, model.pri))
+
+
+def jump_draw(rng, model: PlaneModel, mode: int):
+    """A draw ``(k, par)`` from mode ``mode`` of the mode jump's proposal."""
+    out = np.full((model.k_max + 1, NPAR), np.nan)
+    k = _jump_draw(rng, model.jlib, model.jmodes, int(mode), model.pri, out)
+    return int(k), out
+
+
+def mode_jump_log_ratio(model: PlaneModel, state: PlaneState, k2: int, par2) -> float:
+    """Log ratio of the mode jump (k) from ``state`` to the parameters ``(k2, par2)`` (allocations summed out)."""
+    ll0, _ = _mix_ll(model, state.k, state.par)
+    lr, _ = _modejump_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
+                           model.logpk, model.box, model.jlib, model.jmodes, ll0, int(k2),
+                           np.ascontiguousarray(par2, dtype=float), np.empty(model.n, dtype=np.int64))
+    return float(lr)
+
+
+def mode_jump_move(rng, model: PlaneModel, state: PlaneState):
+    """One mode jump (k), then (if accepted) the allocations redrawn. Returns ``(new state, info)``."""
+    s, kk, counts, llc, amax = _collapsed_setup(model, state)
+    n = model.n
+    acc, lr = _modejump(rng, model.xs, model.ys, model.zs, model.lj, kk, s.par, s.hyp, model.pri, model.logpk,
+                        model.k_max, model.box, model.jlib, model.jmodes, llc, amax,
+                        np.empty(n, dtype=np.int64), np.empty_like(s.par), counts)
+    s.k = int(kk[0])
+    if acc:
+        s, _ = allocation_move(rng, model, s)
+    return s, _info(M_JUMP, acc, lr)
 
 
 def _scratch(model, state):
@@ -2771,6 +3166,7 @@ def sweep(rng, model: PlaneModel, state: PlaneState):
     return s, {"log_lik": float(ll), "split_merge": _info(*info[0:3]), "birth_death": _info(*info[3:6]),
                "merge_split": _info(*info[6:9]), "junk": _info(*info[9:12]),
                "collapsed": {**_info(info[12], info[13] > 0, info[14]), "accepted_fraction": float(info[13])},
+               "mode_jump": {**_info(info[15], info[16] > 0, info[17]), "accepted_fraction": float(info[16])},
                "counts": counts}
 
 
