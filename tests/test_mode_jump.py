@@ -258,3 +258,25 @@ def test_prior_recovery_with_mode_jump_negative_control():
     model, out = _prior_run_jump(60_000, seed=31, shift=-2.0)
     pv = _prior_pvalues(model, out)
     assert pv["k"] < 1e-3, pv
+
+
+# ----------------------------------------------------------------------------- through sample_planes
+
+
+def test_mode_jump_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
+    """The pilots are a function of the data and seed: a resumed run rebuilds the same library
+    (the checkpoint's model digest matches) and continues the chains exactly."""
+    from test_checkpoint import PRI, X, _same
+
+    from samplers.rjmcmc import em_starts, sample_planes
+
+    starts = em_starts(X, PRI, None, seed=5)
+    kw = dict(chains=2, sweeps=200, burn=40, seed=5, processes=1, progress=False, init=starts, mode_jump=True)
+    ref = sample_planes(X, PRI, **kw)
+    assert np.all(ref.counts[:, P.M_JUMP, 0] == 200)  # tried once per sweep in each chain
+    f = tmp_path / "ck.npz"
+    sample_planes(X, PRI, **{**kw, "sweeps": 90}, checkpoint=f, checkpoint_every=30)
+    res = sample_planes(X, PRI, **kw, checkpoint=f, checkpoint_every=30, resume=True)
+    _same(ref, res)
+    off = sample_planes(X, PRI, **{**kw, "mode_jump": False})
+    assert np.all(off.counts[:, P.M_JUMP, 0] == 0)
