@@ -288,13 +288,14 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         (p(k) towards k_max), at an O(NK) pass per attempt.
     mode_jump : bool
         Also run the mode jump (k) of ``docs/rjmcmc_plane.md`` §15: before the chains, a
-        short pilot run of the default sampler from each distinct EM start
-        (:data:`JUMP_PILOT_SWEEPS` sweeps, its own generator, a child of the seed's)
+        short pilot run of the chains' sampler (with the collapsed moves when
+        ``collapsed``) from each distinct EM start (:data:`JUMP_PILOT_SWEEPS` sweeps, one
+        after another in this process, on generator ``chains`` of the seed's children)
         gives one mode each (:func:`plane3d.jump_library`); every sweep of every chain
-        then proposes a whole new state from one of those modes, which lets chains
-        started in different modes meet in the one the posterior prefers.  The pilots
-        are a deterministic function of the data and seed, so a resumed run rebuilds
-        the same library.
+        then proposes a whole new state from one of those modes, so chains started in
+        different modes can meet in the best of them.  Modes the pilots did not find
+        are out of its reach.  The pilots are a function of the data, the seed and
+        ``chains``, so a resumed run rebuilds the same library.  Off by default (§15).
 
     Returns
     -------
@@ -332,8 +333,12 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library,
                                tune=plane3d.collapsed_tune() if collapsed else None)
     if mode_jump:
-        model = plane3d.with_jump(model, jump_pilots(model, [starts[c % len(starts)] for c in range(chains)],
-                                                     np.random.default_rng(seed).spawn(chains + 1)[-1]))
+        library = jump_pilots(model, [starts[c % len(starts)] for c in range(chains)],
+                              np.random.default_rng(seed).spawn(chains + 1)[-1])
+        if library[1].shape[0] == 0:
+            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
+                          f"{plane3d.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=2)
+        model = plane3d.with_jump(model, library)
     settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
                          prior_only=prior_only, thickness=thickness)
     if resume:

@@ -1,11 +1,11 @@
 """Tests of the mode jump (k) of the plane sampler (docs/rjmcmc_plane.md §15).
 
 The proposal density is rebuilt here independently (SciPy, a brute-force sum over the k!
-labellings), the acceptance ratio is assembled from the NumPy log posterior, and the draws are
-checked against the density.  Not here: an end-to-end statistical test (Geweke, prior
-recovery) in which the move is accepted often enough to mean something: with a library as
-broad as the prior, on the Geweke test's 8-point data, a one-off try of 20 000 sweeps
-accepted it almost never, so such a test would not check the move.
+labellings), the acceptance ratio is assembled from the NumPy log likelihood and the log prior,
+the draws are checked against the density, and prior recovery runs with the move on (with a
+negative control).  Not here: Geweke's test with the move on.  With a library as broad as the
+prior, on the Geweke test's 8-point data, a one-off try of 20 000 sweeps accepted the jump
+almost never, so that test would not check the move.
 """
 
 from __future__ import annotations
@@ -159,6 +159,46 @@ def test_jump_draws_follow_the_density():
 
 
 @pytest.mark.parametrize("thickness", ["free", "fixed"])
+def test_draws_of_a_two_component_mode_pair_each_component_with_its_weight(thickness):
+    """Labelling and weights: in a k = 2 mode's draws the component nearest library row l carries a
+    weight with that row's Beta(alpha_l, sum alpha - alpha_l) marginal; the fixed family's t is gamma a."""
+    model, rng = _model_with_jump(thickness)
+    mode = [int(v) for v in model.jmodes[:, P.JM_K]].index(2)
+    off = int(model.jmodes[mode, P.JM_OFF])
+    rows = model.jlib[off:off + 2]
+    al = np.r_[model.jmodes[mode, P.JM_ALPHA0], rows[:, P.JALPHA]]
+    w_of = [[], []]
+    first = [0, 0]
+    for _ in range(2000):
+        k, par = P.jump_draw(rng, model, mode)
+        assert k == 2
+        for j in (1, 2):
+            d = [np.sum((par[j, 0:3] - r[0:3]) ** 2) for r in rows]
+            w_of[int(np.argmin(d))].append(par[j, P.W])
+        first[int(np.argmin([np.sum((par[1, 0:3] - r[0:3]) ** 2) for r in rows]))] += 1
+        if thickness == "fixed":
+            assert np.allclose(par[1:3, P.T], model.pri[P.P_GAMMA] * par[1:3, P.A])
+    for q in range(2):
+        assert len(w_of[q]) == 2000
+        assert stats.kstest(w_of[q], stats.beta(al[q + 1], al.sum() - al[q + 1]).cdf).pvalue > 1e-3
+    # the order is uniformly random (the density is symmetrised, the draw shuffled)
+    assert stats.binomtest(first[0], 2000).pvalue > 1e-3
+
+
+def test_with_jump_rejects_a_library_the_kernels_cannot_use():
+    model, _ = _model_with_jump("free")
+    jlib, jmodes = model.jlib.copy(), model.jmodes.copy()
+    bad = jmodes.copy()
+    bad[0, P.JM_K] = model.k_max + 1
+    with pytest.raises(ValueError, match="k = "):
+        P.with_jump(model, (jlib, bad))
+    low = jlib.copy()
+    low[0, P.JC + 5] = math.log(model.pri[P.P_BCRIT]) - 1.0
+    with pytest.raises(ValueError, match="floor"):
+        P.with_jump(model, (low, jmodes))
+
+
+@pytest.mark.parametrize("thickness", ["free", "fixed"])
 def test_mode_jump_ratio_is_the_posterior_over_proposal_ratio(thickness):
     model, rng = _model_with_jump(thickness)
     s = P.state_from_prior(rng, model)
@@ -203,7 +243,7 @@ def test_mode_jump_move_is_pure_and_redraws_the_allocations():
             np.testing.assert_allclose(st, s2.stats, atol=1e-9)
         else:
             np.testing.assert_array_equal(s2.par, s.par)
-    assert accepted < 30
+    assert 1 <= accepted < 30, accepted
 
 
 # ----------------------------------------------------------------------------- prior recovery with the jump

@@ -2277,7 +2277,7 @@ def _sweep(rng, xs, ys, zs, xc, yc, zc, lj, c0, box, pri, logpk, kmax, tune, lib
     info[16] = 0.0
     info[17] = np.nan
     nacc = 0
-    if ncs + ncr + njp > 0:
+    if njp > 0 or (ncs + ncr > 0 and kmax > 1):
         llc[0] = _mix_pass(xs, ys, zs, lj, kk[0], par, amax)
     if njp > 0:
         nj = 0
@@ -3039,7 +3039,6 @@ def jump_library(model: PlaneModel, runs, *, inflate: float = JUMP_INFLATE, conc
             sd = [np.std(ct * dx + st * dy), np.std(-st * dx + ct * dy), np.std(C[:, MZ])]
             dth = (C[:, TH] - th + np.pi / 2) % np.pi - np.pi / 2
             sd.append(np.sqrt(np.mean(dth ** 2)))
-            k0 = 0.0
             crit = (pri[P_ACRIT], pri[P_BCRIT], pri[P_TCRIT])
             for q, col in enumerate((A, B, T)):
                 lv = np.log(C[:, col]) if (free or col != T) else np.zeros(C.shape[0])
@@ -3069,6 +3068,18 @@ def with_jump(model: PlaneModel, library, attempts: int = 1) -> PlaneModel:
     jlib, jmodes = (np.ascontiguousarray(np.asarray(v, dtype=np.float64)) for v in library)
     if jlib.ndim != 2 or jlib.shape[1] != JLW or jmodes.ndim != 2 or jmodes.shape[1] != 4:
         raise ValueError(f"jump library must be (R, {JLW}) rows and (M, 4) modes")
+    # the kernels do not check bounds: a mode must fit the state arrays and its rows the library,
+    # and the sizes' centres must sit at or above their floors (the draws' rejection step needs it)
+    pri = model.pri
+    floors = np.log([pri[P_ACRIT], pri[P_BCRIT], pri[P_TCRIT] if pri[P_FREE] != 0.0 else 1e-300])
+    for m, (off, k, a0, _) in enumerate(jmodes):
+        k, off = int(k), int(off)
+        if not (1 <= k <= min(model.k_max, JUMP_KMAX)) or off < 0 or off + k > jlib.shape[0] or not a0 > 0:
+            raise ValueError(f"jump library mode {m}: k = {k} (must be 1..{min(model.k_max, JUMP_KMAX)}), "
+                             f"rows {off}..{off + k - 1} of {jlib.shape[0]}, junk alpha {a0}")
+        rows = jlib[off:off + k]
+        if np.any(rows[:, JC + 4:JC + 7] < floors) or np.any(rows[:, JS:JS + 7] <= 0) or np.any(rows[:, JALPHA] <= 0):
+            raise ValueError(f"jump library mode {m}: a size centre below its floor, or a scale or alpha <= 0")
     tune = model.tune.copy()
     tune[T_JUMP] = float(attempts) if jmodes.shape[0] else 0.0
     return replace(model, jlib=jlib, jmodes=jmodes, tune=tune)
