@@ -59,7 +59,7 @@ __all__ = [
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
     "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE", "collapsed_split_log_ratio",
     "collapsed_merge_log_ratio", "collapsed_repartition_log_ratio", "collapsed_move", "collapsed_tune",
-    "jump_library", "with_jump", "jump_log_q", "jump_draw", "mode_jump_log_ratio", "mode_jump_move", "JLW",
+    "jump_library", "mode_marginals", "with_jump", "jump_log_q", "jump_draw", "mode_jump_log_ratio", "mode_jump_move", "JLW",
 ]
 
 MX, MY, MZ, TH, A, B, W, T = 0, 1, 2, 3, 4, 5, 6, 7
@@ -2985,16 +2985,68 @@ def _relabel_to(ref, rows):
     return order
 
 
+def mode_marginals(par):
+    """One mode's per-component marginals from a run's kept draws ``par`` (S, k_max + 1, >= NPAR).
+
+    The draws with the run's most frequent k, relabelled to the last of them by place
+    (:func:`_relabel_to`), give per component its centre (mean place, axial mean yaw, mean
+    log a, log b, log t) and marginal sds (along the centre's d, n and z, of the yaw, of the
+    three log sizes), and the weights their means and Dirichlet concentration (method of
+    moments, the median over the weights).  Used by :func:`jump_library` and
+    ``benchmarks/rj_jump_probe.py``.
+
+    Returns
+    -------
+    dict or None
+        ``k``, ``draws`` (how many had that k), ``centre`` (k, 7), ``sd`` (k, 7),
+        ``weight_mean`` (k + 1,), ``concentration``; None without draws.
+    """
+    par = np.asarray(par)
+    ks = np.sum(np.isfinite(par[:, 1:, W]), axis=1)
+    if ks.size == 0:
+        return None
+    vals, cnt = np.unique(ks, return_counts=True)
+    k = int(vals[np.argmax(cnt)])
+    sel = par[ks == k, :k + 1, :NPAR]
+    if k < 1:
+        return None
+    ref = sel[-1, 1:]
+    D = np.empty_like(sel)
+    for s_ in range(sel.shape[0]):
+        D[s_, 0] = sel[s_, 0]
+        D[s_, 1:] = sel[s_, 1:][_relabel_to(ref, sel[s_, 1:])]
+    w = D[:, :, W]
+    wm = w.mean(axis=0)
+    wv = np.maximum(w.var(axis=0), 1e-300)
+    centre = np.empty((k, 7))
+    sd = np.empty((k, 7))
+    for l in range(k):
+        C = D[:, l + 1]
+        th = float(np.mod(np.angle(np.mean(np.exp(2j * C[:, TH]))) / 2, np.pi))
+        centre[l, 0:3] = C[:, MX:MZ + 1].mean(axis=0)
+        centre[l, 3] = th
+        ct, st = math.cos(th), math.sin(th)
+        dx, dy = C[:, MX] - centre[l, 0], C[:, MY] - centre[l, 1]
+        dth = (C[:, TH] - th + np.pi / 2) % np.pi - np.pi / 2
+        sd[l, 0:4] = [np.std(ct * dx + st * dy), np.std(-st * dx + ct * dy), np.std(C[:, MZ]),
+                      np.sqrt(np.mean(dth ** 2))]
+        for q, col in enumerate((A, B, T)):
+            lv = np.log(C[:, col])
+            centre[l, 4 + q] = float(lv.mean())
+            sd[l, 4 + q] = float(np.std(lv))
+    return {"k": k, "draws": int(sel.shape[0]), "centre": centre, "sd": sd, "weight_mean": wm,
+            "concentration": float(np.median(wm * (1 - wm) / wv - 1.0))}
+
+
 def jump_library(model: PlaneModel, runs, *, inflate: float = JUMP_INFLATE, conc: float = JUMP_CONC,
                  min_draws: int = JUMP_MIN_DRAWS):
     """The mode jump's library from pilot runs (docs/rjmcmc_plane.md §15).
 
-    Each run (a :func:`run_chain` output whose kept draws sit in one mode) gives one mode:
-    its draws with the run's most frequent k, relabelled to the last of them, give per
-    component a centre (mean place, axial mean yaw, mean log sizes) and scales (the sds in
-    the centre's own d, n, z frame, of the yaw and of the log sizes, times ``inflate``); the
-    weights get a Dirichlet whose concentration is the draws' (method of moments) times
-    ``conc``.  A run with fewer than ``min_draws`` such draws, or k above ``JUMP_KMAX``, is
+    Each run (a :func:`run_chain` output whose kept draws sit in one mode) gives one mode
+    from its :func:`mode_marginals`: per component the centre (the log sizes' kept at or
+    above their floors) and scales (the marginal sds times ``inflate``, floored); the
+    weights get a Dirichlet whose concentration is the draws' times ``conc``.  A run with
+    fewer than ``min_draws`` draws at its most frequent k, or k above ``JUMP_KMAX``, is
     left out.
 
     Returns
@@ -3006,46 +3058,25 @@ def jump_library(model: PlaneModel, runs, *, inflate: float = JUMP_INFLATE, conc
 
     pri = model.pri
     free = pri[P_FREE] != 0.0
+    crit = (pri[P_ACRIT], pri[P_BCRIT], pri[P_TCRIT])
     rows, modes = [], []
     for run in runs:
-        par = np.asarray(run["par"])
-        ks = np.sum(np.isfinite(par[:, 1:, W]), axis=1)
-        if ks.size == 0:
+        mm = mode_marginals(run["par"])
+        if mm is None or mm["draws"] < min_draws or mm["k"] > JUMP_KMAX:
             continue
-        vals, cnt = np.unique(ks, return_counts=True)
-        k = int(vals[np.argmax(cnt)])
-        sel = par[ks == k, :k + 1, :NPAR]
-        if sel.shape[0] < min_draws or k > JUMP_KMAX or k < 1:
-            continue
-        ref = sel[-1, 1:]
-        D = np.empty_like(sel)
-        for s_ in range(sel.shape[0]):
-            D[s_, 0] = sel[s_, 0]
-            D[s_, 1:] = sel[s_, 1:][_relabel_to(ref, sel[s_, 1:])]
-        w = D[:, :, W]
-        wm = w.mean(axis=0)
-        wv = np.maximum(w.var(axis=0), 1e-300)
-        c = float(np.median(wm * (1 - wm) / wv - 1.0))
-        alpha = np.maximum(conc * max(c, 1.0) * wm, 0.5)
+        k = mm["k"]
+        alpha = np.maximum(conc * max(mm["concentration"], 1.0) * mm["weight_mean"], 0.5)
         off = len(rows)
-        for l in range(1, k + 1):
-            C = D[:, l]
+        for l in range(k):
             r = np.zeros(JLW)
-            th = float(np.mod(np.angle(np.mean(np.exp(2j * C[:, TH]))) / 2, np.pi))
-            r[JC:JC + 3] = C[:, MX:MZ + 1].mean(axis=0)
-            r[JC + 3] = th
-            ct, st = math.cos(th), math.sin(th)
-            dx, dy = C[:, MX] - r[JC], C[:, MY] - r[JC + 1]
-            sd = [np.std(ct * dx + st * dy), np.std(-st * dx + ct * dy), np.std(C[:, MZ])]
-            dth = (C[:, TH] - th + np.pi / 2) % np.pi - np.pi / 2
-            sd.append(np.sqrt(np.mean(dth ** 2)))
-            crit = (pri[P_ACRIT], pri[P_BCRIT], pri[P_TCRIT])
-            for q, col in enumerate((A, B, T)):
-                lv = np.log(C[:, col]) if (free or col != T) else np.zeros(C.shape[0])
-                m = max(float(lv.mean()), math.log(crit[q]) if (free or col != T) else 0.0)
-                r[JC + 4 + q] = m
-                sd.append(float(np.std(lv)))
-            sd = np.maximum(inflate * np.array(sd), [1e-4, 1e-4, 1e-4, 1e-3, 0.01, 0.01, 0.01])
+            r[JC:JC + 7] = mm["centre"][l]
+            sd = mm["sd"][l].copy()
+            if not free:  # t = gamma a: no t in the proposal
+                r[JC + 6] = 0.0
+                sd[6] = 0.0
+            for q in range(3 if free else 2):
+                r[JC + 4 + q] = max(r[JC + 4 + q], math.log(crit[q]))
+            sd = np.maximum(inflate * sd, [1e-4, 1e-4, 1e-4, 1e-3, 0.01, 0.01, 0.01])
             r[JS:JS + 7] = sd
             kap = min(1.0 / (4.0 * sd[3] ** 2), 1e5)
             r[JKAPPA] = kap
@@ -3055,7 +3086,7 @@ def jump_library(model: PlaneModel, runs, *, inflate: float = JUMP_INFLATE, conc
                 z = (math.log(crit[q]) - r[JC + 4 + q]) / sd[4 + q]
                 k0 += -_HALF_LOG_2PI - math.log(sd[4 + q]) - float(log_ndtr(-z))
             r[JK0] = k0
-            r[JALPHA] = alpha[l]
+            r[JALPHA] = alpha[l + 1]
             rows.append(r)
         modes.append([off, k, alpha[0], math.lgamma(alpha.sum()) - math.lgamma(alpha[0]) - math.lgamma(k + 1.0)])
     if not modes:
