@@ -13,8 +13,9 @@ marginals, is from the posterior.
 Method. Per scene: MAP-EM's ``select_k``; 4 pilot chains of the default sampler from the
 starts ``sample_planes`` uses (best K, K+1, K-1, K+2), ``--sweeps`` each, the last 2/3 kept.
 Per chain: its kept draws with its most frequent k, relabelled to the last of them by place
-(Hungarian), give each component's marginal posterior sd of its centre along its own d
-(along the plane), n (normal) and z, of its yaw and of log a, log b, log t; and the
+(Hungarian; ``plane3d.mode_marginals``, which the mode jump's library is built from), give
+each component's marginal posterior sd of its centre along its own d (along the plane), n
+(normal) and z, of its yaw and of log a, log b, log t; and the
 weights' Dirichlet concentration (method of moments). Then, 20 times per group, every
 component of the chain's last state gets one group's coordinate moved by an independent
 N(0, marginal sd²) and the log posterior (allocations summed out,
@@ -41,38 +42,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 GROUPS = ("d", "n", "z", "yaw", "log_a", "log_b", "log_t", "weights")
-
-
-def _relabel(ref, rows):
-    """Order of ``rows`` matching ``ref`` by place (Hungarian)."""
-    from scipy.optimize import linear_sum_assignment
-
-    d = ((rows[:, None, 0:3] - ref[None, :, 0:3]) ** 2).sum(axis=2)
-    r, c = linear_sum_assignment(d)
-    order = np.empty(ref.shape[0], dtype=int)
-    order[c] = r
-    return order
-
-
-def _marginals(par, k):
-    """Per-component marginal sds (k, 7) and the weights' concentration from draws (S, k+1, NPAR)."""
-    from samplers.families.plane3d import MX, MY, MZ, TH, A, B, T, W
-
-    ref = par[-1, 1:]
-    D = np.array([np.vstack([p[:1], p[1:][_relabel(ref, p[1:])]]) for p in par])
-    sd = np.empty((k, 7))
-    for j in range(k):
-        C = D[:, j + 1]
-        th = float(np.mod(np.angle(np.mean(np.exp(2j * C[:, TH]))) / 2, np.pi))
-        c, s = math.cos(th), math.sin(th)
-        dx, dy = C[:, MX] - C[:, MX].mean(), C[:, MY] - C[:, MY].mean()
-        dth = (C[:, TH] - th + np.pi / 2) % np.pi - np.pi / 2
-        sd[j] = [np.std(c * dx + s * dy), np.std(-s * dx + c * dy), np.std(C[:, MZ]), np.sqrt(np.mean(dth ** 2)),
-                 np.std(np.log(C[:, A])), np.std(np.log(C[:, B])), np.std(np.log(C[:, T]))]
-    w = D[:, :, W]
-    wm, wv = w.mean(axis=0), np.maximum(w.var(axis=0), 1e-300)
-    conc = float(np.median(wm * (1 - wm) / wv - 1.0))
-    return sd, conc
 
 
 def _perturbed(rng, state, sd, conc, group):
@@ -123,11 +92,8 @@ def probe(name, sweeps=600, seed=1, draws_per_group=20):
     for c in range(4):
         fit = starts[c % len(starts)]
         out = P.run_chain(rng, model, P.state_from_em(rng, model, fit), sweeps, burn=burn)
-        par = out["par"][:, :, :P.NPAR]
-        ks = np.sum(np.isfinite(par[:, 1:, P.W]), axis=1)
-        vals, cnt = np.unique(ks, return_counts=True)
-        k = int(vals[np.argmax(cnt)])
-        sd, conc = _marginals(par[ks == k, :k + 1], k)
+        mm = P.mode_marginals(out["par"])
+        k, sd, conc = mm["k"], mm["sd"], mm["concentration"]
         st = out["state"]
         lp0 = P.log_posterior(model, st)
         ratios = {}
@@ -139,7 +105,7 @@ def probe(name, sweeps=600, seed=1, draws_per_group=20):
             dl = np.array(dl)
             n_coord = k + 1 if g == "weights" else k
             ratios[g] = None if not np.all(np.isfinite(dl)) else round(float(-2.0 * dl.mean() / n_coord), 1)
-        rows.append({"chain": c, "start_k": int(fit.k), "k": k, "draws_at_k": int(cnt.max()),
+        rows.append({"chain": c, "start_k": int(fit.k), "k": k, "draws_at_k": mm["draws"],
                      "mean_log_post": round(float(out["log_post"][burn:].mean()), 1),
                      "variance_ratio": ratios,
                      "marginal_sd_along_d_m": [round(float(v), 4) for v in sd[:, 0]]})
