@@ -99,6 +99,8 @@ def _attempt(X, sel, sweeps, chains, seed, priors=None, collapsed=False, mode_ju
                                     for c in range(post.chains)],
         # occupied components as thin as a single scan ring (b below twice its floor), per draw
         "ring_pieces_per_chain": [round(float(v), 2) for v in _ring_pieces(post, priors)],
+        # the k of each mode of the mode jump's library (None without --mode-jump or when no pilot gave one)
+        "jump_mode_k": None if post.jump_mode_k is None else list(post.jump_mode_k),
         "converged": bool(ok),
     }, post
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from samplers import arviz_adapter
-from samplers.families.plane3d import A, B, MOVES, MX, MZ, N_ALLOC, TH, W, T
+from samplers.families.plane3d import A, B, JM_K, MOVES, MX, MZ, N_ALLOC, TH, W, T
 
 __all__ = ["PlanePosterior", "PosteriorModel", "relabel", "component_distance"]
 
@@ -176,6 +176,14 @@ class PosteriorModel:
                    sd_junk_weight=float(np.std(junk)), draws=draws)
 
 
+def _jump_mode_k(model):
+    """The k of each mode of ``model``'s mode-jump library, or None without one."""
+    jm = getattr(model, "jmodes", None)
+    if jm is None or np.asarray(jm).shape[0] == 0:
+        return None
+    return tuple(int(v) for v in np.asarray(jm)[:, JM_K])
+
+
 @dataclass
 class PlanePosterior:
     """Draws of the RJ plane sampler, chain by chain.
@@ -204,6 +212,9 @@ class PlanePosterior:
     chain_weighting : dict or None
         How the weights came about (method, the R-hat that triggered them, each
         chain's LOO elpd).
+    jump_mode_k : tuple of int or None
+        The k of each mode in the mode jump's library (``sample_planes(mode_jump=True)``,
+        docs/rjmcmc_plane.md §15); None when the run had no library.
     """
 
     k: np.ndarray
@@ -226,6 +237,7 @@ class PlanePosterior:
     prior_only: bool = False
     chain_weights: np.ndarray | None = None
     chain_weighting: dict | None = None
+    jump_mode_k: tuple | None = None
     _models: list | None = field(default=None, repr=False)
     _trace: object = field(default=None, repr=False)
 
@@ -239,7 +251,8 @@ class PlanePosterior:
                    n_points=int(np.asarray(model.xs).shape[0]) if not prior_only else 0, priors=model.priors,
                    box=model.box, seed=seed, seconds=float(seconds),
                    chain_seconds=np.array([r.get("seconds", np.nan) for r in results]),
-                   start_k=np.array([r.get("start_k", -1) for r in results]), prior_only=prior_only)
+                   start_k=np.array([r.get("start_k", -1) for r in results]), prior_only=prior_only,
+                   jump_mode_k=_jump_mode_k(model))
 
     # ------------------------------------------------------------ shapes
     @property
@@ -389,7 +402,8 @@ class PlanePosterior:
                 "chains": self.chains,
                 "chain_weights": self.weights.tolist(),
                 "chain_weighting": self.chain_weighting or {"method": "equal (draws pooled)"},
-                "sweeps": self.sweeps, "burn": self.burn, "thin": self.thin, "seconds": self.seconds}
+                "sweeps": self.sweeps, "burn": self.burn, "thin": self.thin, "seconds": self.seconds,
+                **({} if self.jump_mode_k is None else {"jump_mode_k": list(self.jump_mode_k)})}
 
     # ------------------------------------------------------------ ArviZ
     @property
@@ -422,13 +436,14 @@ class PlanePosterior:
             bd = self.info[:, di, 4]
             ms = self.info[:, di, 7]
             jk = self.info[:, di, 10] if self.info.shape[2] > 10 else np.zeros_like(sm)
-            # the collapsed moves (i), (j) record move -1 when they are off (the default)
-            ran = self.info.shape[2] > 13 and bool(np.any(self.info[:, di, 12] >= 0))
-            cs = self.info[:, di, 13] if ran else np.zeros_like(sm)
-            # the mode jump (k) likewise records move -1 when it is off (the default)
-            jran = self.info.shape[2] > 16 and bool(np.any(self.info[:, di, 15] >= 0))
-            mj = self.info[:, di, 16] if jran else np.zeros_like(sm)
-            rates = (sm, bd, ms, jk) + ((cs,) if ran else ()) + ((mj,) if jran else ())
+            # the opt-in moves, the collapsed split/merge (i) and the mode jump (k), record
+            # move -1 when they are off (the default): the mean acceptance leaves them out then
+            rates, opt = [sm, bd, ms, jk], []
+            for move_col in (12, 15):
+                ran = self.info.shape[2] > move_col + 1 and bool(np.any(self.info[:, di, move_col] >= 0))
+                opt.append(self.info[:, di, move_col + 1] if ran else np.zeros_like(sm))
+                rates += [opt[-1]] if ran else []
+            cs, mj = opt
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
                      "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
                      "acceptance": sum(rates) / len(rates), "accept_split_merge": sm,

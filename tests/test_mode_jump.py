@@ -318,5 +318,18 @@ def test_mode_jump_run_is_reproducible_and_resumes_bit_for_bit(tmp_path):
     sample_planes(X, PRI, **{**kw, "sweeps": 90}, checkpoint=f, checkpoint_every=30)
     res = sample_planes(X, PRI, **kw, checkpoint=f, checkpoint_every=30, resume=True)
     _same(ref, res)
+    # the library's modes are reported: one per distinct EM start that gave a mode, each its k
+    ks = ref.jump_mode_k
+    assert ks is not None and 1 <= len(ks) <= len({id(f) for f in starts})
+    assert all(isinstance(v, int) and 1 <= v <= P.JUMP_KMAX for v in ks)
+    assert ref.diagnostics()["jump_mode_k"] == list(ks) and res.jump_mode_k == ks
     off = sample_planes(X, PRI, **{**kw, "mode_jump": False})
     assert np.all(off.counts[:, P.M_JUMP, 0] == 0)
+    assert off.jump_mode_k is None and "jump_mode_k" not in off.diagnostics()
+    # the trace's mean acceptance counts the jump's flag only where the jump ran
+    for post, ran in ((ref, True), (off, False)):
+        st = post.trace.sample_stats
+        flags = [st[f"accept_{m}"].values for m in ("split_merge", "birth_death", "merge_split", "junk_birth_death")]
+        flags += [st["accept_mode_jump"].values] if ran else []
+        assert np.sum(flags[0] + flags[1]) > 0  # so that the count of flags matters
+        np.testing.assert_allclose(st["acceptance"].values, sum(flags) / len(flags))
