@@ -64,8 +64,10 @@ def component_distance(comp, ref) -> np.ndarray:
     return dxy / sxy ** 2 + dz / sz ** 2 + (dth / MATCH_YAW_SCALE) ** 2
 
 
-def relabel(comp, ref):
+def relabel(comp, ref, distance=None):
     """Match ``comp`` to ``ref`` (same k) by the Hungarian algorithm.
+
+    ``distance(comp, ref)`` gives the (k, k) cost matrix; default :func:`component_distance`.
 
     Returns
     -------
@@ -76,7 +78,7 @@ def relabel(comp, ref):
     """
     from scipy.optimize import linear_sum_assignment
 
-    D = component_distance(comp, ref)
+    D = (component_distance if distance is None else distance)(comp, ref)
     r, c = linear_sum_assignment(D)
     perm = np.empty(len(c), dtype=int)
     perm[c] = r
@@ -178,10 +180,9 @@ class PosteriorModel:
 
 def _jump_mode_k(model):
     """The k of each mode of ``model``'s mode-jump library, or None without one."""
-    jm = getattr(model, "jmodes", None)
-    if jm is None or np.asarray(jm).shape[0] == 0:
+    if model.jmodes.shape[0] == 0:
         return None
-    return tuple(int(v) for v in np.asarray(jm)[:, JM_K])
+    return tuple(int(v) for v in model.jmodes[:, JM_K])
 
 
 @dataclass

@@ -2974,22 +2974,16 @@ JUMP_CONC = 0.7
 JUMP_MIN_DRAWS = 20
 
 
-def _relabel_to(ref, rows):
-    """Order of ``rows`` (k, NPAR) that best matches ``ref`` (k, NPAR) (Hungarian on place: a leg's yaw is noise)."""
-    from scipy.optimize import linear_sum_assignment
-
-    d = ((rows[:, None, MX:MZ + 1] - ref[None, :, MX:MZ + 1]) ** 2).sum(axis=2)
-    r, c = linear_sum_assignment(d)
-    order = np.empty(ref.shape[0], dtype=int)
-    order[c] = r
-    return order
+def _place_distance(rows, ref):
+    """Squared distances between the centres of ``rows`` (k, NPAR) and ``ref`` (k2, NPAR): (k, k2)."""
+    return ((rows[:, None, MX:MZ + 1] - ref[None, :, MX:MZ + 1]) ** 2).sum(axis=2)
 
 
 def mode_marginals(par):
     """One mode's per-component marginals from a run's kept draws ``par`` (S, k_max + 1, >= NPAR).
 
     The draws with the run's most frequent k, relabelled to the last of them by place
-    (:func:`_relabel_to`), give per component its centre (mean place, axial mean yaw, mean
+    (:func:`samplers.posterior.relabel` on :func:`_place_distance`: a leg's yaw is noise), give per component its centre (mean place, axial mean yaw, mean
     log a, log b, log t) and marginal sds (along the centre's d, n and z, of the yaw, of the
     three log sizes), and the weights their means and Dirichlet concentration (method of
     moments, the median over the weights).  Used by :func:`jump_library` and
@@ -3001,20 +2995,22 @@ def mode_marginals(par):
         ``k``, ``draws`` (how many had that k), ``centre`` (k, 7), ``sd`` (k, 7),
         ``weight_mean`` (k + 1,), ``concentration``; None without draws.
     """
+    from samplers.posterior import relabel
+
     par = np.asarray(par)
     ks = np.sum(np.isfinite(par[:, 1:, W]), axis=1)
     if ks.size == 0:
         return None
     vals, cnt = np.unique(ks, return_counts=True)
     k = int(vals[np.argmax(cnt)])
-    sel = par[ks == k, :k + 1, :NPAR]
     if k < 1:
         return None
+    sel = par[ks == k, :k + 1, :NPAR]
     ref = sel[-1, 1:]
     D = np.empty_like(sel)
     for s_ in range(sel.shape[0]):
         D[s_, 0] = sel[s_, 0]
-        D[s_, 1:] = sel[s_, 1:][_relabel_to(ref, sel[s_, 1:])]
+        D[s_, 1:] = sel[s_, 1:][relabel(sel[s_, 1:], ref, _place_distance)[0]]
     w = D[:, :, W]
     wm = w.mean(axis=0)
     wv = np.maximum(w.var(axis=0), 1e-300)
