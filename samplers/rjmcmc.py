@@ -332,9 +332,10 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
     model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library,
                                tune=plane3d.collapsed_tune() if collapsed else None)
+    # one spawn of the seed: child c drives chain c; child `chains`, the mode jump's pilots
+    gens = chain_generators(seed, chains + 1 if mode_jump else chains)
     if mode_jump:
-        library = jump_pilots(model, [starts[c % len(starts)] for c in range(chains)],
-                              np.random.default_rng(seed).spawn(chains + 1)[-1])
+        library = jump_pilots(model, [starts[c % len(starts)] for c in range(chains)], gens[chains])
         if library[1].shape[0] == 0:
             warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
                           f"{plane3d.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=2)
@@ -352,7 +353,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
                 raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
                                  f"{saved['thin']}) do not hold those of burn {burn}, thin {thin}", checkpoint)
     else:
-        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in chain_generators(seed, chains)]
+        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in gens[:chains]]
     every = int(checkpoint_every) if checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
     min_interval = 0.0 if checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
     writer = _Checkpointer(checkpoint, settings, records, min_interval)
