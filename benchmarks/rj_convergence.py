@@ -148,11 +148,12 @@ def run(ladder, chains=4, seed=1, quick=False, frame=True, em_thickness="free", 
            "chains": chains, "ladder": list(ladder), "scenes": rows,
            "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
     if frame:
-        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness, priors, collapsed, mode_jump)
+        out["frame"] = _frame(chains, seed, 500 if quick else 1000, em_thickness, priors, collapsed, mode_jump,
+                              em_k_max)
     return out
 
 
-def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=False, mode_jump=False):
+def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=False, mode_jump=False, em_k_max=8):
     import warnings
 
     from bayesdock.em import ConvergenceWarning, select_k
@@ -164,7 +165,7 @@ def _frame(chains, seed, sweeps, em_thickness="free", priors=None, collapsed=Fal
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        sel = select_k(X, range(1, 9), priors, seed=0, thickness=em_thickness)
+        sel = select_k(X, range(1, em_k_max + 1), priors, seed=0, thickness=em_thickness)
     em_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     post = sample_planes(X, priors, chains=chains, sweeps=sweeps, seed=seed, init=sel, progress=False,
