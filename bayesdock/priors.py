@@ -146,3 +146,52 @@ def load_priors(path: str | Path) -> PlanePriors:
     if not isinstance(d, dict):
         raise PriorsError(f"{p}: [priors] must be a table")
     return PlanePriors.from_dict(d, source=str(p))
+
+
+@dataclass(frozen=True)
+class PatchPriors:
+    """Named hyperparameters of the sensor-space patch family (``docs/patch_model.md`` §4).
+
+    The densities (all proper): ``k - 1 ~ Poisson(k_poisson)`` truncated to ``k <= k_max``;
+    weights of (junk, components) ``~ Dirichlet(alpha)``; a component's centre uniform over the
+    scan's region; its yaw by the visibility prior; its length and height log-normal, truncated
+    below by one lattice cell at its range and above by the region; its range variance
+    ``t ~ IG(t_shape, beta_t)``, ``beta_t ~ Gamma(scale_g, h)`` with
+    ``h = scale_h_rel / (t_shape * t_expected)``; the detection falloff
+    ``kappa ~ Exponential(kappa_rate)``.
+    """
+
+    k_poisson: float = _f(4.0, "k - 1 ~ Poisson(k_poisson), truncated at k_max")
+    k_max: int = _f(24, "largest number of components (a memory bound, not a belief)")
+    alpha: float = _f(1.0, "Dirichlet concentration of the weights (junk included)")
+    length_median: float = _f(0.6, "median of the log-normal prior on a patch's length along the plane (m)")
+    length_log_sd: float = _f(1.0, "sd of log length")
+    height_median: float = _f(0.4, "median of the log-normal prior on a patch's height (m)")
+    height_log_sd: float = _f(0.7, "sd of log height")
+    t_expected: float = _f(4e-4, "expected range-residual variance t (m^2; (2 cm)^2, a LIDAR's range noise)")
+    t_shape: float = _f(2.0, "shape of the inverse-gamma prior on t")
+    t_crit: float = _f(1e-6, "lower truncation of t (m^2)")
+    scale_g: float = _f(0.2, "shape g of the Gamma hyperprior on t's inverse-gamma scale")
+    scale_h_rel: float = _f(10.0, "rate of that hyperprior, relative: h = scale_h_rel / (t_shape * t_expected)")
+    kappa_vis: float = _f(2.0, "concentration of the visibility prior on yaw (0 = off)", positive=False)
+    kappa_rate: float = _f(1.0, "rate of the exponential prior on the detection falloff kappa")
+    junk_weight_init: float = _f(0.05, "initial weight of the junk component in EM")
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise PriorsError(f"prior '{f.name}' must be a finite number, got {v!r}")
+            if f.metadata.get("positive", True) and v <= 0:
+                raise PriorsError(f"prior '{f.name}' must be > 0, got {v!r}")
+            if not f.metadata.get("positive", True) and v < 0:
+                raise PriorsError(f"prior '{f.name}' must be >= 0, got {v!r}")
+        if int(self.k_max) != self.k_max:
+            raise PriorsError(f"prior 'k_max' must be an integer, got {self.k_max}")
+        if self.junk_weight_init >= 1.0:
+            raise PriorsError("prior 'junk_weight_init' must be < 1")
+
+    replace = PlanePriors.replace
+    to_dict = PlanePriors.to_dict
+    describe = classmethod(PlanePriors.describe.__func__)
+    from_dict = classmethod(PlanePriors.from_dict.__func__)
