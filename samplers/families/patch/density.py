@@ -42,7 +42,7 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Geo, Glob
 
-__all__ = ["geometry", "normaliser", "point_log_density", "density_columns", "log_likelihood",
+__all__ = ["geometry", "normaliser", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
            "soft_box", "TAIL"]
 
 #: soft edges are cut to exactly zero this many softness widths outside the hard edge
@@ -513,6 +513,43 @@ def overlaps_within(geo, j, l, w):
     """Whether the azimuth windows of j and l, each widened by w (rad), overlap."""
     off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
     return geo[l, Geo.LO] + off - w < geo[j, Geo.HI] + w and geo[l, Geo.HI] + off + w > geo[j, Geo.LO] - w
+
+
+#: bearings at which :func:`may_occlude` compares two planes' distances, and its slack (m)
+_OCC_SAMPLES = 33
+_OCC_SLACK = 0.01
+
+
+@njit
+def may_occlude(geo, j, l, grid):
+    """Whether j can be nearer than l by the margin on some beam of their common window.
+
+    The gap between two planes along a beam varies smoothly with its bearing; it is compared on
+    ``_OCC_SAMPLES`` bearings across the common window with a slack of ``_OCC_SLACK`` below the
+    margin, so a window of any width on which j is nearer by the margin is not missed.
+    """
+    t = TAIL * grid.w_phi
+    mid = geo[j, Geo.BETA]
+    off = wrap(geo[l, Geo.BETA] - mid)
+    a = max(geo[j, Geo.LO], geo[l, Geo.LO] + off) - t
+    b = min(geo[j, Geo.HI], geo[l, Geo.HI] + off) + t
+    if b < a:
+        return False
+    for s in range(_OCC_SAMPLES):
+        phi = mid + a + (b - a) * s / (_OCC_SAMPLES - 1)
+        sj = math.sin(phi) * geo[j, Geo.CT] - math.cos(phi) * geo[j, Geo.ST]
+        sl = math.sin(phi) * geo[l, Geo.CT] - math.cos(phi) * geo[l, Geo.ST]
+        if sj == 0.0:
+            continue
+        rj = geo[j, Geo.C] / sj
+        if rj <= 0.0:
+            continue
+        if sl == 0.0:
+            continue
+        rl = geo[l, Geo.C] / sl
+        if rl > 0.0 and rj < rl - grid.margin + _OCC_SLACK:
+            return True
+    return False
 
 
 @njit
