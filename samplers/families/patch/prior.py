@@ -84,9 +84,7 @@ def log_prior_component(row, beta_t, pr):
     b = pr.box
     if not (b[0, 0] <= cx <= b[1, 0] and b[0, 1] <= cy <= b[1, 1] and b[0, 2] <= cz <= b[1, 2]):
         return -np.inf
-    th = row[Col.TH]
-    if not (0.0 <= th < math.pi):
-        return -np.inf
+    th = row[Col.TH]  # an axis: the density has period pi, whatever representative is stored
     R = math.hypot(cx, cy)
     bearing = math.atan2(cy, cx)
     lp = -pr.log_vol

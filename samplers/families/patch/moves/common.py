@@ -1,0 +1,229 @@
+"""What every move of the patch sampler shares: scoring a proposal's likelihood, committing it, accepting.
+
+The chain's likelihood is the mixture's, with the allocations summed out (``docs/patch_model.md``
+§6): every move is scored on :math:`\\sum_n \\log \\sum_l w_l p_l(x_n)`, kept per point in
+``State.tot`` with the per-component terms in ``State.dens``.
+
+* :func:`row_change` scores replacing one component's row (the fixed-k moves): only it and
+  the components it may occlude change, and only where its footprint changes are their columns
+  recomputed (elsewhere they scale with their normalisers), into the scratch;
+* :func:`full_change` scores a whole new state in the scratch (the moves that change k);
+* :func:`commit_row` / :func:`commit_full` copy an accepted proposal into the state, so a
+  rejected one leaves the state exactly as it was.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bayesdock._jit import njit_exact as njit
+from samplers.families.patch import density as D
+from samplers.families.patch.layout import NCOL, Col, Geo, Glob
+
+_NEG_INF = -np.inf
+
+
+@njit
+def accept(rng, log_ratio):
+    """Metropolis-Hastings: accept with probability min(1, exp(log_ratio)) (one uniform drawn always)."""
+    u = rng.random()
+    return log_ratio >= 0.0 or (log_ratio > _NEG_INF and math.log(u) < log_ratio)
+
+
+@njit
+def _window(geo, l, grid):
+    t = D.TAIL * grid.w_phi
+    return geo[l, Geo.BETA] + geo[l, Geo.LO] - t, geo[l, Geo.BETA] + geo[l, Geo.HI] + t
+
+
+@njit
+def ranges(phi, a, b):
+    """Index ranges (i0, i1, i2, i3) of the sorted azimuths within the wrapped interval [a, b] (a <= b)."""
+    n = phi.shape[0]
+    if b - a >= 2.0 * math.pi:
+        return 0, n, 0, 0
+    a2 = D.wrap(a)
+    b2 = a2 + (b - a)
+    if b2 <= math.pi:
+        return np.searchsorted(phi, a2), np.searchsorted(phi, b2, side="right"), 0, 0
+    return np.searchsorted(phi, a2), n, 0, np.searchsorted(phi, b2 - 2.0 * math.pi, side="right")
+
+
+@njit
+def row_change(pts, grid, st, sc, j, newrow, likelihood, za_rel=-10.0, zb_rel=-10.0):
+    """Log-likelihood change of replacing component j's row by ``newrow``; the proposal goes to ``sc``.
+
+    The components whose columns change (``sc.aff``): j and those it may occlude before or
+    after (:func:`may_occlude`).  On the *zone* -- bearings ``[za_rel, zb_rel]`` relative to j's
+    current bearing, by default j's old and new windows -- their columns are recomputed; on the
+    rest of their windows their footprints do not change, so their columns scale by the change of
+    their normalisers.  Returns ``(dll, i0, i1, i2, i3)`` (the ranges of the points touched);
+    ``dll = -inf`` when the proposal explains some point with 0.
+    """
+    k = st.k[0]
+    for a in range(k):
+        for c in range(NCOL):
+            sc.comp[a, c] = st.comp[a, c]
+        sc.norm[a] = st.norm[a]
+    for c in range(NCOL):
+        sc.comp[j, c] = newrow[c]
+    D.geometry(sc.comp, k, grid, sc.geo)
+    if likelihood == 0:
+        return 0.0, 0, 0, 0, 0
+    if sc.geo[j, Geo.VALID] == 0.0:
+        return _NEG_INF, 0, 0, 0, 0
+    kappa = st.glob[Glob.KAPPA]
+    mid = st.geo[j, Geo.BETA]
+    # j's windows (old and new) relative to its bearing: the default zone
+    wa, wb = _window(st.geo, j, grid)
+    ja = D.wrap(wa - mid)
+    jb = ja + (wb - wa)
+    wa, wb = _window(sc.geo, j, grid)
+    na = D.wrap(wa - mid)
+    ja = min(ja, na)
+    jb = max(jb, na + (wb - wa))
+    if za_rel == -10.0:
+        za_rel = ja
+        zb_rel = jb
+    lo = ja
+    hi = jb
+    for l in range(k):  # noqa: E741
+        if l == j:
+            sc.aff[l] = True
+        else:
+            sc.aff[l] = ((D.overlaps(st.geo, j, l, grid) and D.may_occlude(st.geo, j, l, grid))
+                         or (D.overlaps(sc.geo, j, l, grid) and D.may_occlude(sc.geo, j, l, grid)))
+        if not sc.aff[l]:
+            continue
+        sc.norm[l] = D.normaliser(sc.geo, k, l, kappa, grid)
+        if sc.norm[l] <= 0.0:
+            return _NEG_INF, 0, 0, 0, 0
+        if l != j:
+            for g in range(2):
+                geo = st.geo if g == 0 else sc.geo
+                wa, wb = _window(geo, l, grid)
+                ra = D.wrap(wa - mid)
+                lo = min(lo, ra)
+                hi = max(hi, ra + (wb - wa))
+    for l in range(k, sc.aff.shape[0]):  # noqa: E741
+        sc.aff[l] = False
+    i0, i1, i2, i3 = ranges(pts.phi, mid + lo, mid + hi)
+    for l in range(k):  # noqa: E741
+        sc.cols[l] = sc.aff[l]
+    sc.cols[k] = False
+    w0 = st.glob[Glob.W0]
+    z0, z1, z2, z3 = ranges(pts.phi, mid + za_rel, mid + zb_rel)
+    for rr in range(2):
+        a = z0 if rr == 0 else z2
+        b = z1 if rr == 0 else z3
+        if b > a:
+            D.density_columns(pts, a, b, sc.geo, k, sc.norm, kappa, w0, grid, sc.cols, sc.dens, sc.idx, sc.rho,
+                              sc.hp, sc.v, sc.lbuf)
+    dll = 0.0
+    for rr in range(2):
+        a = i0 if rr == 0 else i2
+        b = i1 if rr == 0 else i3
+        for i in range(a, b):
+            if not (z0 <= i < z1 or z2 <= i < z3):
+                for l in range(k):  # noqa: E741
+                    if sc.aff[l]:
+                        sc.dens[i, 1 + l] = st.dens[i, 1 + l] * (st.norm[l] / sc.norm[l])
+            s = st.dens[i, 0]
+            for l in range(k):  # noqa: E741
+                s += sc.dens[i, 1 + l] if sc.aff[l] else st.dens[i, 1 + l]
+            sc.tot[i] = s
+            if s <= 0.0:
+                return _NEG_INF, i0, i1, i2, i3
+            dll += math.log(s) - math.log(st.tot[i])
+    return dll, i0, i1, i2, i3
+
+
+@njit
+def commit_row(st, sc, j, i0, i1, i2, i3, likelihood):
+    """Copy an accepted :func:`row_change` proposal into the state."""
+    k = st.k[0]
+    for c in range(NCOL):
+        st.comp[j, c] = sc.comp[j, c]
+    for a in range(k):
+        for c in range(st.geo.shape[1]):
+            st.geo[a, c] = sc.geo[a, c]
+    if likelihood == 0:
+        return
+    for l in range(k):  # noqa: E741
+        if sc.aff[l]:
+            st.norm[l] = sc.norm[l]
+    for rr in range(2):
+        a = i0 if rr == 0 else i2
+        b = i1 if rr == 0 else i3
+        for i in range(a, b):
+            for l in range(k):  # noqa: E741
+                if sc.aff[l]:
+                    st.dens[i, 1 + l] = sc.dens[i, 1 + l]
+            st.tot[i] = sc.tot[i]
+
+
+@njit
+def full_change(pts, grid, sc, k2, likelihood):
+    """Log likelihood of the whole state in the scratch (``sc.comp[:k2]``, ``sc.glob``); fills its caches."""
+    if likelihood == 0:
+        D.geometry(sc.comp, k2, grid, sc.geo)
+        return 0.0
+    return D.refresh(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.dens, sc.tot, sc.idx, sc.rho, sc.hp, sc.v,
+                     sc.lbuf, sc.cols)
+
+
+@njit
+def commit_full(st, sc, k2, likelihood):
+    """Copy the scratch's whole state (k2 components) into the state."""
+    st.k[0] = k2
+    for a in range(k2):
+        for c in range(NCOL):
+            st.comp[a, c] = sc.comp[a, c]
+        for c in range(st.geo.shape[1]):
+            st.geo[a, c] = sc.geo[a, c]
+        st.norm[a] = sc.norm[a]
+    for a in range(k2, st.comp.shape[0]):
+        for c in range(NCOL):
+            st.comp[a, c] = np.nan
+        st.norm[a] = 0.0
+    for c in range(st.glob.shape[0]):
+        st.glob[c] = sc.glob[c]
+    if likelihood == 0:
+        return
+    n = st.dens.shape[0]
+    for i in range(n):
+        for c in range(k2 + 1):
+            st.dens[i, c] = sc.dens[i, c]
+        for c in range(k2 + 1, st.dens.shape[1]):
+            st.dens[i, c] = 0.0
+        st.tot[i] = sc.tot[i]
+
+
+@njit
+def load_scratch(st, sc):
+    """The scratch's state set to the current state's (before a move edits it)."""
+    k = st.k[0]
+    for a in range(k):
+        for c in range(NCOL):
+            sc.comp[a, c] = st.comp[a, c]
+    for c in range(st.glob.shape[0]):
+        sc.glob[c] = st.glob[c]
+
+
+@njit
+def current_log_lik(st):
+    """The mixture log likelihood from the cached row sums."""
+    s = 0.0
+    for i in range(st.tot.shape[0]):
+        s += math.log(st.tot[i])
+    return s
+
+
+@njit
+def row_frame(row):
+    """(cos, sin, along, across) of a row: its direction and its centre's coordinates in its frame."""
+    ct = math.cos(row[Col.TH])
+    st = math.sin(row[Col.TH])
+    return ct, st, ct * row[Col.CX] + st * row[Col.CY], -st * row[Col.CX] + ct * row[Col.CY]

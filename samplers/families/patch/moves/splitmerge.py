@@ -1,0 +1,444 @@
+r"""Split one patch into two abutting ones, or merge two into one, along the plane or up it.
+
+The bijection, its Jacobian and the acceptance ratio are derived in ``docs/patch_model.md`` §7.
+A parent row ``(w, theta, x, y, z, L, H, tau)`` and the auxiliaries
+``u = (u1, g, d_theta, d_n, d_s, d_e, d_tau, u_w)`` map to two children; in the parent's frame
+(direction d, normal n, centre c):
+
+* **along** (cut across the length): the lengths ``L1 = u1 (L - g)``, ``L2 = (1 - u1)(L - g)``
+  (a gap g between them), centres ``c + (-L/2 + L1/2) d + d_n n`` and
+  ``c + (L/2 - L2/2) d - d_n n``, heights ``H exp(+-d_e)``, centre heights ``z +- d_s``;
+* **up** (cut across the height): heights ``u1 (H - g)``, ``(1 - u1)(H - g)`` stacked with the gap
+  g, centres ``c +- d_s d +- d_n n``, lengths ``L exp(+-d_e)``;
+* both: yaws ``theta +- d_theta``, ``tau +- d_tau``, weights ``w u_w``, ``w (1 - u_w)``.
+
+Child 1 is the lower one (along d, or in z), so the merge recovers the labelling from the pair.
+:math:`|J| = 32\, w\, H\, (L - g)` (along) and :math:`32\, w\, L\, (H - g)` (up).  ``u_w`` is drawn
+from a Beta about the children's share of the angular area, :math:`N_1 / (N_1 + N_2)`: two abutting
+halves of one surface with that share give every return the parent's density.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bayesdock._jit import njit_exact as njit
+from samplers.families.patch import density as D
+from samplers.families.patch.layout import NCOL, Col, Glob, Move
+from samplers.families.patch.moves.common import accept, commit_full, full_change
+from samplers.families.patch.prior import log_prior_component, log_prior_k
+
+NAUX = 8
+U1, GAP, DTH, DN, DS, DE, DTAU, UW = range(NAUX)
+_SQRT1_2 = 0.7071067811865476
+_ID_SPLIT = int(Move.SPLIT)
+_ID_MERGE = int(Move.MERGE)
+_LOG_2PI = 1.8378770664093453
+
+
+@njit
+def _ncdf(x):
+    return 0.5 * math.erfc(-x * _SQRT1_2)
+
+
+@njit
+def _lnorm(x, sd):
+    return -0.5 * (x / sd) ** 2 - math.log(sd) - 0.5 * _LOG_2PI
+
+
+@njit
+def _lbeta_pdf(x, a, b):
+    if not (0.0 < x < 1.0):
+        return -np.inf
+    return (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + (a - 1.0) * math.log(x)
+            + (b - 1.0) * math.log(1.0 - x))
+
+
+@njit
+def axial_diff(a, b):
+    """a - b for axes, in (-pi/2, pi/2]."""
+    d = (a - b) % math.pi
+    return d - math.pi if d > 0.5 * math.pi else d
+
+
+@njit
+def split_map(par, aux, vertical, c1, c2):
+    """Children of ``par`` given ``aux``; returns log |J|."""
+    th = par[Col.TH]
+    ct = math.cos(th)
+    st = math.sin(th)
+    cx = par[Col.CX]
+    cy = par[Col.CY]
+    w = par[Col.W]
+    for c in range(NCOL):
+        c1[c] = par[c]
+        c2[c] = par[c]
+    c1[Col.W] = w * aux[UW]
+    c2[Col.W] = w * (1.0 - aux[UW])
+    c1[Col.TH] = (th + aux[DTH]) % math.pi
+    c2[Col.TH] = (th - aux[DTH]) % math.pi
+    c1[Col.LT] = par[Col.LT] + aux[DTAU]
+    c2[Col.LT] = par[Col.LT] - aux[DTAU]
+    dn = aux[DN]
+    if vertical == 0:
+        L = par[Col.LEN]
+        S = L - aux[GAP]
+        L1 = aux[U1] * S
+        L2 = (1.0 - aux[U1]) * S
+        a1 = -0.5 * L + 0.5 * L1
+        a2 = 0.5 * L - 0.5 * L2
+        c1[Col.CX] = cx + a1 * ct - dn * st
+        c1[Col.CY] = cy + a1 * st + dn * ct
+        c2[Col.CX] = cx + a2 * ct + dn * st
+        c2[Col.CY] = cy + a2 * st - dn * ct
+        c1[Col.LEN] = L1
+        c2[Col.LEN] = L2
+        c1[Col.CZ] = par[Col.CZ] + aux[DS]
+        c2[Col.CZ] = par[Col.CZ] - aux[DS]
+        H = par[Col.HGT]
+        c1[Col.HGT] = H * math.exp(aux[DE])
+        c2[Col.HGT] = H * math.exp(-aux[DE])
+        return math.log(32.0 * w * H * S)
+    H = par[Col.HGT]
+    S = H - aux[GAP]
+    H1 = aux[U1] * S
+    H2 = (1.0 - aux[U1]) * S
+    c1[Col.HGT] = H1
+    c2[Col.HGT] = H2
+    c1[Col.CZ] = par[Col.CZ] - 0.5 * H + 0.5 * H1
+    c2[Col.CZ] = par[Col.CZ] + 0.5 * H - 0.5 * H2
+    ds = aux[DS]
+    c1[Col.CX] = cx + ds * ct - dn * st
+    c1[Col.CY] = cy + ds * st + dn * ct
+    c2[Col.CX] = cx - ds * ct + dn * st
+    c2[Col.CY] = cy - ds * st - dn * ct
+    L = par[Col.LEN]
+    c1[Col.LEN] = L * math.exp(aux[DE])
+    c2[Col.LEN] = L * math.exp(-aux[DE])
+    return math.log(32.0 * w * L * S)
+
+
+@njit
+def merge_map(ra, rb, vertical, par, aux):
+    """The parent and auxiliaries of the pair (ra, rb) (either order); returns (log |J| of the split, swapped).
+
+    ``swapped`` is True when ``rb`` is child 1 (the lower one).
+    """
+    d_ab = axial_diff(ra[Col.TH], rb[Col.TH])
+    th = (rb[Col.TH] + 0.5 * d_ab) % math.pi
+    ct = math.cos(th)
+    st = math.sin(th)
+    if vertical == 0:
+        swapped = ct * rb[Col.CX] + st * rb[Col.CY] < ct * ra[Col.CX] + st * ra[Col.CY]
+    else:
+        swapped = rb[Col.CZ] < ra[Col.CZ]
+    r1 = rb if swapped else ra
+    r2 = ra if swapped else rb
+    for c in range(NCOL):
+        par[c] = 0.0
+    w = r1[Col.W] + r2[Col.W]
+    par[Col.W] = w
+    par[Col.TH] = th
+    aux[UW] = r1[Col.W] / w
+    aux[DTH] = axial_diff(r1[Col.TH], th)
+    par[Col.LT] = 0.5 * (r1[Col.LT] + r2[Col.LT])
+    aux[DTAU] = 0.5 * (r1[Col.LT] - r2[Col.LT])
+    p1d = ct * r1[Col.CX] + st * r1[Col.CY]
+    p2d = ct * r2[Col.CX] + st * r2[Col.CY]
+    p1n = -st * r1[Col.CX] + ct * r1[Col.CY]
+    p2n = -st * r2[Col.CX] + ct * r2[Col.CY]
+    cn = 0.5 * (p1n + p2n)
+    aux[DN] = 0.5 * (p1n - p2n)
+    if vertical == 0:
+        L1 = r1[Col.LEN]
+        L2 = r2[Col.LEN]
+        L = (p2d - p1d) + 0.5 * (L1 + L2)
+        cd = p1d + 0.5 * L - 0.5 * L1
+        S = L1 + L2
+        aux[GAP] = L - S
+        aux[U1] = L1 / S
+        par[Col.LEN] = L
+        par[Col.CZ] = 0.5 * (r1[Col.CZ] + r2[Col.CZ])
+        aux[DS] = 0.5 * (r1[Col.CZ] - r2[Col.CZ])
+        H = math.sqrt(r1[Col.HGT] * r2[Col.HGT])
+        par[Col.HGT] = H
+        aux[DE] = 0.5 * math.log(r1[Col.HGT] / r2[Col.HGT])
+        ljac = math.log(32.0 * w * H * S) if L > 0.0 and S > 0.0 else -np.inf
+    else:
+        H1 = r1[Col.HGT]
+        H2 = r2[Col.HGT]
+        H = (r2[Col.CZ] - r1[Col.CZ]) + 0.5 * (H1 + H2)
+        S = H1 + H2
+        aux[GAP] = H - S
+        aux[U1] = H1 / S
+        par[Col.HGT] = H
+        par[Col.CZ] = r1[Col.CZ] + 0.5 * H - 0.5 * H1
+        cd = 0.5 * (p1d + p2d)
+        aux[DS] = 0.5 * (p1d - p2d)
+        L = math.sqrt(r1[Col.LEN] * r2[Col.LEN])
+        par[Col.LEN] = L
+        aux[DE] = 0.5 * math.log(r1[Col.LEN] / r2[Col.LEN])
+        ljac = math.log(32.0 * w * L * S) if H > 0.0 and S > 0.0 else -np.inf
+    par[Col.CX] = ct * cd - st * cn
+    par[Col.CY] = st * cd + ct * cn
+    return ljac, swapped
+
+
+@njit
+def _yaw_log_q(x, tune):
+    """Log density of the yaw perturbation: a two-part normal mixture truncated to |x| < pi/4."""
+    if not abs(x) < 0.25 * math.pi:
+        return -np.inf
+    q = 0.25 * math.pi
+    p = tune.sm_p_wide
+    z = (p * (2.0 * _ncdf(q / tune.sm_th_wide) - 1.0) + (1.0 - p) * (2.0 * _ncdf(q / tune.sm_th) - 1.0))
+    f = (p * math.exp(_lnorm(x, tune.sm_th_wide)) + (1.0 - p) * math.exp(_lnorm(x, tune.sm_th)))
+    return math.log(f / z) if f > 0.0 else -np.inf
+
+
+@njit
+def aux_log_q(aux, par, vertical, m_area, tune):
+    """Log density of the auxiliaries (u_w given the children's area share ``m_area``)."""
+    ext = par[Col.HGT] if vertical == 1 else par[Col.LEN]
+    sg = tune.sm_gap * ext
+    lq = _lbeta_pdf(aux[U1], 2.0, 2.0)
+    if not abs(aux[GAP]) < ext:
+        return -np.inf
+    lq += _lnorm(aux[GAP], sg) - math.log(2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
+    lq += _yaw_log_q(aux[DTH], tune)
+    lq += _lnorm(aux[DN], tune.sm_n)
+    lq += _lnorm(aux[DS], tune.sm_z)
+    lq += _lnorm(aux[DE], tune.sm_h)
+    lq += _lnorm(aux[DTAU], tune.sm_lt)
+    if not (0.0 < m_area < 1.0):
+        return -np.inf
+    lq += _lbeta_pdf(aux[UW], tune.sm_conc * m_area, tune.sm_conc * (1.0 - m_area))
+    return lq
+
+
+@njit
+def _draw_aux(rng, par, vertical, tune, aux):
+    """All auxiliaries but u_w (which needs the children's areas)."""
+    ext = par[Col.HGT] if vertical == 1 else par[Col.LEN]
+    aux[U1] = rng.beta(2.0, 2.0)
+    while True:
+        g = tune.sm_gap * ext * rng.standard_normal()
+        if abs(g) < ext:
+            break
+    aux[GAP] = g
+    while True:
+        sd = tune.sm_th_wide if rng.random() < tune.sm_p_wide else tune.sm_th
+        x = sd * rng.standard_normal()
+        if abs(x) < 0.25 * math.pi:
+            break
+    aux[DTH] = x
+    aux[DN] = tune.sm_n * rng.standard_normal()
+    aux[DS] = tune.sm_z * rng.standard_normal()
+    aux[DE] = tune.sm_h * rng.standard_normal()
+    aux[DTAU] = tune.sm_lt * rng.standard_normal()
+
+
+@njit
+def closeness(ra, rb, vertical, tune):
+    """How likely the merge is to pick the pair: exp(-(yaw, offset and gap differences in tune's scales))."""
+    d_ab = axial_diff(ra[Col.TH], rb[Col.TH])
+    th = (rb[Col.TH] + 0.5 * d_ab) % math.pi
+    ct = math.cos(th)
+    st = math.sin(th)
+    off = abs(-st * (ra[Col.CX] - rb[Col.CX]) + ct * (ra[Col.CY] - rb[Col.CY]))
+    if vertical == 0:
+        sep = abs(ct * (ra[Col.CX] - rb[Col.CX]) + st * (ra[Col.CY] - rb[Col.CY]))
+        gap = max(0.0, sep - 0.5 * (ra[Col.LEN] + rb[Col.LEN]))
+        mis = abs(ra[Col.CZ] - rb[Col.CZ])
+    else:
+        sep = abs(ra[Col.CZ] - rb[Col.CZ])
+        gap = max(0.0, sep - 0.5 * (ra[Col.HGT] + rb[Col.HGT]))
+        mis = abs(ct * (ra[Col.CX] - rb[Col.CX]) + st * (ra[Col.CY] - rb[Col.CY]))
+    return math.exp(-(abs(d_ab) / tune.mg_th + off / tune.mg_off + (gap + mis) / tune.mg_gap))
+
+
+@njit
+def pair_log_prob(comp, k, a, b, vertical, tune):
+    """log P(the merge picks the pair {a, b}): a uniform first member, the second by closeness."""
+    p = 0.0
+    for first, second in ((a, b), (b, a)):
+        tot = 0.0
+        for l in range(k):  # noqa: E741
+            if l != first:
+                tot += closeness(comp[first], comp[l], vertical, tune)
+        if tot > 0.0:
+            p += closeness(comp[first], comp[second], vertical, tune) / tot
+    return math.log(p / k) if p > 0.0 else -np.inf
+
+
+@njit
+def _move_probs(k, k_max):
+    """(log b_k, log d_k): split / birth with probability 1/2 except at k = 1 (always) and k_max (never)."""
+    if k <= 1:
+        return 0.0, -np.inf
+    if k >= k_max:
+        return -np.inf, 0.0
+    return math.log(0.5), math.log(0.5)
+
+
+@njit
+def log_dirichlet_ratio(alpha, m, wa, wb, w):
+    """log of Dir_{m+1}(.., wa, wb, ..) / Dir_m(.., w, ..): one weight w of m split into wa + wb."""
+    return (math.lgamma((m + 1) * alpha) - math.lgamma(m * alpha) - math.lgamma(alpha)
+            + (alpha - 1.0) * (math.log(wa) + math.log(wb) - math.log(w)))
+
+
+@njit
+def split_log_ratio(dll, par, c1, c2, aux, ljac, k, comp_big, ia, ib, vertical, m_area, bt, pr, tune):
+    """log A of a split of ``par`` (in the k-component state) into ``c1``, ``c2`` (rows ia, ib of the
+    (k+1)-component ``comp_big``), with log-likelihood change ``dll``."""
+    lb, _ = _move_probs(k, pr.k_max)
+    _, ld = _move_probs(k + 1, pr.k_max)
+    lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
+    lr += log_dirichlet_ratio(pr.alpha, k + 1, c1[Col.W], c2[Col.W], par[Col.W])
+    lr += log_prior_component(c1, bt, pr) + log_prior_component(c2, bt, pr) - log_prior_component(par, bt, pr)
+    lr += pair_log_prob(comp_big, k + 1, ia, ib, vertical, tune) + ld
+    lr -= lb + math.log(1.0 / k) + aux_log_q(aux, par, vertical, m_area, tune)
+    return lr + ljac
+
+
+@njit
+def _area_share(sc, k2, ia, ib, kappa, grid):
+    D.geometry(sc.comp, k2, grid, sc.geo)
+    n1 = D.normaliser(sc.geo, k2, ia, kappa, grid)
+    n2 = D.normaliser(sc.geo, k2, ib, kappa, grid)
+    return n1 / (n1 + n2) if n1 + n2 > 0.0 else -1.0
+
+
+@njit
+def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+    """Split a random component (along or up); ``info`` gets (Move.SPLIT, accepted, log A)."""
+    k = st.k[0]
+    counts[Move.SPLIT, 0] += 1
+    info[0] = float(_ID_SPLIT)
+    info[1] = 0
+    info[2] = -np.inf
+    j = rng.integers(0, k)
+    vertical = 1 if rng.random() < tune.p_vertical else 0
+    aux = np.empty(NAUX)
+    _draw_aux(rng, st.comp[j], vertical, tune, aux)
+    par = st.comp[j].copy()
+    for a in range(k):
+        for c in range(NCOL):
+            sc.comp[a, c] = st.comp[a, c]
+    for c in range(st.glob.shape[0]):
+        sc.glob[c] = st.glob[c]
+    aux[UW] = 0.5
+    c1 = sc.row
+    c2 = sc.row2
+    split_map(par, aux, vertical, c1, c2)
+    for c in range(NCOL):
+        sc.comp[j, c] = c1[c]
+        sc.comp[k, c] = c2[c]
+    m = _area_share(sc, k + 1, j, k, st.glob[Glob.KAPPA], grid)
+    if not (0.0 < m < 1.0):
+        rng.random()
+        return False
+    aux[UW] = rng.beta(tune.sm_conc * m, tune.sm_conc * (1.0 - m))
+    ljac = split_map(par, aux, vertical, c1, c2)
+    if not (c1[Col.W] > 0.0 and c2[Col.W] > 0.0):
+        rng.random()
+        return False
+    for c in range(NCOL):
+        sc.comp[j, c] = c1[c]
+        sc.comp[k, c] = c2[c]
+    bt = st.glob[Glob.BETA_T]
+    if log_prior_component(c1, bt, pr) == -np.inf or log_prior_component(c2, bt, pr) == -np.inf:
+        rng.random()
+        return False
+    ll = full_change(pts, grid, sc, k + 1, pr.likelihood)
+    dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
+    lr = split_log_ratio(dll, par, c1, c2, aux, ljac, k, sc.comp, j, k, vertical, m, bt, pr, tune)
+    info[2] = lr
+    if accept(rng, lr):
+        sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
+        commit_full(st, sc, k + 1, pr.likelihood)
+        counts[Move.SPLIT, 1] += 1
+        info[1] = 1
+        return True
+    return False
+
+
+@njit
+def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+    """Merge a pair chosen by :func:`pair_log_prob`'s rule; ``info`` gets (Move.MERGE, accepted, log A)."""
+    k = st.k[0]
+    counts[Move.MERGE, 0] += 1
+    info[0] = float(_ID_MERGE)
+    info[1] = 0
+    info[2] = -np.inf
+    vertical = 1 if rng.random() < tune.p_vertical else 0
+    a = rng.integers(0, k)
+    tot = 0.0
+    for l in range(k):  # noqa: E741
+        if l != a:
+            tot += closeness(st.comp[a], st.comp[l], vertical, tune)
+    u = rng.random() * tot
+    b = -1
+    acc = 0.0
+    for l in range(k):  # noqa: E741
+        if l == a:
+            continue
+        acc += closeness(st.comp[a], st.comp[l], vertical, tune)
+        b = l
+        if u < acc:
+            break
+    if b < 0 or tot <= 0.0:
+        rng.random()
+        return False
+    par = np.empty(NCOL)
+    aux = np.empty(NAUX)
+    ljac, swapped = merge_map(st.comp[a], st.comp[b], vertical, par, aux)
+    i1 = b if swapped else a
+    i2 = a if swapped else b
+    # the children's area share, in the current state (the split's proposed state)
+    kappa = st.glob[Glob.KAPPA]
+    n1 = D.normaliser(st.geo, k, i1, kappa, grid)
+    n2 = D.normaliser(st.geo, k, i2, kappa, grid)
+    m = n1 / (n1 + n2) if n1 + n2 > 0.0 else -1.0
+    bt = st.glob[Glob.BETA_T]
+    # the merged state: parent at min(a, b), the last row moved into max(a, b)
+    lo = min(a, b)
+    hi = max(a, b)
+    for r in range(k):
+        for c in range(NCOL):
+            sc.comp[r, c] = st.comp[r, c]
+    for c in range(st.glob.shape[0]):
+        sc.glob[c] = st.glob[c]
+    for c in range(NCOL):
+        sc.comp[lo, c] = par[c]
+    if hi != k - 1:
+        for c in range(NCOL):
+            sc.comp[hi, c] = st.comp[k - 1, c]
+    if log_prior_component(par, bt, pr) == -np.inf or not (0.0 < m < 1.0) or ljac == -np.inf:
+        rng.random()
+        return False
+    ll = full_change(pts, grid, sc, k - 1, pr.likelihood)
+    dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
+    lr = -split_log_ratio(-dll, par, st.comp[i1], st.comp[i2], aux, ljac, k - 1, st.comp, i1, i2, vertical, m, bt,
+                          pr, tune)
+    info[2] = lr
+    if accept(rng, lr):
+        sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
+        commit_full(st, sc, k - 1, pr.likelihood)
+        counts[Move.MERGE, 1] += 1
+        info[1] = 1
+        return True
+    return False
+
+
+@njit
+def split_merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+    """Split with probability b_k, else merge."""
+    k = st.k[0]
+    lb, _ = _move_probs(k, pr.k_max)
+    if rng.random() < math.exp(lb):
+        return split_move(rng, pts, grid, pr, tune, st, sc, counts, info)
+    return merge_move(rng, pts, grid, pr, tune, st, sc, counts, info)
