@@ -67,8 +67,9 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
     d.add_argument("--seed", type=_pos_int("--seed", 0), default=0)
     d.add_argument("--scene", default="box-wall", help="built-in scene (default box-wall)")
-    d.add_argument("--method", choices=("em", "rjmcmc"), default="em",
-                   help="em (default: the RJ posterior of k still counts plane pieces, see docs) or rjmcmc")
+    d.add_argument("--method", choices=("em", "rjmcmc"), default="rjmcmc", help="rjmcmc (default) or em")
+    d.add_argument("--family", choices=("patch", "gaussian"), default="patch",
+                   help="component family: patch (default: k counts surfaces) or the paper's gaussian")
     d.add_argument("--chains", type=_pos_int("--chains"), default=4)
 
     s = sub.add_parser("simulate", help="simulate a LIDAR scan of a scene")
@@ -86,9 +87,11 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--target", default="box", choices=("box", "wall", "leg"))
     f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
     f.add_argument("--trace", default=None, help="write the RJMCMC trace as NetCDF (.nc)")
+    f.add_argument("--family", choices=("patch", "gaussian"), default="patch",
+                   help="component family: patch, the sensor-space flat patch (default: k counts surfaces), "
+                        "or gaussian, the paper's plane-constrained Gaussian")
     f.add_argument("--thickness", choices=("free", "fixed"), default=None,
-                   help="component family: free thickness or the paper's gamma*a "
-                        "(default: free)")
+                   help="--family gaussian: free thickness or the paper's gamma*a (default: free)")
     f.add_argument("--no-preprocess", action="store_true", help="use the points as they are")
     f.add_argument("--checkpoint", default=None, metavar="FILE",
                    help="rjmcmc: keep the chains in FILE as they run, at the end and on Ctrl-C")
@@ -119,13 +122,13 @@ def _version():
     return f"bayesdock {__version__}"
 
 
-def _load_points(path, preprocess=True):
+def _load_points(path, preprocess=True, family="gaussian"):
     from bayesdock.scan import load_scan
     from bayesdock.scan import preprocess as prep
 
     scan = load_scan(path)
     if preprocess:
-        scan = prep(scan)
+        scan = prep(scan, lattice_aware=family == "patch")
     if scan.points.shape[0] < 10:
         raise InputError(f"only {scan.points.shape[0]} points left after preprocessing (need >= 10)", path)
     return scan
@@ -147,28 +150,32 @@ def _cmd_simulate(a):
 
 
 def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=None, trace=None,
-              preprocess=True, standoff=0.5, target="box", **rj):
+              preprocess=True, standoff=0.5, target="box", family="patch", **rj):
     from bayesdock.pipeline import fit_scan
-    from bayesdock.priors import PriorsError, load_priors
+    from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, load_priors
     from bayesdock.result import write_json
 
     priors = None
     if priors_path:
         try:
-            priors = load_priors(priors_path)
+            priors = load_priors(priors_path, PatchPriors if family == "patch" else PlanePriors)
         except PriorsError as e:
             raise InputError(str(e)) from None
-    scan = _load_points(scan_path, preprocess)
+    scan = _load_points(scan_path, preprocess, family)
     if method == "rjmcmc":
         from bayesdock._jit import cache_is_warm
-        from samplers.families import plane3d
 
-        if not cache_is_warm(plane3d.__file__):
+        if family == "patch":
+            from samplers.families.patch import sweep as kernels
+        else:
+            from samplers.families import plane3d as kernels
+
+        if not cache_is_warm(kernels.__file__):
             print("bayesdock: first RJMCMC run with this code on this machine: the sampler is compiled "
                   "first (1-2 minutes, once; later runs load it from the cache)", file=sys.stderr)
     res = fit_scan(scan.points, method=method, seed=seed, chains=chains, sweeps=sweeps, priors=priors,
                    standoff=standoff, target=target, trace_path=trace, progress=sys.stderr.isatty(),
-                   preprocess_info=scan.diagnostics or None, **rj)
+                   preprocess_info=scan.diagnostics or None, family=family, **rj)
     res["diagnostics"]["scan"] = str(scan_path)
     write_json(out, res)
     return res, scan
@@ -187,16 +194,21 @@ def _cmd_fit(a):
             raise InputError("--resume and --checkpoint-every need --checkpoint FILE")
         if a.method != "rjmcmc":
             raise InputError("--checkpoint is for --method rjmcmc")
-        precheck(a.checkpoint, a.resume)
+        state_cls = None
+        if a.family == "patch":
+            from samplers.families.patch.model import ChainState as state_cls
+        precheck(a.checkpoint, a.resume, state_cls)
         rj = {"checkpoint": a.checkpoint, "checkpoint_every": a.checkpoint_every, "resume": a.resume}
     if a.thickness is not None:
+        if a.family != "gaussian":
+            raise InputError("--thickness is an option of --family gaussian")
         rj["thickness" if a.method == "rjmcmc" else "em_thickness"] = a.thickness
     interrupted = ()
     if a.method == "rjmcmc":
         from samplers.rjmcmc import SamplingInterrupted as interrupted
     try:
         res, _ = _fit_file(a, a.scan, out, a.method, a.seed, a.chains, a.sweeps, a.priors, trace,
-                           not a.no_preprocess, a.standoff, a.target, **rj)
+                           not a.no_preprocess, a.standoff, a.target, a.family, **rj)
     except interrupted as e:
         kept = (f"kept in {e.checkpoint}; continue with the same command and --resume" if e.checkpoint else
                 "not kept (--checkpoint FILE keeps them)")
@@ -227,7 +239,8 @@ def _cmd_report(a):
     res = read_json(a.result)
     points = None
     if a.scan:
-        points = _load_points(a.scan, preprocess=True).points
+        fam = "patch" if any(c.get("family") == "patch" for c in res.get("components") or []) else "gaussian"
+        points = _load_points(a.scan, preprocess=True, family=fam).points
     _write_report(res, points, out, a.trace)
     print(f"wrote {out}", file=sys.stderr)
     return 0
@@ -285,11 +298,11 @@ def _cmd_demo(a):
     sc.save(scan_path)
     print(f"simulated scene {a.scene!r} (seed {a.seed}): {sc.points.shape[0]} points -> {scan_path}",
           file=sys.stderr)
-    res, scan = _fit_file(a, scan_path, outdir / "result.json", a.method, a.seed, a.chains)
+    res, scan = _fit_file(a, scan_path, outdir / "result.json", a.method, a.seed, a.chains, family=a.family)
     _say(res, outdir / "result.json")
     if run_closed_loop is not None:
         loop = run_closed_loop(a.scene, seed=a.seed, method=a.method, chains=a.chains,
-                               progress=sys.stderr.isatty())
+                               progress=sys.stderr.isatty(), fit_kwargs={"family": a.family})
         res["diagnostics"]["closed_loop"] = loop
         write_json(outdir / "result.json", res)
         print(loop.get("summary", ""), file=sys.stderr)

@@ -17,7 +17,11 @@ from bayesdock.errors import InputError
 from bayesdock.priors import PlanePriors
 from bayesdock.result import empty_dock, new_result
 
-__all__ = ["fit_scan", "component_labels", "EM_THICKNESS"]
+__all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
+
+#: the component families ``fit_scan`` knows, the default first
+FAMILIES = ("patch", "gaussian")
+DEFAULT_FAMILY = "patch"
 
 #: the component family of ``bayesdock fit --method em``: free thickness (``docs/derivations.md`` §1b;
 #: on the simulated scenes at least as accurate as the paper's gamma a, and it lies on real rooms' walls)
@@ -33,7 +37,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
-             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False) -> dict:
+             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False,
+             family: str = "patch", sensor=None) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -65,11 +70,25 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The EM fits' component family (:func:`bayesdock.em.fit_em`): with
         ``method="em"`` the result's (default :data:`EM_THICKNESS`), otherwise
         the sampler's starts' (default :data:`RJ_START_THICKNESS`).
+    family : {"patch", "gaussian"}
+        The component family: the sensor-space flat patch (default, ``docs/patch_model.md``;
+        k counts surfaces) or the paper's plane-constrained Gaussian (``thickness``,
+        ``em_thickness``, ``collapsed``, ``mode_jump`` and ``feedback_rounds`` are its options).
+    sensor : bayesdock.sensor.Sensor, optional
+        The patch family's sensor; default ``preprocess_info["sensor"]`` (what preprocessing read
+        off the raw scan), else estimated from ``points``.
     """
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
     if not (standoff > 0 and math.isfinite(standoff)):
         raise InputError(f"--standoff must be a positive number of metres, got {standoff}")
+    if family not in FAMILIES:
+        raise InputError(f"unknown family {family!r} (use {' or '.join(FAMILIES)})")
+    if family == "patch":
+        return _fit_patch(points, method=method, seed=seed, chains=chains, sweeps=sweeps, standoff=standoff,
+                          target=target, priors=priors, k_range=k_range, progress=progress, trace_path=trace_path,
+                          preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
+                          checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor)
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
@@ -132,6 +151,102 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     _interpret(res, X, posterior, standoff, target, prefer_goal)
     if method == "em" and feedback_rounds:
         res = _feedback(res, X, sel.best, priors, rng, standoff, target, feedback_rounds, prefer_goal)
+    res["diagnostics"]["seconds"] = time.perf_counter() - t0
+    return res
+
+
+def _patch_sensor(X, sensor, preprocess_info):
+    from bayesdock.sensor import Sensor, estimate_sensor
+
+    if sensor is not None:
+        return sensor
+    d = (preprocess_info or {}).get("sensor")
+    if d:
+        return Sensor.from_dict(d)
+    return estimate_sensor(X)
+
+
+def _previous_patch_starts(previous, prob):
+    """The previous scan's patches moved into this frame (priors from previous scans, paper §3): a start."""
+    from samplers.families.patch.layout import NGLOB, Col, Glob
+    from samplers.families.patch.select import rows_from_components
+
+    if not previous or not all(c.get("family") == "patch" for c in previous):
+        return None
+    comp = rows_from_components(previous)
+    comp[:, Col.W] = np.maximum(comp[:, Col.W], 1e-3)
+    glob = np.zeros(NGLOB)
+    glob[Glob.W0] = prob.priors.junk_weight_init
+    glob[Glob.KAPPA] = 0.5
+    glob[Glob.BETA_T] = prob.priors.t_expected * prob.priors.t_shape
+    tot = comp[:, Col.W].sum() + glob[Glob.W0]
+    comp[:, Col.W] /= tot
+    glob[Glob.W0] /= tot
+    return comp, glob
+
+
+def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors, k_range, progress, trace_path,
+               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor):
+    """:func:`fit_scan` for the sensor-space patch family."""
+    from bayesdock.priors import PatchPriors
+    from samplers.families.patch.layout import Glob
+    from samplers.families.patch.select import component_dicts, make_problem, select_k
+
+    if priors is None:
+        priors = PatchPriors()
+    elif not isinstance(priors, PatchPriors):
+        raise InputError("the patch family takes PatchPriors (a [priors] table of its own names; "
+                         "bayesdock.priors.PatchPriors.describe() lists them)")
+    X = np.ascontiguousarray(points, dtype=np.float64)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    timings = {}
+    sen = _patch_sensor(X, sensor, preprocess_info)
+    pre = preprocess_info or {}
+    prob = make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
+    diag = {"family": "patch", "priors": priors.to_dict(), "seed": seed, "sensor": prob.sensor.to_dict(),
+            "measure": prob.sensor.measure}
+    if preprocess_info:
+        diag["preprocess"] = preprocess_info
+    t = time.perf_counter()
+    prev = _previous_patch_starts(previous, prob)
+    if prev is not None:
+        diag["previous_components"] = len(previous)
+    sel = select_k(prob, k_range, seed=rng, extra_start=prev)
+    timings["em_seconds"] = time.perf_counter() - t
+    diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
+                  "best_k": sel.best_k, "family": "patch"}
+    posterior = None
+    if method == "em":
+        fit = sel.best
+        comps = component_dicts(fit.comp)
+        k_map, k_post, junk = fit.k, {fit.k: 1.0}, fit.junk_weight
+        diag.update({"chains": 1, "sweeps": 0, "rhat_k": None, "ess_k": None, "converged": bool(fit.converged),
+                     "iterations": int(fit.n_iter), "log_posterior": fit.log_post, "log_likelihood": fit.log_lik,
+                     "kappa": float(fit.glob[Glob.KAPPA])})
+    else:
+        from samplers.rjmcmc import sample_patches
+
+        t = time.perf_counter()
+        kw = {} if sweeps is None else {"sweeps": int(sweeps)}
+        if checkpoint is not None or resume:
+            kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
+        posterior = sample_patches(X, priors, sensor=prob.sensor, chains=chains, seed=rng.integers(2**63), init=sel,
+                                   progress=progress, **kw)
+        timings["rjmcmc_seconds"] = time.perf_counter() - t
+        best = posterior.best_model()
+        comps = best.components()
+        k_post = posterior.k_occupied_posterior()
+        k_map = int(max(k_post.items(), key=lambda kv: kv[1])[0])
+        junk = best.junk_weight
+        diag.update(posterior.diagnostics())
+        if trace_path is not None:
+            posterior.to_netcdf(trace_path)
+            diag["trace"] = str(trace_path)
+    diag["seconds"] = time.perf_counter() - t0
+    diag["timings"] = timings
+    res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
+    _interpret(res, X, posterior, standoff, target, prefer_goal)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -210,6 +325,13 @@ def component_labels(points, result: dict) -> np.ndarray:
     X = np.ascontiguousarray(points, dtype=np.float64)
     if not comps:
         return np.full(X.shape[0], -1)
+    diag = result.get("diagnostics", {}) or {}
+    if any(c.get("family") == "patch" for c in comps):
+        from samplers.families.patch.select import component_labels as patch_labels
+
+        kap = diag.get("kappa", 0.5)
+        kap = kap.get("mean", 0.5) if isinstance(kap, dict) else float(kap)
+        return patch_labels(X, comps, float(result.get("junk_weight", 0.05)), kappa=kap, sensor=diag.get("sensor"))
     pri = PlanePriors(**{k: v for k, v in result.get("diagnostics", {}).get("priors", {}).items()
                          if k in PlanePriors.__dataclass_fields__})
     jm, jv = _junk_params(X, pri)

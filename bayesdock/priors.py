@@ -42,7 +42,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-__all__ = ["PlanePriors", "PriorsError", "load_priors"]
+__all__ = ["PlanePriors", "PatchPriors", "PriorsError", "load_priors"]
 
 
 class PriorsError(ValueError):
@@ -131,8 +131,12 @@ class PlanePriors:
         return cls(**d)
 
 
-def load_priors(path: str | Path) -> PlanePriors:
-    """Load :class:`PlanePriors` from a TOML file (keys at top level or under ``[priors]``)."""
+def load_priors(path: str | Path, cls=None):
+    """Load priors from a TOML file (keys at top level or under ``[priors]``).
+
+    ``cls``: :class:`PlanePriors` (default) or :class:`PatchPriors` (the patch family's names).
+    """
+    cls = PlanePriors if cls is None else cls
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text())
@@ -145,7 +149,7 @@ def load_priors(path: str | Path) -> PlanePriors:
     d = data.get("priors", data)
     if not isinstance(d, dict):
         raise PriorsError(f"{p}: [priors] must be a table")
-    return PlanePriors.from_dict(d, source=str(p))
+    return cls.from_dict(d, source=str(p))
 
 
 @dataclass(frozen=True)

@@ -1982,6 +1982,7 @@ def preprocess(
     max_points: int | None = 20000,
     seed: int = 0,
     min_points: int = 10,
+    lattice_aware: bool = False,
 ) -> Scan:
     """Clean a scan for fitting; returns a new :class:`Scan`.
 
@@ -2001,6 +2002,12 @@ def preprocess(
        remain, a larger voxel is chosen automatically (deterministic);
     6. if still more than ``max_points`` (a pathological cloud), a random
        subset drawn with ``seed``.
+
+    The sensor (:func:`bayesdock.sensor.estimate_sensor`: its channel lattice, azimuth step and
+    field of view) is read off the returns after step 3, before the floor is removed, and kept in
+    ``diagnostics["sensor"]``.  With ``lattice_aware`` (the patch family's preprocessing) and a
+    lattice found, step 5 keeps the lattice: no voxel, and over ``max_points`` every m-th
+    azimuth column is kept instead (the sensor's azimuth step then m times larger).
 
     Why a 2 cm voxel by default: a LIDAR samples a fixed angular grid, so a
     surface's point density grows as ``1/r^2`` toward the sensor, and a real
@@ -2094,6 +2101,11 @@ def preprocess(
     else:
         diag["self_returns"] = {"found": False, "reason": "not requested"}
 
+    from bayesdock.sensor import estimate_sensor
+
+    sensor = estimate_sensor(pts) if pts.shape[0] else None
+    diag["sensor"] = sensor.to_dict() if sensor is not None else None
+    keep_lattice = bool(lattice_aware and sensor is not None and sensor.lattice)
     # both searches look at the same points; their removals are then combined
     covered = None
     if (remove_floor or remove_ceiling) and pts.shape[0] >= 3:
@@ -2126,6 +2138,16 @@ def preprocess(
     unvoxelled = pts
     vsize = None
     auto = False
+    diag["column_decimation"] = 1
+    if keep_lattice:
+        voxel = None
+        if max_points is not None and pts.shape[0] > max_points:
+            m = int(math.ceil(pts.shape[0] / max_points))
+            az = np.arctan2(pts[:, 1], pts[:, 0])
+            col = np.rint((az - sensor.azimuth_min) / sensor.azimuth_step).astype(np.int64)
+            pts = pts[col % m == 0]
+            diag["column_decimation"] = m
+            diag["sensor"] = sensor.decimated(m).to_dict()
     if voxel is not None and pts.shape[0]:
         vsize = float(voxel)
         pts = voxel_downsample(pts, vsize)

@@ -42,7 +42,7 @@ FORMAT = "bayesdock.checkpoint/1"
 #: outputs summed over blocks (all others are concatenated along their first axis)
 SUM_KEYS = ("counts",)
 #: outputs with one row per kept draw (all other concatenated ones have one row per sweep)
-DRAW_KEYS = ("par",)
+DRAW_KEYS = ("par", "rows", "glob")
 
 
 def n_draws(done: int, burn: int, thin: int) -> int:
@@ -298,17 +298,18 @@ def load(path, state_cls) -> tuple[dict, list[ChainRecord]]:
     return settings, records
 
 
-def precheck(path, resume: bool) -> None:
+def precheck(path, resume: bool, state_cls=None) -> None:
     """Cheap checks before a run (``InputError`` naming the file).
 
     A new run's file must not exist yet and its folder must; a resumed run's
-    file must be a readable checkpoint.
+    file must be a readable checkpoint (of ``state_cls``, default the plane sampler's state).
     """
     path = Path(path)
     if resume:
-        from samplers.families.plane3d import PlaneState
+        if state_cls is None:
+            from samplers.families.plane3d import PlaneState as state_cls
 
-        load(path, PlaneState)
+        load(path, state_cls)
         return
     if path.is_dir():
         raise InputError("is a directory, expected a checkpoint file to write", path)

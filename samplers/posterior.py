@@ -136,18 +136,28 @@ class PosteriorModel:
     junk_weight: float
     sd_junk_weight: float
     draws: np.ndarray = field(repr=False)
+    #: the component family: "gaussian" (the plane sampler) or "patch" (a, b the extents' uniform-equivalent variances)
+    family: str = "gaussian"
 
     def components(self) -> list[dict]:
-        """Components as dictionaries (``mean, yaw, a, b, t, weight`` and ``sd``), sorted by weight."""
+        """Components as dictionaries (``mean, yaw, a, b, t, weight`` and ``sd``), sorted by weight.
+
+        A patch's also carry ``family`` and ``extent`` (``along`` and ``up`` edges about ``mean``,
+        from the uniform-equivalent ``a = L^2 / 12``, ``b = H^2 / 12``).
+        """
         order = np.argsort(-self.weight)
-        return [
-            {"mean": [float(v) for v in self.mean[j]], "yaw": float(self.yaw[j]), "a": float(self.a[j]),
-             "b": float(self.b[j]), "t": float(self.t[j]), "weight": float(self.weight[j]),
-             "sd": {"mean": [float(v) for v in self.sd_mean[j]], "yaw": float(self.sd_yaw[j]),
-                    "a": float(self.sd_a[j]), "b": float(self.sd_b[j]), "t": float(self.sd_t[j]),
-                    "weight": float(self.sd_weight[j])}}
-            for j in order
-        ]
+        out = []
+        for j in order:
+            c = {"mean": [float(v) for v in self.mean[j]], "yaw": float(self.yaw[j]), "a": float(self.a[j]),
+                 "b": float(self.b[j]), "t": float(self.t[j]), "weight": float(self.weight[j]),
+                 "sd": {"mean": [float(v) for v in self.sd_mean[j]], "yaw": float(self.sd_yaw[j]),
+                        "a": float(self.sd_a[j]), "b": float(self.sd_b[j]), "t": float(self.sd_t[j]),
+                        "weight": float(self.sd_weight[j])}}
+            if self.family == "patch":
+                half_l, half_h = 0.5 * math.sqrt(12.0 * c["a"]), 0.5 * math.sqrt(12.0 * c["b"])
+                c = {"family": "patch", **c, "extent": {"along": [-half_l, half_l], "up": [-half_h, half_h]}}
+            out.append(c)
+        return out
 
     def rows(self) -> np.ndarray:
         """The posterior-mean components as ``plane3d.par`` rows, ndarray of shape (k, 8)."""
@@ -161,7 +171,7 @@ class PosteriorModel:
         return r
 
     @classmethod
-    def from_draws(cls, draws, junk, probability):
+    def from_draws(cls, draws, junk, probability, family: str = "gaussian"):
         """Summarise relabelled draws (n, k, 9) and junk weights (n,)."""
         draws = np.asarray(draws)
         k = draws.shape[1]
@@ -175,7 +185,7 @@ class PosteriorModel:
                    yaw=yaw, a=m[:, A], b=m[:, B], weight=m[:, W], sd_mean=sd[:, MX:MZ + 1], sd_yaw=sd_yaw,
                    sd_a=sd[:, A], sd_b=sd[:, B], sd_weight=sd[:, W], t=m[:, T], sd_t=sd[:, T],
                    junk_weight=float(np.mean(junk)),
-                   sd_junk_weight=float(np.std(junk)), draws=draws)
+                   sd_junk_weight=float(np.std(junk)), draws=draws, family=family)
 
 
 def _jump_mode_k(model):
@@ -239,6 +249,7 @@ class PlanePosterior:
     chain_weights: np.ndarray | None = None
     chain_weighting: dict | None = None
     jump_mode_k: tuple | None = None
+    family: str = "gaussian"
     _models: list | None = field(default=None, repr=False)
     _trace: object = field(default=None, repr=False)
 
@@ -510,7 +521,7 @@ class PlanePosterior:
             junk = par[idx, 0, W]
             if k == 0:
                 models.append(PosteriorModel.from_draws(np.zeros((idx.size, 0, par.shape[2])), junk,
-                                                        float(dw[idx].sum() / total)))
+                                                        float(dw[idx].sum() / total), family=self.family))
                 continue
             comps = np.stack([par[d, 1:][occ[d]] for d in idx])
             free = np.ones(len(idx), dtype=bool)
@@ -544,7 +555,8 @@ class PlanePosterior:
                 if mem.size == 0:
                     continue
                 draws = np.stack([comps[t][perms[t]] for t in mem])
-                models.append(PosteriorModel.from_draws(draws, junk[mem], float(dw[idx[sel]].sum() / total)))
+                models.append(PosteriorModel.from_draws(draws, junk[mem], float(dw[idx[sel]].sum() / total),
+                                                        family=self.family))
         models.sort(key=lambda m: -m.probability)
         return models
 
@@ -615,3 +627,116 @@ class PlanePosterior:
 
     def __str__(self) -> str:
         return self.summary()
+
+
+@dataclass
+class PatchPosterior(PlanePosterior):
+    """Draws of the patch sampler (:func:`samplers.rjmcmc.sample_patches`), chain by chain.
+
+    As :class:`PlanePosterior` (its ``par`` columns hold each patch as the posterior summaries
+    read it: centre, yaw, the uniform-equivalent ``a = L^2/12`` and ``b = H^2/12``, weight, t and
+    the allocation count), plus the raw rows and scan-wide values of the kept draws.
+
+    Attributes
+    ----------
+    stats : ndarray of shape (C, S, NSTAT)
+        Per-sweep statistics (``samplers.families.patch.layout.SWEEP_STATS``).
+    rows : ndarray of shape (C, D, k_max, NCOL)
+        Kept draws' component rows (``samplers.families.patch.layout.Col``), NaN beyond k.
+    globs : ndarray of shape (C, D, NGLOB)
+        Kept draws' junk weight, detection falloff and beta_t.
+    sensor : dict or None
+        The sensor the model used (``bayesdock.sensor.Sensor.to_dict``).
+    """
+
+    stats: np.ndarray | None = None
+    rows: np.ndarray | None = None
+    globs: np.ndarray | None = None
+    sensor: dict | None = None
+
+    @classmethod
+    def from_chains(cls, results, *, model, burn, thin, seed=0, seconds=0.0, prior_only=False):
+        """Stack the per-chain dictionaries of :func:`samplers.families.patch.model.run_chain`."""
+        from samplers.families.patch.layout import Stat
+
+        st = lambda key: np.stack([r[key] for r in results])  # noqa: E731
+        stats = st("stats")
+        hyp = stats[:, :, [Stat.KAPPA, Stat.BETA_T, Stat.W0]]
+        return cls(k=st("k"), log_lik=st("log_lik"), log_post=st("log_post"), hyp=hyp, info=stats, par=st("par"),
+                   counts=st("counts"), burn=int(burn), thin=int(thin), k_max=model.k_max,
+                   n_points=0 if prior_only else model.n, priors=model.priors, box=model.box, seed=seed,
+                   seconds=float(seconds), chain_seconds=np.array([r.get("seconds", np.nan) for r in results]),
+                   start_k=np.array([r.get("start_k", -1) for r in results]), prior_only=prior_only,
+                   family="patch", stats=stats, rows=st("rows"), globs=st("glob"),
+                   sensor=model.problem.sensor.to_dict())
+
+    def acceptance(self) -> dict[str, float]:
+        """Acceptance rate of every move of the patch sampler: ``{move: rate}``."""
+        from samplers.families.patch.layout import MOVES as PATCH_MOVES
+
+        c = self.counts.sum(axis=0)
+        return {m: (float(c[i, 1]) / c[i, 0] if c[i, 0] else float("nan")) for i, m in enumerate(PATCH_MOVES)}
+
+    def diagnostics(self) -> dict:
+        """As :meth:`PlanePosterior.diagnostics`, with the family, the sensor's measure and kappa."""
+        d = super().diagnostics()
+        d["family"] = "patch"
+        if self.sensor is not None:
+            d["measure"] = self.sensor.get("measure")
+        di = self.draw_index
+        if di.size:
+            kap = self.hyp[:, di, 0]
+            d["kappa"] = {"mean": float(np.mean(kap)), "sd": float(np.std(kap))}
+        return d
+
+    @property
+    def trace(self):
+        """ArviZ data of the kept draws: k, the occupied k, junk weight, kappa, beta_t, sorted yaws, n_large;
+        ``sample_stats``: k, log likelihood, log posterior, and the split/merge and birth/death accept flags."""
+        from samplers.families.patch.layout import Stat
+
+        if self._trace is None:
+            di = self.draw_index
+            yaw = np.sort(self.component_draws("yaw"), axis=2)
+            a = self.component_draws("a")
+            post = {"k": self.k_draws, "k_occupied": self.k_occupied_draws, "junk_weight": self.par[:, :, 0, W],
+                    "kappa": self.hyp[:, di, 0], "beta_t": self.hyp[:, di, 1], "yaw_sorted": yaw,
+                    "n_large": np.sum(np.nan_to_num(a, nan=0.0) > LARGE_A, axis=2),
+                    "total_object_weight": np.nansum(self.component_draws("weight"), axis=2)}
+            sm = self.stats[:, di, Stat.SM_ACCEPT]
+            bd = self.stats[:, di, Stat.BD_ACCEPT]
+            stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di], "log_posterior": self.log_post[:, di],
+                     "lp": self.log_post[:, di], "acceptance": 0.5 * (sm + bd), "accept_split_merge": sm,
+                     "accept_birth_death": bd}
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", PendingDeprecationWarning)
+                self._trace = arviz_adapter.from_chains(post, stats, attrs={
+                    "sampler": "bayesdock.rjmcmc.patch", "burn": self.burn, "thin": self.thin,
+                    "n_points": self.n_points, "prior_only": int(self.prior_only)})
+        return self._trace
+
+    def summary(self) -> str:
+        """A printable table: p(k), diagnostics, acceptance and the best model's patches."""
+        lines = []
+        lines.append(f"RJMCMC patch mixture: {self.chains} chains x {self.sweeps} sweeps (burn {self.burn}, thin "
+                     f"{self.thin}), N = {self.n_points}, {self.seconds:.1f} s")
+        lines.append("p(occupied k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
+                     + f"   R-hat = {self.rhat_k_occupied:.3f}  ESS = {self.ess_k_occupied:.0f}")
+        lines.append(f"R-hat(loglik) = {self.rhat_log_lik:.3f}  ESS(loglik) = {self.ess_log_lik:.0f}")
+        acc = self.acceptance()
+        lines.append("acceptance: " + "  ".join(f"{m} {v:.3f}" for m, v in acc.items() if v == v))
+        ms = self.model_set()
+        lines.append(f"models: {len(ms)}; most probable: " + ", ".join(f"k={m.k} p={m.probability:.3f}" for m in ms[:5]))
+        if ms:
+            m = ms[0]
+            lines.append(f"best model (k = {m.k}, p = {m.probability:.3f}, junk weight {m.junk_weight:.3f}):")
+            lines.append(f"{'#':>3} {'x':>7} {'y':>7} {'z':>7} {'yaw deg':>8} {'length':>7} {'height':>7} "
+                         f"{'sqrt t':>7} {'weight':>7}")
+            for i, c in enumerate(m.components()):
+                lines.append(f"{i:>3} {c['mean'][0]:7.3f} {c['mean'][1]:7.3f} {c['mean'][2]:7.3f} "
+                             f"{math.degrees(c['yaw']):8.1f} {math.sqrt(12 * c['a']):7.3f} {math.sqrt(12 * c['b']):7.3f} "
+                             f"{math.sqrt(c['t']):7.3f} {c['weight']:7.3f}")
+        return "\n".join(lines)
+
+
+__all__ += ["PatchPosterior"]

@@ -455,3 +455,182 @@ def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_onl
         msg += "not kept in a file (no checkpoint was asked for)"
     return SamplingInterrupted(msg, done=done, sweeps=sweeps, checkpoint=None if checkpoint is None else
                                str(checkpoint), posterior=post)
+
+
+# --------------------------------------------------------------------------- the patch family
+
+
+def _patch_worker(rng, chain, task, report):
+    """One chain of the patch sampler in blocks of ``task["every"]`` sweeps (as :func:`_worker`)."""
+    import numba
+
+    from bayesdock._jit import set_threads
+    from samplers.families.patch import model as pm
+
+    prev = numba.get_num_threads()
+    set_threads(task["threads"])
+    try:
+        model, sweeps, burn, thin = task["model"], task["sweeps"], task["burn"], task["thin"]
+        res = task["resume"][chain]
+        if res is not None and res["done"] > 0:
+            state, done, start_k = res["state"], int(res["done"]), int(res["start_k"])
+        else:
+            comp, glob = task["starts"][chain % len(task["starts"])]
+            state, done, start_k = pm.state_from_fit(model, comp, glob), 0, int(comp.shape[0])
+        while done < sweeps:
+            nb = min(task["every"], sweeps - done)
+            t0 = time.perf_counter()
+            first = burn if done <= burn else burn + -(-(done - burn) // thin) * thin
+            out = pm.run_chain(rng, model, state, nb, burn=first - done, thin=thin, report=report, it0=done)
+            state = out.pop("state")
+            done += nb
+            report.send({"done": done, "start_k": start_k, "seconds": time.perf_counter() - t0,
+                         "rng": rng.bit_generator.state, "state": state, "block": out})
+    finally:
+        set_threads(prev)
+    return {"done": done}
+
+
+def patch_starts(selection, chains: int):
+    """Chain starts from a patch EM selection: the chosen K, then K + 1, K - 1, K + 2, ... (rows, glob)."""
+    fits = selection.fits
+    best = selection.best_k
+    ks = sorted(fits, key=lambda k: (abs(k - best), -k))
+    return [(np.array(fits[k].comp), np.array(fits[k].glob)) for k in ks][:max(1, chains)]
+
+
+def _patch_digest(model) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, v in model.digest_fields().items():
+        h.update(name.encode())
+        a = np.ascontiguousarray(np.asarray(v))
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps: int = 2000, burn: int | None = None,
+                   thin: int = 1, seed=0, init=None, processes: int | None = None, progress: bool | None = None,
+                   prior_only: bool = False, checkpoint=None, checkpoint_every: int | None = None,
+                   resume: bool = False, k_range=None):
+    """Sample the posterior of the sensor-space patch mixture with an unknown number of components.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 3)
+        The scan (metres; x right, y forward, z up, sensor at the origin).
+    priors : bayesdock.priors.PatchPriors, optional
+    sensor : bayesdock.sensor.Sensor, optional
+        The scan's sensor (default: estimated from ``points``; better from the raw scan).
+    chains, sweeps, burn, thin, seed, processes, progress, prior_only, checkpoint, checkpoint_every, resume
+        As :func:`sample_planes`.
+    init : samplers.families.patch.select.PatchSelection, optional
+        The patch EM fits to start from (default: :func:`samplers.families.patch.select.select_k`).
+
+    Returns
+    -------
+    samplers.posterior.PatchPosterior
+    """
+    from bayesdock.priors import PatchPriors
+    from samplers.families.patch import model as pm
+    from samplers.families.patch.select import make_problem, select_k
+    from samplers.posterior import PatchPosterior
+
+    t0 = time.perf_counter()
+    X = _validate(points)
+    priors = priors or PatchPriors()
+    if sweeps < 1 or chains < 1 or thin < 1:
+        raise InputError("sweeps, chains and thin must be >= 1")
+    burn = sweeps // 4 if burn is None else int(burn)
+    if not 0 <= burn < sweeps:
+        raise InputError(f"burn must be in [0, sweeps), got {burn}")
+    if checkpoint_every is not None and int(checkpoint_every) < 1:
+        raise InputError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if resume and checkpoint is None:
+        raise InputError("resume needs a checkpoint file")
+    sweeps, thin = int(sweeps), int(thin)
+    if resume:
+        saved, records = ckpt.load(checkpoint, pm.ChainState)
+    elif checkpoint is not None:
+        ckpt.precheck(checkpoint, resume=False)
+    if init is None:
+        prob = make_problem(X, sensor, priors)
+        init = select_k(prob, k_range, seed=seed)
+    prob = init.problem
+    model = pm.make_model(None, problem=prob, prior_only=prior_only, fits=list(init.fits.values()))
+    starts = patch_starts(init, chains)
+    settings = {"sampler": "samplers.rjmcmc/patch", "seed": ckpt.seed_key(seed), "chains": int(chains),
+                "sweeps": int(sweeps), "burn": int(burn), "thin": int(thin), "priors": priors.to_dict(),
+                "prior_only": bool(prior_only), "family": "patch", "n_points": int(X.shape[0]),
+                "data_sha256": ckpt.data_digest(X), "model_sha256": _patch_digest(model)}
+    if resume:
+        ckpt.check_settings(checkpoint, saved, settings)
+        most = max(r.done for r in records)
+        if most > sweeps:
+            raise InputError(f"checkpoint has {most} sweeps of a chain, more than the {sweeps} asked for "
+                             "(ask for at least as many)", checkpoint)
+        for r in records:
+            if not r.rebase_draws(int(saved["burn"]), int(saved["thin"]), burn, thin):
+                raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
+                                 f"{saved['thin']}) do not hold those of burn {burn}, thin {thin}", checkpoint)
+    else:
+        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in chain_generators(seed, chains)]
+    every = int(checkpoint_every) if checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
+    min_interval = 0.0 if checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
+    writer = _Checkpointer(checkpoint, settings, records, min_interval)
+    todo = [r.done < sweeps for r in records]
+    if any(todo):
+        nproc = default_processes(sum(todo)) if processes is None else max(1, int(processes))
+        threads = max(1, (os.cpu_count() or 1) // nproc)
+        task = {"model": model, "starts": starts, "sweeps": sweeps, "burn": burn, "thin": thin, "threads": threads,
+                "every": every, "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
+                                           for r in records]}
+        try:
+            run_chains(_patch_worker, task, seed=seed, chains=chains, processes=nproc, total_sweeps_per_chain=sweeps,
+                       progress=progress, desc="RJMCMC", rng_states=[r.rng for r in records],
+                       initial_sweeps=[r.done for r in records], on_message=writer.on_message,
+                       on_idle=writer.maybe_write)
+        except ChainsInterrupted:
+            writer.write()
+            done = [r.done for r in records]
+            m = min(done)
+            post = None
+            if m > burn:
+                post = PatchPosterior.from_chains([r.result(m, burn, thin) for r in records], model=model, burn=burn,
+                                                  thin=thin, seed=seed, seconds=time.perf_counter() - t0,
+                                                  prior_only=prior_only)
+            msg = f"interrupted: chains finished {', '.join(map(str, done))} of {sweeps} sweeps; "
+            msg += (f"kept in checkpoint {checkpoint} (continue with the same settings and resume)" if checkpoint
+                    else "not kept in a file (no checkpoint was asked for)")
+            raise SamplingInterrupted(msg, done=done, sweeps=sweeps, checkpoint=None if checkpoint is None else
+                                      str(checkpoint), posterior=post) from None
+    writer.write()
+    post = PatchPosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin, seed=seed,
+                                      seconds=time.perf_counter() - t0, prior_only=prior_only)
+    return stack_patch_chains(post, model)
+
+
+def stack_patch_chains(post, model, *, rhat_threshold: float | None = None):
+    """:func:`stack_chains` for the patch family (the chains' pointwise log likelihoods from its density)."""
+    from samplers import stacking
+    from samplers.families.patch import model as pm
+
+    thr = stacking.STACK_RHAT if rhat_threshold is None else float(rhat_threshold)
+    if post.chains < 2 or post.prior_only or model.n == 0 or post.par.shape[1] < 2:
+        return post
+    rhat = float(post.rhat_log_lik)
+    if not (rhat > thr):
+        return post
+    D = post.par.shape[1]
+    sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
+    ll = [pm.pointwise_log_lik(model, post.rows[c, sel], post.globs[c, sel]) for c in range(post.chains)]
+    w, elpd = stacking.chain_weights(ll)
+    post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
+                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
+                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": int(sel.size)})
+    return post
+
+
+__all__ += ["sample_patches", "patch_starts", "stack_patch_chains"]

@@ -73,7 +73,10 @@ def move_components(components, command):
     out = []
     for c in components:
         m = world_to_robot(np.array([c["mean"]], float), pose)[0]
-        out.append({"mean": m.tolist(), "yaw": float(np.mod(c["yaw"] - dyaw, math.pi)), "a": c["a"], "b": c["b"]})
+        moved = {"mean": m.tolist(), "yaw": float(np.mod(c["yaw"] - dyaw, math.pi)), "a": c["a"], "b": c["b"]}
+        if c.get("family") == "patch":  # a patch keeps its extents, thickness and weight (the frame moves, not they)
+            moved.update({k: c[k] for k in ("family", "extent", "t", "weight") if k in c})
+        out.append(moved)
     return out
 
 
@@ -165,13 +168,16 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                           for f in o["faces"] if f.get("normal") is not None and f.get("yaw") is not None
                           and f.get("n_points", 0) > 0]
         try:
-            pts = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}")).points
+            pre = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}"),
+                             lattice_aware=fit_kwargs.get("family", "patch") == "patch")
         except Exception as e:  # noqa: BLE001 - an unusable scan: record it and rescan
             steps.append({"scan": i + 1, "pose": list(pose), "error": str(e)})
             continue
+        pts = pre.points
         res = fit_scan(pts, method=method, seed=int(rng.integers(2**31)), chains=chains, standoff=standoff,
                        target=target, previous=previous if use_previous else None, progress=progress,
-                       prefer_goal=prev_goal if use_previous else None, **fit_kwargs)
+                       prefer_goal=prev_goal if use_previous else None, preprocess_info=pre.diagnostics,
+                       **fit_kwargs)
         d = res["dock"]
         rec = {"scan": i + 1, "pose": list(pose), "n_points": int(pts.shape[0]), "k": res["k"]["map"],
                "found": bool(d["found"])}

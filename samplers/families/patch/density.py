@@ -42,7 +42,7 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Geo, Glob
 
-__all__ = ["geometry", "normaliser", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
+__all__ = ["geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
            "soft_box", "TAIL"]
 
 #: soft edges are cut to exactly zero this many softness widths outside the hard edge
@@ -553,36 +553,123 @@ def may_occlude(geo, j, l, grid):
 
 
 @njit
-def normaliser(geo, k, j, kappa, grid):
-    """N_j: the measure of component j's visible footprint, weighted by detection and the field.
+def _free(geo, j, kappa, grid):
+    """The free term of N_j: its footprint's measure with nothing in front."""
+    blo = np.empty(4)
+    bhi = np.empty(4)
+    nb = _own_boxes(geo, j, grid, blo, bhi)
+    return _integrate(0, geo, j, j, j, nb, blo, bhi, kappa, grid)
 
-    With the occlusion factor a product over the nearer components, inclusion-exclusion gives
-    ``N_j = N_j^free - sum_l P_jl + sum_{l < l2} T_jll2 - ...``: P the part of j's footprint that a
-    nearer l covers, T the part that two nearer ones cover together, each an azimuth integral
-    (:func:`_integrate`) whose elevation part is in closed form, a channel sum or a short
-    midpoint sum.  The series stops after T: exact where at most two nearer components overlap
-    on a beam, an overestimate (Bonferroni) where more do.
-    """
-    if geo[j, Geo.VALID] == 0.0:
+
+@njit
+def _pair(geo, j, l, kappa, grid):
+    """P_jl: the part of j's footprint that l covers where l is nearer (0 when they do not overlap)."""
+    if l == j or geo[j, Geo.VALID] == 0.0 or geo[l, Geo.VALID] == 0.0 or not overlaps(geo, j, l, grid):
         return 0.0
     blo = np.empty(4)
     bhi = np.empty(4)
     nb = _own_boxes(geo, j, grid, blo, bhi)
-    tot = _integrate(0, geo, j, j, j, nb, blo, bhi, kappa, grid)
+    off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
+    blo[nb] = geo[l, Geo.LO] + off
+    bhi[nb] = geo[l, Geo.HI] + off
+    return _integrate(1, geo, j, l, l, nb + 1, blo, bhi, kappa, grid)
+
+
+@njit
+def _triple(geo, j, l, l2, kappa, grid):
+    """T_jll2: the part of j's footprint that l and l2 cover together where both are nearer."""
+    if (l == j or l2 == j or l == l2 or geo[j, Geo.VALID] == 0.0 or geo[l, Geo.VALID] == 0.0
+            or geo[l2, Geo.VALID] == 0.0 or not overlaps(geo, j, l, grid) or not overlaps(geo, j, l2, grid)
+            or not overlaps(geo, l, l2, grid)):
+        return 0.0
+    blo = np.empty(4)
+    bhi = np.empty(4)
+    nb = _own_boxes(geo, j, grid, blo, bhi)
+    off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
+    blo[nb] = geo[l, Geo.LO] + off
+    bhi[nb] = geo[l, Geo.HI] + off
+    off2 = wrap(geo[l2, Geo.BETA] - geo[j, Geo.BETA])
+    blo[nb + 1] = geo[l2, Geo.LO] + off2
+    bhi[nb + 1] = geo[l2, Geo.HI] + off2
+    return _integrate(2, geo, j, l, l2, nb + 2, blo, bhi, kappa, grid)
+
+
+@njit
+def from_parts(k, j, F, P, T):
+    """N_j from its cached parts: ``F_j - sum_l P_jl + sum_{l < l2} T_jll2`` (at least 0)."""
+    tot = F[j]
     for l in range(k):  # noqa: E741
-        if l == j or geo[l, Geo.VALID] == 0.0 or not overlaps(geo, j, l, grid):
-            continue
-        off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
-        blo[nb] = geo[l, Geo.LO] + off
-        bhi[nb] = geo[l, Geo.HI] + off
-        tot -= _integrate(1, geo, j, l, l, nb + 1, blo, bhi, kappa, grid)
+        tot -= P[j, l]
+    for l in range(k):  # noqa: E741
         for l2 in range(l + 1, k):
-            if l2 == j or geo[l2, Geo.VALID] == 0.0 or not overlaps(geo, j, l2, grid) or not overlaps(geo, l, l2, grid):
+            tot += T[j, l, l2]
+    return tot if tot > 0.0 else 0.0
+
+
+@njit
+def parts(geo, k, j, kappa, grid, F, P, T):
+    """Every part of N_j into F[j], P[j, :k], T[j, :k, :k] (T for l < l2); returns N_j."""
+    for l in range(k):  # noqa: E741
+        P[j, l] = 0.0
+        for l2 in range(k):
+            T[j, l, l2] = 0.0
+    if geo[j, Geo.VALID] == 0.0:
+        F[j] = 0.0
+        return 0.0
+    F[j] = _free(geo, j, kappa, grid)
+    for l in range(k):  # noqa: E741
+        P[j, l] = _pair(geo, j, l, kappa, grid)
+        if P[j, l] == 0.0:
+            continue
+        for l2 in range(l + 1, k):
+            T[j, l, l2] = _triple(geo, j, l, l2, kappa, grid)
+    return from_parts(k, j, F, P, T)
+
+
+@njit
+def update_parts(geo, k, c, kappa, grid, F, P, T, norm, aff):
+    """After component c changed: its own parts, and the terms that involve c of every other l with ``aff[l]``.
+
+    ``aff`` must hold every l whose parts involve c before or after (those c may occlude); their
+    normalisers are then re-summed into ``norm``.
+    """
+    norm[c] = parts(geo, k, c, kappa, grid, F, P, T)
+    for l in range(k):  # noqa: E741
+        if l == c or not aff[l]:
+            continue
+        P[l, c] = _pair(geo, l, c, kappa, grid)
+        for l2 in range(k):
+            if l2 == l or l2 == c:
                 continue
-            off2 = wrap(geo[l2, Geo.BETA] - geo[j, Geo.BETA])
-            blo[nb + 1] = geo[l2, Geo.LO] + off2
-            bhi[nb + 1] = geo[l2, Geo.HI] + off2
-            tot += _integrate(2, geo, j, l, l2, nb + 2, blo, bhi, kappa, grid)
+            a = min(c, l2)
+            b = max(c, l2)
+            T[l, a, b] = _triple(geo, l, a, b, kappa, grid) if P[l, c] != 0.0 and P[l, l2] != 0.0 else 0.0
+        norm[l] = from_parts(k, l, F, P, T)
+
+
+@njit
+def normaliser(geo, k, j, kappa, grid):
+    """N_j: the measure of component j's visible footprint, weighted by detection and the field.
+
+    With the occlusion factor a product over the nearer components, inclusion-exclusion gives
+    ``N_j = F_j - sum_l P_jl + sum_{l < l2} T_jll2 - ...``: F the free footprint's measure, P the
+    part that a nearer l covers, T the part that two nearer ones cover together, each an azimuth
+    integral (:func:`_integrate`) whose elevation part is in closed form, a channel sum or a short
+    midpoint sum.  The series stops after T: exact where at most two nearer components overlap
+    on a beam, an overestimate (Bonferroni) where more do.  :func:`parts` keeps the terms, so
+    that a change of one component recomputes only those that involve it (:func:`update_parts`).
+    """
+    if geo[j, Geo.VALID] == 0.0:
+        return 0.0
+    tot = _free(geo, j, kappa, grid)
+    for l in range(k):  # noqa: E741
+        pjl = _pair(geo, j, l, kappa, grid)
+        if pjl == 0.0:
+            continue
+        tot -= pjl
+        for l2 in range(l + 1, k):
+            if _pair(geo, j, l2, kappa, grid) != 0.0:
+                tot += _triple(geo, j, l, l2, kappa, grid)
     return tot if tot > 0.0 else 0.0
 
 
@@ -683,6 +770,22 @@ def refresh(pts, comp, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbu
     kappa = glob[Glob.KAPPA]
     for j in range(k):
         norm[j] = normaliser(geo, k, j, kappa, grid)
+    return _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols)
+
+
+@njit
+def refresh_parts(pts, comp, k, glob, grid, geo, norm, F, P, T, dens, tot, idx, rho, hp, v, lbuf, cols):
+    """:func:`refresh`, keeping every normaliser's parts in F, P, T (:func:`parts`)."""
+    geometry(comp, k, grid, geo)
+    kappa = glob[Glob.KAPPA]
+    for j in range(k):
+        norm[j] = parts(geo, k, j, kappa, grid, F, P, T)
+    return _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols)
+
+
+@njit
+def _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols):
+    kappa = glob[Glob.KAPPA]
     for j in range(k + 1):
         cols[j] = True
     density_columns(pts, 0, pts.phi.shape[0], geo, k, norm, kappa, glob[Glob.W0], grid, cols, dens, idx, rho,

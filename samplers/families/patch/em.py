@@ -34,6 +34,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -110,19 +111,37 @@ def _log_ps(pts, i, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out):
 
 
 @njit
-def _score(pts, R, i0, i1, i2, i3, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out):
+def _in_band(pts, i, geo, zone, grid):
+    """Whether point i lies in the zone's elevation band (always, without one)."""
+    if zone.band == 0:
+        return True
+    j = zone.j
+    phi = pts.phi[i]
+    sn = math.sin(phi) * geo[j, Geo.CT] - math.cos(phi) * geo[j, Geo.ST]
+    if sn == 0.0:
+        return False
+    rho = geo[j, Geo.C] / sn
+    if rho <= 0.0:
+        return False
+    t = dens_mod.TAIL * grid.w_eps
+    e = pts.eps[i]
+    return math.atan2(zone.z_a, rho) - t <= e <= math.atan2(zone.z_b, rho) + t
+
+
+@njit
+def _score(pts, R, zone, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out):
     """Sum over the zone's points and the components l in A of R_nl times l's log density (as :func:`_log_ps`)."""
     q = 0.0
     for rr in range(2):
-        lo = i0 if rr == 0 else i2
-        hi = i1 if rr == 0 else i3
+        lo = zone.i0 if rr == 0 else zone.i2
+        hi = zone.i1 if rr == 0 else zone.i3
         for i in range(lo, hi):
             held = False
             for l in range(k):  # noqa: E741
                 if A[l] and R[i, 1 + l] > R_MIN:
                     held = True
                     break
-            if not held:
+            if not held or not _in_band(pts, i, geo, zone, grid):
                 continue
             _log_ps(pts, i, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out)
             for l in range(k):  # noqa: E741
@@ -142,17 +161,19 @@ def _affected(j, geo, k, grid, A):
 
 
 @njit
-def _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out):
-    """A search's fixed part: the affected set, the zone's index ranges and the current score on it."""
+def _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out, band=0, z_a=0.0, z_b=0.0,
+           window=1):
+    """A search's fixed part: the affected set, its zone and the current score on it."""
     _affected(j, geo, k, grid, A)
     i0, i1, i2, i3 = _ranges(pts.phi, za, zb)
-    q = _score(pts, R, i0, i1, i2, i3, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
-    return i0, i1, i2, i3, q
+    zone = Zone(i0=i0, i1=i1, i2=i2, i3=i3, band=band, j=j, z_a=z_a, z_b=z_b, window=window)
+    q = _score(pts, R, zone, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+    return zone, q
 
 
 @njit
-def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, i0, i1, i2,
-           i3, q_old, sc_idx, sc_rho, sc_hp, sc_v, out):
+def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone, q_old,
+           sc_idx, sc_rho, sc_hp, sc_v, out):
     """Q(trial) - Q(current) for row j replaced by ``trial``.
 
     Only j and the components it may occlude (A) change: their densities where j's footprint
@@ -171,24 +192,53 @@ def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, 
     geometry(comp, k, grid, geo)
     if geo[j, Geo.VALID] == 0.0:
         return -np.inf
-    mid = geo_old[j, Geo.BETA]
-    ta, tb = _window(geo, j, grid)
-    ra = wrap(ta - mid)
-    if ra < za - mid or ra + (tb - ta) > zb - mid:
-        return -np.inf
+    if zone.window == 1:
+        mid = geo_old[j, Geo.BETA]
+        ta, tb = _window(geo, j, grid)
+        ra = wrap(ta - mid)
+        if ra < za - mid or ra + (tb - ta) > zb - mid:
+            return -np.inf
     for l in range(k):  # noqa: E741
         if not A[l] and dens_mod.overlaps(geo, j, l, grid) and dens_mod.may_occlude(geo, j, l, grid):
             return -np.inf
+    dens_mod.update_parts(geo, k, j, kappa, grid, norm.F, norm.P, norm.T, norm.n, A)
     dq = 0.0
     for l in range(k):  # noqa: E741
         if A[l]:
-            norm[l] = normaliser(geo, k, l, kappa, grid)
             if mass[l] > R_MIN:
-                if norm[l] <= 0.0:
+                if norm.n[l] <= 0.0:
                     return -np.inf
-                dq -= mass[l] * (math.log(norm[l]) - math.log(norm_old[l]))
-    q_new = _score(pts, R, i0, i1, i2, i3, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+                dq -= mass[l] * (math.log(norm.n[l]) - math.log(norm_old.n[l]))
+    q_new = _score(pts, R, zone, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out)
     return q_new - q_old + dq + log_prior_component(comp[j], bt, pr) - lp_old
+
+
+class Zone(NamedTuple):
+    """Where a search's trials can change densities: sorted-azimuth index ranges, optionally an elevation band.
+
+    ``band`` 1: only points whose elevation is within the soft tails of heights ``z_a..z_b`` on
+    component ``j``'s plane (an up edge's move); ``window`` 1: trials must keep j's window inside
+    the azimuth zone (a move of the whole footprint).
+    """
+
+    i0: int
+    i1: int
+    i2: int
+    i3: int
+    band: int
+    j: int
+    z_a: float
+    z_b: float
+    window: int
+
+
+class Norms(NamedTuple):
+    """EM's normalisers and their parts (``density.parts``), saved and restored together."""
+
+    n: np.ndarray  # (k,)
+    F: np.ndarray  # (k,)
+    P: np.ndarray  # (k, k)
+    T: np.ndarray  # (k, k, k)
 
 
 @dataclass
@@ -202,8 +252,8 @@ class _WS:
         k = max(self.k, 1)
         self.geo = np.zeros((k, NGEO))
         self.geo_old = np.zeros((k, NGEO))
-        self.norm = np.zeros(k)
-        self.norm_old = np.zeros(k)
+        self.norm = Norms(n=np.zeros(k), F=np.zeros(k), P=np.zeros((k, k)), T=np.zeros((k, k, k)))
+        self.norm_old = Norms(n=np.zeros(k), F=np.zeros(k), P=np.zeros((k, k)), T=np.zeros((k, k, k)))
         self.dens = np.zeros((self.n, k + 1))
         self.tot = np.zeros(self.n)
         self.idx = np.zeros(k, np.int64)
@@ -215,11 +265,22 @@ class _WS:
 
 
 @njit
+def _copy_norms(src, dst):
+    for a in range(src.n.shape[0]):
+        dst.n[a] = src.n[a]
+        dst.F[a] = src.F[a]
+        for b in range(src.P.shape[1]):
+            dst.P[a, b] = src.P[a, b]
+            for c in range(src.T.shape[2]):
+                dst.T[a, b, c] = src.T[a, b, c]
+
+
+@njit
 def _save(comp, j, geo, geo_old, norm, norm_old, row):
     for c in range(NCOL):
         row[c] = comp[j, c]
+    _copy_norms(norm, norm_old)
     for a in range(geo.shape[0]):
-        norm_old[a] = norm[a]
         for b in range(geo.shape[1]):
             geo_old[a, b] = geo[a, b]
 
@@ -228,8 +289,8 @@ def _save(comp, j, geo, geo_old, norm, norm_old, row):
 def _restore(comp, j, geo, geo_old, norm, norm_old, row):
     for c in range(NCOL):
         comp[j, c] = row[c]
+    _copy_norms(norm_old, norm)
     for a in range(geo.shape[0]):
-        norm[a] = norm_old[a]
         for b in range(geo.shape[1]):
             geo[a, b] = geo_old[a, b]
 
@@ -296,10 +357,10 @@ def _edge_fast(j, which, x, row0, pts, sel, rsel, rho_sel, base, mass_j, comp, k
     for l in range(k):  # noqa: E741
         if l != j and dens_mod.overlaps(geo, j, l, grid) and dens_mod.may_occlude(geo, j, l, grid):
             return -np.inf
-    norm[j] = normaliser(geo, k, j, glob[Glob.KAPPA], grid)
-    if norm[j] <= 0.0:
+    norm.n[j] = dens_mod.parts(geo, k, j, glob[Glob.KAPPA], grid, norm.F, norm.P, norm.T)
+    if norm.n[j] <= 0.0:
         return -np.inf
-    dq = -mass_j * (math.log(norm[j]) - math.log(n_old))
+    dq = -mass_j * (math.log(norm.n[j]) - math.log(n_old))
     for a in range(sel.shape[0]):
         f = _edge_factor(pts, sel[a], which, geo, j, rho_sel[a], grid)
         if f <= 0.0:
@@ -322,17 +383,22 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
     """
     base = np.empty(sel.shape[0])
     lp_old = log_prior_component(row0, glob[Glob.BETA_T], pr)
-    n_old = ws_norm_old[j]
+    n_old = ws_norm_old.n[j]
     if fast:
         for s in range(sel.shape[0]):
             f = _edge_factor(pts, sel[s], which, ws_geo_old, j, rho_sel[s], grid)
             base[s] = math.log(f) if f > 0.0 else -np.inf
         A = np.zeros(k, np.bool_)
-        i0, i1, i2, i3, q_old = 0, 0, 0, 0, 0.0
+        zone = Zone(i0=0, i1=0, i2=0, i3=0, band=0, j=j, z_a=0.0, z_b=0.0, window=0)
+        q_old = 0.0
     else:
         A = np.zeros(k, np.bool_)
-        i0, i1, i2, i3, q_old = _begin(j, pts, R, k, glob, grid, ws_geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v,
-                                       out)
+        if which < 2:  # an end moves: the footprint changes only about it
+            zone, q_old = _begin(j, pts, R, k, glob, grid, ws_geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out,
+                                 window=0)
+        else:  # the bottom or top moves: only about its height
+            zone, q_old = _begin(j, pts, R, k, glob, grid, ws_geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out,
+                                 band=1, z_a=a, z_b=b, window=0)
     # candidates: a step of one cell either way, the parabola through them and the current
     # position (Q change 0), and the outermost point's position; a, b bound them all
     x0 = xc
@@ -364,7 +430,7 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
             f = -np.inf
             if trial[Col.LEN] > 0.0 and trial[Col.HGT] > 0.0:
                 f = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, ws_geo, ws_geo_old, ws_norm,
-                           ws_norm_old, za, zb, A, i0, i1, i2, i3, q_old, sc_idx, sc_rho, sc_hp, sc_v, out)
+                           ws_norm_old, za, zb, A, zone, q_old, sc_idx, sc_rho, sc_hp, sc_v, out)
         _restore(comp, j, ws_geo, ws_geo_old, ws_norm, ws_norm_old, row0)
         xs[n] = x
         fs[n] = f
@@ -380,7 +446,7 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
         geometry(comp, k, grid, ws_geo)
         kappa = glob[Glob.KAPPA]
         for l in range(k):  # noqa: E741
-            ws_norm[l] = normaliser(ws_geo, k, l, kappa, grid)
+            ws_norm.n[l] = dens_mod.parts(ws_geo, k, l, kappa, grid, ws_norm.F, ws_norm.P, ws_norm.T)
         return True, fs[best]
     return False, 0.0
 
@@ -504,17 +570,17 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
     zb = wb + 0.05
     A = np.zeros(k, np.bool_)
     _save(comp, j, geo, geo_old, norm, norm_old, row0)
-    i0, i1, i2, i3, q0 = _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out)
+    zone, q0 = _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out)
     # the weighted least-squares line as a candidate
     th = _wls_yaw(j, pts, R)
     if th >= 0.0:
         trial = _plane_row(j, th, pts, R, comp)
-        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, i0, i1,
-                   i2, i3, q0, sc_idx, sc_rho, sc_hp, sc_v, out)
+        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone,
+                   q0, sc_idx, sc_rho, sc_hp, sc_v, out)
         if d > 1e-10:
             _save(comp, j, geo, geo_old, norm, norm_old, row0)
             _affected(j, geo, k, grid, A)
-            q0 = _score(pts, R, i0, i1, i2, i3, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+            q0 = _score(pts, R, zone, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
         else:
             _restore(comp, j, geo, geo_old, norm, norm_old, row0)
     # yaw: a step either way and the parabola's vertex (at most 1 deg away), the offset refitted at each yaw
@@ -538,8 +604,8 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             x = min(max(x, th0 - 4.0 * hth), th0 + 4.0 * hth)
         tt = x % math.pi
         trial = _plane_row(j, tt, pts, R, comp)
-        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, i0, i1,
-                   i2, i3, q0, sc_idx, sc_rho, sc_hp, sc_v, out)
+        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone,
+                   q0, sc_idx, sc_rho, sc_hp, sc_v, out)
         _restore(comp, j, geo, geo_old, norm, norm_old, row0)
         if s == 0:
             fm = d
@@ -550,8 +616,8 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             best_th = tt
     if best_d > 1e-10:
         trial = _plane_row(j, best_th, pts, R, comp)
-        _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, i0, i1, i2,
-               i3, q0, sc_idx, sc_rho, sc_hp, sc_v, out)
+        _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone, q0,
+               sc_idx, sc_rho, sc_hp, sc_v, out)
     # edges, bracketed about the outermost point the component holds
     smin, smax, zmin, zmax = _component_points(j, pts, R, comp)
     nsel = 0
@@ -619,8 +685,8 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             da = wrap(pa - mid)
             db = wrap(pb - mid)
             t = 2.0 * dens_mod.TAIL * grid.w_phi
-            za = mid + min(da, db, geo[j, Geo.LO]) - t
-            zb = mid + max(da, db, geo[j, Geo.HI]) + t
+            za = mid + min(da, db) - t
+            zb = mid + max(da, db) + t
         else:
             za = wa - 0.02
             zb = wb + 0.02
@@ -631,7 +697,8 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
 
 @njit
 def _log_post(pts, comp, k, glob, grid, pr, geo, norm, dens, tot, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols):
-    ll = refresh(pts, comp, k, glob, grid, geo, norm, dens, tot, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols)
+    ll = dens_mod.refresh_parts(pts, comp, k, glob, grid, geo, norm.n, norm.F, norm.P, norm.T, dens, tot, sc_idx,
+                                sc_rho, sc_hp, sc_v, lbuf, cols)
     return ll, ll + log_prior_state(comp, k, glob, pr)
 
 
@@ -821,7 +888,7 @@ def fit_em(pts, grid, pr, comp0, glob0, *, max_iter: int = 40, tol: float = TOL,
     R = np.zeros((n, k + 1))
     out = np.zeros(k)
     if init_edges:
-        refresh(pts, comp, k, glob, grid, ws.geo, ws.norm, ws.dens, ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
+        refresh(pts, comp, k, glob, grid, ws.geo, ws.norm.n, ws.dens, ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
                 ws.cols)
         _responsibilities(ws.dens, ws.tot, k, R)
         _init_edges(pts, R, comp, k, grid)

@@ -120,6 +120,8 @@ class Prior(NamedTuple):
     hgt_sd: float
     hgt_cell: float  # lower bound: one channel step at the centre's range (rad)
     hgt_max: float
+    z_floor: float  # nothing extends below the floor nor above the ceiling (m; the region's bounds where none seen)
+    z_ceil: float
     t_shape: float  # t ~ IG(t_shape, beta_t), beta_t ~ Gamma(t_g, t_h)
     t_g: float
     t_h: float
@@ -168,6 +170,9 @@ class State(NamedTuple):
     dens: np.ndarray  # (N, k_max + 1): column 0 the junk's w0 p0, column 1 + j component j's w_j p_j
     tot: np.ndarray  # (N,) row sums of dens
     nalloc: np.ndarray  # (k_max + 1,) points allocated to the junk and each component by the last allocation draw
+    F: np.ndarray  # (k_max,) the normalisers' parts (``density.parts``): free terms,
+    P: np.ndarray  # (k_max, k_max) pair terms P[j, l] (j's footprint that a nearer l covers),
+    T: np.ndarray  # (k_max, k_max, k_max) triple terms T[j, l, l2], l < l2
 
 
 class Scratch(NamedTuple):
@@ -189,6 +194,9 @@ class Scratch(NamedTuple):
     row: np.ndarray  # (NCOL,)
     row2: np.ndarray  # (NCOL,)
     alloc: np.ndarray  # (N,) int64: the last allocation draw
+    F: np.ndarray  # (k_max,) the proposal's normaliser parts, as State's
+    P: np.ndarray  # (k_max, k_max)
+    T: np.ndarray  # (k_max, k_max, k_max)
 
 
 class Library(NamedTuple):

@@ -90,6 +90,9 @@ class ChainState:
     dens: np.ndarray
     tot: np.ndarray
     nalloc: np.ndarray
+    F: np.ndarray
+    P: np.ndarray
+    T: np.ndarray
 
     def copy(self) -> "ChainState":
         """A deep copy."""
@@ -98,7 +101,7 @@ class ChainState:
     def kernel(self) -> State:
         """The kernels' view (shares the arrays)."""
         return State(comp=self.comp, glob=self.glob, k=self.k, geo=self.geo, norm=self.norm, dens=self.dens,
-                     tot=self.tot, nalloc=self.nalloc)
+                     tot=self.tot, nalloc=self.nalloc, F=self.F, P=self.P, T=self.T)
 
     @property
     def n_components(self) -> int:
@@ -112,7 +115,8 @@ def make_scratch(n: int, k_max: int) -> Scratch:
                    norm=np.zeros(k_max), dens=np.zeros((n, k_max + 1)), tot=np.zeros(n),
                    idx=np.zeros(k_max, np.int64), rho=np.zeros(k_max), hp=np.zeros(k_max), v=np.zeros(k_max),
                    lbuf=np.zeros(k_max), cols=np.zeros(k_max + 1, np.bool_), aff=np.zeros(k_max, np.bool_),
-                   row=np.zeros(NCOL), row2=np.zeros(NCOL), alloc=np.zeros(n, np.int64))
+                   row=np.zeros(NCOL), row2=np.zeros(NCOL), alloc=np.zeros(n, np.int64), F=np.zeros(k_max),
+                   P=np.zeros((k_max, k_max)), T=np.zeros((k_max, k_max, k_max)))
 
 
 def library_from_fits(fits, k_max: int) -> Library:
@@ -152,7 +156,8 @@ def make_model(points, sensor=None, priors=None, *, box=None, prior_only: bool =
 def _empty_state(n: int, k_max: int) -> ChainState:
     return ChainState(comp=np.full((k_max, NCOL), np.nan), glob=np.zeros(NGLOB), k=np.zeros(1, np.int64),
                       geo=np.zeros((k_max, NGEO)), norm=np.zeros(k_max), dens=np.zeros((n, k_max + 1)),
-                      tot=np.zeros(n), nalloc=np.zeros(k_max + 1))
+                      tot=np.zeros(n), nalloc=np.zeros(k_max + 1), F=np.zeros(k_max), P=np.zeros((k_max, k_max)),
+                      T=np.zeros((k_max, k_max, k_max)))
 
 
 def state_from_fit(model: PatchModel, comp, glob) -> ChainState:

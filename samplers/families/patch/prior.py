@@ -7,7 +7,8 @@ horizontal range of its centre:
 * yaw: the visibility prior :math:`\propto \exp\{\kappa_{vis} \cos 2(\theta - \beta - \pi/2)\}`,
   :math:`\beta` the centre's bearing (the normal points at the sensor at its mode), normaliser
   :math:`\pi I_0(\kappa_{vis})`;
-* length and height log-normal, truncated to [one lattice cell at R, the region's size];
+* length and height log-normal, truncated to [one lattice cell at R, the region's size], the
+  height also so that the patch stays between the floor and the ceiling (where found);
 * :math:`\tau = \log t`: the inverse-gamma density of t times t (the Jacobian of the log).
 
 Scan-wide: :math:`k - 1 \sim` Poisson(:math:`\lambda`) truncated to :math:`k \le k_{max}`,
@@ -39,8 +40,18 @@ def region_box(points, pad_rel: float = 0.1, pad: float = 0.1) -> np.ndarray:
     return np.ascontiguousarray(np.stack([lo - m, hi + m]))
 
 
-def kernel_prior(priors, box, sensor, *, likelihood: bool = True) -> Prior:
-    """The kernels' :class:`Prior` from a :class:`bayesdock.priors.PatchPriors`, a region box and a sensor."""
+#: how far a patch may reach past the floor or ceiling found by preprocessing (m)
+FLOOR_TOLERANCE = 0.05
+
+
+def kernel_prior(priors, box, sensor, *, likelihood: bool = True, floor_z=None, ceiling_z=None) -> Prior:
+    """The kernels' :class:`Prior` from a :class:`bayesdock.priors.PatchPriors`, a region box and a sensor.
+
+    ``floor_z`` / ``ceiling_z``: the floor and ceiling heights preprocessing found; a patch reaches
+    at most :data:`FLOOR_TOLERANCE` past them.  Where none was found (a LIDAR at 0.5 m sees the
+    floor only at grazing incidence, which returns nothing) the region's bottom and top bound
+    the patches instead: no surface reaches far past the returns.
+    """
     box = np.ascontiguousarray(box, dtype=np.float64)
     ext = box[1] - box[0]
     kv = float(priors.kappa_vis)
@@ -52,6 +63,8 @@ def kernel_prior(priors, box, sensor, *, likelihood: bool = True) -> Prior:
                  len_cell=float(sensor.azimuth_step), len_max=float(math.hypot(ext[0], ext[1])),
                  hgt_mu=math.log(priors.height_median), hgt_sd=float(priors.height_log_sd),
                  hgt_cell=float(sensor.elevation_step), hgt_max=float(ext[2]),
+                z_floor=float(box[0, 2]) if floor_z is None else float(floor_z) - FLOOR_TOLERANCE,
+                z_ceil=float(box[1, 2]) if ceiling_z is None else float(ceiling_z) + FLOOR_TOLERANCE,
                  t_shape=float(priors.t_shape), t_g=float(priors.scale_g),
                  t_h=float(priors.scale_h_rel / (priors.t_shape * priors.t_expected)), t_min=float(priors.t_crit),
                  kappa_vis=kv, vis_lognorm=vis, kappa_rate=float(priors.kappa_rate),
@@ -90,7 +103,9 @@ def log_prior_component(row, beta_t, pr):
     lp = -pr.log_vol
     lp += pr.kappa_vis * math.cos(2.0 * (th - bearing - 0.5 * math.pi)) - pr.vis_lognorm
     lp += log_truncated_lognormal(row[Col.LEN], pr.len_mu, pr.len_sd, R * pr.len_cell, pr.len_max)
-    lp += log_truncated_lognormal(row[Col.HGT], pr.hgt_mu, pr.hgt_sd, R * pr.hgt_cell, pr.hgt_max)
+    # the height is bounded by the region and, about this centre, by the floor and the ceiling
+    hmax = min(pr.hgt_max, 2.0 * (cz - pr.z_floor), 2.0 * (pr.z_ceil - cz))
+    lp += log_truncated_lognormal(row[Col.HGT], pr.hgt_mu, pr.hgt_sd, R * pr.hgt_cell, hmax)
     # tau = log t: IG(t; shape, beta) * t
     lt = row[Col.LT]
     t = math.exp(lt)

@@ -50,7 +50,8 @@ class PatchProblem:
     box: np.ndarray
 
 
-def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool = True) -> PatchProblem:
+def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool = True, floor_z=None,
+                 ceiling_z=None) -> PatchProblem:
     """Prepare a scan for the patch family.
 
     Parameters
@@ -61,6 +62,8 @@ def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool
     priors : bayesdock.priors.PatchPriors, optional
     box : ndarray of shape (2, 3), optional
         The centres' uniform region (default :func:`region_box`).
+    floor_z, ceiling_z : float, optional
+        The floor and ceiling preprocessing found: no patch reaches past them.
     """
     from bayesdock.priors import PatchPriors
     from bayesdock.sensor import estimate_sensor, sensor_coordinates
@@ -83,7 +86,8 @@ def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool
     pts, order = D.make_points(X)
     grid = D.make_grid(sensor)
     return PatchProblem(points=X, pts=pts, order=order, grid=grid,
-                        prior=kernel_prior(priors, box, sensor, likelihood=likelihood), sensor=sensor,
+                        prior=kernel_prior(priors, box, sensor, likelihood=likelihood, floor_z=floor_z,
+                                           ceiling_z=ceiling_z), sensor=sensor,
                         priors=priors, box=box)
 
 
@@ -219,7 +223,7 @@ def responsibilities(prob: PatchProblem, comp, glob) -> np.ndarray:
     comp = np.ascontiguousarray(comp, dtype=np.float64)
     k = comp.shape[0]
     ws = _WS(k=k, n=prob.points.shape[0])
-    D.refresh(prob.pts, comp, k, np.ascontiguousarray(glob, dtype=np.float64), prob.grid, ws.geo, ws.norm, ws.dens,
+    D.refresh(prob.pts, comp, k, np.ascontiguousarray(glob, dtype=np.float64), prob.grid, ws.geo, ws.norm.n, ws.dens,
               ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf, ws.cols)
     R = np.zeros((prob.points.shape[0], k + 1))
     _responsibilities(ws.dens, ws.tot, k, R)
@@ -280,6 +284,20 @@ def _grow_starts(fit: PatchFit, prob: PatchProblem, n_best: int = 2, radius: flo
     return out
 
 
+def _within_prior(comp, pr):
+    """Start rows moved inside the prior's support: between the floor and the ceiling, no longer than allowed."""
+    comp = np.array(comp, dtype=np.float64)
+    for r in comp:
+        lo = max(r[Col.CZ] - 0.5 * r[Col.HGT], pr.z_floor + 1e-3)
+        hi = min(r[Col.CZ] + 0.5 * r[Col.HGT], pr.z_ceil - 1e-3)
+        if hi - lo < 0.02:
+            mid = min(max(r[Col.CZ], pr.z_floor + 0.02), pr.z_ceil - 0.02)
+            lo, hi = mid - 0.01, mid + 0.01
+        r[Col.CZ], r[Col.HGT] = 0.5 * (lo + hi), hi - lo
+        r[Col.LEN] = min(r[Col.LEN], 0.99 * pr.len_max)
+    return comp
+
+
 def _random_start(rng, prob: PatchProblem, k: int, priors):
     X = prob.points
     idx = rng.choice(X.shape[0], size=k, replace=False)
@@ -306,25 +324,28 @@ def _gaussian_fits(X, k_range, seed, n_init):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         sel = gselect(X, k_range, PlanePriors(k_max=max(k_range)), n_init=n_init, seed=seed, thickness="free",
-                      patience=None, threads=1)
+                      patience=PATIENCE + 1, threads=1)
     return sel.fits
 
 
 def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_random: int = 0,
-             max_iter: int = 40, screen_iter: int = 6, progress=None) -> PatchSelection:
+             max_iter: int = 40, screen_iter: int = 6, progress=None, extra_start=None) -> PatchSelection:
     """Patch MAP-EM over K; K by BIC.
 
     Parameters
     ----------
     prob : PatchProblem
     k_range : iterable of int, optional
-        Default ``1..min(k_max, 12)`` (at most N / 20).
+        Default ``1..k_max`` (at most N / 10); the search stops once BIC has not improved for
+        :data:`PATIENCE` K.
     n_init : int
         Restarts of the Gaussian EM whose fits start the patch EM.
     n_random : int
         Random starts per K besides the Gaussian, grow and merge starts.
     screen_iter : int
         Iterations every start gets; only the best start at each K is iterated further.
+    extra_start : (comp, glob), optional
+        One more start at its own K (the previous scan's patches, moved into this frame).
 
     Returns
     -------
@@ -333,8 +354,10 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
     t0 = time.perf_counter()
     n = prob.points.shape[0]
     if k_range is None:
-        k_range = range(1, max(1, min(int(prob.priors.k_max), 12, n // 20)) + 1)
+        k_range = range(1, max(1, min(int(prob.priors.k_max), n // 10)) + 1)
     ks = sorted(int(k) for k in k_range if 1 <= int(k) <= prob.priors.k_max and 2 * int(k) <= n)
+    if extra_start is not None and extra_start[0].shape[0] not in ks and extra_start[0].shape[0] <= prob.priors.k_max:
+        ks = sorted(set(ks) | {int(extra_start[0].shape[0])})
     if not ks:
         raise InputError(f"no K to try: {n} points, k_max {prob.priors.k_max}")
     rng = np.random.default_rng(seed)
@@ -350,6 +373,7 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
             return
         screened = []
         for comp, glob, label, init_edges in starts:
+            comp = _within_prior(comp, prob.prior)
             f = fit_em(prob.pts, prob.grid, prob.prior, comp, glob, max_iter=screen_iter, init_edges=init_edges,
                        start=label)
             screened.append(f)
@@ -374,6 +398,8 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
             starts.append((*_random_start(rng, prob, k, prob.priors), "random points", True))
         if k - 1 in fits:
             starts += [(c, g, lab, False) for c, g, lab in _grow_starts(fits[k - 1], prob)]
+        if extra_start is not None and extra_start[0].shape[0] == k:
+            starts.append((extra_start[0], extra_start[1], "the previous scan's patches", False))
         consider(k, starts)
         s = fits[k].bic()
         scores[k] = s
@@ -412,3 +438,47 @@ def component_dicts(comp, k=None, sd=None) -> list[dict]:
             d["sd"] = sd[j]
         out.append(d)
     return out
+
+
+def rows_from_components(components) -> np.ndarray:
+    """Patch rows (k, NCOL) from RESULT.json component dicts (``mean``, ``yaw``, ``extent`` or ``a``/``b``, ``t``)."""
+    comp = np.zeros((len(components), NCOL))
+    for j, c in enumerate(components):
+        ext = c.get("extent")
+        if ext:
+            lo, hi = ext["along"]
+            zlo, zhi = ext["up"]
+        else:
+            hl, hh = 0.5 * math.sqrt(12.0 * float(c["a"])), 0.5 * math.sqrt(12.0 * float(c["b"]))
+            lo, hi, zlo, zhi = -hl, hl, -hh, hh
+        th = float(c["yaw"])
+        d = np.array([math.cos(th), math.sin(th)])
+        mu = np.asarray(c["mean"], dtype=float)
+        ctr = mu[:2] + 0.5 * (lo + hi) * d
+        comp[j] = [float(c.get("weight", 1.0 / max(len(components), 1))), th % math.pi, ctr[0], ctr[1],
+                   mu[2] + 0.5 * (zlo + zhi), hi - lo, zhi - zlo, math.log(max(float(c.get("t", 4e-4)), 1e-8))]
+    return comp
+
+
+def component_labels(points, components, junk_weight: float, *, kappa: float = 0.5, sensor=None) -> np.ndarray:
+    """Most responsible patch per point (-1: the junk), for RESULT.json components."""
+    from bayesdock.sensor import Sensor
+
+    X = np.ascontiguousarray(points, dtype=np.float64)
+    if not components:
+        return np.full(X.shape[0], -1)
+    sen = Sensor.from_dict(sensor) if isinstance(sensor, dict) else sensor
+    prob = make_problem(X, sen)
+    comp = rows_from_components(components)
+    glob = np.zeros(NGLOB)
+    glob[Glob.W0] = max(float(junk_weight), 1e-6)
+    glob[Glob.KAPPA] = float(kappa)
+    glob[Glob.BETA_T] = 4e-4
+    tot = glob[Glob.W0] + comp[:, Col.W].sum()
+    comp[:, Col.W] /= tot
+    glob[Glob.W0] /= tot
+    R = responsibilities(prob, comp, glob)
+    return np.argmax(R, axis=1) - 1
+
+
+__all__ += ["rows_from_components", "component_labels", "responsibilities", "gaussian_start"]

@@ -5,7 +5,9 @@ A sweep, in order (``docs/patch_model.md`` §6-§7):
 1. split or merge (split with probability b_k = 1/2, 1 at k = 1, 0 at k_max);
 2. birth or death (the same b_k);
 3. the detection falloff kappa;
-4. for every component: its place, its yaw and each of its four edges (random walks);
+4. for every component: its place or its yaw (one of them at random), and one of its four edges
+   at random (random walks; a random scan of the fixed-k moves keeps the sweep's cost at two
+   likelihood changes per component);
 5. the allocation block: allocations, weights, every t, beta_t (Gibbs; the allocations then dropped).
 
 Every move scores proposals on the likelihood with the allocations summed out, so the order is
@@ -43,8 +45,8 @@ def refresh_state(pts, grid, pr, st, sc):
     """Recompute the state's caches and its log likelihood and log prior."""
     k = st.k[0]
     if pr.likelihood == 1:
-        ll = D.refresh(pts, st.comp, k, st.glob, grid, st.geo, st.norm, st.dens, st.tot, sc.idx, sc.rho, sc.hp,
-                       sc.v, sc.lbuf, sc.cols)
+        ll = D.refresh_parts(pts, st.comp, k, st.glob, grid, st.geo, st.norm, st.F, st.P, st.T, st.dens, st.tot,
+                             sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
     else:
         D.geometry(st.comp, k, grid, st.geo)
         ll = 0.0
@@ -76,10 +78,11 @@ def sweep(rng, pts, grid, pr, tune, lib, st, sc, counts, stat):
     kappa_move(rng, pts, grid, pr, tune, st, sc, counts)
     k = st.k[0]
     for j in range(k):
-        place_move(rng, pts, grid, pr, tune, st, sc, j, counts)
-        yaw_move(rng, pts, grid, pr, tune, st, sc, j, counts)
-        for which in range(4):
-            edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts)
+        if rng.random() < 0.5:
+            place_move(rng, pts, grid, pr, tune, st, sc, j, counts)
+        else:
+            yaw_move(rng, pts, grid, pr, tune, st, sc, j, counts)
+        edge_move(rng, pts, grid, pr, tune, st, sc, j, rng.integers(0, 4), counts)
     allocation_move(rng, pts, grid, pr, st, sc, counts)
     st.glob[Glob.LOGPRIOR] = log_prior_state(st.comp, k, st.glob, pr)
     stat[Stat.K] = k

@@ -109,7 +109,8 @@ def prior_draw(rng, bt, pr, x):
     x[Col.TH] = (0.5 * phi2) % math.pi
     R = math.hypot(x[Col.CX], x[Col.CY])
     x[Col.LEN] = _truncated_lognormal(rng, pr.len_mu, pr.len_sd, R * pr.len_cell, pr.len_max)
-    x[Col.HGT] = _truncated_lognormal(rng, pr.hgt_mu, pr.hgt_sd, R * pr.hgt_cell, pr.hgt_max)
+    hmax = min(pr.hgt_max, 2.0 * (x[Col.CZ] - pr.z_floor), 2.0 * (pr.z_ceil - x[Col.CZ]))
+    x[Col.HGT] = _truncated_lognormal(rng, pr.hgt_mu, pr.hgt_sd, R * pr.hgt_cell, hmax)
     x[Col.LT] = math.log(bt / rng.gamma(pr.t_shape, 1.0))
 
 

@@ -95,9 +95,16 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, za_rel=-10.0, zb_rel=-1
         else:
             sc.aff[l] = ((D.overlaps(st.geo, j, l, grid) and D.may_occlude(st.geo, j, l, grid))
                          or (D.overlaps(sc.geo, j, l, grid) and D.may_occlude(sc.geo, j, l, grid)))
+        if sc.aff[l]:
+            sc.F[l] = st.F[l]
+            for b in range(k):
+                sc.P[l, b] = st.P[l, b]
+                for c in range(k):
+                    sc.T[l, b, c] = st.T[l, b, c]
+    D.update_parts(sc.geo, k, j, kappa, grid, sc.F, sc.P, sc.T, sc.norm, sc.aff)
+    for l in range(k):  # noqa: E741
         if not sc.aff[l]:
             continue
-        sc.norm[l] = D.normaliser(sc.geo, k, l, kappa, grid)
         if sc.norm[l] <= 0.0:
             return _NEG_INF, 0, 0, 0, 0
         if l != j:
@@ -154,6 +161,11 @@ def commit_row(st, sc, j, i0, i1, i2, i3, likelihood):
     for l in range(k):  # noqa: E741
         if sc.aff[l]:
             st.norm[l] = sc.norm[l]
+            st.F[l] = sc.F[l]
+            for b in range(k):
+                st.P[l, b] = sc.P[l, b]
+                for c in range(k):
+                    st.T[l, b, c] = sc.T[l, b, c]
     for rr in range(2):
         a = i0 if rr == 0 else i2
         b = i1 if rr == 0 else i3
@@ -170,8 +182,8 @@ def full_change(pts, grid, sc, k2, likelihood):
     if likelihood == 0:
         D.geometry(sc.comp, k2, grid, sc.geo)
         return 0.0
-    return D.refresh(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.dens, sc.tot, sc.idx, sc.rho, sc.hp, sc.v,
-                     sc.lbuf, sc.cols)
+    return D.refresh_parts(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.F, sc.P, sc.T, sc.dens, sc.tot,
+                           sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
 
 
 @njit
@@ -192,6 +204,12 @@ def commit_full(st, sc, k2, likelihood):
         st.glob[c] = sc.glob[c]
     if likelihood == 0:
         return
+    for a in range(k2):
+        st.F[a] = sc.F[a]
+        for b in range(k2):
+            st.P[a, b] = sc.P[a, b]
+            for c in range(k2):
+                st.T[a, b, c] = sc.T[a, b, c]
     n = st.dens.shape[0]
     for i in range(n):
         for c in range(k2 + 1):
