@@ -102,7 +102,10 @@ def _em_only(points, seed, st, err):
 def _run_ours(method, points, seed, st):
     from bayesdock.pipeline import fit_scan
 
-    kw = dict(method=method, seed=seed, k_range=range(1, st["k_max"] + 1), n_init=st["n_init"], progress=False)
+    method, _, family = method.partition("-")
+    family = family or "gaussian"
+    kw = dict(method=method, seed=seed, k_range=range(1, st["k_max"] + 1), n_init=st["n_init"], progress=False,
+              family=family)
     extra = {}
     if method == "rjmcmc":
         kw.update(chains=st["rj_chains"], sweeps=st["rj_sweeps"])

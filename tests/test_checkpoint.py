@@ -302,7 +302,8 @@ SWEEPS, EVERY = 20000, 2000  # a CLI run samples for a second or two: time to st
 
 
 def _fit_args(scan, out, *extra, chains=1, sweeps=SWEEPS, seed=1):
-    return ["fit", str(scan), "--method", "rjmcmc", "--no-preprocess", "--priors", str(_priors(scan.parent)),
+    return ["fit", str(scan), "--method", "rjmcmc", "--family", "gaussian", "--no-preprocess", "--priors",
+            str(_priors(scan.parent)),
             "--chains", str(chains), "--sweeps", str(sweeps), "--seed", str(seed), "--out", str(out), *extra]
 
 

@@ -31,7 +31,7 @@ def _fit(name, thickness=None):
     old = numba.get_num_threads()
     numba.set_num_threads(1)  # results do not depend on threads; one is fastest for ~1500 points
     try:
-        res = fit_scan(sc.points, method="em", seed=0, n_init=4, em_thickness=thickness)
+        res = fit_scan(sc.points, method="em", seed=0, n_init=4, em_thickness=thickness, family="gaussian")
     finally:
         numba.set_num_threads(old)
     return sc, res

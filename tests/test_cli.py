@@ -136,11 +136,13 @@ def test_priors_file(scan_file, tmp_path, capsys):
     pri = tmp_path / "p.toml"
     pri.write_text("[priors]\ngamma = 0.05\nkappa_vis = 0.0\n")
     out = tmp_path / "r.json"
-    rc, err = _run(["fit", str(scan_file), "--method", "em", "--priors", str(pri), "--out", str(out)], capsys)
+    rc, err = _run(["fit", str(scan_file), "--method", "em", "--family", "gaussian", "--priors", str(pri), "--out",
+                    str(out)], capsys)
     assert rc == 0, err
     assert json.loads(out.read_text())["diagnostics"]["gamma"] == 0.05
     pri.write_text("[priors]\ngama = 0.05\n")
-    rc, err = _run(["fit", str(scan_file), "--method", "em", "--priors", str(pri), "--out", str(out)], capsys)
+    rc, err = _run(["fit", str(scan_file), "--method", "em", "--family", "gaussian", "--priors", str(pri), "--out",
+                    str(out)], capsys)
     assert rc == 2 and "unknown prior" in err and "gama" in err
 
 
@@ -166,8 +168,8 @@ def test_console_script_runs():
 def test_fit_rjmcmc_thickness_family(scan_file, tmp_path, capsys, thickness):
     """``fit --method rjmcmc --thickness``: the family is used and said; k counts occupied components."""
     out = tmp_path / "r.json"
-    rc, err = _run(["fit", str(scan_file), "--method", "rjmcmc", "--thickness", thickness, "--sweeps", "60",
-                    "--chains", "2", "--seed", "3", "--out", str(out)], capsys)
+    rc, err = _run(["fit", str(scan_file), "--method", "rjmcmc", "--family", "gaussian", "--thickness", thickness,
+                    "--sweeps", "60", "--chains", "2", "--seed", "3", "--out", str(out)], capsys)
     assert rc == 0, err
     d = json.loads(out.read_text())
     assert d["diagnostics"]["thickness"] == thickness
@@ -183,7 +185,7 @@ def test_fit_rjmcmc_thickness_family(scan_file, tmp_path, capsys, thickness):
 def test_fit_em_thickness_family(scan_file, tmp_path, capsys, thickness):
     """``fit --method em [--thickness]``: free by default (components carry t), the paper's gamma a on request."""
     out = tmp_path / "r.json"
-    argv = ["fit", str(scan_file), "--method", "em", "--out", str(out)]
+    argv = ["fit", str(scan_file), "--method", "em", "--family", "gaussian", "--out", str(out)]
     rc, err = _run(argv + ([] if thickness is None else ["--thickness", thickness]), capsys)
     assert rc == 0, err
     d = json.loads(out.read_text())

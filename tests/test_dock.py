@@ -31,7 +31,7 @@ def _fit(name, **kw):
     old = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        res = fit_scan(sc.points, method="em", seed=0, n_init=4, **kw)
+        res = fit_scan(sc.points, method="em", seed=0, n_init=4, family="gaussian", **kw)
     finally:
         numba.set_num_threads(old)
     return sc, res

@@ -51,7 +51,7 @@ def test_feedback_keeps_a_good_fit():
     sc = simulate("corner-box", seed=0)
     from bayesdock.pipeline import fit_scan
 
-    r = fit_scan(sc.points, method="em", seed=0)
+    r = fit_scan(sc.points, method="em", seed=0, family="gaussian")
     for step in r["diagnostics"]["feedback"]:
         assert len(step["errors_after"]) < len(step["errors_before"]) or not step["kept"]
     assert r["dock"]["found"]

@@ -21,7 +21,7 @@ def _fit(name):
     old = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        res = fit_scan(sc.points, method="em", seed=0, n_init=4)
+        res = fit_scan(sc.points, method="em", seed=0, n_init=4, family="gaussian")
     finally:
         numba.set_num_threads(old)
     return sc, res

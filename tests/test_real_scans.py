@@ -183,6 +183,6 @@ def _main_walls_as_objects(scan, method):
     objects, and the matched objects."""
     from bayesdock.pipeline import fit_scan
 
-    res = fit_scan(preprocess(scan).points, method=method, seed=0)
+    res = fit_scan(preprocess(scan).points, method=method, seed=0, family="gaussian")
     objs = rs.match_wall_objects(res["objects"], rs.independent_walls(preprocess(scan, **rs.RAW).points))
     return {o["main_wall"] for o in objs if o["main_wall"] is not None}, objs

@@ -1,0 +1,167 @@
+"""The patch sampler is correct when statistics say so: prior recovery (k and every parameter), with
+negative controls that must fail.  The long runs (split/merge alone, Geweke) are marked slow."""
+
+import math
+
+import arviz as az
+import numpy as np
+import pytest
+from scipy import stats
+
+from bayesdock.priors import PatchPriors
+from bayesdock.scan import Scan, preprocess
+from bayesdock.sensor import estimate_sensor
+from samplers.families.patch import model as M
+from samplers.families.patch.layout import NGLOB, Col, Glob
+from sim import simulate
+
+K_MAX = 8
+LAM = 2.5
+
+
+def _broad(tune, **kw):
+    """Proposal scales that move a component across its prior (the default ones are tuned to data)."""
+    return tune._replace(s_d=0.5, s_n=300.0, s_th=50.0, s_th_max=0.8, s_edge=20.0, s_kappa=0.6, **kw)
+
+
+@pytest.fixture(scope="module")
+def prior_model():
+    sc = simulate("box-wall", seed=0)
+    sensor = estimate_sensor(sc.points)
+    X = preprocess(Scan(sc.points), voxel=None).points[::20]
+    m = M.make_model(X, sensor, PatchPriors(k_max=K_MAX, k_poisson=LAM), prior_only=True)
+    return M.PatchModel(problem=m.problem, tune=_broad(m.tune), library=m.library, prior_only=True)
+
+
+def _start(m):
+    comp = np.array([[0.5, 0.2, 0.0, 3.0, 0.0, 1.0, 0.5, math.log(4e-4)]])
+    glob = np.zeros(NGLOB)
+    glob[Glob.W0], glob[Glob.KAPPA], glob[Glob.BETA_T] = 0.5, 0.5, 8e-4
+    return M.state_from_fit(m, comp, glob)
+
+
+def _k_prior(lam, k_max):
+    p = np.array([lam ** (k - 1) / math.factorial(k - 1) for k in range(1, k_max + 1)])
+    return p / p.sum()
+
+
+def _ess(x):
+    return float(az.ess(np.asarray(x, float)[None, :], method="bulk"))
+
+
+def _z(draws, ref_mean, ref_se=0.0):
+    """z of the chain's mean against a reference mean (MCSE from the bulk ESS)."""
+    x = np.asarray(draws, float)
+    mcse = x.std() / math.sqrt(max(_ess(x), 1.0))
+    return (x.mean() - ref_mean) / math.sqrt(mcse ** 2 + ref_se ** 2)
+
+
+def _independent_components(pr, rng, n, beta=None):
+    """Component rows drawn from the prior with NumPy alone (no sampler code): (cx, cy, cz, yaw, L, H, t)."""
+    b = pr.box
+    out = []
+    while len(out) < n:
+        cx, cy, cz = (rng.uniform(b[0, i], b[1, i]) for i in range(3))
+        R = math.hypot(cx, cy)
+        bearing = math.atan2(cy, cx)
+        # yaw: density ~ exp(kappa cos 2(theta - bearing - pi/2)) on [0, pi): rejection from the uniform
+        while True:
+            th = rng.uniform(0, math.pi)
+            if rng.random() < math.exp(pr.kappa_vis * (math.cos(2 * (th - bearing - math.pi / 2)) - 1.0)):
+                break
+        hmax = min(pr.hgt_max, 2 * (cz - pr.z_floor), 2 * (pr.z_ceil - cz))
+        lo_l, lo_h = R * pr.len_cell, R * pr.hgt_cell
+        if hmax <= lo_h:
+            continue  # the prior density is 0 there (no height fits between floor and ceiling)
+        while True:
+            L = math.exp(pr.len_mu + pr.len_sd * rng.standard_normal())
+            if lo_l < L < pr.len_max:
+                break
+        while True:
+            H = math.exp(pr.hgt_mu + pr.hgt_sd * rng.standard_normal())
+            if lo_h < H < hmax:
+                break
+        bt = rng.gamma(pr.t_g, 1.0 / pr.t_h) if beta is None else beta
+        t = bt / rng.gamma(pr.t_shape, 1.0)
+        out.append((cx, cy, cz, th, L, H, t))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def prior_run(prior_model):
+    return M.run_chain(np.random.default_rng(11), prior_model, _start(prior_model), 40000, burn=2000, thin=2)
+
+
+def test_prior_recovery_of_k(prior_run):
+    """Likelihood off: p(k) is the truncated Poisson; a Poisson with another rate is told apart (negative control)."""
+    k = prior_run["k"][2000:]
+    p = _k_prior(LAM, K_MAX)
+    for j in range(1, 6):
+        assert abs(_z(k == j, p[j - 1])) < 4.0, (j, np.mean(k == j), p[j - 1])
+    assert abs(_z(k, float(np.arange(1, K_MAX + 1) @ p))) < 4.0
+    wrong = _k_prior(LAM + 1.0, K_MAX)
+    assert abs(_z(k, float(np.arange(1, K_MAX + 1) @ wrong))) > 6.0
+
+
+def test_prior_recovery_of_the_components(prior_model, prior_run):
+    """Every component parameter's marginal matches draws from the prior made without sampler code (K-S)."""
+    rows = prior_run["rows"]
+    fin = np.isfinite(rows[:, :, Col.W])
+    # one component per draw, chosen at random (a slot's occupant depends on the moves' history),
+    # the draws thinned to about their effective sample size
+    pick = np.random.default_rng(3)
+    first = np.stack([r[pick.integers(int(np.sum(np.isfinite(r[:, 0]))))] for r in rows])
+    n_eff = int(min(_ess(np.log(first[:, Col.LEN])), _ess(first[:, Col.CX]), _ess(first[:, Col.TH])))
+    assert n_eff > 300
+    sel = np.linspace(0, first.shape[0] - 1, n_eff).astype(int)
+    ref = _independent_components(prior_model.problem.prior, np.random.default_rng(5), 20000)
+    cols = {"cx": (Col.CX, 0), "cy": (Col.CY, 1), "cz": (Col.CZ, 2), "len": (Col.LEN, 4), "hgt": (Col.HGT, 5)}
+    for name, (c, r) in cols.items():
+        p = stats.ks_2samp(first[sel, c], ref[:, r]).pvalue
+        assert p > 1e-3, (name, p)
+    # the yaw, relative to the bearing of the centre (what the visibility prior shapes)
+    rel = lambda th, x, y: np.mod(th - np.arctan2(y, x), np.pi)  # noqa: E731
+    p = stats.ks_2samp(rel(first[sel, Col.TH], first[sel, Col.CX], first[sel, Col.CY]),
+                       rel(ref[:, 3], ref[:, 0], ref[:, 1])).pvalue
+    assert p > 1e-3, ("yaw", p)
+    p = stats.ks_2samp(np.exp(first[sel, Col.LT]), ref[:, 6]).pvalue
+    assert p > 1e-3, ("t", p)
+    # negative control: a length prior with another median is told apart
+    pr2 = prior_model.problem.prior._replace(len_mu=math.log(0.9))
+    ref2 = _independent_components(pr2, np.random.default_rng(6), 20000)
+    assert stats.ks_2samp(first[sel, Col.LEN], ref2[:, 4]).pvalue < 1e-4
+    assert fin.sum() > rows.shape[0]
+
+
+def test_prior_recovery_of_the_scan_wide_values(prior_model, prior_run):
+    """kappa ~ Exponential(rate); the junk's weight ~ Beta(alpha, k alpha) mixed over p(k)."""
+    g = prior_run["glob"]
+    pr = prior_model.problem.prior
+    assert abs(_z(g[:, Glob.KAPPA], 1.0 / pr.kappa_rate)) < 4.0
+    k = np.array([int(np.sum(np.isfinite(r[:, 0]))) for r in prior_run["rows"]])
+    # E[w0 | k] = 1 / (k + 1) under Dirichlet(1) over (junk, k components)
+    assert abs(_z(g[:, Glob.W0], float(np.mean(1.0 / (k + 1))))) < 4.0
+    p = _k_prior(LAM, K_MAX)
+    assert abs(_z(g[:, Glob.W0], float(p @ (1.0 / (np.arange(1, K_MAX + 1) + 1))))) < 4.0
+    assert abs(_z(g[:, Glob.KAPPA], 2.0 / pr.kappa_rate)) > 6.0  # negative control
+
+
+@pytest.mark.slow
+def test_prior_recovery_with_split_and_merge_alone(prior_model):
+    """Births and deaths off: k moves by split/merge only, and its prior is still recovered."""
+    t = _broad(prior_model.tune, p_bd=0.0, sm_th=0.3, sm_th_wide=1.0, sm_p_wide=0.5, sm_n=0.8, sm_z=0.4, sm_h=0.6,
+               sm_lt=0.8, sm_gap=0.4, sm_conc=2.0, mg_th=3.0, mg_off=5.0, mg_gap=5.0)
+    pk = PatchPriors(k_max=3, k_poisson=1.0)
+    m = M.make_model(prior_model.problem.points, prior_model.problem.sensor, pk, prior_only=True)
+    m = M.PatchModel(problem=m.problem, tune=t, library=m.library, prior_only=True)
+    ks = []
+    for seed in (21, 22, 23):
+        out = M.run_chain(np.random.default_rng(seed), m, _start(m), 250000, burn=5000, thin=5)
+        assert out["counts"][0, 1] > 1000 and out["counts"][2, 0] == 0  # splits accepted, no birth tried
+        ks.append(out["k"][5000:])
+    k = np.concatenate(ks)
+    p = _k_prior(1.0, 3)
+    ess = sum(_ess(x) for x in ks)
+    for j in (1, 2, 3):
+        se = math.sqrt(p[j - 1] * (1 - p[j - 1]) / ess)
+        assert abs(np.mean(k == j) - p[j - 1]) < 4 * se, (j, np.mean(k == j), p[j - 1], ess)
