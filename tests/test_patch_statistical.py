@@ -61,8 +61,10 @@ def _independent_components(pr, rng, n, beta=None):
     b = pr.box
     out = []
     while len(out) < n:
-        cx, cy, cz = (rng.uniform(b[0, i], b[1, i]) for i in range(3))
+        cx, cy = (rng.uniform(b[0, i], b[1, i]) for i in range(2))
         R = math.hypot(cx, cy)
+        h0 = R * pr.hgt_cell
+        cz = rng.uniform(max(b[0, 2], pr.z_floor + h0 / 2), min(b[1, 2], pr.z_ceil - h0 / 2))
         bearing = math.atan2(cy, cx)
         # yaw: density ~ exp(kappa cos 2(theta - bearing - pi/2)) on [0, pi): rejection from the uniform
         while True:
@@ -71,8 +73,6 @@ def _independent_components(pr, rng, n, beta=None):
                 break
         hmax = min(pr.hgt_max, 2 * (cz - pr.z_floor), 2 * (pr.z_ceil - cz))
         lo_l, lo_h = R * pr.len_cell, R * pr.hgt_cell
-        if hmax <= lo_h:
-            continue  # the prior density is 0 there (no height fits between floor and ceiling)
         while True:
             L = math.exp(pr.len_mu + pr.len_sd * rng.standard_normal())
             if lo_l < L < pr.len_max:

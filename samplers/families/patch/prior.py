@@ -3,7 +3,10 @@ r"""The patch family's prior (``docs/patch_model.md`` §4), for EM's MAP objecti
 Per component (its row, :class:`~samplers.families.patch.layout.Col`), with :math:`R` the
 horizontal range of its centre:
 
-* centre uniform over the box (``Prior.box``);
+* centre: horizontally uniform over the box (``Prior.box``), its height uniform over the heights at
+  which a patch of the least height fits between the floor and the ceiling (:func:`centre_heights`:
+  so the component's prior integrates to one; with the height's support left empty near the floor
+  the prior of k was tilted by the lost mass, 0.95 per component, which prior recovery found);
 * yaw: the visibility prior :math:`\propto \exp\{\kappa_{vis} \cos 2(\theta - \beta - \pi/2)\}`,
   :math:`\beta` the centre's bearing (the normal points at the sensor at its mode), normaliser
   :math:`\pi I_0(\kappa_{vis})`;
@@ -26,7 +29,7 @@ from scipy.special import i0e
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Glob, Prior
 
-__all__ = ["kernel_prior", "log_prior_component", "log_prior_state", "log_prior_k", "region_box"]
+__all__ = ["kernel_prior", "centre_heights", "log_prior_component", "log_prior_state", "log_prior_k", "region_box"]
 
 _LOG_2PI = 1.8378770664093453
 _SQRT1_2 = 0.7071067811865476
@@ -89,18 +92,30 @@ def log_truncated_lognormal(x, mu, sd, lo, hi):
 
 
 @njit
+def centre_heights(R, pr):
+    """The interval of centre heights a patch at horizontal range R may have: the region's, and at least half
+    the least height (one channel step at R) clear of the floor and the ceiling."""
+    h0 = 0.5 * R * pr.hgt_cell
+    return max(pr.box[0, 2], pr.z_floor + h0), min(pr.box[1, 2], pr.z_ceil - h0)
+
+
+@njit
 def log_prior_component(row, beta_t, pr):
     """Log prior density of one component's geometry and thickness (weights excluded), in its row's coordinates."""
     cx = row[Col.CX]
     cy = row[Col.CY]
     cz = row[Col.CZ]
     b = pr.box
-    if not (b[0, 0] <= cx <= b[1, 0] and b[0, 1] <= cy <= b[1, 1] and b[0, 2] <= cz <= b[1, 2]):
+    if not (b[0, 0] <= cx <= b[1, 0] and b[0, 1] <= cy <= b[1, 1]):
         return -np.inf
     th = row[Col.TH]  # an axis: the density has period pi, whatever representative is stored
     R = math.hypot(cx, cy)
     bearing = math.atan2(cy, cx)
-    lp = -pr.log_vol
+    # the centre height is uniform over where a patch of the least height fits between floor and ceiling
+    z_lo, z_hi = centre_heights(R, pr)
+    if not (z_lo <= cz <= z_hi) or z_hi <= z_lo:
+        return -np.inf
+    lp = -math.log((b[1, 0] - b[0, 0]) * (b[1, 1] - b[0, 1])) - math.log(z_hi - z_lo)
     lp += pr.kappa_vis * math.cos(2.0 * (th - bearing - 0.5 * math.pi)) - pr.vis_lognorm
     lp += log_truncated_lognormal(row[Col.LEN], pr.len_mu, pr.len_sd, R * pr.len_cell, pr.len_max)
     # the height is bounded by the region and, about this centre, by the floor and the ceiling

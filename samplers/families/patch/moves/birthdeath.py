@@ -26,7 +26,7 @@ from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import NCOL, Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_full, full_change
 from samplers.families.patch.moves.splitmerge import _lnorm, _move_probs, axial_diff
-from samplers.families.patch.prior import log_prior_component, log_prior_k
+from samplers.families.patch.prior import centre_heights, log_prior_component, log_prior_k
 
 _SQRT1_2 = 0.7071067811865476
 _ID_BIRTH = int(Move.BIRTH)
@@ -102,7 +102,8 @@ def prior_draw(rng, bt, pr, x):
     b = pr.box
     x[Col.CX] = b[0, 0] + (b[1, 0] - b[0, 0]) * rng.random()
     x[Col.CY] = b[0, 1] + (b[1, 1] - b[0, 1]) * rng.random()
-    x[Col.CZ] = b[0, 2] + (b[1, 2] - b[0, 2]) * rng.random()
+    z_lo, z_hi = centre_heights(math.hypot(x[Col.CX], x[Col.CY]), pr)
+    x[Col.CZ] = z_lo + (z_hi - z_lo) * rng.random()
     bearing = math.atan2(x[Col.CY], x[Col.CX])
     # p(theta) ~ exp(kappa cos 2(theta - bearing - pi/2)): 2 theta is von Mises about 2 bearing + pi
     phi2 = _von_mises(rng, 2.0 * bearing + math.pi, pr.kappa_vis)
