@@ -50,7 +50,8 @@ from sim.scene import (
     wrap_axis,
 )
 
-__all__ = ["LidarConfig", "SimScan", "scan", "simulate", "beam_directions", "DEFAULT_POSE",
+__all__ = ["LidarConfig", "SimScan", "scan", "simulate", "beam_directions", "DEFAULT_POSE", "SensorRanges",
+           "SHIFTED_SENSORS", "random_sensor",
            "LABEL_SPURIOUS", "LABEL_FLOOR"]
 
 #: the pose at which the robot frame equals the world frame
@@ -510,6 +511,34 @@ def scan(scene: Scene, pose: tuple[float, float, float] = DEFAULT_POSE,
     )
 
 
+@dataclass(frozen=True)
+class SensorRanges:
+    """The ranges :func:`random_sensor` draws a sensor from ((low, high) pairs; channels from a list)."""
+
+    channels: tuple = (8, 16, 32)
+    half_vfov_deg: tuple = (10.0, 25.0)
+    hres_deg: tuple = (0.2, 1.0)
+    height: tuple = (0.3, 1.0)
+    range_sd: tuple = (0.005, 0.03)
+    dropout_base: tuple = (0.0, 0.12)
+    hfov_deg: tuple = (120.0, 240.0)
+
+
+#: the test set's sensors: 8-32 channels over +-10 to +-25 degrees, 0.2-1 degree steps, 0.3-1 m above the
+#: floor, 0.5-3 cm range noise, up to 12 % dropouts (the training scans: 16 channels, +-15, 0.5 deg, 0.5 m, 1.5 cm)
+SHIFTED_SENSORS = SensorRanges()
+
+
+def random_sensor(rng: np.random.Generator, ranges: SensorRanges = SHIFTED_SENSORS) -> tuple[LidarConfig, float]:
+    """A sensor drawn from ``ranges``: its :class:`LidarConfig` and its height above the floor (m)."""
+    half = float(rng.uniform(*ranges.half_vfov_deg))
+    cfg = LidarConfig(channels=int(rng.choice(ranges.channels)), elev_min_deg=-half, elev_max_deg=half,
+                      hfov_deg=float(rng.uniform(*ranges.hfov_deg)), hres_deg=float(rng.uniform(*ranges.hres_deg)),
+                      range_sd=float(rng.uniform(*ranges.range_sd)),
+                      dropout_base=float(rng.uniform(*ranges.dropout_base)))
+    return cfg, float(rng.uniform(*ranges.height))
+
+
 def simulate(name: str = "box-wall", seed: int = 0,
              pose: tuple[float, float, float] | None = None,
              config: LidarConfig | None = None, standoff: float = 0.5,
@@ -520,7 +549,9 @@ def simulate(name: str = "box-wall", seed: int = 0,
     ----------
     name : str
         A name in :data:`sim.scene.SCENE_NAMES`, ``"random"`` for
-        :func:`sim.scene.random_scene` with ``seed``, or ``"room"`` for
+        :func:`sim.scene.random_scene` with ``seed``, ``"shifted"`` for a scene and a sensor drawn
+        with ``seed`` from the test set's ranges (:data:`SHIFTED_SENSORS`,
+        :data:`sim.scene.SHIFTED_RANGES`), or ``"room"`` for
         :func:`sim.scene.room_scene` with ``seed`` (seen by a 360-degree sensor
         unless ``config`` says otherwise).
     seed : int
@@ -541,7 +572,16 @@ def simulate(name: str = "box-wall", seed: int = 0,
     SimScan
         The scan.
     """
-    if name == "random":
+    if name == "shifted":
+        # the test set's second parameterisation: a sensor and a scene from other ranges (SHIFTED_*)
+        from sim.scene import SHIFTED_RANGES
+
+        srng = np.random.default_rng([int(seed), 0x5EE5])
+        cfg0, height = random_sensor(srng)
+        scene = random_scene(seed, sensor_height=height, fov_deg=cfg0.hfov_deg, ranges=SHIFTED_RANGES)
+        scene.name = "shifted"
+        config = config if config is not None else cfg0
+    elif name == "random":
         scene = random_scene(seed)
     elif name == "room":
         scene = room_scene(seed)

@@ -37,6 +37,8 @@ import numpy as np
 from bayesdock.plane import wrap_angle, wrap_yaw
 
 __all__ = [
+    "SceneRanges",
+    "SHIFTED_RANGES",
     "Wall",
     "Box",
     "Leg",
@@ -678,8 +680,40 @@ def make_scene(name: str, seed: int | None = None,
     return Scene(objs, list(s.reflectance), s.floor_z, s.floor_reflectance, name, int(seed))
 
 
+@dataclass(frozen=True)
+class SceneRanges:
+    """The ranges :func:`random_scene` draws a scene from (metres, degrees; (low, high) pairs).
+
+    The defaults are the training scenes' (the classifier's, ``benchmarks/train_classifier.py``);
+    :data:`SHIFTED_RANGES` is a second parameterisation for test sets drawn from other ranges.
+    """
+
+    n_walls: tuple = (1, 3)
+    wall_length: tuple = (2.0, 6.0)
+    wall_height: tuple = (1.0, 1.5)
+    wall_range: tuple = (2.5, 6.0)
+    wall_facing_deg: float = 40.0
+    n_boxes: tuple = (0, 2)
+    box_width: tuple = (0.35, 0.7)
+    box_depth: tuple = (0.3, 0.6)
+    box_height: tuple = (0.35, 0.6)
+    box_range: tuple = (1.2, 5.0)
+    n_legs: tuple = (0, 4)
+    leg_radius: tuple = (0.02, 0.03)
+    leg_height: tuple = (0.6, 0.8)
+    leg_range: tuple = (1.0, 4.0)
+
+
+#: the test set's ranges: boxes 0.2-1.2 m a side, legs 1-5 cm, walls 0.8-8 m long and 0.6-2.5 m tall,
+#: nearer and farther (disjoint from the training ranges in most of their span)
+SHIFTED_RANGES = SceneRanges(n_walls=(1, 3), wall_length=(0.8, 8.0), wall_height=(0.6, 2.5), wall_range=(1.8, 7.0),
+                             wall_facing_deg=50.0, n_boxes=(0, 3), box_width=(0.2, 1.2), box_depth=(0.2, 1.2),
+                             box_height=(0.2, 1.2), box_range=(1.0, 5.0), n_legs=(0, 4), leg_radius=(0.01, 0.05),
+                             leg_height=(0.4, 1.0), leg_range=(0.8, 4.0))
+
+
 def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
-                 fov_deg: float = 180.0, max_tries: int = 300) -> Scene:
+                 fov_deg: float = 180.0, max_tries: int = 300, ranges: SceneRanges | None = None) -> Scene:
     """A plausible random room scene.
 
     1-3 walls (2-6 m long, 1-1.5 m tall, 2.5-6 m away, facing the robot within
@@ -700,12 +734,15 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
         Horizontal field of view (deg) centred on +y.
     max_tries : int
         Placement attempts per object before it is dropped.
+    ranges : SceneRanges, optional
+        The ranges to draw from (default: the training scenes', as documented above).
 
     Returns
     -------
     Scene
         The scene, ``name == "random"``.
     """
+    g = ranges or SceneRanges()
     rng = np.random.default_rng(seed)
     s = Scene(floor_z=-float(sensor_height), name="random", seed=int(seed))
     robot = Leg(0.0, 0.0, 0.8, 1.0)  # exclusion zone around the sensor
@@ -720,9 +757,9 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
             return False
         return not any(footprint_overlap(o, q, margin) for q in s.objects)
 
-    n_walls = int(rng.integers(1, 4))
-    n_boxes = int(rng.integers(0, 3))
-    n_legs = int(rng.integers(0, 5))
+    n_walls = int(rng.integers(g.n_walls[0], g.n_walls[1] + 1))
+    n_boxes = int(rng.integers(g.n_boxes[0], g.n_boxes[1] + 1))
+    n_legs = int(rng.integers(g.n_legs[0], g.n_legs[1] + 1))
 
     def in_sight(o: SceneObject, occluders: list[SceneObject]) -> bool:
         """``o`` is not hidden by earlier occluders and hides none of them."""
@@ -735,10 +772,10 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
 
     for _ in range(n_walls):
         for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(2.5, 6.0))
-            yaw = b + math.pi / 2.0 + float(rng.uniform(-1.0, 1.0) * math.radians(40.0))
+            b, r = bearing(), float(rng.uniform(*g.wall_range))
+            yaw = b + math.pi / 2.0 + float(rng.uniform(-1.0, 1.0) * math.radians(g.wall_facing_deg))
             w = Wall(r * math.cos(b), r * math.sin(b), wrap_axis(yaw),
-                     float(rng.uniform(2.0, 6.0)), float(rng.uniform(1.0, 1.5)))
+                     float(rng.uniform(*g.wall_length)), float(rng.uniform(*g.wall_height)))
             if free(w) and not footprint_overlap(w, Leg(0.0, 0.0, 1.0, 1.0)) \
                     and in_sight(w, s.objects):
                 s.add(w, float(rng.uniform(0.5, 0.95)))
@@ -754,19 +791,19 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
 
     for _ in range(n_boxes):
         for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(1.2, 5.0))
+            b, r = bearing(), float(rng.uniform(*g.box_range))
             bx = Box(r * math.cos(b), r * math.sin(b), float(rng.uniform(0.0, math.pi)),
-                     float(rng.uniform(0.35, 0.7)), float(rng.uniform(0.3, 0.6)),
-                     float(rng.uniform(0.35, 0.6)))
+                     float(rng.uniform(*g.box_width)), float(rng.uniform(*g.box_depth)),
+                     float(rng.uniform(*g.box_height)))
             if free(bx) and visible(bx):
                 s.add(bx, float(rng.uniform(0.6, 0.95)))
                 boxes.append(bx)
                 break
     for _ in range(n_legs):
         for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(1.0, 4.0))
-            lg = Leg(r * math.cos(b), r * math.sin(b), float(rng.uniform(0.02, 0.03)),
-                     float(rng.uniform(0.6, 0.8)))
+            b, r = bearing(), float(rng.uniform(*g.leg_range))
+            lg = Leg(r * math.cos(b), r * math.sin(b), float(rng.uniform(*g.leg_radius)),
+                     float(rng.uniform(*g.leg_height)))
             if free(lg) and visible(lg):
                 s.add(lg, float(rng.uniform(0.6, 0.95)))
                 break

@@ -107,3 +107,26 @@ def test_merge_rows_covers_both_pieces():
     assert m[Col.LEN] == pytest.approx(4.0)
     assert m[Col.CX] == pytest.approx(0.0) and m[Col.CY] == pytest.approx(3.0)
     assert m[Col.CZ] - m[Col.HGT] / 2 == pytest.approx(-0.5) and m[Col.CZ] + m[Col.HGT] / 2 == pytest.approx(0.7)
+
+
+def test_the_resolution_ladder_on_a_small_case():
+    """Four times the azimuth resolution, four times the returns: the patch family's K stays on the surfaces,
+    the Gaussian family's K (plain BIC, the negative control) grows with the returns."""
+    from bayesdock.em import select_k as gselect
+    from bayesdock.priors import PlanePriors
+    from benchmarks.resolution_ladder import ladder_scan
+
+    ks_patch, ks_gauss, ns = [], [], []
+    for step in (1.0, 0.25):
+        sc = ladder_scan("box-wall", 0, step)
+        pre = preprocess(Scan(sc.points), lattice_aware=True, voxel=None, max_points=None)
+        prob = make_problem(pre.points, estimate_sensor(sc.points))
+        ks_patch.append(select_k(prob, range(1, 6), n_init=2).best_k)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            g = gselect(pre.points, range(1, 25), PlanePriors(), n_init=2, seed=0, criterion="bic", patience=4)
+        ks_gauss.append(g.best_k)
+        ns.append(pre.points.shape[0])
+    assert ns[1] > 3 * ns[0]
+    assert ks_patch == [2, 2]
+    assert ks_gauss[1] > ks_gauss[0]

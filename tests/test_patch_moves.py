@@ -47,21 +47,23 @@ def _assert_caches_exact(m, cs):
     assert cs.glob[Glob.LOGLIK] == pytest.approx(fresh.glob[Glob.LOGLIK], abs=1e-6)
 
 
-@pytest.mark.parametrize("vertical", [0, 1])
-def test_split_and_merge_maps_invert_each_other_and_the_jacobian_is_right(vertical):
-    rng = np.random.default_rng(vertical)
+@pytest.mark.parametrize("mode", [splitmerge.ALONG, splitmerge.UP, splitmerge.ALONG_NESTED, splitmerge.UP_NESTED])
+def test_split_and_merge_maps_invert_each_other_and_the_jacobian_is_right(mode):
+    rng = np.random.default_rng(mode)
+    nested = mode in (splitmerge.ALONG_NESTED, splitmerge.UP_NESTED)
     for _ in range(20):
         par = np.array([rng.uniform(0.1, 0.6), rng.uniform(0, math.pi), rng.uniform(-2, 2), rng.uniform(1, 5),
                         rng.uniform(-0.3, 0.3), rng.uniform(0.3, 4), rng.uniform(0.2, 1.2), math.log(3e-4)])
-        ext = par[Col.HGT] if vertical else par[Col.LEN]
+        ext = par[Col.HGT] if mode in (splitmerge.UP, splitmerge.UP_NESTED) else par[Col.LEN]
         aux = np.array([rng.uniform(0.05, 0.95), rng.uniform(-0.3, 0.3) * ext, rng.uniform(-0.7, 0.7),
-                        rng.normal(0, 0.05), rng.normal(0, 0.05), rng.normal(0, 0.2), rng.normal(0, 0.2),
-                        rng.uniform(0.05, 0.95)])
+                        rng.normal(0, 0.05), rng.uniform(0.05, 0.95) if nested else rng.normal(0, 0.05),
+                        rng.uniform(0.1, 0.9) if nested else rng.normal(0, 0.2), rng.normal(0, 0.2),
+                        rng.uniform(0.05, 0.95), float(rng.integers(2)) if nested else 0.0])
         c1, c2 = np.zeros(NCOL), np.zeros(NCOL)
-        lj = splitmerge.split_map(par, aux, vertical, c1, c2)
+        lj = splitmerge.split_map(par, aux, mode, c1, c2)
         for a, b in ((c1, c2), (c2, c1)):  # the merge finds which child is the lower one
-            p2, a2 = np.zeros(NCOL), np.zeros(8)
-            lj2, _ = splitmerge.merge_map(a, b, vertical, p2, a2)
+            p2, a2 = np.zeros(NCOL), np.zeros(splitmerge.NAUX)
+            lj2, _ = splitmerge.merge_map(a, b, mode, p2, a2)
             np.testing.assert_allclose(p2[[0, 2, 3, 4, 5, 6, 7]], par[[0, 2, 3, 4, 5, 6, 7]], atol=1e-12)
             assert abs(splitmerge.axial_diff(p2[Col.TH], par[Col.TH])) < 1e-12
             np.testing.assert_allclose(a2, aux, atol=1e-12)
@@ -69,10 +71,10 @@ def test_split_and_merge_maps_invert_each_other_and_the_jacobian_is_right(vertic
 
         def F(x):
             o1, o2 = np.zeros(NCOL), np.zeros(NCOL)
-            splitmerge.split_map(x[:8], x[8:], vertical, o1, o2)
+            splitmerge.split_map(x[:8], np.concatenate([x[8:], aux[8:]]), mode, o1, o2)
             return np.concatenate([o1, o2])
 
-        x0 = np.concatenate([par, aux])
+        x0 = np.concatenate([par, aux[:8]])  # the continuous variables (which child is short is discrete)
         J = np.empty((16, 16))
         for i in range(16):
             h = 1e-6 * max(1.0, abs(x0[i]))
@@ -80,6 +82,19 @@ def test_split_and_merge_maps_invert_each_other_and_the_jacobian_is_right(vertic
             e[i] = h
             J[:, i] = (F(x0 + e) - F(x0 - e)) / (2 * h)
         assert math.log(abs(np.linalg.det(J))) == pytest.approx(lj, abs=1e-6)
+
+
+def test_a_nested_merge_covers_a_full_band_and_a_partial_one():
+    """The up-nested map merges a band the wall's whole length with a shorter band below it into the wall."""
+    upper = np.array([0.3, 0.0, 0.0, 4.0, 0.3, 5.0, 0.6, math.log(2e-4)])
+    lower = np.array([0.1, 0.0, -1.2, 4.0, -0.3, 2.0, 0.6, math.log(2e-4)])
+    par, aux = np.zeros(NCOL), np.zeros(splitmerge.NAUX)
+    lj, _ = splitmerge.merge_map(upper, lower, splitmerge.UP_NESTED, par, aux)
+    assert np.isfinite(lj)
+    np.testing.assert_allclose(par[[Col.LEN, Col.HGT, Col.CX, Col.CZ]], [5.0, 1.2, 0.0, 0.0], atol=1e-12)
+    # the plain up map would make the parent as long as the pieces' geometric mean
+    lj0, _ = splitmerge.merge_map(upper, lower, splitmerge.UP, par, aux)
+    assert par[Col.LEN] == pytest.approx(math.sqrt(10.0))
 
 
 def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
@@ -100,11 +115,11 @@ def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
             continue
         g = np.random.default_rng(seed)
         j = g.integers(0, k0)
-        vertical = 1 if g.random() < m.tune.p_vertical else 0
+        vertical = splitmerge.draw_mode(g, m.tune)
         big = sc.comp[:k0 + 1].copy()
         geo = np.zeros((k0 + 1, NGEO))
         D.geometry(big, k0 + 1, p.grid, geo)
-        par, aux = np.zeros(NCOL), np.zeros(8)
+        par, aux = np.zeros(NCOL), np.zeros(splitmerge.NAUX)
         lj, swapped = splitmerge.merge_map(big[j], big[k0], vertical, par, aux)
         i1, i2 = (k0, j) if swapped else (j, k0)
         kap = cs0.glob[Glob.KAPPA]

@@ -165,3 +165,102 @@ def test_prior_recovery_with_split_and_merge_alone(prior_model):
     for j in (1, 2, 3):
         se = math.sqrt(p[j - 1] * (1 - p[j - 1]) / ess)
         assert abs(np.mean(k == j) - p[j - 1]) < 4 * se, (j, np.mean(k == j), p[j - 1], ess)
+
+
+# ------------------------------------------------------------------------------------------ Geweke
+
+
+def _geweke_setup():
+    """A small world: 8 channels of 3 degrees, 1 degree steps over 90 degrees, patches 2 m ahead."""
+    from bayesdock.sensor import Sensor
+    from samplers.families.patch.select import make_problem
+
+    sensor = Sensor(lattice=True, channels=tuple(np.radians(np.arange(-10.5, 10.6, 3.0))),
+                    azimuth_step=math.radians(1.0), elevation_step=math.radians(3.0),
+                    azimuth_min=math.radians(45), azimuth_max=math.radians(135),
+                    elevation_min=math.radians(-12), elevation_max=math.radians(12), range_min=0.5, range_max=4.0)
+    priors = PatchPriors(k_max=3, k_poisson=1.0, length_median=0.3, height_median=0.25, height_log_sd=0.5,
+                         t_expected=9e-4, kappa_vis=4.0)
+    box = np.array([[-0.5, 1.9, -0.2], [0.5, 2.5, 0.2]])
+    X0 = np.array([[0.0, 2.2, 0.0], [0.2, 2.1, 0.05], [-0.1, 2.3, -0.05]])
+    prob = make_problem(X0, sensor, priors, box=box)
+    grid = prob.grid._replace(c_min=1e-9)
+    return sensor, priors, box, grid, prob
+
+
+def _geweke_model(X, sensor, priors, box, grid, prior_only=False):
+    from samplers.families.patch.select import make_problem
+
+    prob = make_problem(X, sensor, priors, box=box, likelihood=not prior_only)
+    prob = prob.__class__(**{**prob.__dict__, "grid": grid, "sensor": sensor})
+    m = M.make_model(None, problem=prob, prior_only=prior_only)
+    return M.PatchModel(problem=m.problem, tune=m.tune._replace(p_lib=0.0), library=m.library, prior_only=prior_only)
+
+
+def _stats_of(rows, glob, X):
+    k = int(np.sum(np.isfinite(rows[:, 0])))
+    r = rows[:k]
+    return np.array([k, np.mean(np.log(r[:, Col.LEN])), np.mean(r[:, Col.CZ]), glob[Glob.W0], glob[Glob.KAPPA],
+                     np.mean(r[:, Col.LT]), float(np.mean(np.linalg.norm(X, axis=1)))])
+
+
+def _geweke(n_iter, seed, wrong_noise=1.0, n_points=30):
+    """(marginal-conditional statistics, successive-conditional statistics) of Geweke (2004)."""
+    from samplers.families.patch.predictive import sample_returns
+    from samplers.families.patch.sweep import refresh_state
+
+    sensor, priors, box, grid, prob = _geweke_setup()
+    rng = np.random.default_rng(seed)
+    # marginal-conditional: parameters from a long prior-only chain, data given each
+    m0 = _geweke_model(prob.points, sensor, priors, box, grid, prior_only=True)
+    m0 = M.PatchModel(problem=m0.problem, tune=_broad(m0.tune), library=m0.library, prior_only=True)
+    start = np.array([[0.5, 0.0, 0.0, 2.2, 0.0, 0.3, 0.25, math.log(9e-4)]])
+    out = M.run_chain(rng, m0, M.state_from_fit(m0, start, np.array([0.5, 0.5, 1e-3, 0.0, 0.0])), 20 * n_iter,
+                      burn=2000, thin=20)
+    mc = []
+    for rows, glob in zip(out["rows"][:n_iter], out["glob"][:n_iter], strict=True):
+        k = int(np.sum(np.isfinite(rows[:, 0])))
+        X = sample_returns(rng, rows[:k], glob, grid, n_points, sensor=sensor)
+        mc.append(_stats_of(rows, glob, X))
+    # successive-conditional: data from the current parameters, then a sweep given the data
+    rows, glob = out["rows"][-1], out["glob"][-1]
+    k = int(np.sum(np.isfinite(rows[:, 0])))
+    comp, gl = rows[:k].copy(), glob.copy()
+    sc = []
+    for _ in range(n_iter):
+        gen = comp.copy()
+        gen[:, Col.LT] += math.log(wrong_noise)  # the negative control simulates with the wrong noise
+        X = sample_returns(rng, gen, gl, grid, n_points, sensor=sensor)
+        m = _geweke_model(X, sensor, priors, box, grid)
+        st = M._empty_state(m.n, m.k_max)  # the parameters as they are (state_from_fit would floor tiny weights)
+        st.comp[:k] = comp
+        st.glob[:] = gl
+        st.k[0] = k
+        refresh_state(m.problem.pts, m.problem.grid, m.problem.prior, st.kernel(), M.make_scratch(m.n, m.k_max))
+        res = M.run_chain(rng, m, st, 2)
+        s = res["state"]
+        k = s.n_components
+        comp, gl = s.comp[:k].copy(), s.glob.copy()
+        sc.append(_stats_of(s.comp, s.glob, X))
+        _ = refresh_state
+    return np.array(mc), np.array(sc)
+
+
+def _geweke_z(mc, sc):
+    z = []
+    for c in range(mc.shape[1]):
+        a, b = mc[:, c], sc[:, c]
+        se = math.sqrt(a.var() / max(_ess(a), 1) + b.var() / max(_ess(b), 1))
+        z.append((a.mean() - b.mean()) / se if se > 0 else 0.0)
+    return np.array(z)
+
+
+@pytest.mark.slow
+def test_geweke_joint_distribution():
+    """The sampler and the data simulator agree on the joint distribution of (parameters, data) (Geweke 2004);
+    a simulator with four times the range noise is told apart (negative control)."""
+    mc, sc = _geweke(6000, 3)
+    z = _geweke_z(mc, sc)
+    assert np.all(np.abs(z) < 4.0), z
+    mc2, sc2 = _geweke(3000, 4, wrong_noise=2.0)
+    assert np.max(np.abs(_geweke_z(mc2, sc2))) > 5.0

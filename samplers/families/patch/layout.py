@@ -150,7 +150,8 @@ class Tune(NamedTuple):
     sm_lt: float  # split: sd of the half log-ratio of t
     sm_gap: float  # split: sd of the gap, relative to the cut extent
     sm_conc: float  # split: Beta concentration of the weight share about the children's area share
-    p_vertical: float  # split/merge: probability of the up map
+    p_vertical: float  # split/merge: probability of a map that cuts the height (up) rather than the length
+    p_nested: float  # split/merge: probability of a nested map (one child keeps the shared extent)
     mg_th: float  # merge: closeness scales of the pair choice (yaw rad, offset m, gap m)
     mg_off: float
     mg_gap: float

@@ -41,6 +41,13 @@ def _direction(rng, geo, k, j, kappa, grid, idx, rho, hp, v, max_tries=200000):
         chans = chans[(chans >= eps_lo) & (chans <= eps_hi)]
         if chans.size == 0:
             return None
+    # the acceptance v q F / qmax (v, F <= 1): qmax bounds the detection over the window
+    qmax = 0.0
+    for d in np.linspace(lo, hi, 257):
+        qmax = max(qmax, D.detection(geo, j, D.wrap(geo[j, Geo.BETA] + d), kappa, grid))
+    qmax = min(1.0, 1.05 * qmax)
+    if qmax <= 0.0:
+        return None
     for _ in range(max_tries):
         phi = D.wrap(geo[j, Geo.BETA] + rng.uniform(lo, hi))
         eps = chans[rng.integers(chans.size)] if grid.lattice else rng.uniform(eps_lo, eps_hi)
@@ -50,7 +57,7 @@ def _direction(rng, geo, k, j, kappa, grid, idx, rho, hp, v, max_tries=200000):
         v[:] = 0.0
         D.column_visible(geo, idx, m, rho, hp, eps, grid, v)
         f = D.field_phi(phi, grid) * (1.0 if grid.lattice else D.field_eps(eps, grid))
-        acc = v[j] * D.detection(geo, j, phi, kappa, grid) * f
+        acc = v[j] * D.detection(geo, j, phi, kappa, grid) * f / qmax
         if rng.random() < acc:
             return phi, eps, rho[j]
     return None

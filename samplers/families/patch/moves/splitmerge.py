@@ -30,14 +30,6 @@ from samplers.families.patch.layout import NCOL, Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_full, full_change
 from samplers.families.patch.prior import log_prior_component, log_prior_k
 
-NAUX = 8
-U1, GAP, DTH, DN, DS, DE, DTAU, UW = range(NAUX)
-_SQRT1_2 = 0.7071067811865476
-_ID_SPLIT = int(Move.SPLIT)
-_ID_MERGE = int(Move.MERGE)
-_LOG_2PI = 1.8378770664093453
-
-
 @njit
 def _ncdf(x):
     return 0.5 * math.erfc(-x * _SQRT1_2)
@@ -63,14 +55,35 @@ def axial_diff(a, b):
     return d - math.pi if d > 0.5 * math.pi else d
 
 
+NAUX = 9
+U1, GAP, DTH, DN, DS, DE, DTAU, UW, SHORT = range(NAUX)
+#: the maps: the cut across the length (along) or the height (up); the other extent either perturbed
+#: in log ratio or kept by one child and shortened within its span for the other (nested)
+ALONG, UP, ALONG_NESTED, UP_NESTED = 0, 1, 2, 3
+_SQRT1_2 = 0.7071067811865476
+_ID_SPLIT = int(Move.SPLIT)
+_ID_MERGE = int(Move.MERGE)
+_LOG_2PI = 1.8378770664093453
+
+
 @njit
-def split_map(par, aux, vertical, c1, c2):
-    """Children of ``par`` given ``aux``; returns log |J|."""
+def _cut_is_up(mode):
+    return mode == UP or mode == UP_NESTED
+
+
+@njit
+def _nested(mode):
+    return mode == ALONG_NESTED or mode == UP_NESTED
+
+
+@njit
+def split_map(par, aux, mode, c1, c2):
+    """Children of ``par`` given ``aux`` under map ``mode``; returns log |J| (``docs/patch_model.md`` §7)."""
     th = par[Col.TH]
     ct = math.cos(th)
     st = math.sin(th)
-    cx = par[Col.CX]
-    cy = par[Col.CY]
+    cd = ct * par[Col.CX] + st * par[Col.CY]
+    cn = -st * par[Col.CX] + ct * par[Col.CY]
     w = par[Col.W]
     for c in range(NCOL):
         c1[c] = par[c]
@@ -81,63 +94,69 @@ def split_map(par, aux, vertical, c1, c2):
     c2[Col.TH] = (th - aux[DTH]) % math.pi
     c1[Col.LT] = par[Col.LT] + aux[DTAU]
     c2[Col.LT] = par[Col.LT] - aux[DTAU]
-    dn = aux[DN]
-    if vertical == 0:
-        L = par[Col.LEN]
-        S = L - aux[GAP]
-        L1 = aux[U1] * S
-        L2 = (1.0 - aux[U1]) * S
-        a1 = -0.5 * L + 0.5 * L1
-        a2 = 0.5 * L - 0.5 * L2
-        c1[Col.CX] = cx + a1 * ct - dn * st
-        c1[Col.CY] = cy + a1 * st + dn * ct
-        c2[Col.CX] = cx + a2 * ct + dn * st
-        c2[Col.CY] = cy + a2 * st - dn * ct
-        c1[Col.LEN] = L1
-        c2[Col.LEN] = L2
-        c1[Col.CZ] = par[Col.CZ] + aux[DS]
-        c2[Col.CZ] = par[Col.CZ] - aux[DS]
-        H = par[Col.HGT]
-        c1[Col.HGT] = H * math.exp(aux[DE])
-        c2[Col.HGT] = H * math.exp(-aux[DE])
-        return math.log(32.0 * w * H * S)
-    H = par[Col.HGT]
-    S = H - aux[GAP]
-    H1 = aux[U1] * S
-    H2 = (1.0 - aux[U1]) * S
-    c1[Col.HGT] = H1
-    c2[Col.HGT] = H2
-    c1[Col.CZ] = par[Col.CZ] - 0.5 * H + 0.5 * H1
-    c2[Col.CZ] = par[Col.CZ] + 0.5 * H - 0.5 * H2
-    ds = aux[DS]
-    c1[Col.CX] = cx + ds * ct - dn * st
-    c1[Col.CY] = cy + ds * st + dn * ct
-    c2[Col.CX] = cx - ds * ct + dn * st
-    c2[Col.CY] = cy - ds * st - dn * ct
-    L = par[Col.LEN]
-    c1[Col.LEN] = L * math.exp(aux[DE])
-    c2[Col.LEN] = L * math.exp(-aux[DE])
-    return math.log(32.0 * w * L * S)
+    up = _cut_is_up(mode)
+    # the cut extent E at position q_cut, the shared extent F at position q_sh
+    E = par[Col.HGT] if up else par[Col.LEN]
+    F = par[Col.LEN] if up else par[Col.HGT]
+    q_cut = par[Col.CZ] if up else cd
+    q_sh = cd if up else par[Col.CZ]
+    S = E - aux[GAP]
+    E1 = aux[U1] * S
+    E2 = (1.0 - aux[U1]) * S
+    p1 = q_cut - 0.5 * E + 0.5 * E1
+    p2 = q_cut + 0.5 * E - 0.5 * E2
+    if _nested(mode):
+        ue = aux[DE]
+        short = aux[SHORT]
+        s_pos = q_sh + (aux[DS] - 0.5) * (1.0 - ue) * F
+        F1, s1 = (ue * F, s_pos) if short == 0.0 else (F, q_sh)
+        F2, s2 = (F, q_sh) if short == 0.0 else (ue * F, s_pos)
+        ljac = math.log(8.0 * w * S * (1.0 - ue) * F * F)
+    else:
+        F1 = F * math.exp(aux[DE])
+        F2 = F * math.exp(-aux[DE])
+        s1 = q_sh + aux[DS]
+        s2 = q_sh - aux[DS]
+        ljac = math.log(32.0 * w * S * F)
+    if up:
+        c1[Col.HGT], c2[Col.HGT], c1[Col.CZ], c2[Col.CZ] = E1, E2, p1, p2
+        c1[Col.LEN], c2[Col.LEN] = F1, F2
+        d1, d2 = s1, s2
+    else:
+        c1[Col.LEN], c2[Col.LEN] = E1, E2
+        c1[Col.HGT], c2[Col.HGT], c1[Col.CZ], c2[Col.CZ] = F1, F2, s1, s2
+        d1, d2 = p1, p2
+    n1 = cn + aux[DN]
+    n2 = cn - aux[DN]
+    c1[Col.CX] = ct * d1 - st * n1
+    c1[Col.CY] = st * d1 + ct * n1
+    c2[Col.CX] = ct * d2 - st * n2
+    c2[Col.CY] = st * d2 + ct * n2
+    return ljac
 
 
 @njit
-def merge_map(ra, rb, vertical, par, aux):
-    """The parent and auxiliaries of the pair (ra, rb) (either order); returns (log |J| of the split, swapped).
+def merge_map(ra, rb, mode, par, aux):
+    """The parent and auxiliaries of the pair (ra, rb) (either order) under map ``mode``.
 
-    ``swapped`` is True when ``rb`` is child 1 (the lower one).
+    Returns (log |J| of the split, swapped), ``swapped`` True when ``rb`` is child 1 (the lower one
+    on the cut axis); log |J| is -inf when no split of this map gives the pair.
     """
     d_ab = axial_diff(ra[Col.TH], rb[Col.TH])
     th = (rb[Col.TH] + 0.5 * d_ab) % math.pi
     ct = math.cos(th)
     st = math.sin(th)
-    if vertical == 0:
-        swapped = ct * rb[Col.CX] + st * rb[Col.CY] < ct * ra[Col.CX] + st * ra[Col.CY]
-    else:
+    up = _cut_is_up(mode)
+    if up:
         swapped = rb[Col.CZ] < ra[Col.CZ]
+    else:
+        swapped = ct * rb[Col.CX] + st * rb[Col.CY] < ct * ra[Col.CX] + st * ra[Col.CY]
     r1 = rb if swapped else ra
     r2 = ra if swapped else rb
     for c in range(NCOL):
         par[c] = 0.0
+    for c in range(NAUX):
+        aux[c] = 0.0
     w = r1[Col.W] + r2[Col.W]
     par[Col.W] = w
     par[Col.TH] = th
@@ -151,36 +170,41 @@ def merge_map(ra, rb, vertical, par, aux):
     p2n = -st * r2[Col.CX] + ct * r2[Col.CY]
     cn = 0.5 * (p1n + p2n)
     aux[DN] = 0.5 * (p1n - p2n)
-    if vertical == 0:
-        L1 = r1[Col.LEN]
-        L2 = r2[Col.LEN]
-        L = (p2d - p1d) + 0.5 * (L1 + L2)
-        cd = p1d + 0.5 * L - 0.5 * L1
-        S = L1 + L2
-        aux[GAP] = L - S
-        aux[U1] = L1 / S
-        par[Col.LEN] = L
-        par[Col.CZ] = 0.5 * (r1[Col.CZ] + r2[Col.CZ])
-        aux[DS] = 0.5 * (r1[Col.CZ] - r2[Col.CZ])
-        H = math.sqrt(r1[Col.HGT] * r2[Col.HGT])
-        par[Col.HGT] = H
-        aux[DE] = 0.5 * math.log(r1[Col.HGT] / r2[Col.HGT])
-        ljac = math.log(32.0 * w * H * S) if L > 0.0 and S > 0.0 else -np.inf
+    if up:
+        E1, E2, p1, p2 = r1[Col.HGT], r2[Col.HGT], r1[Col.CZ], r2[Col.CZ]
+        F1, F2, s1, s2 = r1[Col.LEN], r2[Col.LEN], p1d, p2d
     else:
-        H1 = r1[Col.HGT]
-        H2 = r2[Col.HGT]
-        H = (r2[Col.CZ] - r1[Col.CZ]) + 0.5 * (H1 + H2)
-        S = H1 + H2
-        aux[GAP] = H - S
-        aux[U1] = H1 / S
-        par[Col.HGT] = H
-        par[Col.CZ] = r1[Col.CZ] + 0.5 * H - 0.5 * H1
-        cd = 0.5 * (p1d + p2d)
-        aux[DS] = 0.5 * (p1d - p2d)
-        L = math.sqrt(r1[Col.LEN] * r2[Col.LEN])
-        par[Col.LEN] = L
-        aux[DE] = 0.5 * math.log(r1[Col.LEN] / r2[Col.LEN])
-        ljac = math.log(32.0 * w * L * S) if H > 0.0 and S > 0.0 else -np.inf
+        E1, E2, p1, p2 = r1[Col.LEN], r2[Col.LEN], p1d, p2d
+        F1, F2, s1, s2 = r1[Col.HGT], r2[Col.HGT], r1[Col.CZ], r2[Col.CZ]
+    E = (p2 - p1) + 0.5 * (E1 + E2)
+    q_cut = p1 + 0.5 * E - 0.5 * E1
+    S = E1 + E2
+    aux[GAP] = E - S
+    aux[U1] = E1 / S
+    ljac = -np.inf
+    if _nested(mode):
+        if F1 < F2:
+            F, q_sh, ue, short, sp = F2, s2, F1 / F2, 0.0, s1
+        else:
+            F, q_sh, ue, short, sp = F1, s1, F2 / F1, 1.0, s2
+        aux[DE] = ue
+        aux[SHORT] = short
+        aux[DS] = (sp - q_sh) / ((1.0 - ue) * F) + 0.5 if ue < 1.0 else 0.5
+        if E > 0.0 and S > 0.0 and 0.0 < ue < 1.0 and 0.0 < aux[DS] < 1.0:
+            ljac = math.log(8.0 * w * S * (1.0 - ue) * F * F)
+    else:
+        F = math.sqrt(F1 * F2)
+        q_sh = 0.5 * (s1 + s2)
+        aux[DE] = 0.5 * math.log(F1 / F2)
+        aux[DS] = 0.5 * (s1 - s2)
+        if E > 0.0 and S > 0.0:
+            ljac = math.log(32.0 * w * S * F)
+    if up:
+        par[Col.HGT], par[Col.CZ], par[Col.LEN] = E, q_cut, F
+        cd = q_sh
+    else:
+        par[Col.LEN], par[Col.HGT], par[Col.CZ] = E, F, q_sh
+        cd = q_cut
     par[Col.CX] = ct * cd - st * cn
     par[Col.CY] = st * cd + ct * cn
     return ljac, swapped
@@ -199,9 +223,9 @@ def _yaw_log_q(x, tune):
 
 
 @njit
-def aux_log_q(aux, par, vertical, m_area, tune):
-    """Log density of the auxiliaries (u_w given the children's area share ``m_area``)."""
-    ext = par[Col.HGT] if vertical == 1 else par[Col.LEN]
+def aux_log_q(aux, par, mode, m_area, tune):
+    """Log density of the auxiliaries under map ``mode`` (u_w given the children's area share ``m_area``)."""
+    ext = par[Col.HGT] if _cut_is_up(mode) else par[Col.LEN]
     sg = tune.sm_gap * ext
     lq = _lbeta_pdf(aux[U1], 2.0, 2.0)
     if not abs(aux[GAP]) < ext:
@@ -209,8 +233,13 @@ def aux_log_q(aux, par, vertical, m_area, tune):
     lq += _lnorm(aux[GAP], sg) - math.log(2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
     lq += _yaw_log_q(aux[DTH], tune)
     lq += _lnorm(aux[DN], tune.sm_n)
-    lq += _lnorm(aux[DS], tune.sm_z)
-    lq += _lnorm(aux[DE], tune.sm_h)
+    if _nested(mode):  # u_e and the short child's place uniform on (0, 1), which child is short: 1/2
+        if not (0.0 < aux[DE] < 1.0 and 0.0 < aux[DS] < 1.0):
+            return -np.inf
+        lq += math.log(0.5)
+    else:
+        lq += _lnorm(aux[DS], tune.sm_z)
+        lq += _lnorm(aux[DE], tune.sm_h)
     lq += _lnorm(aux[DTAU], tune.sm_lt)
     if not (0.0 < m_area < 1.0):
         return -np.inf
@@ -219,9 +248,9 @@ def aux_log_q(aux, par, vertical, m_area, tune):
 
 
 @njit
-def _draw_aux(rng, par, vertical, tune, aux):
+def _draw_aux(rng, par, mode, tune, aux):
     """All auxiliaries but u_w (which needs the children's areas)."""
-    ext = par[Col.HGT] if vertical == 1 else par[Col.LEN]
+    ext = par[Col.HGT] if _cut_is_up(mode) else par[Col.LEN]
     aux[U1] = rng.beta(2.0, 2.0)
     while True:
         g = tune.sm_gap * ext * rng.standard_normal()
@@ -235,27 +264,49 @@ def _draw_aux(rng, par, vertical, tune, aux):
             break
     aux[DTH] = x
     aux[DN] = tune.sm_n * rng.standard_normal()
-    aux[DS] = tune.sm_z * rng.standard_normal()
-    aux[DE] = tune.sm_h * rng.standard_normal()
+    if _nested(mode):
+        aux[DS] = rng.random()
+        aux[DE] = rng.random()
+        aux[SHORT] = 1.0 if rng.random() < 0.5 else 0.0
+    else:
+        aux[DS] = tune.sm_z * rng.standard_normal()
+        aux[DE] = tune.sm_h * rng.standard_normal()
+        aux[SHORT] = 0.0
     aux[DTAU] = tune.sm_lt * rng.standard_normal()
 
 
 @njit
-def closeness(ra, rb, vertical, tune):
-    """How likely the merge is to pick the pair: exp(-(yaw, offset and gap differences in tune's scales))."""
+def draw_mode(rng, tune):
+    """The map of a split or merge: up with probability p_vertical, nested with probability p_nested."""
+    up = rng.random() < tune.p_vertical
+    nested = rng.random() < tune.p_nested
+    if nested:
+        return UP_NESTED if up else ALONG_NESTED
+    return UP if up else ALONG
+
+
+@njit
+def closeness(ra, rb, mode, tune):
+    """How likely the merge is to pick the pair: exp(-(yaw, offset and gap differences in tune's scales)).
+
+    The gap is along the map's cut axis; the plain maps also count the misalignment on the other axis
+    (a nested pair's short piece may sit anywhere along its partner).
+    """
     d_ab = axial_diff(ra[Col.TH], rb[Col.TH])
     th = (rb[Col.TH] + 0.5 * d_ab) % math.pi
     ct = math.cos(th)
     st = math.sin(th)
     off = abs(-st * (ra[Col.CX] - rb[Col.CX]) + ct * (ra[Col.CY] - rb[Col.CY]))
-    if vertical == 0:
-        sep = abs(ct * (ra[Col.CX] - rb[Col.CX]) + st * (ra[Col.CY] - rb[Col.CY]))
-        gap = max(0.0, sep - 0.5 * (ra[Col.LEN] + rb[Col.LEN]))
-        mis = abs(ra[Col.CZ] - rb[Col.CZ])
+    sep_d = abs(ct * (ra[Col.CX] - rb[Col.CX]) + st * (ra[Col.CY] - rb[Col.CY]))
+    sep_z = abs(ra[Col.CZ] - rb[Col.CZ])
+    if _cut_is_up(mode):
+        gap = max(0.0, sep_z - 0.5 * (ra[Col.HGT] + rb[Col.HGT]))
+        mis = sep_d
     else:
-        sep = abs(ra[Col.CZ] - rb[Col.CZ])
-        gap = max(0.0, sep - 0.5 * (ra[Col.HGT] + rb[Col.HGT]))
-        mis = abs(ct * (ra[Col.CX] - rb[Col.CX]) + st * (ra[Col.CY] - rb[Col.CY]))
+        gap = max(0.0, sep_d - 0.5 * (ra[Col.LEN] + rb[Col.LEN]))
+        mis = sep_z
+    if _nested(mode):
+        mis = 0.0
     return math.exp(-(abs(d_ab) / tune.mg_th + off / tune.mg_off + (gap + mis) / tune.mg_gap))
 
 
@@ -321,7 +372,7 @@ def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
     info[1] = 0
     info[2] = -np.inf
     j = rng.integers(0, k)
-    vertical = 1 if rng.random() < tune.p_vertical else 0
+    vertical = draw_mode(rng, tune)
     aux = np.empty(NAUX)
     _draw_aux(rng, st.comp[j], vertical, tune, aux)
     par = st.comp[j].copy()
@@ -333,7 +384,10 @@ def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
     aux[UW] = 0.5
     c1 = sc.row
     c2 = sc.row2
-    split_map(par, aux, vertical, c1, c2)
+    ljac = split_map(par, aux, vertical, c1, c2)
+    if not math.isfinite(ljac):
+        rng.random()
+        return False
     for c in range(NCOL):
         sc.comp[j, c] = c1[c]
         sc.comp[k, c] = c2[c]
@@ -374,7 +428,7 @@ def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
     info[0] = float(_ID_MERGE)
     info[1] = 0
     info[2] = -np.inf
-    vertical = 1 if rng.random() < tune.p_vertical else 0
+    vertical = draw_mode(rng, tune)
     a = rng.integers(0, k)
     tot = 0.0
     for l in range(k):  # noqa: E741
