@@ -111,7 +111,8 @@ def test_prior_recovery_of_the_components(prior_model, prior_run):
     # the draws thinned to about their effective sample size
     pick = np.random.default_rng(3)
     first = np.stack([r[pick.integers(int(np.sum(np.isfinite(r[:, 0]))))] for r in rows])
-    n_eff = int(min(_ess(np.log(first[:, Col.LEN])), _ess(first[:, Col.CX]), _ess(first[:, Col.TH])))
+    n_eff = int(min(_ess(np.log(first[:, Col.LEN])), _ess(first[:, Col.CX]), _ess(first[:, Col.TH]),
+                    _ess(first[:, Col.CZ]), _ess(np.log(first[:, Col.HGT]))))
     assert n_eff > 300
     sel = np.linspace(0, first.shape[0] - 1, n_eff).astype(int)
     ref = _independent_components(prior_model.problem.prior, np.random.default_rng(5), 20000)
@@ -124,7 +125,12 @@ def test_prior_recovery_of_the_components(prior_model, prior_run):
     p = stats.ks_2samp(rel(first[sel, Col.TH], first[sel, Col.CX], first[sel, Col.CY]),
                        rel(ref[:, 3], ref[:, 0], ref[:, 1])).pvalue
     assert p > 1e-3, ("yaw", p)
-    p = stats.ks_2samp(np.exp(first[sel, Col.LT]), ref[:, 6]).pvalue
+    # t moves through the scan-wide beta_t (a Gibbs pair that mixes slowly under the prior alone):
+    # thinned to its own effective sample size
+    n_t = int(_ess(first[:, Col.LT]))
+    assert n_t > 80
+    sel_t = np.linspace(0, first.shape[0] - 1, n_t).astype(int)
+    p = stats.ks_2samp(np.exp(first[sel_t, Col.LT]), ref[:, 6]).pvalue
     assert p > 1e-3, ("t", p)
     # negative control: a length prior with another median is told apart
     pr2 = prior_model.problem.prior._replace(len_mu=math.log(0.9))

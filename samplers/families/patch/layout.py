@@ -140,6 +140,9 @@ class Tune(NamedTuple):
     s_th: float  # yaw: sd times sqrt(t / (n_j L^2 / 12)), at most s_th_max (rad)
     s_th_max: float
     s_edge: float  # an edge's step sd, in azimuth steps (along) or channel steps (up) at its range
+    s_edge_wide: float  # an edge's wide step (a mixture part), in multiples of the narrow one: an edge past
+    #                     the last beam or the field's end has a plateau of flat likelihood to cross
+    p_edge_wide: float  # the wide part's weight
     s_kappa: float  # detection falloff's step sd
     sm_th: float  # split: sd of the narrow part of the yaw perturbation (rad)
     sm_th_wide: float  # split: sd of the wide part
@@ -149,6 +152,7 @@ class Tune(NamedTuple):
     sm_h: float  # split: sd of the shared extent's half log-ratio
     sm_lt: float  # split: sd of the half log-ratio of t
     sm_gap: float  # split: sd of the gap, relative to the cut extent
+    sm_p_gap_wide: float  # split: weight of the gap's wide part, uniform on (-E, E): a run hidden by an occluder
     sm_conc: float  # split: Beta concentration of the weight share about the children's area share
     p_vertical: float  # split/merge: probability of a map that cuts the height (up) rather than the length
     p_nested: float  # split/merge: probability of a nested map (one child keeps the shared extent)

@@ -83,14 +83,32 @@ def _along_sd(s, c, step, scale):
 
 
 @njit
+def _step_log_q(x, sd, tune):
+    """Log density of an edge step x under the two-part mixture of normals of sd ``sd`` and ``s_edge_wide sd``."""
+    p = tune.p_edge_wide
+    wide = tune.s_edge_wide * sd
+    a = math.log(1.0 - p) - math.log(sd) - 0.5 * (x / sd) ** 2
+    b = math.log(p) - math.log(wide) - 0.5 * (x / wide) ** 2
+    m = max(a, b)
+    return m + math.log(math.exp(a - m) + math.exp(b - m))
+
+
+@njit
 def edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts):
-    """One edge moved: which 0 / 1 the ends along the plane, 2 / 3 the bottom / top."""
+    """One edge moved: which 0 / 1 the ends along the plane, 2 / 3 the bottom / top.
+
+    The step is drawn from a mixture: with probability ``p_edge_wide`` ``s_edge_wide`` times wider.
+    An edge past the last beam that reaches the surface (a leg's foot below the lowest channel, a
+    wall's end beyond the field) sits on a plateau of flat likelihood up to the prior's bound, half a
+    metre or more, which the narrow step alone crosses in hundreds of sweeps."""
     row = st.comp[j]
     ct, sn, sc_along, cn = row_frame(row)
     new = sc.row
     for c in range(new.shape[0]):
         new[c] = row[c]
     e = rng.standard_normal()
+    if rng.random() < tune.p_edge_wide:
+        e *= tune.s_edge_wide
     log_q = 0.0
     if which < 2:
         lo = sc_along - 0.5 * row[Col.LEN]
@@ -99,7 +117,7 @@ def edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts):
         sd0 = _along_sd(s0, cn, pr.len_cell, tune.s_edge)
         s1 = s0 + sd0 * e
         sd1 = _along_sd(s1, cn, pr.len_cell, tune.s_edge)
-        log_q = (math.log(sd0) - math.log(sd1) - 0.5 * ((s1 - s0) / sd1) ** 2 + 0.5 * e * e)
+        log_q = _step_log_q(s0 - s1, sd1, tune) - _step_log_q(s1 - s0, sd0, tune)
         if which == 0:
             lo = s1
         else:

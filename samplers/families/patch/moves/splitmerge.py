@@ -223,14 +223,24 @@ def _yaw_log_q(x, tune):
 
 
 @njit
+def _gap_log_q(g, ext, tune):
+    """Log density of the gap: N(0, (sm_gap E)^2) truncated to |g| < E, mixed with the uniform on (-E, E).
+
+    The narrow part proposes abutting halves; the wide one a surface seen in two runs with a stretch
+    between them hidden by something nearer (a wall behind a box), which the narrow part would
+    propose with a density of e^-17 at a gap of a fifth of the length."""
+    narrow = math.exp(_lnorm(g, tune.sm_gap * ext)) / (2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
+    return math.log((1.0 - tune.sm_p_gap_wide) * narrow + tune.sm_p_gap_wide / (2.0 * ext))
+
+
+@njit
 def aux_log_q(aux, par, mode, m_area, tune):
     """Log density of the auxiliaries under map ``mode`` (u_w given the children's area share ``m_area``)."""
     ext = par[Col.HGT] if _cut_is_up(mode) else par[Col.LEN]
-    sg = tune.sm_gap * ext
     lq = _lbeta_pdf(aux[U1], 2.0, 2.0)
     if not abs(aux[GAP]) < ext:
         return -np.inf
-    lq += _lnorm(aux[GAP], sg) - math.log(2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
+    lq += _gap_log_q(aux[GAP], ext, tune)
     lq += _yaw_log_q(aux[DTH], tune)
     lq += _lnorm(aux[DN], tune.sm_n)
     if _nested(mode):  # u_e and the short child's place uniform on (0, 1), which child is short: 1/2
@@ -252,10 +262,13 @@ def _draw_aux(rng, par, mode, tune, aux):
     """All auxiliaries but u_w (which needs the children's areas)."""
     ext = par[Col.HGT] if _cut_is_up(mode) else par[Col.LEN]
     aux[U1] = rng.beta(2.0, 2.0)
-    while True:
-        g = tune.sm_gap * ext * rng.standard_normal()
-        if abs(g) < ext:
-            break
+    if rng.random() < tune.sm_p_gap_wide:
+        g = ext * (2.0 * rng.random() - 1.0)
+    else:
+        while True:
+            g = tune.sm_gap * ext * rng.standard_normal()
+            if abs(g) < ext:
+                break
     aux[GAP] = g
     while True:
         sd = tune.sm_th_wide if rng.random() < tune.sm_p_wide else tune.sm_th
