@@ -491,12 +491,29 @@ def _patch_worker(rng, chain, task, report):
     return {"done": done}
 
 
+#: chains start only from EM fits whose BIC is within this of the best (the BIC's nats x 2)
+START_BIC_WINDOW = 10.0
+
+
 def patch_starts(selection, chains: int):
-    """Chain starts from a patch EM selection: the chosen K, then K + 1, K - 1, K + 2, ... (rows, glob)."""
+    """Chain starts from a patch EM selection (rows, glob), one per chain.
+
+    The chosen K first, then the other K whose BIC is within :data:`START_BIC_WINDOW` of the best
+    (nearest K first); chains left over start again from the chosen K (their generators differ).
+    A fit far worse by BIC is a mode of negligible posterior mass, but one the sampler may take
+    long to leave: the K = 4 box-wall fit that cuts the occluded wall into a strip above the box
+    and two pieces beside it is 43 BIC-nats worse yet only 1 nat lower in log posterior, and the
+    path out of it (merge the two side pieces, then merge up) crosses a valley 14 nats deep.
+    Starting there would report a chain stuck in it, not the posterior.
+    """
     fits = selection.fits
     best = selection.best_k
-    ks = sorted(fits, key=lambda k: (abs(k - best), -k))
-    return [(np.array(fits[k].comp), np.array(fits[k].glob)) for k in ks][:max(1, chains)]
+    b0 = fits[best].bic()
+    near = [k for k in fits if k != best and fits[k].bic() <= b0 + START_BIC_WINDOW]
+    n = max(1, int(chains))
+    ks = ([best] + sorted(near, key=lambda k: (abs(k - best), -k)))[:n]
+    ks += [best] * (n - len(ks))
+    return [(np.array(fits[k].comp), np.array(fits[k].glob)) for k in ks]
 
 
 def _patch_digest(model) -> str:
