@@ -298,7 +298,12 @@ def _cmd_demo(a):
     sc.save(scan_path)
     print(f"simulated scene {a.scene!r} (seed {a.seed}): {sc.points.shape[0]} points -> {scan_path}",
           file=sys.stderr)
-    res, scan = _fit_file(a, scan_path, outdir / "result.json", a.method, a.seed, a.chains, family=a.family)
+    trace = outdir / "trace.nc" if a.method == "rjmcmc" else None  # for the report's trace plots
+    res, scan = _fit_file(a, scan_path, outdir / "result.json", a.method, a.seed, a.chains, trace=trace,
+                          family=a.family)
+    must, may = sc.surfaces()  # ground truth, for the report's p(k) plot: what k should count
+    res["diagnostics"]["true_surfaces"] = {"must": must, "may": may}
+    write_json(outdir / "result.json", res)
     _say(res, outdir / "result.json")
     if run_closed_loop is not None:
         loop = run_closed_loop(a.scene, seed=a.seed, method=a.method, chains=a.chains,
@@ -307,7 +312,7 @@ def _cmd_demo(a):
         write_json(outdir / "result.json", res)
         print(loop.get("summary", ""), file=sys.stderr)
     try:
-        _write_report(res, scan.points, outdir / "report.html")  # the points the fit used
+        _write_report(res, scan.points, outdir / "report.html", trace)  # the points the fit used
         print(f"wrote {outdir / 'report.html'}", file=sys.stderr)
     except ImportError:
         pass

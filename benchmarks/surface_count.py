@@ -49,8 +49,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 METHODS = ("rjmcmc", "em", "rjmcmc-gaussian", "em-gaussian", "dpgmm", "gmm")
-#: returns a surface needs to be one that must be counted (the benchmarks' must-find rule, benchmarks/metrics.py)
-MIN_POINTS = {"wall": 30, "face": 12, "leg": 8}
 #: the convergence target's scenes: about a thousand points
 CONVERGENCE_POINTS = (700, 1400)
 
@@ -68,17 +66,9 @@ def parse_seeds(s: str) -> list[int]:
 
 def surfaces(truth) -> tuple[int, int]:
     """(must, may): the visible surfaces with enough returns, and those with some but fewer."""
-    must = may = 0
-    for t in truth:
-        if t["kind"] == "box":
-            counts = [f["n_points"] for f in t["faces"] if f["kind"] != "top"]
-            need = MIN_POINTS["face"]
-        else:
-            counts = [t["n_points"]]
-            need = MIN_POINTS["wall" if t["kind"] == "wall" else "leg"]
-        must += sum(n >= need for n in counts)
-        may += sum(0 < n < need for n in counts)
-    return must, may
+    from sim import visible_surfaces
+
+    return visible_surfaces(truth)
 
 
 def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
@@ -199,7 +189,7 @@ def main(argv=None) -> int:
         ks = ", ".join(f"{m} {c['methods'][m].get('k', 'err')}" for m in methods)
         print(f"[{i + 1}/{len(seeds)}] {name} {s}: surfaces {c['must']}+{c['may']}: {ks}", file=sys.stderr, flush=True)
     doc = {"set": a.set, "scene": name, "seeds": [seeds[0], seeds[-1]], "chains": a.chains, "sweeps": a.sweeps,
-           "min_points": MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS, "cases": cases,
+           "min_points": __import__("sim").lidar.SURFACE_MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS, "cases": cases,
            "summary": summarise(cases, methods)}
     lams = [float(x) for x in a.lambdas.split(",") if x.strip()]
     if lams:

@@ -116,6 +116,10 @@ class Component:
     label_probs: dict[str, float]
     #: variance across the plane (m^2) for free-thickness components; None: gamma a
     t: float | None = None
+    #: "patch" for the sensor-space patch family (a flat rectangle), else None (a Gaussian)
+    family: str | None = None
+    #: a patch's extents about its mean, ``((along_lo, along_hi), (up_lo, up_hi))`` in metres
+    extent: tuple[tuple[float, float], tuple[float, float]] | None = None
 
     def thickness(self, gamma: float) -> float:
         """Variance across the plane: ``t`` when the component has one, else ``gamma a``."""
@@ -184,6 +188,22 @@ def _dict(x) -> dict:
 
 def _list(x) -> list:
     return x if isinstance(x, list) else []
+
+
+def _extent(e) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """A patch's ``extent`` dict as two ordered finite intervals, or None when malformed."""
+    if not isinstance(e, dict):
+        return None
+    out = []
+    for key in ("along", "up"):
+        v = e.get(key)
+        if not (isinstance(v, list) and len(v) == 2):
+            return None
+        lo, hi = num(v[0]), num(v[1])
+        if lo is None or hi is None or not lo < hi or hi - lo > 1e3:
+            return None
+        out.append((lo, hi))
+    return out[0], out[1]
 
 
 def normalise(result: dict) -> Model:
@@ -257,6 +277,8 @@ def normalise(result: dict) -> Model:
             weight=num(c.get("weight")),
             label_probs=probs,
             t=_positive_size(c.get("t")),
+            family="patch" if c.get("family") == "patch" else None,
+            extent=_extent(c.get("extent")),
         )
         if not comp.drawable:
             bad += 1

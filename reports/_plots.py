@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Arc, Ellipse, FancyArrow, Patch, Polygon
+from matplotlib.patches import Arc, Ellipse, FancyArrow, Patch, Polygon, Rectangle
 
 from reports import _arviz
 from reports._model import CLASSES, R_HALF, Model, command_path, plot_text
@@ -27,6 +27,7 @@ __all__ = [
     "png",
     "scene_top",
     "scene_side",
+    "is_patch",
     "k_posterior",
     "traces",
 ]
@@ -165,7 +166,8 @@ def _object_segment(model: Model, obj) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def scene_top(model: Model, points: np.ndarray | None, labels: np.ndarray | None) -> bytes:
-    """Top (x–y) view: points, 0.5-probability ellipses, objects, robot, goal and path.
+    """Top (x–y) view: points, components (patches as segments, Gaussians as 0.5-probability
+    ellipses), objects, robot, goal and path.
 
     Parameters
     ----------
@@ -192,11 +194,18 @@ def scene_top(model: Model, points: np.ndarray | None, labels: np.ndarray | None
     for comp, col in zip(model.components, ccols):
         if not comp.drawable:
             continue
-        w = 2 * R_HALF * math.sqrt(comp.a)
-        h = 2 * R_HALF * math.sqrt(comp.thickness(model.gamma))
         mx, my = comp.mean[0], comp.mean[1]
-        ax.add_patch(Ellipse((mx, my), w, h, angle=math.degrees(comp.yaw), facecolor=(*col, 0.12),
-                             edgecolor=col, lw=2.0, zorder=3))
+        if comp.extent is not None:  # a patch: its footprint is a segment of its length
+            (lo, hi), _ = comp.extent
+            c, s = math.cos(comp.yaw), math.sin(comp.yaw)
+            ax.plot([mx + lo * c, mx + hi * c], [my + lo * s, my + hi * s], color=col, lw=3.0,
+                    solid_capstyle="butt", zorder=3)
+            w = h = hi - lo
+        else:
+            w = 2 * R_HALF * math.sqrt(comp.a)
+            h = 2 * R_HALF * math.sqrt(comp.thickness(model.gamma))
+            ax.add_patch(Ellipse((mx, my), w, h, angle=math.degrees(comp.yaw),
+                                 facecolor=(*col, 0.12), edgecolor=col, lw=2.0, zorder=3))
         ax.annotate(str(comp.index), (mx, my), xytext=(-9, -9), textcoords="offset points",
                     fontsize=7, ha="center", va="center", color=col, fontweight="bold",
                     zorder=7, annotation_clip=True,
@@ -274,7 +283,7 @@ def _draw_plan(ax, model: Model, xs: list, ys: list) -> bool:
 
 
 def scene_side(model: Model, points: np.ndarray | None, labels: np.ndarray | None) -> bytes:
-    """Side (y–z) view: points and each component's 0.5-probability ellipse.
+    """Side (y–z) view: points and each component (a patch's rectangle or a Gaussian's ellipse).
 
     The y–z marginal of Σ = R(θ) diag(a, γa, b) R(θ)ᵀ is diagonal with
     var y = a (sin²θ + γ cos²θ) and var z = b.
@@ -302,11 +311,19 @@ def scene_side(model: Model, points: np.ndarray | None, labels: np.ndarray | Non
         if not comp.drawable:
             continue
         s, c = math.sin(comp.yaw), math.cos(comp.yaw)
-        vy = comp.a * s * s + comp.thickness(model.gamma) * c * c
-        w, h = 2 * R_HALF * math.sqrt(vy), 2 * R_HALF * math.sqrt(comp.b)
         my, mz = comp.mean[1], comp.mean[2]
-        ax.add_patch(Ellipse((my, mz), w, h, facecolor=(*col, 0.12), edgecolor=col, lw=2.0,
-                             zorder=3))
+        if comp.extent is not None:  # a patch: its y-z shadow is a rectangle
+            (lo, hi), (zlo, zhi) = comp.extent
+            ylo, yhi = sorted((my + lo * s, my + hi * s))
+            w, h = max(yhi - ylo, 0.01), zhi - zlo
+            ax.add_patch(Rectangle((ylo if yhi - ylo >= 0.01 else my - 0.005, mz + zlo), w, h,
+                                   facecolor=(*col, 0.12), edgecolor=col, lw=2.0, zorder=3))
+            my, mz = 0.5 * (ylo + yhi), mz + 0.5 * (zlo + zhi)
+        else:
+            vy = comp.a * s * s + comp.thickness(model.gamma) * c * c
+            w, h = 2 * R_HALF * math.sqrt(vy), 2 * R_HALF * math.sqrt(comp.b)
+            ax.add_patch(Ellipse((my, mz), w, h, facecolor=(*col, 0.12), edgecolor=col, lw=2.0,
+                                 zorder=3))
         ys.append(np.array([my - w / 2, my + w / 2]))
         zs.append(np.array([mz - h / 2, mz + h / 2]))
     ax.plot(0, 0, marker="^", ms=9, color="#333333", mec="white", zorder=6, ls="")
@@ -326,6 +343,21 @@ def scene_side(model: Model, points: np.ndarray | None, labels: np.ndarray | Non
 
 
 # --------------------------------------------------------------------------- posterior
+
+
+def _dict_get(diag, key) -> tuple[int, int] | None:
+    """``(must, may)`` from ``diagnostics[key]`` when it is a well-formed count pair."""
+    t = diag.get(key) if isinstance(diag, dict) else None
+    if not isinstance(t, dict):
+        return None
+    must, may = t.get("must"), t.get("may")
+    ok = all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 1000 for v in (must, may))
+    return (must, may) if ok else None
+
+
+def is_patch(model: Model) -> bool:
+    """Whether the result's components are the patch family's."""
+    return any(c.family == "patch" for c in model.components)
 
 
 def k_posterior(model: Model) -> bytes | None:
@@ -348,7 +380,17 @@ def k_posterior(model: Model) -> bytes | None:
     if hi - lo < 4:  # a point mass (EM) or a narrow posterior: keep bars bar-shaped
         mid = 0.5 * (lo + hi)
         ax.set_xlim(mid - 2.5, mid + 2.5)
-    ax.set_xlabel("k (number of object components)")
+    truth = _dict_get(model.diagnostics, "true_surfaces")
+    if truth is not None:  # a simulated scene: mark the range of right answers
+        must, may = truth
+        ax.axvspan(must - 0.45, must + may + 0.45, color="#23913b", alpha=0.15, zorder=1,
+                   label=f"true surfaces ({must}" + (f"-{must + may})" if may else ")"))
+        ax.legend(fontsize=7.5, loc="upper right", frameon=False)
+        lo, hi = min(lo, must), max(hi, must + may)
+        if hi - lo < 4:
+            mid = 0.5 * (lo + hi)
+            ax.set_xlim(mid - 2.5, mid + 2.5)
+    ax.set_xlabel("k (number of surfaces)" if is_patch(model) else "k (number of object components)")
     ax.set_ylabel("posterior p(k)")
     title = "Posterior of k" if model.method != "em" else "k (EM: a point estimate)"
     ax.set_title(title, fontsize=10, loc="left")

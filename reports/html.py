@@ -291,12 +291,16 @@ def _components_table(m: Model) -> str:
     if not m.components:
         return "<h2>Components</h2><p class='muted'>No components.</p>"
     cc = _plots.component_colours(m)
+    patches = _plots.is_patch(m)
     rows = []
     for comp, col in zip(m.components, cc):
         hexcol = "#%02x%02x%02x" % tuple(int(round(255 * v)) for v in col)
         mean = "—" if comp.mean is None else ", ".join(_fmt(v) for v in comp.mean)
         sa = "—" if comp.a is None or comp.a < 0 else _fmt(math.sqrt(comp.a))
         sb = "—" if comp.b is None or comp.b < 0 else _fmt(math.sqrt(comp.b))
+        if patches and comp.extent is not None:  # a patch: its length and height
+            sa = _fmt(comp.extent[0][1] - comp.extent[0][0])
+            sb = _fmt(comp.extent[1][1] - comp.extent[1][0])
         tv = None if comp.a is None or comp.a < 0 else comp.thickness(m.gamma)
         st = "—" if tv is None or tv < 0 else _fmt(math.sqrt(tv))
         rows.append(
@@ -318,14 +322,22 @@ def _components_table(m: Model) -> str:
         f"{_e(c)}</th>"
         for c in CLASSES
     )
+    if patches:
+        sizes = "<th class='num'>length</th><th class='num'>√t</th><th class='num'>height</th>"
+        caption = ("Each component is a flat rectangular patch (a surface): its length and height "
+                   "(m), yaw, and √t the spread of returns across it; top view draws it as a "
+                   "segment, side view as a rectangle.")
+    else:
+        sizes = "<th class='num'>√a</th><th class='num'>√t</th><th class='num'>√b</th>"
+        caption = (f"Σ = R(θ) diag(a, t, b) R(θ)ᵀ: t is the component's own (free thickness) "
+                   f"or γa with γ = {_e(_fmt(m.gamma, 3))} (the paper's family); "
+                   "ellipses drawn at probability 0.5 (Mahalanobis radius √(2 ln 2)).")
     return (
         "<h2>Components and class probabilities</h2><table class='grid comps'>"
         "<tr><th>#</th><th>label</th><th class='num'>weight</th><th>mean x, y, z (m)</th>"
-        "<th class='num'>yaw</th><th class='num'>√a</th><th class='num'>√t</th><th class='num'>√b</th>"
+        f"<th class='num'>yaw</th>{sizes}"
         f"<th>p(class)</th>{head}</tr>" + "".join(rows) + "</table>"
-        f"<p class='muted small'>Σ = R(θ) diag(a, t, b) R(θ)ᵀ: t is the component's own (free thickness) "
-        f"or γa with γ = {_e(_fmt(m.gamma, 3))} (the paper's family); "
-        "ellipses drawn at probability 0.5 (Mahalanobis radius √(2 ln 2)).</p>"
+        f"<p class='muted small'>{caption}</p>"
     )
 
 

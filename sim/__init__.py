@@ -20,6 +20,7 @@ from sim.lidar import (
     beam_directions,
     scan,
     simulate,
+    visible_surfaces,
 )
 from sim.scene import (
     DEFAULT_SENSOR_HEIGHT,
@@ -68,6 +69,7 @@ __all__ = [
     "robot_to_world",
     "scan",
     "simulate",
+    "visible_surfaces",
     "world_to_robot",
     "wrap_angle",
     "wrap_axis",

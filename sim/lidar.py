@@ -157,6 +157,41 @@ def beam_directions(cfg: LidarConfig) -> np.ndarray:
     return np.ascontiguousarray(d.reshape(-1, 3))
 
 
+#: returns a surface needs before a fit must count it (walls, vertical box faces, legs): the
+#: benchmarks' must-find rule (benchmarks/metrics.py)
+SURFACE_MIN_POINTS = {"wall": 30, "face": 12, "leg": 8}
+
+
+def visible_surfaces(truth: list[dict[str, Any]]) -> tuple[int, int]:
+    """Count the surfaces a scan shows: what the patch family's k should be.
+
+    Walls (an occluded wall counts once), vertical box faces and legs are surfaces; box tops are
+    not.  Those with at least :data:`SURFACE_MIN_POINTS` returns must be counted, those with some
+    but fewer may be, so a k is right when ``must <= k <= must + may``.
+
+    Parameters
+    ----------
+    truth : list of dict
+        ``SimScan.truth``.
+
+    Returns
+    -------
+    (int, int)
+        ``(must, may)``.
+    """
+    must = may = 0
+    for t in truth:
+        if t["kind"] == "box":
+            counts = [f["n_points"] for f in t["faces"] if f["kind"] != "top"]
+            need = SURFACE_MIN_POINTS["face"]
+        else:
+            counts = [t["n_points"]]
+            need = SURFACE_MIN_POINTS["wall" if t["kind"] == "wall" else "leg"]
+        must += sum(n >= need for n in counts)
+        may += sum(0 < n < need for n in counts)
+    return must, may
+
+
 @dataclass
 class SimScan:
     """One simulated scan, in the robot frame.
@@ -218,6 +253,10 @@ class SimScan:
     def boxes(self) -> list[dict[str, Any]]:
         """Return the truth dicts of the boxes."""
         return [t for t in self.truth if t["kind"] == "box"]
+
+    def surfaces(self) -> tuple[int, int]:
+        """``(must, may)``: the scan's visible surfaces, as :func:`visible_surfaces` counts them."""
+        return visible_surfaces(self.truth)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the scan to an ``.npz`` file atomically.

@@ -227,6 +227,51 @@ def test_garbage_result_still_renders(tmp_path):
     assert not (tmp_path / "x.html").exists()
 
 
+def _patch_result() -> dict:
+    """make_result with its components as the patch family writes them (extents, family)."""
+    res = make_result()
+    for c in res["components"]:
+        L, H = math.sqrt(12 * c["a"]), math.sqrt(12 * c["b"])
+        c.update(family="patch", t=1e-4, extent={"along": [-L / 2, L / 2], "up": [-H / 2, H / 2]})
+    return res
+
+
+def test_patch_components_drawn_as_rectangles(tmp_path):
+    """Patches: the table gives length and height and the model keeps their extents."""
+    from reports._model import normalise
+
+    res = _patch_result()
+    m = normalise(res)
+    assert [c.family for c in m.components] == ["patch"] * 3
+    L, H = math.sqrt(12 * 0.75), math.sqrt(12 * 0.16)
+    assert m.components[0].extent == ((-L / 2, L / 2), (-H / 2, H / 2))
+    text = build_report(res, make_scene()[0], tmp_path / "p.html").read_text(encoding="utf-8")
+    assert "<th class='num'>length</th>" in text and "flat rectangular patch" in text
+    assert f"<td class='num'>{L:.2f}</td>" in text  # the front wall's length, not its sqrt(a)
+    gauss = build_report(make_result(), make_scene()[0], tmp_path / "g.html").read_text(encoding="utf-8")
+    assert "√a" in gauss and "flat rectangular patch" not in gauss
+    # a malformed extent falls back to the ellipse (and does not break the page)
+    res["components"][1]["extent"] = {"along": [1.0, -1.0], "up": "x"}
+    assert normalise(res).components[1].extent is None
+    build_report(res, None, tmp_path / "bad.html")
+
+
+def test_true_surface_count_marked_on_k_plot():
+    """A simulated scene's true surface count shades the p(k) plot; bad counts are ignored."""
+    from reports import _plots
+    from reports._model import normalise
+
+    res = _patch_result()
+    plain = _plots.k_posterior(normalise(res))
+    res["diagnostics"]["true_surfaces"] = {"must": 3, "may": 1}
+    marked = _plots.k_posterior(normalise(res))
+    assert plain != marked and marked.startswith(b"\x89PNG")
+    assert _plots._dict_get(normalise(res).diagnostics, "true_surfaces") == (3, 1)
+    for bad in ({"must": -1, "may": 0}, {"must": True, "may": 0}, {"must": 2}, "3"):
+        res["diagnostics"]["true_surfaces"] = bad
+        assert _plots.k_posterior(normalise(res)) == plain
+
+
 # --------------------------------------------------------------------------- headless browser
 
 
