@@ -73,6 +73,8 @@ __all__ = [
     "classify_components",
     "features_of",
     "label_result",
+    "family_of",
+    "CLASSIFIER_FILES",
 ]
 
 FEATURES = ("log_a", "log_b", "log_n", "log_thick", "log_len", "log_height", "log_range", "incidence",
@@ -409,17 +411,26 @@ class Classifier:
         return path
 
 
+#: the shipped classifier of each component family (trained by ``benchmarks/train_classifier.py --family``)
+CLASSIFIER_FILES = {"gaussian": "data/classifier.json", "patch": "data/classifier_patch.json"}
+
+
 @lru_cache(maxsize=4)
-def _load_packaged() -> Classifier:
-    txt = resources.files("bayesdock").joinpath("data/classifier.json").read_text()
+def _load_packaged(family: str = "gaussian") -> Classifier:
+    txt = resources.files("bayesdock").joinpath(CLASSIFIER_FILES[family]).read_text()
     return Classifier.from_dict(json.loads(txt))
 
 
-def load_classifier(path=None) -> Classifier:
-    """The shipped classifier (``bayesdock/data/classifier.json``) or one from ``path``."""
+def load_classifier(path=None, family: str = "gaussian") -> Classifier:
+    """The shipped classifier of a component family (:data:`CLASSIFIER_FILES`) or one from ``path``."""
     if path is None:
-        return _load_packaged()
+        return _load_packaged(family)
     return Classifier.from_dict(json.loads(Path(path).read_text()))
+
+
+def family_of(components) -> str:
+    """``"patch"`` when the components are sensor-space patches, else ``"gaussian"``."""
+    return "patch" if any(c.get("family") == "patch" for c in components or []) else "gaussian"
 
 
 # ----------------------------------------------------------------------------
@@ -431,9 +442,13 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
     """Feature rows (K, F) of the components, given each point's component (``labels``, -1 junk).
 
     A free-thickness component (one with ``t``) is summarised as EM's fixed
-    family first (:func:`em_equivalent`), as at training time.
+    family first (:func:`em_equivalent`), as at training time; a patch (``family: patch``) keeps
+    its own sizes (the patch classifier is trained on them).
     """
     X = np.asarray(points, dtype=float)
+    if family_of(components) == "patch":
+        return np.array([component_features(c, X[labels == j], sensor)
+                         for j, c in enumerate(components)]).reshape(len(components), -1)
     pri = None
     if any("t" in c for c in components):
         from bayesdock.priors import PlanePriors
@@ -451,7 +466,7 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
     ``labels`` (per point, -1 junk) are computed from the components when not given.
     """
     X = np.asarray(points, dtype=float)
-    clf = classifier or load_classifier()
+    clf = classifier or load_classifier(family=family_of(components))
     if not components:
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
@@ -505,7 +520,8 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         c["label"] = LABELS[int(np.argmax(P[j]))]
     d = res.setdefault("diagnostics", {})
     d["classifier"] = {"labels_from": method, "features": list(FEATURES),
-                       "model": "Gaussian-mixture class-conditionals, bayesdock/data/classifier.json"}
+                       "model": "Gaussian-mixture class-conditionals, bayesdock/"
+                                + CLASSIFIER_FILES[family_of(comps)]}
     return res
 
 

@@ -71,7 +71,7 @@ def parse_seeds(s: str) -> list[int]:
 
 
 def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: str | None = None,
-           k_max: int | None = None) -> dict:
+           k_max: int | None = None, family: str = "gaussian") -> dict:
     """RESULT dict of ``fit_scan(points, method="em", seed=fit_seed)`` without interpretation (cached).
 
     ``thickness``: EM's component family (default: the pipeline's ``EM_THICKNESS``);
@@ -86,13 +86,19 @@ def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: 
     suffix = "em" if thickness == "fixed" else f"em_{thickness}"
     if priors.k_max != PlanePriors().k_max:
         suffix += f"_k{priors.k_max}"
+    if family == "patch":
+        suffix, priors = "em_patch", None
     path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)
     saved = P._interpret
     P._interpret = lambda *a, **k: None
     try:
-        res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness, priors=priors)
+        if family == "patch":  # as bayesdock fit --no-preprocess --method em: the sensor read off the scan
+            res = P.fit_scan(sc.points, method="em", seed=fit_seed, family="patch")
+        else:
+            res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness, priors=priors,
+                             family="gaussian")
     finally:
         P._interpret = saved
     if path is not None:
@@ -152,7 +158,8 @@ def training_scan(name: str, seed: int):
     return simulate(name, seed, jitter=True), f"{name}-j_{seed}"
 
 
-def scene_rows(seed: int, cache: Path | None, name: str = "random", thickness: str | None = None):
+def scene_rows(seed: int, cache: Path | None, name: str = "random", thickness: str | None = None,
+               family: str = "gaussian"):
     """Feature rows and truth labels of every component of one training scene.
 
     The features are the pipeline's (:func:`bayesdock.classify.features_of`: a
@@ -161,7 +168,7 @@ def scene_rows(seed: int, cache: Path | None, name: str = "random", thickness: s
     from bayesdock.classify import assign_points, features_of
 
     sc, key = training_scan(name, seed)
-    res = em_fit(sc, key, cache, thickness=thickness)
+    res = em_fit(sc, key, cache, thickness=thickness, family=family)
     comps = res["components"]
     lab = assign_points(sc.points, comps, res.get("junk_weight", 0.05), res.get("diagnostics"))
     F = list(features_of(sc.points, comps, lab, res.get("diagnostics")))
@@ -194,8 +201,12 @@ def main(argv=None) -> int:
     ap.add_argument("--prior-power", type=float, default=0.5)
     ap.add_argument("--max-terms", type=int, default=2, help="most mixture terms per class")
     ap.add_argument("--thickness", choices=("fixed", "free"), default=None,
-                    help="EM's component family (default: bayesdock fit --method em's)")
+                    help="the Gaussian family's thickness (default: bayesdock fit --method em's)")
+    ap.add_argument("--family", choices=("gaussian", "patch"), default="gaussian",
+                    help="the component family of the fits (patch: writes bayesdock/data/classifier_patch.json)")
     a = ap.parse_args(argv)
+    if a.family == "patch" and a.out == str(ROOT / "bayesdock" / "data" / "classifier.json"):
+        a.out = str(ROOT / "bayesdock" / "data" / "classifier_patch.json")
     import bayesdock.pipeline as P
 
     thickness = a.thickness or P.EM_THICKNESS
@@ -216,7 +227,7 @@ def main(argv=None) -> int:
     scenes = ([("random", s) for s in seeds] + [(n, s) for s in nseeds for n in named]
               + [("room", s) for s in rooms])
     for i, (n, s) in enumerate(scenes):
-        f, lbl, _ = scene_rows(s, cache, n, thickness=thickness)
+        f, lbl, _ = scene_rows(s, cache, n, thickness=thickness, family=a.family)
         F += f
         y += lbl
         seed_of += [i] * len(lbl)
@@ -243,8 +254,10 @@ def main(argv=None) -> int:
                              f"{a.named_seeds}" if named else "")
                           + (f" and sim.simulate('room', seed) (360 deg, sensors ROOM_SENSORS) for seeds {a.rooms}"
                              if rooms else "")
-                          + f"; EM as bayesdock fit --method em --seed 0 --thickness {thickness}",
-            "thickness": thickness,
+                          + (f"; EM as bayesdock fit --method em --seed 0 --family gaussian --thickness {thickness}"
+                             if a.family == "gaussian" else
+                             "; EM as bayesdock fit --method em --seed 0 --family patch --no-preprocess"),
+            "thickness": thickness, "family": a.family,
             "n_scenes": len(scenes), "n_components": int(len(y)), "class_counts": counts,
             "purity": PURITY, "shrink": a.shrink, "max_terms": a.max_terms, "prior_power": a.prior_power,
             "cv2_accuracy": acc, "cv2_confusion": cm, "script": "benchmarks/train_classifier.py"}
