@@ -237,3 +237,28 @@ def test_visible_footprints_never_exceed_the_beam():
             D.column_visible(geo3, idx, m, rho, hp, eps, grid, v)
             worst = max(worst, v[:3].sum())
     assert worst <= 1.0 + 1e-12
+
+
+@pytest.mark.parametrize("lattice", [False, True])
+def test_a_hidden_component_has_no_normaliser_and_explains_no_return(lattice):
+    """A strip of the wall behind a nearer, larger patch: N_j = 0 (density.VISIBLE_MIN), not the rounding
+    of F - P (which once gave 5e-93 and a density of 1e78 at the returns its soft edges reached)."""
+    grid = D.make_grid(sensor(lattice))
+    strip = WALL.copy()
+    strip[Col.LEN], strip[Col.HGT] = 0.4, 0.1  # on the wall's plane, well inside the screen's bearings
+    screen = np.array([0.3, 0.0, 0.0, 1.5, 0.1, 0.8, 0.6, math.log(2e-4)])  # nearer, covers the strip's beams
+    comp = np.stack([WALL, strip, screen])
+    geo = geo_of(comp, grid)
+    F, P, T = np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3, 3))
+    n_parts = [D.parts(geo, 3, j, 0.5, grid, F, P, T) for j in range(3)]
+    got = norms(comp, grid, 0.5)
+    assert got[1] == 0.0 and n_parts[1] == 0.0 and F[1] > 0.0
+    assert got[0] > 0.0 and got[2] > 0.0
+    np.testing.assert_allclose(n_parts, got, rtol=1e-12)
+    pts = points_near([WALL, screen], np.random.default_rng(1), lattice_grid=grid if lattice else None)
+    dens = densities(comp, grid, 0.5, 0.05, pts)
+    assert np.all(dens[:, 2] == 0.0) and np.all(np.isfinite(dens))
+    # the same strip in front of the screen is seen
+    front = strip.copy()
+    front[Col.CY] = 1.0
+    assert norms(np.stack([WALL, front, screen]), grid, 0.5)[1] > 0.0

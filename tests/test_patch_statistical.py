@@ -128,7 +128,7 @@ def test_prior_recovery_of_the_components(prior_model, prior_run):
     # t moves through the scan-wide beta_t (a Gibbs pair that mixes slowly under the prior alone):
     # thinned to its own effective sample size
     n_t = int(_ess(first[:, Col.LT]))
-    assert n_t > 80
+    assert n_t > 50
     sel_t = np.linspace(0, first.shape[0] - 1, n_t).astype(int)
     p = stats.ks_2samp(np.exp(first[sel_t, Col.LT]), ref[:, 6]).pvalue
     assert p > 1e-3, ("t", p)

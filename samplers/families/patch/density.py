@@ -42,7 +42,7 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Geo, Glob
 
-__all__ = ["geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
+__all__ = ["VISIBLE_MIN", "geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
            "soft_box", "TAIL"]
 
 #: soft edges are cut to exactly zero this many softness widths outside the hard edge
@@ -594,16 +594,29 @@ def _triple(geo, j, l, l2, kappa, grid):
     return _integrate(2, geo, j, l, l2, nb + 2, blo, bhi, kappa, grid)
 
 
+#: a component whose visible footprint is below this share of its free one is hidden: N_j = 0.
+#: N_j is then a difference of integrals that nearly cancel, its rounding is all that is left,
+#: and a density of w_j / N_j at the few returns the soft edges leave would be arbitrarily large:
+#: EM found a hidden strip with N_j = 5e-93 that "gained" 7,800 nats (shifted scene 6008)
+VISIBLE_MIN = 0.01
+
+
+@njit
+def _visible(tot, free):
+    """The normaliser ``tot``, or 0 where it is under :data:`VISIBLE_MIN` of the free footprint ``free``."""
+    return tot if tot > VISIBLE_MIN * free else 0.0
+
+
 @njit
 def from_parts(k, j, F, P, T):
-    """N_j from its cached parts: ``F_j - sum_l P_jl + sum_{l < l2} T_jll2`` (at least 0)."""
+    """N_j from its cached parts: ``F_j - sum_l P_jl + sum_{l < l2} T_jll2`` (0 when hidden: :data:`VISIBLE_MIN`)."""
     tot = F[j]
     for l in range(k):  # noqa: E741
         tot -= P[j, l]
     for l in range(k):  # noqa: E741
         for l2 in range(l + 1, k):
             tot += T[j, l, l2]
-    return tot if tot > 0.0 else 0.0
+    return _visible(tot, F[j])
 
 
 @njit
@@ -661,7 +674,8 @@ def normaliser(geo, k, j, kappa, grid):
     """
     if geo[j, Geo.VALID] == 0.0:
         return 0.0
-    tot = _free(geo, j, kappa, grid)
+    free = _free(geo, j, kappa, grid)
+    tot = free
     for l in range(k):  # noqa: E741
         pjl = _pair(geo, j, l, kappa, grid)
         if pjl == 0.0:
@@ -670,7 +684,7 @@ def normaliser(geo, k, j, kappa, grid):
         for l2 in range(l + 1, k):
             if _pair(geo, j, l2, kappa, grid) != 0.0:
                 tot += _triple(geo, j, l, l2, kappa, grid)
-    return tot if tot > 0.0 else 0.0
+    return _visible(tot, free)
 
 
 @njit

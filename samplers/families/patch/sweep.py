@@ -28,6 +28,7 @@ from samplers.families.patch import density as D
 from samplers.families.patch.layout import NCOL, Col, Glob, Stat
 from samplers.families.patch.moves.allocation import allocation_move
 from samplers.families.patch.moves.birthdeath import birth_death_move
+from samplers.families.patch.moves.common import any_hidden
 from samplers.families.patch.moves.fixed import edge_move, place_move, yaw_move
 from samplers.families.patch.moves.hyper import kappa_move
 from samplers.families.patch.moves.splitmerge import split_merge_move
@@ -47,6 +48,8 @@ def refresh_state(pts, grid, pr, st, sc):
     if pr.likelihood == 1:
         ll = D.refresh_parts(pts, st.comp, k, st.glob, grid, st.geo, st.norm, st.F, st.P, st.T, st.dens, st.tot,
                              sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+        if any_hidden(st.norm, k):
+            ll = -np.inf
     else:
         D.geometry(st.comp, k, grid, st.geo)
         ll = 0.0

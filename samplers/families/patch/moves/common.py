@@ -182,8 +182,19 @@ def full_change(pts, grid, sc, k2, likelihood):
     if likelihood == 0:
         D.geometry(sc.comp, k2, grid, sc.geo)
         return 0.0
-    return D.refresh_parts(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.F, sc.P, sc.T, sc.dens, sc.tot,
-                           sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+    ll = D.refresh_parts(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.F, sc.P, sc.T, sc.dens, sc.tot,
+                         sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+    return _NEG_INF if any_hidden(sc.norm, k2) else ll
+
+
+@njit
+def any_hidden(norm, k):
+    """Whether a component is hidden (N_j = 0, ``density.VISIBLE_MIN``): such a state is outside the sampler's
+    support, as :func:`row_change` already refuses one (``docs/patch_model.md`` §3)."""
+    for a in range(k):
+        if norm[a] <= 0.0:
+            return True
+    return False
 
 
 @njit
