@@ -151,10 +151,17 @@ def summarise(cases, methods):
             conv = [r for r in rs if CONVERGENCE_POINTS[0] <= r["n_points"] <= CONVERGENCE_POINTS[1]]
             ok = [r for r in conv if r["rhat_k"] is not None and r["rhat_k"] < 1.01 and (r["ess_k"] or 0) >= 400
                   and r["seconds"] <= 30.0]
+            def fin(v):
+                return v is not None and math.isfinite(v)
+
+            agree = [r for r in rs if fin(r["rhat_k"]) and r["rhat_k"] < 1.01 and fin(r["ess_k"]) and r["ess_k"] >= 400]
             s.update(convergence_scenes=len(conv), converged_within_30s=len(ok),
                      rhat_log_lik_below_1_01=sum(1 for r in conv if (r["rhat_log_lik"] or 9) < 1.01),
-                     rhat_k_median=float(np.median([r["rhat_k"] for r in rs if r["rhat_k"] is not None] or [np.nan])),
-                     ess_k_median=float(np.median([r["ess_k"] for r in rs if r["ess_k"] is not None] or [np.nan])))
+                     # every scene: chains that agree on k (R-hat(k) < 1.01 and ESS(k) >= 400), and those that do not
+                     # (each chain keeps the K it started from: the between-k moves are rarely accepted)
+                     chains_agree_on_k=len(agree), chains_disagree_on_k=len(rs) - len(agree),
+                     rhat_k_median=float(np.median([r["rhat_k"] for r in rs if fin(r["rhat_k"])] or [np.nan])),
+                     ess_k_median=float(np.median([r["ess_k"] for r in rs if fin(r["ess_k"])] or [np.nan])))
         out[m] = s
     return out
 

@@ -209,8 +209,12 @@ def test_threaded_screening_equals_the_serial_loop(thickness, monkeypatch):
 
     def spy(*a, **k):
         import threading
+        import time
 
         calls.append(threading.current_thread().name)
+        # hold the thread a moment: on a loaded machine one pool thread could otherwise take every
+        # start before the others are scheduled, and the check below would say the pool never ran
+        time.sleep(0.05)
         return real(*a, **k)
 
     monkeypatch.setattr(em, "_run_em", spy)
