@@ -8,7 +8,7 @@ import pytest
 import patch_reference as R
 from bayesdock.sensor import Sensor
 from samplers.families.patch import density as D
-from samplers.families.patch.layout import NCOL, NGEO, Col, Points
+from samplers.families.patch.layout import NGEO, Col, Points
 
 DEG = math.pi / 180
 

@@ -41,8 +41,7 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from bayesdock.errors import InputError
 from samplers.families.patch import density as dens_mod
-from samplers.families.patch.density import (geometry, normaliser, overlaps, point_log_density, refresh,
-                                             wrap)
+from samplers.families.patch.density import geometry, refresh, wrap
 from samplers.families.patch.layout import NCOL, NGEO, Col, Geo, Glob, NGLOB
 from samplers.families.patch.prior import log_prior_component, log_prior_state
 
@@ -738,7 +737,6 @@ def em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, geo,
     history[0] = lp
     it = 0
     conv = False
-    row0 = np.empty(NCOL)
     for it in range(1, max_iter + 1):
         _responsibilities(dens, tot, k, R)
         _weights(R, comp, k, glob, pr.alpha)

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from samplers.families.patch import density as D
 from samplers.families.patch import sweep as S
 from samplers.families.patch.layout import (NCOL, NGEO, NGLOB, NSTAT, Col, Glob, Library, Move, MOVES, Scratch,
                                             State, Stat, Tune)

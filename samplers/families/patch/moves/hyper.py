@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Glob, Move
