@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.surface_count import parse_seeds, surfaces  # noqa: E402
+from benchmarks.surface_count import parse_seeds  # noqa: E402
+from sim import visible_surfaces  # noqa: E402
 
 
 def ladder_scan(scene: str, seed: int, step_deg: float):
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
         row = {"scene": name, "seed": seed, "steps": {}}
         for step in steps:
             sc = ladder_scan(name, seed, step)
-            must, may = surfaces(sc.truth)
+            must, may = visible_surfaces(sc.truth)
             row["steps"][str(step)] = {"must": must, "may": may,
                                        **{m: fit_k(m, sc, chains=a.chains, sweeps=a.sweeps) for m in methods}}
             print(f"{name} {seed} step {step}: " + ", ".join(

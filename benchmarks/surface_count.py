@@ -48,6 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from sim import simulate, visible_surfaces  # noqa: E402
+
 METHODS = ("rjmcmc", "em", "rjmcmc-gaussian", "em-gaussian", "dpgmm", "gmm")
 #: the convergence target's scenes: about a thousand points
 CONVERGENCE_POINTS = (700, 1400)
@@ -62,13 +64,6 @@ def parse_seeds(s: str) -> list[int]:
         elif part.strip():
             out.append(int(part))
     return out
-
-
-def surfaces(truth) -> tuple[int, int]:
-    """(must, may): the visible surfaces with enough returns, and those with some but fewer."""
-    from sim import visible_surfaces
-
-    return visible_surfaces(truth)
 
 
 def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
@@ -114,10 +109,8 @@ PATCH_MAX_POINTS = 6000
 
 
 def scene_case(name, seed, methods, chains, sweeps):
-    from sim import simulate
-
     sc = simulate(name, seed=seed)
-    must, may = surfaces(sc.truth)
+    must, may = visible_surfaces(sc.truth)
     out = {"scene": name, "seed": seed, "raw_points": int(sc.points.shape[0]), "must": must, "may": may,
            "methods": {}}
     for m in methods:
@@ -200,12 +193,10 @@ def main(argv=None) -> int:
            "summary": summarise(cases, methods)}
     lams = [float(x) for x in a.lambdas.split(",") if x.strip()]
     if lams:
-        from sim import simulate
-
         sens = []
         for s in seeds[:a.lambda_scenes]:
             sc = simulate(name, seed=s)
-            must, may = surfaces(sc.truth)
+            must, may = visible_surfaces(sc.truth)
             row = {"seed": s, "must": must, "may": may}
             for lam in lams:
                 r = _fit_ours("rjmcmc", sc, 0, a.chains, a.sweeps, k_poisson=lam)
