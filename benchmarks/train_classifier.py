@@ -70,6 +70,16 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
+def _patch_code_digest() -> str:
+    """Eight hex digits of a hash of the patch family's sources (the cache key of its fits)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:8]
+
+
 def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: str | None = None,
            k_max: int | None = None, family: str = "gaussian") -> dict:
     """RESULT dict of ``fit_scan(points, method="em", seed=fit_seed)`` without interpretation (cached).
@@ -86,8 +96,8 @@ def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: 
     suffix = "em" if thickness == "fixed" else f"em_{thickness}"
     if priors.k_max != PlanePriors().k_max:
         suffix += f"_k{priors.k_max}"
-    if family == "patch":
-        suffix, priors = "em_patch", None
+    if family == "patch":  # keyed by the family's code: a cached fit from older kernels is not reused
+        suffix, priors = f"em_patch_{_patch_code_digest()}", None
     path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)
