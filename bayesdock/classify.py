@@ -460,17 +460,23 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
 
 
 def classify_components(points, components: list[dict], labels=None, *, classifier: Classifier | None = None,
-                        sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None):
+                        sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None, box_sides=None):
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
 
-    ``labels`` (per point, -1 junk) are computed from the components when not given.
+    ``labels`` (per point, -1 junk) are computed from the components when not given.  Patches
+    are labelled from their geometry (:mod:`bayesdock.geometry`; ``box_sides`` the box class's
+    side range) unless a ``classifier`` is given; Gaussian components by the learned classifier.
     """
     X = np.asarray(points, dtype=float)
-    clf = classifier or load_classifier(family=family_of(components))
     if not components:
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
+    if classifier is None and family_of(components) == "patch":
+        from bayesdock.geometry import classify_geometric
+
+        return classify_geometric(X, components, labels, diagnostics, box_sides=box_sides), labels
+    clf = classifier or load_classifier(family=family_of(components))
     P = clf.predict_proba(features_of(X, components, labels, diagnostics, sensor))
     order = [clf.labels.index(c) for c in LABELS]
     return P[:, order], labels
@@ -481,7 +487,7 @@ def _probs_dict(p):
 
 
 def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None = None,
-                 sensor: dict | None = None) -> dict:
+                 sensor: dict | None = None, box_sides=None) -> dict:
     """Fill ``label`` and ``label_probs`` of every component of a result, in place.
 
     For ``posterior=None`` (EM) from ``res["components"]`` alone; for a
@@ -492,7 +498,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
     comps = res.get("components") or []
     diag = res.get("diagnostics", {})
     P, lab = classify_components(X, comps, classifier=classifier, sensor=sensor,
-                                 junk_weight=res.get("junk_weight", 0.05), diagnostics=diag)
+                                 junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides)
     method = "em"
     models = _model_set(posterior)
     if models and comps:
@@ -500,7 +506,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         wsum = np.zeros(len(comps))
         for w, mcomps, mjunk in models:
             Pm, labm = classify_components(X, mcomps, classifier=classifier, sensor=sensor, junk_weight=mjunk,
-                                           diagnostics=diag)
+                                           diagnostics=diag, box_sides=box_sides)
             for j in range(len(comps)):
                 sel = lab == j
                 if not sel.any():
@@ -519,9 +525,15 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         c["label_probs"] = _probs_dict(P[j])
         c["label"] = LABELS[int(np.argmax(P[j]))]
     d = res.setdefault("diagnostics", {})
-    d["classifier"] = {"labels_from": method, "features": list(FEATURES),
-                       "model": "Gaussian-mixture class-conditionals, bayesdock/"
-                                + CLASSIFIER_FILES[family_of(comps)]}
+    if classifier is None and family_of(comps) == "patch":
+        from bayesdock.geometry import GEOMETRIC_FEATURES
+
+        d["classifier"] = {"labels_from": method, "features": list(GEOMETRIC_FEATURES),
+                           "model": "geometric: class likelihoods from physical extents (bayesdock/geometry.py)"}
+    else:
+        d["classifier"] = {"labels_from": method, "features": list(FEATURES),
+                           "model": "Gaussian-mixture class-conditionals, bayesdock/"
+                                    + CLASSIFIER_FILES[family_of(comps)]}
     return res
 
 

@@ -84,7 +84,14 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--chains", type=_pos_int("--chains"), default=4)
     f.add_argument("--sweeps", type=_pos_int("--sweeps", 10), default=None)
     f.add_argument("--standoff", type=_float("--standoff"), default=0.5)
-    f.add_argument("--target", default="box", choices=("box", "wall", "leg"))
+    f.add_argument("--target", default=None, choices=("box", "wall", "leg"), help="what to dock at (default box)")
+    f.add_argument("--target-size", default=None, metavar="W,D,H",
+                   help="the target box's front-face width, depth and height (m): only a box of those "
+                        "dimensions is docked at, in front of its W-wide face")
+    f.add_argument("--target-tolerance", type=_float("--target-tolerance"), default=None, metavar="M",
+                   help="tolerance on each target dimension (m, default 0.1)")
+    f.add_argument("--min-probability", type=_float("--min-probability"), default=None, metavar="P",
+                   help="least target probability at which a dock is planned (default 0.5)")
     f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
     f.add_argument("--trace", default=None, help="write the RJMCMC trace as NetCDF (.nc)")
     f.add_argument("--family", choices=("patch", "gaussian"), default="patch",
@@ -161,6 +168,7 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
             priors = load_priors(priors_path, PatchPriors if family == "patch" else PlanePriors)
         except PriorsError as e:
             raise InputError(str(e)) from None
+    target = _target_of(a, priors_path, target)
     scan = _load_points(scan_path, preprocess, family)
     if method == "rjmcmc":
         from bayesdock._jit import cache_is_warm
@@ -181,11 +189,31 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
     return res, scan
 
 
+def _target_of(a, priors_path, kind):
+    """The docking target: the priors file's ``[target]`` table, then the command line's flags over it."""
+    from bayesdock.target import Target, load_target, parse_size
+
+    tg = (load_target(priors_path) if priors_path else None) or Target()
+    size = getattr(a, "target_size", None)
+    return tg.with_(kind=kind, size=parse_size(size) if size is not None else None,
+                    tolerance=getattr(a, "target_tolerance", None), min_probability=getattr(a, "min_probability", None))
+
+
 def _cmd_fit(a):
     out = _out_path(a.out, (".json",))
     trace = _out_path(a.trace, (".nc",)) if a.trace else None
     if a.standoff <= 0:
         raise InputError(f"--standoff must be > 0, got {a.standoff}")
+    if a.min_probability is not None and not 0.0 <= a.min_probability <= 1.0:
+        raise InputError(f"--min-probability must be in [0, 1], got {a.min_probability}")
+    if a.target_tolerance is not None and a.target_tolerance < 0:
+        raise InputError(f"--target-tolerance must be >= 0, got {a.target_tolerance}")
+    if a.target_size is not None:
+        from bayesdock.target import parse_size
+
+        parse_size(a.target_size)  # a bad size fails before the scan is read
+        if a.target not in (None, "box"):
+            raise InputError(f"--target-size is for --target box, not {a.target}")
     rj = {}
     if a.checkpoint or a.resume or a.checkpoint_every:
         from samplers.checkpoint import precheck

@@ -1,16 +1,21 @@
 r"""The docking planner: a goal pose in front of the target and the move command.
 
-Target: among the scene objects of kind ``target`` (default ``box``) the one
-with the highest probability of existing as that kind (for RJMCMC this is
-already averaged over the posterior model set by :mod:`bayesdock.interpret`).
-Below ``min_probability`` (default 0.5) nothing is commanded: ``dock.found``
-is false with the reason.  A scene without an object of that kind gives
-``found: false`` too; a wall is never docked at unless asked for.
+Target (:class:`bayesdock.target.Target`): among the scene objects of the target's kind
+(default ``box``) that fit its size, if it has one (:func:`bayesdock.target.size_consistency`),
+the one with the highest probability of existing as that kind (for RJMCMC this is already
+averaged over the posterior model set by :mod:`bayesdock.interpret`).  Below the target's
+``min_probability`` (default :data:`bayesdock.target.MIN_PROBABILITY`, ``--min-probability``)
+nothing is commanded: ``dock.found`` is false with the reason.  A scene without an object of
+that kind, or with none that fits the size, gives ``found: false`` too, and the reason names
+the rule and why each box failed it; a wall is never docked at unless asked for.  Every object
+of the target's kind gets ``target`` (``rule``, ``consistent``, ``why``, ``front_faces``), and
+``dock`` says ``rule`` and ``target_spec``.
 
-Docking face (walls and boxes): the face whose normal (already turned toward
-the robot) makes the smallest angle with the direction from the face's centre
-to the robot (the face seen most squarely).  For a leg: the point on its
-circle nearest the robot.
+Docking face (walls and boxes): among the faces that may be docked (with a target size: the
+faces whose width fits W, the box's front; without: every seen face) the face whose normal
+(already turned toward the robot) makes the smallest angle with the direction from the face's
+centre to the robot (the face seen most squarely).  For a leg: the point on its circle nearest
+the robot.
 
 Goal: ``standoff`` metres in front of the face centre along the normal,
 heading :math:`\psi = \operatorname{atan2}(-n_y, -n_x)` (facing the face).
@@ -51,12 +56,12 @@ import numpy as np
 
 from bayesdock.plane import wrap_angle
 from bayesdock.result import empty_dock
+from bayesdock.target import MIN_PROBABILITY  # the default least target probability (re-exported)
 
-__all__ = ["wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
+__all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
            "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
            "NEAR_LATERAL", "WIDTH_SLACK"]
 
-MIN_PROBABILITY = 0.5
 
 
 #: a previous goal keeps its face when a face's goal lies within this pose distance of it
@@ -311,53 +316,104 @@ def _preferred(cands, prefer: dict, standoff: float, min_probability: float):
     return best if best is not None and best[0] < PREFER_RADIUS else None
 
 
-def plan(objects: list[dict], *, standoff: float = 0.5, target: str = "box",
-         min_probability: float = MIN_PROBABILITY, prefer: dict | None = None) -> dict:
+def _target_candidates(objects, target):
+    """``(candidates, rejected)``: objects of the target's kind consistent with its size, with their dock faces.
+
+    Every object of the target's kind gets ``target`` (the rule, whether it is consistent, why).
+    """
+    from bayesdock.target import size_consistency
+
+    cands, rejected = [], []
+    for i, o in enumerate(objects):
+        if o.get("kind") != target.kind:
+            continue
+        if target.kind == "box":
+            m = size_consistency(o, target)
+        else:
+            m = {"consistent": True, "front_faces": list(range(len(o.get("faces") or []))), "why": f"any {target.kind}"}
+        o["target"] = {"rule": target.rule, "consistent": bool(m["consistent"]), "why": m["why"],
+                       "front_faces": m["front_faces"]}
+        (cands if m["consistent"] else rejected).append((i, o))
+    return cands, rejected
+
+
+def _faces_for(obj: dict, target) -> list[dict]:
+    """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces)."""
+    faces = obj.get("faces") or []
+    if target.size is None or target.kind != "box":
+        return faces
+    idx = (obj.get("target") or {}).get("front_faces") or []
+    return [faces[k] for k in idx if k < len(faces)]
+
+
+def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
+         min_probability: float | None = None, prefer: dict | None = None) -> dict:
     """The ``dock`` entry for a list of objects (RESULT.json ``objects``).
 
-    ``prefer`` — the previous scan's goal carried into this frame by odometry —
-    keeps the robot on the face it was already approaching (a box shows other
-    faces as the robot moves) when a face gives a goal within
+    ``target``: a kind name or a :class:`bayesdock.target.Target` (with a size, only boxes
+    consistent with it are targets and the goal is in front of a W-wide face).
+    ``min_probability``: overrides the target's.  ``prefer`` — the previous scan's goal
+    carried into this frame by odometry — keeps the robot on the face it was already
+    approaching (a box shows other faces as the robot moves) when a face gives a goal within
     :data:`PREFER_RADIUS` of it.
     """
-    cands = [(i, o) for i, o in enumerate(objects) if o.get("kind") == target]
+    from bayesdock.target import Target
+
+    tg = Target.of(target)
+    if min_probability is not None:
+        tg = tg.with_(min_probability=float(min_probability))
+    kind = tg.kind
+    pmin = tg.min_probability
+    cands, rejected = _target_candidates(objects, tg)
+    spec = {"target": kind, "rule": tg.rule, "target_spec": tg.to_dict()}
+
+    def found(i, obj, face, goal, sd, **extra):
+        out = {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
+               "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff), **spec,
+               **extra}
+        if face is not None:
+            out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
+                           "width": face.get("width")}
+        return out
+
     if prefer is not None and cands:
-        hit = _preferred(cands, prefer, standoff, min_probability)
+        hit = _preferred([(i, {**o, "faces": _faces_for(o, tg)}) for i, o in cands], prefer, standoff, pmin)
         if hit is not None:
             _, i, obj, face = hit
             goal, sd = goal_from_face(face, standoff)
-            return {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
-                    "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff),
-                    "target": target, "preferred": True,
-                    "face": {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
-                             "width": face.get("width")}}
+            return found(i, objects[i], face, goal, sd, preferred=True)
     if not cands:
         kinds = sorted({o.get("kind") for o in objects})
-        return empty_dock(f"no {target} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
+        if rejected:
+            why = "; ".join(f"object {i}: {o['target']['why']}" for i, o in rejected)
+            d = empty_dock(f"no {kind} consistent with the target ({tg.rule}): {why}")
+        else:
+            d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
+        d.update(spec)
+        return d
     i, obj = max(cands, key=lambda t: t[1].get("probability", 0.0))
     p = float(obj.get("probability", 0.0))
-    if p < min_probability:
-        d = empty_dock(f"weak evidence: the most probable {target} (object {i}) has probability {p:.3f} "
-                       f"< {min_probability}")
-        d["probability"] = p
-        d["candidate"] = i
+    if p < pmin:
+        d = empty_dock(f"weak evidence: the most probable {kind} (object {i}) has probability {p:.3f} "
+                       f"< {pmin:g} (--min-probability)")
+        d.update(spec, probability=p, candidate=i)
         return d
     if obj.get("kind") == "leg" or not obj.get("faces"):
         goal, sd = _leg_goal(obj, standoff)
         face = None
     else:
-        face = _dock_face(obj)
+        faces = _faces_for(obj, tg)
+        if not faces:
+            d = empty_dock(f"the target box (object {i}) is seen, but not its {tg.size[0]:g} m wide front face")
+            d.update(spec, probability=p, candidate=i)
+            return d
+        face = _dock_face({"faces": faces})
         goal, sd = goal_from_face(face, standoff)
-    out = {"found": True, "object": i, "probability": p, "goal": goal, "goal_sd": sd,
-           "command": command_to(goal), "reason": None, "standoff": float(standoff), "target": target}
-    if face is not None:
-        out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
-                       "width": face.get("width")}
-    return out
+    return found(i, obj, face, goal, sd)
 
 
-def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target: str = "box",
-                     min_probability: float = MIN_PROBABILITY, prefer: dict | None = None) -> dict:
+def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target="box",
+                     min_probability: float | None = None, prefer: dict | None = None) -> dict:
     """Fill ``res["dock"]`` in place (needs ``res["objects"]``)."""
     diag = res.setdefault("diagnostics", {})
     dock = plan(res.get("objects") or [], standoff=standoff, target=target, min_probability=min_probability,
@@ -390,17 +446,19 @@ def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target
 def _posterior_goals(res, posterior, standoff, target):
     """``[(weight, goal)]``: the target's goal in every model of the model set that has it.
 
-    Uses the faces that :func:`bayesdock.interpret.objects_into_result` matched in
-    every model (``model_faces`` of the target object).
+    Uses the faces that :func:`bayesdock.interpret.objects_into_result` matched in every model
+    (``model_faces`` of the target object); in each model the face whose goal is nearest the
+    planned one (the same face of the box).
     """
     if posterior is None:
         return []
     obj = res["objects"][res["dock"]["object"]]
+    ref = res["dock"]["goal"]
     out = []
     for mf in obj.get("model_faces") or []:
         faces = mf.get("faces") or []
         if not faces:
             continue
-        goal, _ = goal_from_face(_dock_face({"faces": faces}), standoff)
-        out.append((float(mf["weight"]), goal))
+        goals = [goal_from_face(f, standoff)[0] for f in faces]
+        out.append((float(mf["weight"]), min(goals, key=lambda g: _goal_distance(g, ref))))
     return out

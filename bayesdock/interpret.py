@@ -58,6 +58,7 @@ import numpy as np
 
 from bayesdock.plane import wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
+from bayesdock.target import BOX_SIDES
 
 __all__ = ["scene_objects", "objects_into_result", "fit_piece", "match_objects"]
 
@@ -65,7 +66,8 @@ COLLINEAR_DEG = 6.0
 COLLINEAR_OFFSET = 0.08
 GAP_ANY = 0.2
 GAP_WALL = 1.5
-MAX_BOX_FACE = 1.0
+#: the widest box face (m): the recognition's largest box side plus a lattice cell of slack
+MAX_BOX_FACE = BOX_SIDES[1] + 0.1
 CORNER_DEG = 15.0
 CORNER_GAP = 0.15
 CORNER_GAP_FAR = 0.4
@@ -260,7 +262,8 @@ def _face_dict(p, comps):
 # ----------------------------------------------------------------------------
 
 
-def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarray) -> tuple[list, dict]:
+def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarray, geoms=None,
+                  max_box_face: float = MAX_BOX_FACE) -> tuple[list, dict]:
     """Objects of one model.
 
     Parameters
@@ -271,6 +274,11 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         Class probabilities (order :data:`bayesdock.result.LABELS`).
     labels : ndarray of shape (N,)
         Most responsible component per point (-1 junk).
+    geoms : list of dict, optional
+        Per component :func:`bayesdock.geometry.component_geometry`: faces then take their
+        height from the components' edges and say whether their top was seen (``top_seen``).
+    max_box_face : float
+        The widest run that may be a box face (m).
 
     Returns
     -------
@@ -310,7 +318,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
             continue
         mw = sum(len(pts[j]) * probs[j, iw] for j in run)
         mb = sum(len(pts[j]) * probs[j, ib] for j in run)
-        kind = "wall" if (mw >= mb or piece["width"] > MAX_BOX_FACE) else "box"
+        kind = "wall" if (mw >= mb or piece["width"] > max_box_face) else "box"
         run_kind[r_i], run_piece[r_i] = kind, piece
     # 2. boxes: runs meeting at a corner.  A short, low run labelled wall that
     # meets a box run at a corner is a box face (no wall ends below the sensor)
@@ -320,7 +328,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
 
     for r in [r for r in run_kind if run_kind[r] == "wall"]:
         p = run_piece[r]
-        if p["width"] <= MAX_BOX_FACE and p["z_hi"] <= BOX_TOP_MAX and any(
+        if p["width"] <= max_box_face and p["z_hi"] <= BOX_TOP_MAX and any(
                 _corner_ok(r, s) for s in run_kind if run_kind[s] == "box"):
             run_kind[r] = "box"
     box_runs = [r for r in run_kind if run_kind[r] == "box"]
@@ -366,8 +374,82 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         objects.append({"kind": "leg", "center": [float(v) for v in P.mean(axis=0)], "yaw": None,
                         "probability": _noisy_or(probs[j, il] for j in grp), "components": sorted(grp),
                         "n_points": int(P.shape[0]), "extent": [dia, float(np.ptp(P[:, 2]))]})
+    if geoms is not None:
+        for o in objects:
+            for f in o.get("faces") or []:
+                _face_edges(f, [geoms[j] for j in f["components"]])
+            if o["kind"] == "box" and o.get("faces"):
+                o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
     objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
     return objects, info
+
+
+def _face_edges(face: dict, gs: list[dict]):
+    """A face's height and top from its components' edges (the points' spread undercounts sparse rings)."""
+    gs = [g for g in gs if g]
+    if not gs:
+        return
+    lo = min(g["z_bottom"] for g in gs)
+    hi = max(g["z_top"] for g in gs)
+    face["height"] = float(max(face.get("height", 0.0), hi - lo))
+    face["z_bottom"], face["z_top"] = float(lo), float(hi)
+    top = max(gs, key=lambda g: g["z_top"])
+    face["top_seen"] = bool(top["top_seen"])
+    face["bottom_seen"] = not any(g["bottom_cut"] for g in gs)
+    # an edge is known to about one lattice cell; a box stands on the floor, so a seen top gives its height
+    face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
+    if top["floor_z"] is not None:
+        face["height_above_floor"] = float(hi - top["floor_z"])
+
+
+#: beams past a face's end looked at (azimuth cells) when deciding whether the end was seen
+END_CELLS = 3
+
+
+def face_ends_seen(face: dict, X: np.ndarray, view: dict) -> bool:
+    """Whether both ends of a face were seen: the beams just past each end met nothing nearer.
+
+    An end is hidden when returns within :data:`END_CELLS` azimuth cells beyond it, at the
+    face's heights, lie more than 0.1 m nearer than the face there (at least two, and at least
+    30 % of the returns there), or when the end is within two cells of the field of view's edge.  Sets ``face["width_complete"]``.
+    """
+    c = np.asarray(face["center"][:2], float)
+    yaw = float(face["yaw"])
+    d = np.array([math.cos(yaw), math.sin(yaw)])
+    half = 0.5 * float(face["width"])
+    az_step = float(view["azimuth_step"])
+    az_min, az_max = view.get("azimuth_min"), view.get("azimuth_max")
+    P = np.asarray(X, float)
+    paz = np.arctan2(P[:, 1], P[:, 0])
+    pr = np.hypot(P[:, 0], P[:, 1])
+    z_lo = face.get("z_bottom", face["center"][2] - 0.5 * face.get("height", 0.0))
+    z_hi = face.get("z_top", face["center"][2] + 0.5 * face.get("height", 0.0))
+    ok = True
+    for sgn in (-1.0, 1.0):
+        e = c + sgn * half * d
+        re = float(np.hypot(*e))
+        ae = math.atan2(e[1], e[0])
+        inner = c + sgn * max(half - 0.05, 0.0) * d
+        out = 1.0 if _wrap(ae - math.atan2(inner[1], inner[0])) >= 0 else -1.0  # azimuth direction past the end
+        if az_min is not None and az_max is not None and (
+                (out > 0 and _wrap(az_max - ae) < 2 * az_step) or (out < 0 and _wrap(ae - az_min) < 2 * az_step)):
+            ok = False
+            break
+        da = ((paz - ae + math.pi) % (2 * math.pi) - math.pi) * out
+        band = (da > 0.25 * az_step) & (da <= END_CELLS * az_step)
+        el_lo, el_hi = math.atan2(z_lo, re), math.atan2(z_hi, re)
+        pel = np.arctan2(P[:, 2], pr)
+        band &= (pel >= el_lo - 0.02) & (pel <= el_hi + 0.02)
+        nearer = int(np.sum(pr[band] < re - 0.1))
+        if nearer >= max(2, 0.3 * int(band.sum())):  # one stray return near the sensor hides nothing
+            ok = False
+            break
+    face["width_complete"] = bool(ok)
+    return ok
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _perpendicular_refit(faces, Ps):
@@ -440,10 +522,22 @@ def _probs_matrix(components):
     return P
 
 
-def objects_into_result(res: dict, X, posterior=None) -> dict:
+def _geometries(X, comps, lab, diag):
+    """Per component geometry (patches only; None for the Gaussian family)."""
+    if not comps or not any(c.get("family") == "patch" for c in comps):
+        return None
+    from bayesdock.geometry import component_geometry, floor_estimate, sensor_view
+
+    view = sensor_view(diag)
+    floor = floor_estimate(X, diag)
+    return [component_geometry(c, X[lab == j], view, floor, X) for j, c in enumerate(comps)], view
+
+
+def objects_into_result(res: dict, X, posterior=None, *, max_box_face: float = MAX_BOX_FACE) -> dict:
     """Fill ``res["objects"]`` (and ``diagnostics["interpret"]``) in place.
 
     Needs the components' ``label_probs`` (:func:`bayesdock.classify.label_result`).
+    ``max_box_face``: the widest run that may be a box face (m; a target size may raise it).
     """
     from bayesdock.classify import _model_set, assign_points, classify_components
 
@@ -451,14 +545,22 @@ def objects_into_result(res: dict, X, posterior=None) -> dict:
     comps = res.get("components") or []
     diag = res.setdefault("diagnostics", {})
     lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag)
-    objs, info = scene_objects(X, comps, _probs_matrix(comps), lab)
+    gv = _geometries(X, comps, lab, diag)
+    objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv[0] if gv else None, max_box_face)
+    if gv:
+        for o in objs:
+            if o["kind"] == "box":
+                for f in o["faces"]:
+                    face_ends_seen(f, X, gv[1])
     models = _model_set(posterior)
     if models and objs:
         acc = np.zeros(len(objs))
         model_faces = [[] for _ in objs]
+        box_sides = (BOX_SIDES[0], max(BOX_SIDES[1], max_box_face - 0.1))
         for w, mcomps, mjunk in models:
-            Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, diagnostics=diag)
-            om, _ = scene_objects(X, mcomps, Pm, labm)
+            Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides)
+            gm = _geometries(X, mcomps, labm, diag)
+            om, _ = scene_objects(X, mcomps, Pm, labm, gm[0] if gm else None, max_box_face)
             for i, k in enumerate(match_objects(objs, om)):
                 if k is not None:
                     acc[i] += w * om[k]["probability"]

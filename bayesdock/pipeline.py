@@ -15,7 +15,7 @@ import numpy as np
 from bayesdock.em import select_k
 from bayesdock.errors import InputError
 from bayesdock.priors import PlanePriors
-from bayesdock.result import empty_dock, new_result
+from bayesdock.result import new_result
 
 __all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
 
@@ -33,12 +33,12 @@ RJ_START_THICKNESS = "free"
 
 
 def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps: int | None = None,
-             standoff: float = 0.5, target: str = "box", priors: PlanePriors | None = None,
+             standoff: float = 0.5, target="box", priors: PlanePriors | None = None,
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
              em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False,
-             family: str = "patch", sensor=None) -> dict:
+             family: str = "patch", sensor=None, target_size=None, min_probability: float | None = None) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -51,8 +51,14 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         RJMCMC settings.
     standoff : float
         Dock goal distance in front of the target face (m).
-    target : str
-        Object kind to dock at.
+    target : str or bayesdock.target.Target
+        Object kind to dock at (``"box"``, ``"wall"``, ``"leg"``), or the whole specification.
+    target_size : (W, D, H), optional
+        The target box's dimensions (m): only a box consistent with them is docked at, in front
+        of a W-wide face (``bayesdock fit --target-size``; :mod:`bayesdock.target`).
+    min_probability : float, optional
+        The least target probability at which a dock is planned (default
+        :data:`bayesdock.target.MIN_PROBABILITY`).
     priors : PlanePriors, optional
     prefer_goal : dict, optional
         The previous plan's goal ``{"x", "y", "yaw"}`` carried into this frame:
@@ -80,6 +86,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     """
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
+    from bayesdock.target import Target
+
+    target = Target.of(target).with_(size=target_size, min_probability=min_probability)
     if not (standoff > 0 and math.isfinite(standoff)):
         raise InputError(f"--standoff must be a positive number of metres, got {standoff}")
     if family not in FAMILIES:
@@ -294,16 +303,28 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
     return res
 
 
-def _interpret(res, X, posterior, standoff, target, prefer_goal=None):
-    """Classifier, objects and dock planner, where those stages exist."""
-    try:
-        from bayesdock import classify, dock, interpret  # noqa: F401
-    except ImportError:
-        res["dock"] = empty_dock("the classifier and docking planner are not part of this version")
-        return
-    classify.label_result(res, X, posterior)
-    interpret.objects_into_result(res, X, posterior)
-    dock.plan_into_result(res, posterior, standoff=standoff, target=target, prefer=prefer_goal)
+def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_size=None, classifier=None):
+    """Classifier, objects and dock planner.
+
+    ``target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
+    A target box larger than the recognition's box sides widens the box class to it.  ``classifier``:
+    a learned :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
+    """
+    from bayesdock import classify, dock, interpret
+    from bayesdock.target import BOX_SIDES, Target
+
+    tg = Target.of(target)
+    if target_size is not None:
+        tg = tg.with_(size=target_size)
+    box_sides, max_face = BOX_SIDES, interpret.MAX_BOX_FACE
+    if tg.size is not None:
+        big = max(tg.size) + tg.tolerance
+        box_sides = (min(BOX_SIDES[0], min(tg.size) - tg.tolerance), max(BOX_SIDES[1], big))
+        max_face = max(max_face, max(tg.size[:2]) + tg.tolerance + 0.1)
+    classify.label_result(res, X, posterior, box_sides=None if box_sides == BOX_SIDES else box_sides,
+                          classifier=classifier)
+    interpret.objects_into_result(res, X, posterior, max_box_face=max_face)
+    dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
 
 
 def component_labels(points, result: dict) -> np.ndarray:

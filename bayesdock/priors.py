@@ -132,7 +132,8 @@ class PlanePriors:
 
 
 def load_priors(path: str | Path, cls=None):
-    """Load priors from a TOML file (keys at top level or under ``[priors]``).
+    """Load priors from a TOML file (keys at top level or under ``[priors]``; a ``[target]`` table is
+    the docking target's, :func:`bayesdock.target.load_target`).
 
     ``cls``: :class:`PlanePriors` (default) or :class:`PatchPriors` (the patch family's names).
     """
@@ -146,7 +147,7 @@ def load_priors(path: str | Path, cls=None):
         raise PriorsError(f"{p}: is a directory, expected a TOML file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise PriorsError(f"{p}: not valid TOML ({e})") from None
-    d = data.get("priors", data)
+    d = data.get("priors", {k: v for k, v in data.items() if k != "target"})
     if not isinstance(d, dict):
         raise PriorsError(f"{p}: [priors] must be a table")
     return cls.from_dict(d, source=str(p))

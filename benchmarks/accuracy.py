@@ -163,19 +163,9 @@ def summarise(rows):
 
 
 def table(summ: dict) -> str:
-    methods = list(summ)
-    lines = [f"{'':<28}" + "".join(f"{m:>14}" for m in methods)]
-
-    def row(name, f):
-        lines.append(f"{name:<28}" + "".join(f"{f(summ[m]):>14}" for m in methods))
-
-    def fmt(v, spec="{:.3f}"):
-        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else spec.format(v)
-
-    row("scenes", lambda s: str(s["n_scenes"]))
-    for k in KINDS:
-        row(f"F1 {k}", lambda s, k=k: fmt(s["per_kind"][k]["f1"]))
-        row(f"  tp/fp/fn {k}", lambda s, k=k: "{tp}/{fp}/{fn}".format(**s["per_kind"][k]))
+    t = metrics.ColumnTable(summ)
+    row, fmt = t.row, metrics.fmt
+    t.kind_rows()
     row("wall yaw err median (deg)", lambda s: fmt(s["wall_yaw_err_deg"]["median"]))
     row("box face yaw err med (deg)", lambda s: fmt(s["box_face_yaw_err_deg"]["median"]))
     row("dock: scenes w/ box", lambda s: str(s["dock"]["scenes_with_dockable_box"]))
@@ -188,7 +178,7 @@ def table(summ: dict) -> str:
                                               else 100 * s["dock"]["goal_pos_err_m"]["p90"], "{:.2f}"))
     row("goal heading err med (deg)", lambda s: fmt(s["dock"]["goal_yaw_err_deg"]["median"], "{:.2f}"))
     row("seconds per scene", lambda s: fmt(s["seconds_mean"], "{:.1f}"))
-    return "\n".join(lines)
+    return t.text()
 
 
 def main(argv=None) -> int:

@@ -351,3 +351,30 @@ def pooled_summary(cases: list[dict]) -> dict:
     else:
         out["object"] = None
     return out
+
+
+def fmt(v, spec: str = "{:.3f}") -> str:
+    """A number for a text table (``n/a`` for None or NaN)."""
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else spec.format(v)
+
+
+class ColumnTable:
+    """A plain-text table with one column per run (summaries keyed by run name), built row by row."""
+
+    def __init__(self, summaries: dict, label_width: int = 28, col_width: int = 14):
+        self.summ, self.lw, self.cw = summaries, label_width, col_width
+        self.lines = [f"{'':<{label_width}}" + "".join(f"{n:>{col_width}}" for n in summaries)]
+
+    def row(self, label: str, f) -> None:
+        """One row: ``f(summary)`` per column."""
+        self.lines.append(f"{label:<{self.lw}}" + "".join(f"{f(s):>{self.cw}}" for s in self.summ.values()))
+
+    def kind_rows(self) -> None:
+        """Scenes, then F1 and tp/fp/fn per kind (summaries with ``n_scenes`` and ``per_kind``)."""
+        self.row("scenes", lambda s: str(s["n_scenes"]))
+        for k in KINDS:
+            self.row(f"F1 {k}", lambda s, k=k: fmt(s["per_kind"][k]["f1"]))
+            self.row(f"  tp/fp/fn {k}", lambda s, k=k: "{tp}/{fp}/{fn}".format(**s["per_kind"][k]))
+
+    def text(self) -> str:
+        return "\n".join(self.lines)

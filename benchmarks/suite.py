@@ -67,7 +67,7 @@ SEED_BASE = 7000
 TABLE1_GALAXY = {3: .061, 4: .128, 5: .182, 6: .199, 7: .160, 8: .109, 9: .071,
                  10: .040, 11: .023, 12: .013, 13: .006, 14: .003}
 REQUIRED_KEYS = ("schema", "created", "quick", "settings", "scenes", "methods_requested", "executor",
-                 "machine", "methods", "cases", "closed_loop", "rg1997", "em_speed", "sweeps_per_second",
+                 "machine", "methods", "cases", "closed_loop", "rg1997", "em_speed", "domain_shift", "sweeps_per_second",
                  "notes", "wall_seconds")
 
 
@@ -185,6 +185,19 @@ def rg_reproduction(sweeps: int, seed: int = 1, chains: int = 4) -> dict:
             "rhat_k": float(res.rhat_k), "ess_k": float(res.ess_k), "seconds": float(res.seconds),
             "sweeps_per_s_per_chain": float(sweeps * chains / ks) if ks > 0 else None,
             "acceptance": {k: float(res.acceptance[k]) for k in ("split", "merge", "birth", "death")}}
+
+
+def domain_shift_table() -> dict:
+    """The summaries of ``reports/domain_shift.json`` (``benchmarks/domain_shift.py``), when it was run."""
+    p = ROOT / "reports" / "domain_shift.json"
+    if not p.exists():
+        return {"status": "absent", "note": "not run: python benchmarks/domain_shift.py [--cache DIR]"}
+    try:
+        d = json.loads(p.read_text())
+        return {"status": "ok", "source": "reports/domain_shift.json",
+                "runs": {n: r["summary"] for n, r in (d.get("runs") or {}).items()}}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        return {"status": "failed", "note": f"reports/domain_shift.json unreadable ({e})"}
 
 
 def em_speed_table(quick: bool) -> dict:
@@ -413,6 +426,7 @@ def main(argv=None) -> dict:
     doc["closed_loop"] = summarise_loops(records)
     doc["rg1997"] = ({"status": "skipped"} if rg_sweeps <= 0 else _guard(lambda: rg_reproduction(rg_sweeps)))
     doc["em_speed"] = _guard(lambda: em_speed_table(a.quick))
+    doc["domain_shift"] = domain_shift_table()
     sps = {}
     if isinstance(doc["rg1997"], dict) and doc["rg1997"].get("sweeps_per_s_per_chain"):
         sps["rj1d"] = {"status": "ok", "data": "galaxy", "n": doc["rg1997"]["n"],

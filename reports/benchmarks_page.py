@@ -201,6 +201,57 @@ def _fig_rg(rg: dict) -> bytes | None:
     return png(fig)
 
 
+def _fig_reliability(ds: dict) -> bytes | None:
+    """Reliability diagram of the components' box probability, one line per domain-shift run."""
+    runs = [(n, r["calibration"]) for n, r in (ds.get("runs") or {}).items()
+            if (r.get("calibration") or {}).get("table")]
+    if not runs:
+        return None
+    fig = Figure(figsize=(4.6, 3.6), layout="constrained")
+    ax = fig.add_subplot()
+    ax.plot([0, 1], [0, 1], color="#999999", lw=0.8, ls="--", label="calibrated")
+    for i, (name, cal) in enumerate(runs):
+        t = cal["table"]
+        x = [b["mean_p"] for b in t]
+        y = [b["frequency"] for b in t]
+        size = [12 + 60 * math.sqrt(b["n"] / max(cal["n"], 1)) for b in t]
+        col = f"C{i}"
+        ax.plot(x, y, color=col, lw=1.0, alpha=0.8)
+        ax.scatter(x, y, s=size, color=col, alpha=0.8,
+                   label=f"{name}: Brier {_f(cal.get('brier'), 3)}, ECE {_f(cal.get('ece'), 3)}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("box probability (bin mean)")
+    ax.set_ylabel("share that are boxes")
+    ax.set_title("Is the box probability calibrated? (marker area: components)", fontsize=9)
+    ax.legend(fontsize=6.5, loc="upper left", frameon=False)
+    ax.grid(alpha=0.3)
+    return png(fig)
+
+
+def _domain_table(ds: dict) -> str:
+    runs = ds.get("runs") or {}
+    if not runs:
+        return f"<p class='muted'>{_e(ds.get('note') or 'Not run: python benchmarks/domain_shift.py')}</p>"
+    head = "".join(f"<th class='num'>{_e(n)}</th>" for n in runs)
+
+    def row(label, f):
+        return f"<tr><td>{_e(label)}</td>" + "".join(f"<td class='num'>{_e(f(r))}</td>" for r in runs.values()) + "</tr>"
+
+    body = "".join(row(f"F1 {k}", lambda r, k=k: _f((r.get("per_kind") or {}).get(k, {}).get("f1"), 3))
+                   for k in ("wall", "box", "leg"))
+    d = lambda r: r.get("dock") or {}  # noqa: E731
+    body += row("dock success (5 cm, 3°)", lambda r: f"{d(r).get('success', '—')} / {d(r).get('scenes_with_dockable_box', '—')}")
+    body += row("wrong refusals", lambda r: d(r).get("wrong_refusals", "—"))
+    body += row("docks at no true box", lambda r: d(r).get("docked_at_no_true_box", "—"))
+    body += row("docks at a decoy", lambda r: d(r).get("docked_at_decoy", "—"))
+    body += row("box probability Brier", lambda r: _f((r.get("calibration") or {}).get("brier"), 3))
+    body += row("box probability ECE", lambda r: _f((r.get("calibration") or {}).get("ece"), 3))
+    return (f"<table class='grid small'><tr><th></th>{head}</tr>{body}</table>"
+            f"<p class='small muted'>{_e(ds.get('source', ''))}: train = the training simulator's ranges, "
+            "shifted = other sensors, sizes and layouts (benchmarks/domain_shift.py).</p>")
+
+
 def _figure(fn, *args, notes):
     try:
         with np.errstate(all="ignore"):
@@ -289,7 +340,7 @@ def _em_mcmc_table(methods: dict, doc: dict) -> str:
                  f"<tr><th>RJMCMC R̂(k) (median over scenes)</th><td class='num'>—</td>"
                  f"<td class='num'>{_e(_f(np.median(rh) if rh else None, 2))}</td></tr>")
     st = doc.get("settings", {})
-    return (f"<table class='grid'><tr><th></th>" + "".join(f"<th class='num'>{_e(_short(m))}</th>" for m in cols)
+    return ("<table class='grid'><tr><th></th>" + "".join(f"<th class='num'>{_e(_short(m))}</th>" for m in cols)
             + f"</tr>{body}</table><p class='muted small'>RJMCMC: {_e(st.get('rj_chains'))} chains × "
             f"{_e(st.get('rj_sweeps'))} sweeps per scan (a quarter burn-in), started from the EM fits; "
             "its time includes the EM run it starts from. Times per scan are the whole of fit_scan (fit, "
@@ -465,6 +516,8 @@ def build_benchmarks_page(doc: dict, out_path) -> Path:
     empng = _figure(_fig_em_mcmc, doc, notes=notes)
     rg = doc.get("rg1997") or {}
     rgpng = _figure(_fig_rg, rg, notes=notes)
+    ds = doc.get("domain_shift") or {}
+    relpng = _figure(_fig_reliability, ds, notes=notes)
     headline, hcls = _headline(methods)
     st = doc.get("settings") or {}
     sub = (f"{st.get('scenes', '?')} random simulated scenes (seeds {st.get('seed_base', '?')}…), "
@@ -496,6 +549,10 @@ def build_benchmarks_page(doc: dict, out_path) -> Path:
  {_img(rgpng, "p(k) of the galaxy data against R&G Table 1")}{_rg_table(rg)}</section>
  <section class="card"><h2>EM speed against scikit-learn</h2>{_em_speed_table(doc.get("em_speed") or {})}
  <h2>Sampler sweeps per second</h2>{_sps_table(doc.get("sweeps_per_second") or {})}</section>
+</div>
+<div class="row">
+ <section class="card"><h2>Recognition and docking under domain shift</h2>{_domain_table(ds)}</section>
+ <section class="card">{_img(relpng, "reliability diagram of the box probability")}</section>
 </div>
 <div class="row">
  <section class="card notes"><h2>How to read this page</h2><ul>{"".join(f"<li>{_e(n)}</li>" for n in notes)}</ul>

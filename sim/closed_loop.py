@@ -88,9 +88,14 @@ def move_goal(goal, command):
 
 
 def _scene(name, seed):
+    """``(scene, sensor config or None)`` for a scene name (``random``/``shifted`` with ``seed``) or a Scene."""
     if isinstance(name, Scene):
-        return name
-    return random_scene(seed) if name == "random" else make_scene(name)
+        return name, None
+    if name == "shifted":
+        from sim.lidar import shifted_world
+
+        return shifted_world(seed)
+    return (random_scene(seed) if name == "random" else make_scene(name)), None
 
 
 def _goal_error(goal, pose, goal_world):
@@ -109,10 +114,12 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                     target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=0.05,
                     tol_angle=math.radians(3.0), stop_distance=0.03, stop_angle=math.radians(1.5),
                     use_previous=True, progress=False, fit_kwargs=None, stage_distance=None,
-                    near_lateral=None) -> dict:
+                    near_lateral=None, config=None) -> dict:
     """Run the docking loop on a simulated scene and say how it went.
 
-    ``scene`` is a scene name (``"random"`` with ``seed``) or a :class:`sim.scene.Scene`.
+    ``scene`` is a scene name (``"random"`` or ``"shifted"`` with ``seed``) or a
+    :class:`sim.scene.Scene`; ``config`` the sensor (:class:`sim.lidar.LidarConfig`; default the
+    simulator's, or the shifted scene's own sensor).
 
     The robot docks in stages (:func:`bayesdock.dock.approach`): from afar it
     drives to a staging pose ``stage_distance`` (default
@@ -146,7 +153,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     stage_distance = STAGE_DISTANCE if stage_distance is None else float(stage_distance)
     near_lateral = NEAR_LATERAL if near_lateral is None else float(near_lateral)
     rng = np.random.default_rng(seed)
-    world = _scene(scene, seed)
+    world, scene_config = _scene(scene, seed)
+    config = config if config is not None else scene_config
     name = world.name if isinstance(scene, Scene) else scene
     pose = (0.0, 0.0, math.pi / 2)
     goal_world = None
@@ -160,7 +168,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     stop_reason = None
     fit_kwargs = dict(fit_kwargs or {})
     for i in range(max_scans):
-        sc = lidar_scan(world, pose=pose, rng=np.random.default_rng(rng.integers(2**63)), standoff=standoff)
+        sc = lidar_scan(world, pose=pose, config=config, rng=np.random.default_rng(rng.integers(2**63)),
+                        standoff=standoff)
         if i == 0:
             # every vertical face of every box seen, with its true goal, in the world frame
             true_goals = [pose_robot_to_world(goal_pose(f, standoff), pose)

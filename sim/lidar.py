@@ -578,6 +578,18 @@ def random_sensor(rng: np.random.Generator, ranges: SensorRanges = SHIFTED_SENSO
     return cfg, float(rng.uniform(*ranges.height))
 
 
+def shifted_world(seed: int):
+    """The test set's second parameterisation: ``(scene, sensor config)`` drawn with ``seed`` from other
+    ranges than the training scenes' (:data:`SHIFTED_SENSORS`, :data:`sim.scene.SHIFTED_RANGES`)."""
+    from sim.scene import SHIFTED_RANGES
+
+    srng = np.random.default_rng([int(seed), 0x5EE5])
+    cfg, height = random_sensor(srng)
+    scene = random_scene(seed, sensor_height=height, fov_deg=cfg.hfov_deg, ranges=SHIFTED_RANGES)
+    scene.name = "shifted"
+    return scene, cfg
+
+
 def simulate(name: str = "box-wall", seed: int = 0,
              pose: tuple[float, float, float] | None = None,
              config: LidarConfig | None = None, standoff: float = 0.5,
@@ -612,13 +624,7 @@ def simulate(name: str = "box-wall", seed: int = 0,
         The scan.
     """
     if name == "shifted":
-        # the test set's second parameterisation: a sensor and a scene from other ranges (SHIFTED_*)
-        from sim.scene import SHIFTED_RANGES
-
-        srng = np.random.default_rng([int(seed), 0x5EE5])
-        cfg0, height = random_sensor(srng)
-        scene = random_scene(seed, sensor_height=height, fov_deg=cfg0.hfov_deg, ranges=SHIFTED_RANGES)
-        scene.name = "shifted"
+        scene, cfg0 = shifted_world(seed)
         config = config if config is not None else cfg0
     elif name == "random":
         scene = random_scene(seed)

@@ -1,0 +1,302 @@
+r"""Recognition from geometry a sensor cannot fake: class probabilities from physical extents.
+
+The learned classifier (:mod:`bayesdock.classify`) draws its class boundaries where its
+training scenes ended: sizes, ranges, point counts and fill fractions of one simulated
+sensor.  This module labels a component from what does not depend on the sensor or on the
+training set, each read off the component's edges (a patch's, or a Gaussian's uniform
+equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
+
+=================  ==========================================================================
+``width``           seen extent along the plane (m)
+``height``          seen extent up (m)
+``top_seen``        the top edge lies inside the field of view: below the highest channel's
+                    reach at the component's range by more than one ring (walls rise out of
+                    view, boxes and legs end inside it)
+``bottom_gap``      bottom edge above the floor (m); ``bottom_cut`` when the lowest channel
+                    does not reach the floor at that range (the gap then says nothing)
+``thickness``       sd of the returns across the plane (m): a plane is as thin as the range
+                    noise, a clustering error is not
+``gap``             share of the azimuth span that is an unexplained gap (no return across
+                    any ring, and no nearer return to cast it as a shadow)
+``fill``            returns per beam of the footprint (``beams``: width and height in lattice
+                    cells): a surface returns most beams that meet it (n of B beams ~
+                    Binomial(B, q), q uniform on [``SURFACE_MIN_FILL``, 1]); a component
+                    stretched over scattered returns does not (q uniform on [0, 1])
+=================  ==========================================================================
+
+Class-conditional likelihoods are set from the physical definitions of the classes, not
+fitted (:data:`CLASSES`; soft edges one lattice cell wide at the component's range):
+
+* **box face**: a face of a cuboid standing on the floor with sides in
+  :data:`bayesdock.target.BOX_SIDES`; seen whole (probability 0.75) or in part, so the seen
+  width is uniform on the side range or below it; the top is seen when the box is lower
+  than the channel's reach (the share of box heights that are);
+* **wall**: any seen width (log-uniform from 0.2 to 30 m: a wall is often seen in part), at
+  least 0.5 m tall, its top seen only where it is lower than the reach;
+* **leg**: a vertical line, seen width at most 0.1 m plus one azimuth cell, 0.2-1.5 m tall;
+* **error** (a clustering error): any width and height, floating or not, thick or not, its
+  returns as sparse as they come.
+
+Every surface class asks for a plane (returns within :data:`PLANE_MAX_SD` of it) that returns at
+least :data:`SURFACE_MIN_FILL` of its footprint's beams.
+
+The posterior is :math:`p(O \mid g) \propto p(O) \prod_f p(g_f \mid O)` with the features
+independent given the class, and priors :data:`CLASS_PRIOR`.  A short wall and a box face
+seen alone are geometrically alike; the probabilities then say so (the object stage adds the
+evidence of a perpendicular neighbour: :mod:`bayesdock.interpret`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bayesdock.result import LABELS
+from bayesdock.target import BOX_SIDES
+
+__all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
+           "GEOMETRIC_FEATURES"]
+
+GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
+                      "range")
+#: class priors (wall, box, leg, error)
+CLASS_PRIOR = {"wall": 0.3, "box": 0.3, "leg": 0.3, "error": 0.1}
+#: walls: at least this tall (m), and seen widths log-uniform on this range (m)
+WALL_MIN_HEIGHT = 0.5
+WALL_WIDTHS = (0.2, 30.0)
+WALL_HEIGHTS = (0.5, 3.0)
+#: legs: diameter at most this (m), height range (m)
+LEG_MAX_WIDTH = 0.1
+LEG_HEIGHTS = (0.2, 1.5)
+#: a box face seen whole (else its seen width is anywhere below its true one)
+BOX_WHOLE = 0.75
+#: a surface returns at least this share of the beams of its footprint (dark or grazing ones few)
+SURFACE_MIN_FILL = 0.1
+#: a surface's returns leave no unexplained gap wider than this share of its span
+MAX_GAP_SHARE = 0.15
+#: a plane's returns scatter across it by the range noise, at most this (m)
+PLANE_MAX_SD = 0.04
+#: the sensor as the classifier assumes it when a result does not say (the simulator's default)
+DEFAULT_VIEW = {"azimuth_step": math.radians(0.5), "elevation_step": math.radians(2.0),
+                "elevation_min": math.radians(-15.0), "elevation_max": math.radians(15.0)}
+
+
+def sensor_view(diagnostics: dict | None) -> dict:
+    """Azimuth and elevation steps and the elevation range (rad) from a result's diagnostics."""
+    d = diagnostics or {}
+    s = d.get("sensor") or (d.get("preprocess") or {}).get("sensor") or {}
+    out = dict(DEFAULT_VIEW)
+    for k in out:
+        v = s.get(k) if isinstance(s, dict) else None
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            out[k] = float(v)
+    if isinstance(s, dict) and "channels" in s and isinstance(s["channels"], list) and len(s["channels"]) > 1:
+        ch = np.sort(np.asarray(s["channels"], float))
+        out["elevation_min"], out["elevation_max"] = float(ch[0]), float(ch[-1])
+    out["elevation_step"] = max(out["elevation_step"], 1e-4)
+    out["azimuth_step"] = max(out["azimuth_step"], 1e-5)
+    return out
+
+
+def floor_estimate(points: np.ndarray, diagnostics: dict | None) -> float | None:
+    """The floor's height: preprocessing's ``floor_z``, else the lowest returns (objects stand on it)."""
+    d = diagnostics or {}
+    fz = (d.get("preprocess") or {}).get("floor_z")
+    if isinstance(fz, (int, float)) and math.isfinite(fz):
+        return float(fz)
+    P = np.asarray(points, float).reshape(-1, 3)
+    if P.shape[0] < 10:
+        return None
+    return float(np.percentile(P[:, 2], 0.5))
+
+
+def _extents(comp: dict):
+    e = comp.get("extent")
+    if e:
+        return (float(e["along"][0]), float(e["along"][1])), (float(e["up"][0]), float(e["up"][1]))
+    ha, hb = math.sqrt(3.0 * max(float(comp["a"]), 0.0)), math.sqrt(3.0 * max(float(comp["b"]), 0.0))
+    return (-ha, ha), (-hb, hb)
+
+
+#: a gap in a component's returns wider than this many azimuth cells is looked at
+GAP_CELLS = 4.0
+
+
+def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> float:
+    """Share of a component's azimuth span that is a gap no nearer return explains.
+
+    The returns of all rings are projected on azimuth; a gap wider than :data:`GAP_CELLS`
+    cells, with at least three returns and a tenth of them on either side, and with no return
+    nearer than the component inside it (a shadow) is unexplained: the component then spans
+    two things, not one surface (a dropout leaves no gap across every ring).  ``X``: all the scan's points (None: every gap is unexplained).
+    """
+    P = np.asarray(P, float).reshape(-1, 3)
+    if P.shape[0] < 3:
+        return 0.0
+    az = np.arctan2(P[:, 1], P[:, 0])
+    ref = float(np.angle(np.mean(np.exp(1j * az))))
+    a = np.sort((az - ref + math.pi) % (2 * math.pi) - math.pi)
+    span = float(a[-1] - a[0])
+    if span <= 0:
+        return 0.0
+    gaps = np.diff(a)
+    wide = np.nonzero(gaps > GAP_CELLS * az_step)[0]
+    if wide.size == 0:
+        return 0.0
+    r_comp = float(np.median(np.hypot(P[:, 0], P[:, 1])))
+    if X is not None:
+        X = np.asarray(X, float)
+        xa = (np.arctan2(X[:, 1], X[:, 0]) - ref + math.pi) % (2 * math.pi) - math.pi
+        xr = np.hypot(X[:, 0], X[:, 1])
+    lost = 0.0
+    n = a.size
+    for i in wide:
+        if min(i + 1, n - i - 1) < max(3, 0.1 * n):
+            continue  # a stray return or two off the end is no second thing
+        lo, hi = a[i], a[i + 1]
+        if X is not None:
+            inside = (xa > lo + 0.5 * az_step) & (xa < hi - 0.5 * az_step)
+            if np.sum(xr[inside] < r_comp - 0.1) >= 0.5 * (hi - lo) / az_step:
+                continue  # a nearer surface shadows it
+        lost += float(hi - lo)
+    return lost / span
+
+
+def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | None, X=None) -> dict:
+    """The geometric features of one component (:data:`GEOMETRIC_FEATURES`) and the cell sizes at its range.
+
+    ``X``: all the scan's points (to tell a shadow in a component's returns from a gap).
+    """
+    mu = np.asarray(comp["mean"], float)
+    (lo, hi), (dlo, dhi) = _extents(comp)
+    r = max(float(math.hypot(mu[0], mu[1])), 0.05)
+    cell_az = r * view["azimuth_step"]
+    cell_el = r * view["elevation_step"]
+    z_bot, z_top = float(mu[2] + dlo), float(mu[2] + dhi)
+    reach_top = r * math.tan(view["elevation_max"])
+    reach_bot = r * math.tan(view["elevation_min"])
+    top_seen = bool(z_top < reach_top - 1.0 * cell_el)
+    P = np.asarray(P, float).reshape(-1, 3)
+    th = float(comp["yaw"])
+    nrm = np.array([-math.sin(th), math.cos(th)])
+    if P.shape[0] > 2:
+        thick = float(np.std((P[:, :2] - mu[:2]) @ nrm))
+    elif "t" in comp:
+        thick = math.sqrt(max(float(comp["t"]), 0.0))
+    else:
+        thick = 0.0
+    bottom_cut = floor_z is None or reach_bot > floor_z + 1.0 * cell_el
+    # returns per beam of the footprint: a surface returns most beams that meet it
+    beams = (max(hi - lo, 0.0) / cell_az + 1.0) * (max(dhi - dlo, 0.0) / cell_el + 1.0)
+    fill = P.shape[0] / max(beams, 1.0)
+    return {"width": float(hi - lo), "height": float(dhi - dlo), "z_bottom": z_bot, "z_top": z_top, "fill": float(fill),
+            "beams": float(beams), "gap": unexplained_gap(P, X, view["azimuth_step"]),
+            "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
+            "bottom_gap": None if floor_z is None else float(z_bot - floor_z), "bottom_cut": bool(bottom_cut),
+            "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),
+            "n_points": int(P.shape[0])}
+
+
+def _sig(x):
+    return 0.5 * (1.0 + math.tanh(0.5 * x))
+
+
+def _soft_box(x, lo, hi, s):
+    """A density ~ uniform on [lo, hi] with logistic edges of scale s (normalised to 1 over the box)."""
+    return _sig((x - lo) / s) * _sig((hi - x) / s) / max(hi - lo, 1e-9)
+
+
+def _log_uniform(x, lo, hi, s):
+    x = max(x, 1e-3)
+    return _sig((x - lo) / s) * _sig((hi - x) / s) / (x * math.log(hi / lo))
+
+
+def _share_below(lim, lo, hi):
+    """P(U[lo, hi] < lim)."""
+    return float(min(max((lim - lo) / (hi - lo), 0.0), 1.0))
+
+
+def geometric_probs(g: dict, box_sides=BOX_SIDES, box_height=None) -> np.ndarray:
+    """Class probabilities (order :data:`bayesdock.result.LABELS`) of one component's geometry ``g``.
+
+    ``box_sides``, ``box_height``: the box class's side and height ranges (m; default
+    :data:`bayesdock.target.BOX_SIDES` for both).
+    """
+    w, h = g["width"], g["height"]
+    s_w = max(g["cell_az"], 0.01) + 0.02  # an edge is known to about a cell plus the soft edge
+    s_h = max(g["cell_el"], 0.01) + 0.02
+    blo, bhi = box_sides
+    hlo, hhi = box_height or box_sides
+    lik = {}
+    # width
+    box_w = BOX_WHOLE * _soft_box(w, blo, bhi, s_w) + (1 - BOX_WHOLE) * _soft_box(w, 0.0, bhi, s_w)
+    lik["box"] = box_w
+    lik["wall"] = _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w)
+    lik["leg"] = _soft_box(w, 0.0, LEG_MAX_WIDTH + g["cell_az"], s_w)
+    lik["error"] = _log_uniform(w, 0.02, WALL_WIDTHS[1], s_w)
+    # height and top: where the top is seen its height is the object's; where not, a lower bound
+    floor = g["floor_z"]
+    if floor is not None:
+        above = g["reach_top"] - floor  # how tall an object on the floor may be and still show its top
+        p_top = {"box": _share_below(above, hlo, hhi), "wall": _share_below(above, *WALL_HEIGHTS),
+                 "leg": _share_below(above, *LEG_HEIGHTS), "error": 0.5}
+    else:
+        p_top = dict.fromkeys(LABELS, 0.5)
+    for c in p_top:
+        p_top[c] = min(max(p_top[c], 0.02), 0.98)
+    cut = g["bottom_cut"]
+    for c, (lo, hi) in (("box", (hlo, hhi)), ("wall", WALL_HEIGHTS), ("leg", LEG_HEIGHTS), ("error", (0.02, 3.0))):
+        if g["top_seen"]:
+            # the top in view: the seen height is the object's (a lower bound where the bottom is cut)
+            lik[c] *= p_top[c] * _soft_box(h, 0.0 if cut else lo, hi, s_h)
+        else:
+            # the top out of view: the field of view sets the seen height; it only may not exceed the class's
+            lik[c] *= (1.0 - p_top[c]) * _sig((hi - h) / s_h)
+    # bottom on the floor (where the floor is in view at that range)
+    if not cut and g["bottom_gap"] is not None:
+        gap = g["bottom_gap"]
+        s_b = g["cell_el"] + 0.05
+        on_floor = math.exp(-0.5 * (max(gap, 0.0) / s_b) ** 2) / (s_b * math.sqrt(math.pi / 2))
+        for c in ("box", "wall", "leg"):
+            lik[c] *= 0.95 * on_floor + 0.05 * _soft_box(gap, 0.0, 2.0, s_b)
+        lik["error"] *= 0.5 * on_floor + 0.5 * _soft_box(gap, 0.0, 2.0, s_b)
+    # thickness: a plane's returns lie within the range noise of it
+    t = g["thickness"]
+    excess = max(t - PLANE_MAX_SD, 0.0) / 0.01  # past the range noise a plane's scatter falls off fast
+    for c in ("box", "wall", "leg"):
+        lik[c] *= math.exp(-0.5 * excess * excess) / PLANE_MAX_SD
+    lik["error"] *= _soft_box(t, 0.0, 0.3, 0.01)
+    # fill: a surface returns most of the beams its footprint takes (dropouts, dark paint and
+    # grazing incidence take some); a component stretched over scattered returns does not
+    # a gap across every ring that no nearer return explains: two things, not one surface
+    u = g.get("gap") or 0.0
+    for c in ("box", "wall", "leg"):
+        lik[c] *= _soft_box(u, 0.0, MAX_GAP_SHARE, 0.03)
+    lik["error"] *= _soft_box(u, 0.0, 1.0, 0.03)
+    # n of B beams returned ~ Binomial(B, q): q uniform on [SURFACE_MIN_FILL, 1] for a surface, on
+    # [0, 1] for an error; the ratio of the two marginals is (1 - I_qmin(n + 1, B - n + 1)) / (1 - qmin)
+    if g.get("beams") is not None and g["n_points"] > 0:
+        from scipy.special import betainc
+
+        n, B = float(g["n_points"]), max(float(g["beams"]), float(g["n_points"]))
+        ratio = (1.0 - float(betainc(n + 1.0, B - n + 1.0, SURFACE_MIN_FILL))) / (1.0 - SURFACE_MIN_FILL)
+        for c in ("box", "wall", "leg"):
+            lik[c] *= max(ratio, 1e-300)
+    post = np.array([CLASS_PRIOR[c] * lik[c] for c in LABELS], float)
+    z = post.sum()
+    if not np.isfinite(z) or z <= 0:
+        return np.array([0.0 if c != "error" else 1.0 for c in LABELS])
+    return post / z
+
+
+def classify_geometric(points, components: list[dict], labels, diagnostics=None, box_sides=None) -> np.ndarray:
+    """Class probabilities (K, 4) of components from their geometry; ``labels``: each point's component."""
+    X = np.asarray(points, float)
+    view = sensor_view(diagnostics)
+    floor = floor_estimate(X, diagnostics)
+    out = np.zeros((len(components), len(LABELS)))
+    for j, c in enumerate(components):
+        g = component_geometry(c, X[labels == j], view, floor, X)
+        out[j] = geometric_probs(g, box_sides or BOX_SIDES)
+    return out

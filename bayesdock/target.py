@@ -1,0 +1,225 @@
+r"""What the robot docks at: the target specification (``fit --target``, ``--target-size``, ``--min-probability``).
+
+A :class:`Target` names the kind docked at and, for a box, optionally its dimensions:
+
+* **with a size** ``(W, D, H)`` (metres: the front face's width, the depth, the height), a box
+  is a target only when what was seen of it is consistent with those dimensions within
+  ``tolerance`` (:func:`size_consistency`), and the dock goal is in front of a face whose
+  width matches ``W`` (the box's front);
+* **without a size**, any box is a target (a cuboid standing on the floor with sides of
+  :data:`BOX_SIDES` metres, the recognition's rule) and any seen vertical face may be docked:
+  the one seen best.
+
+``min_probability``: the least posterior probability of the target at which a dock is
+planned; below it ``dock.found`` is false with the reason (:data:`MIN_PROBABILITY` by default).
+
+The same specification comes from the Python API (``fit_scan(target=Target(...))``), the
+command line and a ``[target]`` table in the priors TOML file::
+
+    [target]
+    kind = "box"
+    size = [0.6, 0.4, 0.5]     # W, D, H in metres
+    tolerance = 0.1            # metres
+    min_probability = 0.5
+
+**Consistency with a size.** A box object carries its faces' seen widths and its height
+(``extent = [face widths..., height]``) and, per face, whether its ends and its top were seen
+inside the field of view and unoccluded (``width_complete``, ``top_seen``).  A seen width can
+only be smaller than the true one (a face's end may be hidden or cut by the field of view),
+so a face of seen width :math:`w` fits a side :math:`S` when :math:`w \le S + \tau` and, if
+both its ends were seen, :math:`|w - S| \le \tau` (:math:`\tau` the tolerance plus one azimuth
+cell at the face's range: an edge is known to about a cell).  The height: a box stands on the
+floor, so where its top was seen its height is the top's height above the floor, and must
+match :math:`H` within the tolerance plus half a ring spacing; where the top was not seen the
+seen height is a lower bound.  Two seen faces must fit ``W``
+and ``D`` in some order.  A box whose faces fit no assignment is not the target; the object
+says why in ``target_match``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from bayesdock.errors import InputError
+
+__all__ = ["Target", "MIN_PROBABILITY", "TOLERANCE", "BOX_SIDES", "parse_size", "size_consistency",
+           "target_from_toml", "load_target"]
+
+#: the least target probability at which a dock is planned (``--min-probability``)
+MIN_PROBABILITY = 0.5
+#: default tolerance on each of a target box's dimensions (m): a few lattice cells at docking range
+TOLERANCE = 0.1
+#: a box without a target size: a cuboid with sides in this range (m)
+BOX_SIDES = (0.2, 1.2)
+KINDS = ("box", "wall", "leg")
+
+
+def parse_size(text: str, what: str = "--target-size") -> tuple[float, float, float]:
+    """``"W,D,H"`` -> ``(W, D, H)``; :class:`InputError` unless three positive finite numbers."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"{what} must be three numbers W,D,H in metres, got {text!r}") from None
+    if len(vals) != 3 or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(f"{what} must be three positive numbers W,D,H in metres, got {text!r}")
+    return tuple(vals)
+
+
+@dataclass(frozen=True)
+class Target:
+    """The docking target: kind, optional box dimensions ``(W, D, H)``, tolerance and least probability."""
+
+    kind: str = "box"
+    size: tuple | None = None
+    tolerance: float = TOLERANCE
+    min_probability: float = MIN_PROBABILITY
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        where = f"{self.source}: " if self.source else ""
+        if self.kind not in KINDS:
+            raise InputError(f"{where}target kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.size is not None:
+            if self.kind != "box":
+                raise InputError(f"{where}a target size is for --target box, not {self.kind}")
+            size = self.size
+            if isinstance(size, str):
+                size = parse_size(size)
+            try:
+                size = tuple(float(v) for v in size)
+            except (TypeError, ValueError):
+                raise InputError(f"{where}target size must be three numbers W, D, H (m), got {self.size!r}") from None
+            if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
+                raise InputError(f"{where}target size must be three positive numbers W, D, H (m), got {self.size!r}")
+            object.__setattr__(self, "size", size)
+        for name, lo, hi in (("tolerance", 0.0, math.inf), ("min_probability", 0.0, 1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                rng = f">= {lo:g}" if hi == math.inf else f"in [{lo:g}, {hi:g}]"
+                raise InputError(f"{where}target {name} must be a number {rng}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def of(cls, target) -> "Target":
+        """A :class:`Target` from a Target, a kind name or None (a box)."""
+        if isinstance(target, Target):
+            return target
+        return cls(kind=target or "box")
+
+    def with_(self, **kw) -> "Target":
+        """A copy with some fields replaced (``None`` values leave a field as it is)."""
+        return replace(self, **{k: v for k, v in kw.items() if v is not None})
+
+    @property
+    def rule(self) -> str:
+        """The recognition rule in words (objects, probabilities and refusals cite it)."""
+        if self.kind != "box":
+            return f"any {self.kind}"
+        if self.size is None:
+            lo, hi = BOX_SIDES
+            return f"any box (a cuboid on the floor, sides {lo:g}-{hi:g} m); any seen face may be docked"
+        w, d, h = self.size
+        return (f"target box {w:g} x {d:g} x {h:g} m (W x D x H, +-{self.tolerance:g} m); "
+                f"docked at its {w:g} m wide face")
+
+    def to_dict(self) -> dict:
+        """The specification as the result's ``dock.target_spec`` records it."""
+        return {"kind": self.kind, "size": None if self.size is None else list(self.size),
+                "tolerance": self.tolerance, "min_probability": self.min_probability, "rule": self.rule}
+
+
+def target_from_toml(data: dict, source: str = "") -> Target | None:
+    """The ``[target]`` table of a parsed TOML document (None when there is none)."""
+    t = data.get("target")
+    if t is None:
+        return None
+    where = f"{source}: " if source else ""
+    if not isinstance(t, dict):
+        raise InputError(f"{where}[target] must be a table")
+    unknown = sorted(set(t) - {"kind", "size", "tolerance", "min_probability"})
+    if unknown:
+        raise InputError(f"{where}[target] has unknown key(s) {', '.join(unknown)} "
+                         "(known: kind, size, tolerance, min_probability)")
+    return Target(kind=t.get("kind", "box"), size=t.get("size"), tolerance=t.get("tolerance", TOLERANCE),
+                  min_probability=t.get("min_probability", MIN_PROBABILITY), source=source)
+
+
+def load_target(path) -> Target | None:
+    """The ``[target]`` table of a priors TOML file (None when it has none); :class:`InputError` names the file."""
+    import tomllib
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError("no such file", p) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, expected a TOML file", p) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"not valid TOML ({e})", p) from None
+    return target_from_toml(data, source=str(p))
+
+
+def _fits(seen: float, true: float, complete: bool, tol: float) -> bool:
+    return seen <= true + tol and (not complete or abs(seen - true) <= tol)
+
+
+def size_consistency(obj: dict, target: Target) -> dict:
+    """Whether box object ``obj`` can be the target of size ``target.size``; which face is its front.
+
+    Returns ``{"consistent": bool, "front_faces": [face indices whose width fits W], "why": str}``.
+    Without a size every box is consistent and every face may be docked.
+    """
+    faces = obj.get("faces") or []
+    if target.size is None:
+        return {"consistent": True, "front_faces": list(range(len(faces))), "why": "no target size: any box"}
+    W, D, H = target.size
+    tol = target.tolerance
+    if not faces:
+        return {"consistent": False, "front_faces": [], "why": "no vertical face seen"}
+    ext = obj.get("extent") or []
+    seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
+    if seen_top:  # the box stands on the floor: its seen top gives the height, to about a ring
+        f = max(seen_top, key=lambda f: f["height_above_floor"])
+        h, top_seen, tol_h = float(f["height_above_floor"]), True, tol + 0.5 * float(f.get("cell_up", 0.0))
+    else:
+        h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
+        top_seen = any(bool(f.get("top_seen", False)) for f in faces)
+        tol_h = tol + 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
+    if not _fits(h, H, top_seen, tol_h):
+        return {"consistent": False, "front_faces": [],
+                "why": f"height {h:.2f} m {'seen' if top_seen else 'at least'} against the target's {H:g} m "
+                       f"(+-{tol_h:.2g})"}
+    widths = [(float(f.get("width", 0.0)), bool(f.get("width_complete", False)), tol + float(f.get("cell_along", 0.0)))
+              for f in faces]
+    # the faces, in order, must take W and D alternately (adjacent faces of a box are W and D)
+    ok_w = [_fits(w, W, c, t) for w, c, t in widths]
+    ok_d = [_fits(w, D, c, t) for w, c, t in widths]
+    if len(faces) == 1:
+        if not (ok_w[0] or ok_d[0]):
+            w, c, _ = widths[0]
+            return {"consistent": False, "front_faces": [],
+                    "why": f"face width {w:.2f} m {'seen whole' if c else 'at least'} fits neither W {W:g} "
+                           f"nor D {D:g} m (+-{tol:g})"}
+        return {"consistent": True, "front_faces": [0] if ok_w[0] else [],
+                "why": "one face seen; " + ("its width fits W" if ok_w[0] else "it fits D only: the front is not seen")}
+    assign_a = all(ok_w[i] if i % 2 == 0 else ok_d[i] for i in range(len(faces)))
+    assign_b = all(ok_d[i] if i % 2 == 0 else ok_w[i] for i in range(len(faces)))
+    if not (assign_a or assign_b):
+        desc = ", ".join(f"{w:.2f}{'' if c else '+'}" for w, c, _ in widths)
+        return {"consistent": False, "front_faces": [],
+                "why": f"face widths {desc} m do not fit W {W:g} and D {D:g} m (+-{tol:g}; + = at least)"}
+    def misfit(w_first):  # how far the seen widths are from the sides they take (a partial face: only past it)
+        tot = 0.0
+        for i, (w, c, _) in enumerate(widths):
+            side = W if (i % 2 == 0) == w_first else D
+            tot += abs(w - side) if c else max(0.0, w - side)
+        return tot
+
+    valid = [a for a, ok in ((True, assign_a), (False, assign_b)) if ok]
+    w_first = min(valid, key=misfit)  # both fit where faces were seen in part: the closer reading
+    front = [i for i in range(len(faces)) if (i % 2 == 0) == w_first]
+    return {"consistent": True, "front_faces": front, "why": "faces fit W and D"}

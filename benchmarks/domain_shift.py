@@ -1,0 +1,433 @@
+"""Recognition and docking under domain shift: the training simulator's scenes beside scenes from other ranges.
+
+    python benchmarks/domain_shift.py [--sets train,shifted] [--seeds-train 5000-5029]
+                                      [--seeds-shifted 6030-6059] [--method em|rjmcmc] [--cache DIR]
+                                      [--target-size auto] [--classifier geometric|learned] [--quick]
+                                      [--json FILE]
+
+Two sets, both from the project's scene generator, never used to train the classifier:
+
+* ``train`` -- ``sim.simulate("random", seed)``, seeds 5000+: the training scenes' ranges (one
+  16-channel +-15 deg 0.5 deg sensor 0.5 m above the floor, 1.5 cm noise; boxes 0.35-0.7 m wide,
+  0.35-0.6 m tall; legs 2-3 cm; walls 2-6 m by 1-1.5 m);
+* ``shifted`` -- ``sim.simulate("shifted", seed)``: the second parameterisation
+  (:data:`sim.lidar.SHIFTED_SENSORS`, :data:`sim.scene.SHIFTED_RANGES`: 8-32 channels, +-10 to +-25
+  deg, 0.2-1 deg steps, 0.3-1 m high, 0.5-3 cm noise, up to 12 % dropouts; boxes 0.2-1.2 m a side,
+  legs 1-5 cm, walls 0.8-8 m by 0.6-2.5 m).  Default seeds 6030-6059, which nobody looked at
+  while the geometric recognition (:mod:`bayesdock.geometry`) was written; seeds 6000-6029 were
+  its development scenes (``--seeds-shifted 6000-6029`` to see them).
+
+Every scene is fitted as ``bayesdock fit SCAN --method METHOD --seed 0`` fits it (preprocessing
+included, the patch family); ``--cache`` keeps EM fits (keyed by a digest of the family's and the
+preprocessing's sources), the classifier, objects and planner always run afresh.  With
+``--target-size auto`` the planner is told each scene's largest box's true dimensions
+(``fit --target-size W,D,H``); the other boxes are then decoys it must not dock at (unless their
+dimensions agree within the tolerance), a scene is dockable only where the target's W-wide
+face shows >= 20 returns, and success is measured against the goal in front of that face.
+
+Reported per set (``reports/domain_shift.json``):
+
+* object F1 per kind (``benchmarks/metrics.py``'s matching rule), and recall per bin: box size
+  (largest side), range (horizontal, of the object's returns), sensor channels;
+* docking: scenes with a dockable box (a face with >= 20 returns), dock success (goal within
+  5 cm and 3 deg of the true goal in front of *a seen face* of the box docked at -- any seen
+  face is a valid dock without a target size), wrong refusals (no dock though a dockable box
+  is there), docks at no true box, docks in scenes without a box;
+* with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
+  odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
+  box: docked within 5 cm and 3 deg of the true goal;
+* calibration of the components' box probability: every component with >= 12 points, the
+  outcome "most of its points are returns from a box"; Brier score, expected calibration
+  error (10 equal-width bins, weighted by count) and the reliability table the benchmark page
+  draws.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+for p in (ROOT, ROOT / "benchmarks"):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+import metrics  # noqa: E402
+
+SETS = {"train": ("random", "5000-5029"), "shifted": ("shifted", "6030-6059")}
+#: dock success: the opennav_docking-like tolerance of the closed loop
+DOCK_TOL_M, DOCK_TOL_DEG = 0.05, 3.0
+#: a box that can be docked at: a face with this many returns
+DOCKABLE_POINTS = metrics.OBJ_MIN_POINTS["box"]
+#: components scored for calibration
+CAL_MIN_POINTS = 12
+CAL_BINS = 10
+SIZE_BINS = (0.0, 0.4, 0.7, 1.0, math.inf)
+RANGE_BINS = (0.0, 1.5, 3.0, 5.0, math.inf)
+CHANNEL_BINS = (0, 12, 20, 64)
+
+
+def parse_seeds(s: str) -> list[int]:
+    out = []
+    for part in s.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def _code_digest() -> str:
+    """Eight hex digits of the patch family's and the preprocessing's sources (the fit cache's key)."""
+    h = hashlib.sha256()
+    files = sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py"))
+    files += [ROOT / "bayesdock" / "scan.py", ROOT / "bayesdock" / "sensor.py", ROOT / "bayesdock" / "priors.py"]
+    for f in files:
+        h.update(f.read_bytes())
+    return h.hexdigest()[:8]
+
+
+def _bin(v: float, edges) -> str:
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        if lo <= v < hi:
+            return f"{lo:g}-{hi:g}" if math.isfinite(hi) else f">={lo:g}"
+    return "n/a"
+
+
+def fit_scene(sc, key: str, method: str, cache: Path | None, target_size=None, standoff: float = 0.5,
+              classifier: str = "geometric"):
+    """(result, preprocessed points) as ``bayesdock fit`` makes them; EM fits come from the cache.
+
+    ``classifier="learned"``: label with the shipped learned patch classifier
+    (``bayesdock/data/classifier_patch.json``) instead of the geometric recognition (EM only).
+    """
+    import bayesdock.pipeline as P
+    from bayesdock.result import read_json, to_jsonable, write_json
+    from bayesdock.scan import Scan, preprocess
+
+    pre = preprocess(Scan(sc.points), lattice_aware=True)
+    X = pre.points
+    tkw = {} if target_size is None else {"target_size": target_size}
+    if classifier == "learned":
+        if method != "em":
+            raise SystemExit("--classifier learned is for --method em")
+        from bayesdock.classify import load_classifier
+
+        tkw["classifier"] = load_classifier(family="patch")
+    if method == "em":
+        path = None if cache is None else cache / f"{key}_em_patch_{_code_digest()}.json"
+        if path is not None and path.exists():
+            res = read_json(path)
+        else:
+            saved = P._interpret
+            P._interpret = lambda *a, **k: None
+            try:
+                res = P.fit_scan(X, method="em", seed=0, family="patch", preprocess_info=pre.diagnostics)
+            finally:
+                P._interpret = saved
+            res = json.loads(json.dumps(to_jsonable(res)))
+            if path is not None:
+                write_json(path, res)
+        P._interpret(res, X, None, standoff, "box", **tkw)
+    else:
+        res = P.fit_scan(X, method="rjmcmc", seed=0, family="patch", preprocess_info=pre.diagnostics,
+                         standoff=standoff, **tkw)
+    return res, X
+
+
+def _truth_of_points(sc, X) -> np.ndarray:
+    """The simulator's label of each preprocessed point (its raw return)."""
+    from scipy.spatial import cKDTree
+
+    d, nn = cKDTree(sc.points).query(X)
+    lab = sc.labels[nn].copy()
+    lab[d > 1e-6] = -1
+    return lab
+
+
+def _same_size(a, b, tol: float = 0.1) -> bool:
+    """Two true boxes whose dimensions agree within ``tol`` (then either is a right target)."""
+    (wa, da, ha), (wb, db, hb) = a["extent"], b["extent"]
+    return abs(ha - hb) <= tol and ((abs(wa - wb) <= tol and abs(da - db) <= tol)
+                                    or (abs(wa - db) <= tol and abs(da - wb) <= tol))
+
+
+def _largest_box(sc):
+    boxes = [t for t in sc.truth if t["kind"] == "box"]
+    return max(boxes, key=lambda t: t["n_points"]) if boxes else None
+
+
+def _dock_faces(t, front_only: bool = False, min_points: int = DOCKABLE_POINTS):
+    """The seen vertical faces of true box ``t`` a dock may aim at (``front_only``: its W-wide faces)."""
+    W = float(t["extent"][0])
+    return [f for f in t["faces"] if f["kind"] != "top" and f["n_points"] >= min_points
+            and (not front_only or abs(float(f["width"]) - W) < 1e-9)]
+
+
+def _face_goals(t, standoff, front_only: bool = False):
+    """The true goals in front of every face of ``t`` that returned anything (a dock may aim at any)."""
+    from sim.scene import goal_pose
+
+    return [goal_pose(f, standoff) for f in _dock_faces(t, front_only, min_points=1)]
+
+
+def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, standoff: float = 0.5,
+              classifier: str = "geometric") -> dict:
+    from bayesdock.dock import wrap_angle
+    from bayesdock.pipeline import component_labels
+    from sim import simulate
+
+    scen = SETS[set_name][0]
+    sc = simulate(scen, seed)
+    target = _largest_box(sc) if target_auto else None
+    tsize = None
+    if target is not None:
+        w, dpt, h = target["extent"]
+        tsize = (float(w), float(dpt), float(h))
+    t0 = time.perf_counter()
+    res, X = fit_scene(sc, f"{set_name}_{seed}", method, cache, tsize, standoff, classifier)
+    sec = time.perf_counter() - t0
+    counts, pairs, det_to_truth = metrics.match_objects(sc, res["objects"])
+    channels = int(sc.config["channels"]) if isinstance(sc.config, dict) else int(sc.config.channels)
+    hit = {t_i for _, t_i in pairs}
+    truths = []
+    for t_i, t in enumerate(sc.truth):
+        if t["kind"] not in metrics.KINDS or t["n_points"] < metrics.OBJ_MIN_POINTS[t["kind"]]:
+            continue
+        P = sc.points[sc.labels == t_i]
+        rng_h = float(np.median(np.hypot(P[:, 0], P[:, 1]))) if len(P) else math.nan
+        size = max(t["extent"][:2]) if t["kind"] == "box" else (t["extent"][0] if t["kind"] == "wall" else math.nan)
+        truths.append({"index": t_i, "kind": t["kind"], "found": t_i in hit, "size": float(size),
+                       "height": float(t["extent"][-1]) if t.get("extent") else math.nan, "range": rng_h,
+                       "n_points": int(t["n_points"])})
+    # dock
+    boxes = [t for t in sc.truth if t["kind"] == "box"]
+    dockable = [t for t in boxes if _dock_faces(t)]
+    if target is not None:  # with a size only the target's front (a W-wide face) may be docked
+        dockable = [t for t in dockable if t is target and _dock_faces(t, front_only=True)]
+    d = res["dock"]
+    row = {"seed": seed, "seconds": sec, "k": res["k"]["map"], "n_points": int(X.shape[0]), "channels": channels,
+           "counts": counts, "truths": truths, "n_boxes": len(boxes), "dockable": len(dockable),
+           "dock_found": bool(d["found"]), "dock_reason": d.get("reason"), "dock_rule": d.get("rule"),
+           "target_size": tsize}
+    if d["found"]:
+        t_i = det_to_truth.get(d["object"])
+        row["dock_truth"] = int(t_i) if t_i is not None and sc.truth[t_i]["kind"] == "box" else None
+        row["dock_probability"] = float(d["probability"])
+        if row["dock_truth"] is not None:
+            g = d["goal"]
+            errs = [(math.hypot(g["x"] - tg["x"], g["y"] - tg["y"]), abs(math.degrees(wrap_angle(g["yaw"] - tg["yaw"]))))
+                    for tg in _face_goals(sc.truth[t_i], standoff, front_only=target is not None)]
+            if errs:
+                pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
+                row.update(goal_pos_err_m=float(pe), goal_yaw_err_deg=float(he))
+            row["docked_target"] = target is None or sc.truth[t_i] is target or _same_size(sc.truth[t_i], target)
+    # calibration of the components' box probability
+    lab = _truth_of_points(sc, X)
+    z = component_labels(X, res)
+    kinds = np.array([t["kind"] for t in sc.truth] + ["none"])
+    cal = []
+    for j, c in enumerate(res["components"]):
+        m = z == j
+        if m.sum() < CAL_MIN_POINTS:
+            continue
+        lj = lab[m]
+        kj = np.where(lj >= 0, kinds[np.clip(lj, 0, len(kinds) - 1)], "none")
+        cal.append((float(c["label_probs"]["box"]), int(np.mean(kj == "box") > 0.5)))
+    row["calibration"] = cal
+    return row
+
+
+#: the closed loop's odometry noise (the issue's: 2 % of each move plus 0.5 deg and 1 cm)
+LOOP_NOISE = dict(turn_rel=0.02, turn_abs=math.radians(0.5), dist_rel=0.02, dist_abs=0.01)
+LOOP_MAX_SCANS = 6
+
+
+def loop_row(set_name: str, seed: int, target_auto: bool) -> dict:
+    """The closed loop (``sim.closed_loop``, EM) on one scene of a set: docked within 5 cm and 3 deg?"""
+    from sim import simulate
+    from sim.closed_loop import OdometryNoise, run_closed_loop
+
+    scen = SETS[set_name][0]
+    kw = {}
+    if target_auto:
+        t = _largest_box(simulate(scen, seed))
+        if t is not None:
+            kw["fit_kwargs"] = {"target_size": tuple(float(v) for v in t["extent"])}
+    t0 = time.perf_counter()
+    out = run_closed_loop(scen, seed=seed, method="em", max_scans=LOOP_MAX_SCANS, noise=OdometryNoise(**LOOP_NOISE),
+                          **kw)
+    return {"seed": seed, "docked": bool(out["docked"]), "has_target": out.get("goal") is not None,
+            "scans": out["scans"], "stop_reason": out.get("stop_reason"), "summary": out["summary"],
+            "final_distance_error": out.get("final_distance_error"),
+            "final_heading_error": out.get("final_heading_error"), "seconds": time.perf_counter() - t0}
+
+
+def _f1(tp, fp, fn):
+    return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else math.nan
+
+
+def summarise(rows) -> dict:
+    out = {"n_scenes": len(rows), "per_kind": {}}
+    for k in metrics.KINDS:
+        tp, fp, fn = (sum(r["counts"][k][x] for r in rows) for x in ("tp", "fp", "fn"))
+        out["per_kind"][k] = {"tp": tp, "fp": fp, "fn": fn, "f1": _f1(tp, fp, fn)}
+    bins = {}
+    for r in rows:
+        for t in r["truths"]:
+            keys = [("range", t["kind"], _bin(t["range"], RANGE_BINS)),
+                    ("channels", t["kind"], _bin(r["channels"], CHANNEL_BINS))]
+            if t["kind"] == "box":
+                keys.append(("size", "box", _bin(t["size"], SIZE_BINS)))
+                keys.append(("height", "box", _bin(t["height"], SIZE_BINS)))
+            for key in keys:
+                b = bins.setdefault("/".join(key), [0, 0])
+                b[0] += int(t["found"])
+                b[1] += 1
+    out["recall_by_bin"] = {k: {"found": v[0], "of": v[1], "recall": v[0] / v[1]} for k, v in sorted(bins.items())}
+    for group, key in (("channels", lambda r: _bin(r["channels"], CHANNEL_BINS)),):
+        g = {}
+        for r in rows:
+            acc = g.setdefault(key(r), {k: [0, 0, 0] for k in metrics.KINDS})
+            for k in metrics.KINDS:
+                for i, x in enumerate(("tp", "fp", "fn")):
+                    acc[k][i] += r["counts"][k][x]
+        out[f"f1_by_{group}"] = {b: {k: _f1(*v[k]) for k in metrics.KINDS} for b, v in sorted(g.items())}
+    dock_rows = [r for r in rows if r["dockable"]]
+    ok = [r for r in dock_rows if r.get("dock_truth") is not None and r.get("docked_target", True)
+          and r.get("goal_pos_err_m", math.inf) <= DOCK_TOL_M and r.get("goal_yaw_err_deg", math.inf) <= DOCK_TOL_DEG]
+    ge = [r["goal_pos_err_m"] for r in rows if "goal_pos_err_m" in r]
+    he = [r["goal_yaw_err_deg"] for r in rows if "goal_yaw_err_deg" in r]
+    out["dock"] = {
+        "scenes_with_dockable_box": len(dock_rows),
+        "success": len(ok), "success_rate": len(ok) / len(dock_rows) if dock_rows else math.nan,
+        "wrong_refusals": sum(1 for r in dock_rows if not r["dock_found"]),
+        "docked_at_no_true_box": sum(1 for r in rows if r["dock_found"] and r.get("dock_truth") is None),
+        "docked_at_decoy": sum(1 for r in rows if r["dock_found"] and r.get("docked_target") is False),
+        "docked_without_box_in_scene": sum(1 for r in rows if r["dock_found"] and r["n_boxes"] == 0),
+        "goal_pos_err_m_median": float(np.median(ge)) if ge else None,
+        "goal_yaw_err_deg_median": float(np.median(he)) if he else None,
+        "refusal_reasons": sorted({r["dock_reason"] for r in dock_rows if not r["dock_found"] and r["dock_reason"]}),
+    }
+    cal = np.array([c for r in rows for c in r["calibration"]], float).reshape(-1, 2)
+    out["calibration"] = calibration(cal[:, 0], cal[:, 1])
+    out["seconds_mean"] = float(np.mean([r["seconds"] for r in rows])) if rows else None
+    return out
+
+
+def calibration(p: np.ndarray, y: np.ndarray, n_bins: int = CAL_BINS) -> dict:
+    """Brier score, expected calibration error and the reliability table of probabilities ``p`` of outcomes ``y``."""
+    if p.size == 0:
+        return {"n": 0, "brier": None, "ece": None, "table": []}
+    idx = np.minimum((p * n_bins).astype(int), n_bins - 1)
+    table, ece = [], 0.0
+    for b in range(n_bins):
+        m = idx == b
+        if not m.any():
+            continue
+        conf, acc = float(p[m].mean()), float(y[m].mean())
+        ece += m.sum() / p.size * abs(conf - acc)
+        table.append({"lo": b / n_bins, "hi": (b + 1) / n_bins, "n": int(m.sum()), "mean_p": conf, "frequency": acc})
+    return {"n": int(p.size), "brier": float(np.mean((p - y) ** 2)), "ece": float(ece), "table": table}
+
+
+def table(summ: dict) -> str:
+    t = metrics.ColumnTable(summ, 30, 20)
+    row, fmt, names = t.row, metrics.fmt, list(summ)
+    t.kind_rows()
+    row("dock: scenes with a box", lambda s: str(s["dock"]["scenes_with_dockable_box"]))
+    row("dock: success (5 cm, 3 deg)", lambda s: f"{s['dock']['success']} ({fmt(s['dock']['success_rate'], '{:.2f}')})")
+    row("dock: wrong refusals", lambda s: str(s["dock"]["wrong_refusals"]))
+    row("dock: at no true box", lambda s: str(s["dock"]["docked_at_no_true_box"]))
+    row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
+    row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
+    row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))
+    row("box probability ECE", lambda s: fmt(s["calibration"]["ece"]))
+    row("seconds per scene", lambda s: fmt(s["seconds_mean"], "{:.1f}"))
+    row("closed loop: docked", lambda s: "{docked} / {n}".format(**s["closed_loop"]) if s.get("closed_loop") else "-")
+    keys = sorted({k for s in summ.values() for k in s["recall_by_bin"]})
+    def found(b):
+        return f"{b['found']}/{b['of']}" if b else "-"
+
+    t.lines.append(f"{'recall by bin':<30}" + "".join(f"{n:>20}" for n in names))
+    for k in keys:
+        row(f"  {k}", lambda s, k=k: found(s["recall_by_bin"].get(k)))
+    return t.text()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sets", default="train,shifted")
+    ap.add_argument("--seeds-train", default=SETS["train"][1])
+    ap.add_argument("--seeds-shifted", default=SETS["shifted"][1])
+    ap.add_argument("--quick", action="store_true", help="8 scenes per set")
+    ap.add_argument("--method", default="em", choices=("em", "rjmcmc"))
+    ap.add_argument("--cache", default=None, help="folder for cached EM fits")
+    ap.add_argument("--target-size", default=None, choices=("auto",),
+                    help="auto: tell the planner each scene's largest box's true dimensions")
+    ap.add_argument("--classifier", default="geometric", choices=("geometric", "learned"),
+                    help="geometric (the default recognition) or learned (the shipped learned patch classifier; EM)")
+    ap.add_argument("--loops", type=int, default=0,
+                    help="also run the closed loop (EM, <= 6 scans) on the first N scenes of each set with a box")
+    ap.add_argument("--json", default=str(ROOT / "reports" / "domain_shift.json"))
+    a = ap.parse_args(argv)
+    cache = Path(a.cache) if a.cache else None
+    if cache:
+        cache.mkdir(parents=True, exist_ok=True)
+    out_path = Path(a.json)
+    report = json.loads(out_path.read_text()) if out_path.exists() else {}
+    report.setdefault("schema", "bayesdock.domain_shift/1")
+    report.setdefault("runs", {})
+    summ = {}
+    for set_name in a.sets.split(","):
+        seeds = parse_seeds(getattr(a, f"seeds_{set_name}"))
+        if a.quick:
+            seeds = seeds[:8]
+        rows = []
+        for s in seeds:
+            r = scene_row(set_name, s, a.method, cache, a.target_size == "auto", classifier=a.classifier)
+            rows.append(r)
+            c = r["counts"]
+            print(f"  {set_name} {s}: k={r['k']} {r['seconds']:.1f}s " + " ".join(
+                f"{k}:{c[k]['tp']}/{c[k]['fp']}/{c[k]['fn']}" for k in metrics.KINDS) +
+                (f" dock {r.get('goal_pos_err_m', math.nan) * 100:.1f} cm {r.get('goal_yaw_err_deg', math.nan):.1f} deg"
+                 if r["dock_found"] else f" no dock ({r['dock_reason']})"), flush=True)
+        name = (f"{a.method}{'+target' if a.target_size else ''}{'+learned' if a.classifier == 'learned' else ''} "
+                f"{set_name}")
+        summ[name] = summarise(rows)
+        if a.loops:
+            loops = []
+            for r in rows:
+                if len(loops) >= a.loops:
+                    break
+                if not r["dockable"]:
+                    continue
+                lr = loop_row(set_name, r["seed"], a.target_size == "auto")
+                loops.append(lr)
+                print(f"  loop {set_name} {r['seed']}: {lr['summary']}", flush=True)
+            docked = sum(lr["docked"] for lr in loops)
+            summ[name]["closed_loop"] = {"n": len(loops), "docked": docked,
+                                         "rate": docked / len(loops) if loops else None,
+                                         "scans_median": float(np.median([lr["scans"] for lr in loops])) if loops else None,
+                                         "max_scans": LOOP_MAX_SCANS, "noise": LOOP_NOISE}
+            rows_loops = loops
+        else:
+            rows_loops = None
+        report["runs"][name] = {"summary": summ[name], "rows": rows, "loops": rows_loops,
+                                "settings": {"method": a.method, "set": set_name, "seeds": seeds,
+                                             "target_size": a.target_size, "classifier": a.classifier}}
+    from bayesdock.result import write_json
+
+    write_json(out_path, report)
+    print(table(summ))
+    print(f"wrote {out_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,97 @@
+"""Recognition from geometry: class probabilities from extents, and the features read off the points."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bayesdock.geometry import component_geometry, geometric_probs, unexplained_gap
+from bayesdock.interpret import face_ends_seen
+from bayesdock.result import LABELS
+
+VIEW = {"azimuth_step": math.radians(0.5), "elevation_step": math.radians(2.0),
+        "elevation_min": math.radians(-15.0), "elevation_max": math.radians(15.0)}
+
+
+def _g(width, height, *, r=3.0, top_seen=True, floor=-0.5, z_bottom=-0.5, thickness=0.015, gap=0.0, fill=0.8):
+    cell_az, cell_el = r * VIEW["azimuth_step"], r * VIEW["elevation_step"]
+    beams = (width / cell_az + 1) * (height / cell_el + 1)
+    return {"width": width, "height": height, "z_bottom": z_bottom, "z_top": z_bottom + height, "top_seen": top_seen,
+            "reach_top": r * math.tan(VIEW["elevation_max"]), "floor_z": floor, "bottom_gap": z_bottom - floor,
+            "bottom_cut": False, "thickness": thickness, "range": r, "cell_az": cell_az, "cell_el": cell_el,
+            "n_points": int(fill * beams), "beams": beams, "fill": fill, "gap": gap}
+
+
+def _p(g, **kw):
+    p = geometric_probs(g, **kw)
+    assert p.shape == (4,) and p.sum() == pytest.approx(1.0) and np.all(p >= 0)
+    return dict(zip(LABELS, p, strict=True))
+
+
+def test_each_class_is_recognised_from_its_shape():
+    assert _p(_g(4.0, 1.3, top_seen=False))["wall"] > 0.9
+    assert _p(_g(0.6, 0.5))["box"] > 0.8
+    assert _p(_g(0.05, 0.7))["leg"] > 0.8
+    assert _p(_g(0.8, 0.4, gap=0.6))["error"] > 0.9  # two things with nothing between them
+    assert _p(_g(0.6, 0.5, thickness=0.15))["error"] > 0.9  # returns spread far across the plane
+
+
+def test_a_box_larger_than_the_old_training_boxes_is_still_a_box():
+    """The learned classifier called a 0.52 x 0.78 m box a wall (issue #8); geometry does not care."""
+    for w, h in ((0.52, 0.78), (0.9, 0.9), (1.1, 1.0)):
+        assert _p(_g(w, h))["box"] > 0.6, (w, h)
+
+
+def test_sizes_outside_the_box_range_are_not_boxes():
+    assert _p(_g(2.5, 1.0))["box"] < 0.1
+    # a target box bigger than the default range widens the class
+    assert _p(_g(1.6, 1.0), box_sides=(0.2, 1.7))["box"] > 0.6
+
+
+def test_a_floating_surface_is_less_likely_a_standing_one():
+    on = _p(_g(0.6, 0.4))
+    off = _p(_g(0.6, 0.4, z_bottom=0.3))
+    assert off["error"] > on["error"] and off["box"] < on["box"]
+
+
+def test_sparse_returns_over_a_large_footprint_are_no_surface():
+    assert _p(_g(0.8, 0.5, fill=0.02))["error"] > 0.9
+    assert _p(_g(0.8, 0.5, fill=0.3))["box"] > 0.8
+
+
+def _ring(az_deg, r=3.0, z=(-0.4, -0.2, 0.0)):
+    a = np.radians(np.asarray(az_deg, float))
+    return np.array([[r * math.cos(t), r * math.sin(t), zz] for t in a for zz in z])
+
+
+def test_unexplained_gap_tells_two_things_from_a_shadowed_surface():
+    left = _ring(np.arange(80.0, 85.0, 0.5))
+    right = _ring(np.arange(95.0, 100.0, 0.5))
+    P = np.vstack([left, right])
+    assert unexplained_gap(P, P, VIEW["azimuth_step"]) > 0.5
+    shadow = _ring(np.arange(85.5, 95.0, 0.5), r=1.5)  # something nearer fills the gap
+    X = np.vstack([P, shadow])
+    assert unexplained_gap(P, X, VIEW["azimuth_step"]) == 0.0
+    # one stray return off the end is no gap
+    stray = np.vstack([left, _ring([95.0], z=(-0.3,))])
+    assert unexplained_gap(stray, stray, VIEW["azimuth_step"]) == 0.0
+
+
+def test_component_geometry_reads_top_and_bottom():
+    P = _ring(np.arange(85.0, 95.0, 0.5), r=3.0, z=np.arange(-0.48, 0.0, 0.1))
+    comp = {"mean": [0.0, 3.0, -0.25], "yaw": 0.0, "a": 0.1, "b": 0.02,
+            "extent": {"along": [-0.26, 0.26], "up": [-0.25, 0.25]}}
+    g = component_geometry(comp, P, VIEW, -0.5, P)
+    assert g["top_seen"] and not g["bottom_cut"] and g["bottom_gap"] == pytest.approx(0.0, abs=1e-9)
+    assert g["width"] == pytest.approx(0.52) and g["height"] == pytest.approx(0.5)
+    tall = dict(comp, mean=[0.0, 3.0, 0.4], extent={"along": [-0.26, 0.26], "up": [-0.9, 0.4]})
+    assert not component_geometry(tall, P, VIEW, -0.5, P)["top_seen"]  # 0.8 m above the sensor at 3 m: out of view
+
+
+def test_face_ends_are_hidden_by_nearer_returns():
+    face = {"center": [0.0, 3.0, -0.25], "yaw": 0.0, "width": 0.52, "height": 0.5, "z_bottom": -0.5, "z_top": 0.0}
+    P = _ring(np.arange(85.0, 95.0, 0.5), r=3.0, z=np.arange(-0.48, 0.0, 0.1))
+    behind = _ring(np.arange(95.0, 97.0, 0.5), r=5.0, z=np.arange(-0.48, 0.0, 0.1))
+    assert face_ends_seen(dict(face), np.vstack([P, behind]), VIEW)
+    nearer = _ring(np.arange(95.2, 97.0, 0.5), r=2.0, z=np.arange(-0.48, 0.0, 0.1))
+    assert not face_ends_seen(dict(face), np.vstack([P, nearer]), VIEW)

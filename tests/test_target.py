@@ -1,0 +1,160 @@
+"""The docking target specification: parsing, the size rule, the planner's use of it, the command line."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from bayesdock.cli import main
+from bayesdock.dock import plan
+from bayesdock.errors import InputError
+from bayesdock.priors import PatchPriors, load_priors
+from bayesdock.target import (MIN_PROBABILITY, TOLERANCE, Target, load_target, parse_size, size_consistency,
+                              target_from_toml)
+
+
+def test_parse_size_takes_three_positive_numbers():
+    assert parse_size("0.6,0.4,0.5") == (0.6, 0.4, 0.5)
+    assert parse_size(" 1 , 2 ,3 ") == (1.0, 2.0, 3.0)
+    for bad in ("0.6,0.4", "a,b,c", "0.6,-0.4,0.5", "0.6,0,0.5", "1,2,inf", "1,2,3,4", ""):
+        with pytest.raises(InputError, match="--target-size"):
+            parse_size(bad)
+
+
+def test_target_validates_its_fields():
+    assert Target().size is None and Target().tolerance == TOLERANCE and Target().min_probability == MIN_PROBABILITY
+    assert Target(size=[0.6, 0.4, 0.5]).size == (0.6, 0.4, 0.5)
+    assert Target(size="0.6,0.4,0.5").size == (0.6, 0.4, 0.5)
+    with pytest.raises(InputError, match="kind"):
+        Target(kind="door")
+    with pytest.raises(InputError, match="--target box"):
+        Target(kind="wall", size=(1, 1, 1))
+    with pytest.raises(InputError, match="min_probability"):
+        Target(min_probability=1.5)
+    with pytest.raises(InputError, match="tolerance"):
+        Target(tolerance=-0.1)
+    t = Target().with_(size=(0.6, 0.4, 0.5), tolerance=None)
+    assert t.size == (0.6, 0.4, 0.5) and t.tolerance == TOLERANCE
+    assert "0.6 x 0.4 x 0.5" in t.rule and "any box" in Target().rule
+
+
+def test_target_table_in_the_priors_file(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text('k_poisson = 3.0\n[target]\nsize = [0.6, 0.4, 0.5]\ntolerance = 0.05\nmin_probability = 0.7\n')
+    t = load_target(p)
+    assert t == Target(size=(0.6, 0.4, 0.5), tolerance=0.05, min_probability=0.7)
+    assert load_priors(p, PatchPriors).k_poisson == 3.0  # the [target] table is not a prior
+    q = tmp_path / "q.toml"
+    q.write_text('[priors]\nk_poisson = 3.0\n')
+    assert load_target(q) is None
+    with pytest.raises(InputError, match="unknown key"):
+        target_from_toml({"target": {"size": [1, 1, 1], "colour": "red"}}, "x.toml")
+    with pytest.raises(InputError, match="x.toml"):
+        target_from_toml({"target": {"size": [1, 1]}}, "x.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[target\n")
+    with pytest.raises(InputError, match="bad.toml"):
+        load_target(bad)
+
+
+def _face(width, height=0.5, *, complete=True, top=True, yaw=0.0, center=(0.0, 2.0, -0.2)):
+    n = (-math.sin(yaw), math.cos(yaw))
+    n = n if n[0] * -center[0] + n[1] * -center[1] >= 0 else (-n[0], -n[1])
+    return {"center": list(center), "yaw": yaw, "normal": [n[0], n[1], 0.0], "width": width, "height": height,
+            "width_complete": complete, "top_seen": top, "n_points": 100, "components": [0]}
+
+
+def _box(*faces, p=0.9, center=(0.0, 2.2, -0.2)):
+    return {"kind": "box", "center": list(center), "yaw": faces[0]["yaw"], "probability": p, "components": [0],
+            "faces": list(faces), "extent": [f["width"] for f in faces] + [max(f["height"] for f in faces)]}
+
+
+def test_size_consistency_reads_seen_widths_as_lower_bounds():
+    t = Target(size=(0.6, 0.4, 0.5), tolerance=0.05)
+    assert size_consistency(_box(_face(0.6)), t)["front_faces"] == [0]
+    d_only = size_consistency(_box(_face(0.4)), t)
+    assert d_only["consistent"] and d_only["front_faces"] == []
+    wrong = size_consistency(_box(_face(0.9)), t)
+    assert not wrong["consistent"] and "fits neither" in wrong["why"]
+    # a face seen in part may be narrower than its side, not wider
+    assert size_consistency(_box(_face(0.3, complete=False)), t)["consistent"]
+    assert not size_consistency(_box(_face(0.3, complete=True)), t)["consistent"]
+    # the height: exact where the top is seen, a lower bound where it is not
+    assert not size_consistency(_box(_face(0.6, height=0.3, top=True)), t)["consistent"]
+    assert size_consistency(_box(_face(0.6, height=0.3, top=False)), t)["consistent"]
+    assert not size_consistency(_box(_face(0.6, height=0.8, top=False)), t)["consistent"]
+    # two faces: W and D in either order
+    two = _box(_face(0.4), _face(0.6, yaw=math.pi / 2, center=(0.3, 2.2, -0.2)))
+    assert size_consistency(two, t)["front_faces"] == [1]
+    assert not size_consistency(_box(_face(0.6), _face(0.6, yaw=math.pi / 2)), t)["consistent"]
+
+
+def test_planner_docks_at_the_w_face_and_refuses_a_decoy():
+    w_face = _face(0.6, yaw=math.pi / 2, center=(0.3, 2.2, -0.2))
+    target = _box(_face(0.4), w_face, p=0.8)
+    decoy = _box(_face(0.9), p=0.95, center=(-1.5, 2.0, -0.2))
+    objs = [decoy, target]
+    d = plan(objs, target=Target(size=(0.6, 0.4, 0.5)))
+    assert d["found"] and d["object"] == 1
+    assert d["face"]["width"] == pytest.approx(0.6)
+    assert "0.6 x 0.4 x 0.5" in d["rule"]
+    assert objs[0]["target"]["consistent"] is False and objs[1]["target"]["consistent"] is True
+    # without a size the more probable box (the decoy) is docked at
+    d = plan([_box(_face(0.9), p=0.95, center=(-1.5, 2.0, -0.2)), _box(_face(0.4), p=0.8)], target="box")
+    assert d["found"] and d["object"] == 0 and "any box" in d["rule"]
+    # only a decoy: refused, and the refusal names the rule and why
+    r = plan([_box(_face(0.9), p=0.95)], target=Target(size=(0.6, 0.4, 0.5)))
+    assert not r["found"] and "consistent with the target" in r["reason"] and "fits neither" in r["reason"]
+    # the front not seen: refused with that reason
+    r = plan([_box(_face(0.4), p=0.95)], target=Target(size=(0.6, 0.4, 0.5)))
+    assert not r["found"] and "front face" in r["reason"]
+
+
+def test_min_probability_is_the_refusal_threshold():
+    objs = [_box(_face(0.6), p=0.6)]
+    assert plan(objs, target=Target())["found"]
+    r = plan(objs, target=Target(min_probability=0.7))
+    assert not r["found"] and "--min-probability" in r["reason"] and r["probability"] == pytest.approx(0.6)
+    assert not plan(objs, min_probability=0.9)["found"]
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--target-size", "1,2"], "--target-size"),
+    (["--target-size", "0.5,0.4,0.5", "--target", "wall"], "--target box"),
+    (["--min-probability", "1.5"], "--min-probability"),
+    (["--target-tolerance", "-1"], "--target-tolerance"),
+])
+def test_cli_rejects_a_bad_target_with_one_line(tmp_path, capsys, args, msg):
+    scan = tmp_path / "s.npz"
+    np.savez(scan, points=np.random.default_rng(0).normal(size=(50, 3)))
+    out = tmp_path / "r.json"
+    rc = main(["fit", str(scan), "--method", "em", "--out", str(out), *args])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and msg in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_fit_with_a_target_size_docks_at_the_right_box_only(tmp_path, capsys):
+    """box-wall: one 0.5 x 0.4 x 0.5 box; its size docks, a decoy size is refused (exit 0, found false)."""
+    scan = tmp_path / "s.npz"
+    assert main(["simulate", "--scene", "box-wall", "--out", str(scan)]) == 0
+    ok, bad = tmp_path / "ok.json", tmp_path / "bad.json"
+    assert main(["fit", str(scan), "--method", "em", "--target-size", "0.5,0.4,0.5", "--out", str(ok)]) == 0
+    assert main(["fit", str(scan), "--method", "em", "--target-size", "0.9,0.9,0.9", "--out", str(bad)]) == 0
+    capsys.readouterr()
+    r_ok, r_bad = json.loads(ok.read_text()), json.loads(bad.read_text())
+    assert r_ok["dock"]["found"] and r_ok["dock"]["target_spec"]["size"] == [0.5, 0.4, 0.5]
+    box = r_ok["objects"][r_ok["dock"]["object"]]
+    assert box["kind"] == "box" and box["target"]["consistent"]
+    assert not r_bad["dock"]["found"] and "0.9 x 0.9 x 0.9" in r_bad["dock"]["reason"]
+    # the same with the [target] table of a priors file
+    pri = tmp_path / "p.toml"
+    pri.write_text("[target]\nsize = [0.9, 0.9, 0.9]\n")
+    again = tmp_path / "again.json"
+    assert main(["fit", str(scan), "--method", "em", "--priors", str(pri), "--out", str(again)]) == 0
+    assert not json.loads(again.read_text())["dock"]["found"]
+    # the command line's size wins over the file's
+    assert main(["fit", str(scan), "--method", "em", "--priors", str(pri), "--target-size", "0.5,0.4,0.5",
+                 "--out", str(again)]) == 0
+    assert json.loads(again.read_text())["dock"]["found"]
