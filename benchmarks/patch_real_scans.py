@@ -16,7 +16,8 @@ within 3 deg, centre within 0.15 m of its line) and hold at least 5 % of its poi
 of its points those hold.  A main wall comes out *as one component* when one patch holds at least
 70 % of its points, *as its visible runs* when several do between them and no two of them overlap
 along the wall by more than 0.3 m (a wall cut by a doorway or by an occluder in front is seen in
-runs).  Writes ``reports/patch_real_scans.json``.
+runs).  Also what the planner made of each frame (``dock``: the box docked at, its size, range and
+probability, or the refusal's reason).  Writes ``reports/patch_real_scans.json``.
 """
 
 from __future__ import annotations
@@ -102,7 +103,24 @@ def run(name, path, method, max_points, chains, sweeps, seed=0):
             "ess_log_lik": d.get("ess_log_lik"), "k_chain_modes": d.get("k_chain_modes"),
             "seconds": float(d["seconds"]), "preprocess_seconds": round(t_pre, 2),
             "timings": d.get("timings"), "walls": rows,
-            "objects": [{"kind": o["kind"], "probability": round(o["probability"], 3)} for o in res["objects"]]}
+            "objects": [{"kind": o["kind"], "probability": round(o["probability"], 3),
+                         "extent": [round(v, 2) for v in o.get("extent") or []],
+                         "range": round(math.hypot(*o["center"][:2]), 2)} for o in res["objects"]],
+            "dock": _dock_summary(res)}
+
+
+def _dock_summary(res) -> dict:
+    """What the planner made of the frame: the target docked at (kind, size, range, probability) or why not."""
+    d = res["dock"]
+    out = {"found": bool(d["found"]), "reason": d.get("reason"), "rule": d.get("rule")}
+    if d["found"]:
+        o = res["objects"][d["object"]]
+        g = d["goal"]
+        out.update(probability=round(float(d["probability"]), 3), kind=o["kind"],
+                   extent=[round(v, 2) for v in o.get("extent") or []],
+                   face_width=round(float((d.get("face") or {}).get("width") or 0.0), 2),
+                   face_range=round(math.hypot(*(d.get("face") or {}).get("center", g and [g["x"], g["y"]])[:2]), 2))
+    return out
 
 
 def main(argv=None) -> int:

@@ -211,3 +211,30 @@ def test_a_broken_pipeline_stage_still_scores_the_em_planes(tmp_path, monkeypatc
     em = doc["methods"]["em"]
     assert em["status"] == "partial" and "classifier being rewritten" in em["reason"]
     assert em["summary"]["n_ok"] == 1 and em["summary"]["object"] is None
+
+
+def test_calibration_scores_known_cases():
+    from benchmarks.domain_shift import calibration
+
+    perfect = calibration(np.array([0.0, 0.0, 1.0, 1.0]), np.array([0, 0, 1, 1]))
+    assert perfect["brier"] == 0.0 and perfect["ece"] == 0.0
+    # p = 0.8 everywhere, 8 of 10 true: calibrated (ECE 0), Brier 0.16
+    c = calibration(np.full(10, 0.8), np.array([1] * 8 + [0] * 2))
+    assert c["ece"] == pytest.approx(0.0) and c["brier"] == pytest.approx(0.16)
+    # p = 0.9 everywhere, half true: ECE 0.4
+    assert calibration(np.full(4, 0.9), np.array([1, 0, 1, 0]))["ece"] == pytest.approx(0.4)
+    assert calibration(np.zeros(0), np.zeros(0))["n"] == 0
+
+
+def test_domain_shift_scores_a_scene_and_its_summary():
+    from benchmarks import domain_shift as ds
+
+    row = ds.scene_row("train", 5003, "em", None, False)
+    assert set(row["counts"]) == set(metrics.KINDS) and row["truths"]
+    assert all(0.0 <= p <= 1.0 and y in (0, 1) for p, y in row["calibration"])
+    s = ds.summarise([row])
+    assert s["n_scenes"] == 1 and "calibration" in s and s["dock"]["scenes_with_dockable_box"] == row["dockable"]
+    if row["dockable"] and row.get("goal_pos_err_m") is not None:
+        assert s["dock"]["success"] == int(row["goal_pos_err_m"] <= ds.DOCK_TOL_M
+                                           and row["goal_yaw_err_deg"] <= ds.DOCK_TOL_DEG)
+    assert "F1 box" in ds.table({"one": s})

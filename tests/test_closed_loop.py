@@ -195,3 +195,15 @@ def test_a_partly_hidden_face_at_the_goal_does_not_send_the_robot_back(monkeypat
     _FakePerception(monkeypatch, perturb=unconfirmed)
     r = run_closed_loop("box-wall", seed=7)
     assert not r["steps"][2]["truncated_view"] and r["steps"][2]["phase"] == "stage"
+
+
+def test_the_shifted_world_is_the_simulators_shifted_scene():
+    """The closed loop on ``"shifted"`` scans the same scene with the same sensor as simulate("shifted")."""
+    from sim import simulate
+    from sim.closed_loop import _scene
+    from sim.lidar import DEFAULT_POSE, scan
+
+    world, cfg = _scene("shifted", 6003)
+    ref = simulate("shifted", 6003)
+    again = scan(world, DEFAULT_POSE, cfg, np.random.default_rng([6003, 0x51D]))
+    np.testing.assert_array_equal(again.points, ref.points)
