@@ -1654,7 +1654,7 @@ def find_horizontal_surface(
     min_fraction: float = 0.01,
     min_count: int = 15,
     contrast: float = 3.0,
-    beyond_fraction: float = 0.05,
+    beyond_fraction: float = 0.02,
     min_offset: float = 0.10,
     max_tilt_deg: float = 8.0,
     min_extent: float = 0.25,
@@ -1680,7 +1680,10 @@ def find_horizontal_surface(
        them, have at most ``beyond_fraction`` of all points below them and lie
        at least ``min_offset`` below the sensor (z = 0).  The fullest wins.
     3. A plane ``z = a x + b y + c`` is fitted to its points (least squares,
-       trimmed three times); it must tilt less than ``max_tilt_deg``.
+       trimmed three times); it must tilt less than ``max_tilt_deg``, and at most
+       ``beyond_fraction`` of all points may lie more than ``2 half_thickness`` (5 cm at
+       least) beyond it (a tilted fit to one scan line has the walls below it, a box's top
+       the box's faces).
     4. The surface's half-thickness: from the plane toward the room, the first
        1 cm shell whose density is at most twice the background density (0.15-0.45 m
        into the room), at least 2 cm, at most ``max_thickness``.
@@ -1764,6 +1767,11 @@ def find_horizontal_surface(
         return {"found": False, "reason": f"densest level tilts {tilt:.1f} deg"}
     # d > 0: toward the room
     d = z - (points[:, 0] * coef[0] + points[:, 1] * coef[1] + coef[2])
+    # nothing lies beyond a floor: a tilted fit to one scan line, or a box's top, has the walls or the
+    # box's faces below it
+    past = float(np.mean(d < -max(2.0 * half_thickness, 0.05)))
+    if past > beyond_fraction:
+        return {"found": False, "reason": f"{past:.0%} of the points lie beyond the fitted plane"}
     step = 0.01
     ds = np.sort(d)
     cnt = np.diff(np.searchsorted(ds, np.arange(0.0, max_thickness + step / 2, step)))

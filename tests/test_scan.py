@@ -1060,3 +1060,19 @@ def test_random_zip_members_only_input_error(tmp_path, data):
     with zipfile.ZipFile(path, "w") as zf:
         zf.writestr("points.npy", data)
     _load_quietly(path)
+
+
+def test_a_box_top_is_not_taken_for_the_floor():
+    """A sparse sensor that sees no floor but a low box's top: the top must not become the floor
+    (it would remove the box's faces below it; found on shifted scene 6050)."""
+    from bayesdock.scan import Scan, preprocess
+    from sim import simulate
+
+    sc = simulate("shifted", 6050)
+    pre = preprocess(Scan(sc.points), lattice_aware=True)
+    assert not pre.diagnostics["floor"]["found"]
+    assert pre.diagnostics["removed"]["below_floor"] == 0
+    box = sc.labels == 1
+    assert box.sum() > 40  # the box's returns are all still there
+    kept = {tuple(p) for p in np.round(pre.points, 9)}
+    assert sum(tuple(p) in kept for p in np.round(sc.points[box], 9)) >= 0.9 * box.sum()
