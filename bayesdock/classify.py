@@ -460,26 +460,31 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
 
 
 def classify_components(points, components: list[dict], labels=None, *, classifier: Classifier | None = None,
-                        sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None, box_sides=None):
+                        sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None, box_sides=None,
+                        previous=None):
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
 
     ``labels`` (per point, -1 junk) are computed from the components when not given.  Patches
     are labelled from their geometry (:mod:`bayesdock.geometry`; ``box_sides`` the box class's
     side range) unless a ``classifier`` is given; Gaussian components by the learned classifier.
+    ``previous``: the last scan's components carried into this frame; their class probabilities
+    are the matching components' priors (:func:`bayesdock.geometry.previous_class_prior`).
     """
     X = np.asarray(points, dtype=float)
     if not components:
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
-    if classifier is None and family_of(components) == "patch":
-        from bayesdock.geometry import classify_geometric
+    from bayesdock.geometry import classify_geometric, previous_class_prior, with_class_prior
 
-        return classify_geometric(X, components, labels, diagnostics, box_sides=box_sides), labels
+    prior = previous_class_prior(components, previous)
+    if classifier is None and family_of(components) == "patch":
+        P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides)
+        return with_class_prior(P, prior), labels
     clf = classifier or load_classifier(family=family_of(components))
     P = clf.predict_proba(features_of(X, components, labels, diagnostics, sensor))
     order = [clf.labels.index(c) for c in LABELS]
-    return P[:, order], labels
+    return with_class_prior(P[:, order], prior), labels
 
 
 def _probs_dict(p):
@@ -487,7 +492,7 @@ def _probs_dict(p):
 
 
 def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None = None,
-                 sensor: dict | None = None, box_sides=None) -> dict:
+                 sensor: dict | None = None, box_sides=None, previous=None) -> dict:
     """Fill ``label`` and ``label_probs`` of every component of a result, in place.
 
     For ``posterior=None`` (EM) from ``res["components"]`` alone; for a
@@ -498,7 +503,8 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
     comps = res.get("components") or []
     diag = res.get("diagnostics", {})
     P, lab = classify_components(X, comps, classifier=classifier, sensor=sensor,
-                                 junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides)
+                                 junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides,
+                                 previous=previous)
     method = "em"
     models = _model_set(posterior)
     if models and comps:
@@ -506,7 +512,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         wsum = np.zeros(len(comps))
         for w, mcomps, mjunk in models:
             Pm, labm = classify_components(X, mcomps, classifier=classifier, sensor=sensor, junk_weight=mjunk,
-                                           diagnostics=diag, box_sides=box_sides)
+                                           diagnostics=diag, box_sides=box_sides, previous=previous)
             for j in range(len(comps)):
                 sel = lab == j
                 if not sel.any():

@@ -56,7 +56,7 @@ from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
 __all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
-           "GEOMETRIC_FEATURES"]
+           "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
                       "range")
@@ -300,3 +300,51 @@ def classify_geometric(points, components: list[dict], labels, diagnostics=None,
         g = component_geometry(c, X[labels == j], view, floor, X)
         out[j] = geometric_probs(g, box_sides or BOX_SIDES)
     return out
+
+
+#: a previous scan's class probabilities enter as the prior with this weight (the rest: CLASS_PRIOR),
+#: so that one scan's labels can still be overturned by the next one's geometry
+PREVIOUS_WEIGHT = 0.8
+#: a component is the previous scan's when its centre lies this close horizontally (m) and its yaw this
+#: close (deg) to a previous component carried into this frame by odometry
+PREVIOUS_MATCH_M, PREVIOUS_MATCH_DEG = 0.35, 15.0
+
+
+def previous_class_prior(components: list[dict], previous: list[dict] | None) -> np.ndarray | None:
+    """Class priors (K, 4) for components from the previous scan's (priors from previous scans, paper §3).
+
+    ``previous``: the last scan's components carried into this frame (with their ``label_probs``).
+    A component that matches one (centre within :data:`PREVIOUS_MATCH_M`, yaw within
+    :data:`PREVIOUS_MATCH_DEG`) gets ``PREVIOUS_WEIGHT * p_prev + (1 - PREVIOUS_WEIGHT) * CLASS_PRIOR``,
+    the others :data:`CLASS_PRIOR`.  None when nothing matches.
+    """
+    prev = [c for c in (previous or []) if c.get("label_probs")]
+    if not prev or not components:
+        return None
+    base = np.array([CLASS_PRIOR[c] for c in LABELS])
+    out = np.tile(base, (len(components), 1))
+    hit = False
+    for j, c in enumerate(components):
+        mu = np.asarray(c["mean"][:2], float)
+        best, best_d = None, math.inf
+        for q in prev:
+            d = float(np.linalg.norm(mu - np.asarray(q["mean"][:2], float)))
+            dy = abs(((float(c["yaw"]) - float(q["yaw"])) + math.pi / 2) % math.pi - math.pi / 2)
+            if d <= PREVIOUS_MATCH_M and math.degrees(dy) <= PREVIOUS_MATCH_DEG and d < best_d:
+                best, best_d = q, d
+        if best is not None:
+            pp = np.array([float(best["label_probs"].get(k, 0.0)) for k in LABELS])
+            if pp.sum() > 0:
+                out[j] = PREVIOUS_WEIGHT * pp / pp.sum() + (1.0 - PREVIOUS_WEIGHT) * base
+                hit = True
+    return out if hit else None
+
+
+def with_class_prior(P: np.ndarray, prior: np.ndarray | None) -> np.ndarray:
+    """Class probabilities (K, 4) computed under :data:`CLASS_PRIOR`, re-weighted to per-component priors."""
+    if prior is None:
+        return P
+    base = np.array([CLASS_PRIOR[c] for c in LABELS])
+    Q = np.asarray(P, float) * (np.asarray(prior, float) / base)
+    z = Q.sum(axis=1, keepdims=True)
+    return np.where(z > 0, Q / np.where(z > 0, z, 1.0), P)

@@ -533,11 +533,12 @@ def _geometries(X, comps, lab, diag):
     return [component_geometry(c, X[lab == j], view, floor, X) for j, c in enumerate(comps)], view
 
 
-def objects_into_result(res: dict, X, posterior=None, *, max_box_face: float = MAX_BOX_FACE) -> dict:
+def objects_into_result(res: dict, X, posterior=None, *, max_box_face: float = MAX_BOX_FACE, previous=None) -> dict:
     """Fill ``res["objects"]`` (and ``diagnostics["interpret"]``) in place.
 
     Needs the components' ``label_probs`` (:func:`bayesdock.classify.label_result`).
     ``max_box_face``: the widest run that may be a box face (m; a target size may raise it).
+    ``previous``: the last scan's components in this frame (class priors of the model set's models).
     """
     from bayesdock.classify import _model_set, assign_points, classify_components
 
@@ -558,7 +559,8 @@ def objects_into_result(res: dict, X, posterior=None, *, max_box_face: float = M
         model_faces = [[] for _ in objs]
         box_sides = (BOX_SIDES[0], max(BOX_SIDES[1], max_box_face - 0.1))
         for w, mcomps, mjunk in models:
-            Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides)
+            Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
+                                           previous=previous)
             gm = _geometries(X, mcomps, labm, diag)
             om, _ = scene_objects(X, mcomps, Pm, labm, gm[0] if gm else None, max_box_face)
             for i, k in enumerate(match_objects(objs, om)):

@@ -255,7 +255,7 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
-    _interpret(res, X, posterior, standoff, target, prefer_goal)
+    _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -303,12 +303,15 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
     return res
 
 
-def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_size=None, classifier=None):
+def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_size=None, classifier=None,
+               previous=None):
     """Classifier, objects and dock planner.
 
     ``target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
     A target box larger than the recognition's box sides widens the box class to it.  ``classifier``:
     a learned :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
+    ``previous``: the last scan's components carried into this frame: their class probabilities are
+    the priors of the components they match (priors from previous scans).
     """
     from bayesdock import classify, dock, interpret
     from bayesdock.target import BOX_SIDES, Target
@@ -322,8 +325,8 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
         box_sides = (min(BOX_SIDES[0], min(tg.size) - tg.tolerance), max(BOX_SIDES[1], big))
         max_face = max(max_face, max(tg.size[:2]) + tg.tolerance + 0.1)
     classify.label_result(res, X, posterior, box_sides=None if box_sides == BOX_SIDES else box_sides,
-                          classifier=classifier)
-    interpret.objects_into_result(res, X, posterior, max_box_face=max_face)
+                          classifier=classifier, previous=previous)
+    interpret.objects_into_result(res, X, posterior, max_box_face=max_face, previous=previous)
     dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
 
 

@@ -65,7 +65,8 @@ def _intended_pose_in_old_frame(command):
 
 
 def move_components(components, command):
-    """Carry components (mean, yaw, a, b) into the frame the robot believes it is in after ``command``."""
+    """Carry components (mean, yaw, a, b; a patch's extent, t and weight; the class probabilities) into the
+    frame the robot believes it is in after ``command``."""
     from sim.scene import world_to_robot
 
     pose = _intended_pose_in_old_frame(command)
@@ -76,6 +77,8 @@ def move_components(components, command):
         moved = {"mean": m.tolist(), "yaw": float(np.mod(c["yaw"] - dyaw, math.pi)), "a": c["a"], "b": c["b"]}
         if c.get("family") == "patch":  # a patch keeps its extents, thickness and weight (the frame moves, not they)
             moved.update({k: c[k] for k in ("family", "extent", "t", "weight") if k in c})
+        if c.get("label_probs"):  # what it was taken for: the prior of what matches it next scan
+            moved["label_probs"] = dict(c["label_probs"])
         out.append(moved)
     return out
 

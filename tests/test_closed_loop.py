@@ -66,9 +66,9 @@ class _FakePerception:
         self.poses = []
         self.perturb = perturb
 
-        def scan(world, pose, rng, standoff):
+        def scan(world, pose, rng, standoff, config=None):
             self.poses.append(tuple(pose))
-            return real_scan(world, pose=pose, rng=rng, standoff=standoff)
+            return real_scan(world, pose=pose, config=config, rng=rng, standoff=standoff)
 
         monkeypatch.setattr(cl, "lidar_scan", scan)
         monkeypatch.setattr("bayesdock.pipeline.fit_scan", self.fit)

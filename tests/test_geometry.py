@@ -95,3 +95,23 @@ def test_face_ends_are_hidden_by_nearer_returns():
     assert face_ends_seen(dict(face), np.vstack([P, behind]), VIEW)
     nearer = _ring(np.arange(95.2, 97.0, 0.5), r=2.0, z=np.arange(-0.48, 0.0, 0.1))
     assert not face_ends_seen(dict(face), np.vstack([P, nearer]), VIEW)
+
+
+def test_a_previous_scans_labels_are_the_prior_of_what_matches_them():
+    from bayesdock.geometry import CLASS_PRIOR, previous_class_prior, with_class_prior
+
+    comps = [{"mean": [0.0, 1.0, 0.0], "yaw": 0.0}, {"mean": [2.0, 3.0, 0.0], "yaw": 1.0}]
+    prev = [{"mean": [0.1, 1.05, 0.0], "yaw": 0.05, "label_probs": {"wall": 0.02, "box": 0.95, "leg": 0.02,
+                                                                     "error": 0.01}}]
+    pr = previous_class_prior(comps, prev)
+    base = [CLASS_PRIOR[c] for c in LABELS]
+    assert pr[0][LABELS.index("box")] > 0.7 and np.allclose(pr[1], base)
+    # a tall face near the sensor: the geometry alone leans to a wall, the previous scan's box wins
+    P = np.array([[0.8, 0.18, 0.0, 0.02], [0.8, 0.18, 0.0, 0.02]])
+    Q = with_class_prior(P, pr)
+    assert Q[0, LABELS.index("box")] > 0.6 and np.allclose(Q[1], P[1])
+    assert np.allclose(Q.sum(axis=1), 1.0)
+    # nothing matches (too far, or turned): no prior
+    assert previous_class_prior(comps, [dict(prev[0], mean=[1.0, 1.0, 0.0])]) is None
+    assert previous_class_prior(comps, [dict(prev[0], yaw=0.6)]) is None
+    assert with_class_prior(P, None) is P
