@@ -7,8 +7,10 @@ training set, each read off the component's edges (a patch's, or a Gaussian's un
 equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
 
 =================  ==========================================================================
-``width``           seen extent along the plane (m)
-``height``          seen extent up (m)
+``width``           seen extent along the plane (m): the component's edges, cut back to its
+                    returns' span plus half a lattice cell at each end (a stray return or two
+                    past a gap of more than four cells does not count)
+``height``          seen extent up (m), likewise
 ``top_seen``        the top edge lies inside the field of view: below the highest channel's
                     reach at the component's range by more than one ring (walls rise out of
                     view, boxes and legs end inside it)
@@ -163,6 +165,20 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
     return lost / span
 
 
+def _trimmed_range(v: np.ndarray, cell: float):
+    """(lo, hi) of values ``v`` without up to two stray ones at either end (cut off by a gap > 4 cells)."""
+    v = np.sort(np.asarray(v, float))
+    n = v.size
+    lo, hi = 0, n - 1
+    gap = max(GAP_CELLS * cell, 0.05)
+    for _ in range(2):
+        if hi - lo >= 4 and v[lo + 1] - v[lo] > gap:
+            lo += 1
+        if hi - lo >= 4 and v[hi] - v[hi - 1] > gap:
+            hi -= 1
+    return float(v[lo]), float(v[hi])
+
+
 def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | None, X=None) -> dict:
     """The geometric features of one component (:data:`GEOMETRIC_FEATURES`) and the cell sizes at its range.
 
@@ -176,10 +192,23 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
     z_bot, z_top = float(mu[2] + dlo), float(mu[2] + dhi)
     reach_top = r * math.tan(view["elevation_max"])
     reach_bot = r * math.tan(view["elevation_min"])
-    top_seen = bool(z_top < reach_top - 1.0 * cell_el)
     P = np.asarray(P, float).reshape(-1, 3)
     th = float(comp["yaw"])
     nrm = np.array([-math.sin(th), math.cos(th)])
+    if P.shape[0] >= 3:
+        # the edges no wider than the returns (plus a cell): a stray return or two the component took
+        # in must not stretch a leg into a box face
+        d = np.array([math.cos(th), math.sin(th)])
+        t_lo, t_hi = _trimmed_range((P[:, :2] - mu[:2]) @ d, cell_az)
+        lo, hi = max(lo, t_lo - 0.5 * cell_az), min(hi, t_hi + 0.5 * cell_az)
+        zl, zh = _trimmed_range(P[:, 2], cell_el)
+        z_bot, z_top = max(z_bot, zl - 0.5 * cell_el), min(z_top, zh + 0.5 * cell_el)
+        if hi <= lo:
+            lo, hi = t_lo - 0.5 * cell_az, t_hi + 0.5 * cell_az
+        if z_top <= z_bot:
+            z_bot, z_top = zl - 0.5 * cell_el, zh + 0.5 * cell_el
+        dlo, dhi = z_bot - float(mu[2]), z_top - float(mu[2])
+    top_seen = bool(z_top < reach_top - 1.0 * cell_el)
     if P.shape[0] > 2:
         thick = float(np.std((P[:, :2] - mu[:2]) @ nrm))
     elif "t" in comp:

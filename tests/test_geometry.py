@@ -83,9 +83,21 @@ def test_component_geometry_reads_top_and_bottom():
             "extent": {"along": [-0.26, 0.26], "up": [-0.25, 0.25]}}
     g = component_geometry(comp, P, VIEW, -0.5, P)
     assert g["top_seen"] and not g["bottom_cut"] and g["bottom_gap"] == pytest.approx(0.0, abs=1e-9)
-    assert g["width"] == pytest.approx(0.52) and g["height"] == pytest.approx(0.5)
+    # the edges, cut back to the returns' span plus half a cell at each end
+    c = g["cell_az"]
+    expect = min(0.26, P[:, 0].max() + c / 2) - max(-0.26, P[:, 0].min() - c / 2)
+    ce = g["cell_el"]
+    expect_h = min(0.0, P[:, 2].max() + ce / 2) - max(-0.5, P[:, 2].min() - ce / 2)
+    assert g["width"] == pytest.approx(expect) and g["height"] == pytest.approx(expect_h)
+    stray = np.vstack([P, [[0.9, 3.0, -0.3]]])  # one return 0.6 m past the end does not widen it
+    wide = dict(comp, extent={"along": [-0.26, 0.95], "up": [-0.25, 0.25]})
+    assert component_geometry(wide, stray, VIEW, -0.5, stray)["width"] == pytest.approx(
+        P[:, 0].max() + c / 2 - max(-0.26, P[:, 0].min() - c / 2))
     tall = dict(comp, mean=[0.0, 3.0, 0.4], extent={"along": [-0.26, 0.26], "up": [-0.9, 0.4]})
-    assert not component_geometry(tall, P, VIEW, -0.5, P)["top_seen"]  # 0.8 m above the sensor at 3 m: out of view
+    Pt = _ring(np.arange(85.0, 95.0, 0.5), r=3.0, z=np.arange(-0.48, 0.8, 0.1))  # up to the top ring's reach
+    assert not component_geometry(tall, Pt, VIEW, -0.5, Pt)["top_seen"]  # 0.8 m above the sensor at 3 m
+    # returns that end well below the patch's top: the top is where they end, in view
+    assert component_geometry(tall, P, VIEW, -0.5, P)["top_seen"]
 
 
 def test_face_ends_are_hidden_by_nearer_returns():
