@@ -137,7 +137,10 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     or when, after a final approach or a correction, the scan no longer
     shows the face it was docking at (a low box passes under the LIDAR's
     lowest line at the goal; a different face or no box there is no reason
-    to leave the pose odometry says is the goal).
+    to leave the pose odometry says is the goal).  When the target is out of
+    view already at the staging pose (a high sensor with a narrow field of view
+    over a low box), the goal of the last plan, carried by odometry, is
+    approached (``by_odometry`` in the step's record).
 
     Returns
     -------
@@ -211,6 +214,21 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             docked_belief = True
             stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
             break
+        if not d["found"] and last_phase == "stage" and prev_goal is not None:
+            # at the staging pose the target is out of view (a low box passes under the lowest beam
+            # of a high sensor): the goal the last scan gave, carried by odometry, still holds --
+            # make the final approach to it
+            ap = approach(prev_goal, stage_distance=stage_distance, near_lateral=near_lateral)
+            if ap["phase"] == "final":
+                cmd = ap["command"]
+                rec.update(reason=d.get("reason"), command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
+                steps.append(rec)
+                pose = execute(pose, cmd, rng, noise)
+                last_phase = "final"
+                prev_goal = move_goal(prev_goal, cmd)
+                previous = move_components(previous or [], cmd)
+                views.carry(lambda g, c=cmd: move_goal(g, c))
+                continue
         if not d["found"]:
             rec["reason"] = d.get("reason")
             steps.append(rec)

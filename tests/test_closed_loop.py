@@ -115,6 +115,18 @@ def test_box_out_of_sight_at_the_goal_stops_there(monkeypatch):
     assert r["final_pose"] == r["steps"][-1]["pose"]
 
 
+def test_box_out_of_sight_at_the_staging_pose_is_approached_by_odometry(monkeypatch):
+    # a high sensor over a low box: from the staging pose on the box is below the lowest beam; the
+    # last plan's goal, carried by odometry, is approached all the same
+    from bayesdock.dock import STAGE_DISTANCE
+
+    _FakePerception(monkeypatch, perturb=lambda n, g, dist: None if dist < STAGE_DISTANCE + 0.2 else g)
+    r = run_closed_loop("box-wall", seed=4)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    assert r["steps"][1].get("by_odometry") and r["steps"][1]["phase"] == "final"
+    assert r["scans"] == 3 and "odometry" in r["stop_reason"]
+
+
 def test_another_face_after_the_final_approach_is_not_driven_to(monkeypatch):
     def perturb(n, g, dist):
         # after the final approach the fit's best face is another one, 0.9 m away, not the
