@@ -372,6 +372,7 @@ def main(argv=None) -> int:
                     help="auto: tell the planner each scene's largest box's true dimensions")
     ap.add_argument("--classifier", default="geometric", choices=("geometric", "learned"),
                     help="geometric (the default recognition) or learned (the shipped learned patch classifier; EM)")
+    ap.add_argument("--tag", default="", help="appended to the runs' names in the JSON (e.g. the seeds)")
     ap.add_argument("--loops", type=int, default=0,
                     help="also run the closed loop (EM, <= 6 scans) on the first N scenes of each set with a box")
     ap.add_argument("--json", default=str(ROOT / "reports" / "domain_shift.json"))
@@ -398,7 +399,7 @@ def main(argv=None) -> int:
                 (f" dock {r.get('goal_pos_err_m', math.nan) * 100:.1f} cm {r.get('goal_yaw_err_deg', math.nan):.1f} deg"
                  if r["dock_found"] else f" no dock ({r['dock_reason']})"), flush=True)
         name = (f"{a.method}{'+target' if a.target_size else ''}{'+learned' if a.classifier == 'learned' else ''} "
-                f"{set_name}")
+                f"{set_name}{(' ' + a.tag) if a.tag else ''}")
         summ[name] = summarise(rows)
         if a.loops:
             loops = []
