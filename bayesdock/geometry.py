@@ -224,6 +224,8 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
             "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
             "bottom_gap": None if floor_z is None else float(z_bot - floor_z), "bottom_cut": bool(bottom_cut),
             "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),
+            "ends": [[float(mu[0] + lo * math.cos(th)), float(mu[1] + lo * math.sin(th))],
+                     [float(mu[0] + hi * math.cos(th)), float(mu[1] + hi * math.sin(th))]],
             "n_points": int(P.shape[0])}
 
 

@@ -157,10 +157,11 @@ def _piece_geometry(P, keep, d, S=None):
         float(z.min()), float(z.max()))
     cxy = m + 0.5 * (t_lo + t_hi) * d + off * n
     sd_r = float(np.std(r))
+    kept = (m + float(t[0]) * d, m + float(t[-1]) * d)  # the outermost inliers, gaps or not
     return {"m": m, "d": d, "n": n, "t_lo": t_lo, "t_hi": t_hi, "off": off,
             "center": np.array([cxy[0], cxy[1], 0.5 * (z_lo + z_hi)]),
             "yaw": float(wrap_yaw(math.atan2(d[1], d[0]))), "width": t_hi - t_lo, "z_lo": z_lo, "z_hi": z_hi,
-            "n_points": int(keep.sum()), "S": S, "sd_r": sd_r, "spacing": spacing, "keep": keep,
+            "n_points": int(keep.sum()), "S": S, "sd_r": sd_r, "spacing": spacing, "keep": keep, "kept": kept,
             "sum_t2": float(np.sum(((xy[keep] - m) @ d) ** 2))}
 
 
@@ -253,6 +254,7 @@ def _face_dict(p, comps):
     sd_off, sd_yaw, sd_along = _line_sd(p)
     return {"center": [float(v) for v in p["center"]], "yaw": p["yaw"],
             "normal": [float(p["n"][0]), float(p["n"][1]), 0.0], "width": float(p["width"]),
+            "kept_ends": [[float(v) for v in e] for e in p["kept"]] if "kept" in p else None,
             "height": float(p["z_hi"] - p["z_lo"]), "n_points": p["n_points"], "components": sorted(comps),
             "sd_offset": sd_off, "sd_yaw": sd_yaw, "sd_along": sd_along}
 
@@ -377,18 +379,41 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     if geoms is not None:
         for o in objects:
             for f in o.get("faces") or []:
-                _face_edges(f, [geoms[j] for j in f["components"]])
+                _face_edges(f, [geoms[j] for j in f["components"]], ends=o["kind"] == "box" and len(o["faces"]) == 1)
             if o["kind"] == "box" and o.get("faces"):
                 o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
     objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
     return objects, info
 
 
-def _face_edges(face: dict, gs: list[dict]):
-    """A face's height and top from its components' edges (the points' spread undercounts sparse rings)."""
+#: a patch whose returns scatter less than this across it (m) holds one surface: its edges may widen a face
+CLEAN_PATCH_SD = 0.03
+
+
+def _face_edges(face: dict, gs: list[dict], ends: bool = False):
+    """A face's height and top from its components' edges (the points' spread undercounts sparse rings).
+
+    ``ends``: its ends along the face too (a box seen on one face): the patches' edges, cut back to
+    the face's outermost inliers, bridge a gap that something in front shadows, where the run of
+    returns stops; they only ever widen the face, and only patches of one surface (returns within
+    :data:`CLEAN_PATCH_SD` of the plane) do.
+    """
     gs = [g for g in gs if g]
     if not gs:
         return
+    if ends and all("ends" in g and g["thickness"] <= CLEAN_PATCH_SD for g in gs) and face.get("kept_ends"):
+        c = np.asarray(face["center"][:2], float)
+        d = np.array([math.cos(face["yaw"]), math.sin(face["yaw"])])
+        t = [float((np.asarray(e, float) - c) @ d) for g in gs for e in g["ends"]]
+        k = sorted(float((np.asarray(e, float) - c) @ d) for e in face["kept_ends"])
+        cell = max(g["cell_az"] for g in gs)
+        # no further than the face's own outermost inliers (plus half a cell): a patch that took in
+        # returns of something behind it does not widen the face
+        t_lo, t_hi = max(min(t), k[0] - 0.5 * cell), min(max(t), k[1] + 0.5 * cell)
+        if t_hi - t_lo > face["width"]:
+            mid = c + 0.5 * (t_lo + t_hi) * d
+            face["center"] = [float(mid[0]), float(mid[1]), float(face["center"][2])]
+            face["width"] = float(t_hi - t_lo)
     lo = min(g["z_bottom"] for g in gs)
     hi = max(g["z_top"] for g in gs)
     face["height"] = float(max(face.get("height", 0.0), hi - lo))

@@ -1654,7 +1654,8 @@ def find_horizontal_surface(
     min_fraction: float = 0.01,
     min_count: int = 15,
     contrast: float = 3.0,
-    beyond_fraction: float = 0.02,
+    beyond_fraction: float = 0.05,
+    beyond_plane_fraction: float = 0.02,
     min_offset: float = 0.10,
     max_tilt_deg: float = 8.0,
     min_extent: float = 0.25,
@@ -1681,7 +1682,7 @@ def find_horizontal_surface(
        at least ``min_offset`` below the sensor (z = 0).  The fullest wins.
     3. A plane ``z = a x + b y + c`` is fitted to its points (least squares,
        trimmed three times); it must tilt less than ``max_tilt_deg``, and at most
-       ``beyond_fraction`` of all points may lie more than ``2 half_thickness`` (5 cm at
+       ``beyond_plane_fraction`` of all points may lie more than ``2 half_thickness`` (5 cm at
        least) beyond it (a tilted fit to one scan line has the walls below it, a box's top
        the box's faces).
     4. The surface's half-thickness: from the plane toward the room, the first
@@ -1770,7 +1771,7 @@ def find_horizontal_surface(
     # nothing lies beyond a floor: a tilted fit to one scan line, or a box's top, has the walls or the
     # box's faces below it
     past = float(np.mean(d < -max(2.0 * half_thickness, 0.05)))
-    if past > beyond_fraction:
+    if past > beyond_plane_fraction:
         return {"found": False, "reason": f"{past:.0%} of the points lie beyond the fitted plane"}
     step = 0.01
     ds = np.sort(d)
