@@ -294,20 +294,21 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, box_height=None) -> np.ndarray
         lik["error"] *= 0.5 * on_floor + 0.5 * _soft_box(gap, 0.0, 2.0, s_b)
     # thickness: a plane's returns lie within the range noise of it
     t = g["thickness"]
+    measured = g.get("n_points", 3) >= 3  # scatter and gaps of fewer than 3 returns say nothing
     excess = max(t - PLANE_MAX_SD, 0.0) / 0.01  # past the range noise a plane's scatter falls off fast
     for c in ("box", "wall", "leg"):
-        lik[c] *= math.exp(-0.5 * excess * excess) / PLANE_MAX_SD
-    lik["error"] *= _soft_box(t, 0.0, 0.3, 0.01)
+        lik[c] *= math.exp(-0.5 * excess * excess) / PLANE_MAX_SD if measured else 1.0
+    lik["error"] *= _soft_box(t, 0.0, 0.3, 0.01) if measured else 1.0
     # fill: a surface returns most of the beams its footprint takes (dropouts, dark paint and
     # grazing incidence take some); a component stretched over scattered returns does not
     # a gap across every ring that no nearer return explains: two things, not one surface
     u = g.get("gap") or 0.0
     for c in ("box", "wall", "leg"):
-        lik[c] *= _soft_box(u, 0.0, MAX_GAP_SHARE, 0.03)
-    lik["error"] *= _soft_box(u, 0.0, 1.0, 0.03)
+        lik[c] *= _soft_box(u, 0.0, MAX_GAP_SHARE, 0.03) if measured else 1.0
+    lik["error"] *= _soft_box(u, 0.0, 1.0, 0.03) if measured else 1.0
     # n of B beams returned ~ Binomial(B, q): q uniform on [SURFACE_MIN_FILL, 1] for a surface, on
     # [0, 1] for an error; the ratio of the two marginals is (1 - I_qmin(n + 1, B - n + 1)) / (1 - qmin)
-    if g.get("beams") is not None and g["n_points"] > 0:
+    if g.get("beams") is not None:  # no returns at all is the strongest case
         from scipy.special import betainc
 
         n, B = float(g["n_points"]), max(float(g["beams"]), float(g["n_points"]))

@@ -127,3 +127,11 @@ def test_a_previous_scans_labels_are_the_prior_of_what_matches_them():
     assert previous_class_prior(comps, [dict(prev[0], mean=[1.0, 1.0, 0.0])]) is None
     assert previous_class_prior(comps, [dict(prev[0], yaw=0.6)]) is None
     assert with_class_prior(P, None) is P
+
+
+def test_a_component_of_one_return_is_no_surface():
+    """Scatter and gaps of one return say nothing; its footprint's empty beams say it is no surface."""
+    g = _g(0.09, 0.1, r=0.7, fill=0.0)
+    g["n_points"] = 1
+    p = _p(g)
+    assert p["error"] > 0.9, p
