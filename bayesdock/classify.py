@@ -461,30 +461,30 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
 
 def classify_components(points, components: list[dict], labels=None, *, classifier: Classifier | None = None,
                         sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None, box_sides=None,
-                        previous=None):
+                        previous=None, geoms=None):
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
 
     ``labels`` (per point, -1 junk) are computed from the components when not given.  Patches
     are labelled from their geometry (:mod:`bayesdock.geometry`; ``box_sides`` the box class's
     side range) unless a ``classifier`` is given; Gaussian components by the learned classifier.
     ``previous``: the last scan's components carried into this frame; their class probabilities
-    are the matching components' priors (:func:`bayesdock.geometry.previous_class_prior`).
+    are the matching patches' priors (:func:`bayesdock.geometry.previous_class_prior`).  ``geoms``:
+    the patches' :func:`bayesdock.geometry.geometries`, where the caller has them.
     """
     X = np.asarray(points, dtype=float)
     if not components:
         return np.zeros((0, len(LABELS))), np.full(X.shape[0], -1)
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
-    from bayesdock.geometry import classify_geometric, previous_class_prior, with_class_prior
-
-    prior = previous_class_prior(components, previous)
     if classifier is None and family_of(components) == "patch":
-        P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides)
-        return with_class_prior(P, prior), labels
+        from bayesdock.geometry import classify_geometric, previous_class_prior, with_class_prior
+
+        P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides, geoms=geoms)
+        return with_class_prior(P, previous_class_prior(components, previous)), labels
     clf = classifier or load_classifier(family=family_of(components))
     P = clf.predict_proba(features_of(X, components, labels, diagnostics, sensor))
     order = [clf.labels.index(c) for c in LABELS]
-    return with_class_prior(P[:, order], prior), labels
+    return P[:, order], labels
 
 
 def _probs_dict(p):
@@ -492,7 +492,7 @@ def _probs_dict(p):
 
 
 def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None = None,
-                 sensor: dict | None = None, box_sides=None, previous=None) -> dict:
+                 sensor: dict | None = None, box_sides=None, previous=None, labels=None, geoms=None) -> dict:
     """Fill ``label`` and ``label_probs`` of every component of a result, in place.
 
     For ``posterior=None`` (EM) from ``res["components"]`` alone; for a
@@ -502,9 +502,9 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
     X = np.ascontiguousarray(X, dtype=np.float64)
     comps = res.get("components") or []
     diag = res.get("diagnostics", {})
-    P, lab = classify_components(X, comps, classifier=classifier, sensor=sensor,
+    P, lab = classify_components(X, comps, labels, classifier=classifier, sensor=sensor,
                                  junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides,
-                                 previous=previous)
+                                 previous=previous, geoms=geoms)
     method = "em"
     models = _model_set(posterior)
     if models and comps:

@@ -54,18 +54,19 @@ import math
 
 import numpy as np
 
+from typing import NamedTuple
+
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
 __all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
-           "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior"]
+           "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
                       "range")
 #: class priors (wall, box, leg, error)
 CLASS_PRIOR = {"wall": 0.3, "box": 0.3, "leg": 0.3, "error": 0.1}
-#: walls: at least this tall (m), and seen widths log-uniform on this range (m)
-WALL_MIN_HEIGHT = 0.5
+#: walls: seen widths log-uniform on this range (m), heights on this one
 WALL_WIDTHS = (0.2, 30.0)
 WALL_HEIGHTS = (0.5, 3.0)
 #: legs: diameter at most this (m), height range (m)
@@ -79,26 +80,54 @@ SURFACE_MIN_FILL = 0.1
 MAX_GAP_SHARE = 0.15
 #: a plane's returns scatter across it by the range noise, at most this (m)
 PLANE_MAX_SD = 0.04
-#: the sensor as the classifier assumes it when a result does not say (the simulator's default)
-DEFAULT_VIEW = {"azimuth_step": math.radians(0.5), "elevation_step": math.radians(2.0),
-                "elevation_min": math.radians(-15.0), "elevation_max": math.radians(15.0)}
+
+
+class Polar(NamedTuple):
+    """A scan's points seen from the sensor: azimuth, elevation (rad) and horizontal range (m)."""
+
+    phi: np.ndarray
+    eps: np.ndarray
+    rho: np.ndarray
+
+
+def polar(X) -> Polar:
+    """:class:`Polar` of points ``X`` (N, 3) (:func:`bayesdock.sensor.sensor_coordinates`); a Polar passes through."""
+    if isinstance(X, Polar):
+        return X
+    from bayesdock.sensor import sensor_coordinates
+
+    phi, eps, r = sensor_coordinates(np.asarray(X, float).reshape(-1, 3))
+    return Polar(phi, eps, r * np.cos(eps))
 
 
 def sensor_view(diagnostics: dict | None) -> dict:
-    """Azimuth and elevation steps and the elevation range (rad) from a result's diagnostics."""
+    """The sensor's lattice from a result's diagnostics (:class:`bayesdock.sensor.Sensor`).
+
+    Keys ``azimuth_step``, ``elevation_step``, ``elevation_min``, ``elevation_max``,
+    ``azimuth_min``, ``azimuth_max`` (rad) and ``full_turn``; where the result names no sensor,
+    the classifier's default (:data:`bayesdock.classify.DEFAULT_SENSOR`) with a whole turn.
+    """
+    from bayesdock.sensor import Sensor
+
     d = diagnostics or {}
-    s = d.get("sensor") or (d.get("preprocess") or {}).get("sensor") or {}
-    out = dict(DEFAULT_VIEW)
-    for k in out:
-        v = s.get(k) if isinstance(s, dict) else None
-        if isinstance(v, (int, float)) and math.isfinite(v):
-            out[k] = float(v)
-    if isinstance(s, dict) and "channels" in s and isinstance(s["channels"], list) and len(s["channels"]) > 1:
-        ch = np.sort(np.asarray(s["channels"], float))
-        out["elevation_min"], out["elevation_max"] = float(ch[0]), float(ch[-1])
-    out["elevation_step"] = max(out["elevation_step"], 1e-4)
-    out["azimuth_step"] = max(out["azimuth_step"], 1e-5)
-    return out
+    s = d.get("sensor") or (d.get("preprocess") or {}).get("sensor")
+    if isinstance(s, dict) and s:
+        sen = Sensor.from_dict(s)
+        lo, hi = (min(sen.channels), max(sen.channels)) if len(sen.channels) > 1 else (
+            sen.elevation_min, sen.elevation_max)
+        view = {"azimuth_step": sen.azimuth_step, "elevation_step": sen.elevation_step, "elevation_min": lo,
+                "elevation_max": hi, "azimuth_min": sen.azimuth_min, "azimuth_max": sen.azimuth_max,
+                "full_turn": sen.full_turn}
+    else:
+        from bayesdock.classify import DEFAULT_SENSOR as D
+
+        lo, hi = math.radians(D["elev_min_deg"]), math.radians(D["elev_max_deg"])
+        view = {"azimuth_step": math.radians(D["hres_deg"]), "elevation_step": (hi - lo) / max(D["channels"] - 1, 1),
+                "elevation_min": lo, "elevation_max": hi, "azimuth_min": -math.pi, "azimuth_max": math.pi,
+                "full_turn": True}
+    view["elevation_step"] = max(float(view["elevation_step"]), 1e-4)
+    view["azimuth_step"] = max(float(view["azimuth_step"]), 1e-5)
+    return view
 
 
 def floor_estimate(points: np.ndarray, diagnostics: dict | None) -> float | None:
@@ -131,7 +160,8 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
     The returns of all rings are projected on azimuth; a gap wider than :data:`GAP_CELLS`
     cells, with at least three returns and a tenth of them on either side, and with no return
     nearer than the component inside it (a shadow) is unexplained: the component then spans
-    two things, not one surface (a dropout leaves no gap across every ring).  ``X``: all the scan's points (None: every gap is unexplained).
+    two things, not one surface (a dropout leaves no gap across every ring).  ``X``: all the scan's
+    points, or their :class:`Polar` (None: every gap is unexplained).
     """
     P = np.asarray(P, float).reshape(-1, 3)
     if P.shape[0] < 3:
@@ -148,9 +178,9 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
         return 0.0
     r_comp = float(np.median(np.hypot(P[:, 0], P[:, 1])))
     if X is not None:
-        X = np.asarray(X, float)
-        xa = (np.arctan2(X[:, 1], X[:, 0]) - ref + math.pi) % (2 * math.pi) - math.pi
-        xr = np.hypot(X[:, 0], X[:, 1])
+        pol = polar(X)
+        xa = (pol.phi - ref + math.pi) % (2 * math.pi) - math.pi
+        xr = pol.rho
     lost = 0.0
     n = a.size
     for i in wide:
@@ -182,7 +212,8 @@ def _trimmed_range(v: np.ndarray, cell: float):
 def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | None, X=None) -> dict:
     """The geometric features of one component (:data:`GEOMETRIC_FEATURES`) and the cell sizes at its range.
 
-    ``X``: all the scan's points (to tell a shadow in a component's returns from a gap).
+    ``X``: all the scan's points or their :class:`Polar` (to tell a shadow in a component's returns
+    from a gap).
     """
     mu = np.asarray(comp["mean"], float)
     (lo, hi), (dlo, dhi) = _extents(comp)
@@ -248,17 +279,17 @@ def _share_below(lim, lo, hi):
     return float(min(max((lim - lo) / (hi - lo), 0.0), 1.0))
 
 
-def geometric_probs(g: dict, box_sides=BOX_SIDES, box_height=None) -> np.ndarray:
+def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
     """Class probabilities (order :data:`bayesdock.result.LABELS`) of one component's geometry ``g``.
 
-    ``box_sides``, ``box_height``: the box class's side and height ranges (m; default
-    :data:`bayesdock.target.BOX_SIDES` for both).
+    ``box_sides``: the box class's range of sides and heights (m; default
+    :data:`bayesdock.target.BOX_SIDES`).
     """
     w, h = g["width"], g["height"]
     s_w = max(g["cell_az"], 0.01) + 0.02  # an edge is known to about a cell plus the soft edge
     s_h = max(g["cell_el"], 0.01) + 0.02
     blo, bhi = box_sides
-    hlo, hhi = box_height or box_sides
+    hlo, hhi = box_sides
     lik = {}
     # width
     box_w = BOX_WHOLE * _soft_box(w, blo, bhi, s_w) + (1 - BOX_WHOLE) * _soft_box(w, 0.0, bhi, s_w)
@@ -322,14 +353,22 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, box_height=None) -> np.ndarray
     return post / z
 
 
-def classify_geometric(points, components: list[dict], labels, diagnostics=None, box_sides=None) -> np.ndarray:
-    """Class probabilities (K, 4) of components from their geometry; ``labels``: each point's component."""
+def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None) -> list[dict]:
+    """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk)."""
     X = np.asarray(points, float)
     view = sensor_view(diagnostics)
     floor = floor_estimate(X, diagnostics)
+    pol = polar(X) if pol is None else pol
+    return [component_geometry(c, X[labels == j], view, floor, pol) for j, c in enumerate(components)]
+
+
+def classify_geometric(points, components: list[dict], labels, diagnostics=None, box_sides=None,
+                       geoms: list[dict] | None = None) -> np.ndarray:
+    """Class probabilities (K, 4) of components from their geometry (``geoms``: :func:`geometries`, if made)."""
+    if geoms is None:
+        geoms = geometries(points, components, labels, diagnostics)
     out = np.zeros((len(components), len(LABELS)))
-    for j, c in enumerate(components):
-        g = component_geometry(c, X[labels == j], view, floor, X)
+    for j, g in enumerate(geoms):
         out[j] = geometric_probs(g, box_sides or BOX_SIDES)
     return out
 

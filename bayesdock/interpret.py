@@ -56,7 +56,7 @@ import math
 
 import numpy as np
 
-from bayesdock.plane import wrap_yaw, yaw_difference
+from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
@@ -66,8 +66,10 @@ COLLINEAR_DEG = 6.0
 COLLINEAR_OFFSET = 0.08
 GAP_ANY = 0.2
 GAP_WALL = 1.5
-#: the widest box face (m): the recognition's largest box side plus a lattice cell of slack
-MAX_BOX_FACE = BOX_SIDES[1] + 0.1
+#: a run may be a box face up to the box class's largest side plus this (m): a lattice cell of slack
+FACE_SLACK = 0.1
+#: the widest box face (m) with the default box sides
+MAX_BOX_FACE = BOX_SIDES[1] + FACE_SLACK
 CORNER_DEG = 15.0
 CORNER_GAP = 0.15
 CORNER_GAP_FAR = 0.4
@@ -380,6 +382,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         for o in objects:
             for f in o.get("faces") or []:
                 _face_edges(f, [geoms[j] for j in f["components"]], ends=o["kind"] == "box" and len(o["faces"]) == 1)
+                f.pop("kept_ends", None)  # a working value of the line fit, not a result
             if o["kind"] == "box" and o.get("faces"):
                 o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
     objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
@@ -431,22 +434,24 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
 END_CELLS = 3
 
 
-def face_ends_seen(face: dict, X: np.ndarray, view: dict) -> bool:
+def face_ends_seen(face: dict, X, view: dict) -> bool:
     """Whether both ends of a face were seen: the beams just past each end met nothing nearer.
 
     An end is hidden when returns within :data:`END_CELLS` azimuth cells beyond it, at the
     face's heights, lie more than 0.1 m nearer than the face there (at least two, and at least
-    30 % of the returns there), or when the end is within two cells of the field of view's edge.  Sets ``face["width_complete"]``.
+    30 % of the returns there), or when the end is within two cells of the field of view's edge
+    (``view``: :func:`bayesdock.geometry.sensor_view`).  ``X``: the scan's points or their
+    :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]``.
     """
+    from bayesdock.geometry import polar
+
+    pol = polar(X)
     c = np.asarray(face["center"][:2], float)
     yaw = float(face["yaw"])
     d = np.array([math.cos(yaw), math.sin(yaw)])
     half = 0.5 * float(face["width"])
     az_step = float(view["azimuth_step"])
-    az_min, az_max = view.get("azimuth_min"), view.get("azimuth_max")
-    P = np.asarray(X, float)
-    paz = np.arctan2(P[:, 1], P[:, 0])
-    pr = np.hypot(P[:, 0], P[:, 1])
+    edges = None if view.get("full_turn", True) else (float(view["azimuth_min"]), float(view["azimuth_max"]))
     z_lo = face.get("z_bottom", face["center"][2] - 0.5 * face.get("height", 0.0))
     z_hi = face.get("z_top", face["center"][2] + 0.5 * face.get("height", 0.0))
     ok = True
@@ -455,26 +460,20 @@ def face_ends_seen(face: dict, X: np.ndarray, view: dict) -> bool:
         re = float(np.hypot(*e))
         ae = math.atan2(e[1], e[0])
         inner = c + sgn * max(half - 0.05, 0.0) * d
-        out = 1.0 if _wrap(ae - math.atan2(inner[1], inner[0])) >= 0 else -1.0  # azimuth direction past the end
-        if az_min is not None and az_max is not None and (
-                (out > 0 and _wrap(az_max - ae) < 2 * az_step) or (out < 0 and _wrap(ae - az_min) < 2 * az_step)):
+        out = 1.0 if wrap_angle(ae - math.atan2(inner[1], inner[0])) >= 0 else -1.0  # azimuth direction past the end
+        if edges is not None and ((out > 0 and wrap_angle(edges[1] - ae) < 2 * az_step)
+                                  or (out < 0 and wrap_angle(ae - edges[0]) < 2 * az_step)):
             ok = False
             break
-        da = ((paz - ae + math.pi) % (2 * math.pi) - math.pi) * out
-        band = (da > 0.25 * az_step) & (da <= END_CELLS * az_step)
+        da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * out
         el_lo, el_hi = math.atan2(z_lo, re), math.atan2(z_hi, re)
-        pel = np.arctan2(P[:, 2], pr)
-        band &= (pel >= el_lo - 0.02) & (pel <= el_hi + 0.02)
-        nearer = int(np.sum(pr[band] < re - 0.1))
+        band = (da > 0.25 * az_step) & (da <= END_CELLS * az_step) & (pol.eps >= el_lo - 0.02) & (pol.eps <= el_hi + 0.02)
+        nearer = int(np.sum(pol.rho[band] < re - 0.1))
         if nearer >= max(2, 0.3 * int(band.sum())):  # one stray return near the sensor hides nothing
             ok = False
             break
     face["width_complete"] = bool(ok)
     return ok
-
-
-def _wrap(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _perpendicular_refit(faces, Ps):
@@ -547,47 +546,53 @@ def _probs_matrix(components):
     return P
 
 
-def _geometries(X, comps, lab, diag):
+def _geometries(X, comps, lab, diag, pol=None):
     """Per component geometry (patches only; None for the Gaussian family)."""
     if not comps or not any(c.get("family") == "patch" for c in comps):
         return None
-    from bayesdock.geometry import component_geometry, floor_estimate, sensor_view
+    from bayesdock.geometry import geometries
 
-    view = sensor_view(diag)
-    floor = floor_estimate(X, diag)
-    return [component_geometry(c, X[lab == j], view, floor, X) for j, c in enumerate(comps)], view
+    return geometries(X, comps, lab, diag, pol)
 
 
-def objects_into_result(res: dict, X, posterior=None, *, max_box_face: float = MAX_BOX_FACE, previous=None) -> dict:
+def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previous=None, labels=None,
+                        geoms=None) -> dict:
     """Fill ``res["objects"]`` (and ``diagnostics["interpret"]``) in place.
 
     Needs the components' ``label_probs`` (:func:`bayesdock.classify.label_result`).
-    ``max_box_face``: the widest run that may be a box face (m; a target size may raise it).
+    ``box_sides``: the box class's sides (m; default :data:`bayesdock.target.BOX_SIDES`; a target size
+    may widen it): a run up to the largest plus :data:`FACE_SLACK` may be a box face.
     ``previous``: the last scan's components in this frame (class priors of the model set's models).
+    ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
     from bayesdock.classify import _model_set, assign_points, classify_components
+    from bayesdock.geometry import polar, sensor_view
 
     X = np.ascontiguousarray(X, dtype=np.float64)
     comps = res.get("components") or []
     diag = res.setdefault("diagnostics", {})
-    lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag)
-    gv = _geometries(X, comps, lab, diag)
-    objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv[0] if gv else None, max_box_face)
+    box_sides = tuple(box_sides or BOX_SIDES)
+    max_box_face = box_sides[1] + FACE_SLACK
+    lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag) if labels is None else labels
+    pol = polar(X)
+    gv = geoms if geoms is not None else _geometries(X, comps, lab, diag, pol)
+    objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv, max_box_face)
     if gv:
+        view = sensor_view(diag)
         for o in objs:
             if o["kind"] == "box":
                 for f in o["faces"]:
-                    face_ends_seen(f, X, gv[1])
+                    face_ends_seen(f, pol, view)
     models = _model_set(posterior)
     if models and objs:
         acc = np.zeros(len(objs))
         model_faces = [[] for _ in objs]
-        box_sides = (BOX_SIDES[0], max(BOX_SIDES[1], max_box_face - 0.1))
         for w, mcomps, mjunk in models:
-            Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
-                                           previous=previous)
-            gm = _geometries(X, mcomps, labm, diag)
-            om, _ = scene_objects(X, mcomps, Pm, labm, gm[0] if gm else None, max_box_face)
+            labm = assign_points(X, mcomps, mjunk, diag)
+            gm = _geometries(X, mcomps, labm, diag, pol)
+            Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
+                                        previous=previous, geoms=gm)
+            om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)
             for i, k in enumerate(match_objects(objs, om)):
                 if k is not None:
                     acc[i] += w * om[k]["probability"]

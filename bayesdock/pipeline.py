@@ -314,19 +314,20 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
     the priors of the components they match (priors from previous scans).
     """
     from bayesdock import classify, dock, interpret
-    from bayesdock.target import BOX_SIDES, Target
+    from bayesdock.target import Target
 
     tg = Target.of(target)
     if target_size is not None:
         tg = tg.with_(size=target_size)
-    box_sides, max_face = BOX_SIDES, interpret.MAX_BOX_FACE
-    if tg.size is not None:
-        big = max(tg.size) + tg.tolerance
-        box_sides = (min(BOX_SIDES[0], min(tg.size) - tg.tolerance), max(BOX_SIDES[1], big))
-        max_face = max(max_face, max(tg.size[:2]) + tg.tolerance + 0.1)
-    classify.label_result(res, X, posterior, box_sides=None if box_sides == BOX_SIDES else box_sides,
-                          classifier=classifier, previous=previous)
-    interpret.objects_into_result(res, X, posterior, max_box_face=max_face, previous=previous)
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    comps = res.get("components") or []
+    diag = res.setdefault("diagnostics", {})
+    labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag) if comps else None
+    geoms = interpret._geometries(X, comps, labels, diag) if comps else None  # shared by both stages
+    classify.label_result(res, X, posterior, box_sides=tg.box_sides, classifier=classifier, previous=previous,
+                          labels=labels, geoms=geoms)
+    interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,
+                                  geoms=geoms)
     dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
 
 

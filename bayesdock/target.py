@@ -124,6 +124,13 @@ class Target:
         return (f"target box {w:g} x {d:g} x {h:g} m (W x D x H, +-{self.tolerance:g} m); "
                 f"docked at its {w:g} m wide face")
 
+    @property
+    def box_sides(self) -> tuple[float, float]:
+        """The box class's range of sides and heights (m): :data:`BOX_SIDES`, widened to a target size."""
+        if self.size is None:
+            return BOX_SIDES
+        return (min(BOX_SIDES[0], min(self.size) - self.tolerance), max(BOX_SIDES[1], max(self.size) + self.tolerance))
+
     def to_dict(self) -> dict:
         """The specification as the result's ``dock.target_spec`` records it."""
         return {"kind": self.kind, "size": None if self.size is None else list(self.size),
