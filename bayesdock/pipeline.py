@@ -38,7 +38,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
              em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False,
-             family: str = "patch", sensor=None, target_size=None, min_probability: float | None = None) -> dict:
+             family: str = "patch", sensor=None, target_size=None, min_probability: float | None = None,
+             interpret: bool = True) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -59,6 +60,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     min_probability : float, optional
         The least target probability at which a dock is planned (default
         :data:`bayesdock.target.MIN_PROBABILITY`).
+    interpret : bool
+        False: the fit alone (no labels, objects or dock, no EM feedback rounds); a benchmark that
+        keeps fits and reinterprets them calls :func:`interpret_result` later.
     priors : PlanePriors, optional
     prefer_goal : dict, optional
         The previous plan's goal ``{"x", "y", "yaw"}`` carried into this frame:
@@ -97,7 +101,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         return _fit_patch(points, method=method, seed=seed, chains=chains, sweeps=sweeps, standoff=standoff,
                           target=target, priors=priors, k_range=k_range, progress=progress, trace_path=trace_path,
                           preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
-                          checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor)
+                          checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor,
+                          interpret=interpret)
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
@@ -157,6 +162,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
+    if not interpret:
+        return res
     _interpret(res, X, posterior, standoff, target, prefer_goal)
     if method == "em" and feedback_rounds:
         res = _feedback(res, X, sel.best, priors, rng, standoff, target, feedback_rounds, prefer_goal)
@@ -195,7 +202,7 @@ def _previous_patch_starts(previous, prob):
 
 
 def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors, k_range, progress, trace_path,
-               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor):
+               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor, interpret=True):
     """:func:`fit_scan` for the sensor-space patch family."""
     from bayesdock.priors import PatchPriors
     from samplers.families.patch.layout import Glob
@@ -255,7 +262,8 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
-    _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
+    if interpret:
+        _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -300,6 +308,18 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
             break
         log.append(step)
     res["diagnostics"]["feedback"] = log
+    return res
+
+
+def interpret_result(res: dict, points, posterior=None, *, standoff: float = 0.5, target="box", target_size=None,
+                     classifier=None, previous=None, prefer_goal=None) -> dict:
+    """Label, join into objects and plan the dock of a result (one made with ``fit_scan(interpret=False)``).
+
+    In place; returns ``res``.  The arguments are :func:`fit_scan`'s; ``classifier`` a learned
+    :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
+    """
+    _interpret(res, points, posterior, standoff, target, prefer_goal, target_size=target_size,
+               classifier=classifier, previous=previous)
     return res
 
 

@@ -86,7 +86,7 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
         t0 = time.perf_counter()
         if method in EM_METHODS:  # the fit may come from the cache; the interpretation is redone
             res = em_fit(sc, f"{scene}_{s}", cache, thickness=EM_METHODS[method], k_max=k_max)
-            P._interpret(res, sc.points, None, standoff, "box")
+            P.interpret_result(res, sc.points, standoff=standoff)
         else:
             if method not in RJ_METHODS:
                 raise SystemExit(f"unknown method {method!r} (known: {', '.join([*EM_METHODS, *RJ_METHODS])})")

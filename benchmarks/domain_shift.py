@@ -45,7 +45,6 @@ Reported per set (``reports/domain_shift.json``):
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import sys
@@ -83,13 +82,11 @@ def parse_seeds(s: str) -> list[int]:
 
 
 def _code_digest() -> str:
-    """Eight hex digits of the patch family's and the preprocessing's sources (the fit cache's key)."""
-    h = hashlib.sha256()
-    files = sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py"))
-    files += [ROOT / "bayesdock" / "scan.py", ROOT / "bayesdock" / "sensor.py", ROOT / "bayesdock" / "priors.py"]
-    for f in files:
-        h.update(f.read_bytes())
-    return h.hexdigest()[:8]
+    """The fit cache's key: the patch family's sources and the preprocessing's
+    (:func:`train_classifier._patch_code_digest`)."""
+    from train_classifier import _patch_code_digest
+
+    return _patch_code_digest()
 
 
 def _bin(v: float, edges) -> str:
@@ -124,16 +121,11 @@ def fit_scene(sc, key: str, method: str, cache: Path | None, target_size=None, s
         if path is not None and path.exists():
             res = read_json(path)
         else:
-            saved = P._interpret
-            P._interpret = lambda *a, **k: None
-            try:
-                res = P.fit_scan(X, method="em", seed=0, family="patch", preprocess_info=pre.diagnostics)
-            finally:
-                P._interpret = saved
+            res = P.fit_scan(X, method="em", seed=0, family="patch", preprocess_info=pre.diagnostics, interpret=False)
             res = json.loads(json.dumps(to_jsonable(res)))
             if path is not None:
                 write_json(path, res)
-        P._interpret(res, X, None, standoff, "box", **tkw)
+        P.interpret_result(res, X, standoff=standoff, **tkw)
     else:
         res = P.fit_scan(X, method="rjmcmc", seed=0, family="patch", preprocess_info=pre.diagnostics,
                          standoff=standoff, **tkw)

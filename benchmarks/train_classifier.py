@@ -71,11 +71,14 @@ def parse_seeds(s: str) -> list[int]:
 
 
 def _patch_code_digest() -> str:
-    """Eight hex digits of a hash of the patch family's sources (the cache key of its fits)."""
+    """Eight hex digits of a hash of the patch family's sources and the preprocessing's, sensor's and
+    priors' (the cache key of its fits: a cached fit from other code is not reused)."""
     import hashlib
 
     h = hashlib.sha256()
-    for f in sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py")):
+    files = sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py"))
+    files += [ROOT / "bayesdock" / "scan.py", ROOT / "bayesdock" / "sensor.py", ROOT / "bayesdock" / "priors.py"]
+    for f in files:
         h.update(f.read_bytes())
     return h.hexdigest()[:8]
 
@@ -101,16 +104,11 @@ def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: 
     path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)
-    saved = P._interpret
-    P._interpret = lambda *a, **k: None
-    try:
-        if family == "patch":  # as bayesdock fit --no-preprocess --method em: the sensor read off the scan
-            res = P.fit_scan(sc.points, method="em", seed=fit_seed, family="patch")
-        else:
-            res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness, priors=priors,
-                             family="gaussian")
-    finally:
-        P._interpret = saved
+    if family == "patch":  # as bayesdock fit --no-preprocess --method em: the sensor read off the scan
+        res = P.fit_scan(sc.points, method="em", seed=fit_seed, family="patch", interpret=False)
+    else:
+        res = P.fit_scan(sc.points, method="em", seed=fit_seed, em_thickness=thickness, priors=priors,
+                         family="gaussian", interpret=False)
     if path is not None:
         write_json(path, res)
     return json.loads(json.dumps(_plain(res)))
