@@ -159,16 +159,19 @@ def _cmd_simulate(a):
 def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=None, trace=None,
               preprocess=True, standoff=0.5, target="box", family="patch", **rj):
     from bayesdock.pipeline import fit_scan
-    from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, load_priors
+    from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, priors_from_toml, read_toml
     from bayesdock.result import write_json
+    from bayesdock.target import target_from_toml
 
-    priors = None
-    if priors_path:
+    priors = file_target = None
+    if priors_path:  # one file: the [priors] and the [target] tables
         try:
-            priors = load_priors(priors_path, PatchPriors if family == "patch" else PlanePriors)
+            doc = read_toml(priors_path)
+            priors = priors_from_toml(doc, PatchPriors if family == "patch" else PlanePriors, str(priors_path))
         except PriorsError as e:
             raise InputError(str(e)) from None
-    target = _target_of(a, priors_path, target)
+        file_target = target_from_toml(doc, source=str(priors_path))
+    target = _target_of(a, file_target, target)
     scan = _load_points(scan_path, preprocess, family)
     if method == "rjmcmc":
         from bayesdock._jit import cache_is_warm
@@ -189,11 +192,11 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
     return res, scan
 
 
-def _target_of(a, priors_path, kind):
+def _target_of(a, file_target, kind):
     """The docking target: the priors file's ``[target]`` table, then the command line's flags over it."""
-    from bayesdock.target import Target, load_target, parse_size
+    from bayesdock.target import Target, parse_size
 
-    tg = (load_target(priors_path) if priors_path else None) or Target()
+    tg = file_target or Target()
     size = getattr(a, "target_size", None)
     return tg.with_(kind=kind, size=parse_size(size) if size is not None else None,
                     tolerance=getattr(a, "target_tolerance", None), min_probability=getattr(a, "min_probability", None))

@@ -42,7 +42,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-__all__ = ["PlanePriors", "PatchPriors", "PriorsError", "load_priors"]
+__all__ = ["PlanePriors", "PatchPriors", "PriorsError", "load_priors", "read_toml", "priors_from_toml"]
 
 
 class PriorsError(ValueError):
@@ -131,26 +131,35 @@ class PlanePriors:
         return cls(**d)
 
 
-def load_priors(path: str | Path, cls=None):
-    """Load priors from a TOML file (keys at top level or under ``[priors]``; a ``[target]`` table is
-    the docking target's, :func:`bayesdock.target.load_target`).
-
-    ``cls``: :class:`PlanePriors` (default) or :class:`PatchPriors` (the patch family's names).
-    """
-    cls = PlanePriors if cls is None else cls
+def read_toml(path: str | Path) -> dict:
+    """A priors file's TOML document; :class:`PriorsError` naming the file if it cannot be read."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise PriorsError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise PriorsError(f"{p}: is a directory, expected a TOML file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise PriorsError(f"{p}: not valid TOML ({e})") from None
+
+
+def priors_from_toml(data: dict, cls=None, source: str = "priors"):
+    """Priors from a parsed priors file (keys at top level or under ``[priors]``; ``[target]`` is not a prior)."""
+    cls = PlanePriors if cls is None else cls
     d = data.get("priors", {k: v for k, v in data.items() if k != "target"})
     if not isinstance(d, dict):
-        raise PriorsError(f"{p}: [priors] must be a table")
-    return cls.from_dict(d, source=str(p))
+        raise PriorsError(f"{source}: [priors] must be a table")
+    return cls.from_dict(d, source=source)
+
+
+def load_priors(path: str | Path, cls=None):
+    """Load priors from a TOML file (keys at top level or under ``[priors]``; a ``[target]`` table is
+    the docking target's, :func:`bayesdock.target.target_from_toml`).
+
+    ``cls``: :class:`PlanePriors` (default) or :class:`PatchPriors` (the patch family's names).
+    """
+    return priors_from_toml(read_toml(path), cls, str(Path(path)))
 
 
 @dataclass(frozen=True)

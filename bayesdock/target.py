@@ -155,19 +155,13 @@ def target_from_toml(data: dict, source: str = "") -> Target | None:
 
 def load_target(path) -> Target | None:
     """The ``[target]`` table of a priors TOML file (None when it has none); :class:`InputError` names the file."""
-    import tomllib
-    from pathlib import Path
+    from bayesdock.priors import PriorsError, read_toml
 
-    p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError("no such file", p) from None
-    except IsADirectoryError:
-        raise InputError("is a directory, expected a TOML file", p) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"not valid TOML ({e})", p) from None
-    return target_from_toml(data, source=str(p))
+        data = read_toml(path)
+    except PriorsError as e:
+        raise InputError(str(e)) from None
+    return target_from_toml(data, source=str(path))
 
 
 def _fits(seen: float, true: float, complete: bool, tol: float) -> bool:
