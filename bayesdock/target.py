@@ -55,12 +55,12 @@ BOX_SIDES = (0.2, 1.2)
 KINDS = ("box", "wall", "leg")
 
 
-def parse_size(text: str, what: str = "--target-size") -> tuple[float, float, float]:
-    """``"W,D,H"`` -> ``(W, D, H)``; :class:`InputError` unless three positive finite numbers."""
-    parts = [p.strip() for p in str(text).split(",")]
+def parse_size(text, what: str = "--target-size") -> tuple[float, float, float]:
+    """``"W,D,H"`` (or three numbers) -> ``(W, D, H)``; :class:`InputError` unless three positive finite numbers."""
+    parts = [p.strip() for p in text.split(",")] if isinstance(text, str) else text
     try:
         vals = [float(p) for p in parts]
-    except ValueError:
+    except (TypeError, ValueError):
         raise InputError(f"{what} must be three numbers W,D,H in metres, got {text!r}") from None
     if len(vals) != 3 or not all(math.isfinite(v) and v > 0 for v in vals):
         raise InputError(f"{what} must be three positive numbers W,D,H in metres, got {text!r}")
@@ -84,16 +84,7 @@ class Target:
         if self.size is not None:
             if self.kind != "box":
                 raise InputError(f"{where}a target size is for --target box, not {self.kind}")
-            size = self.size
-            if isinstance(size, str):
-                size = parse_size(size)
-            try:
-                size = tuple(float(v) for v in size)
-            except (TypeError, ValueError):
-                raise InputError(f"{where}target size must be three numbers W, D, H (m), got {self.size!r}") from None
-            if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
-                raise InputError(f"{where}target size must be three positive numbers W, D, H (m), got {self.size!r}")
-            object.__setattr__(self, "size", size)
+            object.__setattr__(self, "size", parse_size(self.size, f"{where}target size"))
         for name, lo, hi in (("tolerance", 0.0, math.inf), ("min_probability", 0.0, 1.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:

@@ -282,14 +282,13 @@ def summarise(rows) -> dict:
                 b[0] += int(t["found"])
                 b[1] += 1
     out["recall_by_bin"] = {k: {"found": v[0], "of": v[1], "recall": v[0] / v[1]} for k, v in sorted(bins.items())}
-    for group, key in (("channels", lambda r: _bin(r["channels"], CHANNEL_BINS)),):
-        g = {}
-        for r in rows:
-            acc = g.setdefault(key(r), {k: [0, 0, 0] for k in metrics.KINDS})
-            for k in metrics.KINDS:
-                for i, x in enumerate(("tp", "fp", "fn")):
-                    acc[k][i] += r["counts"][k][x]
-        out[f"f1_by_{group}"] = {b: {k: _f1(*v[k]) for k in metrics.KINDS} for b, v in sorted(g.items())}
+    g = {}  # F1 per sensor bin (a scene's detections, false ones included, belong to its sensor)
+    for r in rows:
+        acc = g.setdefault(_bin(r["channels"], CHANNEL_BINS), {k: [0, 0, 0] for k in metrics.KINDS})
+        for k in metrics.KINDS:
+            for i, x in enumerate(("tp", "fp", "fn")):
+                acc[k][i] += r["counts"][k][x]
+    out["f1_by_channels"] = {b: {k: _f1(*v[k]) for k in metrics.KINDS} for b, v in sorted(g.items())}
     dock_rows = [r for r in rows if r["dockable"]]
     ok = [r for r in dock_rows if r.get("dock_truth") is not None and r.get("docked_target", True)
           and r.get("goal_pos_err_m", math.inf) <= DOCK_TOL_M and r.get("goal_yaw_err_deg", math.inf) <= DOCK_TOL_DEG]
