@@ -20,6 +20,10 @@ equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
                     noise, a clustering error is not
 ``gap``             share of the azimuth span that is an unexplained gap (no return across
                     any ring, and no nearer return to cast it as a shadow)
+``ends_seen``       both ends along the plane were seen (:func:`end_status`): the beams just
+                    past each end met nothing nearer, no coplanar neighbour continues the
+                    surface, and the end is inside the field of view; the seen width is then the
+                    object's (None where not measured)
 ``fill``            returns per beam of the footprint (``beams``: width and height in lattice
                     cells): a surface returns most beams that meet it (n of B beams ~
                     Binomial(B, q), q uniform on [``SURFACE_MIN_FILL``, 1]); a component
@@ -30,11 +34,14 @@ Class-conditional likelihoods are set from the physical definitions of the class
 fitted (:data:`CLASSES`; soft edges one lattice cell wide at the component's range):
 
 * **box face**: a face of a cuboid standing on the floor with sides in
-  :data:`bayesdock.target.BOX_SIDES`; seen whole (probability 0.75) or in part, so the seen
-  width is uniform on the side range or below it; the top is seen when the box is lower
+  :data:`bayesdock.target.BOX_SIDES`; seen whole or in part, so the seen width is uniform on
+  the side range or below it (whole with probability :data:`WHOLE_IF_ENDS_SEEN` where both
+  ends were seen, :data:`WHOLE_IF_ENDS_HIDDEN` where not, :data:`BOX_WHOLE` where unknown);
+  the top is seen when the box is lower
   than the channel's reach (the share of box heights that are);
-* **wall**: any seen width (log-uniform from 0.2 to 30 m: a wall is often seen in part), at
-  least 0.5 m tall, its top seen only where it is lower than the reach;
+* **wall**: at least :data:`WALL_MIN_WIDTH` wide and up to 30 m (log-uniform) where seen whole,
+  any seen width from 0.1 m where seen in part (the same weights of whole and part as a box
+  face; a wall is often seen in part), at least 0.5 m tall, its top seen only where it is lower than the reach;
 * **leg**: a vertical line, seen width at most 0.1 m plus one azimuth cell, 0.2-1.5 m tall;
 * **error** (a clustering error): any width and height, floating or not, thick or not, its
   returns as sparse as they come.
@@ -60,10 +67,11 @@ from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
 __all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
-           "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries"]
+           "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries",
+           "end_status"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
-                      "range")
+                      "range", "ends_seen")
 #: class priors (wall, box, leg, error)
 CLASS_PRIOR = {"wall": 0.3, "box": 0.3, "leg": 0.3, "error": 0.1}
 #: walls: seen widths log-uniform on this range (m), heights on this one
@@ -74,6 +82,11 @@ LEG_MAX_WIDTH = 0.1
 LEG_HEIGHTS = (0.2, 1.5)
 #: a box face seen whole (else its seen width is anywhere below its true one)
 BOX_WHOLE = 0.75
+#: a wall seen whole is at least this wide (m; the issue's walls "from 0.5 m")
+WALL_MIN_WIDTH = 0.5
+#: probability that a face is seen whole where both its ends were seen / where one was not:
+#: an end judged seen may still be a dark stretch or a dropout, one judged hidden may not hide much
+WHOLE_IF_ENDS_SEEN, WHOLE_IF_ENDS_HIDDEN = 0.9, 0.5
 #: a surface returns at least this share of the beams of its footprint (dark or grazing ones few)
 SURFACE_MIN_FILL = 0.1
 #: a surface's returns leave no unexplained gap wider than this share of its span
@@ -292,9 +305,17 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
     hlo, hhi = box_sides
     lik = {}
     # width
-    box_w = BOX_WHOLE * _soft_box(w, blo, bhi, s_w) + (1 - BOX_WHOLE) * _soft_box(w, 0.0, bhi, s_w)
-    lik["box"] = box_w
-    lik["wall"] = _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w)
+    ends = g.get("ends_seen")
+    if ends is None:
+        whole = BOX_WHOLE
+        lik["wall"] = _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w)
+    else:
+        # both ends seen: the seen width is (most likely) the object's, so a wall is at least
+        # WALL_MIN_WIDTH wide and a box face one of the box's sides
+        whole = WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN
+        lik["wall"] = (whole * _log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1], s_w)
+                       + (1 - whole) * _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w))
+    lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _soft_box(w, 0.0, bhi, s_w)
     lik["leg"] = _soft_box(w, 0.0, LEG_MAX_WIDTH + g["cell_az"], s_w)
     lik["error"] = _log_uniform(w, 0.02, WALL_WIDTHS[1], s_w)
     # height and top: where the top is seen its height is the object's; where not, a lower bound
@@ -353,13 +374,118 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
     return post / z
 
 
+#: beams past a face's end looked at (azimuth cells) when deciding whether the end was seen
+END_CELLS = 3
+#: an end the beams meet at more than this horizontal incidence (deg) may be where detection stops:
+#: LIDAR returns thin out from about 60 deg (the patch family's cut-off is 72 deg, soft) and
+#: many sensors lose them before that
+END_GRAZING_DEG = 60.0
+#: a return this much nearer (m) than a surface's end, just past it, hides the end
+END_NEARER_M = 0.1
+#: a neighbour continues a surface past its end when its plane is this close: yaw (deg), offset (m)
+CONTINUE_DEG, CONTINUE_M = 15.0, 0.1
+
+
+def end_status(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, owners=None) -> str:
+    """How one end of a vertical surface was seen: ``"seen"``, ``"hidden"`` or ``"continued"``.
+
+    ``end``, ``inner``: the end's (x, y) and a point a little inside it, on the surface (they give
+    the azimuth direction past the end); ``z_lo``, ``z_hi``: the surface's heights; ``pol``: the
+    scan's :class:`Polar`; ``view``: :func:`sensor_view`.  The beams within :data:`END_CELLS`
+    azimuth cells past the end, at the surface's elevations, are looked at:
+
+    * ``hidden``: the end is within two cells of the field of view's edge, or the surface
+      there lies within 1.5 rings of the lowest or the highest channel's reach; or the beams meet
+      the surface there at more than :data:`END_GRAZING_DEG` horizontal incidence (the
+      returns may stop where detection does, not where the surface ends: the visibility
+      constraint); or those beams' returns lie more than :data:`END_NEARER_M` nearer than the
+      end (at least two, and at least 30 % of them): something in front may hide more of the
+      surface;
+    * ``continued``: ``owners`` (a boolean mask over the scan's points: the returns of coplanar
+      neighbours) holds at least two, and at least 30 %, of those returns: the surface goes on
+      in another component;
+    * ``seen``: otherwise -- the beams past the end met nothing, or something farther.
+    """
+    az_step = float(view["azimuth_step"])
+    edges = None if view.get("full_turn", True) else (float(view["azimuth_min"]), float(view["azimuth_max"]))
+    e = np.asarray(end, float)[:2]
+    inner = np.asarray(inner, float)[:2]
+    re = float(np.hypot(*e))
+    ae = math.atan2(e[1], e[0])
+    step = (ae - math.atan2(inner[1], inner[0]) + math.pi) % (2 * math.pi) - math.pi
+    out = 1.0 if step >= 0 else -1.0  # the azimuth direction past the end
+    if edges is not None:
+        to_edge = (edges[1] - ae) if out > 0 else (ae - edges[0])
+        if (to_edge + math.pi) % (2 * math.pi) - math.pi < 2 * az_step:
+            return "hidden"
+    # the surface there seen only in the edge rings of the vertical field of view: it may go on out
+    # of view (a low box face nearer the sensor passes under the lowest channel)
+    cell_el = re * float(view["elevation_step"])
+    if (z_hi < re * math.tan(float(view["elevation_min"])) + 1.5 * cell_el
+            or z_lo > re * math.tan(float(view["elevation_max"])) - 1.5 * cell_el):
+        return "hidden"
+    along = e - inner
+    if re > 1e-6 and float(np.hypot(*along)) > 1e-9:
+        # cos of the horizontal incidence: the beam's bearing against the surface's normal
+        cos_i = abs(float(e[0] * along[1] - e[1] * along[0])) / (re * float(np.hypot(*along)))
+        if cos_i < math.cos(math.radians(END_GRAZING_DEG)):
+            return "hidden"
+    da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * out
+    re3 = max(re, 1e-6)
+    el_lo, el_hi = math.atan2(z_lo, re3), math.atan2(z_hi, re3)
+    band = (da > 0.25 * az_step) & (da <= END_CELLS * az_step) & (pol.eps >= el_lo - 0.02) & (pol.eps <= el_hi + 0.02)
+    n_band = int(band.sum())
+    need = max(2, 0.3 * n_band)
+    if int(np.sum(pol.rho[band] < re - END_NEARER_M)) >= need:  # one stray return near the sensor hides nothing
+        return "hidden"
+    if owners is not None and int(np.sum(owners[band])) >= need:
+        return "continued"
+    return "seen"
+
+
+def _coplanar(a: dict, b: dict) -> bool:
+    """Two components on one vertical plane (yaw within :data:`CONTINUE_DEG`, offset within :data:`CONTINUE_M`)."""
+    dy = abs(((float(a["yaw"]) - float(b["yaw"])) + math.pi / 2) % math.pi - math.pi / 2)
+    if math.degrees(dy) > CONTINUE_DEG:
+        return False
+    th = float(a["yaw"])
+    nrm = np.array([-math.sin(th), math.cos(th)])
+    off = float((np.asarray(b["mean"][:2], float) - np.asarray(a["mean"][:2], float)) @ nrm)
+    return abs(off) <= CONTINUE_M
+
+
 def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None) -> list[dict]:
-    """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk)."""
+    """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk).
+
+    Each component's geometry also says whether both its ends were seen (``ends_seen``,
+    :func:`end_status`; None where it holds fewer than 3 returns), with the coplanar
+    neighbours' returns as the ones that continue it.
+    """
     X = np.asarray(points, float)
     view = sensor_view(diagnostics)
     floor = floor_estimate(X, diagnostics)
     pol = polar(X) if pol is None else pol
-    return [component_geometry(c, X[labels == j], view, floor, pol) for j, c in enumerate(components)]
+    labels = np.asarray(labels)
+    gs = [component_geometry(c, X[labels == j], view, floor, pol) for j, c in enumerate(components)]
+    for j, (c, g) in enumerate(zip(components, gs, strict=True)):
+        if g["n_points"] < 3 or "ends" not in g:
+            g["ends_seen"] = None
+            continue
+        nb = [k for k, ck in enumerate(components) if k != j and _coplanar(c, ck)]
+        owners = np.isin(labels, nb) if nb else None
+        (x0, y0), (x1, y1) = g["ends"]
+        e0, e1 = np.array([x0, y0]), np.array([x1, y1])
+        span = float(np.linalg.norm(e1 - e0))
+        if span <= 1e-6:
+            g["ends_seen"] = None
+            continue
+        u = (e1 - e0) / span
+        inset = min(0.05, 0.25 * span)
+        st = [end_status(e0, e0 + inset * u, g["z_bottom"], g["z_top"], pol, view, owners),
+              end_status(e1, e1 - inset * u, g["z_bottom"], g["z_top"], pol, view, owners)]
+        g["end_status"] = st
+        g["ends_seen"] = all(s == "seen" for s in st)
+    return gs
 
 
 def classify_geometric(points, components: list[dict], labels, diagnostics=None, box_sides=None,

@@ -56,7 +56,7 @@ import math
 
 import numpy as np
 
-from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
+from bayesdock.plane import wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
@@ -430,48 +430,30 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
         face["height_above_floor"] = float(hi - top["floor_z"])
 
 
-#: beams past a face's end looked at (azimuth cells) when deciding whether the end was seen
-END_CELLS = 3
-
-
 def face_ends_seen(face: dict, X, view: dict) -> bool:
-    """Whether both ends of a face were seen: the beams just past each end met nothing nearer.
+    """Whether both ends of a face were seen (:func:`bayesdock.geometry.end_status` is not ``hidden``).
 
-    An end is hidden when returns within :data:`END_CELLS` azimuth cells beyond it, at the
-    face's heights, lie more than 0.1 m nearer than the face there (at least two, and at least
-    30 % of the returns there), or when the end is within two cells of the field of view's edge
-    (``view``: :func:`bayesdock.geometry.sensor_view`).  ``X``: the scan's points or their
-    :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]``.
+    An end is hidden when returns within :data:`bayesdock.geometry.END_CELLS` azimuth cells
+    beyond it, at the face's heights, lie more than 0.1 m nearer than the face there (at least
+    two, and at least 30 % of the returns there), or when the end is within two cells of the
+    field of view's edge (``view``: :func:`bayesdock.geometry.sensor_view`).  ``X``: the scan's
+    points or their :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]`` and
+    ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
+    along the face's yaw).
     """
-    from bayesdock.geometry import polar
+    from bayesdock.geometry import end_status, polar
 
     pol = polar(X)
     c = np.asarray(face["center"][:2], float)
     yaw = float(face["yaw"])
     d = np.array([math.cos(yaw), math.sin(yaw)])
     half = 0.5 * float(face["width"])
-    az_step = float(view["azimuth_step"])
-    edges = None if view.get("full_turn", True) else (float(view["azimuth_min"]), float(view["azimuth_max"]))
     z_lo = face.get("z_bottom", face["center"][2] - 0.5 * face.get("height", 0.0))
     z_hi = face.get("z_top", face["center"][2] + 0.5 * face.get("height", 0.0))
-    ok = True
-    for sgn in (-1.0, 1.0):
-        e = c + sgn * half * d
-        re = float(np.hypot(*e))
-        ae = math.atan2(e[1], e[0])
-        inner = c + sgn * max(half - 0.05, 0.0) * d
-        out = 1.0 if wrap_angle(ae - math.atan2(inner[1], inner[0])) >= 0 else -1.0  # azimuth direction past the end
-        if edges is not None and ((out > 0 and wrap_angle(edges[1] - ae) < 2 * az_step)
-                                  or (out < 0 and wrap_angle(ae - edges[0]) < 2 * az_step)):
-            ok = False
-            break
-        da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * out
-        el_lo, el_hi = math.atan2(z_lo, re), math.atan2(z_hi, re)
-        band = (da > 0.25 * az_step) & (da <= END_CELLS * az_step) & (pol.eps >= el_lo - 0.02) & (pol.eps <= el_hi + 0.02)
-        nearer = int(np.sum(pol.rho[band] < re - 0.1))
-        if nearer >= max(2, 0.3 * int(band.sum())):  # one stray return near the sensor hides nothing
-            ok = False
-            break
+    st = [end_status(c + sgn * half * d, c + sgn * max(half - 0.05, 0.0) * d, z_lo, z_hi, pol, view)
+          for sgn in (-1.0, 1.0)]
+    ok = all(s != "hidden" for s in st)
+    face["end_status"] = st
     face["width_complete"] = bool(ok)
     return ok
 

@@ -135,3 +135,85 @@ def test_a_component_of_one_return_is_no_surface():
     g["n_points"] = 1
     p = _p(g)
     assert p["error"] > 0.9, p
+
+
+def _face_pts(x_lo=-0.26, x_hi=0.26, y=3.0, z=np.arange(-0.48, 0.0, 0.1), step_deg=0.5):
+    """Returns of a flat face on the line y = const between x_lo and x_hi (one column per azimuth step)."""
+    a = np.arange(math.atan2(y, x_hi), math.atan2(y, x_lo), math.radians(step_deg))
+    return np.array([[y / math.tan(t), y, zz] for t in a for zz in z])
+
+
+def test_end_status_tells_seen_hidden_and_continued_ends():
+    from bayesdock.geometry import end_status, polar
+
+    P = _face_pts()
+    end, inner = np.array([0.26, 3.0]), np.array([0.21, 3.0])
+    assert end_status(end, inner, -0.5, 0.0, polar(P), VIEW) == "seen"  # nothing past it
+    behind = _face_pts(0.27, 0.5, y=5.0)
+    X = np.vstack([P, behind])
+    assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == "seen"  # something farther: still the end
+    nearer = _face_pts(0.2, 0.4, y=2.0)
+    X = np.vstack([P, nearer])
+    assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == "hidden"  # something nearer may hide more
+    # the other end, untouched by the nearer surface, is still seen
+    assert end_status(np.array([-0.26, 3.0]), np.array([-0.21, 3.0]), -0.5, 0.0, polar(X), VIEW) == "seen"
+    # the same surface going on in another component: continued, not ended
+    more = _face_pts(0.27, 0.6)
+    X = np.vstack([P, more])
+    owners = np.r_[np.zeros(len(P), bool), np.ones(len(more), bool)]
+    assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW, owners) == "continued"
+    # without the owners those returns are at the end's range: neither nearer nor continued
+    assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == "seen"
+
+
+def test_an_end_may_be_lost_to_the_field_of_view_grazing_or_the_lowest_ring():
+    from bayesdock.geometry import END_GRAZING_DEG, end_status, polar
+
+    P = _face_pts()
+    end, inner = np.array([0.26, 3.0]), np.array([0.21, 3.0])
+    ae = math.atan2(3.0, 0.26)
+    # a sensor whose field of view ends at the face's end (the end's azimuth decreases past it)
+    fov = dict(VIEW, full_turn=False, azimuth_min=ae - math.radians(0.3), azimuth_max=math.pi)
+    assert end_status(end, inner, -0.5, 0.0, polar(P), fov) == "hidden"
+    wide = dict(fov, azimuth_min=ae - math.radians(20.0))
+    assert end_status(end, inner, -0.5, 0.0, polar(P), wide) == "seen"
+    # a surface along the beams: the returns stop where detection does
+    e = np.array([1.0, 3.0])
+    for ang, want in ((END_GRAZING_DEG + 10.0, "hidden"), (END_GRAZING_DEG - 20.0, "seen")):
+        # a surface through e whose normal is ang degrees off the beam to e
+        b = math.atan2(e[1], e[0])
+        d = np.array([math.cos(b + math.radians(90.0 - ang)), math.sin(b + math.radians(90.0 - ang))])
+        assert end_status(e, e - 0.05 * d, -0.5, 0.0, polar(P), VIEW) == want, ang
+    # a low face near the sensor, seen only by the lowest ring: it may go on under it
+    low = math.tan(VIEW["elevation_min"]) * 3.0
+    assert end_status(end, inner, low - 0.1, low + 0.05, polar(P), VIEW) == "hidden"
+    assert end_status(end, inner, low + 0.4, low + 0.8, polar(P), VIEW) == "seen"
+
+
+def test_geometries_mark_the_ends_a_coplanar_neighbour_continues():
+    from bayesdock.geometry import geometries
+
+    left, right = _face_pts(-0.8, 0.0), _face_pts(0.01, 0.8)
+    X = np.vstack([left, right])
+    labels = np.r_[np.zeros(len(left), int), np.ones(len(right), int)]
+    comps = [{"mean": [-0.4, 3.0, -0.25], "yaw": 0.0, "a": 0.05, "b": 0.02,
+              "extent": {"along": [-0.4, 0.4], "up": [-0.25, 0.25]}},
+             {"mean": [0.4, 3.0, -0.25], "yaw": 0.0, "a": 0.05, "b": 0.02,
+              "extent": {"along": [-0.4, 0.4], "up": [-0.25, 0.25]}}]
+    gs = geometries(X, comps, labels)
+    assert gs[0]["end_status"] == ["seen", "continued"] and gs[1]["end_status"] == ["continued", "seen"]
+    assert gs[0]["ends_seen"] is False and gs[1]["ends_seen"] is False
+    # one component for the whole surface: both ends seen
+    one = geometries(X, [dict(comps[0], mean=[0.0, 3.0, -0.25], extent={"along": [-0.8, 0.8], "up": [-0.25, 0.25]})],
+                     np.zeros(len(X), int))
+    assert one[0]["end_status"] == ["seen", "seen"] and one[0]["ends_seen"] is True
+
+
+def test_a_narrow_face_with_both_ends_seen_is_a_box_not_a_wall_in_part():
+    """Seen whole, a 0.35 m wide face that ends inside the field of view is an object's width."""
+    g = _g(0.35, 1.3, top_seen=False)
+    seen, hidden, unknown = _p(dict(g, ends_seen=True)), _p(dict(g, ends_seen=False)), _p(dict(g, ends_seen=None))
+    assert seen["box"] > hidden["box"] and seen["wall"] < hidden["wall"]
+    assert seen["wall"] < unknown["wall"]
+    # a wide one stays a wall whether or not its ends were seen
+    assert _p(dict(_g(4.0, 1.3, top_seen=False), ends_seen=True))["wall"] > 0.9
