@@ -337,13 +337,58 @@ def _target_candidates(objects, target):
     return cands, rejected
 
 
+#: two faces of a box meet at a corner when their nearest ends lie this close (m)
+CORNER_END_M = 0.15
+
+
+def anchored_face(face: dict, width: float, others=()) -> dict:
+    """A box face seen in part, extended to its known ``width`` from the end that was seen.
+
+    With a target size the front's width W is known; where the seen face is narrower (one end
+    lost to an occluder, to the field of view's edge or to grazing incidence: its
+    ``end_status``, :func:`bayesdock.interpret.face_ends_seen`) and exactly one end was seen
+    -- or meets another face of the box (``others``) at a corner -- the face's centre is put
+    W/2 from that end, towards the lost one, so that the goal stands in front of the middle of
+    the whole face, not of its seen part.  Otherwise the face is returned as it is.  The copy
+    carries ``anchored`` (which end: ``"-"`` or ``"+"`` along the yaw) and ``seen_width``.
+    """
+    w = float(face.get("width", 0.0))
+    if width - w <= max(float(face.get("cell_along", 0.0)), 0.02):
+        return face
+    c = np.asarray(face["center"][:2], dtype=float)
+    d = np.array([math.cos(float(face["yaw"])), math.sin(float(face["yaw"]))])
+    ends = (c - 0.5 * w * d, c + 0.5 * w * d)
+    seen = [s == "seen" for s in (face.get("end_status") or (None, None))]
+    for k, e in enumerate(ends):  # an end at a corner with another face was seen: the corner is there
+        for f in others:
+            if f is face:
+                continue
+            fc = np.asarray(f["center"][:2], dtype=float)
+            fd = np.array([math.cos(float(f["yaw"])), math.sin(float(f["yaw"]))])
+            fh = 0.5 * float(f.get("width", 0.0))
+            if min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_END_M:
+                seen[k] = True
+    if seen.count(True) != 1:
+        return face
+    k = seen.index(True)
+    sgn = 1.0 if k == 0 else -1.0  # from the seen end towards the lost one
+    mid = ends[k] + sgn * 0.5 * width * d
+    out = dict(face)
+    out["center"] = [float(mid[0]), float(mid[1]), float(face["center"][2])]
+    out["width"] = float(width)
+    out["seen_width"] = w
+    out["anchored"] = "-" if k == 0 else "+"
+    return out
+
+
 def _faces_for(obj: dict, target) -> list[dict]:
-    """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces)."""
+    """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces, each
+    extended to W from its seen end where it was seen in part: :func:`anchored_face`)."""
     faces = obj.get("faces") or []
     if target.size is None or target.kind != "box":
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
-    return [faces[k] for k in idx if k < len(faces)]
+    return [anchored_face(faces[k], float(target.size[0]), faces) for k in idx if k < len(faces)]
 
 
 def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
@@ -374,6 +419,8 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
         if face is not None:
             out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
                            "width": face.get("width")}
+            if "anchored" in face:
+                out["face"].update(anchored=face["anchored"], seen_width=face["seen_width"])
         return out
 
     if prefer is not None and cands:

@@ -204,14 +204,24 @@ def size_consistency(obj: dict, target: Target) -> dict:
         desc = ", ".join(f"{w:.2f}{'' if c else '+'}" for w, c, _ in widths)
         return {"consistent": False, "front_faces": [],
                 "why": f"face widths {desc} m do not fit W {W:g} and D {D:g} m (+-{tol:g}; + = at least)"}
-    def misfit(w_first):  # how far the seen widths are from the sides they take (a partial face: only past it)
+    def loglik(w_first):
+        """log p(seen widths | the faces take W, D alternately, W first or not): a face is seen
+        whole (its width ~ N(side, sd)) with probability 0.9 where both its ends were seen, 0.5
+        where not (:data:`bayesdock.geometry.WHOLE_IF_ENDS_SEEN`/``HIDDEN``), else in part
+        (its width ~ U[0, side])."""
+        from bayesdock.geometry import WHOLE_IF_ENDS_HIDDEN, WHOLE_IF_ENDS_SEEN
+
         tot = 0.0
-        for i, (w, c, _) in enumerate(widths):
+        for i, (w, c, t) in enumerate(widths):
             side = W if (i % 2 == 0) == w_first else D
-            tot += abs(w - side) if c else max(0.0, w - side)
+            sd = max(0.5 * t, 0.01)
+            whole = WHOLE_IF_ENDS_SEEN if c else WHOLE_IF_ENDS_HIDDEN
+            dens = (whole * math.exp(-0.5 * ((w - side) / sd) ** 2) / (sd * math.sqrt(2 * math.pi))
+                    + (1 - whole) * (1.0 if w <= side + sd else 0.0) / (side + sd))
+            tot += math.log(max(dens, 1e-300))
         return tot
 
     valid = [a for a, ok in ((True, assign_a), (False, assign_b)) if ok]
-    w_first = min(valid, key=misfit)  # both fit where faces were seen in part: the closer reading
+    w_first = max(valid, key=loglik)  # both fit where faces were seen in part: the likelier reading
     front = [i for i in range(len(faces)) if (i % 2 == 0) == w_first]
     return {"consistent": True, "front_faces": front, "why": "faces fit W and D"}

@@ -158,3 +158,47 @@ def test_fit_with_a_target_size_docks_at_the_right_box_only(tmp_path, capsys):
     assert main(["fit", str(scan), "--method", "em", "--priors", str(pri), "--target-size", "0.5,0.4,0.5",
                  "--out", str(again)]) == 0
     assert json.loads(again.read_text())["dock"]["found"]
+
+
+def test_faces_seen_in_part_take_the_likelier_sides():
+    """Both W-D readings fit two faces seen in part; the one whose widths match the sides wins."""
+    t = Target(size=(0.6, 0.86, 0.5), tolerance=0.1)
+    d_face = _face(0.41, complete=False)
+    w_face = _face(0.6, complete=False, yaw=math.pi / 2, center=(0.3, 2.2, -0.2))
+    # 0.41 fits under either side and 0.6 under either: the 0.6 face is the W one
+    assert size_consistency(_box(d_face, w_face), t)["front_faces"] == [1]
+    assert size_consistency(_box(w_face, d_face), t)["front_faces"] == [0]
+    # seen whole the widths settle it the same way
+    assert size_consistency(_box(_face(0.83), _face(0.62, yaw=math.pi / 2)), t)["front_faces"] == [1]
+
+
+def test_a_front_seen_in_part_is_docked_at_its_middle():
+    """One end of the W face lost to an occluder: the goal is W/2 from the end that was seen."""
+    from bayesdock.dock import anchored_face
+
+    f = dict(_face(0.35, complete=False), end_status=["seen", "hidden"], cell_along=0.02)
+    a = anchored_face(f, 0.6)
+    assert a["anchored"] == "-" and a["seen_width"] == pytest.approx(0.35) and a["width"] == pytest.approx(0.6)
+    # the seen end (-x) stays where it was; the centre moves +x by (0.6 - 0.35) / 2
+    assert a["center"][0] == pytest.approx(0.125) and a["center"][1] == pytest.approx(2.0)
+    b = anchored_face(dict(f, end_status=["hidden", "seen"]), 0.6)
+    assert b["anchored"] == "+" and b["center"][0] == pytest.approx(-0.125)
+    # neither end seen, or both: nothing to anchor to
+    assert anchored_face(dict(f, end_status=["hidden", "hidden"]), 0.6) is not None
+    assert "anchored" not in anchored_face(dict(f, end_status=["hidden", "hidden"]), 0.6)
+    assert "anchored" not in anchored_face(dict(f, end_status=["seen", "seen"]), 0.6)
+    # seen as wide as W: unchanged
+    assert "anchored" not in anchored_face(dict(f, width=0.59), 0.6)
+    # an end at a corner with the box's other face was seen, though the beams past it met that face
+    side = _face(0.4, yaw=math.pi / 2, center=(-0.175, 2.2, -0.2))  # its near end at (-0.175, 2.0)
+    c = anchored_face(dict(f, end_status=["hidden", "hidden"]), 0.6, [side])
+    assert c["anchored"] == "-" and c["center"][0] == pytest.approx(0.125)
+
+
+def test_planner_goal_is_in_front_of_the_whole_front_face():
+    f = dict(_face(0.35, complete=False), end_status=["seen", "hidden"], cell_along=0.02)
+    d = plan([_box(f, p=0.9)], target=Target(size=(0.6, 0.4, 0.5)), standoff=0.5)
+    assert d["found"] and d["face"]["anchored"] == "-" and d["face"]["seen_width"] == pytest.approx(0.35)
+    assert d["face"]["center"][0] == pytest.approx(0.125)
+    # the goal stands on the face's normal through its middle
+    assert d["goal"]["x"] == pytest.approx(0.125, abs=1e-6)
