@@ -1,11 +1,12 @@
 """Recognition and docking under domain shift: the training simulator's scenes beside scenes from other ranges.
 
-    python benchmarks/domain_shift.py [--sets train,shifted] [--seeds-train 5000-5029]
-                                      [--seeds-shifted 6030-6059] [--method em|rjmcmc] [--cache DIR]
+    python benchmarks/domain_shift.py [--sets train,shifted,decoy] [--seeds-train 5000-5029]
+                                      [--seeds-shifted 6030-6059] [--seeds-decoy 6200-6229]
+                                      [--method em|rjmcmc] [--cache DIR]
                                       [--target-size auto] [--classifier geometric|learned] [--quick]
                                       [--json FILE]
 
-Two sets, both from the project's scene generator, never used to train the classifier:
+Three sets, all from the project's scene generator, never used to train the classifier:
 
 * ``train`` -- ``sim.simulate("random", seed)``, seeds 5000+: the training scenes' ranges (one
   16-channel +-15 deg 0.5 deg sensor 0.5 m above the floor, 1.5 cm noise; boxes 0.35-0.7 m wide,
@@ -15,7 +16,14 @@ Two sets, both from the project's scene generator, never used to train the class
   deg, 0.2-1 deg steps, 0.3-1 m high, 0.5-3 cm noise, up to 12 % dropouts; boxes 0.2-1.2 m a side,
   legs 1-5 cm, walls 0.8-8 m by 0.6-2.5 m).  Default seeds 6030-6059, which nobody looked at
   while the geometric recognition (:mod:`bayesdock.geometry`) was written; seeds 6000-6029 were
-  its development scenes (``--seeds-shifted 6000-6029`` to see them).
+  its development scenes (``--seeds-shifted 6000-6029`` to see them); seeds 6060-6089 are
+  run only to check finished work, never to develop it (``--seeds-shifted 6060-6089``);
+* ``decoy`` -- ``sim.simulate("decoy", seed)`` (:func:`sim.lidar.decoy_world`): a shifted
+  scene whose largest box is the target, with a decoy box added in sight whose every side
+  differs from every side of the target by more than 0.2 m.  The planner is always told the
+  target's size (run name ``em+target decoy``); success is a dock at the target's W-wide face,
+  and the set counts the planted decoys seen and the docks at them.  Seeds 6200-6229 were the
+  development scenes of the target-size reading (:func:`bayesdock.target.size_consistency`).
 
 Every scene is fitted as ``bayesdock fit SCAN --method METHOD --seed 0`` fits it (preprocessing
 included, the patch family); ``--cache`` keeps EM fits (keyed by a digest of the family's and the
@@ -32,7 +40,8 @@ Reported per set (``reports/domain_shift.json``):
 * docking: scenes with a dockable box (a face with >= 20 returns), dock success (goal within
   5 cm and 3 deg of the true goal in front of *a seen face* of the box docked at -- any seen
   face is a valid dock without a target size), wrong refusals (no dock though a dockable box
-  is there), docks at no true box, docks in scenes without a box;
+  is there), docks at no true box, docks in scenes without a box; on ``decoy``, planted decoys
+  seen (>= 20 returns) and docks at them;
 * with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
   odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
   box: docked within 5 cm and 3 deg of the true goal;
@@ -60,7 +69,7 @@ for p in (ROOT, ROOT / "benchmarks"):
 
 import metrics  # noqa: E402
 
-SETS = {"train": ("random", "5000-5029"), "shifted": ("shifted", "6030-6059")}
+SETS = {"train": ("random", "5000-5029"), "shifted": ("shifted", "6030-6059"), "decoy": ("decoy", "6200-6229")}
 #: dock success: the opennav_docking-like tolerance of the closed loop
 DOCK_TOL_M, DOCK_TOL_DEG = 0.05, 3.0
 #: a box that can be docked at: a face with this many returns
@@ -154,11 +163,16 @@ def _largest_box(sc):
     return max(boxes, key=lambda t: t["n_points"]) if boxes else None
 
 
+#: the target-size tolerance the benchmark tells the planner (``fit --target-tolerance``'s default)
+TARGET_TOL = 0.1
+
+
 def _dock_faces(t, front_only: bool = False, min_points: int = DOCKABLE_POINTS):
-    """The seen vertical faces of true box ``t`` a dock may aim at (``front_only``: its W-wide faces)."""
+    """The seen vertical faces of true box ``t`` a dock may aim at (``front_only``: the faces that
+    fit its width W within the target tolerance -- both kinds of face where W and D agree within it)."""
     W = float(t["extent"][0])
     return [f for f in t["faces"] if f["kind"] != "top" and f["n_points"] >= min_points
-            and (not front_only or abs(float(f["width"]) - W) < 1e-9)]
+            and (not front_only or abs(float(f["width"]) - W) <= TARGET_TOL + 1e-9)]
 
 
 def _face_goals(t, standoff, front_only: bool = False):
@@ -166,6 +180,17 @@ def _face_goals(t, standoff, front_only: bool = False):
     from sim.scene import goal_pose
 
     return [goal_pose(f, standoff) for f in _dock_faces(t, front_only, min_points=1)]
+
+
+def _target_and_decoy(set_name: str, sc, seed: int, target_auto: bool):
+    """(target truth, planted decoy truth): the decoy set names both (:func:`sim.lidar.decoy_world`);
+    elsewhere ``--target-size auto`` takes the largest box and there is no planted decoy."""
+    if SETS[set_name][0] == "decoy":
+        from sim.lidar import decoy_world
+
+        _, _, ti, di = decoy_world(seed)
+        return sc.truth[ti], (sc.truth[di] if di is not None else None)
+    return (_largest_box(sc) if target_auto else None), None
 
 
 def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, standoff: float = 0.5,
@@ -176,7 +201,7 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
 
     scen = SETS[set_name][0]
     sc = simulate(scen, seed)
-    target = _largest_box(sc) if target_auto else None
+    target, decoy = _target_and_decoy(set_name, sc, seed, target_auto)
     tsize = None
     if target is not None:
         w, dpt, h = target["extent"]
@@ -207,6 +232,9 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
            "counts": counts, "truths": truths, "n_boxes": len(boxes), "dockable": len(dockable),
            "dock_found": bool(d["found"]), "dock_reason": d.get("reason"), "dock_rule": d.get("rule"),
            "target_size": tsize}
+    if decoy is not None:
+        row["decoy_seen"] = bool(decoy["n_points"] >= DOCKABLE_POINTS)
+        row["decoy_size"] = [float(v) for v in decoy["extent"]]
     if d["found"]:
         t_i = det_to_truth.get(d["object"])
         row["dock_truth"] = int(t_i) if t_i is not None and sc.truth[t_i]["kind"] == "box" else None
@@ -219,6 +247,8 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
                 pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
                 row.update(goal_pos_err_m=float(pe), goal_yaw_err_deg=float(he))
             row["docked_target"] = target is None or sc.truth[t_i] is target or _same_size(sc.truth[t_i], target)
+            if decoy is not None:
+                row["docked_planted_decoy"] = sc.truth[t_i] is decoy
     # calibration of the components' box probability
     lab = _truth_of_points(sc, X)
     z = component_labels(X, res)
@@ -247,10 +277,12 @@ def loop_row(set_name: str, seed: int, target_auto: bool) -> dict:
 
     scen = SETS[set_name][0]
     kw = {}
-    if target_auto:
-        t = _largest_box(simulate(scen, seed))
+    if target_auto or scen == "decoy":
+        sc = simulate(scen, seed)
+        t, _ = _target_and_decoy(set_name, sc, seed, True)
         if t is not None:
             kw["fit_kwargs"] = {"target_size": tuple(float(v) for v in t["extent"])}
+            kw["target_index"] = int(t["index"])
     t0 = time.perf_counter()
     out = run_closed_loop(scen, seed=seed, method="em", max_scans=LOOP_MAX_SCANS, noise=OdometryNoise(**LOOP_NOISE),
                           **kw)
@@ -301,6 +333,8 @@ def summarise(rows) -> dict:
         "docked_at_no_true_box": sum(1 for r in rows if r["dock_found"] and r.get("dock_truth") is None),
         "docked_at_decoy": sum(1 for r in rows if r["dock_found"] and r.get("docked_target") is False),
         "docked_without_box_in_scene": sum(1 for r in rows if r["dock_found"] and r["n_boxes"] == 0),
+        "planted_decoys_seen": sum(1 for r in rows if r.get("decoy_seen")),
+        "docked_at_planted_decoy": sum(1 for r in rows if r.get("docked_planted_decoy")),
         "goal_pos_err_m_median": float(np.median(ge)) if ge else None,
         "goal_yaw_err_deg_median": float(np.median(he)) if he else None,
         "refusal_reasons": sorted({r["dock_reason"] for r in dock_rows if not r["dock_found"] and r["dock_reason"]}),
@@ -337,6 +371,8 @@ def table(summ: dict) -> str:
     row("dock: at no true box", lambda s: str(s["dock"]["docked_at_no_true_box"]))
     row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
     row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
+    row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(
+        **s["dock"]) if s["dock"].get("planted_decoys_seen") else "-")
     row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))
     row("box probability ECE", lambda s: fmt(s["calibration"]["ece"]))
     row("seconds per scene", lambda s: fmt(s["seconds_mean"], "{:.1f}"))
@@ -356,6 +392,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sets", default="train,shifted")
     ap.add_argument("--seeds-train", default=SETS["train"][1])
     ap.add_argument("--seeds-shifted", default=SETS["shifted"][1])
+    ap.add_argument("--seeds-decoy", default=SETS["decoy"][1])
     ap.add_argument("--quick", action="store_true", help="8 scenes per set")
     ap.add_argument("--method", default="em", choices=("em", "rjmcmc"))
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
@@ -382,14 +419,16 @@ def main(argv=None) -> int:
             seeds = seeds[:8]
         rows = []
         for s in seeds:
-            r = scene_row(set_name, s, a.method, cache, a.target_size == "auto", classifier=a.classifier)
+            r = scene_row(set_name, s, a.method, cache, a.target_size == "auto" or SETS[set_name][0] == "decoy",
+                          classifier=a.classifier)
             rows.append(r)
             c = r["counts"]
             print(f"  {set_name} {s}: k={r['k']} {r['seconds']:.1f}s " + " ".join(
                 f"{k}:{c[k]['tp']}/{c[k]['fp']}/{c[k]['fn']}" for k in metrics.KINDS) +
                 (f" dock {r.get('goal_pos_err_m', math.nan) * 100:.1f} cm {r.get('goal_yaw_err_deg', math.nan):.1f} deg"
                  if r["dock_found"] else f" no dock ({r['dock_reason']})"), flush=True)
-        name = (f"{a.method}{'+target' if a.target_size else ''}{'+learned' if a.classifier == 'learned' else ''} "
+        told = a.target_size or SETS[set_name][0] == "decoy"
+        name = (f"{a.method}{'+target' if told else ''}{'+learned' if a.classifier == 'learned' else ''} "
                 f"{set_name}{(' ' + a.tag) if a.tag else ''}")
         summ[name] = summarise(rows)
         if a.loops:

@@ -91,13 +91,17 @@ def move_goal(goal, command):
 
 
 def _scene(name, seed):
-    """``(scene, sensor config or None)`` for a scene name (``random``/``shifted`` with ``seed``) or a Scene."""
+    """``(scene, sensor config or None)`` for a scene name (``random``/``shifted``/``decoy`` with ``seed``) or a Scene."""
     if isinstance(name, Scene):
         return name, None
     if name == "shifted":
         from sim.lidar import shifted_world
 
         return shifted_world(seed)
+    if name == "decoy":
+        from sim.lidar import decoy_world
+
+        return decoy_world(seed)[:2]
     return (random_scene(seed) if name == "random" else make_scene(name)), None
 
 
@@ -117,12 +121,14 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                     target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=0.05,
                     tol_angle=math.radians(3.0), stop_distance=0.03, stop_angle=math.radians(1.5),
                     use_previous=True, progress=False, fit_kwargs=None, stage_distance=None,
-                    near_lateral=None, config=None) -> dict:
+                    near_lateral=None, config=None, target_index=None) -> dict:
     """Run the docking loop on a simulated scene and say how it went.
 
-    ``scene`` is a scene name (``"random"`` or ``"shifted"`` with ``seed``) or a
+    ``scene`` is a scene name (``"random"``, ``"shifted"`` or ``"decoy"`` with ``seed``) or a
     :class:`sim.scene.Scene`; ``config`` the sensor (:class:`sim.lidar.LidarConfig`; default the
-    simulator's, or the shifted scene's own sensor).
+    simulator's, or the shifted scene's own sensor).  ``target_index``: the object that is the
+    target (its faces only are judged as goals -- with ``fit_kwargs["target_size"]``, only its
+    faces that fit W within the target tolerance); default: any face of any box.
 
     The robot docks in stages (:func:`bayesdock.dock.approach`): from afar it
     drives to a staging pose ``stage_distance`` (default
@@ -178,10 +184,14 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                         standoff=standoff)
         if i == 0:
             # every vertical face of every box seen, with its true goal, in the world frame
+            W = (fit_kwargs.get("target_size") or (None,))[0] if target_index is not None else None
+            tol_w = float(fit_kwargs.get("target_tolerance") or 0.1)  # faces that fit W are fronts
             true_goals = [pose_robot_to_world(goal_pose(f, standoff), pose)
-                          for o in sc.truth if o["kind"] == "box"
+                          for t_i, o in enumerate(sc.truth) if o["kind"] == "box"
+                          and (target_index is None or t_i == target_index)
                           for f in o["faces"] if f.get("normal") is not None and f.get("yaw") is not None
-                          and f.get("n_points", 0) > 0]
+                          and f.get("n_points", 0) > 0 and f.get("kind") != "top"
+                          and (W is None or abs(float(f["width"]) - float(W)) <= tol_w + 1e-9)]
         try:
             pre = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}"),
                              lattice_aware=fit_kwargs.get("family", "patch") == "patch")

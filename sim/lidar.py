@@ -590,6 +590,35 @@ def shifted_world(seed: int):
     return scene, cfg
 
 
+def decoy_world(seed: int, tolerance: float = 0.1):
+    """A test scene with a decoy: ``(scene, sensor config, target index, decoy index)``.
+
+    The scene and sensor are :func:`shifted_world`'s; its largest box (by volume) is the
+    target -- where it has none, one is drawn from :data:`sim.scene.SHIFTED_RANGES` and placed.
+    A decoy box whose sides all differ from the target's by more than twice ``tolerance``
+    (:func:`sim.scene.decoy_size`) is added where it is in sight; the planner, told the
+    target's size, must dock at the target and never at the decoy.  ``decoy index`` is None
+    where no place for a decoy was found.
+    """
+    from sim.scene import SHIFTED_RANGES as G, Box, add_box, decoy_size
+
+    scene, cfg = shifted_world(seed)
+    rng = np.random.default_rng([int(seed), 0xDEC0])
+    boxes = [i for i, o in enumerate(scene.objects) if isinstance(o, Box)]
+    if boxes:
+        ti = max(boxes, key=lambda i: scene.objects[i].width * scene.objects[i].depth * scene.objects[i].height)
+    else:
+        size = (rng.uniform(*G.box_width), rng.uniform(*G.box_depth), rng.uniform(*G.box_height))
+        ti = add_box(scene, rng, size, fov_deg=cfg.hfov_deg, box_range=G.box_range)
+        if ti is None:
+            raise ValueError(f"decoy scene {seed}: no place for the target box")
+    t = scene.objects[ti]
+    di = add_box(scene, rng, decoy_size((t.width, t.depth, t.height), rng, tolerance, sides=G.box_width),
+                 fov_deg=cfg.hfov_deg, box_range=G.box_range)
+    scene.name = "decoy"
+    return scene, cfg, ti, di
+
+
 def simulate(name: str = "box-wall", seed: int = 0,
              pose: tuple[float, float, float] | None = None,
              config: LidarConfig | None = None, standoff: float = 0.5,
@@ -602,7 +631,8 @@ def simulate(name: str = "box-wall", seed: int = 0,
         A name in :data:`sim.scene.SCENE_NAMES`, ``"random"`` for
         :func:`sim.scene.random_scene` with ``seed``, ``"shifted"`` for a scene and a sensor drawn
         with ``seed`` from the test set's ranges (:data:`SHIFTED_SENSORS`,
-        :data:`sim.scene.SHIFTED_RANGES`), or ``"room"`` for
+        :data:`sim.scene.SHIFTED_RANGES`), ``"decoy"`` for that scene with a target box and a
+        decoy of other dimensions (:func:`decoy_world`), or ``"room"`` for
         :func:`sim.scene.room_scene` with ``seed`` (seen by a 360-degree sensor
         unless ``config`` says otherwise).
     seed : int
@@ -625,6 +655,9 @@ def simulate(name: str = "box-wall", seed: int = 0,
     """
     if name == "shifted":
         scene, cfg0 = shifted_world(seed)
+        config = config if config is not None else cfg0
+    elif name == "decoy":
+        scene, cfg0, _, _ = decoy_world(seed)
         config = config if config is not None else cfg0
     elif name == "random":
         scene = random_scene(seed)

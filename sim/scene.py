@@ -877,3 +877,54 @@ def room_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT, max_trie
                 inside.append(lg)
                 break
     return s
+
+
+# --------------------------------------------------------------------------- decoys
+
+#: a decoy's sides differ from every side of the target by more than this many tolerances
+DECOY_MARGIN_TOLERANCES = 2.0
+
+
+def _placeable(s: Scene, o: SceneObject, margin: float = 0.15) -> bool:
+    """``o`` fits in ``s``: clear of the sensor and of every object, hides none and is hidden by none."""
+    if footprint_overlap(o, Leg(0.0, 0.0, 0.8, 1.0), 0.0):
+        return False
+    if any(footprint_overlap(o, q, margin) for q in s.objects):
+        return False
+    for q in s.objects:
+        if any(_blocks(q, p) for p in _sight_points(o)) or any(_blocks(o, p) for p in _sight_points(q)):
+            return False
+    return True
+
+
+def add_box(s: Scene, rng: np.random.Generator, size, *, fov_deg: float = 180.0, box_range=(1.0, 5.0),
+            max_tries: int = 500) -> int | None:
+    """Place a box of ``size`` (width, depth, height) where it is in sight (:func:`random_scene`'s rules).
+
+    Returns its index in ``s.objects``, or None where no place was found in ``max_tries``.
+    """
+    half = math.radians(min(fov_deg, 360.0)) / 2.0 * 0.8
+    w, d, h = (float(v) for v in size)
+    for _ in range(max_tries):
+        b = math.pi / 2.0 + float(rng.uniform(-half, half))
+        r = float(rng.uniform(*box_range))
+        bx = Box(r * math.cos(b), r * math.sin(b), float(rng.uniform(0.0, math.pi)), w, d, h)
+        if _placeable(s, bx):
+            return s.add(bx, float(rng.uniform(0.6, 0.95)))
+    return None
+
+
+def decoy_size(target, rng: np.random.Generator, tolerance: float = 0.1, sides=(0.2, 1.2),
+               max_tries: int = 1000) -> tuple[float, float, float]:
+    """A decoy box's (width, depth, height): each of its sides differs from each of the target's
+    (``target``: width, depth, height) by more than :data:`DECOY_MARGIN_TOLERANCES` x ``tolerance``,
+    so that no face of it fits the target's W or D and its height does not fit H.
+    """
+    W, D, H = (float(v) for v in target)
+    m = DECOY_MARGIN_TOLERANCES * tolerance
+    lo, hi = sides
+    for _ in range(max_tries):
+        w, d, h = (float(v) for v in rng.uniform(lo, hi, 3))
+        if min(abs(s - t) for s in (w, d) for t in (W, D)) > m and abs(h - H) > m:
+            return w, d, h
+    raise ValueError(f"no decoy size differs from {target} by more than {m:g} m within sides {sides}")

@@ -219,3 +219,25 @@ def test_the_shifted_world_is_the_simulators_shifted_scene():
     ref = simulate("shifted", 6003)
     again = scan(world, DEFAULT_POSE, cfg, np.random.default_rng([6003, 0x51D]))
     np.testing.assert_array_equal(again.points, ref.points)
+
+
+def test_only_the_named_targets_w_faces_are_true_goals(monkeypatch):
+    """With a target, a dock counts only at that object, and with its size only at a W-wide face."""
+    from sim.lidar import scan as real_scan
+    from sim.scene import make_scene
+
+    truth = real_scan(make_scene("box-wall")).truth
+    box = next(t for t in truth if t["kind"] == "box")
+    wall = next(t for t in truth if t["kind"] == "wall")
+    dock_w = box["faces"][box["dock_face"]]["width"]
+    _FakePerception(monkeypatch)
+    assert run_closed_loop("box-wall", seed=3, target_index=box["index"])["docked"]
+    r = run_closed_loop("box-wall", seed=3, target_index=wall["index"])
+    assert not r["docked"] and "no box in the scene" in r["summary"]
+    # told a size whose W fits the docked face: a dock; a W no face has: none to judge against
+    ok = run_closed_loop("box-wall", seed=3, target_index=box["index"],
+                         fit_kwargs={"target_size": (dock_w, 0.3, 0.4)})
+    assert ok["docked"]
+    off = run_closed_loop("box-wall", seed=3, target_index=box["index"],
+                          fit_kwargs={"target_size": (dock_w + 0.5, 0.3, 0.4)})
+    assert not off["docked"] and off["goal"] is None

@@ -560,3 +560,36 @@ def test_room_scenes_enclose_the_robot():
         assert (s.points[:, 1] < 0).mean() > 0.2 and (s.points[:, 1] > 0).mean() > 0.2
         assert all(t["n_points"] > 100 for t in s.truth if t["kind"] == "wall"), seed
     assert n_box > 5 and n_leg > 5
+
+
+def test_decoy_scenes_hold_a_target_and_a_decoy_of_other_dimensions():
+    from sim.lidar import decoy_world, shifted_world
+    from sim.scene import DECOY_MARGIN_TOLERANCES, decoy_size
+
+    tol = 0.1
+    seen = 0
+    for seed in range(6200, 6210):
+        sc, cfg, ti, di = decoy_world(seed, tol)
+        base, _ = shifted_world(seed)
+        t = sc.objects[ti]
+        assert isinstance(t, Box)
+        # the target is the shifted scene's largest box where it has one
+        boxes = [o for o in base.objects if isinstance(o, Box)]
+        if boxes:
+            assert t.width * t.depth * t.height == pytest.approx(max(o.width * o.depth * o.height for o in boxes))
+        if di is None:
+            continue
+        d = sc.objects[di]
+        assert isinstance(d, Box) and di != ti and len(sc.objects) == len(base.objects) + 1 + (not boxes)
+        m = DECOY_MARGIN_TOLERANCES * tol
+        assert min(abs(a - b) for a in (d.width, d.depth) for b in (t.width, t.depth)) > m
+        assert abs(d.height - t.height) > m
+        s = simulate("decoy", seed)
+        assert s.truth[di]["kind"] == "box" and s.truth[ti]["kind"] == "box"
+        seen += s.truth[di]["n_points"] > 0
+    assert seen >= 7  # placed in sight, not behind something
+    # determinism, and a decoy size that cannot be drawn is an error, not a loop
+    a, b = simulate("decoy", 6201), simulate("decoy", 6201)
+    assert np.array_equal(a.points, b.points)
+    with pytest.raises(ValueError, match="no decoy size"):
+        decoy_size((0.5, 0.5, 0.5), np.random.default_rng(0), tolerance=0.2, sides=(0.3, 0.7))
