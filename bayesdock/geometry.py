@@ -34,14 +34,16 @@ Class-conditional likelihoods are set from the physical definitions of the class
 fitted (:data:`CLASSES`; soft edges one lattice cell wide at the component's range):
 
 * **box face**: a face of a cuboid standing on the floor with sides in
-  :data:`bayesdock.target.BOX_SIDES`; seen whole or in part, so the seen width is uniform on
-  the side range or below it (whole with probability :data:`WHOLE_IF_ENDS_SEEN` where both
-  ends were seen, :data:`WHOLE_IF_ENDS_HIDDEN` where not, :data:`BOX_WHOLE` where unknown);
+  :data:`bayesdock.target.BOX_SIDES`; seen whole (the seen width uniform on the side range) or
+  in part (uniform below the true width: density :math:`\int_{\max(w, lo)}^{hi} dW / (W (hi - lo))`),
+  whole with probability :data:`WHOLE_IF_ENDS_SEEN` where both ends were seen,
+  :data:`WHOLE_IF_ENDS_HIDDEN` where not (:data:`BOX_WHOLE`, and a part uniform on [0, hi],
+  where unknown);
   the top is seen when the box is lower
   than the channel's reach (the share of box heights that are);
 * **wall**: at least :data:`WALL_MIN_WIDTH` wide and up to 30 m (log-uniform) where seen whole,
-  any seen width from 0.1 m where seen in part (the same weights of whole and part as a box
-  face; a wall is often seen in part), at least 0.5 m tall, its top seen only where it is lower than the reach;
+  and in part any width below that (the same weights of whole and part as a box face; where
+  the ends are unknown, log-uniform from 0.1 m: a wall is often seen in part), at least 0.5 m tall, its top seen only where it is lower than the reach;
 * **leg**: a vertical line, seen width at most 0.1 m plus one azimuth cell, 0.2-1.5 m tall;
 * **error** (a clustering error): any width and height, floating or not, thick or not, its
   returns as sparse as they come.
@@ -287,6 +289,18 @@ def _log_uniform(x, lo, hi, s):
     return _sig((x - lo) / s) * _sig((hi - x) / s) / (x * math.log(hi / lo))
 
 
+def _part_of_uniform(x, lo, hi):
+    """Density of a seen width x ~ U[0, W] where the true width W ~ U[lo, hi] (a part seen):
+    the integral of 1/W over [max(x, lo), hi], over hi - lo."""
+    return max(math.log(hi / max(x, lo, 1e-9)), 0.0) / max(hi - lo, 1e-9)
+
+
+def _part_of_log_uniform(x, lo, hi):
+    """Density of a seen width x ~ U[0, W] where W is log-uniform on [lo, hi] (a part seen):
+    the integral of 1 / (W^2 ln(hi/lo)) over [max(x, lo), hi]."""
+    return max(1.0 / max(x, lo, 1e-9) - 1.0 / hi, 0.0) / math.log(hi / lo)
+
+
 def _share_below(lim, lo, hi):
     """P(U[lo, hi] < lim)."""
     return float(min(max((lim - lo) / (hi - lo), 0.0), 1.0))
@@ -312,10 +326,13 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
     else:
         # both ends seen: the seen width is (most likely) the object's, so a wall is at least
         # WALL_MIN_WIDTH wide and a box face one of the box's sides
+        # seen in part: the seen width is uniform below the true one, whatever that is
         whole = WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN
         lik["wall"] = (whole * _log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1], s_w)
-                       + (1 - whole) * _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w))
-    lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _soft_box(w, 0.0, bhi, s_w)
+                       + (1 - whole) * _part_of_log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1]))
+        lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _part_of_uniform(w, blo, bhi)
+    if ends is None:
+        lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _soft_box(w, 0.0, bhi, s_w)
     lik["leg"] = _soft_box(w, 0.0, LEG_MAX_WIDTH + g["cell_az"], s_w)
     lik["error"] = _log_uniform(w, 0.02, WALL_WIDTHS[1], s_w)
     # height and top: where the top is seen its height is the object's; where not, a lower bound
@@ -382,6 +399,10 @@ END_CELLS = 3
 END_GRAZING_DEG = 60.0
 #: a return this much nearer (m) than a surface's end, just past it, hides the end
 END_NEARER_M = 0.1
+#: how far across the beams (m) a nearer object's side may reach while returning nothing: a box
+#: side of at most 1.2 m (:data:`bayesdock.target.BOX_SIDES`) seen past 60 deg incidence spans
+#: at most 1.2 cos 60 deg = 0.6 m across the beams, and blocks them without a return
+END_SHADOW_M = 0.6
 #: a neighbour continues a surface past its end when its plane is this close: yaw (deg), offset (m)
 CONTINUE_DEG, CONTINUE_M = 15.0, 0.1
 
@@ -400,7 +421,8 @@ def end_status(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, own
       returns may stop where detection does, not where the surface ends: the visibility
       constraint); or those beams' returns lie more than :data:`END_NEARER_M` nearer than the
       end (at least two, and at least 30 % of them): something in front may hide more of the
-      surface;
+      surface; or those beams met nothing and the first beams past them that met something met
+      it nearer, within :data:`END_SHADOW_M` across (the unseen side of a nearer object);
     * ``continued``: ``owners`` (a boolean mask over the scan's points: the returns of coplanar
       neighbours) holds at least two, and at least 30 %, of those returns: the surface goes on
       in another component;
@@ -438,9 +460,38 @@ def end_status(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, own
     need = max(2, 0.3 * n_band)
     if int(np.sum(pol.rho[band] < re - END_NEARER_M)) >= need:  # one stray return near the sensor hides nothing
         return "hidden"
+    if n_band < 2 and _hidden_past_empty_beams(da, pol, el_lo, el_hi, re, az_step):
+        return "hidden"
     if owners is not None and int(np.sum(owners[band])) >= need:
         return "continued"
     return "seen"
+
+
+def _hidden_past_empty_beams(da, pol: Polar, el_lo: float, el_hi: float, re: float, az_step: float) -> bool:
+    """The beams just past an end met nothing; the first ones past them that did met something nearer.
+
+    ``da``: every return's azimuth past the end (rad, positive beyond it).  A nearer object whose
+    side faces the beams at grazing incidence blocks them without a return, so an empty stretch
+    of beams that ends at nearer returns may hide the surface's continuation.  The stretch may
+    be at most :data:`END_SHADOW_M` across at the nearer returns' range.  The first azimuth cell
+    past the end holding at least two returns at the surface's elevations decides: hidden when
+    at least 30 % of them lie :data:`END_NEARER_M` nearer than the end.
+    """
+    sel = (da > 0.25 * az_step) & (da <= math.pi / 4) & (pol.eps >= el_lo - 0.02) & (pol.eps <= el_hi + 0.02)
+    if not np.any(sel):
+        return False
+    d, rho = da[sel], pol.rho[sel]
+    cell = np.floor(d / az_step).astype(np.int64)
+    cells, counts = np.unique(cell, return_counts=True)
+    full = cells[counts >= 2]
+    if full.size == 0:
+        return False
+    m = cell == full[0]
+    nearer = rho[m] < re - END_NEARER_M
+    if int(nearer.sum()) < max(2, 0.3 * int(m.sum())):
+        return False
+    r_near = float(np.median(rho[m][nearer]))
+    return float(full[0]) * az_step <= END_SHADOW_M / max(r_near, 1e-3)
 
 
 def _coplanar(a: dict, b: dict) -> bool:

@@ -217,3 +217,47 @@ def test_a_narrow_face_with_both_ends_seen_is_a_box_not_a_wall_in_part():
     assert seen["wall"] < unknown["wall"]
     # a wide one stays a wall whether or not its ends were seen
     assert _p(dict(_g(4.0, 1.3, top_seen=False), ends_seen=True))["wall"] > 0.9
+
+
+def test_seen_in_part_width_densities_are_the_marginals_of_a_uniform_part():
+    """w ~ U[0, W], W ~ U[lo, hi] (or log-uniform): the closed forms integrate to one and match sampling."""
+    from scipy.integrate import quad
+
+    from bayesdock.geometry import _part_of_log_uniform, _part_of_uniform
+
+    rng = np.random.default_rng(1)
+    for f, lo, hi, draw in ((_part_of_uniform, 0.2, 1.2, lambda n: rng.uniform(0.2, 1.2, n)),
+                            (_part_of_log_uniform, 0.5, 30.0, lambda n: np.exp(rng.uniform(math.log(0.5), math.log(30.0), n)))):
+        total = quad(lambda x, f=f, lo=lo, hi=hi: f(x, lo, hi), 0.0, hi, points=[lo], limit=200)[0]
+        assert total == pytest.approx(1.0, abs=1e-6)
+        w = rng.uniform(0.0, 1.0, 400_000) * draw(400_000)
+        for a, b in ((0.05, 0.15), (0.3, 0.5), (0.8, 1.1)):
+            want = np.mean((w > a) & (w < b))
+            got = quad(lambda x, f=f, lo=lo, hi=hi: f(x, lo, hi), a, b)[0]
+            assert got == pytest.approx(want, abs=3e-3), (f.__name__, a, b)
+
+
+def test_an_end_next_to_empty_beams_and_then_a_nearer_object_is_hidden():
+    """A nearer box's side at grazing incidence blocks beams without returning: the far surface's
+    end beside that empty stretch may go on behind it."""
+    from bayesdock.geometry import END_SHADOW_M, end_status, polar
+
+    P = _face_pts(-0.26, 0.26, y=3.0)
+    end, inner = np.array([-0.26, 3.0]), np.array([-0.21, 3.0])  # the end at larger azimuth
+    ae = math.atan2(3.0, -0.26)
+    step = VIEW["azimuth_step"]
+
+    def near_object(gap_cells, r=1.2):
+        a0 = ae + gap_cells * step
+        a = np.arange(a0, a0 + 10 * step, step)
+        return np.array([[r * math.cos(t), r * math.sin(t), zz] for t in a for zz in (-0.4, -0.3, -0.2)])
+
+    for gap, want in ((6, "hidden"), (20, "hidden")):
+        X = np.vstack([P, near_object(gap)])
+        assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == want, gap
+    # farther than a side could reach across the beams at that range: a real end
+    far_gap = int(END_SHADOW_M / 1.2 / step) + 5
+    assert end_status(end, inner, -0.5, 0.0, polar(np.vstack([P, near_object(far_gap)])), VIEW) == "seen"
+    # empty beams and then something farther: the end was seen
+    X = np.vstack([P, near_object(6, r=5.0)])
+    assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == "seen"
