@@ -433,11 +433,12 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
 def face_ends_seen(face: dict, X, view: dict) -> bool:
     """Whether both ends of a face were seen (:func:`bayesdock.geometry.end_status` is not ``hidden``).
 
-    An end is hidden when returns within :data:`bayesdock.geometry.END_CELLS` azimuth cells
-    beyond it, at the face's heights, lie more than 0.1 m nearer than the face there (at least
-    two, and at least 30 % of the returns there), or when the end is within two cells of the
-    field of view's edge (``view``: :func:`bayesdock.geometry.sensor_view`).  ``X``: the scan's
-    points or their :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]`` and
+    An end is hidden where something nearer may hide more of the face (returns nearer than the
+    face just past the end, or an empty stretch of beams ending at nearer returns), where it is
+    at the field of view's edge or in its edge rings, or where the beams graze the face there;
+    :func:`bayesdock.geometry.end_status` has the thresholds.  ``view``:
+    :func:`bayesdock.geometry.sensor_view`; ``X``: the scan's points or their
+    :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]`` and
     ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
     along the face's yaw).
     """
