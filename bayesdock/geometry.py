@@ -65,12 +65,13 @@ import numpy as np
 
 from typing import NamedTuple
 
+from bayesdock.plane import wrap_angle, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
 __all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
            "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries",
-           "end_status"]
+           "end_status", "segment_end_status"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
                       "range", "ends_seen")
@@ -320,19 +321,16 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
     lik = {}
     # width
     ends = g.get("ends_seen")
-    if ends is None:
-        whole = BOX_WHOLE
+    if ends is None:  # not measured: the older, flat reading of a part
+        lik["box"] = BOX_WHOLE * _soft_box(w, blo, bhi, s_w) + (1 - BOX_WHOLE) * _soft_box(w, 0.0, bhi, s_w)
         lik["wall"] = _log_uniform(w, WALL_WIDTHS[0] * 0.5, WALL_WIDTHS[1], s_w)
     else:
-        # both ends seen: the seen width is (most likely) the object's, so a wall is at least
-        # WALL_MIN_WIDTH wide and a box face one of the box's sides
-        # seen in part: the seen width is uniform below the true one, whatever that is
+        # seen whole (likelier where both ends were seen), the width is the object's: a box's side,
+        # a wall at least WALL_MIN_WIDTH wide; seen in part, it is uniform below the object's
         whole = WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN
+        lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _part_of_uniform(w, blo, bhi)
         lik["wall"] = (whole * _log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1], s_w)
                        + (1 - whole) * _part_of_log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1]))
-        lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _part_of_uniform(w, blo, bhi)
-    if ends is None:
-        lik["box"] = whole * _soft_box(w, blo, bhi, s_w) + (1 - whole) * _soft_box(w, 0.0, bhi, s_w)
     lik["leg"] = _soft_box(w, 0.0, LEG_MAX_WIDTH + g["cell_az"], s_w)
     lik["error"] = _log_uniform(w, 0.02, WALL_WIDTHS[1], s_w)
     # height and top: where the top is seen its height is the object's; where not, a lower bound
@@ -434,12 +432,9 @@ def end_status(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, own
     inner = np.asarray(inner, float)[:2]
     re = float(np.hypot(*e))
     ae = math.atan2(e[1], e[0])
-    step = (ae - math.atan2(inner[1], inner[0]) + math.pi) % (2 * math.pi) - math.pi
-    out = 1.0 if step >= 0 else -1.0  # the azimuth direction past the end
-    if edges is not None:
-        to_edge = (edges[1] - ae) if out > 0 else (ae - edges[0])
-        if (to_edge + math.pi) % (2 * math.pi) - math.pi < 2 * az_step:
-            return "hidden"
+    out = 1.0 if wrap_angle(ae - math.atan2(inner[1], inner[0])) >= 0 else -1.0  # the azimuth direction past the end
+    if edges is not None and wrap_angle((edges[1] - ae) if out > 0 else (ae - edges[0])) < 2 * az_step:
+        return "hidden"
     # the surface there seen only in the edge rings of the vertical field of view: it may go on out
     # of view (a low box face nearer the sensor passes under the lowest channel)
     cell_el = re * float(view["elevation_step"])
@@ -494,10 +489,23 @@ def _hidden_past_empty_beams(da, pol: Polar, el_lo: float, el_hi: float, re: flo
     return float(full[0]) * az_step <= END_SHADOW_M / max(r_near, 1e-3)
 
 
+def segment_end_status(e0, e1, z_lo: float, z_hi: float, pol: Polar, view: dict, owners=None) -> list[str]:
+    """:func:`end_status` of both ends ``e0``, ``e1`` (x, y) of a vertical surface: ``[at e0, at e1]``.
+
+    The point inside each end that gives the direction past it lies 5 cm in (a quarter of the
+    span where that is shorter).
+    """
+    e0, e1 = np.asarray(e0, float)[:2], np.asarray(e1, float)[:2]
+    span = float(np.linalg.norm(e1 - e0))
+    u = (e1 - e0) / max(span, 1e-12)
+    inset = min(0.05, 0.25 * span)
+    return [end_status(e0, e0 + inset * u, z_lo, z_hi, pol, view, owners),
+            end_status(e1, e1 - inset * u, z_lo, z_hi, pol, view, owners)]
+
+
 def _coplanar(a: dict, b: dict) -> bool:
     """Two components on one vertical plane (yaw within :data:`CONTINUE_DEG`, offset within :data:`CONTINUE_M`)."""
-    dy = abs(((float(a["yaw"]) - float(b["yaw"])) + math.pi / 2) % math.pi - math.pi / 2)
-    if math.degrees(dy) > CONTINUE_DEG:
+    if float(yaw_difference(a["yaw"], b["yaw"])) > math.radians(CONTINUE_DEG):
         return False
     th = float(a["yaw"])
     nrm = np.array([-math.sin(th), math.cos(th)])
@@ -524,16 +532,11 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
             continue
         nb = [k for k, ck in enumerate(components) if k != j and _coplanar(c, ck)]
         owners = np.isin(labels, nb) if nb else None
-        (x0, y0), (x1, y1) = g["ends"]
-        e0, e1 = np.array([x0, y0]), np.array([x1, y1])
-        span = float(np.linalg.norm(e1 - e0))
-        if span <= 1e-6:
+        e0, e1 = (np.asarray(e, float) for e in g["ends"])
+        if float(np.linalg.norm(e1 - e0)) <= 1e-6:
             g["ends_seen"] = None
             continue
-        u = (e1 - e0) / span
-        inset = min(0.05, 0.25 * span)
-        st = [end_status(e0, e0 + inset * u, g["z_bottom"], g["z_top"], pol, view, owners),
-              end_status(e1, e1 - inset * u, g["z_bottom"], g["z_top"], pol, view, owners)]
+        st = segment_end_status(e0, e1, g["z_bottom"], g["z_top"], pol, view, owners)
         g["end_status"] = st
         g["ends_seen"] = all(s == "seen" for s in st)
     return gs

@@ -442,17 +442,15 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
     ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
     along the face's yaw).
     """
-    from bayesdock.geometry import end_status, polar
+    from bayesdock.geometry import polar, segment_end_status
 
-    pol = polar(X)
     c = np.asarray(face["center"][:2], float)
     yaw = float(face["yaw"])
     d = np.array([math.cos(yaw), math.sin(yaw)])
     half = 0.5 * float(face["width"])
     z_lo = face.get("z_bottom", face["center"][2] - 0.5 * face.get("height", 0.0))
     z_hi = face.get("z_top", face["center"][2] + 0.5 * face.get("height", 0.0))
-    st = [end_status(c + sgn * half * d, c + sgn * max(half - 0.05, 0.0) * d, z_lo, z_hi, pol, view)
-          for sgn in (-1.0, 1.0)]
+    st = segment_end_status(c - half * d, c + half * d, z_lo, z_hi, polar(X), view)
     ok = all(s != "hidden" for s in st)
     face["end_status"] = st
     face["width_complete"] = bool(ok)
