@@ -54,6 +54,7 @@ import math
 
 import numpy as np
 
+from bayesdock.interpret import CORNER_GAP
 from bayesdock.plane import wrap_angle
 from bayesdock.result import empty_dock
 from bayesdock.target import MIN_PROBABILITY  # the default least target probability (re-exported)
@@ -337,17 +338,14 @@ def _target_candidates(objects, target):
     return cands, rejected
 
 
-#: two faces of a box meet at a corner when their nearest ends lie this close (m)
-CORNER_END_M = 0.15
-
-
 def anchored_face(face: dict, width: float, others=()) -> dict:
     """A box face seen in part, extended to its known ``width`` from the end that was seen.
 
     With a target size the front's width W is known; where the seen face is narrower (one end
     lost to an occluder, to the field of view's edge or to grazing incidence: its
     ``end_status``, :func:`bayesdock.interpret.face_ends_seen`) and exactly one end was seen
-    -- or meets another face of the box (``others``) at a corner -- the face's centre is put
+    -- or meets another face of the box (``others``) at a corner: their ends within
+    :data:`bayesdock.interpret.CORNER_GAP` -- the face's centre is put
     W/2 from that end, towards the lost one, so that the goal stands in front of the middle of
     the whole face, not of its seen part.  Otherwise the face is returned as it is.  The copy
     carries ``anchored`` (which end: ``"-"`` or ``"+"`` along the yaw) and ``seen_width``.
@@ -366,7 +364,7 @@ def anchored_face(face: dict, width: float, others=()) -> dict:
             fc = np.asarray(f["center"][:2], dtype=float)
             fd = np.array([math.cos(float(f["yaw"])), math.sin(float(f["yaw"]))])
             fh = 0.5 * float(f.get("width", 0.0))
-            if min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_END_M:
+            if min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_GAP:
                 seen[k] = True
     if seen.count(True) != 1:
         return face

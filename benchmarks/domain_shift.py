@@ -69,7 +69,11 @@ for p in (ROOT, ROOT / "benchmarks"):
 
 import metrics  # noqa: E402
 
+from bayesdock.target import TOLERANCE  # noqa: E402
+
 SETS = {"train": ("random", "5000-5029"), "shifted": ("shifted", "6030-6059"), "decoy": ("decoy", "6200-6229")}
+#: the target-size tolerance the benchmark tells the planner (``fit --target-tolerance``'s default)
+TARGET_TOL = TOLERANCE
 #: dock success: the opennav_docking-like tolerance of the closed loop
 DOCK_TOL_M, DOCK_TOL_DEG = 0.05, 3.0
 #: a box that can be docked at: a face with this many returns
@@ -151,7 +155,7 @@ def _truth_of_points(sc, X) -> np.ndarray:
     return lab
 
 
-def _same_size(a, b, tol: float = 0.1) -> bool:
+def _same_size(a, b, tol: float = TARGET_TOL) -> bool:
     """Two true boxes whose dimensions agree within ``tol`` (then either is a right target)."""
     (wa, da, ha), (wb, db, hb) = a["extent"], b["extent"]
     return abs(ha - hb) <= tol and ((abs(wa - wb) <= tol and abs(da - db) <= tol)
@@ -163,16 +167,12 @@ def _largest_box(sc):
     return max(boxes, key=lambda t: t["n_points"]) if boxes else None
 
 
-#: the target-size tolerance the benchmark tells the planner (``fit --target-tolerance``'s default)
-TARGET_TOL = 0.1
-
-
 def _dock_faces(t, front_only: bool = False, min_points: int = DOCKABLE_POINTS):
-    """The seen vertical faces of true box ``t`` a dock may aim at (``front_only``: the faces that
-    fit its width W within the target tolerance -- both kinds of face where W and D agree within it)."""
-    W = float(t["extent"][0])
-    return [f for f in t["faces"] if f["kind"] != "top" and f["n_points"] >= min_points
-            and (not front_only or abs(float(f["width"]) - W) <= TARGET_TOL + 1e-9)]
+    """The seen vertical faces of true box ``t`` a dock may aim at (``front_only``: those that fit
+    its width W within the target tolerance; :func:`sim.closed_loop.dock_faces`)."""
+    from sim.closed_loop import dock_faces
+
+    return dock_faces(t, float(t["extent"][0]) if front_only else None, TARGET_TOL, min_points)
 
 
 def _face_goals(t, standoff, front_only: bool = False):
@@ -180,6 +180,18 @@ def _face_goals(t, standoff, front_only: bool = False):
     from sim.scene import goal_pose
 
     return [goal_pose(f, standoff) for f in _dock_faces(t, front_only, min_points=1)]
+
+
+def _nearest_truth(sc, xy) -> dict | None:
+    """The true object whose returns lie nearest (horizontally) to ``xy``: kind, extent, distance (m)."""
+    best = None
+    for t in sc.truth:
+        P = sc.points[sc.labels == t["index"], :2]
+        if len(P):
+            dist = float(np.min(np.linalg.norm(P - np.asarray(xy[:2], float), axis=1)))
+            if best is None or dist < best["distance"]:
+                best = {"kind": t["kind"], "extent": [float(v) for v in t["extent"]], "distance": dist}
+    return best
 
 
 def _target_and_decoy(set_name: str, sc, seed: int, target_auto: bool):
@@ -247,8 +259,16 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
                 pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
                 row.update(goal_pos_err_m=float(pe), goal_yaw_err_deg=float(he))
             row["docked_target"] = target is None or sc.truth[t_i] is target or _same_size(sc.truth[t_i], target)
+            if target is not None and sc.truth[t_i] is not target:
+                # another box: how far its sides are from the target's (W, D either way round; H)
+                (wa, da_, ha), (wb, db, hb) = sc.truth[t_i]["extent"], target["extent"]
+                row["dock_side_differences"] = [float(v) for v in min(
+                    ((abs(wa - wb), abs(da_ - db)), (abs(wa - db), abs(da_ - wb))), key=max)] + [float(abs(ha - hb))]
             if decoy is not None:
                 row["docked_planted_decoy"] = sc.truth[t_i] is decoy
+        else:
+            # docked at no true box: what the returns nearest the docked face belong to
+            row["dock_at"] = _nearest_truth(sc, (d.get("face") or {}).get("center") or res["objects"][d["object"]]["center"])
     # calibration of the components' box probability
     lab = _truth_of_points(sc, X)
     z = component_labels(X, res)
@@ -290,6 +310,17 @@ def loop_row(set_name: str, seed: int, target_auto: bool) -> dict:
             "scans": out["scans"], "stop_reason": out.get("stop_reason"), "summary": out["summary"],
             "final_distance_error": out.get("final_distance_error"),
             "final_heading_error": out.get("final_heading_error"), "seconds": time.perf_counter() - t0}
+
+
+def _dock_note(r: dict) -> str:
+    """What a dock that is not at the target was at, for the scene's line."""
+    if r.get("dock_side_differences"):
+        return " (another box: sides differ by " + "/".join(f"{v:.2f}" for v in r["dock_side_differences"]) + " m)"
+    at = r.get("dock_at")
+    if at:
+        return (f" (at no true box: nearest returns {at['distance']:.2f} m away, of a {at['kind']} "
+                + " x ".join(f"{v:.2f}" for v in at["extent"]) + " m)")
+    return ""
 
 
 def _f1(tp, fp, fn):
@@ -426,7 +457,7 @@ def main(argv=None) -> int:
             print(f"  {set_name} {s}: k={r['k']} {r['seconds']:.1f}s " + " ".join(
                 f"{k}:{c[k]['tp']}/{c[k]['fp']}/{c[k]['fn']}" for k in metrics.KINDS) +
                 (f" dock {r.get('goal_pos_err_m', math.nan) * 100:.1f} cm {r.get('goal_yaw_err_deg', math.nan):.1f} deg"
-                 if r["dock_found"] else f" no dock ({r['dock_reason']})"), flush=True)
+                 if r["dock_found"] else f" no dock ({r['dock_reason']})") + _dock_note(r), flush=True)
         told = a.target_size or SETS[set_name][0] == "decoy"
         name = (f"{a.method}{'+target' if told else ''}{'+learned' if a.classifier == 'learned' else ''} "
                 f"{set_name}{(' ' + a.tag) if a.tag else ''}")

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bayesdock.target import TOLERANCE
 from sim.lidar import scan as lidar_scan
 from sim.scene import Scene, goal_pose, make_scene, pose_robot_to_world, random_scene, wrap_angle
 
@@ -88,6 +89,15 @@ def move_goal(goal, command):
     from sim.scene import pose_world_to_robot
 
     return pose_world_to_robot(goal, _intended_pose_in_old_frame(command))
+
+
+def dock_faces(box: dict, width=None, tolerance: float = TOLERANCE, min_points: int = 1) -> list[dict]:
+    """The vertical faces of true box ``box`` (a ``SimScan.truth`` entry) a dock may aim at: those
+    with at least ``min_points`` returns, and with ``width`` (the target's W) those whose width
+    fits it within ``tolerance`` (both kinds of face where W and D agree within it)."""
+    return [f for f in box["faces"] if f.get("kind") != "top" and f.get("normal") is not None
+            and f.get("yaw") is not None and f.get("n_points", 0) >= min_points
+            and (width is None or abs(float(f["width"]) - float(width)) <= float(tolerance) + 1e-9)]
 
 
 def _scene(name, seed):
@@ -185,13 +195,11 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         if i == 0:
             # every vertical face of every box seen, with its true goal, in the world frame
             W = (fit_kwargs.get("target_size") or (None,))[0] if target_index is not None else None
-            tol_w = float(fit_kwargs.get("target_tolerance") or 0.1)  # faces that fit W are fronts
+            tol_w = fit_kwargs.get("target_tolerance") or TOLERANCE  # faces that fit W are fronts
             true_goals = [pose_robot_to_world(goal_pose(f, standoff), pose)
                           for t_i, o in enumerate(sc.truth) if o["kind"] == "box"
                           and (target_index is None or t_i == target_index)
-                          for f in o["faces"] if f.get("normal") is not None and f.get("yaw") is not None
-                          and f.get("n_points", 0) > 0 and f.get("kind") != "top"
-                          and (W is None or abs(float(f["width"]) - float(W)) <= tol_w + 1e-9)]
+                          for f in dock_faces(o, W, tol_w)]
         try:
             pre = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}"),
                              lattice_aware=fit_kwargs.get("family", "patch") == "patch")

@@ -590,18 +590,21 @@ def shifted_world(seed: int):
     return scene, cfg
 
 
-def decoy_world(seed: int, tolerance: float = 0.1):
+def decoy_world(seed: int, tolerance: float | None = None):
     """A test scene with a decoy: ``(scene, sensor config, target index, decoy index)``.
 
     The scene and sensor are :func:`shifted_world`'s; its largest box (by volume) is the
     target -- where it has none, one is drawn from :data:`sim.scene.SHIFTED_RANGES` and placed.
     A decoy box whose sides all differ from the target's by more than twice ``tolerance``
-    (:func:`sim.scene.decoy_size`) is added where it is in sight; the planner, told the
+    (:func:`sim.scene.decoy_size`; default the target tolerance,
+    :data:`bayesdock.target.TOLERANCE`) is added where it is in sight; the planner, told the
     target's size, must dock at the target and never at the decoy.  ``decoy index`` is None
     where no place for a decoy was found.
     """
+    from bayesdock.target import TOLERANCE
     from sim.scene import SHIFTED_RANGES as G, Box, add_box, decoy_size
 
+    tolerance = TOLERANCE if tolerance is None else float(tolerance)
     scene, cfg = shifted_world(seed)
     rng = np.random.default_rng([int(seed), 0xDEC0])
     boxes = [i for i, o in enumerate(scene.objects) if isinstance(o, Box)]

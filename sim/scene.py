@@ -914,7 +914,7 @@ def add_box(s: Scene, rng: np.random.Generator, size, *, fov_deg: float = 180.0,
     return None
 
 
-def decoy_size(target, rng: np.random.Generator, tolerance: float = 0.1, sides=(0.2, 1.2),
+def decoy_size(target, rng: np.random.Generator, tolerance: float, sides=(0.2, 1.2),
                max_tries: int = 1000) -> tuple[float, float, float]:
     """A decoy box's (width, depth, height): each of its sides differs from each of the target's
     (``target``: width, depth, height) by more than :data:`DECOY_MARGIN_TOLERANCES` x ``tolerance``,
