@@ -712,6 +712,23 @@ SHIFTED_RANGES = SceneRanges(n_walls=(1, 3), wall_length=(0.8, 8.0), wall_height
                              leg_height=(0.4, 1.0), leg_range=(0.8, 4.0))
 
 
+def _free(s: Scene, o: SceneObject, margin: float) -> bool:
+    """``o`` stands clear of the sensor (a 0.8 m exclusion zone) and, by ``margin``, of every object of ``s``."""
+    if footprint_overlap(o, Leg(0.0, 0.0, 0.8, 1.0), 0.0):
+        return False
+    return not any(footprint_overlap(o, q, margin) for q in s.objects)
+
+
+def _in_sight(o: SceneObject, occluders) -> bool:
+    """``o`` is not hidden by the occluders and hides none of them."""
+    for q in occluders:
+        if any(_blocks(q, p) for p in _sight_points(o)):
+            return False
+        if any(_blocks(o, p) for p in _sight_points(q)):
+            return False
+    return True
+
+
 def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
                  fov_deg: float = 180.0, max_tries: int = 300, ranges: SceneRanges | None = None) -> Scene:
     """A plausible random room scene.
@@ -745,7 +762,6 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
     g = ranges or SceneRanges()
     rng = np.random.default_rng(seed)
     s = Scene(floor_z=-float(sensor_height), name="random", seed=int(seed))
-    robot = Leg(0.0, 0.0, 0.8, 1.0)  # exclusion zone around the sensor
     half = math.radians(min(fov_deg, 360.0)) / 2.0 * 0.8
     margin = 0.15
 
@@ -753,22 +769,13 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
         return math.pi / 2.0 + float(rng.uniform(-half, half))
 
     def free(o: SceneObject) -> bool:
-        if footprint_overlap(o, robot, 0.0):
-            return False
-        return not any(footprint_overlap(o, q, margin) for q in s.objects)
+        return _free(s, o, margin)
 
     n_walls = int(rng.integers(g.n_walls[0], g.n_walls[1] + 1))
     n_boxes = int(rng.integers(g.n_boxes[0], g.n_boxes[1] + 1))
     n_legs = int(rng.integers(g.n_legs[0], g.n_legs[1] + 1))
 
-    def in_sight(o: SceneObject, occluders: list[SceneObject]) -> bool:
-        """``o`` is not hidden by earlier occluders and hides none of them."""
-        for q in occluders:
-            if any(_blocks(q, p) for p in _sight_points(o)):
-                return False
-            if any(_blocks(o, p) for p in _sight_points(q)):
-                return False
-        return True
+    in_sight = _in_sight
 
     for _ in range(n_walls):
         for _ in range(max_tries):
@@ -887,14 +894,7 @@ DECOY_MARGIN_TOLERANCES = 2.0
 
 def _placeable(s: Scene, o: SceneObject, margin: float = 0.15) -> bool:
     """``o`` fits in ``s``: clear of the sensor and of every object, hides none and is hidden by none."""
-    if footprint_overlap(o, Leg(0.0, 0.0, 0.8, 1.0), 0.0):
-        return False
-    if any(footprint_overlap(o, q, margin) for q in s.objects):
-        return False
-    for q in s.objects:
-        if any(_blocks(q, p) for p in _sight_points(o)) or any(_blocks(o, p) for p in _sight_points(q)):
-            return False
-    return True
+    return _free(s, o, margin) and _in_sight(o, s.objects)
 
 
 def add_box(s: Scene, rng: np.random.Generator, size, *, fov_deg: float = 180.0, box_range=(1.0, 5.0),
