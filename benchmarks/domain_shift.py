@@ -19,7 +19,7 @@ Three sets, all from the project's scene generator, never used to train the clas
   its development scenes (``--seeds-shifted 6000-6029`` to see them); seeds 6060-6089 are
   run only to check finished work, never to develop it (``--seeds-shifted 6060-6089``);
 * ``decoy`` -- ``sim.simulate("decoy", seed)`` (:func:`sim.lidar.decoy_world`): a shifted
-  scene whose largest box is the target, with a decoy box added in sight whose every side
+  scene whose largest box (by volume) is the target, with a decoy box added in sight whose every side
   differs from every side of the target by more than 0.2 m.  The planner is always told the
   target's size (run name ``em+target decoy``); success is a dock at the target's W-wide face,
   and the set counts the planted decoys seen and the docks at them.  Seeds 6200-6229 were the
@@ -28,7 +28,7 @@ Three sets, all from the project's scene generator, never used to train the clas
 Every scene is fitted as ``bayesdock fit SCAN --method METHOD --seed 0`` fits it (preprocessing
 included, the patch family); ``--cache`` keeps EM fits (keyed by a digest of the family's and the
 preprocessing's sources), the classifier, objects and planner always run afresh.  With
-``--target-size auto`` the planner is told each scene's largest box's true dimensions
+``--target-size auto`` the planner is told the true dimensions of each scene's box with the most returns
 (``fit --target-size W,D,H``); the other boxes are then decoys it must not dock at (unless their
 dimensions agree within the tolerance), a scene is dockable only where the target's W-wide
 face shows >= 20 returns, and success is measured against the goal in front of that face.
@@ -196,7 +196,7 @@ def _nearest_truth(sc, xy) -> dict | None:
 
 def _target_and_decoy(set_name: str, sc, seed: int, target_auto: bool):
     """(target truth, planted decoy truth): the decoy set names both (:func:`sim.lidar.decoy_world`);
-    elsewhere ``--target-size auto`` takes the largest box and there is no planted decoy."""
+    elsewhere ``--target-size auto`` takes the box with the most returns and there is no planted decoy."""
     if SETS[set_name][0] == "decoy":
         from sim.lidar import decoy_world
 
@@ -428,7 +428,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="em", choices=("em", "rjmcmc"))
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--target-size", default=None, choices=("auto",),
-                    help="auto: tell the planner each scene's largest box's true dimensions")
+                    help="auto: tell the planner the true dimensions of each scene's box with the most returns")
     ap.add_argument("--classifier", default="geometric", choices=("geometric", "learned"),
                     help="geometric (the default recognition) or learned (the shipped learned patch classifier; EM)")
     ap.add_argument("--tag", default="", help="appended to the runs' names in the JSON (e.g. the seeds)")
