@@ -24,6 +24,11 @@ equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
                     past each end met nothing nearer, no coplanar neighbour continues the
                     surface, and the end is inside the field of view; the seen width is then the
                     object's (None where not measured)
+``through``         returns inside the component's footprint (on each ring, the beams between its
+                    returns' azimuths) that lie well behind its plane: those beams went
+                    through where the surface would be (:func:`through_returns`); a surface
+                    lets through at most a small share (its edges misjudged by a cell), a
+                    clustering error that spans two things or junk lets most through
 ``fill``            returns per beam of the footprint (``beams``: width and height in lattice
                     cells): a surface returns most beams that meet it (n of B beams ~
                     Binomial(B, q), q uniform on [``SURFACE_MIN_FILL``, 1]); a component
@@ -49,7 +54,13 @@ fitted (:data:`CLASSES`; soft edges one lattice cell wide at the component's ran
   returns as sparse as they come.
 
 Every surface class asks for a plane (returns within :data:`PLANE_MAX_SD` of it) that returns at
-least :data:`SURFACE_MIN_FILL` of its footprint's beams.
+least :data:`SURFACE_MIN_FILL` of its footprint's beams and lets at most
+:data:`THROUGH_MAX_SHARE` of the footprint's returns through: with :math:`n` returns of its
+own and :math:`m` behind it, :math:`m \sim \mathrm{Binomial}(n + m, q)` with
+:math:`q \sim U[0, q_{max}]` for a surface and :math:`U[0, 1]` for an error, whose marginals'
+ratio is :math:`I_{q_{max}}(m + 1, n + 1) / q_{max}` (the regularised incomplete beta
+function).  Free space seen through a component is what a sensor cannot fake: a leg and two
+stray returns joined into one component (shifted 6031) let 32 returns through 5.
 
 The posterior is :math:`p(O \mid g) \propto p(O) \prod_f p(g_f \mid O)` with the features
 independent given the class, and priors :data:`CLASS_PRIOR`.  A short wall and a box face
@@ -71,10 +82,10 @@ from bayesdock.target import BOX_SIDES
 
 __all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
            "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries",
-           "end_status", "segment_end_status"]
+           "end_status", "segment_end_status", "through_returns"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
-                      "range", "ends_seen")
+                      "range", "ends_seen", "through")
 #: class priors (wall, box, leg, error)
 CLASS_PRIOR = {"wall": 0.3, "box": 0.3, "leg": 0.3, "error": 0.1}
 #: walls: seen widths log-uniform on this range (m), heights on this one
@@ -96,6 +107,12 @@ SURFACE_MIN_FILL = 0.1
 MAX_GAP_SHARE = 0.15
 #: a plane's returns scatter across it by the range noise, at most this (m)
 PLANE_MAX_SD = 0.04
+#: a return in a surface's footprint this much behind its plane (m, plus three times the
+#: returns' scatter across it) went through where the surface would be
+THROUGH_M = 0.15
+#: of the footprint's returns (the component's own and those behind it), a surface lets at most
+#: this share through (a share q ~ U[0, THROUGH_MAX_SHARE]; a clustering error's q ~ U[0, 1])
+THROUGH_MAX_SHARE = 0.2
 
 
 class Polar(NamedTuple):
@@ -211,6 +228,58 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
     return lost / span
 
 
+def through_returns(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thickness: float = 0.0) -> int:
+    """How many of the scan's returns went through a vertical component's footprint.
+
+    The footprint is read ring by ring: the component's returns ``P`` are grouped into rows of
+    one elevation (within half a ring spacing), and in every row that holds at least two of
+    them the footprint is the azimuth interval they span (without up to two stray ones at
+    either end, :func:`_trimmed_range`), inset by half an azimuth cell at each end.  A return of
+    the scan (``pol``, its :class:`Polar`) on that row (within a quarter ring) and inside that
+    interval whose horizontal range exceeds the plane's range along its beam (the vertical
+    plane through ``mu`` at ``yaw``) by more than :data:`THROUGH_M` plus three times
+    ``thickness`` met nothing where the surface would be.  Beams that meet the plane at more
+    than 80 degrees of incidence are not counted (there the plane's range is ill-defined),
+    nor are the component's own returns (``P`` is part of the scan).  Returns nearer than the
+    plane (an occluder) and missing returns (dropouts) are no evidence either way; neither are
+    rows with a single return (a stray return on another ring spans no footprint).
+    """
+    P = np.asarray(P, float).reshape(-1, 3)
+    if P.shape[0] < 2:
+        return 0
+    az_step, el_step = float(view["azimuth_step"]), float(view["elevation_step"])
+    pp = polar(P)
+    ref = float(np.angle(np.mean(np.exp(1j * pp.phi))))
+    own_a = (pp.phi - ref + math.pi) % (2 * math.pi) - math.pi
+    all_a = (pol.phi - ref + math.pi) % (2 * math.pi) - math.pi
+    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
+    c = float(nrm @ np.asarray(mu, float)[:2])
+    margin = THROUGH_M + 3.0 * float(thickness)
+
+    def behind(phi, rho):
+        cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)  # the beam's direction against the normal
+        ok = np.abs(cos_n) > math.cos(math.radians(80.0))
+        s = np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)  # the plane's range along each beam
+        return int(np.sum(ok & (s > 0) & (rho > s + margin)))
+
+    order = np.argsort(pp.eps)
+    e_sorted = pp.eps[order]
+    cuts = np.nonzero(np.diff(e_sorted) > 0.5 * el_step)[0] + 1
+    m = 0
+    for rows in np.split(order, cuts):
+        if rows.size < 2:
+            continue
+        a_lo, a_hi = _trimmed_range(own_a[rows], az_step)
+        a_lo, a_hi = a_lo + 0.5 * az_step, a_hi - 0.5 * az_step
+        if a_hi <= a_lo:
+            continue
+        e_lo, e_hi = float(pp.eps[rows].min()) - 0.25 * el_step, float(pp.eps[rows].max()) + 0.25 * el_step
+        sel = (all_a > a_lo) & (all_a < a_hi) & (pol.eps > e_lo) & (pol.eps < e_hi)
+        mine = (own_a > a_lo) & (own_a < a_hi) & (pp.eps > e_lo) & (pp.eps < e_hi)
+        m += max(behind(pol.phi[sel], pol.rho[sel]) - behind(pp.phi[mine], pp.rho[mine]), 0)
+    return m
+
+
 def _trimmed_range(v: np.ndarray, cell: float):
     """(lo, hi) of values ``v`` without up to two stray ones at either end (cut off by a gap > 4 cells)."""
     v = np.sort(np.asarray(v, float))
@@ -266,6 +335,7 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
     # returns per beam of the footprint: a surface returns most beams that meet it
     beams = (max(hi - lo, 0.0) / cell_az + 1.0) * (max(dhi - dlo, 0.0) / cell_el + 1.0)
     fill = P.shape[0] / max(beams, 1.0)
+    through = 0 if X is None or P.shape[0] < 3 else through_returns(P, mu, th, polar(X), view, thick)
     return {"width": float(hi - lo), "height": float(dhi - dlo), "z_bottom": z_bot, "z_top": z_top, "fill": float(fill),
             "beams": float(beams), "gap": unexplained_gap(P, X, view["azimuth_step"]),
             "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
@@ -273,7 +343,7 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
             "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),
             "ends": [[float(mu[0] + lo * math.cos(th)), float(mu[1] + lo * math.sin(th))],
                      [float(mu[0] + hi * math.cos(th)), float(mu[1] + hi * math.sin(th))]],
-            "n_points": int(P.shape[0])}
+            "n_points": int(P.shape[0]), "through": int(through)}
 
 
 def _sig(x):
@@ -305,6 +375,14 @@ def _part_of_log_uniform(x, lo, hi):
 def _share_below(lim, lo, hi):
     """P(U[lo, hi] < lim)."""
     return float(min(max((lim - lo) / (hi - lo), 0.0), 1.0))
+
+
+def _through_ratio(m: int, n: int, q_max: float = THROUGH_MAX_SHARE) -> float:
+    """p(m | surface) / p(m | error) for m of n + m footprint returns behind the component:
+    q ~ U[0, q_max] against q ~ U[0, 1] under m ~ Binomial(n + m, q), i.e. I_qmax(m + 1, n + 1) / q_max."""
+    from scipy.special import betainc
+
+    return float(betainc(float(m) + 1.0, float(n) + 1.0, q_max)) / q_max
 
 
 def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
@@ -380,6 +458,14 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
 
         n, B = float(g["n_points"]), max(float(g["beams"]), float(g["n_points"]))
         ratio = (1.0 - float(betainc(n + 1.0, B - n + 1.0, SURFACE_MIN_FILL))) / (1.0 - SURFACE_MIN_FILL)
+        for c in ("box", "wall", "leg"):
+            lik[c] *= max(ratio, 1e-300)
+    # returns behind the plane inside its footprint: m of the n + m footprint returns went through;
+    # the share q ~ U[0, THROUGH_MAX_SHARE] for a surface, U[0, 1] for an error: the marginals'
+    # ratio is I_qmax(m + 1, n + 1) / qmax
+    m = g.get("through")
+    if m is not None and measured:
+        ratio = _through_ratio(int(m), int(g["n_points"]))
         for c in ("box", "wall", "leg"):
             lik[c] *= max(ratio, 1e-300)
     post = np.array([CLASS_PRIOR[c] * lik[c] for c in LABELS], float)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from bayesdock.geometry import component_geometry, geometric_probs, unexplained_gap
+from bayesdock.geometry import component_geometry, geometric_probs, polar, through_returns, unexplained_gap
 from bayesdock.interpret import face_ends_seen
 from bayesdock.result import LABELS
 
@@ -261,3 +261,46 @@ def test_an_end_next_to_empty_beams_and_then_a_nearer_object_is_hidden():
     # empty beams and then something farther: the end was seen
     X = np.vstack([P, near_object(6, r=5.0)])
     assert end_status(end, inner, -0.5, 0.0, polar(X), VIEW) == "seen"
+
+
+def test_returns_behind_a_components_footprint_went_through_it():
+    """A surface blocks the beams of its footprint; a component over a leg and two stray returns does not."""
+    z = np.arange(-0.48, 0.0, 0.1)
+    face = _ring(np.arange(85.0, 95.0, 0.5), r=3.0, z=z)
+    beside = _ring(np.arange(95.5, 100.0, 0.5), r=5.0, z=z)  # a wall behind, past the face's end
+    X = np.vstack([face, beside])
+    mu = face.mean(axis=0)
+    assert through_returns(face, mu, 0.0, polar(X), VIEW, 0.01) == 0
+    # the same wall behind the face's own beams (the face removed): every footprint beam went through
+    wall = _ring(np.arange(85.5, 94.5, 0.5), r=5.0, z=z * 5.0 / 3.0)  # on the face's beams
+    two_ends = np.vstack([_ring([85.0], r=3.0, z=z), _ring([94.5], r=3.0, z=z)])
+    m = through_returns(two_ends, mu, 0.0, polar(np.vstack([two_ends, wall])), VIEW, 0.01)
+    assert m == wall.shape[0]
+    # nearer returns there (an occluder in front) are no evidence against the surface
+    front = _ring(np.arange(85.5, 94.5, 0.5), r=1.5, z=z)
+    assert through_returns(two_ends, mu, 0.0, polar(np.vstack([two_ends, front])), VIEW, 0.01) == 0
+    g = component_geometry({"mean": list(mu), "yaw": 0.0, "a": 0.02, "b": 0.02}, two_ends, VIEW, -0.5,
+                           polar(np.vstack([two_ends, wall])))
+    assert g["through"] == wall.shape[0]
+
+
+def test_the_through_ratio_is_the_ratio_of_the_two_binomial_marginals():
+    from scipy.integrate import quad
+    from scipy.stats import binom
+
+    from bayesdock.geometry import THROUGH_MAX_SHARE, _through_ratio
+
+    for m, n in ((0, 40), (3, 40), (32, 5), (10, 10)):
+        surf = quad(lambda q: binom.pmf(m, n + m, q), 0.0, THROUGH_MAX_SHARE)[0] / THROUGH_MAX_SHARE
+        err = quad(lambda q: binom.pmf(m, n + m, q), 0.0, 1.0)[0]
+        assert _through_ratio(m, n) == pytest.approx(surf / err, rel=1e-6), (m, n)
+
+
+def test_a_component_the_beams_went_through_is_a_clustering_error():
+    g = _g(0.6, 0.5)
+    assert _p(dict(g, through=0))["box"] > 0.8
+    assert _p(dict(g, through=int(0.05 * g["n_points"])))["box"] > 0.8  # an edge misjudged by a cell
+    assert _p(dict(g, through=g["n_points"]))["error"] > 0.9  # half the footprint's beams went through
+    # the 6031 case (closed loop, shifted): 5 returns, a leg's and two strays, with 32 behind them
+    sparse = _g(0.37, 0.09, r=1.44, fill=0.14)
+    assert _p(dict(sparse, through=32))["error"] > 0.99
