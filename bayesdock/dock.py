@@ -61,7 +61,7 @@ from bayesdock.target import MIN_PROBABILITY  # the default least target probabi
 
 __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
            "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
-           "NEAR_LATERAL", "WIDTH_SLACK"]
+           "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN"]
 
 
 
@@ -118,6 +118,11 @@ NEAR_LATERAL = 0.035
 _MAX_REVERSE = 1.0
 #: two views of a face whose widths differ by at most this (m) saw the same extent of it
 WIDTH_SLACK = 0.04
+#: the odometry's heading noise per turn, for carrying a goal's heading from one scan to the next:
+#: sd = relative share of the turn, plus an additive sd (rad) -- issue #8's robot (2 %, 0.5 deg)
+ODOMETRY_TURN = (0.02, math.radians(0.5))
+#: two headings of the face more than this many sds apart are not fused (the new one is taken)
+FUSE_GATE = 3.0
 
 
 def goal_frame_offset(goal: dict, start_heading: float = math.pi / 2) -> tuple[float, float, float]:
@@ -215,18 +220,53 @@ class FaceViews:
     not the widest, so that one spuriously wide view cannot discard good ones.
     Any other view is a full one and replaces the remembered goal.
 
+    **The face's heading is fused across views** where a view gives its sd (``goal_sd["yaw"]``
+    of the plan): the heading remembered from the earlier views, carried by odometry with its
+    variance grown by each turn's noise (:data:`ODOMETRY_TURN`), and the new view's heading are
+    combined by their inverse variances (a Kalman update of a constant heading), and the goal is
+    turned about the face's centre to the fused heading.  A view from 1 m that sees a low face
+    on a single ring measures its heading worse than the view from 2.5 m before it that saw it
+    on two (closed loop, shifted 6037: 3.4 deg off at the staging pose against 0.2 deg).  A new
+    heading more than :data:`FUSE_GATE` combined sds from the remembered one replaces it.
+
     The remembered goal is in the robot's frame: :meth:`carry` moves it with
     the robot (odometry); :meth:`reset` when the robot turns to another face.
     """
 
-    def __init__(self, slack: float = WIDTH_SLACK):
+    def __init__(self, slack: float = WIDTH_SLACK, *, standoff: float = 0.5, odometry_turn=ODOMETRY_TURN):
         self.slack = float(slack)
+        self.standoff = float(standoff)
+        self.odometry_turn = (float(odometry_turn[0]), float(odometry_turn[1]))
         self.reset()
 
     def reset(self) -> None:
         """Forget the face (another face is the target now)."""
         self.widths: list[float] = []
         self.full_goal: dict | None = None
+        self.heading: tuple[float, float] | None = None  # the fused heading and its variance
+
+    def _fuse_heading(self, goal: dict, sd: dict | None) -> dict:
+        """The goal turned about its face's centre to the heading fused with the remembered one."""
+        if not sd or not math.isfinite(float(sd.get("yaw", math.nan))):
+            return goal
+        v_new = max(float(sd["yaw"]), 1e-4) ** 2
+        psi = float(goal["yaw"])
+        if self.heading is None:
+            self.heading = (psi, v_new)
+            return goal
+        h_old, v_old = self.heading
+        d = wrap_angle(psi - h_old)
+        if abs(d) > FUSE_GATE * math.sqrt(v_old + v_new):
+            self.heading = (psi, v_new)
+            return goal
+        k = v_old / (v_old + v_new)
+        fused = wrap_angle(h_old + k * d)  # the Kalman gain k on the innovation d
+        self.heading = (fused, v_old * v_new / (v_old + v_new))
+        # the face's centre stays where this view saw it; the goal stands off it along the fused heading
+        cx = float(goal["x"]) + self.standoff * math.cos(psi)
+        cy = float(goal["y"]) + self.standoff * math.sin(psi)
+        return {**goal, "x": cx - self.standoff * math.cos(fused), "y": cy - self.standoff * math.sin(fused),
+                "yaw": fused}
 
     def confirmed_width(self) -> float | None:
         """Return the widest extent two of the views agree on (within ``slack``), or None."""
@@ -235,10 +275,13 @@ class FaceViews:
                   if abs(w[i] - w[j]) <= self.slack]
         return max(agreed) if agreed else None
 
-    def update(self, goal: dict, width: float | None) -> tuple[dict, bool]:
-        """Take one view: ``(goal to plan with, whether the view was truncated)``."""
+    def update(self, goal: dict, width: float | None, sd: dict | None = None) -> tuple[dict, bool]:
+        """Take one view: ``(goal to plan with, whether the view was truncated)``.
+
+        ``sd``: the plan's ``goal_sd``; with it a full view's heading is fused with the remembered one.
+        """
         if width is None or not math.isfinite(float(width)):
-            return goal, False
+            return self._fuse_heading(goal, sd), False
         ref = self.confirmed_width()
         if ref is None and len(self.widths) >= 2:
             ref = min(self.widths)
@@ -247,11 +290,24 @@ class FaceViews:
         self.widths.append(float(width))
         if truncated:
             return slide_to_depth(self.full_goal, goal), True
+        goal = self._fuse_heading(goal, sd)
         self.full_goal = dict(goal)
         return goal, False
 
-    def carry(self, move) -> None:
-        """Move the remembered goal into the robot's next frame: ``move(goal) -> goal``."""
+    def carry(self, move, command: dict | None = None) -> None:
+        """Move the remembered goal into the robot's next frame: ``move(goal) -> goal``.
+
+        ``command``: the move executed (``turn``, ``final_turn``); the remembered heading's
+        variance grows by the odometry's noise of both turns.
+        """
+        if self.heading is not None:
+            h, v = self.heading
+            moved = move({"x": 0.0, "y": 0.0, "yaw": h})
+            if command is not None:
+                rel, add = self.odometry_turn
+                for t in (command.get("turn", 0.0), command.get("final_turn", 0.0)):
+                    v += (rel * float(t)) ** 2 + add**2
+            self.heading = (float(moved["yaw"]), v)
         if self.full_goal is not None:
             self.full_goal = move(self.full_goal)
 

@@ -147,8 +147,9 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     corrections along the dock axis, or, with a lateral offset above
     ``near_lateral`` (default :data:`bayesdock.dock.NEAR_LATERAL`), a retry
     from the staging pose.  A view that saw less of the face than two
-    earlier views agreed on keeps their centre along the face
-    (:class:`bayesdock.dock.FaceViews`).  It believes it has docked when a plan's
+    earlier views agreed on keeps their centre along the face, and every view's
+    heading of the face is fused with the one carried from the earlier views, its
+    variance grown by the odometry's turn noise (:class:`bayesdock.dock.FaceViews`).  It believes it has docked when a plan's
     correction is below ``stop_distance`` and ``stop_angle``,
     or when, after a final approach or a correction, the scan no longer
     shows the face it was docking at (a low box passes under the LIDAR's
@@ -184,7 +185,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     previous = None
     prev_goal = None
     last_phase = None  # the phase of the last command executed
-    views = FaceViews()  # widths seen of the face docked at; the goal from its last full view
+    views = FaceViews(standoff=standoff, odometry_turn=(noise.turn_rel, noise.turn_abs))  # the face docked at
     steps = []
     docked_belief = False
     stop_reason = None
@@ -245,7 +246,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
                 last_phase = "final"
                 prev_goal = move_goal(prev_goal, cmd)
                 previous = move_components(previous or [], cmd)
-                views.carry(lambda g, c=cmd: move_goal(g, c))
+                views.carry(lambda g, c=cmd: move_goal(g, c), cmd)
                 continue
         if not d["found"]:
             rec["reason"] = d.get("reason")
@@ -255,7 +256,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         if not d.get("preferred"):
             views.reset()  # the first plan, or a plan for another face than the last one
         width = (d.get("face") or {}).get("width")
-        goal, truncated = views.update(d["goal"], width)
+        goal, truncated = views.update(d["goal"], width, d.get("goal_sd"))
         if truncated and goal_world is not None:
             rec["used_goal_error"] = _goal_error(goal, pose, goal_world)
         ap = approach(goal, stage_distance=stage_distance, near_lateral=near_lateral)
@@ -273,7 +274,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         last_phase = ap["phase"]
         previous = move_components(res["components"], cmd)
         prev_goal = move_goal(goal, cmd)
-        views.carry(lambda g, c=cmd: move_goal(g, c))
+        views.carry(lambda g, c=cmd: move_goal(g, c), cmd)
     out = {"scene": name, "seed": seed, "method": method, "scans": len(steps), "max_scans": max_scans,
            "believes_docked": docked_belief, "stop_reason": stop_reason, "steps": steps,
            "final_pose": list(pose),

@@ -323,6 +323,37 @@ def test_face_views_carry_the_full_goal_with_the_robot():
     assert truncated and (got["x"], got["y"]) == pytest.approx((0.0, 0.0), abs=1e-12)
 
 
+def test_face_views_fuse_the_heading_by_inverse_variance_and_grow_it_with_odometry():
+    """The Kalman update of a constant heading: the carried heading's variance grows by the turns' noise."""
+    from bayesdock.dock import FUSE_GATE, ODOMETRY_TURN
+
+    v = FaceViews(standoff=0.5)
+    g1 = _aligned_goal(1.0, 0.0, 0.0)
+    assert v.update(g1, 0.5, {"x": 0.01, "y": 0.01, "yaw": 0.01}) == (g1, False)  # the first view is kept
+    turn = 0.4
+    v.carry(lambda g: dict(g), {"turn": turn, "forward": 0.5, "final_turn": -turn})
+    rel, add = ODOMETRY_TURN
+    v_old = 0.01**2 + 2 * ((rel * turn) ** 2 + add**2)
+    assert v.heading[1] == pytest.approx(v_old)
+    sd_new = 0.02
+    g2 = _aligned_goal(0.5, 0.0, math.radians(2.0))  # this view's heading is 2 degrees off
+    got, truncated = v.update(g2, 0.5, {"x": 0.01, "y": 0.01, "yaw": sd_new})
+    assert not truncated
+    k = v_old / (v_old + sd_new**2)
+    assert got["yaw"] == pytest.approx(g2["yaw"] + (1.0 - k) * math.radians(2.0), abs=1e-12)
+    assert v.heading[1] == pytest.approx(v_old * sd_new**2 / (v_old + sd_new**2))
+    # the goal turns about the face's centre: the centre, standoff ahead along the heading, is kept
+    c2 = (g2["x"] + 0.5 * math.cos(g2["yaw"]), g2["y"] + 0.5 * math.sin(g2["yaw"]))
+    c = (got["x"] + 0.5 * math.cos(got["yaw"]), got["y"] + 0.5 * math.sin(got["yaw"]))
+    assert c == pytest.approx(c2, abs=1e-12)
+    # a heading far outside both sds replaces the remembered one (another face, or a bad view)
+    far = _aligned_goal(0.5, 0.0, 6 * FUSE_GATE * math.sqrt(v.heading[1] + sd_new**2))
+    assert v.update(far, 0.5, {"yaw": sd_new})[0] == far and v.heading == (far["yaw"], sd_new**2)
+    # without sds nothing is fused (the views as before), and reset forgets the heading
+    v.reset()
+    assert v.heading is None and v.update(g2, 0.5) == (g2, False) and v.heading is None
+
+
 def test_slide_to_depth_keeps_the_reference_axis():
     ref = {"x": 0.3, "y": 1.0, "yaw": 1.2}
     got = slide_to_depth(ref, {"x": 0.0, "y": 2.0, "yaw": 0.0})
