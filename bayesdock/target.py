@@ -32,7 +32,12 @@ cell at the face's range: an edge is known to about a cell).  The height: a box 
 floor, so where its top was seen its height is the top's height above the floor, and must
 match :math:`H` within the tolerance plus half a ring spacing; where the top was not seen the
 seen height is a lower bound.  Two seen faces must fit ``W``
-and ``D`` in some order.  A box whose faces fit no assignment is not the target; the object
+and ``D`` in some order; where both orders fit, the likelier one is taken (a face seen whole:
+width ~ N(side, sd); in part: ~ U[0, side]).  A single face that fits both sides is the front
+only where that reading is the likelier, with the prior W / (W + D) that a seen face is the
+front (a face's chance of being seen grows with its width), or where W and D agree within the
+tolerance: a 0.74 m face with W 1.09 and D 0.73 m is the side seen whole, not a part of the
+front (decoy 6239, where the planner docked at that side).  A box whose faces fit no assignment is not the target; the object
 says why in ``target_match``.
 """
 
@@ -196,8 +201,6 @@ def size_consistency(obj: dict, target: Target) -> dict:
             return {"consistent": False, "front_faces": [],
                     "why": f"face width {w:.2f} m {'seen whole' if c else 'at least'} fits neither W {W:g} "
                            f"nor D {D:g} m (+-{tol:g})"}
-        return {"consistent": True, "front_faces": [0] if ok_w[0] else [],
-                "why": "one face seen; " + ("its width fits W" if ok_w[0] else "it fits D only: the front is not seen")}
     assign_a = all(ok_w[i] if i % 2 == 0 else ok_d[i] for i in range(len(faces)))
     assign_b = all(ok_d[i] if i % 2 == 0 else ok_w[i] for i in range(len(faces)))
     if not (assign_a or assign_b):
@@ -221,7 +224,24 @@ def size_consistency(obj: dict, target: Target) -> dict:
             tot += math.log(max(dens, 1e-300))
         return tot
 
+    def logpost(w_first):
+        """loglik plus, for a single face, the log prior that it is the W face: W / (W + D), a
+        face's chance of being seen growing with its width (with this prior a part seen of either
+        side is read either way alike, and a part narrower than both goes to W, the first)."""
+        if len(faces) != 1:
+            return loglik(w_first)
+        return loglik(w_first) + math.log((W if w_first else D) / (W + D))
+
     valid = [a for a, ok in ((True, assign_a), (False, assign_b)) if ok]
-    w_first = max(valid, key=loglik)  # both fit where faces were seen in part: the likelier reading
+    # both fit where faces were seen in part: the likelier reading (one face 0.74 m wide, seen with
+    # W 1.09 and D 0.73, is the D face seen whole, not a part of the front: decoy 6239)
+    w_first = max(valid, key=logpost)
     front = [i for i in range(len(faces)) if (i % 2 == 0) == w_first]
+    if len(faces) == 1 and not front and ok_w[0] and abs(W - D) <= tol:
+        front = [0]  # W and D alike within the tolerance: either side is a W-wide face to dock at
+    if len(faces) == 1:
+        return {"consistent": True, "front_faces": front,
+                "why": "one face seen; " + ("its width fits W" if front else
+                                            ("it fits D better than W" if ok_w[0] else "it fits D only")
+                                            + ": the front is not seen")}
     return {"consistent": True, "front_faces": front, "why": "faces fit W and D"}

@@ -197,8 +197,32 @@ def test_a_front_seen_in_part_is_docked_at_its_middle():
 
 def test_planner_goal_is_in_front_of_the_whole_front_face():
     f = dict(_face(0.35, complete=False), end_status=["seen", "hidden"], cell_along=0.02)
-    d = plan([_box(f, p=0.9)], target=Target(size=(0.6, 0.4, 0.5)), standoff=0.5)
+    # D 0.2 m: the 0.35 m face can only be a part of the 0.6 m front (with D 0.4 m it would be the
+    # side seen nearly whole, the likelier reading: test_one_face_is_read_as_the_likelier_side)
+    d = plan([_box(f, p=0.9)], target=Target(size=(0.6, 0.2, 0.5)), standoff=0.5)
     assert d["found"] and d["face"]["anchored"] == "-" and d["face"]["seen_width"] == pytest.approx(0.35)
     assert d["face"]["center"][0] == pytest.approx(0.125)
     # the goal stands on the face's normal through its middle
     assert d["goal"]["x"] == pytest.approx(0.125, abs=1e-6)
+
+
+def test_one_face_is_read_as_the_likelier_side():
+    """A single face that fits both W (as a part) and D (seen whole) is the side it likelier is
+    (its width's likelihood under each reading times the prior W / (W + D) that the seen face is the front).
+
+    Decoy 6239: the target is 1.09 x 0.73 m and only its 0.74 m D face shows; read as a part of
+    the front, the planner anchored a goal 1.09 m wide on it and docked at the side.
+    """
+    t = Target(size=(1.087, 0.729, 0.5))
+    side = size_consistency(_box(_face(0.74, complete=False)), t)
+    assert side["consistent"] and side["front_faces"] == [] and "D better than W" in side["why"]
+    assert not plan([_box(dict(_face(0.74, complete=False), end_status=["seen", "hidden"]))], target=t)["found"]
+    # seen in part, narrower than both: U[0, S] times the prior S / (W + D) is alike for either
+    # side, and the part is the front (the planner then anchors it to W from its seen end)
+    assert size_consistency(_box(_face(0.3, complete=False)), t)["front_faces"] == [0]
+    # W and D within the tolerance of each other: either side is a W-wide face to dock at
+    near = Target(size=(0.60, 0.55, 0.5))
+    assert size_consistency(_box(_face(0.55)), near)["front_faces"] == [0]
+    assert size_consistency(_box(_face(0.95, complete=False)), t)["front_faces"] == [0]
+    # the face seen whole at W's width is the front
+    assert size_consistency(_box(_face(1.08)), t)["front_faces"] == [0]
