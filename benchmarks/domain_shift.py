@@ -40,7 +40,9 @@ Reported per set (``reports/domain_shift.json``):
 * docking: scenes with a dockable box (a face with >= 20 returns), dock success (goal within
   5 cm and 3 deg of the true goal in front of *a seen face* of the box docked at -- any seen
   face is a valid dock without a target size), wrong refusals (no dock though a dockable box
-  is there), docks at no true box, docks in scenes without a box; on ``decoy``, planted decoys
+  is there), docks at no true box, docks in scenes without a box, docks in scenes where no
+  dockable face shows (with a size: the target's W face; a dock there is at a side, at another
+  box or at nothing, and is outside the success rate); on ``decoy``, planted decoys
   seen (>= 20 returns) and docks at them;
 * with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
   odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
@@ -364,6 +366,9 @@ def summarise(rows) -> dict:
         "docked_at_no_true_box": sum(1 for r in rows if r["dock_found"] and r.get("dock_truth") is None),
         "docked_at_decoy": sum(1 for r in rows if r["dock_found"] and r.get("docked_target") is False),
         "docked_without_box_in_scene": sum(1 for r in rows if r["dock_found"] and r["n_boxes"] == 0),
+        # docks in scenes where no face that may be docked at shows (with a size: the target's W
+        # face): at a side, another box or nothing; these scenes are not in the success rate
+        "docked_where_not_dockable": sum(1 for r in rows if r["dock_found"] and not r["dockable"]),
         "planted_decoys_seen": sum(1 for r in rows if r.get("decoy_seen")),
         "docked_at_planted_decoy": sum(1 for r in rows if r.get("docked_planted_decoy")),
         "goal_pos_err_m_median": float(np.median(ge)) if ge else None,
@@ -402,6 +407,7 @@ def table(summ: dict) -> str:
     row("dock: at no true box", lambda s: str(s["dock"]["docked_at_no_true_box"]))
     row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
     row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
+    row("dock: no dockable face shows", lambda s: str(s["dock"].get("docked_where_not_dockable", "-")))
     row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(
         **s["dock"]) if s["dock"].get("planted_decoys_seen") else "-")
     row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))
