@@ -2,7 +2,9 @@ r"""The docking planner: a goal pose in front of the target and the move command
 
 Target (:class:`bayesdock.target.Target`): among the scene objects of the target's kind
 (default ``box``) that fit its size, if it has one (:func:`bayesdock.target.size_consistency`),
-the one with the highest probability of existing as that kind (for RJMCMC this is already
+the one with the highest probability of existing as that kind -- with a size, times how well its
+seen sides and height fit the size (``target.log_likelihood``, near a Bayes factor of "the target"
+against "another box") (for RJMCMC this is already
 averaged over the posterior model set by :mod:`bayesdock.interpret`).  Below the target's
 ``min_probability`` (default :data:`bayesdock.target.MIN_PROBABILITY`, ``--min-probability``)
 nothing is commanded: ``dock.found`` is false with the reason.  A scene without an object of
@@ -390,6 +392,8 @@ def _target_candidates(objects, target):
             m = {"consistent": True, "front_faces": list(range(len(o.get("faces") or []))), "why": f"any {target.kind}"}
         o["target"] = {"rule": target.rule, "consistent": bool(m["consistent"]), "why": m["why"],
                        "front_faces": m["front_faces"]}
+        if "log_likelihood" in m:
+            o["target"]["log_likelihood"] = float(m["log_likelihood"])
         (cands if m["consistent"] else rejected).append((i, o))
     return cands, rejected
 
@@ -492,7 +496,11 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
             d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
         d.update(spec)
         return d
-    i, obj = max(cands, key=lambda t: t[1].get("probability", 0.0))
+    # with a size, the box likeliest the target: its probability of being a box times how well its
+    # seen sides and height fit the size (size_consistency's log likelihood, near a Bayes factor
+    # against another box); without one, the most probable box
+    i, obj = max(cands, key=lambda t: math.log(max(t[1].get("probability", 0.0), 1e-300))
+                 + (t[1].get("target") or {}).get("log_likelihood", 0.0))
     p = float(obj.get("probability", 0.0))
     if p < pmin:
         d = empty_dock(f"weak evidence: the most probable {kind} (object {i}) has probability {p:.3f} "

@@ -239,9 +239,19 @@ def size_consistency(obj: dict, target: Target) -> dict:
     front = [i for i in range(len(faces)) if (i % 2 == 0) == w_first]
     if len(faces) == 1 and not front and ok_w[0] and abs(W - D) <= tol:
         front = [0]  # W and D alike within the tolerance: either side is a W-wide face to dock at
+    # how well the box fits the size: the widths' log likelihood (the likelier reading) and the
+    # height's (seen top: N(H, tol_h / 2); out of view: the seen height is a part, U[0, H]); each
+    # term is a density against a generic box's of about 1 / m (sides 0.2-1.2 m), so it is near
+    # a log Bayes factor of "the target" against "another box" (the planner ranks boxes by it)
+    sd_h = max(0.5 * tol_h, 0.01)
+    if top_seen:
+        lh = -0.5 * ((h - H) / sd_h) ** 2 - math.log(sd_h * math.sqrt(2 * math.pi))
+    else:
+        lh = -math.log(H + sd_h)
+    log_lik = float(logpost(w_first) + lh)
     if len(faces) == 1:
-        return {"consistent": True, "front_faces": front,
+        return {"consistent": True, "front_faces": front, "log_likelihood": log_lik,
                 "why": "one face seen; " + ("its width fits W" if front else
                                             ("it fits D better than W" if ok_w[0] else "it fits D only")
                                             + ": the front is not seen")}
-    return {"consistent": True, "front_faces": front, "why": "faces fit W and D"}
+    return {"consistent": True, "front_faces": front, "why": "faces fit W and D", "log_likelihood": log_lik}

@@ -226,3 +226,19 @@ def test_one_face_is_read_as_the_likelier_side():
     assert size_consistency(_box(_face(0.95, complete=False)), t)["front_faces"] == [0]
     # the face seen whole at W's width is the front
     assert size_consistency(_box(_face(1.08)), t)["front_faces"] == [0]
+
+
+def test_with_a_size_the_planner_takes_the_box_likeliest_the_target():
+    """Decoy 6243: a box seen in part whose sides fit only as lower bounds (p 0.995) beat the target
+    seen whole at its size (p 0.931); ranked by p(box) times the size's likelihood, the target wins."""
+    t = Target(size=(0.588, 0.974, 0.626))
+    target = _box(dict(_face(0.58, height=0.63, top=False)), p=0.931)
+    other = _box(_face(0.77, height=0.51, complete=False, top=False, center=(1.5, 2.0, -0.2)),
+                 _face(0.27, height=0.51, complete=False, top=False, yaw=math.pi / 2, center=(1.9, 2.2, -0.2)),
+                 p=0.995, center=(1.6, 2.2, -0.2))
+    for objs in ([other, target], [target, other]):
+        d = plan(objs, target=t)
+        assert d["found"] and objs[d["object"]] is target
+        assert all("log_likelihood" in o["target"] for o in objs)
+    # without a size the most probable box is still the one
+    assert plan([other, target])["object"] == 0
