@@ -60,7 +60,8 @@ own and :math:`m` behind it, :math:`m \sim \mathrm{Binomial}(n + m, q)` with
 :math:`q \sim U[0, q_{max}]` for a surface and :math:`U[0, 1]` for an error, whose marginals'
 ratio is :math:`I_{q_{max}}(m + 1, n + 1) / q_{max}` (the regularised incomplete beta
 function).  Free space seen through a component is what a sensor cannot fake: a leg and two
-stray returns joined into one component (shifted 6031) let 32 returns through 5.
+stray returns joined into one component (the closed loop's first scan of shifted 6031) let 26
+returns through 5.
 
 The posterior is :math:`p(O \mid g) \propto p(O) \prod_f p(g_f \mid O)` with the features
 independent given the class, and priors :data:`CLASS_PRIOR`.  A short wall and a box face
@@ -251,7 +252,14 @@ def through_returns(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thi
     pp = polar(P)
     ref = float(np.angle(np.mean(np.exp(1j * pp.phi))))
     own_a = (pp.phi - ref + math.pi) % (2 * math.pi) - math.pi
-    all_a = (pol.phi - ref + math.pi) % (2 * math.pi) - math.pi
+    # the scan's returns within the component's whole azimuth and elevation span, once (each row's
+    # footprint lies inside it)
+    near = (np.abs(pol.eps - 0.5 * (pp.eps.min() + pp.eps.max())) <= 0.5 * (pp.eps.max() - pp.eps.min()) + el_step)
+    all_a = (pol.phi[near] - ref + math.pi) % (2 * math.pi) - math.pi
+    inside = (all_a >= own_a.min()) & (all_a <= own_a.max())
+    idx = np.nonzero(near)[0][inside]
+    all_a = all_a[inside]
+    pol = Polar(pol.phi[idx], pol.eps[idx], pol.rho[idx])
     nrm = np.array([-math.sin(yaw), math.cos(yaw)])
     c = float(nrm @ np.asarray(mu, float)[:2])
     margin = THROUGH_M + 3.0 * float(thickness)

@@ -301,6 +301,6 @@ def test_a_component_the_beams_went_through_is_a_clustering_error():
     assert _p(dict(g, through=0))["box"] > 0.8
     assert _p(dict(g, through=int(0.05 * g["n_points"])))["box"] > 0.8  # an edge misjudged by a cell
     assert _p(dict(g, through=g["n_points"]))["error"] > 0.9  # half the footprint's beams went through
-    # the 6031 case (closed loop, shifted): 5 returns, a leg's and two strays, with 32 behind them
+    # the 6031 case (closed loop, shifted): 5 returns, a leg's and two strays, with 26 behind them
     sparse = _g(0.37, 0.09, r=1.44, fill=0.14)
-    assert _p(dict(sparse, through=32))["error"] > 0.99
+    assert _p(dict(sparse, through=26))["error"] > 0.99
