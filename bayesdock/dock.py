@@ -2,10 +2,10 @@ r"""The docking planner: a goal pose in front of the target and the move command
 
 Target (:class:`bayesdock.target.Target`): among the scene objects of the target's kind
 (default ``box``) that fit its size, if it has one (:func:`bayesdock.target.size_consistency`),
-the one with the highest probability of existing as that kind -- with a size, times how well its
-seen sides and height fit the size (``target.log_likelihood``, near a Bayes factor of "the target"
-against "another box") (for RJMCMC this is already
-averaged over the posterior model set by :mod:`bayesdock.interpret`).  Below the target's
+the one with the highest probability of existing as that kind (for RJMCMC this is already
+averaged over the posterior model set by :mod:`bayesdock.interpret`) -- with a size, times how
+well its seen sides and height fit the size (``target.log_likelihood`` of the object, near a log
+Bayes factor of "the target" against "another box").  Below the target's
 ``min_probability`` (default :data:`bayesdock.target.MIN_PROBABILITY`, ``--min-probability``)
 nothing is commanded: ``dock.found`` is false with the reason.  A scene without an object of
 that kind, or with none that fits the size, gives ``found: false`` too, and the reason names
@@ -63,7 +63,7 @@ from bayesdock.target import MIN_PROBABILITY  # the default least target probabi
 
 __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
            "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
-           "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN"]
+           "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN", "FUSE_GATE"]
 
 
 
@@ -503,7 +503,8 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
                  + (t[1].get("target") or {}).get("log_likelihood", 0.0))
     p = float(obj.get("probability", 0.0))
     if p < pmin:
-        d = empty_dock(f"weak evidence: the most probable {kind} (object {i}) has probability {p:.3f} "
+        which = f"the {kind} likeliest the target" if tg.size is not None else f"the most probable {kind}"
+        d = empty_dock(f"weak evidence: {which} (object {i}) has probability {p:.3f} "
                        f"< {pmin:g} (--min-probability)")
         d.update(spec, probability=p, candidate=i)
         return d

@@ -37,8 +37,10 @@ width ~ N(side, sd); in part: ~ U[0, side]).  A single face that fits both sides
 only where that reading is the likelier, with the prior W / (W + D) that a seen face is the
 front (a face's chance of being seen grows with its width), or where W and D agree within the
 tolerance: a 0.74 m face with W 1.09 and D 0.73 m is the side seen whole, not a part of the
-front (decoy 6239, where the planner docked at that side).  A box whose faces fit no assignment is not the target; the object
-says why in ``target_match``.
+front (decoy 6239, where the planner docked at that side).  A box whose faces fit no
+assignment is not the target; the object says why in ``target_match``.  How well a consistent
+box fits (``log_likelihood``: the widths' under the likelier reading plus the height's) ranks
+the boxes for the planner (:func:`bayesdock.dock.plan`).
 """
 
 from __future__ import annotations
