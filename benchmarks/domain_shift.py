@@ -407,7 +407,7 @@ def table(summ: dict) -> str:
     row("dock: at no true box", lambda s: str(s["dock"]["docked_at_no_true_box"]))
     row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
     row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
-    row("dock: no dockable face shows", lambda s: str(s["dock"].get("docked_where_not_dockable", "-")))
+    row("dock: no dockable face shows", lambda s: str(s["dock"]["docked_where_not_dockable"]))
     row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(
         **s["dock"]) if s["dock"].get("planted_decoys_seen") else "-")
     row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))
