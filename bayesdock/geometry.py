@@ -176,6 +176,25 @@ def floor_estimate(points: np.ndarray, diagnostics: dict | None) -> float | None
     return float(np.percentile(P[:, 2], 0.5))
 
 
+def floor_interval(gs: list[dict]) -> list[float]:
+    """``[lo, hi]``: where an unseen floor can lie, from the components' bottom edges.
+
+    Every return lies above the floor, so it is no higher than the lowest of the components'
+    bottom returns (of those with three or more).  A surface standing on the floor has its
+    bottom there, so the floor is no lower than the highest of their ``bottom_interval`` lower
+    bounds (the next ring below missed the surface, :func:`edge_intervals`) -- counting only
+    the surfaces that can reach the floor (lower bound at or below that highest floor): one
+    that ends above the lowest return elsewhere stands on something else.  ``lo`` is -inf
+    where no ring below bounds any surface; both are +-inf without components.
+    """
+    bis = [g["bottom_interval"] for g in gs if g.get("n_points", 0) >= 3 and "bottom_interval" in g]
+    if not bis:
+        return [-math.inf, math.inf]
+    hi = min(float(b[1]) for b in bis)
+    lows = [float(b[0]) for b in bis if float(b[0]) <= hi]
+    return [max(lows, default=-math.inf), hi]
+
+
 def _extents(comp: dict):
     e = comp.get("extent")
     if e:
@@ -288,6 +307,73 @@ def through_returns(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thi
     return m
 
 
+#: share of the beams on the ring past an edge that must return nearer than the plane for that
+#: edge to count as hidden by an occluder (the surface may go on behind it)
+EDGE_OCCLUDED_SHARE = 0.3
+
+
+def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thickness: float = 0.0):
+    """Where a vertical component's top and bottom edges can lie, from the ring lattice.
+
+    A ring that hits the surface puts its edge above (below) that ring's returns; the next ring
+    out, if the field of view has one and it met nothing nearer, missed the surface, so the edge
+    lies before it.  Returns ``((top_lo, top_hi), (bottom_lo, bottom_hi))`` (m, sensor frame):
+    the top edge lies in ``[top_lo, top_hi]``, the bottom in ``[bottom_lo, bottom_hi]``.  ``lo``
+    of the top and ``hi`` of the bottom are the highest and lowest of ``P``'s returns (two stray
+    ones past a gap trimmed, :func:`_trimmed_range`); the far bound is the median height, over
+    the edge row's returns, of the next ring out at that return's azimuth and range, or
+    infinite where the field of view ends first or where at least :data:`EDGE_OCCLUDED_SHARE`
+    of that ring's beams across the row's azimuth span came back nearer than the plane (less
+    :data:`THROUGH_M` plus three times ``thickness``): an occluder hides where the edge is.
+
+    The top of a box 1.07 m tall seen by a 4.3-degree ring lattice at 3.5 m can sit 0.27 m
+    above its highest return (shifted 6016): read as a single height, the seen top undercounts
+    the box by up to a ring spacing.
+    """
+    P = np.asarray(P, float).reshape(-1, 3)
+    inf = math.inf
+    if P.shape[0] < 1:
+        return (-inf, inf), (-inf, inf)
+    el_step = float(view["elevation_step"])
+    az_step = float(view["azimuth_step"])
+    pp = polar(P)
+    cell0 = max(float(np.median(pp.rho)), 0.05) * el_step
+    zl, zh = _trimmed_range(P[:, 2], cell0) if P.shape[0] >= 3 else (float(P[:, 2].min()), float(P[:, 2].max()))
+    keep = (P[:, 2] >= zl - 1e-9) & (P[:, 2] <= zh + 1e-9)
+    eps_k = pp.eps[keep]
+    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
+    c = float(nrm @ np.asarray(mu, float)[:2])
+    margin = THROUGH_M + 3.0 * float(thickness)
+    ref = float(np.angle(np.mean(np.exp(1j * pp.phi))))
+
+    def far_bound(sign):
+        e_edge = float(eps_k.max() if sign > 0 else eps_k.min())
+        row = keep & (np.abs(pp.eps - e_edge) <= 0.5 * el_step)
+        e_next = e_edge + sign * el_step
+        if (e_next > float(view["elevation_max"]) + 0.25 * el_step
+                or e_next < float(view["elevation_min"]) - 0.25 * el_step or abs(e_next) >= 0.5 * math.pi - 1e-3):
+            return sign * inf
+        # an occluder on the next ring, across the row's azimuth span, hides where the edge is
+        a = (pp.phi[row] - ref + math.pi) % (2 * math.pi) - math.pi
+        a_lo, a_hi = float(a.min()) - 0.5 * az_step, float(a.max()) + 0.5 * az_step
+        on = np.abs(pol.eps - e_next) <= 0.5 * el_step
+        if np.any(on):
+            aa = (pol.phi[on] - ref + math.pi) % (2 * math.pi) - math.pi
+            sel = (aa >= a_lo) & (aa <= a_hi)
+            phi, rho = pol.phi[on][sel], pol.rho[on][sel]
+            cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)
+            ok = np.abs(cos_n) > 1e-3
+            s = np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)
+            nearer = int(np.sum(ok & (s > 0) & (rho < s - margin)))
+            beams = (a_hi - a_lo) / az_step
+            if nearer >= max(1.0, EDGE_OCCLUDED_SHARE * beams):
+                return sign * inf
+        return float(np.median(pp.rho[row] * np.tan(e_next)))
+
+    top_hi, bot_lo = far_bound(1.0), far_bound(-1.0)
+    return (zh, max(top_hi, zh)), (min(bot_lo, zl), zl)
+
+
 def _trimmed_range(v: np.ndarray, cell: float):
     """(lo, hi) of values ``v`` without up to two stray ones at either end (cut off by a gap > 4 cells)."""
     v = np.sort(np.asarray(v, float))
@@ -344,6 +430,11 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
     beams = (max(hi - lo, 0.0) / cell_az + 1.0) * (max(dhi - dlo, 0.0) / cell_el + 1.0)
     fill = P.shape[0] / max(beams, 1.0)
     through = 0 if X is None or P.shape[0] < 3 else through_returns(P, mu, th, polar(X), view, thick)
+    if X is not None and P.shape[0] >= 1:
+        top_iv, bot_iv = edge_intervals(P, mu, th, polar(X), view, thick)
+    else:
+        top_iv = (z_top, z_top if top_seen else math.inf)
+        bot_iv = (-math.inf if bottom_cut else z_bot, z_bot)
     return {"width": float(hi - lo), "height": float(dhi - dlo), "z_bottom": z_bot, "z_top": z_top, "fill": float(fill),
             "beams": float(beams), "gap": unexplained_gap(P, X, view["azimuth_step"]),
             "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
@@ -351,7 +442,8 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
             "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),
             "ends": [[float(mu[0] + lo * math.cos(th)), float(mu[1] + lo * math.sin(th))],
                      [float(mu[0] + hi * math.cos(th)), float(mu[1] + hi * math.sin(th))]],
-            "n_points": int(P.shape[0]), "through": int(through)}
+            "n_points": int(P.shape[0]), "through": int(through),
+            "top_interval": [float(v) for v in top_iv], "bottom_interval": [float(v) for v in bot_iv]}
 
 
 def _sig(x):
@@ -620,6 +712,12 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
     pol = polar(X) if pol is None else pol
     labels = np.asarray(labels)
     gs = [component_geometry(c, X[labels == j], view, floor, pol) for j, c in enumerate(components)]
+    fz = ((diagnostics or {}).get("preprocess") or {}).get("floor_z")
+    floor_seen = isinstance(fz, (int, float)) and math.isfinite(fz)
+    fiv = [float(fz), float(fz)] if floor_seen else floor_interval(gs)
+    for g in gs:  # the floor found in the scan, else where the surfaces' bottoms put it
+        g["floor_seen"] = bool(floor_seen)
+        g["floor_interval"] = fiv
     for j, (c, g) in enumerate(zip(components, gs, strict=True)):
         if g["n_points"] < 3 or "ends" not in g:
             g["ends_seen"] = None

@@ -428,6 +428,19 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
     if top["floor_z"] is not None:
         face["height_above_floor"] = float(hi - top["floor_z"])
+    # where the edges can lie between the rings that hit the face and the next ones out (None:
+    # unbounded, past the field of view or behind an occluder; :func:`bayesdock.geometry.edge_intervals`);
+    # a floor found in the scan is where the bottom stands
+    ti = [g["top_interval"] for g in gs if "top_interval" in g]
+    bi = [g["bottom_interval"] for g in gs if "bottom_interval" in g]
+    if ti and bi:
+        t = max(ti, key=lambda v: v[0])
+        b = min(bi, key=lambda v: v[1])
+        f = top.get("floor_interval")
+        if f is not None and max(b[0], f[0]) <= min(b[1], f[1]):  # a box stands on the floor
+            b = [max(b[0], f[0]), min(b[1], f[1])]
+        face["top_interval"] = [float(t[0]), float(t[1]) if math.isfinite(t[1]) else None]
+        face["bottom_interval"] = [float(b[0]) if math.isfinite(b[0]) else None, float(b[1])]
 
 
 def face_ends_seen(face: dict, X, view: dict) -> bool:

@@ -166,6 +166,45 @@ def _fits(seen: float, true: float, complete: bool, tol: float) -> bool:
     return seen <= true + tol and (not complete or abs(seen - true) <= tol)
 
 
+def height_interval(obj: dict):
+    """``(lo, hi)``: where a box object's height can lie, from its faces' edge intervals (m; ``hi``
+    None where the top or the bottom is unbounded), or None where its faces carry none.
+
+    A box has one top and one bottom, so the faces' intervals for each are intersected (where
+    they do not overlap, the highest top and the lowest bottom seen are kept); the height then
+    lies between the lowest top less the highest bottom and the other way round
+    (:func:`bayesdock.geometry.edge_intervals`; the bottom is the floor where the scan shows one).
+    """
+    faces = [f for f in obj.get("faces") or [] if f.get("top_interval") and f.get("bottom_interval")]
+    if not faces:
+        return None
+    inf = math.inf
+    t_lo = max(float(f["top_interval"][0]) for f in faces)
+    t_hi = min(inf if f["top_interval"][1] is None else float(f["top_interval"][1]) for f in faces)
+    b_hi = min(float(f["bottom_interval"][1]) for f in faces)
+    b_lo = max(-inf if f["bottom_interval"][0] is None else float(f["bottom_interval"][0]) for f in faces)
+    t_hi, b_lo = max(t_hi, t_lo), min(b_lo, b_hi)
+    lo, hi = t_lo - b_hi, t_hi - b_lo
+    return float(lo), (float(hi) if math.isfinite(hi) else None)
+
+
+def _height_log_likelihood(hv, H: float, sd: float) -> float:
+    """log p(the height interval read | the target's height H): the box's height is H within
+    ``sd`` (N(H, sd), the tolerance's half), and the reading is the lattice cell it falls in, so
+    with bounds the density is P(lo <= height <= hi) / (hi - lo) (a Gaussian density of a
+    point reading as the cell shrinks); unbounded above, the seen part is a uniform share of the
+    height, P(height >= lo) / (H + sd)."""
+    lo, hi = hv
+
+    def Phi(x):
+        return 0.5 * math.erfc(-x / math.sqrt(2.0))
+
+    if hi is None:
+        return math.log(max(Phi((H - lo) / sd), 1e-300)) - math.log(H + sd)
+    w = max(hi - lo, 1e-3)
+    return math.log(max(Phi((hi - H) / sd) - Phi((lo - H) / sd), 1e-300)) - math.log(w)
+
+
 def size_consistency(obj: dict, target: Target) -> dict:
     """Whether box object ``obj`` can be the target of size ``target.size``; which face is its front.
 
@@ -179,19 +218,28 @@ def size_consistency(obj: dict, target: Target) -> dict:
     tol = target.tolerance
     if not faces:
         return {"consistent": False, "front_faces": [], "why": "no vertical face seen"}
-    ext = obj.get("extent") or []
-    seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
-    if seen_top:  # the box stands on the floor: its seen top gives the height, to about a ring
-        f = max(seen_top, key=lambda f: f["height_above_floor"])
-        h, top_seen, tol_h = float(f["height_above_floor"]), True, tol + 0.5 * float(f.get("cell_up", 0.0))
-    else:
-        h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
-        top_seen = any(bool(f.get("top_seen", False)) for f in faces)
-        tol_h = tol + 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
-    if not _fits(h, H, top_seen, tol_h):
-        return {"consistent": False, "front_faces": [],
-                "why": f"height {h:.2f} m {'seen' if top_seen else 'at least'} against the target's {H:g} m "
-                       f"(+-{tol_h:.2g})"}
+    hv = height_interval(obj)
+    if hv is not None:
+        h_lo, h_hi = hv
+        if H < h_lo - tol or (h_hi is not None and H > h_hi + tol):
+            seen = f"{h_lo:.2f}-{h_hi:.2f} m" if h_hi is not None else f"at least {h_lo:.2f} m"
+            return {"consistent": False, "front_faces": [],
+                    "why": f"height {seen} (between the rings that hit it and the next ones) against the "
+                           f"target's {H:g} m (+-{tol:g})"}
+    else:  # faces without edge intervals (not read from a scan's lattice)
+        ext = obj.get("extent") or []
+        seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
+        if seen_top:  # the box stands on the floor: its seen top gives the height, to about a ring
+            f = max(seen_top, key=lambda f: f["height_above_floor"])
+            h, top_seen, tol_h = float(f["height_above_floor"]), True, tol + 0.5 * float(f.get("cell_up", 0.0))
+        else:
+            h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
+            top_seen = any(bool(f.get("top_seen", False)) for f in faces)
+            tol_h = tol + 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
+        if not _fits(h, H, top_seen, tol_h):
+            return {"consistent": False, "front_faces": [],
+                    "why": f"height {h:.2f} m {'seen' if top_seen else 'at least'} against the target's {H:g} m "
+                           f"(+-{tol_h:.2g})"}
     widths = [(float(f.get("width", 0.0)), bool(f.get("width_complete", False)), tol + float(f.get("cell_along", 0.0)))
               for f in faces]
     # the faces, in order, must take W and D alternately (adjacent faces of a box are W and D)
@@ -245,11 +293,14 @@ def size_consistency(obj: dict, target: Target) -> dict:
     # height's (seen top: N(H, tol_h / 2); out of view: the seen height is a part, U[0, H]); each
     # term is a density against a generic box's of about 1 / m (sides 0.2-1.2 m), so it is near
     # a log Bayes factor of "the target" against "another box" (the planner ranks boxes by it)
-    sd_h = max(0.5 * tol_h, 0.01)
-    if top_seen:
-        lh = -0.5 * ((h - H) / sd_h) ** 2 - math.log(sd_h * math.sqrt(2 * math.pi))
+    if hv is not None:
+        lh = _height_log_likelihood(hv, H, max(0.5 * tol, 0.01))
     else:
-        lh = -math.log(H + sd_h)
+        sd_h = max(0.5 * tol_h, 0.01)
+        if top_seen:
+            lh = -0.5 * ((h - H) / sd_h) ** 2 - math.log(sd_h * math.sqrt(2 * math.pi))
+        else:
+            lh = -math.log(H + sd_h)
     log_lik = float(logpost(w_first) + lh)
     if len(faces) == 1:
         return {"consistent": True, "front_faces": front, "log_likelihood": log_lik,

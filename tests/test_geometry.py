@@ -304,3 +304,60 @@ def test_a_component_the_beams_went_through_is_a_clustering_error():
     # the 6031 case (closed loop, shifted): 5 returns, a leg's and two strays, with 26 behind them
     sparse = _g(0.37, 0.09, r=1.44, fill=0.14)
     assert _p(dict(sparse, through=26))["error"] > 0.99
+
+
+def _lattice_face(y, x_lo, x_hi, z_lo, z_hi, view, az_step_deg=0.5):
+    """The returns a ring lattice (``view``'s elevation steps from its lowest channel up, azimuth
+    columns ``az_step_deg`` apart) gets from a face on the line y = const, x in [x_lo, x_hi],
+    standing from z_lo to z_hi (sensor at the origin)."""
+    els = np.arange(view["elevation_min"], view["elevation_max"] + 1e-9, view["elevation_step"])
+    azs = np.arange(math.atan2(y, x_hi), math.atan2(y, x_lo), math.radians(az_step_deg))
+    pts = []
+    for a in azs:
+        rho = y / math.sin(a)
+        for e in els:
+            z = rho * math.tan(e)
+            if z_lo <= z <= z_hi:
+                pts.append([rho * math.cos(a), y, z])
+    return np.array(pts)
+
+
+def test_edge_intervals_hold_the_edges_between_the_rings_that_hit_and_the_next_ones():
+    """The top lies between the highest ring's returns and the next ring up (if it met nothing
+    nearer and the field of view has it); likewise the bottom, down to the next ring below."""
+    from bayesdock.geometry import edge_intervals
+
+    sparse = dict(VIEW, elevation_step=math.radians(4.0), elevation_min=math.radians(-14.0),
+                  elevation_max=math.radians(14.0))
+    y, top, bottom = 3.5, 0.55, -0.45  # rings hit at 3.5 tan(-6, -2, 2, 6 deg); 10 deg passes above, -10 below
+    P = _lattice_face(y, -0.3, 0.3, bottom, top, sparse)
+    mu = P.mean(axis=0)
+    (t_lo, t_hi), (b_lo, b_hi) = edge_intervals(P, mu, 0.0, polar(P), sparse)
+    rho = np.hypot(P[:, 0], P[:, 1])
+    assert t_lo == pytest.approx(P[:, 2].max()) and b_hi == pytest.approx(P[:, 2].min())
+    # the far bounds: the next ring's height at the edge row's median range
+    assert t_lo <= top <= t_hi and t_hi == pytest.approx(np.median(rho) * math.tan(math.radians(10.0)), rel=1e-3)
+    assert b_lo <= bottom <= b_hi and b_lo == pytest.approx(np.median(rho) * math.tan(math.radians(-10.0)), rel=1e-3)
+    # the highest channel at 6 degrees: nothing above it can bound the top
+    capped = dict(sparse, elevation_max=math.radians(6.0))
+    assert edge_intervals(P, mu, 0.0, polar(P), capped)[0][1] == math.inf
+    # something nearer on the ring above: the face may go on behind it
+    occ = _lattice_face(2.0, -0.3, 0.3, 0.3, 0.5, sparse)  # meets the 10-degree ring at 2 m
+    X = np.vstack([P, occ])
+    assert edge_intervals(P, mu, 0.0, polar(X), sparse)[0][1] == math.inf
+    assert edge_intervals(P, mu, 0.0, polar(X), sparse)[1][0] == pytest.approx(b_lo)  # the bottom is still bounded
+    # something farther on the ring above is no occluder
+    far = _lattice_face(6.0, -0.6, 0.6, 0.8, 1.2, sparse)
+    assert edge_intervals(P, mu, 0.0, polar(np.vstack([P, far])), sparse)[0][1] == pytest.approx(t_hi)
+
+
+def test_the_floor_lies_below_every_return_and_above_the_bottoms_that_reach_it():
+    from bayesdock.geometry import floor_interval
+
+    gs = [{"n_points": 40, "bottom_interval": [-0.62, -0.48]},   # a box face: a ring below missed it
+          {"n_points": 90, "bottom_interval": [-math.inf, -0.51]},  # a wall down past the lowest channel
+          {"n_points": 30, "bottom_interval": [0.2, 0.3]},      # on a table: its bottom above the lowest return
+          {"n_points": 2, "bottom_interval": [-0.4, -0.9]}]     # too few returns to count
+    assert floor_interval(gs) == [-0.62, -0.51]
+    assert floor_interval([{"n_points": 90, "bottom_interval": [-math.inf, -0.51]}]) == [-math.inf, -0.51]
+    assert floor_interval([]) == [-math.inf, math.inf]

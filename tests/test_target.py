@@ -242,3 +242,40 @@ def test_with_a_size_the_planner_takes_the_box_likeliest_the_target():
         assert all("log_likelihood" in o["target"] for o in objs)
     # without a size the most probable box is still the one
     assert plan([other, target])["object"] == 0
+
+
+def test_a_height_between_the_rings_is_read_as_an_interval():
+    """A seen top is known only to lie between the highest ring that hit the face and the next
+    ring up; a box taller than its highest return by most of a ring spacing still fits its size
+    (shifted 6016: 0.41 m seen top, 0.27 m ring spacing, a 1.07 m box), one shorter does not."""
+    from bayesdock.target import _height_log_likelihood, height_interval
+
+    t = Target(size=(0.27, 0.26, 1.07), tolerance=0.1)
+    f = _face(0.27, height=0.81)
+    f.update(top_interval=[0.41, 0.68], bottom_interval=[-0.45, -0.40])
+    assert height_interval(_box(f)) == pytest.approx((0.81, 1.13))
+    assert size_consistency(_box(f), t)["consistent"]
+    short = Target(size=(0.27, 0.26, 0.6), tolerance=0.1)
+    why = size_consistency(_box(f), short)
+    assert not why["consistent"] and "0.81-1.13 m" in why["why"]
+    tall = Target(size=(0.27, 0.26, 1.3), tolerance=0.1)
+    assert not size_consistency(_box(f), tall)["consistent"]
+    # unbounded above (the next ring out of view): only a lower bound, any taller box fits
+    f_open = dict(f, top_interval=[0.41, None])
+    assert height_interval(_box(f_open)) == pytest.approx((0.81, None))
+    assert size_consistency(_box(f_open), tall)["consistent"]
+    # faces of one box share its top: their intervals intersect
+    g = dict(_face(0.26, height=0.8, yaw=math.pi / 2), top_interval=[0.45, 0.60], bottom_interval=[-0.5, -0.40])
+    assert height_interval(_box(f, g)) == pytest.approx((0.85, 1.05))
+    # the likelihood is a density of the reading: a narrow cell tends to N(H, sd); a cell holding H
+    # is likelier than one beside it
+    sd = 0.05
+    narrow = _height_log_likelihood((0.9995, 1.0005), 1.0, sd)
+    assert narrow == pytest.approx(-math.log(sd * math.sqrt(2 * math.pi)), abs=1e-3)
+    assert _height_log_likelihood((0.9, 1.2), 1.07, sd) > _height_log_likelihood((0.5, 0.8), 1.07, sd)
+    # it integrates to one over where a cell of fixed width falls (the reading's offset)
+    from scipy.integrate import quad
+
+    w = 0.27
+    assert quad(lambda lo: math.exp(_height_log_likelihood((lo, lo + w), 1.07, sd)), -1.0, 3.0,
+                points=[0.8, 1.07])[0] == pytest.approx(1.0, abs=1e-6)
