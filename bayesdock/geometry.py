@@ -319,8 +319,9 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
     out, if the field of view has one and it met nothing nearer, missed the surface, so the edge
     lies before it.  Returns ``((top_lo, top_hi), (bottom_lo, bottom_hi))`` (m, sensor frame):
     the top edge lies in ``[top_lo, top_hi]``, the bottom in ``[bottom_lo, bottom_hi]``.  ``lo``
-    of the top and ``hi`` of the bottom are the highest and lowest of ``P``'s returns (two stray
-    ones past a gap trimmed, :func:`_trimmed_range`); the far bound is the median height, over
+    of the top and ``hi`` of the bottom are the highest and lowest of ``P``'s returns (a row of
+    at most two returns past an empty ring is a stray the component took in, not its edge:
+    shifted 6028); the far bound is the median height, over
     the edge row's returns, of the next ring out at that return's azimuth and range, or
     infinite where the field of view ends first or where at least :data:`EDGE_OCCLUDED_SHARE`
     of that ring's beams across the row's azimuth span came back nearer than the plane (less
@@ -337,9 +338,16 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
     el_step = float(view["elevation_step"])
     az_step = float(view["azimuth_step"])
     pp = polar(P)
-    cell0 = max(float(np.median(pp.rho)), 0.05) * el_step
-    zl, zh = _trimmed_range(P[:, 2], cell0) if P.shape[0] >= 3 else (float(P[:, 2].min()), float(P[:, 2].max()))
-    keep = (P[:, 2] >= zl - 1e-9) & (P[:, 2] <= zh + 1e-9)
+    # rows of one ring; a sparse row past an empty ring at either end is a stray
+    order = np.argsort(pp.eps)
+    rows = np.split(order, np.nonzero(np.diff(pp.eps[order]) > 0.5 * el_step)[0] + 1)
+    while len(rows) > 1 and rows[-1].size <= 2 and pp.eps[rows[-1]].min() - pp.eps[rows[-2]].max() > 1.5 * el_step:
+        rows.pop()
+    while len(rows) > 1 and rows[0].size <= 2 and pp.eps[rows[1]].min() - pp.eps[rows[0]].max() > 1.5 * el_step:
+        rows.pop(0)
+    keep = np.zeros(P.shape[0], bool)
+    keep[np.concatenate(rows)] = True
+    zl, zh = float(P[keep, 2].min()), float(P[keep, 2].max())
     eps_k = pp.eps[keep]
     nrm = np.array([-math.sin(yaw), math.cos(yaw)])
     c = float(nrm @ np.asarray(mu, float)[:2])

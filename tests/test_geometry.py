@@ -338,6 +338,14 @@ def test_edge_intervals_hold_the_edges_between_the_rings_that_hit_and_the_next_o
     # the far bounds: the next ring's height at the edge row's median range
     assert t_lo <= top <= t_hi and t_hi == pytest.approx(np.median(rho) * math.tan(math.radians(10.0)), rel=1e-3)
     assert b_lo <= bottom <= b_hi and b_lo == pytest.approx(np.median(rho) * math.tan(math.radians(-10.0)), rel=1e-3)
+    # a stray return two rings above (an empty ring between) is not the top; a sparse top row next
+    # to the others is
+    stray = np.array([[0.0, y, y * math.tan(math.radians(14.0))]])
+    Ps = np.vstack([P, stray])
+    assert edge_intervals(Ps, mu, 0.0, polar(Ps), sparse)[0][0] == pytest.approx(t_lo)
+    near_row = np.array([[0.0, y, y * math.tan(math.radians(10.0))]])
+    Pn = np.vstack([P, near_row])
+    assert edge_intervals(Pn, mu, 0.0, polar(Pn), sparse)[0][0] == pytest.approx(near_row[0, 2])
     # the highest channel at 6 degrees: nothing above it can bound the top
     capped = dict(sparse, elevation_max=math.radians(6.0))
     assert edge_intervals(P, mu, 0.0, polar(P), capped)[0][1] == math.inf
