@@ -461,12 +461,13 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
 
 def classify_components(points, components: list[dict], labels=None, *, classifier: Classifier | None = None,
                         sensor: dict | None = None, junk_weight: float = 0.05, diagnostics=None, box_sides=None,
-                        previous=None, geoms=None):
+                        previous=None, geoms=None, box_target=None):
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
 
     ``labels`` (per point, -1 junk) are computed from the components when not given.  Patches
     are labelled from their geometry (:mod:`bayesdock.geometry`; ``box_sides`` the box class's
-    side range) unless a ``classifier`` is given; Gaussian components by the learned classifier.
+    side range, ``box_target`` the target's ``(W, D, H, tolerance)`` where the user named one)
+    unless a ``classifier`` is given; Gaussian components by the learned classifier.
     ``previous``: the last scan's components carried into this frame; their class probabilities
     are the matching patches' priors (:func:`bayesdock.geometry.previous_class_prior`).  ``geoms``:
     the patches' :func:`bayesdock.geometry.geometries`, where the caller has them.
@@ -479,7 +480,8 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
     if classifier is None and family_of(components) == "patch":
         from bayesdock.geometry import classify_geometric, previous_class_prior, with_class_prior
 
-        P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides, geoms=geoms)
+        P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides, geoms=geoms,
+                               box_target=box_target)
         return with_class_prior(P, previous_class_prior(components, previous)), labels
     clf = classifier or load_classifier(family=family_of(components))
     P = clf.predict_proba(features_of(X, components, labels, diagnostics, sensor))
@@ -492,7 +494,8 @@ def _probs_dict(p):
 
 
 def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None = None,
-                 sensor: dict | None = None, box_sides=None, previous=None, labels=None, geoms=None) -> dict:
+                 sensor: dict | None = None, box_sides=None, previous=None, labels=None, geoms=None,
+                 box_target=None) -> dict:
     """Fill ``label`` and ``label_probs`` of every component of a result, in place.
 
     For ``posterior=None`` (EM) from ``res["components"]`` alone; for a
@@ -504,7 +507,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
     diag = res.get("diagnostics", {})
     P, lab = classify_components(X, comps, labels, classifier=classifier, sensor=sensor,
                                  junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides,
-                                 previous=previous, geoms=geoms)
+                                 previous=previous, geoms=geoms, box_target=box_target)
     method = "em"
     models = _model_set(posterior)
     if models and comps:
@@ -512,7 +515,8 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         wsum = np.zeros(len(comps))
         for w, mcomps, mjunk in models:
             Pm, labm = classify_components(X, mcomps, classifier=classifier, sensor=sensor, junk_weight=mjunk,
-                                           diagnostics=diag, box_sides=box_sides, previous=previous)
+                                           diagnostics=diag, box_sides=box_sides, previous=previous,
+                                           box_target=box_target)
             for j in range(len(comps)):
                 sel = lab == j
                 if not sel.any():

@@ -97,6 +97,9 @@ LEG_MAX_WIDTH = 0.1
 LEG_HEIGHTS = (0.2, 1.5)
 #: a box face seen whole (else its seen width is anywhere below its true one)
 BOX_WHOLE = 0.75
+#: with a target size, the prior share of boxes that are the target (the rest: any box of the
+#: generic range); half and half says nothing about how many other boxes a scene holds
+TARGET_SHARE = 0.5
 #: a wall seen whole is at least this wide (m; the issue's walls "from 0.5 m")
 WALL_MIN_WIDTH = 0.5
 #: probability that a face is seen whole where both its ends were seen / where one was not:
@@ -493,11 +496,42 @@ def _through_ratio(m: int, n: int, q_max: float = THROUGH_MAX_SHARE) -> float:
     return float(betainc(float(m) + 1.0, float(n) + 1.0, q_max)) / q_max
 
 
-def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
+def _target_width_height(g: dict, w: float, h: float, s_w: float, s_h: float, p_whole: float,
+                         target) -> float:
+    """The width and height factors of the box class's likelihood for the target box itself:
+    a face of width W or D (either, alike) within the tolerance where seen whole, a uniform part of
+    it where not; its top in view where H is below the field of view's reach (within the
+    tolerance), its seen height H (less up to a ring, :func:`edge_intervals`) where the top is
+    seen, at most H where not (see :func:`geometric_probs`)."""
+    W, D, H, tol = (float(v) for v in target)
+    f_w = 0.0
+    for side in (W, D):
+        part = (1.0 / (side + tol)) * _sig((side + tol - w) / s_w)
+        f_w += 0.5 * (p_whole * _soft_box(w, side - tol, side + tol, s_w) + (1.0 - p_whole) * part)
+    floor = g["floor_z"]
+    if floor is not None:  # in view by more than a ring, as ``top_seen`` reads it
+        p_top = _share_below(g["reach_top"] - g["cell_el"] - floor, H - tol, H + tol)
+    else:
+        p_top = 0.5
+    p_top = min(max(p_top, 0.02), 0.98)
+    if g["top_seen"]:
+        lo = 0.0 if g["bottom_cut"] else H - tol - g["cell_el"]
+        f_h = p_top * _soft_box(h, lo, H + tol, s_h)
+    else:
+        f_h = (1.0 - p_top) * _sig((H + tol - h) / s_h)
+    return f_w * f_h
+
+
+def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
     """Class probabilities (order :data:`bayesdock.result.LABELS`) of one component's geometry ``g``.
 
     ``box_sides``: the box class's range of sides and heights (m; default
-    :data:`bayesdock.target.BOX_SIDES`).
+    :data:`bayesdock.target.BOX_SIDES`).  ``target``: ``(W, D, H, tolerance)`` of a target box the
+    user named (:attr:`bayesdock.target.Target.box_target`), or None.  With it the box class is a
+    mixture: a box is the target with probability :data:`TARGET_SHARE` (its faces W or D wide, H
+    tall) and any box otherwise, so that a face of the target's size, which a box of the generic
+    range would rarely give (a box taller than the sensor's reach, its top out of view, reads as
+    a short wall: shifted 6056), is read as the box it is.
     """
     w, h = g["width"], g["height"]
     s_w = max(g["cell_az"], 0.01) + 0.02  # an edge is known to about a cell plus the soft edge
@@ -537,6 +571,10 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES) -> np.ndarray:
         else:
             # the top out of view: the field of view sets the seen height; it only may not exceed the class's
             lik[c] *= (1.0 - p_top[c]) * _sig((hi - h) / s_h)
+    if target is not None:
+        p_whole = BOX_WHOLE if ends is None else (WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN)
+        lik["box"] = ((1.0 - TARGET_SHARE) * lik["box"]
+                      + TARGET_SHARE * _target_width_height(g, w, h, s_w, s_h, p_whole, target))
     # bottom on the floor (where the floor is in view at that range)
     if not cut and g["bottom_gap"] is not None:
         gap = g["bottom_gap"]
@@ -743,13 +781,14 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
 
 
 def classify_geometric(points, components: list[dict], labels, diagnostics=None, box_sides=None,
-                       geoms: list[dict] | None = None) -> np.ndarray:
-    """Class probabilities (K, 4) of components from their geometry (``geoms``: :func:`geometries`, if made)."""
+                       geoms: list[dict] | None = None, box_target=None) -> np.ndarray:
+    """Class probabilities (K, 4) of components from their geometry (``geoms``: :func:`geometries`, if made;
+    ``box_target``: :func:`geometric_probs`'s ``target``)."""
     if geoms is None:
         geoms = geometries(points, components, labels, diagnostics)
     out = np.zeros((len(components), len(LABELS)))
     for j, g in enumerate(geoms):
-        out[j] = geometric_probs(g, box_sides or BOX_SIDES)
+        out[j] = geometric_probs(g, box_sides or BOX_SIDES, box_target)
     return out
 
 

@@ -550,12 +550,14 @@ def _geometries(X, comps, lab, diag, pol=None):
 
 
 def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previous=None, labels=None,
-                        geoms=None) -> dict:
+                        geoms=None, box_target=None) -> dict:
     """Fill ``res["objects"]`` (and ``diagnostics["interpret"]``) in place.
 
     Needs the components' ``label_probs`` (:func:`bayesdock.classify.label_result`).
     ``box_sides``: the box class's sides (m; default :data:`bayesdock.target.BOX_SIDES`; a target size
-    may widen it): a run up to the largest plus :data:`FACE_SLACK` may be a box face.
+    may widen it): a run up to the largest plus :data:`FACE_SLACK` may be a box face.  ``box_target``:
+    the target's ``(W, D, H, tolerance)`` (:attr:`bayesdock.target.Target.box_target`) for the
+    model set's class probabilities.
     ``previous``: the last scan's components in this frame (class priors of the model set's models).
     ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
@@ -585,7 +587,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
             labm = assign_points(X, mcomps, mjunk, diag)
             gm = _geometries(X, mcomps, labm, diag, pol)
             Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
-                                        previous=previous, geoms=gm)
+                                        previous=previous, geoms=gm, box_target=box_target)
             om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)
             for i, k in enumerate(match_objects(objs, om)):
                 if k is not None:

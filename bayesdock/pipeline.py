@@ -345,9 +345,9 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
     labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag) if comps else None
     geoms = interpret._geometries(X, comps, labels, diag) if comps else None  # shared by both stages
     classify.label_result(res, X, posterior, box_sides=tg.box_sides, classifier=classifier, previous=previous,
-                          labels=labels, geoms=geoms)
+                          labels=labels, geoms=geoms, box_target=tg.box_target)
     interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,
-                                  geoms=geoms)
+                                  geoms=geoms, box_target=tg.box_target)
     dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
 
 

@@ -129,6 +129,14 @@ class Target:
             return BOX_SIDES
         return (min(BOX_SIDES[0], min(self.size) - self.tolerance), max(BOX_SIDES[1], max(self.size) + self.tolerance))
 
+    @property
+    def box_target(self):
+        """``(W, D, H, tolerance)`` for the box class's likelihood (the box named is likelier a box,
+        :func:`bayesdock.geometry.geometric_probs`), or None without a size."""
+        if self.size is None or self.kind != "box":
+            return None
+        return (*(float(v) for v in self.size), float(self.tolerance))
+
     def to_dict(self) -> dict:
         """The specification as the result's ``dock.target_spec`` records it."""
         return {"kind": self.kind, "size": None if self.size is None else list(self.size),

@@ -369,3 +369,19 @@ def test_the_floor_lies_below_every_return_and_above_the_bottoms_that_reach_it()
     assert floor_interval(gs) == [-0.62, -0.51]
     assert floor_interval([{"n_points": 90, "bottom_interval": [-math.inf, -0.51]}]) == [-math.inf, -0.51]
     assert floor_interval([]) == [-math.inf, math.inf]
+
+
+def test_a_named_target_taller_than_the_sensor_reaches_is_a_box_not_a_short_wall():
+    """Without a size a 0.5 m face rising out of view is likelier a wall (a box of 0.2-1.2 m would
+    show its top here); told the target is 0.45 x 0.5 x 1.25 m, it is the target (shifted 6056).
+    A face of another size gains nothing from the target: the box class keeps its generic half."""
+    g = _g(0.5, 1.3, top_seen=False)  # floor -0.5 to the highest channel's reach, 0.80 m at 3 m
+    g["ends_seen"] = True
+    plain = _p(g)
+    told = _p(g, target=(0.45, 0.5, 1.25, 0.1))
+    assert plain["wall"] > 0.5 > plain["box"]
+    assert told["box"] > 0.5 > told["wall"]
+    other = _g(0.9, 0.4)
+    other["ends_seen"] = True
+    p0, p1 = _p(other), _p(other, target=(0.45, 0.5, 1.25, 0.1))
+    assert p1["box"] <= p0["box"] + 1e-12 and p1["box"] > 0.5
