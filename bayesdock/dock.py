@@ -327,8 +327,37 @@ def _dock_face(obj: dict) -> dict | None:
     return best
 
 
+def hidden_end_var(face: dict) -> float:
+    """The variance (m^2) a face's hidden ends add to its centre along the face.
+
+    The goal stands in front of the middle of the part seen.  Where an end is hidden the face
+    goes on past it by an unknown amount: with the face's whole width known (``known_width``,
+    a target's W) and both ends hidden, the centre lies uniformly within (W - w) / 2 of the seen
+    part's, variance (W - w)^2 / 12; a face extended from its seen end (``anchored``) is known
+    whole.  Without a width, each hidden end may hide up to the largest box side
+    (:data:`bayesdock.target.BOX_SIDES`) less the seen width, uniformly: (L - w)^2 / 48 each (the
+    centre moves half of it).
+    """
+    if face.get("anchored"):
+        return 0.0
+    st = face.get("end_status") or ()
+    hidden = sum(1 for v in st if v == "hidden")
+    if not hidden:
+        return 0.0
+    w = float(face.get("width", 0.0))
+    if face.get("known_width") is not None:
+        if hidden < 2:
+            return 0.0
+        return max(float(face["known_width"]) - w, 0.0) ** 2 / 12.0
+    from bayesdock.target import BOX_SIDES
+
+    return hidden * max(BOX_SIDES[1] - w, 0.0) ** 2 / 48.0
+
+
 def goal_from_face(face: dict, standoff: float) -> tuple[dict, dict]:
-    """Goal pose and its EM (delta-method) sd for a face dict of :mod:`bayesdock.interpret`."""
+    """Goal pose and its sd for a face dict of :mod:`bayesdock.interpret`: the line fit's
+    delta-method sds, the ends' lattice columns (``sd_along``) and the hidden ends
+    (:func:`hidden_end_var`)."""
     c = np.asarray(face["center"][:2], dtype=float)
     n = np.asarray(face["normal"][:2], dtype=float)
     n = n / max(np.linalg.norm(n), 1e-12)
@@ -336,7 +365,7 @@ def goal_from_face(face: dict, standoff: float) -> tuple[dict, dict]:
     goal = {"x": float(g[0]), "y": float(g[1]), "yaw": wrap_angle(math.atan2(-n[1], -n[0]))}
     s_off = float(face.get("sd_offset", 0.0))
     s_yaw = float(face.get("sd_yaw", 0.0))
-    s_al = float(face.get("sd_along", 0.0))
+    s_al = math.sqrt(float(face.get("sd_along", 0.0)) ** 2 + hidden_end_var(face))
     s_lat = math.hypot(s_al, standoff * s_yaw)  # along the face
     d = np.array([n[1], -n[0]])
     cov = s_off**2 * np.outer(n, n) + s_lat**2 * np.outer(d, d)
@@ -446,7 +475,8 @@ def _faces_for(obj: dict, target) -> list[dict]:
     if target.size is None or target.kind != "box":
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
-    return [anchored_face(faces[k], float(target.size[0]), faces) for k in idx if k < len(faces)]
+    return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0])}
+            for k in idx if k < len(faces)]
 
 
 def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
@@ -528,8 +558,9 @@ def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target
     diag = res.setdefault("diagnostics", {})
     dock = plan(res.get("objects") or [], standoff=standoff, target=target, min_probability=min_probability,
                 prefer=prefer)
-    method = ("EM: delta method on the dock face's line fit (residual sd across the face -> yaw and offset, "
-              "point spacing -> centre along the face); no parameter uncertainty of the mixture itself")
+    method = ("EM: delta method on the dock face's line fit (residual sd across the face -> yaw and offset), "
+              "the face's ends each within one azimuth column -> centre along the face, and a hidden end's "
+              "unseen part (dock.hidden_end_var); no parameter uncertainty of the mixture itself")
     res["dock"] = dock
     goals = _posterior_goals(res, posterior, standoff, target) if dock["found"] else []
     if goals:

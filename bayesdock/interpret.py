@@ -47,7 +47,8 @@ Objects (RESULT.json ``objects``): ``kind``, ``center`` (mean of its points),
 ``center`` (the middle of its visible extent), ``yaw``, ``normal`` (toward the
 robot), ``width``, ``height``, ``n_points``, ``components`` and the line-fit
 scatter used by the docking planner's ``goal_sd`` (``sd_offset``,
-``sd_yaw``, ``sd_along``).
+``sd_yaw``, ``sd_along``; for patch faces ``sd_along`` is at least the
+azimuth columns' spacing along the face, ``column_spacing``, over sqrt(12)).
 """
 
 from __future__ import annotations
@@ -426,6 +427,17 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     face["bottom_seen"] = not any(g["bottom_cut"] for g in gs)
     # an edge is known to about one lattice cell; a box stands on the floor, so a seen top gives its height
     face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
+    # each end lies somewhere in the azimuth column past its last return: the columns' spacing along
+    # the face (one azimuth cell, stretched by the incidence) sets how well the centre is known; the
+    # line fit's spacing, read across interleaved rings, does not (dev 6000-6029: errors along the
+    # face 2-5 times its sd)
+    c = np.asarray(face["center"][:2], float)
+    r = float(np.linalg.norm(c))
+    if r > 1e-6:
+        cos_inc = abs(float(np.asarray(face["normal"][:2], float) @ (-c / r)))
+        col = face["cell_along"] / max(cos_inc, 0.2)
+        face["column_spacing"] = float(col)
+        face["sd_along"] = float(max(face.get("sd_along", 0.0), col / math.sqrt(12.0)))
     if top["floor_z"] is not None:
         face["height_above_floor"] = float(hi - top["floor_z"])
     # where the edges can lie between the rings that hit the face and the next ones out (None:

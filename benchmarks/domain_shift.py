@@ -43,7 +43,9 @@ Reported per set (``reports/domain_shift.json``):
   is there), docks at no true box, docks in scenes without a box, docks in scenes where no
   dockable face shows (with a size: the target's W face; a dock there is at a side, at another
   box or at nothing, and is outside the success rate); on ``decoy``, planted decoys
-  seen (>= 20 returns) and docks at them;
+  seen (>= 20 returns) and docks at them; how sure the planner said it was: the share of docks
+  at a true box whose goal lies within 2 reported sds (``dock.goal_sd``, sqrt(sd_x^2 + sd_y^2))
+  of the true goal (86 % for a calibrated 2-D normal error) and the median sd;
 * with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
   odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
   box: docked within 5 cm and 3 deg of the true goal;
@@ -260,6 +262,9 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
             if errs:
                 pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
                 row.update(goal_pos_err_m=float(pe), goal_yaw_err_deg=float(he))
+                sd = d.get("goal_sd") or {}
+                if sd.get("x") is not None and sd.get("y") is not None:
+                    row["goal_sd_m"] = float(math.hypot(sd["x"], sd["y"]))
             row["docked_target"] = target is None or sc.truth[t_i] is target or _same_size(sc.truth[t_i], target)
             if target is not None and sc.truth[t_i] is not target:
                 # another box: how far its sides are from the target's (W, D either way round; H)
@@ -358,6 +363,7 @@ def summarise(rows) -> dict:
     ok = [r for r in dock_rows if r.get("dock_truth") is not None and r.get("docked_target", True)
           and r.get("goal_pos_err_m", math.inf) <= DOCK_TOL_M and r.get("goal_yaw_err_deg", math.inf) <= DOCK_TOL_DEG]
     ge = [r["goal_pos_err_m"] for r in rows if "goal_pos_err_m" in r]
+    sd_rows = [r for r in rows if "goal_pos_err_m" in r and "goal_sd_m" in r]
     he = [r["goal_yaw_err_deg"] for r in rows if "goal_yaw_err_deg" in r]
     out["dock"] = {
         "scenes_with_dockable_box": len(dock_rows),
@@ -372,6 +378,12 @@ def summarise(rows) -> dict:
         "planted_decoys_seen": sum(1 for r in rows if r.get("decoy_seen")),
         "docked_at_planted_decoy": sum(1 for r in rows if r.get("docked_planted_decoy")),
         "goal_pos_err_m_median": float(np.median(ge)) if ge else None,
+        # how sure the planner says it is: the share of docks at a true box whose goal lies within
+        # 2 of its reported sds (sqrt(sd_x^2 + sd_y^2)) of the nearest true goal; a 2-D normal
+        # error puts 86 % within 2 of these sds (1 - exp(-2))
+        "goal_within_2sd": (float(np.mean([r["goal_pos_err_m"] <= 2.0 * r["goal_sd_m"] for r in sd_rows]))
+                            if sd_rows else None),
+        "goal_sd_m_median": float(np.median([r["goal_sd_m"] for r in sd_rows])) if sd_rows else None,
         "goal_yaw_err_deg_median": float(np.median(he)) if he else None,
         "refusal_reasons": sorted({r["dock_reason"] for r in dock_rows if not r["dock_found"] and r["dock_reason"]}),
     }
@@ -408,6 +420,9 @@ def table(summ: dict) -> str:
     row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
     row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
     row("dock: no dockable face shows", lambda s: str(s["dock"]["docked_where_not_dockable"]))
+    row("dock: goal within 2 sd (86 % if calibrated)",
+        lambda s: "-" if s["dock"].get("goal_within_2sd") is None else "{:.2f} (sd {:.1f} cm)".format(
+            s["dock"]["goal_within_2sd"], 100 * s["dock"]["goal_sd_m_median"]))
     row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(
         **s["dock"]) if s["dock"].get("planted_decoys_seen") else "-")
     row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))

@@ -238,3 +238,6 @@ def test_domain_shift_scores_a_scene_and_its_summary():
         assert s["dock"]["success"] == int(row["goal_pos_err_m"] <= ds.DOCK_TOL_M
                                            and row["goal_yaw_err_deg"] <= ds.DOCK_TOL_DEG)
     assert "F1 box" in ds.table({"one": s})
+    if "goal_sd_m" in row:  # how sure the planner was: its sd is reported, and the coverage counts it
+        assert row["goal_sd_m"] > 0
+        assert s["dock"]["goal_within_2sd"] == float(row["goal_pos_err_m"] <= 2 * row["goal_sd_m"])

@@ -362,3 +362,26 @@ def test_slide_to_depth_keeps_the_reference_axis():
     d = (got["x"] - ref["x"], got["y"] - ref["y"])
     assert abs(d[0] * u[1] - d[1] * u[0]) < 1e-12  # on ref's axis
     assert d[0] * u[0] + d[1] * u[1] == pytest.approx((0.0 - 0.3) * u[0] + (2.0 - 1.0) * u[1])
+
+
+def test_a_hidden_end_widens_the_goal_along_the_face():
+    """The goal stands in front of the seen part's middle; a hidden end may hide more of the face,
+    so the centre is uncertain along it: by (L - w)^2 / 48 per hidden end without a size (L the
+    largest box side), by (W - w)^2 / 12 with the target's W known and both ends hidden, and not at
+    all for a face extended from its seen end."""
+    from bayesdock.dock import goal_from_face, hidden_end_var
+    from bayesdock.target import BOX_SIDES
+
+    face = {"center": [0.0, 2.0, -0.3], "normal": [0.0, -1.0, 0.0], "yaw": 0.0, "width": 0.5,
+            "sd_offset": 0.001, "sd_yaw": 0.0, "sd_along": 0.004, "end_status": ["seen", "seen"]}
+    _, sd0 = goal_from_face(face, 0.5)
+    assert sd0["x"] == pytest.approx(0.004) and hidden_end_var(face) == 0.0
+    one = dict(face, end_status=["seen", "hidden"])
+    assert hidden_end_var(one) == pytest.approx((BOX_SIDES[1] - 0.5) ** 2 / 48)
+    _, sd1 = goal_from_face(one, 0.5)
+    assert sd1["x"] == pytest.approx(math.sqrt(0.004 ** 2 + (BOX_SIDES[1] - 0.5) ** 2 / 48))
+    assert sd1["y"] == pytest.approx(0.001)  # across the face (the goal's y here) nothing changes
+    both = dict(face, end_status=["hidden", "hidden"], known_width=0.9)
+    assert hidden_end_var(both) == pytest.approx(0.4 ** 2 / 12)
+    assert hidden_end_var(dict(both, end_status=["seen", "hidden"])) == 0.0  # W known from the seen end
+    assert hidden_end_var(dict(one, anchored="+")) == 0.0
