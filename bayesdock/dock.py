@@ -334,9 +334,10 @@ def hidden_end_var(face: dict) -> float:
     goes on past it by an unknown amount: with the face's whole width known (``known_width``,
     a target's W) and both ends hidden, the centre lies uniformly within (W - w) / 2 of the seen
     part's, variance (W - w)^2 / 12; a face extended from its seen end (``anchored``) is known
-    whole.  Without a width, each hidden end may hide up to the largest box side
-    (:data:`bayesdock.target.BOX_SIDES`) less the seen width, uniformly: (L - w)^2 / 48 each (the
-    centre moves half of it).
+    whole.  Without a width, each hidden end of a box face may hide up to its largest side
+    (``max_width``: :data:`bayesdock.target.BOX_SIDES`'s) less the seen width, uniformly, and the
+    centre moves half of it: variance (L - w)^2 / 48 each (about the shift's mean, which the goal
+    does not take).  Faces without either key (a wall's) add nothing.
     """
     if face.get("anchored"):
         return 0.0
@@ -349,9 +350,9 @@ def hidden_end_var(face: dict) -> float:
         if hidden < 2:
             return 0.0
         return max(float(face["known_width"]) - w, 0.0) ** 2 / 12.0
-    from bayesdock.target import BOX_SIDES
-
-    return hidden * max(BOX_SIDES[1] - w, 0.0) ** 2 / 48.0
+    if face.get("max_width") is None:  # not a box face (a wall's extent says nothing here)
+        return 0.0
+    return hidden * max(float(face["max_width"]) - w, 0.0) ** 2 / 48.0
 
 
 def goal_from_face(face: dict, standoff: float) -> tuple[dict, dict]:
@@ -470,9 +471,15 @@ def anchored_face(face: dict, width: float, others=()) -> dict:
 
 def _faces_for(obj: dict, target) -> list[dict]:
     """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces, each
-    extended to W from its seen end where it was seen in part: :func:`anchored_face`)."""
+    extended to W from its seen end where it was seen in part: :func:`anchored_face`), with the
+    width they may have (``known_width`` W, or a box's largest side ``max_width``) for
+    :func:`hidden_end_var`."""
     faces = obj.get("faces") or []
     if target.size is None or target.kind != "box":
+        if obj.get("kind") == "box":
+            from bayesdock.target import BOX_SIDES
+
+            return [{**f, "max_width": float(BOX_SIDES[1])} for f in faces]
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
     return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0])}

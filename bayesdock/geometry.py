@@ -319,16 +319,17 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
     """Where a vertical component's top and bottom edges can lie, from the ring lattice.
 
     A ring that hits the surface puts its edge above (below) that ring's returns; the next ring
-    out, if the field of view has one and it met nothing nearer, missed the surface, so the edge
-    lies before it.  Returns ``((top_lo, top_hi), (bottom_lo, bottom_hi))`` (m, sensor frame):
+    out, if the field of view has one and it met nothing nearer or on the plane, missed the
+    surface, so the edge lies before it.  Returns ``((top_lo, top_hi), (bottom_lo, bottom_hi))`` (m, sensor frame):
     the top edge lies in ``[top_lo, top_hi]``, the bottom in ``[bottom_lo, bottom_hi]``.  ``lo``
     of the top and ``hi`` of the bottom are the highest and lowest of ``P``'s returns (a row of
     at most two returns past an empty ring is a stray the component took in, not its edge:
     shifted 6028); the far bound is the median height, over
     the edge row's returns, of the next ring out at that return's azimuth and range, or
     infinite where the field of view ends first or where at least :data:`EDGE_OCCLUDED_SHARE`
-    of that ring's beams across the row's azimuth span came back nearer than the plane (less
-    :data:`THROUGH_M` plus three times ``thickness``): an occluder hides where the edge is.
+    of that ring's beams across the row's azimuth span came back nearer than the plane or on it
+    (within :data:`THROUGH_M` plus three times ``thickness`` behind it): an occluder hides where
+    the edge is, or the surface goes on in returns another component took.
 
     The top of a box 1.07 m tall seen by a 4.3-degree ring lattice at 3.5 m can sit 0.27 m
     above its highest return (shifted 6016): read as a single height, the seen top undercounts
@@ -375,7 +376,9 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
             cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)
             ok = np.abs(cos_n) > 1e-3
             s = np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)
-            nearer = int(np.sum(ok & (s > 0) & (rho < s - margin)))
+            # nearer than the plane (an occluder) or on it (the surface goes on, in returns another
+            # component took): either way the next ring did not miss the surface
+            nearer = int(np.sum(ok & (s > 0) & (rho < s + margin)))
             beams = (a_hi - a_lo) / az_step
             if nearer >= max(1.0, EDGE_OCCLUDED_SHARE * beams):
                 return sign * inf
@@ -466,6 +469,13 @@ def _soft_box(x, lo, hi, s):
     return _sig((x - lo) / s) * _sig((hi - x) / s) / max(hi - lo, 1e-9)
 
 
+def _soft_box_normed(x, lo, hi, s):
+    """A uniform on [lo, hi] with logistic edges of scale s, integrating to one however narrow
+    the box against s (the difference of two logistic CDFs over hi - lo; :func:`_soft_box`'s
+    product of sigmoids integrates to more than one when hi - lo is a few s or less)."""
+    return max(_sig((x - lo) / s) - _sig((x - hi) / s), 0.0) / max(hi - lo, 1e-9)
+
+
 def _log_uniform(x, lo, hi, s):
     x = max(x, 1e-3)
     return _sig((x - lo) / s) * _sig((hi - x) / s) / (x * math.log(hi / lo))
@@ -504,10 +514,11 @@ def _target_width_height(g: dict, w: float, h: float, s_w: float, s_h: float, p_
     tolerance), its seen height H (less up to a ring, :func:`edge_intervals`) where the top is
     seen, at most H where not (see :func:`geometric_probs`)."""
     W, D, H, tol = (float(v) for v in target)
+    tol = max(tol, 0.01)  # a zero tolerance still leaves the edges' softness
     f_w = 0.0
     for side in (W, D):
         part = (1.0 / (side + tol)) * _sig((side + tol - w) / s_w)
-        f_w += 0.5 * (p_whole * _soft_box(w, side - tol, side + tol, s_w) + (1.0 - p_whole) * part)
+        f_w += 0.5 * (p_whole * _soft_box_normed(w, side - tol, side + tol, s_w) + (1.0 - p_whole) * part)
     floor = g["floor_z"]
     if floor is not None:  # in view by more than a ring, as ``top_seen`` reads it
         p_top = _share_below(g["reach_top"] - g["cell_el"] - floor, H - tol, H + tol)
@@ -516,7 +527,7 @@ def _target_width_height(g: dict, w: float, h: float, s_w: float, s_h: float, p_
     p_top = min(max(p_top, 0.02), 0.98)
     if g["top_seen"]:
         lo = 0.0 if g["bottom_cut"] else H - tol - g["cell_el"]
-        f_h = p_top * _soft_box(h, lo, H + tol, s_h)
+        f_h = p_top * _soft_box_normed(h, lo, H + tol, s_h)
     else:
         f_h = (1.0 - p_top) * _sig((H + tol - h) / s_h)
     return f_w * f_h

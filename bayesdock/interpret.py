@@ -430,7 +430,9 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     # each end lies somewhere in the azimuth column past its last return: the columns' spacing along
     # the face (one azimuth cell, stretched by the incidence) sets how well the centre is known; the
     # line fit's spacing, read across interleaved rings, does not (dev 6000-6029: errors along the
-    # face 2-5 times its sd)
+    # face 2-5 times its sd).  Two ends uniform over a column each give the centre col^2 / 24; the
+    # sd is col / sqrt(12), twice that variance, for what else moves an end (measured on dev
+    # 6000-6029, where col / sqrt(24) left 5 of 23 docks more than 2 sd off along the face)
     c = np.asarray(face["center"][:2], float)
     r = float(np.linalg.norm(c))
     if r > 1e-6:

@@ -28,10 +28,12 @@ inside the field of view and unoccluded (``width_complete``, ``top_seen``).  A s
 only be smaller than the true one (a face's end may be hidden or cut by the field of view),
 so a face of seen width :math:`w` fits a side :math:`S` when :math:`w \le S + \tau` and, if
 both its ends were seen, :math:`|w - S| \le \tau` (:math:`\tau` the tolerance plus one azimuth
-cell at the face's range: an edge is known to about a cell).  The height: a box stands on the
-floor, so where its top was seen its height is the top's height above the floor, and must
-match :math:`H` within the tolerance plus half a ring spacing; where the top was not seen the
-seen height is a lower bound.  Two seen faces must fit ``W``
+cell at the face's range: an edge is known to about a cell).  The height: a face's top lies
+between the highest ring that hit it and the next ring up, its bottom between the lowest and the
+next ring down, and a box stands on the floor (:func:`height_interval`,
+:func:`bayesdock.geometry.edge_intervals`); :math:`H` must lie in that interval widened by the
+tolerance, and where the top or the bottom is unbounded (out of view, behind an occluder) the
+interval gives only a lower bound.  Two seen faces must fit ``W``
 and ``D`` in some order; where both orders fit, the likelier one is taken (a face seen whole:
 width ~ N(side, sd); in part: ~ U[0, side]).  A single face that fits both sides is the front
 only where that reading is the likelier, with the prior W / (W + D) that a seen face is the
@@ -200,8 +202,8 @@ def _height_log_likelihood(hv, H: float, sd: float) -> float:
     """log p(the height interval read | the target's height H): the box's height is H within
     ``sd`` (N(H, sd), the tolerance's half), and the reading is the lattice cell it falls in, so
     with bounds the density is P(lo <= height <= hi) / (hi - lo) (a Gaussian density of a
-    point reading as the cell shrinks); unbounded above, the seen part is a uniform share of the
-    height, P(height >= lo) / (H + sd)."""
+    point reading as the cell shrinks); unbounded (the top or the bottom out of view or behind an
+    occluder), the seen part is a uniform share of the height, P(height >= lo) / (H + sd)."""
     lo, hi = hv
 
     def Phi(x):
@@ -298,7 +300,8 @@ def size_consistency(obj: dict, target: Target) -> dict:
     if len(faces) == 1 and not front and ok_w[0] and abs(W - D) <= tol:
         front = [0]  # W and D alike within the tolerance: either side is a W-wide face to dock at
     # how well the box fits the size: the widths' log likelihood (the likelier reading) and the
-    # height's (seen top: N(H, tol_h / 2); out of view: the seen height is a part, U[0, H]); each
+    # height's (:func:`_height_log_likelihood`; faces without edge intervals: N(H, tol_h / 2) for a
+    # seen top, U[0, H] for a part); each
     # term is a density against a generic box's of about 1 / m (sides 0.2-1.2 m), so it is near
     # a log Bayes factor of "the target" against "another box" (the planner ranks boxes by it)
     if hv is not None:

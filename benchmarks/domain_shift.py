@@ -45,7 +45,7 @@ Reported per set (``reports/domain_shift.json``):
   box or at nothing, and is outside the success rate); on ``decoy``, planted decoys
   seen (>= 20 returns) and docks at them; how sure the planner said it was: the share of docks
   at a true box whose goal lies within 2 reported sds (``dock.goal_sd``, sqrt(sd_x^2 + sd_y^2))
-  of the true goal (86 % for a calibrated 2-D normal error) and the median sd;
+  of the true goal (95-98 % for a calibrated normal error) and the median sd;
 * with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
   odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
   box: docked within 5 cm and 3 deg of the true goal;
@@ -379,8 +379,8 @@ def summarise(rows) -> dict:
         "docked_at_planted_decoy": sum(1 for r in rows if r.get("docked_planted_decoy")),
         "goal_pos_err_m_median": float(np.median(ge)) if ge else None,
         # how sure the planner says it is: the share of docks at a true box whose goal lies within
-        # 2 of its reported sds (sqrt(sd_x^2 + sd_y^2)) of the nearest true goal; a 2-D normal
-        # error puts 86 % within 2 of these sds (1 - exp(-2))
+        # 2 sqrt(sd_x^2 + sd_y^2) of the nearest true goal; a normal error with those sds lies
+        # there 95 % (all along one axis) to 98 % (alike in both) of the time
         "goal_within_2sd": (float(np.mean([r["goal_pos_err_m"] <= 2.0 * r["goal_sd_m"] for r in sd_rows]))
                             if sd_rows else None),
         "goal_sd_m_median": float(np.median([r["goal_sd_m"] for r in sd_rows])) if sd_rows else None,
@@ -420,7 +420,7 @@ def table(summ: dict) -> str:
     row("dock: at a decoy", lambda s: str(s["dock"]["docked_at_decoy"]))
     row("dock: no box in scene", lambda s: str(s["dock"]["docked_without_box_in_scene"]))
     row("dock: no dockable face shows", lambda s: str(s["dock"]["docked_where_not_dockable"]))
-    row("dock: goal within 2 sd (86 % if calibrated)",
+    row("dock: goal within 2 sd (95-98 % if calibrated)",
         lambda s: "-" if s["dock"].get("goal_within_2sd") is None else "{:.2f} (sd {:.1f} cm)".format(
             s["dock"]["goal_within_2sd"], 100 * s["dock"]["goal_sd_m_median"]))
     row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(

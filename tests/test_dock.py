@@ -376,7 +376,8 @@ def test_a_hidden_end_widens_the_goal_along_the_face():
             "sd_offset": 0.001, "sd_yaw": 0.0, "sd_along": 0.004, "end_status": ["seen", "seen"]}
     _, sd0 = goal_from_face(face, 0.5)
     assert sd0["x"] == pytest.approx(0.004) and hidden_end_var(face) == 0.0
-    one = dict(face, end_status=["seen", "hidden"])
+    one = dict(face, end_status=["seen", "hidden"], max_width=BOX_SIDES[1])
+    assert hidden_end_var(dict(face, end_status=["seen", "hidden"])) == 0.0  # not a box face: no bound
     assert hidden_end_var(one) == pytest.approx((BOX_SIDES[1] - 0.5) ** 2 / 48)
     _, sd1 = goal_from_face(one, 0.5)
     assert sd1["x"] == pytest.approx(math.sqrt(0.004 ** 2 + (BOX_SIDES[1] - 0.5) ** 2 / 48))
