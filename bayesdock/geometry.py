@@ -208,9 +208,13 @@ def _extents(comp: dict):
 
 #: a gap in a component's returns wider than this many azimuth cells is looked at
 GAP_CELLS = 4.0
+#: a ring this far (m) above the highest or below the lowest of a component's returns, where the
+#: plane is, has left the surface there (0: any amount; the edge lies past the returns)
+GAP_OFF_FACE_M = 0.0
 
 
-def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> float:
+def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=None,
+                    el_step: float | None = None) -> float:
     """Share of a component's azimuth span that is a gap no nearer return explains.
 
     The returns of all rings are projected on azimuth; a gap wider than :data:`GAP_CELLS`
@@ -218,6 +222,13 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
     nearer than the component inside it (a shadow) is unexplained: the component then spans
     two things, not one surface (a dropout leaves no gap across every ring).  ``X``: all the scan's
     points, or their :class:`Polar` (None: every gap is unexplained).
+
+    ``plane`` ``(mu, yaw)`` (and ``el_step``): a gap is explained too where every ring of the
+    component's returns would leave the surface there -- at the plane's range in the gap's
+    middle the ring passes above the highest of the returns or below the lowest (by
+    :data:`GAP_OFF_FACE_M`).  A ring that grazes a face's top edge meets the face only where
+    it is far enough to dip under the edge (a 0.3 m box face 1 m away, one ring: closed loop,
+    shifted 6000, read as two things).
     """
     P = np.asarray(P, float).reshape(-1, 3)
     if P.shape[0] < 3:
@@ -233,6 +244,23 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
     if wide.size == 0:
         return 0.0
     r_comp = float(np.median(np.hypot(P[:, 0], P[:, 1])))
+    off_face = None
+    if plane is not None and el_step is not None:
+        mu, yaw = plane
+        nrm = np.array([-math.sin(yaw), math.cos(yaw)])
+        c = float(nrm @ np.asarray(mu, float)[:2])
+        pp = polar(P)
+        order = np.argsort(pp.eps)
+        rows = [float(np.median(pp.eps[r])) for r in
+                np.split(order, np.nonzero(np.diff(pp.eps[order]) > 0.5 * el_step)[0] + 1)]
+        z_lo, z_hi = float(P[:, 2].min()), float(P[:, 2].max())
+
+        def off_face(phi):
+            cos_n = nrm[0] * math.cos(phi) + nrm[1] * math.sin(phi)
+            if abs(cos_n) < 1e-3 or c / cos_n <= 0:
+                return False
+            rng = c / cos_n
+            return all(not (z_lo - GAP_OFF_FACE_M <= rng * math.tan(e) <= z_hi + GAP_OFF_FACE_M) for e in rows)
     if X is not None:
         pol = polar(X)
         xa = (pol.phi - ref + math.pi) % (2 * math.pi) - math.pi
@@ -247,6 +275,8 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float) -> floa
             inside = (xa > lo + 0.5 * az_step) & (xa < hi - 0.5 * az_step)
             if np.sum(xr[inside] < r_comp - 0.1) >= 0.5 * (hi - lo) / az_step:
                 continue  # a nearer surface shadows it
+        if off_face is not None and off_face(ref + 0.5 * (lo + hi)):
+            continue  # the rings leave the surface there, over its top or under its bottom
         lost += float(hi - lo)
     return lost / span
 
@@ -450,7 +480,7 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
         top_iv = (z_top, z_top if top_seen else math.inf)
         bot_iv = (-math.inf if bottom_cut else z_bot, z_bot)
     return {"width": float(hi - lo), "height": float(dhi - dlo), "z_bottom": z_bot, "z_top": z_top, "fill": float(fill),
-            "beams": float(beams), "gap": unexplained_gap(P, X, view["azimuth_step"]),
+            "beams": float(beams), "gap": unexplained_gap(P, X, view["azimuth_step"], (mu, th), view["elevation_step"]),
             "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
             "bottom_gap": None if floor_z is None else float(z_bot - floor_z), "bottom_cut": bool(bottom_cut),
             "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),

@@ -385,3 +385,21 @@ def test_a_named_target_taller_than_the_sensor_reaches_is_a_box_not_a_short_wall
     other["ends_seen"] = True
     p0, p1 = _p(other), _p(other, target=(0.45, 0.5, 1.25, 0.1))
     assert p1["box"] <= p0["box"] + 1e-12 and p1["box"] > 0.5
+
+
+def test_a_ring_grazing_a_faces_top_edge_leaves_no_unexplained_gap():
+    """One ring across a low face 1 m away meets it only where the face is far enough for the ring
+    to dip under its top edge: the gap in the middle, where the ring passes over, is the top edge,
+    not two things (closed loop, shifted 6000).  Two rings that both meet the face beside a gap and
+    would meet it in the gap too still show two things."""
+    one = dict(VIEW, elevation_min=math.radians(-24.3), elevation_max=math.radians(-24.3))
+    P = _lattice_face(1.0, -0.5, 0.5, -0.8, -0.47, one)
+    a = np.degrees(np.arctan2(P[:, 1], P[:, 0]))
+    assert P.shape[0] > 20 and np.ptp(a) > 50 and np.max(np.diff(np.sort(a))) > 10  # a gap in the middle
+    mu = P.mean(axis=0)
+    assert unexplained_gap(P, P, VIEW["azimuth_step"]) > 0.3
+    assert unexplained_gap(P, P, VIEW["azimuth_step"], (mu, 0.0), VIEW["elevation_step"]) == 0.0
+    # two boxes side by side, 0.6 m apart, on two rings that stay on both faces
+    two = dict(VIEW, elevation_min=math.radians(-12.0), elevation_max=math.radians(-10.0))
+    Q = np.vstack([_lattice_face(3.0, -0.9, -0.3, -0.8, 0.0, two), _lattice_face(3.0, 0.3, 0.9, -0.8, 0.0, two)])
+    assert unexplained_gap(Q, Q, VIEW["azimuth_step"], (Q.mean(axis=0), 0.0), VIEW["elevation_step"]) > 0.3
