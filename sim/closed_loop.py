@@ -281,7 +281,9 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
            "goal": goal_world, "tolerance": {"distance": tol_distance, "angle": tol_angle},
            "stage_distance": stage_distance}
     if goal_world is None:
-        why = "no box in the scene" if not true_goals else "no box found in any scan"
+        last = next((r.get("reason") for r in reversed(steps) if r.get("reason")), None)
+        why = ("no box in the scene" if not true_goals else
+               "no dock planned in any scan" + (f" (the planner, last: {last})" if last else ""))
         out.update(docked=False, summary=f"closed loop on {name!r}: {why}, nothing docked at")
         return out
     de, he = _errors(pose, goal_world)

@@ -241,3 +241,12 @@ def test_only_the_named_targets_w_faces_are_true_goals(monkeypatch):
     off = run_closed_loop("box-wall", seed=3, target_index=box["index"],
                           fit_kwargs={"target_size": (dock_w + 0.5, 0.3, 0.4)})
     assert not off["docked"] and off["goal"] is None
+
+
+def test_a_loop_that_never_plans_a_dock_says_why(monkeypatch):
+    # a box is there, but the planner refuses it in every scan (with a size: its front does not
+    # show): the summary gives the planner's reason, not "no box found"
+    _FakePerception(monkeypatch, perturb=lambda n, g, dist: None)
+    r = run_closed_loop("box-wall", seed=4, max_scans=2)
+    assert not r["docked"] and r["goal"] is None
+    assert "no dock planned in any scan" in r["summary"] and "no box in the scene (fake)" in r["summary"]
