@@ -333,14 +333,15 @@ def hidden_end_var(face: dict) -> float:
     The goal stands in front of the middle of the part seen.  Where an end is hidden the face
     goes on past it by an unknown amount: with the face's whole width known (``known_width``,
     a target's W) and both ends hidden, the centre lies uniformly within (W - w) / 2 of the seen
-    part's, variance (W - w)^2 / 12; a face extended from its seen end (``anchored``) is known
-    whole.  Without a width, each hidden end of a box face may hide up to its largest side
+    part's, variance (W - w)^2 / 12; a face extended from its seen end (``anchored``) has its
+    centre W/2 from that end, and W is the target's within its tolerance (``width_tolerance``,
+    uniform: tol^2 / 12).  Without a width, each hidden end of a box face may hide up to its largest side
     (``max_width``: :data:`bayesdock.target.BOX_SIDES`'s) less the seen width, uniformly, and the
     centre moves half of it: variance (L - w)^2 / 48 each (about the shift's mean, which the goal
     does not take).  Faces without either key (a wall's) add nothing.
     """
-    if face.get("anchored"):
-        return 0.0
+    if face.get("anchored"):  # W from the seen end: W itself is known to the tolerance
+        return float(face.get("width_tolerance") or 0.0) ** 2 / 12.0
     st = face.get("end_status") or ()
     hidden = sum(1 for v in st if v == "hidden")
     if not hidden:
@@ -482,8 +483,8 @@ def _faces_for(obj: dict, target) -> list[dict]:
             return [{**f, "max_width": float(BOX_SIDES[1])} for f in faces]
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
-    return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0])}
-            for k in idx if k < len(faces)]
+    return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0]),
+             "width_tolerance": float(target.tolerance)} for k in idx if k < len(faces)]
 
 
 def plan(objects: list[dict], *, standoff: float = 0.5, target="box",

@@ -386,3 +386,4 @@ def test_a_hidden_end_widens_the_goal_along_the_face():
     assert hidden_end_var(both) == pytest.approx(0.4 ** 2 / 12)
     assert hidden_end_var(dict(both, end_status=["seen", "hidden"])) == 0.0  # W known from the seen end
     assert hidden_end_var(dict(one, anchored="+")) == 0.0
+    assert hidden_end_var(dict(one, anchored="+", width_tolerance=0.1)) == pytest.approx(0.1 ** 2 / 12)
