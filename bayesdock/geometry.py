@@ -206,6 +206,29 @@ def _extents(comp: dict):
     return (-ha, ha), (-hb, hb)
 
 
+def _rel_az(phi, ref: float):
+    """Azimuths ``phi`` relative to ``ref``, wrapped into [-pi, pi)."""
+    return (phi - ref + math.pi) % (2 * math.pi) - math.pi
+
+
+def _ring_rows(eps: np.ndarray, el_step: float) -> list[np.ndarray]:
+    """Indices of returns grouped into rows of one ring: sorted by elevation, cut where consecutive
+    elevations differ by more than half a ring spacing."""
+    order = np.argsort(eps)
+    return np.split(order, np.nonzero(np.diff(eps[order]) > 0.5 * el_step)[0] + 1)
+
+
+def _plane_range(phi, mu, yaw: float, min_cos: float):
+    """``(ok, s)``: the horizontal range ``s`` at which beams of azimuth ``phi`` meet the vertical
+    plane through ``mu`` at ``yaw``; ``ok`` where the beam meets it at an incidence whose cosine
+    exceeds ``min_cos`` (``s`` is inf elsewhere; a plane behind the sensor gives s <= 0)."""
+    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
+    c = float(nrm @ np.asarray(mu, float)[:2])
+    cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)  # the beam's direction against the normal
+    ok = np.abs(cos_n) > min_cos
+    return ok, np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)
+
+
 #: a gap in a component's returns wider than this many azimuth cells is looked at
 GAP_CELLS = 4.0
 #: a ring this far (m) above the highest or below the lowest of a component's returns, where the
@@ -235,7 +258,7 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=N
         return 0.0
     az = np.arctan2(P[:, 1], P[:, 0])
     ref = float(np.angle(np.mean(np.exp(1j * az))))
-    a = np.sort((az - ref + math.pi) % (2 * math.pi) - math.pi)
+    a = np.sort(_rel_az(az, ref))
     span = float(a[-1] - a[0])
     if span <= 0:
         return 0.0
@@ -246,24 +269,18 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=N
     r_comp = float(np.median(np.hypot(P[:, 0], P[:, 1])))
     off_face = None
     if plane is not None and el_step is not None:
-        mu, yaw = plane
-        nrm = np.array([-math.sin(yaw), math.cos(yaw)])
-        c = float(nrm @ np.asarray(mu, float)[:2])
         pp = polar(P)
-        order = np.argsort(pp.eps)
-        rows = [float(np.median(pp.eps[r])) for r in
-                np.split(order, np.nonzero(np.diff(pp.eps[order]) > 0.5 * el_step)[0] + 1)]
+        rows = [float(np.median(pp.eps[r])) for r in _ring_rows(pp.eps, el_step)]
         z_lo, z_hi = float(P[:, 2].min()), float(P[:, 2].max())
 
         def off_face(phi):
-            cos_n = nrm[0] * math.cos(phi) + nrm[1] * math.sin(phi)
-            if abs(cos_n) < 1e-3 or c / cos_n <= 0:
+            ok, rng = _plane_range(np.array([phi]), plane[0], plane[1], 1e-3)
+            if not ok[0] or rng[0] <= 0:
                 return False
-            rng = c / cos_n
-            return all(not (z_lo - GAP_OFF_FACE_M <= rng * math.tan(e) <= z_hi + GAP_OFF_FACE_M) for e in rows)
+            return all(not (z_lo - GAP_OFF_FACE_M <= rng[0] * math.tan(e) <= z_hi + GAP_OFF_FACE_M) for e in rows)
     if X is not None:
         pol = polar(X)
-        xa = (pol.phi - ref + math.pi) % (2 * math.pi) - math.pi
+        xa = _rel_az(pol.phi, ref)
         xr = pol.rho
     lost = 0.0
     n = a.size
@@ -303,30 +320,23 @@ def through_returns(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thi
     az_step, el_step = float(view["azimuth_step"]), float(view["elevation_step"])
     pp = polar(P)
     ref = float(np.angle(np.mean(np.exp(1j * pp.phi))))
-    own_a = (pp.phi - ref + math.pi) % (2 * math.pi) - math.pi
+    own_a = _rel_az(pp.phi, ref)
     # the scan's returns within the component's whole azimuth and elevation span, once (each row's
     # footprint lies inside it)
     near = (np.abs(pol.eps - 0.5 * (pp.eps.min() + pp.eps.max())) <= 0.5 * (pp.eps.max() - pp.eps.min()) + el_step)
-    all_a = (pol.phi[near] - ref + math.pi) % (2 * math.pi) - math.pi
+    all_a = _rel_az(pol.phi[near], ref)
     inside = (all_a >= own_a.min()) & (all_a <= own_a.max())
     idx = np.nonzero(near)[0][inside]
     all_a = all_a[inside]
     pol = Polar(pol.phi[idx], pol.eps[idx], pol.rho[idx])
-    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
-    c = float(nrm @ np.asarray(mu, float)[:2])
     margin = THROUGH_M + 3.0 * float(thickness)
 
     def behind(phi, rho):
-        cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)  # the beam's direction against the normal
-        ok = np.abs(cos_n) > math.cos(math.radians(80.0))
-        s = np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)  # the plane's range along each beam
+        ok, s = _plane_range(phi, mu, yaw, math.cos(math.radians(80.0)))
         return int(np.sum(ok & (s > 0) & (rho > s + margin)))
 
-    order = np.argsort(pp.eps)
-    e_sorted = pp.eps[order]
-    cuts = np.nonzero(np.diff(e_sorted) > 0.5 * el_step)[0] + 1
     m = 0
-    for rows in np.split(order, cuts):
+    for rows in _ring_rows(pp.eps, el_step):
         if rows.size < 2:
             continue
         a_lo, a_hi = _trimmed_range(own_a[rows], az_step)
@@ -373,8 +383,7 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
     az_step = float(view["azimuth_step"])
     pp = polar(P)
     # rows of one ring; a sparse row past an empty ring at either end is a stray
-    order = np.argsort(pp.eps)
-    rows = np.split(order, np.nonzero(np.diff(pp.eps[order]) > 0.5 * el_step)[0] + 1)
+    rows = _ring_rows(pp.eps, el_step)
     while len(rows) > 1 and rows[-1].size <= 2 and pp.eps[rows[-1]].min() - pp.eps[rows[-2]].max() > 1.5 * el_step:
         rows.pop()
     while len(rows) > 1 and rows[0].size <= 2 and pp.eps[rows[1]].min() - pp.eps[rows[0]].max() > 1.5 * el_step:
@@ -383,8 +392,6 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
     keep[np.concatenate(rows)] = True
     zl, zh = float(P[keep, 2].min()), float(P[keep, 2].max())
     eps_k = pp.eps[keep]
-    nrm = np.array([-math.sin(yaw), math.cos(yaw)])
-    c = float(nrm @ np.asarray(mu, float)[:2])
     margin = THROUGH_M + 3.0 * float(thickness)
     ref = float(np.angle(np.mean(np.exp(1j * pp.phi))))
 
@@ -396,16 +403,14 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
                 or e_next < float(view["elevation_min"]) - 0.25 * el_step or abs(e_next) >= 0.5 * math.pi - 1e-3):
             return sign * inf
         # an occluder on the next ring, across the row's azimuth span, hides where the edge is
-        a = (pp.phi[row] - ref + math.pi) % (2 * math.pi) - math.pi
+        a = _rel_az(pp.phi[row], ref)
         a_lo, a_hi = float(a.min()) - 0.5 * az_step, float(a.max()) + 0.5 * az_step
         on = np.abs(pol.eps - e_next) <= 0.5 * el_step
         if np.any(on):
-            aa = (pol.phi[on] - ref + math.pi) % (2 * math.pi) - math.pi
+            aa = _rel_az(pol.phi[on], ref)
             sel = (aa >= a_lo) & (aa <= a_hi)
-            phi, rho = pol.phi[on][sel], pol.rho[on][sel]
-            cos_n = nrm[0] * np.cos(phi) + nrm[1] * np.sin(phi)
-            ok = np.abs(cos_n) > 1e-3
-            s = np.where(ok, c / np.where(ok, cos_n, 1.0), np.inf)
+            ok, s = _plane_range(pol.phi[on][sel], mu, yaw, 1e-3)
+            rho = pol.rho[on][sel]
             # nearer than the plane (an occluder) or on it (the surface goes on, in returns another
             # component took): either way the next ring did not miss the surface
             nearer = int(np.sum(ok & (s > 0) & (rho < s + margin)))
