@@ -177,17 +177,31 @@ def _fits(seen: float, true: float, complete: bool, tol: float) -> bool:
 
 
 def height_interval(obj: dict):
-    """``(lo, hi)``: where a box object's height can lie, from its faces' edge intervals (m; ``hi``
-    None where the top or the bottom is unbounded), or None where its faces carry none.
+    """``(lo, hi)``: where a box object's height can lie (m; ``hi`` None where the top or the
+    bottom is unbounded).
 
-    A box has one top and one bottom, so the faces' intervals for each are intersected (where
-    they do not overlap, the highest top and the lowest bottom seen are kept); the height then
-    lies between the lowest top less the highest bottom and the other way round
-    (:func:`bayesdock.geometry.edge_intervals`; the bottom is the floor where the scan shows one).
+    From its faces' edge intervals: a box has one top and one bottom, so the faces' intervals for
+    each are intersected (where they do not overlap, the highest top and the lowest bottom seen
+    are kept); the height then lies between the lowest top less the highest bottom and the other
+    way round (:func:`bayesdock.geometry.edge_intervals`; the bottom is the floor where the scan
+    shows one).  Faces without edge intervals (not read off a scan's lattice: the Gaussian family)
+    give the seen height within half a ring where a top was seen (above the floor where one is
+    known), else the seen height as a lower bound.
     """
     faces = [f for f in obj.get("faces") or [] if f.get("top_interval") and f.get("bottom_interval")]
     if not faces:
-        return None
+        faces = obj.get("faces") or []
+        ext = obj.get("extent") or []
+        seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
+        if seen_top:
+            f = max(seen_top, key=lambda f: f["height_above_floor"])
+            h, half = float(f["height_above_floor"]), 0.5 * float(f.get("cell_up", 0.0))
+            return h - half, h + half
+        h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
+        half = 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
+        if any(bool(f.get("top_seen", False)) for f in faces):
+            return h - half, h + half
+        return h - half, None
     inf = math.inf
     t_lo = max(float(f["top_interval"][0]) for f in faces)
     t_hi = min(inf if f["top_interval"][1] is None else float(f["top_interval"][1]) for f in faces)
@@ -204,11 +218,9 @@ def _height_log_likelihood(hv, H: float, sd: float) -> float:
     with bounds the density is P(lo <= height <= hi) / (hi - lo) (a Gaussian density of a
     point reading as the cell shrinks); unbounded (the top or the bottom out of view or behind an
     occluder), the seen part is a uniform share of the height, P(height >= lo) / (H + sd)."""
+    from scipy.special import ndtr as Phi
+
     lo, hi = hv
-
-    def Phi(x):
-        return 0.5 * math.erfc(-x / math.sqrt(2.0))
-
     if hi is None:
         return math.log(max(Phi((H - lo) / sd), 1e-300)) - math.log(H + sd)
     w = max(hi - lo, 1e-3)
@@ -229,27 +241,12 @@ def size_consistency(obj: dict, target: Target) -> dict:
     if not faces:
         return {"consistent": False, "front_faces": [], "why": "no vertical face seen"}
     hv = height_interval(obj)
-    if hv is not None:
-        h_lo, h_hi = hv
-        if H < h_lo - tol or (h_hi is not None and H > h_hi + tol):
-            seen = f"{h_lo:.2f}-{h_hi:.2f} m" if h_hi is not None else f"at least {h_lo:.2f} m"
-            return {"consistent": False, "front_faces": [],
-                    "why": f"height {seen} (between the rings that hit it and the next ones) against the "
-                           f"target's {H:g} m (+-{tol:g})"}
-    else:  # faces without edge intervals (not read from a scan's lattice)
-        ext = obj.get("extent") or []
-        seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
-        if seen_top:  # the box stands on the floor: its seen top gives the height, to about a ring
-            f = max(seen_top, key=lambda f: f["height_above_floor"])
-            h, top_seen, tol_h = float(f["height_above_floor"]), True, tol + 0.5 * float(f.get("cell_up", 0.0))
-        else:
-            h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
-            top_seen = any(bool(f.get("top_seen", False)) for f in faces)
-            tol_h = tol + 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
-        if not _fits(h, H, top_seen, tol_h):
-            return {"consistent": False, "front_faces": [],
-                    "why": f"height {h:.2f} m {'seen' if top_seen else 'at least'} against the target's {H:g} m "
-                           f"(+-{tol_h:.2g})"}
+    h_lo, h_hi = hv
+    if H < h_lo - tol or (h_hi is not None and H > h_hi + tol):
+        seen = f"{h_lo:.2f}-{h_hi:.2f} m" if h_hi is not None else f"at least {h_lo:.2f} m"
+        return {"consistent": False, "front_faces": [],
+                "why": f"height {seen} (between the rings that hit it and the next ones) against the "
+                       f"target's {H:g} m (+-{tol:g})"}
     widths = [(float(f.get("width", 0.0)), bool(f.get("width_complete", False)), tol + float(f.get("cell_along", 0.0)))
               for f in faces]
     # the faces, in order, must take W and D alternately (adjacent faces of a box are W and D)
@@ -300,19 +297,10 @@ def size_consistency(obj: dict, target: Target) -> dict:
     if len(faces) == 1 and not front and ok_w[0] and abs(W - D) <= tol:
         front = [0]  # W and D alike within the tolerance: either side is a W-wide face to dock at
     # how well the box fits the size: the widths' log likelihood (the likelier reading) and the
-    # height's (:func:`_height_log_likelihood`; faces without edge intervals: N(H, tol_h / 2) for a
-    # seen top, U[0, H] for a part); each
+    # height's (:func:`_height_log_likelihood`); each
     # term is a density against a generic box's of about 1 / m (sides 0.2-1.2 m), so it is near
     # a log Bayes factor of "the target" against "another box" (the planner ranks boxes by it)
-    if hv is not None:
-        lh = _height_log_likelihood(hv, H, max(0.5 * tol, 0.01))
-    else:
-        sd_h = max(0.5 * tol_h, 0.01)
-        if top_seen:
-            lh = -0.5 * ((h - H) / sd_h) ** 2 - math.log(sd_h * math.sqrt(2 * math.pi))
-        else:
-            lh = -math.log(H + sd_h)
-    log_lik = float(logpost(w_first) + lh)
+    log_lik = float(logpost(w_first) + _height_log_likelihood(hv, H, max(0.5 * tol, 0.01)))
     if len(faces) == 1:
         return {"consistent": True, "front_faces": front, "log_likelihood": log_lik,
                 "why": "one face seen; " + ("its width fits W" if front else
