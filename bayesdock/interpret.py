@@ -431,9 +431,9 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     # the face (one azimuth cell, stretched by the incidence) sets how well the centre is known; the
     # line fit's spacing, read across interleaved rings, does not (dev 6000-6029: errors along the
     # face 2-5 times its sd).  Two ends uniform over a column each give the centre col^2 / 24; the
-    # sd is col / sqrt(12), twice that variance, for what else moves an end (measured on dev
-    # 6000-6029, where col / sqrt(24) left 5 of the 14 docks at a face with both ends seen more
-    # than 2 sd off along the face)
+    # sd is col / sqrt(12), twice that variance, for what else moves an end (measured by hand on
+    # dev 6000-6029, where col / sqrt(24) left 5 of the 14 docks at a face with both ends seen more
+    # than 2 sd off along the face; benchmarks/domain_shift.py's "goal within 2 sd" checks the whole sd)
     c = np.asarray(face["center"][:2], float)
     r = float(np.linalg.norm(c))
     if r > 1e-6:
