@@ -2,22 +2,28 @@ r"""The docking planner: a goal pose in front of the target and the move command
 
 Target (:class:`bayesdock.target.Target`): among the scene objects of the target's kind
 (default ``box``) that fit its size, if it has one (:func:`bayesdock.target.size_consistency`),
-the one with the highest probability of existing as that kind (for RJMCMC this is already
-averaged over the posterior model set by :mod:`bayesdock.interpret`) -- with a size, times how
-well its seen sides and height fit the size (``target.log_likelihood`` of the object, near a log
-Bayes factor of "the target" against "another box").  Below the target's
-``min_probability`` (default :data:`bayesdock.target.MIN_PROBABILITY`, ``--min-probability``)
-nothing is commanded: ``dock.found`` is false with the reason.  A scene without an object of
-that kind, or with none that fits the size, gives ``found: false`` too, and the reason names
-the rule and why each box failed it; a wall is never docked at unless asked for.  Every object
-of the target's kind gets ``target`` (``rule``, ``consistent``, ``why``, ``front_faces``), and
-``dock`` says ``rule`` and ``target_spec``.
+the one likeliest to give a good dock: its probability of existing as that kind (for RJMCMC this
+is already averaged over the posterior model set by :mod:`bayesdock.interpret`), times the
+chance that the goal at its best face lies within :data:`GOAL_TOLERANCE` of the true one
+(:func:`p_goal_within`), and -- with a size -- times how well its seen sides and height fit the
+size (``target.log_likelihood`` of the object, near a log Bayes factor of "the target" against
+"another box").  Below the target's ``min_probability`` (default
+:data:`bayesdock.target.MIN_PROBABILITY`, ``--min-probability``) nothing is commanded:
+``dock.found`` is false with the reason.  A scene without an object of that kind, or with none
+that fits the size, gives ``found: false`` too, and the reason names the rule and why each box
+failed it; a wall is never docked at unless asked for.  Every object of the target's kind gets
+``target`` (``rule``, ``consistent``, ``why``, ``front_faces``), and ``dock`` says ``rule`` and
+``target_spec``.
 
 Docking face (walls and boxes): among the faces that may be docked (with a target size: the
-faces whose width fits W, the box's front; without: every seen face) the face whose normal
-(already turned toward the robot) makes the smallest angle with the direction from the face's
-centre to the robot (the face seen most squarely).  For a leg: the point on its circle nearest
-the robot.
+faces whose width fits W, the box's front; without: every seen face) the one whose goal is
+likeliest within the tolerance (a face whose ends were both seen, or met the box's other face at
+a corner, against one that goes on past a hidden end: :func:`hidden_end_var`); among faces
+within :data:`SAME_CHANCE` of the best, the one whose normal (already turned toward the robot)
+makes the smallest angle with the direction from the face's centre to the robot (the face seen
+most squarely).  For a leg: the point on its circle nearest the robot.  ``dock`` reports
+``p_goal_within`` (that chance, given that the object is what it is said to be), the
+``goal_tolerance`` it is for and ``goal_sd_face`` (the goal's sd along and across the face).
 
 Goal: ``standoff`` metres in front of the face centre along the normal,
 heading :math:`\psi = \operatorname{atan2}(-n_y, -n_x)` (facing the face).
@@ -314,17 +320,62 @@ class FaceViews:
             self.full_goal = move(self.full_goal)
 
 
-def _dock_face(obj: dict) -> dict | None:
-    faces = obj.get("faces") or []
-    best, best_cos = None, -math.inf
+def _squareness(face: dict) -> float:
+    """cos of the angle between the face's normal and the direction from its centre to the robot."""
+    c = np.asarray(face["center"][:2], dtype=float)
+    n = np.asarray(face["normal"][:2], dtype=float)
+    return float(n @ -c / max(np.linalg.norm(c), 1e-12) / max(np.linalg.norm(n), 1e-12))
+
+
+#: the docking tolerance the planner aims for (the issue's dock success: within 5 cm and 3 deg)
+GOAL_TOLERANCE = (0.05, math.radians(3.0))
+#: faces whose chance of a goal within tolerance is this close to the best are equally good
+#: (then the one seen most squarely)
+SAME_CHANCE = 0.01
+_TOLERANCE_OUT = {"m": GOAL_TOLERANCE[0], "deg": math.degrees(GOAL_TOLERANCE[1])}
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(48)
+
+
+def p_goal_within(s_along: float, s_across: float, s_yaw: float, tolerance=GOAL_TOLERANCE) -> float:
+    r"""P(the goal lies within ``tolerance`` (metres, radians) of the true one) under its sds.
+
+    The position error is Gaussian, independent along the face (sd :math:`s_\parallel`) and
+    across it (:math:`s_\perp`), the heading error independent of it (:math:`s_\psi`):
+
+    .. math::
+
+        P = P\big(\sqrt{e_\parallel^2 + e_\perp^2} < t_m\big)\, P(|e_\psi| < t_\psi),\qquad
+        P(r < t) = \int_{-t}^{t} \phi(x; s_\parallel)\,
+        \operatorname{erf}\Big(\frac{\sqrt{t^2 - x^2}}{\sqrt 2\, s_\perp}\Big)\,dx
+
+    (48-point Gauss-Legendre over the position's integral, cut at 8 sd of the error along).  An sd of 0 is an exact value.
+    """
+    from scipy.special import erf
+
+    t_m, t_y = (float(v) for v in tolerance)
+    s1, s2 = max(float(s_along), 1e-9), max(float(s_across), 1e-9)
+    h = min(t_m, 8.0 * s1)  # the along error's density is nil past 8 sd: resolve it, however narrow
+    x = h * _GL_X
+    dens = np.exp(-0.5 * (x / s1) ** 2) / (s1 * math.sqrt(2.0 * math.pi))
+    inner = erf(np.sqrt(np.maximum(t_m**2 - x**2, 0.0)) / (math.sqrt(2.0) * s2))
+    p_pos = float(min(max(h * float(_GL_W @ (dens * inner)), 0.0), 1.0))
+    p_yaw = 1.0 if s_yaw <= 0.0 else math.erf(t_y / (math.sqrt(2.0) * float(s_yaw)))
+    return p_pos * p_yaw
+
+
+def _dock_face(faces: list[dict], standoff: float):
+    """``(face, goal, sd, p_within)``: the face likeliest to give a goal within
+    :data:`GOAL_TOLERANCE` (:func:`p_goal_within` of its :func:`goal_axes_sd`); among the faces
+    within :data:`SAME_CHANCE` of the best, the one seen most squarely.  None without faces."""
+    rows = []
     for f in faces:
-        c = np.asarray(f["center"][:2], dtype=float)
-        n = np.asarray(f["normal"][:2], dtype=float)
-        v = -c
-        cs = float(n @ v / max(np.linalg.norm(v), 1e-12))
-        if cs > best_cos:
-            best, best_cos = f, cs
-    return best
+        goal, sd = goal_from_face(f, standoff)
+        rows.append((p_goal_within(*goal_axes_sd(f, standoff)), _squareness(f), f, goal, sd))
+    if not rows:
+        return None
+    best = max(r[0] for r in rows)
+    q, _, f, goal, sd = max((r for r in rows if r[0] >= best - SAME_CHANCE), key=lambda r: r[1])
+    return f, goal, sd, q
 
 
 def hidden_end_var(face: dict) -> float:
@@ -356,19 +407,26 @@ def hidden_end_var(face: dict) -> float:
     return hidden * max(float(face["max_width"]) - w, 0.0) ** 2 / 48.0
 
 
+def goal_axes_sd(face: dict, standoff: float) -> tuple[float, float, float]:
+    """The goal's sds (m, m, rad) along the face, across it and in heading, for a face dict of
+    :mod:`bayesdock.interpret`: the line fit's delta-method sds (``sd_offset``, ``sd_yaw``, the
+    yaw's lateral share at the standoff), the ends' lattice columns (``sd_along``) and the hidden
+    ends (:func:`hidden_end_var`)."""
+    s_off = float(face.get("sd_offset", 0.0))
+    s_yaw = float(face.get("sd_yaw", 0.0))
+    s_al = math.sqrt(float(face.get("sd_along", 0.0)) ** 2 + hidden_end_var(face))
+    return math.hypot(s_al, standoff * s_yaw), s_off, s_yaw
+
+
 def goal_from_face(face: dict, standoff: float) -> tuple[dict, dict]:
-    """Goal pose and its sd for a face dict of :mod:`bayesdock.interpret`: the line fit's
-    delta-method sds, the ends' lattice columns (``sd_along``) and the hidden ends
-    (:func:`hidden_end_var`)."""
+    """Goal pose and its sd (x, y, yaw) for a face dict of :mod:`bayesdock.interpret`
+    (:func:`goal_axes_sd` turned into the scan's frame)."""
     c = np.asarray(face["center"][:2], dtype=float)
     n = np.asarray(face["normal"][:2], dtype=float)
     n = n / max(np.linalg.norm(n), 1e-12)
     g = c + standoff * n
     goal = {"x": float(g[0]), "y": float(g[1]), "yaw": wrap_angle(math.atan2(-n[1], -n[0]))}
-    s_off = float(face.get("sd_offset", 0.0))
-    s_yaw = float(face.get("sd_yaw", 0.0))
-    s_al = math.sqrt(float(face.get("sd_along", 0.0)) ** 2 + hidden_end_var(face))
-    s_lat = math.hypot(s_al, standoff * s_yaw)  # along the face
+    s_lat, s_off, s_yaw = goal_axes_sd(face, standoff)
     d = np.array([n[1], -n[0]])
     cov = s_off**2 * np.outer(n, n) + s_lat**2 * np.outer(d, d)
     sd = {"x": float(math.sqrt(cov[0, 0])), "y": float(math.sqrt(cov[1, 1])), "yaw": s_yaw}
@@ -429,6 +487,37 @@ def _target_candidates(objects, target):
     return cands, rejected
 
 
+def _at_corner(face: dict, others) -> list[bool]:
+    """For each end of ``face`` (at ``center -/+ width/2`` along its yaw), whether another face of
+    the box (``others``) ends within :data:`bayesdock.interpret.CORNER_GAP` of it: the end is the
+    box's corner, where the two faces' lines meet, and so is seen whatever its beams did."""
+    c = np.asarray(face["center"][:2], dtype=float)
+    d = np.array([math.cos(float(face["yaw"])), math.sin(float(face["yaw"]))])
+    w = float(face.get("width", 0.0))
+    out = []
+    for e in (c - 0.5 * w * d, c + 0.5 * w * d):
+        hit = False
+        for f in others:
+            if f is face:
+                continue
+            fc = np.asarray(f["center"][:2], dtype=float)
+            fd = np.array([math.cos(float(f["yaw"])), math.sin(float(f["yaw"]))])
+            fh = 0.5 * float(f.get("width", 0.0))
+            hit |= bool(min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_GAP)
+        out.append(hit)
+    return out
+
+
+def _corner_ends_seen(face: dict, others) -> dict:
+    """``face`` with its ends at a corner with another face (:func:`_at_corner`) counted seen in
+    ``end_status`` (a copy where that changes anything)."""
+    st = face.get("end_status")
+    if not st or "hidden" not in st:
+        return face
+    new = ["seen" if at else v for v, at in zip(st, _at_corner(face, others), strict=True)]
+    return face if new == list(st) else {**face, "end_status": new}
+
+
 def anchored_face(face: dict, width: float, others=()) -> dict:
     """A box face seen in part, extended to its known ``width`` from the end that was seen.
 
@@ -447,16 +536,8 @@ def anchored_face(face: dict, width: float, others=()) -> dict:
     c = np.asarray(face["center"][:2], dtype=float)
     d = np.array([math.cos(float(face["yaw"])), math.sin(float(face["yaw"]))])
     ends = (c - 0.5 * w * d, c + 0.5 * w * d)
-    seen = [s == "seen" for s in (face.get("end_status") or (None, None))]
-    for k, e in enumerate(ends):  # an end at a corner with another face was seen: the corner is there
-        for f in others:
-            if f is face:
-                continue
-            fc = np.asarray(f["center"][:2], dtype=float)
-            fd = np.array([math.cos(float(f["yaw"])), math.sin(float(f["yaw"]))])
-            fh = 0.5 * float(f.get("width", 0.0))
-            if min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_GAP:
-                seen[k] = True
+    seen = [a or b for a, b in zip((s == "seen" for s in (face.get("end_status") or (None, None))),
+                                   _at_corner(face, others), strict=True)]
     if seen.count(True) != 1:
         return face
     k = seen.index(True)
@@ -480,7 +561,7 @@ def _faces_for(obj: dict, target) -> list[dict]:
         if obj.get("kind") == "box":
             from bayesdock.target import BOX_SIDES
 
-            return [{**f, "max_width": float(BOX_SIDES[1])} for f in faces]
+            return [{**_corner_ends_seen(f, faces), "max_width": float(BOX_SIDES[1])} for f in faces]
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
     return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0]),
@@ -509,9 +590,14 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
     spec = {"target": kind, "rule": tg.rule, "target_spec": tg.to_dict()}
 
     def found(i, obj, face, goal, sd, **extra):
+        if face is not None:
+            s_al, s_ac, s_y = goal_axes_sd(face, standoff)
+        else:  # a leg: the goal's sd is the same every way
+            s_al, s_ac, s_y = sd["x"], sd["y"], sd["yaw"]
         out = {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
                "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff), **spec,
-               **extra}
+               "goal_sd_face": {"along": float(s_al), "across": float(s_ac)},
+               "p_goal_within": p_goal_within(s_al, s_ac, s_y), "goal_tolerance": dict(_TOLERANCE_OUT), **extra}
         if face is not None:
             out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
                            "width": face.get("width")}
@@ -534,11 +620,19 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
             d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
         d.update(spec)
         return d
-    # with a size, the box likeliest the target: its probability of being a box times how well its
-    # seen sides and height fit the size (size_consistency's log likelihood, near a Bayes factor
-    # against another box); without one, the most probable box
+    # the box likeliest to give a good dock: its probability of being a box times the chance of a
+    # goal within the tolerance at its best face, and with a size times how well its seen sides and
+    # height fit the size (size_consistency's log likelihood, near a Bayes factor against another box)
+    def chance(o):
+        if o.get("kind") == "leg" or not o.get("faces"):
+            return 1.0
+        best = _dock_face(_faces_for(o, tg), standoff)
+        # the target seen without its front face stays the target (and is refused below): a box
+        # that shows its front is not thereby likelier the target
+        return 1.0 if best is None else best[3]
+
     i, obj = max(cands, key=lambda t: math.log(max(t[1].get("probability", 0.0), 1e-300))
-                 + (t[1].get("target") or {}).get("log_likelihood", 0.0))
+                 + (t[1].get("target") or {}).get("log_likelihood", 0.0) + math.log(max(chance(t[1]), 1e-300)))
     p = float(obj.get("probability", 0.0))
     if p < pmin:
         which = f"the {kind} likeliest the target" if tg.size is not None else f"the most probable {kind}"
@@ -555,8 +649,7 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
             d = empty_dock(f"the target box (object {i}) is seen, but not its {tg.size[0]:g} m wide front face")
             d.update(spec, probability=p, candidate=i)
             return d
-        face = _dock_face({"faces": faces})
-        goal, sd = goal_from_face(face, standoff)
+        face, goal, sd, _ = _dock_face(faces, standoff)
     return found(i, obj, face, goal, sd)
 
 
@@ -584,6 +677,15 @@ def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target
         dock["goal_sd"] = {"x": math.sqrt(float(w @ (xs - mx) ** 2) + within["x"] ** 2),
                            "y": math.sqrt(float(w @ (ys - my) ** 2) + within["y"] ** 2),
                            "yaw": math.sqrt(float(w @ dh**2) + within["yaw"] ** 2)}
+        if dock.get("p_goal_within") is not None:
+            # the models' spread along and across the goal's heading, added to the within-model sds
+            u = np.array([math.cos(mh), math.sin(mh)])  # across the face (the goal faces it)
+            e_ac = (xs - mx) * u[0] + (ys - my) * u[1]
+            e_al = -(xs - mx) * u[1] + (ys - my) * u[0]
+            s_al, s_ac = dock["goal_sd_face"]["along"], dock["goal_sd_face"]["across"]
+            s_al, s_ac = math.sqrt(float(w @ e_al**2) + s_al**2), math.sqrt(float(w @ e_ac**2) + s_ac**2)
+            dock["goal_sd_face"] = {"along": s_al, "across": s_ac}
+            dock["p_goal_within"] = p_goal_within(s_al, s_ac, dock["goal_sd"]["yaw"])
         method = (f"posterior: spread of the goal over {len(goals)} models of the model set (weighted) "
                   "combined with the within-model delta-method sd")
     if dock["found"]:

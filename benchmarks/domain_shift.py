@@ -262,6 +262,8 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
             if errs:
                 pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
                 row.update(goal_pos_err_m=float(pe), goal_yaw_err_deg=float(he))
+                if d.get("p_goal_within") is not None:
+                    row["p_goal_within"] = float(d["p_goal_within"])
                 sd = d.get("goal_sd") or {}
                 if sd.get("x") is not None and sd.get("y") is not None:
                     row["goal_sd_m"] = float(math.hypot(sd["x"], sd["y"]))
@@ -365,6 +367,7 @@ def summarise(rows) -> dict:
     ge = [r["goal_pos_err_m"] for r in rows if "goal_pos_err_m" in r]
     sd_rows = [r for r in rows if "goal_pos_err_m" in r and "goal_sd_m" in r]
     he = [r["goal_yaw_err_deg"] for r in rows if "goal_yaw_err_deg" in r]
+    pq_rows = [r for r in rows if "goal_pos_err_m" in r and "p_goal_within" in r]
     out["dock"] = {
         "scenes_with_dockable_box": len(dock_rows),
         "success": len(ok), "success_rate": len(ok) / len(dock_rows) if dock_rows else math.nan,
@@ -383,6 +386,11 @@ def summarise(rows) -> dict:
         # there 95 % (all along one axis) to 98 % (alike in both) of the time
         "goal_within_2sd": (float(np.mean([r["goal_pos_err_m"] <= 2.0 * r["goal_sd_m"] for r in sd_rows]))
                             if sd_rows else None),
+        # the planner's own chance of a goal within the tolerance, against how often it was (docks
+        # at a true box): the sd's calibration where it decides
+        "p_goal_within_mean": (float(np.mean([r["p_goal_within"] for r in pq_rows])) if pq_rows else None),
+        "goal_within_tolerance": (float(np.mean([r["goal_pos_err_m"] <= DOCK_TOL_M and r["goal_yaw_err_deg"]
+                                                 <= DOCK_TOL_DEG for r in pq_rows])) if pq_rows else None),
         "goal_sd_m_median": float(np.median([r["goal_sd_m"] for r in sd_rows])) if sd_rows else None,
         "goal_yaw_err_deg_median": float(np.median(he)) if he else None,
         "refusal_reasons": sorted({r["dock_reason"] for r in dock_rows if not r["dock_found"] and r["dock_reason"]}),
@@ -423,6 +431,9 @@ def table(summ: dict) -> str:
     row("dock: goal within 2 sd (95-98 % if calibrated)",
         lambda s: "-" if s["dock"].get("goal_within_2sd") is None else "{:.2f} (sd {:.1f} cm)".format(
             s["dock"]["goal_within_2sd"], 100 * s["dock"]["goal_sd_m_median"]))
+    row("dock: said / seen within 5 cm, 3 deg",
+        lambda s: "-" if s["dock"].get("p_goal_within_mean") is None else "{:.2f} / {:.2f}".format(
+            s["dock"]["p_goal_within_mean"], s["dock"]["goal_within_tolerance"]))
     row("planted decoys seen / docked at", lambda s: "{planted_decoys_seen} / {docked_at_planted_decoy}".format(
         **s["dock"]) if s["dock"].get("planted_decoys_seen") else "-")
     row("box probability Brier", lambda s: fmt(s["calibration"]["brier"]))

@@ -387,3 +387,76 @@ def test_a_hidden_end_widens_the_goal_along_the_face():
     assert hidden_end_var(dict(both, end_status=["seen", "hidden"])) == 0.0  # W known from the seen end
     assert hidden_end_var(dict(one, anchored="+")) == 0.0
     assert hidden_end_var(dict(one, anchored="+", width_tolerance=0.1)) == pytest.approx(0.1 ** 2 / 12)
+
+
+def test_p_goal_within_matches_monte_carlo():
+    """The chance of a goal within the tolerance: a disc of radius t_m under independent normal
+    errors along and across the face, times the heading's |e| < t_psi."""
+    from bayesdock.dock import GOAL_TOLERANCE, p_goal_within
+
+    rng = np.random.default_rng(3)
+    t_m, t_y = GOAL_TOLERANCE
+    for s_al, s_ac, s_y in ((0.03, 0.01, 0.0), (0.08, 0.002, 0.02), (0.01, 0.04, 0.05), (0.2, 0.2, 0.1)):
+        e = rng.normal(size=(400_000, 3)) * [s_al, s_ac, s_y]
+        mc = np.mean((np.hypot(e[:, 0], e[:, 1]) < t_m) & (np.abs(e[:, 2]) < t_y))
+        assert p_goal_within(s_al, s_ac, s_y) == pytest.approx(mc, abs=0.003)
+    assert p_goal_within(0.0, 0.0, 0.0) == pytest.approx(1.0)
+    assert p_goal_within(10.0, 10.0, 0.0) < 1e-4
+
+
+def _face_at(center, yaw, width, status, n_toward=True):
+    n = np.array([math.sin(yaw), -math.cos(yaw)])
+    if n @ -np.asarray(center) < 0 and n_toward:
+        n = -n
+    return {"center": [center[0], center[1], -0.3], "yaw": yaw, "normal": [n[0], n[1], 0.0], "width": width,
+            "sd_offset": 0.002, "sd_yaw": 0.002, "sd_along": 0.005, "end_status": status}
+
+
+def test_the_dock_face_is_the_one_likeliest_within_tolerance():
+    """Without a size, a face seen whole beats a squarer one that goes on past a hidden end (its
+    centre is unknown along it); of two faces seen alike, the squarer one is docked at; and an end
+    at the box's corner with its other face counts as seen."""
+    yaw = math.radians(35.0)
+    c = np.array([0.0, 2.0])
+    d, n = np.array([math.cos(yaw), math.sin(yaw)]), np.array([math.sin(yaw), -math.cos(yaw)])
+    # the face square to the robot at 35 deg; its "+" end (centre + w/2 along the yaw) is the corner
+    # and its "-" end is hidden
+    square = _face_at(c, yaw, 0.5, ["hidden", "seen"])
+    corner = c + 0.25 * d
+    side_c = corner - 0.3 * n  # the other face runs back from the corner
+    side = _face_at(side_c, yaw + math.pi / 2, 0.6, ["seen", "seen"])
+    box = {"kind": "box", "center": [0.0, 2.2, -0.3], "yaw": yaw, "probability": 0.95, "components": [0, 1],
+           "faces": [square, side]}
+    dk = plan([box])
+    assert dk["found"] and dk["face"]["width"] == pytest.approx(0.6)  # the whole face, not the squarer part
+    assert 0.9 < dk["p_goal_within"] <= 1.0 and dk["goal_tolerance"] == {"m": 0.05, "deg": pytest.approx(3.0)}
+    # hidden at the corner instead: the end is the corner, both faces are seen whole, the squarer wins
+    from bayesdock.dock import _corner_ends_seen
+
+    at_corner = dict(square, end_status=["seen", "hidden"])
+    assert _corner_ends_seen(at_corner, [at_corner, side])["end_status"] == ["seen", "seen"]
+    assert plan([dict(box, faces=[at_corner, side])])["face"]["width"] == pytest.approx(0.5)
+    # without the corner (the other face far off) the hidden end counts: the whole side face wins
+    far = dict(side, center=[side_c[0] + 1.0, side_c[1], -0.3])
+    assert _corner_ends_seen(at_corner, [at_corner, far]) is at_corner
+    assert plan([dict(box, faces=[at_corner, far])])["face"]["width"] == pytest.approx(0.6)
+
+
+def test_the_box_docked_at_is_the_likeliest_good_dock():
+    """Of two boxes, a slightly less probable one seen whole beats one whose only face was seen in
+    part (probability times the chance of a goal within tolerance); a much less probable one does not."""
+    part = _box(0.97, (0.5, 2.0))
+    part["faces"][0].update(end_status=["hidden", "hidden"], width=0.3)
+    whole = _box(0.9, (-0.6, 1.8))
+    whole["faces"][0]["end_status"] = ["seen", "seen"]
+    dk = plan([part, whole])
+    assert dk["found"] and dk["object"] == 1
+    assert dk["p_goal_within"] > 0.9
+    # a face seen nearly whole (0.9 m, one end hidden) on a box much likelier than the other
+    most = _box(0.97, (0.5, 2.0))
+    most["faces"][0].update(end_status=["seen", "hidden"], width=0.9)
+    weak = _box(0.55, (-0.6, 1.8))
+    weak["faces"][0]["end_status"] = ["seen", "seen"]
+    p_most = plan([most])["p_goal_within"]
+    assert 0.55 < 0.97 * p_most < 0.97  # the test's premise
+    assert plan([most, weak])["object"] == 0
