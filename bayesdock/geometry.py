@@ -36,7 +36,7 @@ equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
 =================  ==========================================================================
 
 Class-conditional likelihoods are set from the physical definitions of the classes, not
-fitted (:data:`CLASSES`; soft edges one lattice cell wide at the component's range):
+fitted (:data:`CLASSES`; their edges as soft as a seen extent's error, :func:`edge_scale`):
 
 * **box face**: a face of a cuboid standing on the floor with sides in
   :data:`bayesdock.target.BOX_SIDES`; seen whole (the seen width uniform on the side range) or
@@ -489,10 +489,37 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
             "top_seen": top_seen, "reach_top": float(reach_top), "floor_z": floor_z,
             "bottom_gap": None if floor_z is None else float(z_bot - floor_z), "bottom_cut": bool(bottom_cut),
             "thickness": thick, "range": r, "cell_az": float(cell_az), "cell_el": float(cell_el),
+            "cos_incidence": float(abs(nrm @ mu[:2]) / r) if r > 0.05 else 1.0,
             "ends": [[float(mu[0] + lo * math.cos(th)), float(mu[1] + lo * math.sin(th))],
                      [float(mu[0] + hi * math.cos(th)), float(mu[1] + hi * math.sin(th))]],
             "n_points": int(P.shape[0]), "through": int(through),
             "top_interval": [float(v) for v in top_iv], "bottom_interval": [float(v) for v in bot_iv]}
+
+
+#: the returns' scatter along a surface from the range noise (m): the sensors' 0.5-3 cm, at the
+#: incidences a surface is seen at
+EDGE_NOISE_M = 0.02
+
+
+def edge_scale(cell: float) -> float:
+    r"""The logistic scale (m) of a class's edge on a seen extent measured on a lattice of ``cell`` (m).
+
+    A seen extent runs from its first return to its last plus half a cell at each end
+    (:func:`component_geometry`), so each true edge lies within half a cell of the seen one,
+    uniformly: the extent's error is the sum of two uniforms on :math:`\pm c/2`, variance
+    :math:`c^2/6`, and the range noise adds :data:`EDGE_NOISE_M` (along a face it moves the returns
+    by about that much).  A logistic edge of scale :math:`s` has the sd :math:`\pi s/\sqrt 3`; the
+    scale with the error's sd is
+
+    .. math::
+
+        s = \frac{\sqrt 3}{\pi}\sqrt{\frac{c^2}{6} + \sigma^2}.
+
+    (The edges were one cell plus 2 cm wide before, about four times the error's sd: a 0.26 m box
+    face, five columns at 3 m, read as likelier a 0.1 m leg than a box, decoy 6259.)
+    """
+    c = max(float(cell), 0.01)
+    return math.sqrt(3.0) / math.pi * math.sqrt(c * c / 6.0 + EDGE_NOISE_M**2)
 
 
 def _sig(x):
@@ -580,8 +607,8 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
     a short wall: shifted 6056), is read as the box it is.
     """
     w, h = g["width"], g["height"]
-    s_w = max(g["cell_az"], 0.01) + 0.02  # an edge is known to about a cell plus the soft edge
-    s_h = max(g["cell_el"], 0.01) + 0.02
+    s_w = edge_scale(g["cell_az"] / max(g.get("cos_incidence", 1.0), 0.5))  # columns along the face
+    s_h = edge_scale(g["cell_el"])
     blo, bhi = box_sides
     hlo, hhi = box_sides
     lik = {}

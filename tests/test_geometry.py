@@ -403,3 +403,34 @@ def test_a_ring_grazing_a_faces_top_edge_leaves_no_unexplained_gap():
     two = dict(VIEW, elevation_min=math.radians(-12.0), elevation_max=math.radians(-10.0))
     Q = np.vstack([_lattice_face(3.0, -0.9, -0.3, -0.8, 0.0, two), _lattice_face(3.0, 0.3, 0.9, -0.8, 0.0, two)])
     assert unexplained_gap(Q, Q, VIEW["azimuth_step"], (Q.mean(axis=0), 0.0), VIEW["elevation_step"]) > 0.3
+
+
+def test_edge_scale_is_the_seen_extents_error_on_the_lattice():
+    """A seen extent (first to last return on a lattice of cell c, plus c/2 at each end) errs by
+    the sum of two uniforms on +-c/2: sd c/sqrt(6); with the range noise, the logistic edge of
+    edge_scale has that sd (pi s / sqrt 3)."""
+    from bayesdock.geometry import EDGE_NOISE_M, edge_scale
+
+    rng = np.random.default_rng(5)
+    c = 0.05
+    W = rng.uniform(0.3, 1.0, 200_000)
+    off = rng.uniform(0.0, c, W.size)  # the lattice's phase against the object's first edge
+    first = off  # first beam inside [0, W]
+    last = off + np.floor((W - off) / c) * c
+    err = (last - first + c) - W
+    assert np.mean(err) == pytest.approx(0.0, abs=2e-4)
+    assert np.std(err) == pytest.approx(c / math.sqrt(6.0), rel=0.01)
+    assert math.pi * edge_scale(c) / math.sqrt(3.0) == pytest.approx(math.hypot(c / math.sqrt(6.0), EDGE_NOISE_M))
+
+
+def test_a_face_five_columns_wide_with_both_ends_seen_is_a_box_not_a_leg():
+    """A 0.26 m face at 3 m on a 1 degree lattice (5 columns) is no 0.1 m leg (decoy 6259's small
+    box read as a leg while class edges were a cell plus 2 cm soft)."""
+    g = _g(0.26, 0.4)
+    g.update(cell_az=3.0 * math.radians(1.0), ends_seen=True)
+    p = _p(g)
+    assert p["box"] > 0.9 and p["leg"] < 0.05
+    # and a leg of two columns stays a leg
+    leg = _g(0.1, 0.7)
+    leg.update(cell_az=3.0 * math.radians(1.0), ends_seen=True)
+    assert _p(leg)["leg"] > 0.8
