@@ -69,7 +69,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         the planner keeps to that face when it is still seen.
     feedback_rounds : int
         EM only: how many times a component the classifier calls ``error``
-        may make EM re-run from split starts (0: never).
+        may make EM re-run from split starts (0: never); in the patch family
+        also a surface whose returns scatter across it more than a plane's
+        (two surfaces in one patch: :mod:`bayesdock.feedback`).
     previous : list of dict, optional
         The previous scan's components (mean, yaw, a, b) moved into this
         frame by odometry: a start for EM (priors from the last scan); used
@@ -102,7 +104,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
                           target=target, priors=priors, k_range=k_range, progress=progress, trace_path=trace_path,
                           preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
                           checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor,
-                          interpret=interpret)
+                          interpret=interpret, feedback_rounds=feedback_rounds)
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
@@ -202,8 +204,10 @@ def _previous_patch_starts(previous, prob):
 
 
 def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors, k_range, progress, trace_path,
-               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor, interpret=True):
-    """:func:`fit_scan` for the sensor-space patch family."""
+               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor, interpret=True,
+               feedback_rounds=2):
+    """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
+    :func:`bayesdock.feedback.refit_after_errors`)."""
     from bayesdock.priors import PatchPriors
     from samplers.families.patch.layout import Glob
     from samplers.families.patch.select import component_dicts, make_problem, select_k
@@ -264,6 +268,14 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
     if interpret:
         _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
+        if method == "em" and feedback_rounds:
+            from bayesdock.feedback import refit_after_errors
+
+            t = time.perf_counter()
+            res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
+                                     reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
+                                                                      previous=previous))
+            res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 

@@ -143,6 +143,10 @@ def fit_scene(sc, key: str, method: str, cache: Path | None, target_size=None, s
             if path is not None:
                 write_json(path, res)
         P.interpret_result(res, X, standoff=standoff, **tkw)
+        if classifier != "learned":  # the feedback reads the geometric labels, as bayesdock fit does
+            from bayesdock.feedback import refit_after_errors
+
+            res = refit_after_errors(res, X, reinterpret=lambda r: P.interpret_result(r, X, standoff=standoff, **tkw))
     else:
         res = P.fit_scan(X, method="rjmcmc", seed=0, family="patch", preprocess_info=pre.diagnostics,
                          standoff=standoff, **tkw)

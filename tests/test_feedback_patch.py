@@ -1,0 +1,74 @@
+"""The patch family's feedback: EM re-runs where one patch holds two surfaces (bayesdock.feedback)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bayesdock.feedback import SIDE_MIN_POINTS, _piece, refit_after_errors, split_in_two
+
+
+def test_the_cut_falls_at_the_corner_of_two_lines():
+    rng = np.random.default_rng(0)
+    a = np.column_stack([np.linspace(-0.6, 0.0, 40), np.full(40, 2.0), rng.uniform(-0.3, 0.2, 40)])
+    b = np.column_stack([np.full(25, 0.0), np.linspace(2.0, 2.5, 25), rng.uniform(-0.3, 0.2, 25)])
+    P = np.vstack([a, b[1:]])
+    P[:, :2] += rng.normal(0.0, 0.003, (P.shape[0], 2))
+    az = np.arctan2(P[:, 1], P[:, 0])
+    P = P[np.argsort(az)]
+    k = split_in_two(P)
+    first = set(map(tuple, np.round(P[:k], 6)))
+    # one side is the first line's returns, the other the second's (within a return at the corner)
+    in_a = sum(tuple(p) in first for p in np.round(a, 6))
+    assert in_a >= 38 or in_a <= 2
+    assert min(k, P.shape[0] - k) >= 20
+    assert split_in_two(P[: 2 * SIDE_MIN_POINTS - 1]) is None
+
+
+@pytest.fixture(scope="module")
+def clutter():
+    import bayesdock.pipeline as P
+    from bayesdock.scan import Scan, preprocess
+    from sim import simulate
+
+    sc = simulate("clutter", seed=0)
+    pre = preprocess(Scan(sc.points), lattice_aware=True)
+    X = pre.points
+    res = P.fit_scan(X, method="em", seed=0, family="patch", preprocess_info=pre.diagnostics, interpret=False)
+    P.interpret_result(res, X)
+    return res, X
+
+
+def test_a_patch_over_a_boxs_two_faces_is_cut_back_into_two(clutter):
+    """Fit the box's two faces with one patch (a clustering error EM can land in): the feedback
+    cuts it at the corner, the refit's BIC is lower, and the box is two perpendicular faces again.
+    A fit that no cut improves is left as it was."""
+    import bayesdock.pipeline as P
+    from bayesdock.result import new_result
+
+    res, X = clutter
+    clean = refit_after_errors(res, X, reinterpret=lambda r: P.interpret_result(r, X))
+    assert clean is res and not any(t["kept"] for t in clean["diagnostics"]["feedback"])
+    box = next(o for o in res["objects"] if o["kind"] == "box" and len(o["components"]) == 2)
+    i, j = box["components"]
+    lab = P.component_labels(X, res)
+    Q = X[(lab == i) | (lab == j)]
+    # one patch along the line through both faces' returns, as thick as their scatter across it
+    m = Q[:, :2].mean(axis=0)
+    nrm = np.linalg.eigh(np.cov((Q[:, :2] - m).T))[1][:, 0]
+    t = float(np.var((Q[:, :2] - m) @ nrm))
+    w = sum(res["components"][q]["weight"] for q in (i, j))
+    blend = _piece(Q, w, t, math.radians(0.2), math.radians(2.0))
+    comps = [c for q, c in enumerate(res["components"]) if q not in (i, j)] + [blend]
+    bad = new_result("em", X.shape[0], comps, len(comps), {len(comps): 1.0}, res["junk_weight"],
+                     dict(res["diagnostics"]))
+    P.interpret_result(bad, X)
+    assert not any(len(o["components"]) == 2 for o in bad["objects"] if o["kind"] == "box")
+    fixed = refit_after_errors(bad, X, reinterpret=lambda r: P.interpret_result(r, X))
+    log = fixed["diagnostics"]["feedback"]
+    assert log and log[0]["kept"] and log[0]["bic_after"] < log[0]["bic_before"]
+    assert fixed["k"]["map"] == len(comps) + 1
+    boxes = [o for o in fixed["objects"] if o["kind"] == "box"]
+    assert boxes and len(boxes[0]["faces"]) == 2
+    y0, y1 = (f["yaw"] for f in boxes[0]["faces"])
+    assert abs(abs(math.degrees((y0 - y1 + math.pi / 2) % math.pi - math.pi / 2)) - 90.0) < 5.0
