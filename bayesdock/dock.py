@@ -69,7 +69,8 @@ from bayesdock.target import MIN_PROBABILITY  # the default least target probabi
 
 __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
            "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
-           "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN", "FUSE_GATE"]
+           "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN", "FUSE_GATE", "GOAL_TOLERANCE", "p_goal_within",
+           "goal_axes_sd"]
 
 
 
@@ -327,7 +328,8 @@ def _squareness(face: dict) -> float:
     return float(n @ -c / max(np.linalg.norm(c), 1e-12) / max(np.linalg.norm(n), 1e-12))
 
 
-#: the docking tolerance the planner aims for (the issue's dock success: within 5 cm and 3 deg)
+#: the docking tolerance (m, rad) the planner aims for: the issue's dock success, within 5 cm and 3 deg
+#: (the closed loop's and the domain-shift benchmark's too)
 GOAL_TOLERANCE = (0.05, math.radians(3.0))
 #: faces whose chance of a goal within tolerance is this close to the best are equally good
 #: (then the one seen most squarely)

@@ -73,13 +73,14 @@ for p in (ROOT, ROOT / "benchmarks"):
 
 import metrics  # noqa: E402
 
+from bayesdock.dock import GOAL_TOLERANCE  # noqa: E402
 from bayesdock.target import TOLERANCE  # noqa: E402
 
 SETS = {"train": ("random", "5000-5029"), "shifted": ("shifted", "6030-6059"), "decoy": ("decoy", "6200-6229")}
 #: the target-size tolerance the benchmark tells the planner (``fit --target-tolerance``'s default)
 TARGET_TOL = TOLERANCE
 #: dock success: the opennav_docking-like tolerance of the closed loop
-DOCK_TOL_M, DOCK_TOL_DEG = 0.05, 3.0
+DOCK_TOL_M, DOCK_TOL_DEG = GOAL_TOLERANCE[0], math.degrees(GOAL_TOLERANCE[1])  # the planner's aim
 #: a box that can be docked at: a face with this many returns
 DOCKABLE_POINTS = metrics.OBJ_MIN_POINTS["box"]
 #: components scored for calibration

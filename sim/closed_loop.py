@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bayesdock.dock import GOAL_TOLERANCE
 from bayesdock.target import TOLERANCE
 from sim.lidar import scan as lidar_scan
 from sim.scene import Scene, goal_pose, make_scene, pose_robot_to_world, random_scene, wrap_angle
@@ -128,8 +129,8 @@ def _errors(pose, goal):
 
 
 def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scans=6, standoff=0.5,
-                    target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=0.05,
-                    tol_angle=math.radians(3.0), stop_distance=0.03, stop_angle=math.radians(1.5),
+                    target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=GOAL_TOLERANCE[0],
+                    tol_angle=GOAL_TOLERANCE[1], stop_distance=0.03, stop_angle=math.radians(1.5),
                     use_previous=True, progress=False, fit_kwargs=None, stage_distance=None,
                     near_lateral=None, config=None, target_index=None) -> dict:
     """Run the docking loop on a simulated scene and say how it went.
