@@ -625,19 +625,21 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
     # the box likeliest to give a good dock: its probability of being a box times the chance of a
     # goal within the tolerance at its best face, and with a size times how well its seen sides and
     # height fit the size (size_consistency's log likelihood, near a Bayes factor against another box)
-    def chance(o):
-        if o.get("kind") == "leg" or not o.get("faces"):
-            return 1.0
-        best = _dock_face(_faces_for(o, tg), standoff)
+    # each candidate's best face, once: (face, goal, sd, p_within), or None (a leg, or a box whose
+    # dockable face does not show)
+    best = {i: None if o.get("kind") == "leg" or not o.get("faces") else _dock_face(_faces_for(o, tg), standoff)
+            for i, o in cands}
+
+    def chance(i):
         # the target seen without its front face stays the target (and is refused below): a box
         # that shows its front is not thereby likelier the target
-        return 1.0 if best is None else best[3]
+        return 1.0 if best[i] is None else best[i][3]
 
     i, obj = max(cands, key=lambda t: math.log(max(t[1].get("probability", 0.0), 1e-300))
-                 + (t[1].get("target") or {}).get("log_likelihood", 0.0) + math.log(max(chance(t[1]), 1e-300)))
+                 + (t[1].get("target") or {}).get("log_likelihood", 0.0) + math.log(max(chance(t[0]), 1e-300)))
     p = float(obj.get("probability", 0.0))
     if p < pmin:
-        which = f"the {kind} likeliest the target" if tg.size is not None else f"the most probable {kind}"
+        which = f"the {kind} likeliest the target" if tg.size is not None else f"the {kind} likeliest a good dock"
         d = empty_dock(f"weak evidence: {which} (object {i}) has probability {p:.3f} "
                        f"< {pmin:g} (--min-probability)")
         d.update(spec, probability=p, candidate=i)
@@ -646,12 +648,11 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
         goal, sd = _leg_goal(obj, standoff)
         face = None
     else:
-        faces = _faces_for(obj, tg)
-        if not faces:
+        if best[i] is None:
             d = empty_dock(f"the target box (object {i}) is seen, but not its {tg.size[0]:g} m wide front face")
             d.update(spec, probability=p, candidate=i)
             return d
-        face, goal, sd, _ = _dock_face(faces, standoff)
+        face, goal, sd, _ = best[i]
     return found(i, obj, face, goal, sd)
 
 
