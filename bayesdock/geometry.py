@@ -231,9 +231,6 @@ def _plane_range(phi, mu, yaw: float, min_cos: float):
 
 #: a gap in a component's returns wider than this many azimuth cells is looked at
 GAP_CELLS = 4.0
-#: a ring this far (m) above the highest or below the lowest of a component's returns, where the
-#: plane is, has left the surface there (0: any amount; the edge lies past the returns)
-GAP_OFF_FACE_M = 0.0
 
 
 def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=None,
@@ -248,10 +245,9 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=N
 
     ``plane`` ``(mu, yaw)`` (and ``el_step``): a gap is explained too where every ring of the
     component's returns would leave the surface there -- at the plane's range in the gap's
-    middle the ring passes above the highest of the returns or below the lowest (by
-    :data:`GAP_OFF_FACE_M`).  A ring that grazes a face's top edge meets the face only where
-    it is far enough to dip under the edge (a 0.3 m box face 1 m away, one ring: closed loop,
-    shifted 6000, read as two things).
+    middle the ring passes above the highest of the returns or below the lowest.  A ring that
+    grazes a face's top edge meets the face only where it is far enough to dip under the edge (a
+    0.3 m box face 1 m away, one ring: closed loop, shifted 6000, read as two things).
     """
     P = np.asarray(P, float).reshape(-1, 3)
     if P.shape[0] < 3:
@@ -277,7 +273,7 @@ def unexplained_gap(P: np.ndarray, X: np.ndarray | None, az_step: float, plane=N
             ok, rng = _plane_range(np.array([phi]), plane[0], plane[1], 1e-3)
             if not ok[0] or rng[0] <= 0:
                 return False
-            return all(not (z_lo - GAP_OFF_FACE_M <= rng[0] * math.tan(e) <= z_hi + GAP_OFF_FACE_M) for e in rows)
+            return all(not (z_lo <= rng[0] * math.tan(e) <= z_hi) for e in rows)
     if X is not None:
         pol = polar(X)
         xa = _rel_az(pol.phi, ref)
