@@ -103,6 +103,9 @@ def run(name, path, method, max_points, chains, sweeps, seed=0):
             "ess_log_lik": d.get("ess_log_lik"), "k_chain_modes": d.get("k_chain_modes"),
             "seconds": float(d["seconds"]), "preprocess_seconds": round(t_pre, 2),
             "timings": d.get("timings"), "walls": rows,
+            # EM's re-runs after clustering errors (bayesdock.feedback): tried, and kept at a lower BIC
+            "feedback": {"tried": len(d.get("feedback") or []),
+                         "kept": sum(bool(t.get("kept")) for t in d.get("feedback") or [])},
             "objects": [{"kind": o["kind"], "probability": round(o["probability"], 3),
                          "extent": [round(v, 2) for v in o.get("extent") or []],
                          "range": round(math.hypot(*o["center"][:2]), 2)} for o in res["objects"]],
