@@ -22,6 +22,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -95,11 +96,13 @@ def compile_time():
     code = ("import time,numpy as np;t=time.perf_counter();from bayesdock import em;"
             "X=np.random.default_rng(0).normal(size=(500,3));em.fit_em(X,2,n_init=1,max_iter=3,warn=False);"
             "print(time.perf_counter()-t)")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(Path("/tmp") / f"bd-nocache-{os.getpid()}-{time.time_ns()}"))
-    t_cold = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                                  check=True, cwd=ROOT).stdout.strip().splitlines()[-1])
-    t_warm = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                                  check=True, cwd=ROOT).stdout.strip().splitlines()[-1])
+    # a cache of its own, removed afterwards (it was left in /tmp, one folder per run)
+    with tempfile.TemporaryDirectory(prefix="bd-nocache-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        t_cold = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                                      check=True, cwd=ROOT).stdout.strip().splitlines()[-1])
+        t_warm = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                                      check=True, cwd=ROOT).stdout.strip().splitlines()[-1])
     return t_cold, t_warm
 
 
