@@ -29,6 +29,11 @@ equivalent :math:`\pm\sqrt{3a}`, :math:`\pm\sqrt{3b}`) and the sensor's lattice:
                     through where the surface would be (:func:`through_returns`); a surface
                     lets through at most a small share (its edges misjudged by a cell), a
                     clustering error that spans two things or junk lets most through
+``side``            past each seen end, where a box's side would face the beams
+                    (:func:`side_returns`): the returns on that side's plane, those that went
+                    through where it would be, and the beams it would meet; a box's face ends at
+                    its side (a share of the beams ~ U[0.1, 1] returns there), a wall panel's end
+                    has none (a share ~ U[0, 0.2]: something at a right angle by chance)
 ``fill``            returns per beam of the footprint (``beams``: width and height in lattice
                     cells): a surface returns most beams that meet it (n of B beams ~
                     Binomial(B, q), q uniform on [``SURFACE_MIN_FILL``, 1]); a component
@@ -564,6 +569,32 @@ def _through_ratio(m: int, n: int, q_max: float = THROUGH_MAX_SHARE) -> float:
     return float(betainc(float(m) + 1.0, float(n) + 1.0, q_max)) / q_max
 
 
+def _share_ratio(k: float, n: float, lo: float, hi: float) -> float:
+    """p(k | q ~ U[lo, hi]) / p(k | q ~ U[0, 1]) for k of n ~ Binomial(n, q):
+    (I_hi(k + 1, n - k + 1) - I_lo(k + 1, n - k + 1)) / (hi - lo)."""
+    from scipy.special import betainc
+
+    a, b = float(k) + 1.0, max(float(n) - float(k), 0.0) + 1.0
+    return max(float(betainc(a, b, hi)) - float(betainc(a, b, lo)), 0.0) / (hi - lo)
+
+
+def side_ratios(side) -> tuple[float, float]:
+    """The likelihood factors (box, wall or leg) of one seen end's :func:`side_returns` ``(s, m, B)``,
+    against a clustering error's (which expects any share of anything there):
+
+    * box: its side returns s of the B beams, a share ~ U[:data:`SIDE_MIN_FILL`, 1], and of the s + m
+      returns there at most :data:`THROUGH_MAX_SHARE` go through (its edges misjudged);
+    * wall, leg: s of B a share ~ U[0, :data:`NO_SIDE_MAX_SHARE`] (nothing is there but by chance).
+
+    B is the lattice's count, at least s (a ring's returns may fall on either side of a cell edge).
+    """
+    s, m, B = side
+    B = max(float(B), float(s))
+    box = _share_ratio(s, B, SIDE_MIN_FILL, 1.0) * _through_ratio(int(m), int(s))
+    other = _share_ratio(s, B, 0.0, NO_SIDE_MAX_SHARE)
+    return box, other
+
+
 def _target_width_height(g: dict, w: float, h: float, s_w: float, s_h: float, p_whole: float,
                          target) -> float:
     """The width and height factors of the box class's likelihood for the target box itself:
@@ -644,6 +675,14 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
         p_whole = BOX_WHOLE if ends is None else (WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN)
         lik["box"] = ((1.0 - TARGET_SHARE) * lik["box"]
                       + TARGET_SHARE * _target_width_height(g, w, h, s_w, s_h, p_whole, target))
+    # a box's side past a seen end, where it would face the beams (:func:`side_returns`): a wall
+    # panel's end has none, a box's face ends at its side
+    for side in g.get("side") or ():
+        if side is not None:
+            rb, ro = side_ratios(side)
+            lik["box"] *= rb
+            lik["wall"] *= ro
+            lik["leg"] *= ro
     # bottom on the floor (where the floor is in view at that range)
     if not cut and g["bottom_gap"] is not None:
         gap = g["bottom_gap"]
@@ -790,6 +829,78 @@ def _hidden_past_empty_beams(da, pol: Polar, el_lo: float, el_hi: float, re: flo
     return float(full[0]) * az_step <= END_SHADOW_M / max(r_near, 1e-3)
 
 
+#: a box's side returns a share q ~ U[SIDE_MIN_FILL, 1] of the beams that meet it (as a surface
+#: does its footprint's, :data:`SURFACE_MIN_FILL`); past a wall's or a leg's seen end the beams meet
+#: something there only by chance (another surface at a right angle), a share q ~ U[0, NO_SIDE_MAX_SHARE]
+SIDE_MIN_FILL = SURFACE_MIN_FILL
+NO_SIDE_MAX_SHARE = 0.2
+#: a box's side, where its front face ends at a seen end, reaches back at least this far (m): the
+#: box class's smallest side (:data:`bayesdock.target.BOX_SIDES`)
+SIDE_DEPTH_M = BOX_SIDES[0]
+#: a side is looked for only where the beams meet it within this horizontal incidence (deg), as
+#: an end is judged seen (:data:`END_GRAZING_DEG`)
+SIDE_GRAZING_DEG = END_GRAZING_DEG
+
+
+def side_returns(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, thickness: float = 0.0,
+                 depth: float = SIDE_DEPTH_M):
+    """Where a box's side would show past a face's seen end: ``(on_side, through)`` returns, or None.
+
+    A box's face ends at a convex corner, and its side runs back from there, away from the sensor,
+    perpendicular to the face.  Where the sensor lies beyond that end (along the face), within
+    :data:`SIDE_GRAZING_DEG` of the side's normal, the side faces the beams: the beams just past the
+    end, over the face's heights, meet it within ``depth`` of the corner.  Each return among those
+    beams is read against the side's plane (the vertical plane through ``end`` normal to the face):
+
+    * ``on_side``: within ``max(5 cm, 1.5 azimuth cells) + 3 thickness`` of it (a box's side, or a
+      perpendicular surface there);
+    * ``through``: more than :data:`THROUGH_M` behind that -- the beam went on where a box's
+      side would have stopped it (a wall panel's end, nothing behind it);
+    * returns nearer than the side say nothing (something in front, which the end's status reads).
+
+    None where the side faces away from the sensor, or meets the beams past that incidence (a face
+    seen from in front, or a side too oblique to be sure of a return).
+    """
+    e = np.asarray(end, float)[:2]
+    u = e - np.asarray(inner, float)[:2]
+    nu = float(np.hypot(*u))
+    re = float(np.hypot(*e))
+    if nu <= 1e-9 or re <= 1e-6:
+        return None
+    u /= nu  # the side's outward normal: along the face, out past the end
+    eu = float(e @ u)
+    if -eu < re * math.cos(math.radians(SIDE_GRAZING_DEG)):
+        return None  # the side faces away from the sensor, or meets the beams too obliquely
+    nrm = np.array([-u[1], u[0]])
+    if float(e @ nrm) < 0:
+        nrm = -nrm  # the face's normal pointing away from the sensor: the side runs back along it
+    back = e + depth * nrm
+    ae, ab = math.atan2(e[1], e[0]), math.atan2(back[1], back[0])
+    sweep = wrap_angle(ab - ae)
+    az_step = float(view["azimuth_step"])
+    if abs(sweep) <= 0.5 * az_step:
+        return None  # the side spans no beam
+    da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * math.copysign(1.0, sweep)
+    wedge = (da > 0.25 * az_step) & (da <= abs(sweep))
+    # the beams a side would meet: the wedge's azimuth columns times the rings over the face's
+    # heights (``z_lo``, ``z_hi`` are its returns' span plus half a ring at each end)
+    el_lo = max(math.atan2(z_lo, re), float(view["elevation_min"]) - 0.5 * float(view["elevation_step"]))
+    el_hi = min(math.atan2(z_hi, re), float(view["elevation_max"]) + 0.5 * float(view["elevation_step"]))
+    beams = (abs(sweep) / az_step) * max((el_hi - el_lo) / float(view["elevation_step"]), 0.0)
+    if not np.any(wedge):
+        return 0, 0, float(beams)
+    phi, eps, rho = pol.phi[wedge], pol.eps[wedge], pol.rho[wedge]
+    cosu = np.cos(phi) * u[0] + np.sin(phi) * u[1]
+    ok = cosu < -1e-6
+    rho_side = np.where(ok, eu / np.where(ok, cosu, -1.0), np.inf)  # the beam's range to the side's plane
+    z_at = rho_side * np.tan(eps)  # where the beam crosses that plane
+    meets = ok & (z_at >= z_lo) & (z_at <= z_hi)
+    tol = max(0.05, 1.5 * re * az_step) + 3.0 * float(thickness)
+    on = meets & (np.abs(rho - rho_side) <= tol)
+    thru = meets & (rho > rho_side + tol + THROUGH_M)
+    return int(on.sum()), int(thru.sum()), float(beams)
+
+
 def segment_end_status(e0, e1, z_lo: float, z_hi: float, pol: Polar, view: dict, owners=None) -> list[str]:
     """:func:`end_status` of both ends ``e0``, ``e1`` (x, y) of a vertical surface: ``[at e0, at e1]``.
 
@@ -846,6 +957,12 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
         st = segment_end_status(e0, e1, g["z_bottom"], g["z_top"], pol, view, owners)
         g["end_status"] = st
         g["ends_seen"] = all(s == "seen" for s in st)
+        # where a box's side would show past each seen end (None: not looked for)
+        u = (e1 - e0) / float(np.linalg.norm(e1 - e0))
+        inset = min(0.05, 0.25 * float(np.linalg.norm(e1 - e0)))
+        g["side"] = [side_returns(e, e + sgn * inset * u, g["z_bottom"], g["z_top"], pol, view, g["thickness"])
+                     if stt == "seen" else None
+                     for e, sgn, stt in ((e0, 1.0, st[0]), (e1, -1.0, st[1]))]
     return gs
 
 

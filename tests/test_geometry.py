@@ -434,3 +434,81 @@ def test_a_face_five_columns_wide_with_both_ends_seen_is_a_box_not_a_leg():
     leg = _g(0.1, 0.7)
     leg.update(cell_az=3.0 * math.radians(1.0), ends_seen=True)
     assert _p(leg)["leg"] > 0.8
+
+
+def _cast(segments, view, az_deg=(60.0, 150.0), az_step_deg=0.5):
+    """Returns of a ring lattice (``view``'s rings, azimuth columns ``az_step_deg`` apart, sensor at
+    the origin) from vertical rectangles ``(x0, y0, x1, y1, z_lo, z_hi)``: each beam's nearest hit."""
+    els = np.arange(view["elevation_min"], view["elevation_max"] + 1e-9, view["elevation_step"])
+    pts = []
+    for a in np.radians(np.arange(az_deg[0], az_deg[1], az_step_deg)):
+        d = np.array([math.cos(a), math.sin(a)])
+        for e in els:
+            best = None
+            for x0, y0, x1, y1, z_lo, z_hi in segments:
+                p, q = np.array([x0, y0]), np.array([x1 - x0, y1 - y0])
+                den = d[0] * q[1] - d[1] * q[0]
+                if abs(den) < 1e-12:
+                    continue
+                rho = (p[0] * q[1] - p[1] * q[0]) / den  # the beam's range to the rectangle's line
+                t = (p[0] * d[1] - p[1] * d[0]) / den  # where along the rectangle it crosses
+                z = rho * math.tan(e)
+                if rho > 0 and 0.0 <= t <= 1.0 and z_lo <= z <= z_hi and (best is None or rho < best):
+                    best = rho
+            if best is not None:
+                pts.append([best * d[0], best * d[1], best * math.tan(e)])
+    return np.array(pts)
+
+
+def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
+    """A face 0.6 m wide, 0.5 m tall, 3 m in front, seen from 2 m beyond its right end: a box's side runs
+    back from that end and takes the beams just past it; past a wall panel's end they go on to the
+    wall behind (or meet nothing).  Seen from in front, no side faces the beams."""
+    from bayesdock.geometry import side_returns
+
+    front = (-2.6, 3.0, -2.0, 3.0, -0.5, 0.0)
+    side = (-2.0, 3.0, -2.0, 3.6, -0.5, 0.0)
+    back_wall = (-6.0, 5.0, 4.0, 5.0, -1.0, 1.5)  # down to where the lowest beams meet it
+    end, inner = np.array([-2.0, 3.0]), np.array([-2.05, 3.0])
+    z_lo, z_hi = -0.5 - 0.05, 0.0 + 0.05  # the returns' span plus about half a ring
+    box = polar(_cast([front, side, back_wall], VIEW))
+    s, m, B = side_returns(end, inner, z_lo, z_hi, box, VIEW, 0.01)
+    assert B > 5 and s >= 0.7 * B and m == 0
+    panel = polar(_cast([front, back_wall], VIEW))
+    s, m, B2 = side_returns(end, inner, z_lo, z_hi, panel, VIEW, 0.01)
+    assert s == 0 and m >= 0.7 * B2 and B2 == pytest.approx(B)
+    alone = polar(_cast([front], VIEW))
+    assert side_returns(end, inner, z_lo, z_hi, alone, VIEW, 0.01)[:2] == (0, 0)
+    # the face's other end: the side there faces away from the sensor
+    assert side_returns(np.array([-2.6, 3.0]), np.array([-2.55, 3.0]), z_lo, z_hi, box, VIEW, 0.01) is None
+    # a face seen from in front (past its end the side would meet the beams beyond 60 deg): not looked for
+    ahead = (-0.3, 3.0, 0.3, 3.0, -0.5, 0.0)
+    X = polar(_cast([ahead, (0.3, 3.0, 0.3, 3.6, -0.5, 0.0)], VIEW))
+    assert side_returns(np.array([0.3, 3.0]), np.array([0.25, 3.0]), z_lo, z_hi, X, VIEW, 0.01) is None
+
+
+def test_the_side_share_ratio_is_the_ratio_of_the_two_binomial_marginals():
+    from scipy.integrate import quad
+    from scipy.stats import binom
+
+    from bayesdock.geometry import _share_ratio
+
+    for k, n, lo, hi in ((0, 12, 0.1, 1.0), (9, 12, 0.1, 1.0), (0, 12, 0.0, 0.2), (5, 30, 0.0, 0.2), (0, 0, 0.1, 1.0)):
+        num = quad(lambda q: binom.pmf(k, n, q), lo, hi)[0] / (hi - lo)
+        den = quad(lambda q: binom.pmf(k, n, q), 0.0, 1.0)[0]
+        assert _share_ratio(k, n, lo, hi) == pytest.approx(num / den, rel=1e-6), (k, n, lo, hi)
+
+
+def test_a_panel_with_no_side_past_its_seen_end_is_a_wall_and_a_face_with_one_is_a_box():
+    """Decoy 6239: a 0.92 x 0.68 m wall panel, both ends seen, read as a box face.  Past the end
+    where a box's side would face the beams (33 of them), nothing returned; a box's face there
+    ends at its side (decoy 6247: 505 returns of 587 beams)."""
+    g = _g(0.92, 0.68, r=3.97)
+    g.update(ends_seen=True)
+    assert _p(g)["box"] > 0.5  # the face alone: the box range holds it
+    assert _p(dict(g, side=[(0, 0, 33.0), None]))["wall"] > 0.8
+    assert _p(dict(g, side=[(0, 25, 33.0), None]))["wall"] > 0.99  # its beams went on to a wall behind
+    assert _p(dict(g, side=[(28, 0, 33.0), None]))["box"] > 0.99
+    # one beam's worth says little either way
+    p0, p1 = _p(g)["box"], _p(dict(g, side=[(0, 0, 1.0), None]))["box"]
+    assert 0.5 * p0 < p1 < p0
