@@ -9,7 +9,9 @@ exceeds :data:`bayesdock.geometry.PLANE_MAX_SD`), cuts its returns in two where 
 them best, and runs patch MAP-EM from the fit with that component replaced by the two pieces.
 The refit is kept only where the EM's own model choice prefers it -- a lower BIC than the fit it
 came from, refitted from its own rows for the same iterations -- so the feedback supplies a
-start the K search missed and never overrules the criterion that chose K.
+start the K search missed and never overrules the criterion that chose K.  Under RJMCMC the refit
+kept joins the EM fits the chains start from (``bayesdock.pipeline._with_feedback_start``): the
+sampler, not the feedback, then weighs it against the fit it came from.
 
 The cut: the returns in azimuth order, split at the index :math:`b` that minimises the summed
 residual variance of total-least-squares lines through the two sides,
@@ -96,9 +98,12 @@ def _suspects(res: dict, X: np.ndarray) -> tuple[list[int], np.ndarray]:
     return sorted(out, key=lambda j: -gs[j]["n_points"]), labels
 
 
-def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=None, reinterpret=None) -> dict:
+def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=None, reinterpret=None,
+                       return_fit: bool = False):
     """Re-run patch EM where a component is a clustering error (the module doc); returns the result
-    kept (``res`` itself where nothing was).
+    kept (``res`` itself where nothing was), and with ``return_fit`` also the kept
+    :class:`samplers.families.patch.em.PatchFit` (None where nothing was kept): RJMCMC starts a
+    chain from it (:func:`bayesdock.pipeline.fit_scan`).
 
     ``res``: an interpreted patch EM result (labels in its components) of the points ``X``;
     ``priors`` (:class:`bayesdock.priors.PatchPriors`) and ``sensor`` (:class:`bayesdock.sensor.Sensor`)
@@ -118,7 +123,7 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
     log = []
     if not rounds or not res.get("components"):
         res.setdefault("diagnostics", {})["feedback"] = log
-        return res
+        return (res, None) if return_fit else res
     diag = res.get("diagnostics") or {}
     pre = diag.get("preprocess") or {}
     priors = priors or PatchPriors()
@@ -135,6 +140,7 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
     glob[Glob.KAPPA] = float(kap.get("mean", 0.5) if isinstance(kap, dict) else kap)
     glob[Glob.BETA_T] = priors.t_expected * priors.t_shape
     base = None
+    last = None
     for r in range(int(rounds)):
         suspects, labels = _suspects(res, X)
         if not suspects:
@@ -175,6 +181,6 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
                              {kept.k: 1.0}, kept.junk_weight, nd)
         if reinterpret is not None:
             reinterpret(new_res)
-        res, base, diag = new_res, kept, nd
+        res, base, diag, last = new_res, kept, nd, kept
     res.setdefault("diagnostics", {})["feedback"] = log
-    return res
+    return (res, last) if return_fit else res

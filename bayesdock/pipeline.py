@@ -68,10 +68,13 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The previous plan's goal ``{"x", "y", "yaw"}`` carried into this frame:
         the planner keeps to that face when it is still seen.
     feedback_rounds : int
-        EM only: how many times a component the classifier calls ``error``
-        may make EM re-run from split starts (0: never); in the patch family
-        also a surface whose returns scatter across it more than a plane's
-        (two surfaces in one patch: :mod:`bayesdock.feedback`).
+        How many times a component the classifier calls ``error`` may make EM
+        re-run from split starts (0: never); in the patch family also a surface
+        whose returns scatter across it more than a plane's (two surfaces in one
+        patch: :mod:`bayesdock.feedback`).  Gaussian family: EM only.  Patch
+        family: under EM the refit kept is the result; under RJMCMC it joins
+        the EM fits the chains start from (``diagnostics.feedback`` logs the
+        tries either way).
     previous : list of dict, optional
         The previous scan's components (mean, yaw, a, b) moved into this
         frame by odometry: a start for EM (priors from the last scan); used
@@ -237,6 +240,9 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}
     posterior = None
+    if method != "em" and interpret and feedback_rounds:
+        sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds, standoff, target, prefer_goal,
+                                   previous, timings)
     if method == "em":
         fit = sel.best
         comps = component_dicts(fit.comp)
@@ -278,6 +284,33 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
             res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
+
+
+def _with_feedback_start(sel, X, prob, priors, diag, rounds, standoff, target, prefer_goal, previous, timings):
+    """``sel`` with the EM re-run after clustering errors (:func:`bayesdock.feedback.refit_after_errors`)
+    of its best fit among its fits, so that RJMCMC's chains may start from it as from any EM fit
+    within reach of the best (:func:`samplers.rjmcmc.patch_starts`); ``diag["feedback"]`` logs the tries."""
+    import dataclasses
+
+    from bayesdock.feedback import refit_after_errors
+    from samplers.families.patch.layout import Glob
+    from samplers.families.patch.select import component_dicts
+
+    t = time.perf_counter()
+    fit = sel.best
+    d0 = dict(diag, kappa=float(fit.glob[Glob.KAPPA]))
+    res0 = new_result("em", X.shape[0], component_dicts(fit.comp), fit.k, {fit.k: 1.0}, fit.junk_weight, d0)
+    _interpret(res0, X, None, standoff, target, prefer_goal, previous=previous)
+    res1, kept = refit_after_errors(res0, X, rounds=rounds, priors=priors, sensor=prob.sensor,
+                                    reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
+                                                                     previous=previous), return_fit=True)
+    diag["feedback"] = res1["diagnostics"].get("feedback", [])
+    timings["feedback_seconds"] = time.perf_counter() - t
+    if kept is None or (kept.k in sel.fits and sel.fits[kept.k].log_post >= kept.log_post):
+        return sel
+    fits = {**sel.fits, kept.k: kept}
+    scores = {**sel.scores, kept.k: kept.bic()}
+    return dataclasses.replace(sel, fits=fits, scores=scores, best_k=int(min(scores, key=scores.get)))
 
 
 def _errors(res) -> list[int]:

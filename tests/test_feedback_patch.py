@@ -72,3 +72,51 @@ def test_a_patch_over_a_boxs_two_faces_is_cut_back_into_two(clutter):
     assert boxes and len(boxes[0]["faces"]) == 2
     y0, y1 = (f["yaw"] for f in boxes[0]["faces"])
     assert abs(abs(math.degrees((y0 - y1 + math.pi / 2) % math.pi - math.pi / 2)) - 90.0) < 5.0
+
+
+def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
+    """Under RJMCMC the feedback's refit joins the EM fits the chains start from: an EM selection
+    whose best fit holds the box's two faces in one patch gets the refit (one more patch, lower
+    BIC) as its best, and the first chain starts there."""
+    import bayesdock.pipeline as P
+    from bayesdock.priors import PatchPriors
+    from bayesdock.result import new_result
+    from samplers.families.patch.em import fit_em
+    from samplers.families.patch.layout import NGLOB, Col, Glob
+    from samplers.families.patch.select import PatchSelection, make_problem, rows_from_components
+    from samplers.rjmcmc import patch_starts
+
+    res, X = clutter
+    box = next(o for o in res["objects"] if o["kind"] == "box" and len(o["components"]) == 2)
+    i, j = box["components"]
+    lab = P.component_labels(X, res)
+    Q = X[(lab == i) | (lab == j)]
+    m = Q[:, :2].mean(axis=0)
+    nrm = np.linalg.eigh(np.cov((Q[:, :2] - m).T))[1][:, 0]
+    w = sum(res["components"][q]["weight"] for q in (i, j))
+    blend = _piece(Q, w, float(np.var((Q[:, :2] - m) @ nrm)), math.radians(0.2), math.radians(2.0))
+    comps = [c for q, c in enumerate(res["components"]) if q not in (i, j)] + [blend]
+    diag = res["diagnostics"]
+    pre = diag["preprocess"]
+    priors = PatchPriors()
+    sen = P._patch_sensor(X, None, pre)
+    prob = make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
+    rows = rows_from_components(comps)
+    glob = np.zeros(NGLOB)
+    glob[Glob.W0] = 1.0 - rows[:, Col.W].sum()
+    glob[Glob.KAPPA] = 0.5
+    glob[Glob.BETA_T] = priors.t_expected * priors.t_shape
+    fit = fit_em(prob.pts, prob.grid, prob.prior, rows, glob, max_iter=5, init_edges=False, start="blend")
+    k = fit.k
+    sel = PatchSelection(fits={k: fit}, best_k=k, scores={k: fit.bic()}, problem=prob)
+    d = {key: diag[key] for key in ("family", "sensor", "preprocess") if key in diag}
+    bad = new_result("em", X.shape[0], comps, k, {k: 1.0}, res["junk_weight"], dict(d))
+    P.interpret_result(bad, X)
+    assert not any(len(o["components"]) == 2 for o in bad["objects"] if o["kind"] == "box")
+    new = P._with_feedback_start(sel, X, prob, priors, d, 2, 0.5, "box", None, None, {})
+    assert any(t["kept"] for t in d["feedback"])
+    assert new.best_k == k + 1 and new.scores[k + 1] < sel.scores[k]
+    assert new.fits[k] is fit  # the fit it came from stays a start too
+    assert patch_starts(new, 2)[0][0].shape[0] == k + 1
+    # a selection the feedback cannot improve is returned as it was
+    assert P._with_feedback_start(new, X, prob, priors, dict(d), 2, 0.5, "box", None, None, {}) is new
