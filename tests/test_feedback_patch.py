@@ -39,6 +39,23 @@ def clutter():
     return res, X
 
 
+def _blended(res, X):
+    """``res``'s components with its two-faced box's faces fitted by one patch along the line
+    through both faces' returns, as thick as their scatter across it."""
+    import bayesdock.pipeline as P
+
+    box = next(o for o in res["objects"] if o["kind"] == "box" and len(o["components"]) == 2)
+    i, j = box["components"]
+    lab = P.component_labels(X, res)
+    Q = X[(lab == i) | (lab == j)]
+    m = Q[:, :2].mean(axis=0)
+    nrm = np.linalg.eigh(np.cov((Q[:, :2] - m).T))[1][:, 0]
+    t = float(np.var((Q[:, :2] - m) @ nrm))
+    w = sum(res["components"][q]["weight"] for q in (i, j))
+    blend = _piece(Q, w, t, math.radians(0.2), math.radians(2.0))
+    return [c for q, c in enumerate(res["components"]) if q not in (i, j)] + [blend]
+
+
 def test_a_patch_over_a_boxs_two_faces_is_cut_back_into_two(clutter):
     """Fit the box's two faces with one patch (a clustering error EM can land in): the feedback
     cuts it at the corner, the refit's BIC is lower, and the box is two perpendicular faces again.
@@ -49,17 +66,7 @@ def test_a_patch_over_a_boxs_two_faces_is_cut_back_into_two(clutter):
     res, X = clutter
     clean = refit_after_errors(res, X, reinterpret=lambda r: P.interpret_result(r, X))
     assert clean is res and not any(t["kept"] for t in clean["diagnostics"]["feedback"])
-    box = next(o for o in res["objects"] if o["kind"] == "box" and len(o["components"]) == 2)
-    i, j = box["components"]
-    lab = P.component_labels(X, res)
-    Q = X[(lab == i) | (lab == j)]
-    # one patch along the line through both faces' returns, as thick as their scatter across it
-    m = Q[:, :2].mean(axis=0)
-    nrm = np.linalg.eigh(np.cov((Q[:, :2] - m).T))[1][:, 0]
-    t = float(np.var((Q[:, :2] - m) @ nrm))
-    w = sum(res["components"][q]["weight"] for q in (i, j))
-    blend = _piece(Q, w, t, math.radians(0.2), math.radians(2.0))
-    comps = [c for q, c in enumerate(res["components"]) if q not in (i, j)] + [blend]
+    comps = _blended(res, X)
     bad = new_result("em", X.shape[0], comps, len(comps), {len(comps): 1.0}, res["junk_weight"],
                      dict(res["diagnostics"]))
     P.interpret_result(bad, X)
@@ -87,15 +94,7 @@ def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
     from samplers.rjmcmc import patch_starts
 
     res, X = clutter
-    box = next(o for o in res["objects"] if o["kind"] == "box" and len(o["components"]) == 2)
-    i, j = box["components"]
-    lab = P.component_labels(X, res)
-    Q = X[(lab == i) | (lab == j)]
-    m = Q[:, :2].mean(axis=0)
-    nrm = np.linalg.eigh(np.cov((Q[:, :2] - m).T))[1][:, 0]
-    w = sum(res["components"][q]["weight"] for q in (i, j))
-    blend = _piece(Q, w, float(np.var((Q[:, :2] - m) @ nrm)), math.radians(0.2), math.radians(2.0))
-    comps = [c for q, c in enumerate(res["components"]) if q not in (i, j)] + [blend]
+    comps = _blended(res, X)
     diag = res["diagnostics"]
     pre = diag["preprocess"]
     priors = PatchPriors()
