@@ -207,6 +207,90 @@ def slide_to_depth(ref: dict, goal: dict) -> dict:
     return {"x": float(ref["x"]) + s * ux, "y": float(ref["y"]) + s * uy, "yaw": psi}
 
 
+#: a wall of the last scan, carried here by odometry, and one of this scan are the same wall when
+#: their yaws differ by at most this (deg) and their planes by at most this (m): odometry's error
+#: over one move is well inside both (2 % of a few metres, a degree or two of turn)
+REGISTER_MAX_DEG, REGISTER_MAX_M = 10.0, 0.35
+#: a wall this wide (m) or more anchors the frame (a box face may be seen from one scan only)
+REGISTER_MIN_WIDTH = 0.5
+
+
+def _wall_width(c: dict) -> float:
+    ext = c.get("extent")
+    if ext:
+        return float(ext["along"][1] - ext["along"][0])
+    return math.sqrt(12.0 * max(float(c.get("a", 0.0)), 0.0))
+
+
+def _is_wall(c: dict) -> bool:
+    lp = c.get("label_probs") or {}
+    p = float(lp.get("wall", 0.0)) if lp else (1.0 if c.get("label") == "wall" else 0.0)
+    return p > 0.5 and _wall_width(c) >= REGISTER_MIN_WIDTH
+
+
+def register_walls(previous: list[dict], components: list[dict]) -> dict | None:
+    r"""The odometry's error over the last move, read off the walls both scans saw.
+
+    ``previous``: the last scan's components carried into this frame by odometry (where the robot
+    believes it is); ``components``: this scan's.  Where the belief is off, a point the belief puts
+    at :math:`\hat p` is truly at :math:`p = R(\delta)\hat p + t`.  A wall carried as the line
+    :math:`\hat n \cdot \hat p = \hat c` (direction :math:`\hat\psi`) is then seen at yaw
+    :math:`\hat\psi + \delta`, on the line :math:`n \cdot p = \hat c + n \cdot t` with
+    :math:`n = R(\delta)\hat n`.  So each wall matched (:data:`REGISTER_MAX_DEG`,
+    :data:`REGISTER_MAX_M`; wall probability over a half and at least :data:`REGISTER_MIN_WIDTH`
+    wide in both scans) gives the turn error (its yaw difference; weighted by the narrower of its two
+    seen widths)
+    and one equation :math:`n \cdot t = c - \hat c` for the shift.  The shift is their least-squares
+    solution; along walls that are all parallel it is not observed, and is taken as zero (the
+    minimum-norm solution).  None where no wall matches.
+
+    Returns ``{"dyaw", "dx", "dy", "walls"}`` (rad, m, m, how many matched), for :func:`correct_goal`.
+    """
+    pairs = []
+    for q in previous or ():
+        if not _is_wall(q):
+            continue
+        yq = float(q["yaw"])
+        nq = np.array([-math.sin(yq), math.cos(yq)])
+        mq = np.asarray(q["mean"][:2], float)
+        best = None
+        for c in components or ():
+            if not _is_wall(c):
+                continue
+            dy = float(wrap_angle(2.0 * (float(c["yaw"]) - yq))) / 2.0  # axial: yaw is mod pi
+            off = float(nq @ (np.asarray(c["mean"][:2], float) - mq))
+            if abs(dy) > math.radians(REGISTER_MAX_DEG) or abs(off) > REGISTER_MAX_M:
+                continue
+            if best is None or abs(off) < abs(best[2]):
+                best = (c, dy, off)
+        if best is not None:
+            pairs.append((q, *best))
+    if not pairs:
+        return None
+    w = np.array([float(min(_wall_width(q), _wall_width(c))) for q, c, _, _ in pairs])
+    dyaw = float(np.sum(w * np.array([p[2] for p in pairs])) / np.sum(w))
+    R = np.array([[math.cos(dyaw), -math.sin(dyaw)], [math.sin(dyaw), math.cos(dyaw)]])
+    A, b = [], []
+    for (q, c, _, _), wi in zip(pairs, w, strict=True):
+        yq = float(q["yaw"])
+        nq = np.array([-math.sin(yq), math.cos(yq)])
+        n = R @ nq
+        A.append(math.sqrt(wi) * n)
+        b.append(math.sqrt(wi) * (float(n @ np.asarray(c["mean"][:2], float)) - float(nq @ np.asarray(q["mean"][:2], float))))
+    t = np.linalg.lstsq(np.array(A), np.array(b), rcond=0.1)[0]  # walls all parallel: no shift along them
+    return {"dyaw": dyaw, "dx": float(t[0]), "dy": float(t[1]), "walls": len(pairs)}
+
+
+def correct_goal(goal: dict, reg: dict | None) -> dict:
+    """``goal`` (carried by odometry) moved by :func:`register_walls`'s correction: where it truly is."""
+    if not reg:
+        return goal
+    d = float(reg["dyaw"])
+    x, y = float(goal["x"]), float(goal["y"])
+    return {**goal, "x": math.cos(d) * x - math.sin(d) * y + float(reg["dx"]),
+            "y": math.sin(d) * x + math.cos(d) * y + float(reg["dy"]), "yaw": wrap_angle(float(goal["yaw"]) + d)}
+
+
 class FaceViews:
     """What a docking loop remembers of the face it docks at, from one scan to the next.
 

@@ -157,8 +157,9 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     lowest line at the goal; a different face or no box there is no reason
     to leave the pose odometry says is the goal).  When the target is out of
     view already at the staging pose (a high sensor with a narrow field of view
-    over a low box), the goal of the last plan, carried by odometry, is
-    approached (``by_odometry`` in the step's record).
+    over a low box), the goal of the last plan, carried by odometry and corrected by the walls
+    both scans saw (:func:`bayesdock.dock.register_walls`, ``registration`` in the step's
+    record), is approached (``by_odometry`` in the step's record).
 
     Returns
     -------
@@ -170,7 +171,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         goal planned with instead), ``stop_reason``, final errors,
         ``summary`` (one line).
     """
-    from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach
+    from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach, correct_goal, register_walls
     from bayesdock.pipeline import fit_scan
     from bayesdock.scan import Scan, preprocess
 
@@ -238,6 +239,11 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             # at the staging pose the target is out of view (a low box passes under the lowest beam
             # of a high sensor): the goal the last scan gave, carried by odometry, still holds --
             # make the final approach to it
+            # -- corrected by the walls both scans saw (the odometry's error over the move)
+            reg = register_walls(previous, res["components"]) if use_previous else None
+            if reg is not None:
+                prev_goal = correct_goal(prev_goal, reg)
+                rec["registration"] = reg
             ap = approach(prev_goal, stage_distance=stage_distance, near_lateral=near_lateral)
             if ap["phase"] == "final":
                 cmd = ap["command"]

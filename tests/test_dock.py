@@ -460,3 +460,48 @@ def test_the_box_docked_at_is_the_likeliest_good_dock():
     p_most = plan([most])["p_goal_within"]
     assert 0.55 < 0.97 * p_most < 0.97  # the test's premise
     assert plan([most, weak])["object"] == 0
+
+
+def _wall(x, y, yaw, width=3.0, p_wall=0.95):
+    return {"family": "patch", "mean": [x, y, 0.0], "yaw": yaw % math.pi, "a": width**2 / 12, "b": 0.1,
+            "extent": {"along": [-width / 2, width / 2], "up": [-0.5, 0.5]},
+            "label_probs": {"wall": p_wall, "box": 1 - p_wall, "leg": 0.0, "error": 0.0}}
+
+
+def _moved(c, dyaw, t):
+    """``c`` as the scan sees it when the robot's belief is off by the turn ``dyaw`` and shift ``t``."""
+    R = np.array([[math.cos(dyaw), -math.sin(dyaw)], [math.sin(dyaw), math.cos(dyaw)]])
+    m = R @ np.asarray(c["mean"][:2]) + np.asarray(t)
+    return {**c, "mean": [float(m[0]), float(m[1]), c["mean"][2]], "yaw": (c["yaw"] + dyaw) % math.pi}
+
+
+def test_register_walls_recovers_the_odometrys_turn_and_shift():
+    """Two walls at right angles fix the turn and both shifts; one wall the turn and the shift
+    across it (none along it); a box face, a narrow surface or a wall too far off is not used."""
+    from bayesdock.dock import correct_goal, register_walls
+
+    dyaw, t = math.radians(3.0), (0.04, -0.06)
+    prev = [_wall(0.0, 4.0, 0.0), _wall(-2.5, 2.0, math.pi / 2), _wall(1.0, 1.5, 0.3, width=0.6, p_wall=0.1)]
+    now = [_moved(c, dyaw, t) for c in prev]
+    reg = register_walls(prev, now)
+    assert reg["walls"] == 2
+    assert reg["dyaw"] == pytest.approx(dyaw, abs=1e-9)
+    assert (reg["dx"], reg["dy"]) == pytest.approx(t, abs=1e-9)
+    # the goal the odometry carried, corrected, is where the scan would put it
+    g = {"x": 0.3, "y": 3.2, "yaw": 1.5}
+    seen = _moved({"mean": [g["x"], g["y"], 0.0], "yaw": g["yaw"]}, dyaw, t)
+    c = correct_goal(g, reg)
+    assert (c["x"], c["y"]) == pytest.approx(tuple(seen["mean"][:2]), abs=1e-9)
+    assert c["yaw"] == pytest.approx(g["yaw"] + dyaw, abs=1e-12)
+    # one wall: the turn, and the shift across it only
+    one = register_walls(prev[:1], now[:1])
+    R = np.array([[math.cos(dyaw), -math.sin(dyaw)], [math.sin(dyaw), math.cos(dyaw)]])
+    n = R @ np.array([0.0, 1.0])
+    assert one["dyaw"] == pytest.approx(dyaw, abs=1e-9)
+    assert one["dx"] * n[0] + one["dy"] * n[1] == pytest.approx(float(n @ np.asarray(t)), abs=1e-9)
+    assert abs(one["dx"] * n[1] - one["dy"] * n[0]) < 1e-9  # nothing along the wall
+    # nothing to go by: no wall matched (turned too far, or shifted too far), or no wall at all
+    assert register_walls(prev[:1], [_moved(prev[0], math.radians(15.0), t)]) is None
+    assert register_walls(prev[:1], [_moved(prev[0], 0.0, (0.0, 0.5))]) is None
+    assert register_walls(prev[2:], [_moved(prev[2], dyaw, t)]) is None
+    assert correct_goal(g, None) is g
