@@ -48,7 +48,8 @@ Objects (RESULT.json ``objects``): ``kind``, ``center`` (mean of its points),
 robot), ``width``, ``height``, ``n_points``, ``components`` and the line-fit
 scatter used by the docking planner's ``goal_sd`` (``sd_offset``,
 ``sd_yaw``, ``sd_along``; for patch faces ``sd_along`` is at least the
-azimuth columns' spacing along the face, ``column_spacing``, over sqrt(12)).
+centre's error from its two ends, each uniform over an azimuth column along the face,
+``column_spacing``, and moved by the range noise: sqrt(col^2 / 24 + EDGE_NOISE_M^2 / 4)).
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ import math
 
 import numpy as np
 
+from bayesdock.geometry import EDGE_NOISE_M
 from bayesdock.plane import wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
@@ -427,20 +429,22 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     face["bottom_seen"] = not any(g["bottom_cut"] for g in gs)
     # an edge is known to about one lattice cell; a box stands on the floor, so a seen top gives its height
     face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
-    # each end lies somewhere in the azimuth column past its last return: the columns' spacing along
-    # the face (one azimuth cell, stretched by the incidence) sets how well the centre is known; the
-    # line fit's spacing, read across interleaved rings, does not (dev 6000-6029: errors along the
-    # face 2-5 times its sd).  Two ends uniform over a column each give the centre col^2 / 24; the
-    # sd is col / sqrt(12), twice that variance, for what else moves an end (measured by hand on
-    # dev 6000-6029, where col / sqrt(24) left 5 of the 14 docks at a face with both ends seen more
-    # than 2 sd off along the face; benchmarks/domain_shift.py's "goal within 2 sd" checks the whole sd)
+    # each end lies somewhere in the azimuth column past its last return, uniformly, and the range
+    # noise moves its last return along the face too: the seen extent's error of
+    # :func:`bayesdock.geometry.edge_scale`, sd sqrt(col^2 / 6 + EDGE_NOISE_M^2) for the two ends,
+    # so each end's variance is col^2 / 12 + EDGE_NOISE_M^2 / 2 and the centre's, half their mean,
+    # col^2 / 24 + EDGE_NOISE_M^2 / 4 (col: one azimuth cell along the face, stretched by the
+    # incidence).  The line fit's spacing, read across interleaved rings, says nothing of the ends
+    # (dev 6000-6029: errors along the face 2-5 times that sd).  Without the range noise term,
+    # faces near the sensor, many columns wide, had their centre known to 3 mm and erred by 1 cm
+    # (decoy 6230-6259: 4 of 22 docks beyond 2 sd; benchmarks/domain_shift.py's "goal within 2 sd")
     c = np.asarray(face["center"][:2], float)
     r = float(np.linalg.norm(c))
     if r > 1e-6:
         cos_inc = abs(float(np.asarray(face["normal"][:2], float) @ (-c / r)))
         col = face["cell_along"] / max(cos_inc, 0.2)
         face["column_spacing"] = float(col)
-        face["sd_along"] = float(max(face.get("sd_along", 0.0), col / math.sqrt(12.0)))
+        face["sd_along"] = float(max(face.get("sd_along", 0.0), math.sqrt(col**2 / 24.0 + EDGE_NOISE_M**2 / 4.0)))
     if top["floor_z"] is not None:
         face["height_above_floor"] = float(hi - top["floor_z"])
     # where the edges can lie between the rings that hit the face and the next ones out (None:

@@ -512,3 +512,23 @@ def test_a_panel_with_no_side_past_its_seen_end_is_a_wall_and_a_face_with_one_is
     # one beam's worth says little either way
     p0, p1 = _p(g)["box"], _p(dict(g, side=[(0, 0, 1.0), None]))["box"]
     assert 0.5 * p0 < p1 < p0
+
+
+def test_a_faces_centre_errs_by_half_its_two_ends_errors():
+    """The centre of a seen extent (the middle of first and last return, each end moved by the
+    range noise along the face, sd EDGE_NOISE_M / sqrt 2 per end as edge_scale has it) errs by
+    sqrt(c^2 / 24 + EDGE_NOISE_M^2 / 4): the sd interpret gives a patch face's centre along it."""
+    from bayesdock.geometry import EDGE_NOISE_M
+
+    rng = np.random.default_rng(6)
+    c = 0.05
+    W = rng.uniform(0.3, 1.0, 200_000)
+    off = rng.uniform(0.0, c, W.size)
+    first = off + rng.normal(0.0, EDGE_NOISE_M / math.sqrt(2.0), W.size)
+    last = off + np.floor((W - off) / c) * c + rng.normal(0.0, EDGE_NOISE_M / math.sqrt(2.0), W.size)
+    err = 0.5 * (first - 0.5 * c + last + 0.5 * c) - 0.5 * W
+    assert np.mean(err) == pytest.approx(0.0, abs=2e-4)
+    assert np.std(err) == pytest.approx(math.sqrt(c**2 / 24.0 + EDGE_NOISE_M**2 / 4.0), rel=0.01)
+    # the extent from the same ends: edge_scale's sd
+    ext = (last + 0.5 * c) - (first - 0.5 * c) - W
+    assert np.std(ext) == pytest.approx(math.hypot(c / math.sqrt(6.0), EDGE_NOISE_M), rel=0.01)
