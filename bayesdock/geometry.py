@@ -592,7 +592,7 @@ def side_ratios(side) -> tuple[float, float]:
     B = max(float(B), float(s))
     box = _share_ratio(s, B, SIDE_MIN_FILL, 1.0) * _through_ratio(int(m), int(s))
     other = _share_ratio(s, B, 0.0, NO_SIDE_MAX_SHARE)
-    return box, other
+    return max(box, 1e-300), max(other, 1e-300)  # as the fill's and the through's: no class ruled out
 
 
 def _target_width_height(g: dict, w: float, h: float, s_w: float, s_h: float, p_whole: float,
@@ -844,7 +844,7 @@ SIDE_GRAZING_DEG = END_GRAZING_DEG
 
 def side_returns(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, thickness: float = 0.0,
                  depth: float = SIDE_DEPTH_M):
-    """Where a box's side would show past a face's seen end: ``(on_side, through)`` returns, or None.
+    """Where a box's side would show past a face's seen end: ``(on_side, through, beams)``, or None.
 
     A box's face ends at a convex corner, and its side runs back from there, away from the sensor,
     perpendicular to the face.  Where the sensor lies beyond that end (along the face), within
@@ -856,10 +856,13 @@ def side_returns(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, t
       perpendicular surface there);
     * ``through``: more than :data:`THROUGH_M` behind that -- the beam went on where a box's
       side would have stopped it (a wall panel's end, nothing behind it);
-    * returns nearer than the side say nothing (something in front, which the end's status reads).
+    * returns nearer than the side say nothing (something in front), and their beams never reached
+      it: ``beams``, the lattice's count of beams that would meet the side (its azimuth columns,
+      within the field of view, times the rings over the face's heights), leaves them out.
 
     None where the side faces away from the sensor, or meets the beams past that incidence (a face
-    seen from in front, or a side too oblique to be sure of a return).
+    seen from in front, or a side too oblique to be sure of a return), or lies outside the field
+    of view.
     """
     e = np.asarray(end, float)[:2]
     u = e - np.asarray(inner, float)[:2]
@@ -880,13 +883,22 @@ def side_returns(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, t
     az_step = float(view["azimuth_step"])
     if abs(sweep) <= 0.5 * az_step:
         return None  # the side spans no beam
-    da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * math.copysign(1.0, sweep)
-    wedge = (da > 0.25 * az_step) & (da <= abs(sweep))
+    sgn = math.copysign(1.0, sweep)
+    reach = abs(sweep)
+    if not view.get("full_turn", True):
+        # the wedge within the field of view: beams past its edge do not exist
+        lo, hi = float(view["azimuth_min"]), float(view["azimuth_max"])
+        room = wrap_angle(hi - ae) if sgn > 0 else wrap_angle(ae - lo)
+        reach = min(reach, max(room, 0.0))
+        if reach <= 0.5 * az_step:
+            return None
+    da = ((pol.phi - ae + math.pi) % (2 * math.pi) - math.pi) * sgn
+    wedge = (da > 0.25 * az_step) & (da <= reach)
     # the beams a side would meet: the wedge's azimuth columns times the rings over the face's
     # heights (``z_lo``, ``z_hi`` are its returns' span plus half a ring at each end)
     el_lo = max(math.atan2(z_lo, re), float(view["elevation_min"]) - 0.5 * float(view["elevation_step"]))
     el_hi = min(math.atan2(z_hi, re), float(view["elevation_max"]) + 0.5 * float(view["elevation_step"]))
-    beams = (abs(sweep) / az_step) * max((el_hi - el_lo) / float(view["elevation_step"]), 0.0)
+    beams = (reach / az_step) * max((el_hi - el_lo) / float(view["elevation_step"]), 0.0)
     if not np.any(wedge):
         return 0, 0, float(beams)
     phi, eps, rho = pol.phi[wedge], pol.eps[wedge], pol.rho[wedge]
@@ -898,7 +910,8 @@ def side_returns(end, inner, z_lo: float, z_hi: float, pol: Polar, view: dict, t
     tol = max(0.05, 1.5 * re * az_step) + 3.0 * float(thickness)
     on = meets & (np.abs(rho - rho_side) <= tol)
     thru = meets & (rho > rho_side + tol + THROUGH_M)
-    return int(on.sum()), int(thru.sum()), float(beams)
+    nearer = meets & (rho < rho_side - tol)  # stopped short of the side: those beams never reached it
+    return int(on.sum()), int(thru.sum()), float(max(beams - float(nearer.sum()), 0.0))
 
 
 def segment_end_status(e0, e1, z_lo: float, z_hi: float, pol: Polar, view: dict, owners=None) -> list[str]:

@@ -243,6 +243,7 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     if method != "em" and interpret and feedback_rounds:
         sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds, standoff, target, prefer_goal,
                                    previous, timings)
+        diag["em"].update(scores={str(k): v for k, v in sel.scores.items()}, best_k=sel.best_k)
     if method == "em":
         fit = sel.best
         comps = component_dicts(fit.comp)

@@ -464,7 +464,7 @@ def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
     """A face 0.6 m wide, 0.5 m tall, 3 m in front, seen from 2 m beyond its right end: a box's side runs
     back from that end and takes the beams just past it; past a wall panel's end they go on to the
     wall behind (or meet nothing).  Seen from in front, no side faces the beams."""
-    from bayesdock.geometry import side_returns
+    from bayesdock.geometry import side_ratios, side_returns
 
     front = (-2.6, 3.0, -2.0, 3.0, -0.5, 0.0)
     side = (-2.0, 3.0, -2.0, 3.6, -0.5, 0.0)
@@ -481,6 +481,17 @@ def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
     assert side_returns(end, inner, z_lo, z_hi, alone, VIEW, 0.01)[:2] == (0, 0)
     # the face's other end: the side there faces away from the sensor
     assert side_returns(np.array([-2.6, 3.0]), np.array([-2.55, 3.0]), z_lo, z_hi, box, VIEW, 0.01) is None
+    # something nearer in the wedge: its beams never reached the side, and do not count as missed
+    post = (-1.45, 2.05, -1.35, 2.05, -1.0, 1.0)
+    s2, m2, B3 = side_returns(end, inner, z_lo, z_hi, polar(_cast([front, side, back_wall, post], VIEW)), VIEW, 0.01)
+    rb, ro = side_ratios((s2, m2, B3))
+    assert B3 < B and rb > 100.0 * ro  # still a box's side, not a panel's missing one
+    # the field of view ends just past the end: only the beams within it count, none past it
+    a_end, a_back = math.atan2(3.0, -2.0), math.atan2(3.2, -2.0)  # the wedge's 0.2 m, to lower azimuths
+    fov = dict(VIEW, full_turn=False, azimuth_min=a_end + 0.5 * (a_back - a_end), azimuth_max=math.radians(170.0))
+    s3, m3, B4 = side_returns(end, inner, z_lo, z_hi, box, fov, 0.01)
+    rb, ro = side_ratios((s3, m3, B4))
+    assert B4 < B and rb > 100.0 * ro
     # a face seen from in front (past its end the side would meet the beams beyond 60 deg): not looked for
     ahead = (-0.3, 3.0, 0.3, 3.0, -0.5, 0.0)
     X = polar(_cast([ahead, (0.3, 3.0, 0.3, 3.6, -0.5, 0.0)], VIEW))
