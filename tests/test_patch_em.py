@@ -130,3 +130,13 @@ def test_the_resolution_ladder_on_a_small_case():
     assert ns[1] > 3 * ns[0]
     assert ks_patch == [2, 2]
     assert ks_gauss[1] > ks_gauss[0]
+
+
+def test_select_k_keeps_to_the_k_range_it_was_given(box_wall):
+    """A k_range without K - 1 (here one K) is searched as given: the merge starts only go down
+    into K that the range holds (they went to K - 1 and failed there with a KeyError)."""
+    prob, _ = box_wall
+    sel = select_k(prob, [2], n_init=1, n_random=0)
+    assert set(sel.fits) == {2} and sel.best_k == 2
+    two = select_k(prob, [2, 3], n_init=1, n_random=0)
+    assert set(two.fits) == {2, 3}

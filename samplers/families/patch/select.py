@@ -411,12 +411,13 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
             progress(k, s)
         if since >= PATIENCE:
             break
-    # merge starts, from the largest K down: a cut surface made one
+    # merge starts, from the largest K down: a cut surface made one (into the K asked for only)
     for k in sorted(fits, reverse=True):
-        if k - 1 < 1:
+        if k - 1 not in ks:
             continue
         consider(k - 1, [(c, g, lab, False) for c, g, lab in _merge_starts(fits[k])])
-        scores[k - 1] = fits[k - 1].bic()
+        if k - 1 in fits:
+            scores[k - 1] = fits[k - 1].bic()
     best_k = min(scores, key=scores.get)
     return PatchSelection(fits=fits, best_k=int(best_k), scores=scores, problem=prob,
                           seconds=time.perf_counter() - t0, log=log)
