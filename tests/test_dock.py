@@ -468,7 +468,7 @@ def _wall(x, y, yaw, width=3.0, p_wall=0.95):
             "label_probs": {"wall": p_wall, "box": 1 - p_wall, "leg": 0.0, "error": 0.0}}
 
 
-def _moved(c, dyaw, t):
+def _seen_off_by(c, dyaw, t):
     """``c`` as the scan sees it when the robot's belief is off by the turn ``dyaw`` and shift ``t``."""
     R = np.array([[math.cos(dyaw), -math.sin(dyaw)], [math.sin(dyaw), math.cos(dyaw)]])
     m = R @ np.asarray(c["mean"][:2]) + np.asarray(t)
@@ -482,14 +482,14 @@ def test_register_walls_recovers_the_odometrys_turn_and_shift():
 
     dyaw, t = math.radians(3.0), (0.04, -0.06)
     prev = [_wall(0.0, 4.0, 0.0), _wall(-2.5, 2.0, math.pi / 2), _wall(1.0, 1.5, 0.3, width=0.6, p_wall=0.1)]
-    now = [_moved(c, dyaw, t) for c in prev]
+    now = [_seen_off_by(c, dyaw, t) for c in prev]
     reg = register_walls(prev, now)
     assert reg["walls"] == 2
     assert reg["dyaw"] == pytest.approx(dyaw, abs=1e-9)
     assert (reg["dx"], reg["dy"]) == pytest.approx(t, abs=1e-9)
     # the goal the odometry carried, corrected, is where the scan would put it
     g = {"x": 0.3, "y": 3.2, "yaw": 1.5}
-    seen = _moved({"mean": [g["x"], g["y"], 0.0], "yaw": g["yaw"]}, dyaw, t)
+    seen = _seen_off_by({"mean": [g["x"], g["y"], 0.0], "yaw": g["yaw"]}, dyaw, t)
     c = correct_goal(g, reg)
     assert (c["x"], c["y"]) == pytest.approx(tuple(seen["mean"][:2]), abs=1e-9)
     assert c["yaw"] == pytest.approx(g["yaw"] + dyaw, abs=1e-12)
@@ -501,7 +501,7 @@ def test_register_walls_recovers_the_odometrys_turn_and_shift():
     assert one["dx"] * n[0] + one["dy"] * n[1] == pytest.approx(float(n @ np.asarray(t)), abs=1e-9)
     assert abs(one["dx"] * n[1] - one["dy"] * n[0]) < 1e-9  # nothing along the wall
     # nothing to go by: no wall matched (turned too far, or shifted too far), or no wall at all
-    assert register_walls(prev[:1], [_moved(prev[0], math.radians(15.0), t)]) is None
-    assert register_walls(prev[:1], [_moved(prev[0], 0.0, (0.0, 0.5))]) is None
-    assert register_walls(prev[2:], [_moved(prev[2], dyaw, t)]) is None
+    assert register_walls(prev[:1], [_seen_off_by(prev[0], math.radians(15.0), t)]) is None
+    assert register_walls(prev[:1], [_seen_off_by(prev[0], 0.0, (0.0, 0.5))]) is None
+    assert register_walls(prev[2:], [_seen_off_by(prev[2], dyaw, t)]) is None
     assert correct_goal(g, None) is g
