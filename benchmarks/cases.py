@@ -22,8 +22,8 @@ __all__ = ["METHODS", "LABELS", "case_seed", "run_case", "strip_timing"]
 #: method keys in page order
 METHODS = ("em", "rjmcmc", "sklearn_gmm", "sklearn_dpgmm", "ransac")
 LABELS = {
-    "em": "bayesdock MAP-EM + fBIC (ours)",
-    "rjmcmc": "bayesdock RJMCMC (ours)",
+    "em": "bayesdock MAP-EM + fBIC, the paper's Gaussian family (ours)",
+    "rjmcmc": "bayesdock RJMCMC, the paper's Gaussian family (ours)",
     "sklearn_gmm": "scikit-learn GMM (full) + BIC",
     "sklearn_dpgmm": "scikit-learn Dirichlet-process GMM",
     "ransac": "RANSAC multi-plane (pyransac3d)",

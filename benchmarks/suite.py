@@ -348,6 +348,10 @@ def _machine() -> dict:
 
 
 NOTES = [
+    "Our methods here fit the paper's Gaussian plane family (fit_scan(family=\"gaussian\")), the family the "
+    "peers are compared with; bayesdock fit and demo default to the sensor-space patch family, whose "
+    "figures are in the domain-shift card below (benchmarks/domain_shift.py) and in benchmarks/surface_count.py. "
+    "The closed loops run the default (patch) family.",
     "Plain RANSAC has no vertical-plane constraint: it also returns floor-like and slanted planes; a plane "
     "whose normal is more than 10° from horizontal gets no yaw and cannot match a face.",
     "A Gaussian component of the scikit-learn mixtures is read as a plane through its mean with the normal "
