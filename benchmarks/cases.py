@@ -20,10 +20,14 @@ import numpy as np
 __all__ = ["METHODS", "LABELS", "case_seed", "run_case", "strip_timing"]
 
 #: method keys in page order
-METHODS = ("em", "rjmcmc", "sklearn_gmm", "sklearn_dpgmm", "ransac")
+METHODS = ("em", "rjmcmc", "em-patch", "rjmcmc-patch", "sklearn_gmm", "sklearn_dpgmm", "ransac")
+#: our methods: ``em`` / ``rjmcmc`` fit the paper's Gaussian family, ``-patch`` the sensor-space patch family
+OURS = ("em", "rjmcmc", "em-patch", "rjmcmc-patch")
 LABELS = {
     "em": "bayesdock MAP-EM + fBIC, the paper's Gaussian family (ours)",
     "rjmcmc": "bayesdock RJMCMC, the paper's Gaussian family (ours)",
+    "em-patch": "bayesdock MAP-EM + BIC, sensor-space patch family (ours; bayesdock fit's default)",
+    "rjmcmc-patch": "bayesdock RJMCMC, sensor-space patch family (ours; bayesdock fit's default)",
     "sklearn_gmm": "scikit-learn GMM (full) + BIC",
     "sklearn_dpgmm": "scikit-learn Dirichlet-process GMM",
     "ransac": "RANSAC multi-plane (pyransac3d)",
@@ -54,6 +58,19 @@ def _warm(method: str) -> None:
         from bayesdock.em import fit_em
 
         fit_em(X, 2, n_init=1, max_iter=5, warn=False)
+    if method in ("em-patch", "rjmcmc-patch", "loop"):
+        from bayesdock.pipeline import fit_scan
+
+        try:
+            fit_scan(X, method="em", family="patch", k_range=[1, 2], interpret=False)
+        except Exception:  # noqa: BLE001 - the case itself reports what is wrong
+            pass
+    if method == "rjmcmc-patch":
+        try:
+            _rj_call(lambda: __import__("samplers.rjmcmc", fromlist=["x"]).sample_patches(
+                X, chains=1, sweeps=3, seed=0, progress=False))
+        except Exception:  # noqa: BLE001
+            pass
     if method == "rjmcmc":
         try:
             _rj_call(lambda: __import__("samplers.rjmcmc", fromlist=["x"]).sample_planes(
@@ -122,6 +139,8 @@ def _run_ours(method, points, seed, st):
         except InputError:
             raise
         except Exception as e:  # noqa: BLE001 - a later stage (classifier, objects, dock) broke
+            if family != "gaussian":
+                raise  # the fallback below is the Gaussian EM's planes; the case reports the failure
             return _em_only(points, seed, st, e)
     t = res["diagnostics"].get("timings", {})
     extra.update({k: float(v) for k, v in t.items()})
@@ -141,8 +160,8 @@ def _scene_case(case):
     X = np.ascontiguousarray(sc.points, dtype=np.float64)
     out = {"n_points": int(X.shape[0])}
     objects = None
-    if method in ("em", "rjmcmc"):
-        if method == "rjmcmc":
+    if method in OURS:
+        if method.startswith("rjmcmc"):
             try:
                 import samplers.rjmcmc  # noqa: F401
             except (ImportError, NotImplementedError) as e:

@@ -6,7 +6,9 @@ Methods (``--methods``, default all):
   ``select_k`` then the classifier / objects / dock stages);
 * ``rjmcmc`` - bayesdock reversible-jump MCMC (``fit_scan(method="rjmcmc")``);
   marked ``unavailable`` (with the reason) when the sampler cannot be imported
-  or raises NotImplementedError;
+  or raises NotImplementedError; ``em`` and ``rjmcmc`` fit the paper's Gaussian family;
+* ``em-patch``, ``rjmcmc-patch`` - the same with the sensor-space patch family
+  (``family="patch"``, ``bayesdock fit``'s default);
 * ``sklearn_gmm`` - scikit-learn GaussianMixture (full covariances), K by BIC;
 * ``sklearn_dpgmm`` - scikit-learn BayesianGaussianMixture (Dirichlet process,
   n_components = the largest K; k = components with weight > 0.01);
@@ -89,7 +91,8 @@ def settings_for(args) -> dict:
 def make_cases(scene_seeds, methods, loops, st) -> list[dict]:
     """All cases, the slow kinds first (better packing over the workers)."""
     out = []
-    order = {"loop": 0, "rjmcmc": 1, "em": 2, "sklearn_gmm": 3, "sklearn_dpgmm": 4, "ransac": 5}
+    order = {"loop": 0, "rjmcmc-patch": 1, "rjmcmc": 2, "em-patch": 3, "em": 4, "sklearn_gmm": 5, "sklearn_dpgmm": 6,
+             "ransac": 7}
     for s in scene_seeds[:loops]:
         out.append({"kind": "loop", "scene": int(s), "method": "em-closed-loop",
                     "seed": _cases.case_seed(s, "em-closed-loop"), "settings": st})
@@ -263,6 +266,12 @@ def _prior_k_max() -> int:
     return int(PlanePriors().k_max)
 
 
+def _patch_k_max() -> int:
+    from bayesdock.priors import PatchPriors
+
+    return int(PatchPriors().k_max)
+
+
 def summarise_methods(records, methods, k_max: int | None = None) -> dict:
     """Per method: status (ok / partial / unavailable / failed), reason and the pooled summary."""
     out = {}
@@ -287,7 +296,8 @@ def summarise_methods(records, methods, k_max: int | None = None) -> dict:
             reason = (f"{len(fb)} of {len(rs)} scenes: the pipeline after EM failed "
                       f"({fb[0]['extra']['pipeline_error']}); their EM planes are scored, without objects")
         summ = pooled_summary(rs)
-        limit = {"em": k_max, "sklearn_gmm": k_max, "sklearn_dpgmm": k_max, "rjmcmc": _prior_k_max()}.get(m)
+        limit = {"em": k_max, "sklearn_gmm": k_max, "sklearn_dpgmm": k_max, "rjmcmc": _prior_k_max(),
+                 "em-patch": k_max, "rjmcmc-patch": _patch_k_max()}.get(m)
         if limit is not None and summ.get("k_values"):
             summ["k_limit"] = int(limit)
             summ["k_at_limit"] = sum(1 for k in summ["k_values"] if k >= limit)
@@ -348,10 +358,10 @@ def _machine() -> dict:
 
 
 NOTES = [
-    "Our methods here fit the paper's Gaussian plane family (fit_scan(family=\"gaussian\")), the family the "
-    "peers are compared with; bayesdock fit and demo default to the sensor-space patch family, whose "
-    "figures are in the domain-shift card below (benchmarks/domain_shift.py) and in benchmarks/surface_count.py. "
-    "The closed loops run the default (patch) family.",
+    "em and rjmcmc fit the paper's Gaussian plane family (fit_scan(family=\"gaussian\")); em-patch and "
+    "rjmcmc-patch the sensor-space patch family that bayesdock fit and demo default to (where this run has "
+    "them: --methods); the domain-shift card below is the patch family's (benchmarks/domain_shift.py), and "
+    "so are the closed loops.",
     "Plain RANSAC has no vertical-plane constraint: it also returns floor-like and slanted planes; a plane "
     "whose normal is more than 10° from horizontal gets no yaw and cannot match a face.",
     "A Gaussian component of the scikit-learn mixtures is read as a plane through its mean with the normal "

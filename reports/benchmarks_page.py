@@ -24,11 +24,14 @@ __all__ = ["build_benchmarks_page"]
 METHOD_COLOURS = {
     "em": "#1f5fbf",
     "rjmcmc": "#c8102e",
+    "em-patch": "#5f9be8",
+    "rjmcmc-patch": "#f0646e",
     "sklearn_gmm": "#e0a00b",
     "sklearn_dpgmm": "#23913b",
     "ransac": "#7a4fb0",
 }
-SHORT = {"em": "EM (ours)", "rjmcmc": "RJMCMC (ours)", "sklearn_gmm": "sk GMM+BIC",
+SHORT = {"em": "EM (ours)", "rjmcmc": "RJMCMC (ours)", "em-patch": "EM patch (ours)",
+         "rjmcmc-patch": "RJMCMC patch (ours)", "sklearn_gmm": "sk GMM+BIC",
          "sklearn_dpgmm": "sk DP-GMM", "ransac": "RANSAC"}
 
 

@@ -17,7 +17,7 @@ from benchmarks import metrics, suite  # noqa: E402
 from benchmarks.cases import strip_timing  # noqa: E402
 from sim import simulate  # noqa: E402
 
-TINY = ["--scenes", "2", "--methods", "em,sklearn_gmm,ransac", "--loops", "0", "--k-max", "3", "--n-init", "1",
+TINY = ["--scenes", "2", "--methods", "em,em-patch,sklearn_gmm,ransac", "--loops", "0", "--k-max", "3", "--n-init", "1",
         "--rg-sweeps", "2000", "--speed-sweeps", "0", "--no-progress"]
 
 
@@ -134,14 +134,16 @@ def test_tiny_suite_run_writes_json_and_page(tmp_path):
     for k in suite.REQUIRED_KEYS:
         assert k in doc, k
     assert doc["schema"] == suite.SCHEMA and doc["scenes"] == [7000, 7001]
-    assert set(doc["methods"]) == {"em", "sklearn_gmm", "ransac"}
+    assert set(doc["methods"]) == {"em", "em-patch", "sklearn_gmm", "ransac"}
     for m, d in doc["methods"].items():
         assert d["status"] == "ok", (m, d["reason"])
         s = d["summary"]
         assert s["n_ok"] == 2 and 0 <= s["face_f1"] <= 1 and len(s["seconds_values"]) == 2
         assert all(1 <= k for k in s["k_values"])
     assert doc["methods"]["em"]["summary"]["k_median"] <= 3
-    assert len(doc["cases"]) == 6
+    assert doc["methods"]["em-patch"]["summary"]["k_limit"] == 3  # the patch family, bayesdock fit's default
+    assert "patch family" in doc["methods"]["em-patch"]["label"]
+    assert len(doc["cases"]) == 8
     assert doc["rg1997"]["rows"] and 0 <= doc["rg1997"]["tv_to_table1"] <= 1
     assert doc["em_speed"]["rows"]
     _check_page(hp.read_text(encoding="utf-8"))
