@@ -140,3 +140,17 @@ def test_select_k_keeps_to_the_k_range_it_was_given(box_wall):
     assert set(sel.fits) == {2} and sel.best_k == 2
     two = select_k(prob, [2, 3], n_init=1, n_random=0)
     assert set(two.fits) == {2, 3}
+
+
+def test_select_k_skips_a_k_that_no_start_reaches(box_wall, monkeypatch):
+    """Where the Gaussian search stopped below a K and nothing at K - 1 grows, that K has no start:
+    it is skipped, not scored (a closed loop's scan raised KeyError: 7 there)."""
+    import samplers.families.patch.select as S
+
+    prob, _ = box_wall
+    real = S._gaussian_fits
+    monkeypatch.setattr(S, "_gaussian_fits", lambda X, ks, rng, n: {k: f for k, f in real(X, ks, rng, n).items() if k <= 2})
+    monkeypatch.setattr(S, "_grow_starts", lambda fit, prob: [])
+    sel = S.select_k(prob, range(1, 5), n_init=1, n_random=0)
+    assert set(sel.fits) == {1, 2} and sel.best_k in (1, 2)
+    assert [e["k"] for e in sel.log if e.get("skipped")] == [3, 4]

@@ -401,6 +401,12 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
         if extra_start is not None and extra_start[0].shape[0] == k:
             starts.append((extra_start[0], extra_start[1], "the previous scan's patches", False))
         consider(k, starts)
+        if k not in fits:
+            # no start reaches this K (the Gaussian search stopped below it and nothing at K - 1
+            # grows): a closed loop's scan hit it at K = 7 (KeyError); a later K may still have the
+            # previous scan's start
+            log.append({"k": k, "start": None, "skipped": "no start"})
+            continue
         s = fits[k].bic()
         scores[k] = s
         if s < best_s - 1e-9:
