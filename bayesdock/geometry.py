@@ -502,6 +502,13 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
 EDGE_NOISE_M = 0.02
 
 
+def extent_sd(cell: float) -> float:
+    """The sd (m) of a seen extent's error on a lattice of ``cell`` (m): two ends, each uniform over
+    half a cell either side, and the range noise (:data:`EDGE_NOISE_M`): sqrt(c^2 / 6 + sigma^2).
+    The extent's centre errs by half of it (:mod:`bayesdock.interpret`'s ``sd_along``)."""
+    return math.sqrt(float(cell) ** 2 / 6.0 + EDGE_NOISE_M**2)
+
+
 def edge_scale(cell: float) -> float:
     r"""The logistic scale (m) of a class's edge on a seen extent measured on a lattice of ``cell`` (m).
 
@@ -519,8 +526,7 @@ def edge_scale(cell: float) -> float:
     (The edges were one cell plus 2 cm wide before, about four times the error's sd: a 0.26 m box
     face, five columns at 3 m, read as likelier a 0.1 m leg than a box, decoy 6259.)
     """
-    c = max(float(cell), 0.01)
-    return math.sqrt(3.0) / math.pi * math.sqrt(c * c / 6.0 + EDGE_NOISE_M**2)
+    return math.sqrt(3.0) / math.pi * extent_sd(max(float(cell), 0.01))
 
 
 def _sig(x):

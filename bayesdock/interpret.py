@@ -58,7 +58,7 @@ import math
 
 import numpy as np
 
-from bayesdock.geometry import EDGE_NOISE_M
+from bayesdock.geometry import extent_sd
 from bayesdock.plane import wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
@@ -431,7 +431,7 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
     face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
     # each end lies somewhere in the azimuth column past its last return, uniformly, and the range
     # noise moves its last return along the face too: the seen extent's error of
-    # :func:`bayesdock.geometry.edge_scale`, sd sqrt(col^2 / 6 + EDGE_NOISE_M^2) for the two ends,
+    # :func:`bayesdock.geometry.extent_sd`, sqrt(col^2 / 6 + EDGE_NOISE_M^2) for the two ends,
     # so each end's variance is col^2 / 12 + EDGE_NOISE_M^2 / 2 and the centre's, half their mean,
     # col^2 / 24 + EDGE_NOISE_M^2 / 4 (col: one azimuth cell along the face, stretched by the
     # incidence).  The line fit's spacing, read across interleaved rings, says nothing of the ends
@@ -444,7 +444,7 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
         cos_inc = abs(float(np.asarray(face["normal"][:2], float) @ (-c / r)))
         col = face["cell_along"] / max(cos_inc, 0.2)
         face["column_spacing"] = float(col)
-        face["sd_along"] = float(max(face.get("sd_along", 0.0), math.sqrt(col**2 / 24.0 + EDGE_NOISE_M**2 / 4.0)))
+        face["sd_along"] = float(max(face.get("sd_along", 0.0), 0.5 * extent_sd(col)))
     if top["floor_z"] is not None:
         face["height_above_floor"] = float(hi - top["floor_z"])
     # where the edges can lie between the rings that hit the face and the next ones out (None:
