@@ -237,13 +237,13 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
         diag["previous_components"] = len(previous)
     sel = select_k(prob, k_range, seed=rng, extra_start=prev)
     timings["em_seconds"] = time.perf_counter() - t
-    diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
-                  "best_k": sel.best_k, "family": "patch"}
     posterior = None
     if method != "em" and interpret and feedback_rounds:
         sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds, standoff, target, prefer_goal,
                                    previous, timings)
-        diag["em"].update(scores={str(k): v for k, v in sel.scores.items()}, best_k=sel.best_k)
+    # the selection the result (EM) or the chains (RJMCMC) start from
+    diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
+                  "best_k": sel.best_k, "family": "patch"}
     if method == "em":
         fit = sel.best
         comps = component_dicts(fit.comp)
