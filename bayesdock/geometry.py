@@ -841,8 +841,20 @@ def _hidden_past_empty_beams(da, pol: Polar, el_lo: float, el_hi: float, re: flo
 SIDE_MIN_FILL = SURFACE_MIN_FILL
 NO_SIDE_MAX_SHARE = 0.2
 #: a box's side, where its front face ends at a seen end, reaches back at least this far (m): the
-#: box class's smallest side (:data:`bayesdock.target.BOX_SIDES`)
+#: box class's smallest side (:data:`bayesdock.target.BOX_SIDES`; a target size may lower it,
+#: :func:`side_depth`)
 SIDE_DEPTH_M = BOX_SIDES[0]
+#: the least depth a side is looked for over (m): a few azimuth cells at docking range
+SIDE_MIN_DEPTH_M = 0.05
+
+
+def side_depth(box_sides=None) -> float:
+    """How far back (m) a box's side is sure to reach: the box class's smallest side (``box_sides``,
+    default :data:`bayesdock.target.BOX_SIDES`; a target 0.12 m deep lowers it), at least
+    :data:`SIDE_MIN_DEPTH_M`.  Looked for any deeper, a shallow target's side would read as beams
+    gone through it."""
+    lo = BOX_SIDES[0] if box_sides is None else float(box_sides[0])
+    return max(min(lo, SIDE_DEPTH_M), SIDE_MIN_DEPTH_M)
 #: a side is looked for only where the beams meet it within this horizontal incidence (deg), as
 #: an end is judged seen (:data:`END_GRAZING_DEG`)
 SIDE_GRAZING_DEG = END_GRAZING_DEG
@@ -944,13 +956,16 @@ def _coplanar(a: dict, b: dict) -> bool:
     return abs(off) <= CONTINUE_M
 
 
-def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None) -> list[dict]:
+def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None,
+               box_sides=None) -> list[dict]:
     """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk).
 
     Each component's geometry also says whether both its ends were seen (``ends_seen``,
     :func:`end_status`; None where it holds fewer than 3 returns), with the coplanar
-    neighbours' returns as the ones that continue it.
+    neighbours' returns as the ones that continue it, and past each seen end what a box's side
+    would show there (``side``, :func:`side_returns` over :func:`side_depth` of ``box_sides``).
     """
+    depth = side_depth(box_sides)
     X = np.asarray(points, float)
     view = sensor_view(diagnostics)
     floor = floor_estimate(X, diagnostics)
@@ -979,8 +994,8 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
         # where a box's side would show past each seen end (None: not looked for)
         u = (e1 - e0) / float(np.linalg.norm(e1 - e0))
         inset = min(0.05, 0.25 * float(np.linalg.norm(e1 - e0)))
-        g["side"] = [side_returns(e, e + sgn * inset * u, g["z_bottom"], g["z_top"], pol, view, g["thickness"])
-                     if stt == "seen" else None
+        g["side"] = [side_returns(e, e + sgn * inset * u, g["z_bottom"], g["z_top"], pol, view, g["thickness"],
+                                  depth) if stt == "seen" else None
                      for e, sgn, stt in ((e0, 1.0, st[0]), (e1, -1.0, st[1]))]
     return gs
 
@@ -990,7 +1005,7 @@ def classify_geometric(points, components: list[dict], labels, diagnostics=None,
     """Class probabilities (K, 4) of components from their geometry (``geoms``: :func:`geometries`, if made;
     ``box_target``: :func:`geometric_probs`'s ``target``)."""
     if geoms is None:
-        geoms = geometries(points, components, labels, diagnostics)
+        geoms = geometries(points, components, labels, diagnostics, box_sides=box_sides)
     out = np.zeros((len(components), len(LABELS)))
     for j, g in enumerate(geoms):
         out[j] = geometric_probs(g, box_sides or BOX_SIDES, box_target)

@@ -559,13 +559,14 @@ def _probs_matrix(components):
     return P
 
 
-def _geometries(X, comps, lab, diag, pol=None):
-    """Per component geometry (patches only; None for the Gaussian family)."""
+def _geometries(X, comps, lab, diag, pol=None, box_sides=None):
+    """Per component geometry (patches only; None for the Gaussian family; ``box_sides``: the box
+    class's, :func:`bayesdock.geometry.side_depth`)."""
     if not comps or not any(c.get("family") == "patch" for c in comps):
         return None
     from bayesdock.geometry import geometries
 
-    return geometries(X, comps, lab, diag, pol)
+    return geometries(X, comps, lab, diag, pol, box_sides)
 
 
 def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previous=None, labels=None,
@@ -590,7 +591,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     max_box_face = box_sides[1] + FACE_SLACK
     lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag) if labels is None else labels
     pol = polar(X)
-    gv = geoms if geoms is not None else _geometries(X, comps, lab, diag, pol)
+    gv = geoms if geoms is not None else _geometries(X, comps, lab, diag, pol, box_sides)
     objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv, max_box_face)
     if gv:
         view = sensor_view(diag)
@@ -604,7 +605,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
         model_faces = [[] for _ in objs]
         for w, mcomps, mjunk in models:
             labm = assign_points(X, mcomps, mjunk, diag)
-            gm = _geometries(X, mcomps, labm, diag, pol)
+            gm = _geometries(X, mcomps, labm, diag, pol, box_sides)
             Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
                                         previous=previous, geoms=gm, box_target=box_target)
             om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)

@@ -498,6 +498,31 @@ def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
     assert side_returns(np.array([0.3, 3.0]), np.array([0.25, 3.0]), z_lo, z_hi, X, VIEW, 0.01) is None
 
 
+def test_a_shallow_targets_side_is_looked_for_only_as_deep_as_the_target_allows():
+    """A target 0.12 m deep: past its face's seen end the side ends after 0.12 m, and the beams past
+    that go on to the wall behind.  Looked for over the generic 0.2 m, the side reads as partly gone
+    through (evidence against a box); over the target's depth it is a side."""
+    from bayesdock.geometry import SIDE_DEPTH_M, SIDE_MIN_DEPTH_M, side_depth, side_ratios, side_returns
+    from bayesdock.target import Target
+
+    front = (-2.6, 3.0, -2.0, 3.0, -0.5, 0.0)
+    side = (-2.0, 3.0, -2.0, 3.12, -0.5, 0.0)
+    back_wall = (-6.0, 5.0, 4.0, 5.0, -1.0, 1.5)
+    end, inner = np.array([-2.0, 3.0]), np.array([-2.05, 3.0])
+    pol = polar(_cast([front, side, back_wall], VIEW))
+    sides = Target(size=(0.6, 0.12, 0.5)).box_sides
+    assert side_depth() == SIDE_DEPTH_M and side_depth(sides) == SIDE_MIN_DEPTH_M
+    assert side_depth((0.15, 1.2)) == pytest.approx(0.15)
+    generic = side_returns(end, inner, -0.55, 0.05, pol, VIEW, 0.01)
+    shallow = side_returns(end, inner, -0.55, 0.05, pol, VIEW, 0.01, side_depth(sides))
+    assert generic[1] > 0.2 * (generic[0] + generic[1])  # beams past the 0.12 m went through
+    rb_generic = side_ratios(generic)[0]
+    assert rb_generic < 1.0  # against a box (next to a clustering error's reading)
+    assert shallow[1] == 0 and shallow[0] >= 0.7 * shallow[2]
+    rb, ro = side_ratios(shallow)
+    assert rb > 1.0 and rb > 5.0 * rb_generic and rb > 10.0 * ro
+
+
 def test_the_side_share_ratio_is_the_ratio_of_the_two_binomial_marginals():
     from scipy.integrate import quad
     from scipy.stats import binom
