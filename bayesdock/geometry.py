@@ -425,16 +425,21 @@ def edge_intervals(P: np.ndarray, mu, yaw: float, pol: "Polar", view: dict, thic
 
 
 def _trimmed_range(v: np.ndarray, cell: float):
-    """(lo, hi) of values ``v`` without up to two stray ones at either end (cut off by a gap > 4 cells)."""
+    """(lo, hi) of values ``v`` without up to two stray ones at either end: one or two cut off from the
+    rest by a gap > 4 cells (two strays may lie together: a leg's returns and two of a box behind it,
+    shifted 6022), leaving at least four values."""
     v = np.sort(np.asarray(v, float))
     n = v.size
     lo, hi = 0, n - 1
     gap = max(GAP_CELLS * cell, 0.05)
-    for _ in range(2):
-        if hi - lo >= 4 and v[lo + 1] - v[lo] > gap:
-            lo += 1
-        if hi - lo >= 4 and v[hi] - v[hi - 1] > gap:
-            hi -= 1
+    for k in (2, 1):  # the pair first: the gap that cuts off two strays lies behind the second
+        if hi - lo - k >= 3 and v[lo + k] - v[lo + k - 1] > gap:
+            lo += k
+            break
+    for k in (2, 1):
+        if hi - lo - k >= 3 and v[hi - k + 1] - v[hi - k] > gap:
+            hi -= k
+            break
     return float(v[lo]), float(v[hi])
 
 

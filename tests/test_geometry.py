@@ -93,6 +93,10 @@ def test_component_geometry_reads_top_and_bottom():
     wide = dict(comp, extent={"along": [-0.26, 0.95], "up": [-0.25, 0.25]})
     assert component_geometry(wide, stray, VIEW, -0.5, stray)["width"] == pytest.approx(
         P[:, 0].max() + c / 2 - max(-0.26, P[:, 0].min() - c / 2))
+    # nor do two together (shifted 6022: a leg's 9 returns and 2 of a box behind, read as a 1.28 m wall)
+    pair = np.vstack([P, [[0.9, 3.0, -0.3], [0.91, 3.0, -0.25]]])
+    assert component_geometry(wide, pair, VIEW, -0.5, pair)["width"] == pytest.approx(
+        P[:, 0].max() + c / 2 - max(-0.26, P[:, 0].min() - c / 2))
     tall = dict(comp, mean=[0.0, 3.0, 0.4], extent={"along": [-0.26, 0.26], "up": [-0.9, 0.4]})
     Pt = _ring(np.arange(85.0, 95.0, 0.5), r=3.0, z=np.arange(-0.48, 0.8, 0.1))  # up to the top ring's reach
     assert not component_geometry(tall, Pt, VIEW, -0.5, Pt)["top_seen"]  # 0.8 m above the sensor at 3 m
