@@ -376,11 +376,20 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                 ufl.union(a, b)
     for grp in ufl.groups(legs):
         P = np.vstack([pts[j] for j in grp])
+        # the leg where most of its returns are: a stray return or two that its component took in
+        # (shifted 6022: 2 of a box 1.2 m off) move neither its centre nor its diameter
         xy = P[:, :2]
-        dia = float(2.0 * np.max(np.linalg.norm(xy - xy.mean(axis=0), axis=1))) if len(P) > 1 else 0.0
-        objects.append({"kind": "leg", "center": [float(v) for v in P.mean(axis=0)], "yaw": None,
+        c_xy = np.median(xy, axis=0)
+        d = np.linalg.norm(xy - c_xy, axis=1)
+        own = d <= LEG_JOIN
+        if not np.any(own):
+            own = np.ones(len(P), bool)
+        c_xy = xy[own].mean(axis=0)
+        dia = float(2.0 * np.max(np.linalg.norm(xy[own] - c_xy, axis=1))) if own.sum() > 1 else 0.0
+        centre = [float(c_xy[0]), float(c_xy[1]), float(P[own, 2].mean())]
+        objects.append({"kind": "leg", "center": centre, "yaw": None,
                         "probability": _noisy_or(probs[j, il] for j in grp), "components": sorted(grp),
-                        "n_points": int(P.shape[0]), "extent": [dia, float(np.ptp(P[:, 2]))]})
+                        "n_points": int(P.shape[0]), "extent": [dia, float(np.ptp(P[own, 2]))]})
     if geoms is not None:
         for o in objects:
             for f in o.get("faces") or []:

@@ -209,3 +209,18 @@ def test_one_stray_return_does_not_widen_a_face(tail, widened):
         assert w > 0.6, w
     else:
         assert w == pytest.approx(0.5, abs=0.03), w
+
+
+def test_two_stray_returns_move_neither_a_legs_centre_nor_its_diameter():
+    """Shifted 6022: a leg's component took in 2 returns of a box 1.2 m off; the leg object stays
+    where its own returns are, as wide as they are."""
+    rng = np.random.default_rng(6)
+    ang = rng.uniform(math.pi, 2 * math.pi, 9)  # the near half of a 3 cm leg at (1.6, 3.0)
+    leg = np.column_stack([1.6 + 0.03 * np.cos(ang), 3.0 + 0.03 * np.sin(ang), rng.uniform(-0.7, -0.4, 9)])
+    strays = np.array([[1.0, 4.1, -0.6], [1.01, 4.12, -0.55]])
+    X = np.vstack([leg, strays])
+    objs, _ = scene_objects(X, [_comp_of(X)], _onehot(["leg"]), np.zeros(len(X), int))
+    (o,) = objs
+    assert o["kind"] == "leg" and o["n_points"] == 11
+    np.testing.assert_allclose(o["center"][:2], leg[:, :2].mean(axis=0), atol=1e-9)
+    assert o["extent"][0] <= 0.1  # 2.5 m with the strays
