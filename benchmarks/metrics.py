@@ -22,7 +22,9 @@ Object level (when a method interprets objects; the rule of ``benchmarks/accurac
     true objects with fewer returns are *don't care* (a detection matching one
     is neither a hit nor a false object, and missing one is no miss).  A
     detection matches a true object of the same kind when its centre lies
-    within 0.3 m (horizontally) of the object's returns (legs: within 0.15 m
+    within 0.3 m (horizontally) of the object's returns (walls: or of the
+    wall itself, so that a wall joined across the shadow of something in front
+    of it, its centre in that shadow, still matches; legs: within 0.15 m
     of the leg's axis) and, for walls and boxes, its yaw is within 10 degrees
     (boxes: of either face orientation).  Matching is one-to-one, closest
     pairs first, so a wall split into two collinear objects is one hit and
@@ -223,6 +225,14 @@ def object_yaw_error(a, b, kind) -> float:
     return d
 
 
+def _segment_distance(c, t) -> float:
+    """Horizontal distance (m) from ``c`` to a true wall's segment (its centre, yaw and length)."""
+    ctr = np.asarray(t["center"][:2], float)
+    d = np.array([math.cos(t["yaw"]), math.sin(t["yaw"])])
+    s = float(np.clip((np.asarray(c, float) - ctr) @ d, -0.5 * t["extent"][0], 0.5 * t["extent"][0]))
+    return float(np.linalg.norm(np.asarray(c, float) - (ctr + s * d)))
+
+
 def match_objects(sc, objects: list[dict], min_probability: float = OBJ_MIN_PROB):
     """Match a result's ``objects`` to SimScan ``sc``'s truth by the rule in the module docstring.
 
@@ -246,6 +256,8 @@ def match_objects(sc, objects: list[dict], min_probability: float = OBJ_MIN_PROB
             else:
                 P = sc.points[sc.labels == t_i, :2]
                 dist = float(np.min(np.linalg.norm(P - c, axis=1))) if len(P) else math.inf
+                if t["kind"] == "wall" and len(P):
+                    dist = min(dist, _segment_distance(c, t))
             if dist > OBJ_MATCH_DIST[t["kind"]]:
                 continue
             if t["kind"] != "leg" and o.get("yaw") is not None:

@@ -74,6 +74,25 @@ def test_object_metrics_split_wall_is_one_match_and_one_false_object():
     assert m2["wall"]["tp"] == m["wall"]["tp"] and m2["wall"]["fp"] == 1
 
 
+def test_a_wall_whose_middle_is_hidden_matches_a_detection_at_its_middle():
+    """A wall joined across the shadow of a box in front has its centre where no return of it lies:
+    it is still that wall (within 0.3 m of the wall itself); 0.5 m off its line it is not."""
+    import copy
+
+    sc, walls = _scene_with_walls()
+    sc = copy.deepcopy(sc)
+    i = max(walls, key=lambda j: sc.truth[j]["extent"][0])
+    t = sc.truth[i]
+    c = np.asarray(t["center"][:2], float)
+    hidden = (sc.labels == i) & (np.linalg.norm(sc.points[:, :2] - c, axis=1) < 0.6)
+    sc.labels[hidden] = -1
+    at_middle = {"kind": "wall", "center": list(t["center"]), "yaw": t["yaw"], "probability": 0.9}
+    assert metrics.object_metrics(sc, [at_middle])["wall"]["tp"] == 1
+    nrm = np.array([-math.sin(t["yaw"]), math.cos(t["yaw"])])
+    off = dict(at_middle, center=[*(c + 0.5 * nrm), t["center"][2]])
+    assert metrics.object_metrics(sc, [off])["wall"]["tp"] == 0
+
+
 def test_object_metrics_small_objects_are_dont_care():
     """A leg seen by fewer than OBJ_MIN_POINTS["leg"] returns: finding it is no hit and no false
     object, missing it no miss; the rule is accuracy.py's (one function for both benchmarks)."""
