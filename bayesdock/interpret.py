@@ -13,7 +13,8 @@ two.  :func:`scene_objects` joins them:
 2. pieces that are **collinear** (yaws within ``COLLINEAR_DEG``, each centre
    within ``COLLINEAR_OFFSET`` of the other's line) **and adjacent** (gap
    along the line below ``GAP_ANY``, or below ``GAP_WALL`` when both are
-   labelled wall: a wall can be shadowed by something in front of it) are
+   labelled wall: a wall can be shadowed by something in front of it; any gap
+   between walls that such a shadow fills, :func:`_gap_shadowed`) are
    joined; a joined run is a wall if its points are mostly wall-labelled by
    probability mass or if it is longer than ``MAX_BOX_FACE`` (no box face is);
 3. box runs whose yaws differ by 90 degrees (within ``CORNER_DEG``) and whose
@@ -59,7 +60,7 @@ import math
 import numpy as np
 
 from bayesdock.geometry import extent_sd
-from bayesdock.plane import wrap_yaw, yaw_difference
+from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
@@ -196,6 +197,56 @@ def _collinear_gap(p, q):
     return max(0.0, max(ep[0], eq[0]) - min(ep[1], eq[1]))
 
 
+#: a gap between two collinear wall runs wider than GAP_WALL is bridged when this share of its
+#: azimuth sector's bins holds a return nearer than the wall's line or on it (the wall goes on
+#: behind what stands in front) and at most SHADOW_THROUGH_SHARE of the returns there at the
+#: wall's heights went through its line (an opening, or two walls: shifted decoy 6248's wall was
+#: two objects either side of a box's 1.6 m shadow)
+SHADOW_BINS, SHADOW_MIN_SHARE, SHADOW_THROUGH_SHARE = 10, 0.9, 0.2
+#: a return this much nearer than the line (m) stands in front of it; this much farther went through
+SHADOW_NEARER_M, SHADOW_THROUGH_M = 0.1, 0.15
+
+
+def _gap_shadowed(p, q, X) -> bool:
+    """Whether the gap along the line between collinear pieces ``p`` and ``q`` is a shadow: every
+    part of its azimuth sector holds a return in front of the line or on it, and few of the returns
+    there at the pieces' heights lie behind the line (:data:`SHADOW_BINS`, :data:`SHADOW_MIN_SHARE`,
+    :data:`SHADOW_THROUGH_SHARE`)."""
+    d = p["d"]
+    base = p["m"] + p["off"] * p["n"]
+    ep = sorted(float((e - base) @ d) for e in _ends(p))
+    eq = sorted(float((e - base) @ d) for e in _ends(q))
+    g0, g1 = min(ep[1], eq[1]), max(ep[0], eq[0])
+    if g1 <= g0:
+        return True
+    a0, a1 = base + g0 * d, base + g1 * d
+    ph0 = math.atan2(a0[1], a0[0])
+    sweep = float(wrap_angle(math.atan2(a1[1], a1[0]) - ph0))
+    if abs(sweep) < 1e-6:
+        return False
+    X = np.asarray(X, float)
+    rho = np.hypot(X[:, 0], X[:, 1])
+    u = ((np.arctan2(X[:, 1], X[:, 0]) - ph0 + math.pi) % (2.0 * math.pi) - math.pi) / sweep
+    inside = (u > 0.0) & (u < 1.0) & (rho > 1e-6)
+    if not np.any(inside):
+        return False
+    Xs, rs, us = X[inside], rho[inside], u[inside]
+    # the line's range along each return's azimuth: base + s d = t (cos phi, sin phi)
+    c, sn = Xs[:, 0] / rs, Xs[:, 1] / rs
+    den = c * d[1] - sn * d[0]
+    ok = np.abs(den) > 1e-9
+    t = np.where(ok, (base[0] * d[1] - base[1] * d[0]) / np.where(ok, den, 1.0), np.inf)
+    z_lo, z_hi = min(p["z_lo"], q["z_lo"]), max(p["z_hi"], q["z_hi"])
+    z_cross = t * Xs[:, 2] / rs  # where each beam crosses the line's vertical plane
+    at_wall = ok & (t > 0) & (z_cross >= z_lo) & (z_cross <= z_hi)
+    front = at_wall & (rs <= t + SHADOW_NEARER_M)  # in front of the line, or on it
+    behind = at_wall & (rs > t + SHADOW_THROUGH_M)
+    if behind.sum() > SHADOW_THROUGH_SHARE * max(int(front.sum() + behind.sum()), 1):
+        return False
+    bins = np.unique(np.minimum((us[front] * SHADOW_BINS).astype(int), SHADOW_BINS - 1))
+    return bins.size >= SHADOW_MIN_SHARE * SHADOW_BINS
+
+
 def _corner_gap(p, q):
     """How far the corner of two pieces at 90 degrees is from their ends: (near, far), or None.
 
@@ -314,7 +365,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
             if gap is None:
                 continue
             both_wall = lab_of[a] == "wall" and lab_of[b] == "wall"
-            if gap <= GAP_ANY or (both_wall and gap <= GAP_WALL):
+            if gap <= GAP_ANY or (both_wall and (gap <= GAP_WALL or _gap_shadowed(pieces[a], pieces[b], X))):
                 uf.union(a, b)
     runs = uf.groups(pj)
     run_kind, run_piece = {}, {}

@@ -224,3 +224,32 @@ def test_two_stray_returns_move_neither_a_legs_centre_nor_its_diameter():
     assert o["kind"] == "leg" and o["n_points"] == 11
     np.testing.assert_allclose(o["center"][:2], leg[:, :2].mean(axis=0), atol=1e-9)
     assert o["extent"][0] <= 0.1  # 2.5 m with the strays
+
+
+def _rect(rng, x, y, z, n):
+    """n returns on the vertical rectangle x0..x1 at y (constant), z0..z1."""
+    return np.column_stack([rng.uniform(*x, n), np.full(n, y) + rng.normal(0, 0.005, n), rng.uniform(*z, n)])
+
+
+@pytest.mark.parametrize("behind_gap", ["box in front", "opening"])
+def test_a_wall_goes_on_behind_the_shadow_of_what_stands_in_front(behind_gap):
+    """A wall 4 m away, 1.6 m of it hidden (more than GAP_WALL) by a box 2 m away in front: one wall.
+    The same two pieces with an opening between them, through which a wall farther back shows, stay
+    two (decoy 6248 made two walls of one)."""
+    rng = np.random.default_rng(7)
+    left = _rect(rng, (-2.5, -0.8), 4.0, (-0.5, 1.0), 300)
+    right = _rect(rng, (0.8, 2.5), 4.0, (-0.5, 1.0), 300)
+    if behind_gap == "box in front":
+        other = _rect(rng, (-0.4, 0.4), 2.0, (-0.5, 1.0), 300)
+        kinds = ["wall", "wall", "box"]
+    else:
+        other = _rect(rng, (-1.2, 1.2), 6.0, (-0.75, 1.5), 300)
+        kinds = ["wall", "wall", "wall"]
+    X = np.vstack([left, right, other])
+    lab = np.repeat([0, 1, 2], 300)
+    objs, _ = scene_objects(X, [_comp_of(P) for P in (left, right, other)], _onehot(kinds), lab)
+    walls = [o for o in objs if o["kind"] == "wall" and set(o["components"]) & {0, 1}]
+    if behind_gap == "box in front":
+        assert len(walls) == 1 and walls[0]["components"] == [0, 1]
+    else:
+        assert len(walls) == 2
