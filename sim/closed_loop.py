@@ -235,10 +235,11 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             docked_belief = True
             stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
             break
-        if not d["found"] and last_phase == "stage" and prev_goal is not None:
+        if lost and last_phase == "stage" and prev_goal is not None:
             # at the staging pose the target is out of view (a low box passes under the lowest beam
-            # of a high sensor): the goal the last scan gave, carried by odometry, still holds --
-            # make the final approach to it
+            # of a high sensor), and the planner finds nothing or only another box (shifted 6027:
+            # switching to it there left the robot 69 cm off): the goal the last scan gave,
+            # carried by odometry, still holds -- make the final approach to it
             # -- corrected by the walls both scans saw (the odometry's error over the move)
             reg = register_walls(previous, res["components"]) if use_previous else None
             if reg is not None:
@@ -247,7 +248,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             ap = approach(prev_goal, stage_distance=stage_distance, near_lateral=near_lateral)
             if ap["phase"] == "final":
                 cmd = ap["command"]
-                rec.update(reason=d.get("reason"), command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
+                why = d.get("reason") if not d["found"] else "the plan is for another face"
+                rec.update(reason=why, command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
                 steps.append(rec)
                 pose = execute(pose, cmd, rng, noise)
                 last_phase = "final"

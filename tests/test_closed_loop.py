@@ -149,6 +149,34 @@ def test_another_face_after_the_final_approach_is_not_driven_to(monkeypatch):
     assert "another face" in r["stop_reason"]
 
 
+def test_another_box_at_the_staging_pose_does_not_take_the_target_over(monkeypatch):
+    # shifted 6027: from the staging pose the low target is under the lowest beam and the planner
+    # picks another box 0.9 m away (not the preferred face); the loop makes the final approach to the
+    # goal it staged for, carried by odometry, instead of switching to that box
+    from bayesdock.dock import STAGE_DISTANCE
+
+    def perturb(n, g, dist):
+        if dist < STAGE_DISTANCE + 0.2:
+            return {"x": g["x"] + 0.9, "y": g["y"], "yaw": g["yaw"] - 1.5}
+        return g
+
+    fake = _FakePerception(monkeypatch, perturb=perturb)
+    orig = fake.fit
+
+    def fit(points, *, prefer_goal=None, **kw):
+        out = orig(points, prefer_goal=prefer_goal, **kw)
+        if len(fake.poses) >= 2:
+            out["dock"]["preferred"] = False
+        return out
+
+    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+    r = run_closed_loop("box-wall", seed=4)
+    assert r["docked"] and r["believes_docked"], r["summary"]
+    s2 = r["steps"][1]
+    assert s2["found"] and s2.get("by_odometry") and s2["phase"] == "final" and "another face" in s2["reason"]
+    assert r["scans"] == 3 and "odometry" in r["stop_reason"]
+
+
 def test_near_miss_backs_out_and_approaches_again(monkeypatch):
     from bayesdock.dock import NEAR_LATERAL
 
