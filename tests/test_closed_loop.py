@@ -91,6 +91,19 @@ class _FakePerception:
         return {"dock": dock, "k": {"map": 2}, "components": []}
 
 
+def _not_preferred_from(monkeypatch, fake, scan_number):
+    """From scan ``scan_number`` on, the fake planner's pick is not the preferred face."""
+    orig = fake.fit
+
+    def fit(points, *, prefer_goal=None, **kw):
+        out = orig(points, prefer_goal=prefer_goal, **kw)
+        if len(fake.poses) >= scan_number:
+            out["dock"]["preferred"] = False
+        return out
+
+    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+
+
 def test_perfect_perception_docks_in_stages(monkeypatch):
     from bayesdock.dock import STAGE_DISTANCE
 
@@ -133,16 +146,7 @@ def test_another_face_after_the_final_approach_is_not_driven_to(monkeypatch):
         # preferred one
         return {"x": g["x"] + 0.9, "y": g["y"], "yaw": g["yaw"] - 1.5} if dist < 0.3 else g
 
-    fake = _FakePerception(monkeypatch, perturb=perturb)
-    orig = fake.fit
-
-    def fit(points, *, prefer_goal=None, **kw):
-        out = orig(points, prefer_goal=prefer_goal, **kw)
-        if len(fake.poses) >= 3:
-            out["dock"]["preferred"] = False
-        return out
-
-    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+    _not_preferred_from(monkeypatch, _FakePerception(monkeypatch, perturb=perturb), 3)
     r = run_closed_loop("box-wall", seed=5)
     assert r["docked"] and r["believes_docked"], r["summary"]
     assert r["scans"] == 3 and r["final_pose"] == r["steps"][-1]["pose"]
@@ -160,16 +164,7 @@ def test_another_box_at_the_staging_pose_does_not_take_the_target_over(monkeypat
             return {"x": g["x"] + 0.9, "y": g["y"], "yaw": g["yaw"] - 1.5}
         return g
 
-    fake = _FakePerception(monkeypatch, perturb=perturb)
-    orig = fake.fit
-
-    def fit(points, *, prefer_goal=None, **kw):
-        out = orig(points, prefer_goal=prefer_goal, **kw)
-        if len(fake.poses) >= 2:
-            out["dock"]["preferred"] = False
-        return out
-
-    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+    _not_preferred_from(monkeypatch, _FakePerception(monkeypatch, perturb=perturb), 2)
     r = run_closed_loop("box-wall", seed=4)
     assert r["docked"] and r["believes_docked"], r["summary"]
     s2 = r["steps"][1]
