@@ -197,8 +197,11 @@ def domain_shift_table() -> dict:
         return {"status": "absent", "note": "not run: python benchmarks/domain_shift.py [--cache DIR]"}
     try:
         d = json.loads(p.read_text())
-        return {"status": "ok", "source": "reports/domain_shift.json",
-                "runs": {n: r["summary"] for n, r in (d.get("runs") or {}).items()}}
+        runs = {}
+        for n, r in (d.get("runs") or {}).items():
+            seeds = (r.get("settings") or {}).get("seeds") or []
+            runs[n] = dict(r["summary"], seeds=f"{min(seeds)}-{max(seeds)}" if seeds else None)
+        return {"status": "ok", "source": "reports/domain_shift.json", "runs": runs}
     except (OSError, ValueError, KeyError, TypeError) as e:
         return {"status": "failed", "note": f"reports/domain_shift.json unreadable ({e})"}
 

@@ -236,7 +236,11 @@ def _domain_table(ds: dict) -> str:
     runs = ds.get("runs") or {}
     if not runs:
         return f"<p class='muted'>{_e(ds.get('note') or 'Not run: python benchmarks/domain_shift.py')}</p>"
-    head = "".join(f"<th class='num'>{_e(n)}</th>" for n in runs)
+    def name(n, r):
+        sd = r.get("seeds")
+        return n if not sd or sd in n else f"{n} {sd}"
+
+    head = "".join(f"<th class='num'>{_e(name(n, r))}</th>" for n, r in runs.items())
 
     def row(label, f):
         return f"<tr><td>{_e(label)}</td>" + "".join(f"<td class='num'>{_e(f(r))}</td>" for r in runs.values()) + "</tr>"
@@ -248,6 +252,8 @@ def _domain_table(ds: dict) -> str:
     body += row("wrong refusals", lambda r: d(r).get("wrong_refusals", "—"))
     body += row("docks at no true box", lambda r: d(r).get("docked_at_no_true_box", "—"))
     body += row("docks at a decoy", lambda r: d(r).get("docked_at_decoy", "—"))
+    body += row("closed loop docked (≤ 6 scans)",
+                lambda r: f"{r['closed_loop']['docked']} / {r['closed_loop']['n']}" if r.get("closed_loop") else "—")
     body += row("box probability Brier", lambda r: _f((r.get("calibration") or {}).get("brier"), 3))
     body += row("box probability ECE", lambda r: _f((r.get("calibration") or {}).get("ece"), 3))
     return (f"<table class='grid small'><tr><th></th>{head}</tr>{body}</table>"

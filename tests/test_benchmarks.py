@@ -262,3 +262,14 @@ def test_domain_shift_scores_a_scene_and_its_summary():
     if "goal_sd_m" in row:  # how sure the planner was: its sd is reported, and the coverage counts it
         assert row["goal_sd_m"] > 0
         assert s["dock"]["goal_within_2sd"] == float(row["goal_pos_err_m"] <= 2 * row["goal_sd_m"])
+
+
+def test_the_domain_shift_card_names_each_runs_seeds_and_its_closed_loop():
+    from reports.benchmarks_page import _domain_table
+
+    runs = {"em shifted": {"per_kind": {"wall": {"f1": 0.98}}, "seeds": "6000-6029",
+                           "closed_loop": {"n": 20, "docked": 19}},
+            "em shifted 6060-6089": {"per_kind": {}, "seeds": "6060-6089"}}
+    html = _domain_table({"runs": runs, "source": "reports/domain_shift.json"})
+    assert "em shifted 6000-6029" in html and "em shifted 6060-6089</th>" in html
+    assert "6060-6089 6060-6089" not in html and "19 / 20" in html and "closed loop docked" in html
