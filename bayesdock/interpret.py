@@ -40,7 +40,8 @@ match's probability (same kind, centre within ``MATCH_DIST``, yaw within
 ``MATCH_DEG``; 0 where a model has no match); the matched faces are kept in
 ``model_faces`` (``[{"weight", "faces"}]``) for the planner's ``goal_sd``.
 
-Objects (RESULT.json ``objects``): ``kind``, ``center`` (mean of its points),
+Objects (RESULT.json ``objects``): ``kind``, ``center`` (mean of its points; a leg's, of its
+points within ``LEG_JOIN`` of their median),
 ``yaw`` (in [0, pi); null for legs; a box's is its largest face's),
 ``probability``, ``components``; extras ``n_points``, ``extent`` (wall
 ``[length, height]``; box ``[face widths..., height]``; leg
@@ -208,8 +209,8 @@ SHADOW_NEARER_M, SHADOW_THROUGH_M = 0.1, 0.15
 
 
 def _gap_shadowed(p, q, X) -> bool:
-    """Whether the gap along the line between collinear pieces ``p`` and ``q`` is a shadow: every
-    part of its azimuth sector holds a return in front of the line or on it, and few of the returns
+    """Whether the gap along the line between collinear pieces ``p`` and ``q`` is a shadow: nine
+    tenths of its azimuth sector hold a return in front of the line or on it, and few of the returns
     there at the pieces' heights lie behind the line (:data:`SHADOW_BINS`, :data:`SHADOW_MIN_SHARE`,
     :data:`SHADOW_THROUGH_SHARE`)."""
     d = p["d"]

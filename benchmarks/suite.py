@@ -377,7 +377,8 @@ NOTES = [
     "planes). Counts are pooled over scenes before the ratios are taken.",
     "Objects (only where the pipeline interprets them; benchmarks/accuracy.py's rule, "
     "benchmarks/metrics.py::match_objects): objects with probability ≥ 0.5; same kind, centre within "
-    "0.3 m (horizontal) of the true object's returns (legs: 0.15 m of the leg's axis), yaw within 10° "
+    "0.3 m (horizontal) of the true object's returns (walls: or of the wall itself; legs: 0.15 m of the leg's "
+    "axis), yaw within 10° "
     "(walls mod 180°, boxes mod 90°); one-to-one, so a wall split in two counts one match and one false "
     "object; true walls with < 30 returns, boxes < 20 and legs < 8 are don't-care (finding one is neither "
     "a hit nor a false object, missing one no miss).",

@@ -157,7 +157,10 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     lowest line at the goal; a different face or no box there is no reason
     to leave the pose odometry says is the goal).  When the target is out of
     view already at the staging pose (a high sensor with a narrow field of view
-    over a low box), the goal of the last plan, carried by odometry and corrected by the walls
+    over a low box), or the plan there is not the preferred face (none within
+    ``bayesdock.dock.PREFER_RADIUS`` of the staged goal: another box in view,
+    shifted 6027; also the same face re-seen that far from the far view's goal),
+    the goal of the last plan, carried by odometry and corrected by the walls
     both scans saw (:func:`bayesdock.dock.register_walls`, ``registration`` in the step's
     record), is approached (``by_odometry`` in the step's record).
 

@@ -505,7 +505,8 @@ def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
 def test_a_shallow_targets_side_is_looked_for_only_as_deep_as_the_target_allows():
     """A target 0.12 m deep: past its face's seen end the side ends after 0.12 m, and the beams past
     that go on to the wall behind.  Looked for over the generic 0.2 m, the side reads as partly gone
-    through (evidence against a box); over the target's depth it is a side."""
+    through (evidence against a box); over the target's smallest side less its tolerance (0.02 m,
+    so the 5 cm floor) it is a side."""
     from bayesdock.geometry import SIDE_DEPTH_M, SIDE_MIN_DEPTH_M, side_depth, side_ratios, side_returns
     from bayesdock.target import Target
 
