@@ -60,7 +60,7 @@ import math
 
 import numpy as np
 
-from bayesdock.geometry import extent_sd
+from bayesdock.geometry import extent_sd, polar
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
@@ -190,12 +190,19 @@ def _collinear_gap(p, q):
     dc = q["center"][:2] - p["center"][:2]
     if abs(float(dc @ p["n"])) > COLLINEAR_OFFSET or abs(float(dc @ q["n"])) > COLLINEAR_OFFSET:
         return None
-    # project both extents on p's line
+    _, g0, g1 = _line_gap(p, q)
+    return max(0.0, g1 - g0)
+
+
+def _line_gap(p, q):
+    """``(base, g0, g1)``: the stretch of ``p``'s line between the two pieces' facing ends, from
+    ``base + g0 d`` to ``base + g1 d`` (``base`` on the line, ``d`` its direction; g1 <= g0 where the
+    pieces overlap along it)."""
     d = p["d"]
-    base = p["center"][:2]
+    base = p["m"] + p["off"] * p["n"]
     ep = sorted(float((e - base) @ d) for e in _ends(p))
     eq = sorted(float((e - base) @ d) for e in _ends(q))
-    return max(0.0, max(ep[0], eq[0]) - min(ep[1], eq[1]))
+    return base, min(ep[1], eq[1]), max(ep[0], eq[0])
 
 
 #: a gap between two collinear wall runs wider than GAP_WALL is bridged when this share of its
@@ -208,16 +215,13 @@ SHADOW_BINS, SHADOW_MIN_SHARE, SHADOW_THROUGH_SHARE = 10, 0.9, 0.2
 SHADOW_NEARER_M, SHADOW_THROUGH_M = 0.1, 0.15
 
 
-def _gap_shadowed(p, q, X) -> bool:
+def _gap_shadowed(p, q, pol) -> bool:
     """Whether the gap along the line between collinear pieces ``p`` and ``q`` is a shadow: nine
     tenths of its azimuth sector hold a return in front of the line or on it, and few of the returns
     there at the pieces' heights lie behind the line (:data:`SHADOW_BINS`, :data:`SHADOW_MIN_SHARE`,
-    :data:`SHADOW_THROUGH_SHARE`)."""
+    :data:`SHADOW_THROUGH_SHARE`).  ``pol``: the scan's :class:`bayesdock.geometry.Polar`."""
     d = p["d"]
-    base = p["m"] + p["off"] * p["n"]
-    ep = sorted(float((e - base) @ d) for e in _ends(p))
-    eq = sorted(float((e - base) @ d) for e in _ends(q))
-    g0, g1 = min(ep[1], eq[1]), max(ep[0], eq[0])
+    base, g0, g1 = _line_gap(p, q)
     if g1 <= g0:
         return True
     a0, a1 = base + g0 * d, base + g1 * d
@@ -225,20 +229,17 @@ def _gap_shadowed(p, q, X) -> bool:
     sweep = float(wrap_angle(math.atan2(a1[1], a1[0]) - ph0))
     if abs(sweep) < 1e-6:
         return False
-    X = np.asarray(X, float)
-    rho = np.hypot(X[:, 0], X[:, 1])
-    u = ((np.arctan2(X[:, 1], X[:, 0]) - ph0 + math.pi) % (2.0 * math.pi) - math.pi) / sweep
-    inside = (u > 0.0) & (u < 1.0) & (rho > 1e-6)
+    u = ((pol.phi - ph0 + math.pi) % (2.0 * math.pi) - math.pi) / sweep
+    inside = (u > 0.0) & (u < 1.0) & (pol.rho > 1e-6)
     if not np.any(inside):
         return False
-    Xs, rs, us = X[inside], rho[inside], u[inside]
+    phi, rs, us = pol.phi[inside], pol.rho[inside], u[inside]
     # the line's range along each return's azimuth: base + s d = t (cos phi, sin phi)
-    c, sn = Xs[:, 0] / rs, Xs[:, 1] / rs
-    den = c * d[1] - sn * d[0]
+    den = np.cos(phi) * d[1] - np.sin(phi) * d[0]
     ok = np.abs(den) > 1e-9
     t = np.where(ok, (base[0] * d[1] - base[1] * d[0]) / np.where(ok, den, 1.0), np.inf)
     z_lo, z_hi = min(p["z_lo"], q["z_lo"]), max(p["z_hi"], q["z_hi"])
-    z_cross = t * Xs[:, 2] / rs  # where each beam crosses the line's vertical plane
+    z_cross = t * np.tan(pol.eps[inside])  # where each beam crosses the line's vertical plane
     at_wall = ok & (t > 0) & (z_cross >= z_lo) & (z_cross <= z_hi)
     front = at_wall & (rs <= t + SHADOW_NEARER_M)  # in front of the line, or on it
     behind = at_wall & (rs > t + SHADOW_THROUGH_M)
@@ -360,13 +361,16 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     # 1. collinear runs
     pj = sorted(pieces)
     uf = _UF(K)
+    pol = None  # the scan's polar coordinates, made once where a wide gap between walls is looked at
     for a_i, a in enumerate(pj):
         for b in pj[a_i + 1:]:
             gap = _collinear_gap(pieces[a], pieces[b])
             if gap is None:
                 continue
             both_wall = lab_of[a] == "wall" and lab_of[b] == "wall"
-            if gap <= GAP_ANY or (both_wall and (gap <= GAP_WALL or _gap_shadowed(pieces[a], pieces[b], X))):
+            if both_wall and GAP_WALL < gap and pol is None:
+                pol = polar(X)
+            if gap <= GAP_ANY or (both_wall and (gap <= GAP_WALL or _gap_shadowed(pieces[a], pieces[b], pol))):
                 uf.union(a, b)
     runs = uf.groups(pj)
     run_kind, run_piece = {}, {}
@@ -643,7 +647,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
     from bayesdock.classify import _model_set, assign_points, classify_components
-    from bayesdock.geometry import polar, sensor_view
+    from bayesdock.geometry import sensor_view
 
     X = np.ascontiguousarray(X, dtype=np.float64)
     comps = res.get("components") or []
