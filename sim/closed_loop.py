@@ -230,10 +230,11 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             if d["found"]:
                 rec["goal_error"] = _goal_error(d["goal"], pose, goal_world)
         lost = not d["found"] or (use_previous and not d.get("preferred"))
+        lost_reason = d.get("reason") if not d["found"] else "the plan is for another face"
         if last_phase in ("final", "correct") and lost:
             # just made the final approach: the face it docked at is out of sight (or another face
             # or object is the planner's pick); the odometry says the robot is at the goal: stay
-            rec["reason"] = d.get("reason") if not d["found"] else "the plan is for another face"
+            rec["reason"] = lost_reason
             steps.append(rec)
             docked_belief = True
             stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
@@ -251,8 +252,7 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
             ap = approach(prev_goal, stage_distance=stage_distance, near_lateral=near_lateral)
             if ap["phase"] == "final":
                 cmd = ap["command"]
-                why = d.get("reason") if not d["found"] else "the plan is for another face"
-                rec.update(reason=why, command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
+                rec.update(reason=lost_reason, command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
                 steps.append(rec)
                 pose = execute(pose, cmd, rng, noise)
                 last_phase = "final"
