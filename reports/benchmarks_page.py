@@ -252,7 +252,10 @@ def _domain_table(ds: dict) -> str:
     body += row("wrong refusals", lambda r: d(r).get("wrong_refusals", "—"))
     body += row("docks at no true box", lambda r: d(r).get("docked_at_no_true_box", "—"))
     body += row("docks at a decoy", lambda r: d(r).get("docked_at_decoy", "—"))
-    body += row("closed loop docked (≤ 6 scans)",
+    loops = [r["closed_loop"] for r in runs.values() if r.get("closed_loop")]
+    most = {lp.get("max_scans") for lp in loops}
+    scans = f" (≤ {most.pop()} scans)" if len(most) == 1 and None not in most else ""
+    body += row(f"closed loop docked{scans}",
                 lambda r: f"{r['closed_loop']['docked']} / {r['closed_loop']['n']}" if r.get("closed_loop") else "—")
     body += row("box probability Brier", lambda r: _f((r.get("calibration") or {}).get("brier"), 3))
     body += row("box probability ECE", lambda r: _f((r.get("calibration") or {}).get("ece"), 3))

@@ -268,8 +268,9 @@ def test_the_domain_shift_card_names_each_runs_seeds_and_its_closed_loop():
     from reports.benchmarks_page import _domain_table
 
     runs = {"em shifted": {"per_kind": {"wall": {"f1": 0.98}}, "seeds": "6000-6029",
-                           "closed_loop": {"n": 20, "docked": 19}},
+                           "closed_loop": {"n": 20, "docked": 19, "max_scans": 6}},
             "em shifted 6060-6089": {"per_kind": {}, "seeds": "6060-6089"}}
     html = _domain_table({"runs": runs, "source": "reports/domain_shift.json"})
     assert "em shifted 6000-6029" in html and "em shifted 6060-6089</th>" in html
     assert "6060-6089 6060-6089" not in html and "19 / 20" in html and "closed loop docked" in html
+    assert "closed loop docked (≤ 6 scans)" in html  # the loops' own limit, from the summary
