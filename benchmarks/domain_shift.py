@@ -4,7 +4,7 @@
                                       [--seeds-shifted 6030-6059] [--seeds-decoy 6200-6229]
                                       [--method em|rjmcmc] [--cache DIR]
                                       [--target-size auto] [--classifier geometric|learned] [--quick]
-                                      [--json FILE]
+                                      [--loops N] [--errors] [--json FILE]
 
 Three sets, all from the project's scene generator, never used to train the classifier:
 
@@ -49,6 +49,11 @@ Reported per set (``reports/domain_shift.json``):
 * with ``--loops N``, the closed loop (``sim.closed_loop.run_closed_loop``, EM, at most 6 scans,
   odometry noise 2 % of each move plus 0.5 deg and 1 cm) on the first N scenes with a dockable
   box: docked within 5 cm and 3 deg of the true goal;
+* with ``--errors``, every false detection and every miss of each scene (:func:`error_anatomy`),
+  printed under the scene's line and kept in its row: the components behind it, the truth of
+  their returns, their class probabilities and the geometry recognition read from them (width,
+  height, top seen, bottom gap, range, thickness, how each end was seen, a box side's returns
+  past it);
 * calibration of the components' box probability: every component with >= 12 points, the
   outcome "most of its points are returns from a box"; Brier score, expected calibration
   error (10 equal-width bins, weighted by count) and the reliability table the benchmark page
@@ -199,7 +204,8 @@ def _nearest_truth(sc, xy) -> dict | None:
         if len(P):
             dist = float(np.min(np.linalg.norm(P - np.asarray(xy[:2], float), axis=1)))
             if best is None or dist < best["distance"]:
-                best = {"kind": t["kind"], "extent": [float(v) for v in t["extent"]], "distance": dist}
+                best = {"kind": t["kind"], "index": int(t["index"]), "extent": [float(v) for v in t["extent"]],
+                        "distance": dist}
     return best
 
 
@@ -215,7 +221,7 @@ def _target_and_decoy(set_name: str, sc, seed: int, target_auto: bool):
 
 
 def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, standoff: float = 0.5,
-              classifier: str = "geometric") -> dict:
+              classifier: str = "geometric", errors: bool = False) -> dict:
     from bayesdock.dock import wrap_angle
     from bayesdock.pipeline import component_labels
     from sim import simulate
@@ -296,7 +302,103 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
         kj = np.where(lj >= 0, kinds[np.clip(lj, 0, len(kinds) - 1)], "none")
         cal.append((float(c["label_probs"]["box"]), int(np.mean(kj == "box") > 0.5)))
     row["calibration"] = cal
+    if errors:
+        row["errors"] = error_anatomy(sc, res, X, det_to_truth, tsize)
     return row
+
+
+#: the geometry the error listing gives for each component (``bayesdock.geometry.geometries``)
+ERROR_GEOMETRY = ("width", "height", "z_bottom", "z_top", "top_seen", "bottom_gap", "thickness", "range",
+                  "cos_incidence", "fill", "through", "ends_seen", "end_status", "side")
+
+
+def _component_evidence(sc, res, j: int, z, lab, geoms) -> dict:
+    """One component behind an error: its returns' truth, class probabilities and geometry."""
+    c = res["components"][j]
+    ts, tc = np.unique(lab[z == j], return_counts=True)
+    truth = {(f"{sc.truth[t]['kind']}{t}" if t >= 0 else "none"): int(n) for t, n in zip(ts, tc, strict=True)}
+    out = {"component": j, "n_points": int(np.sum(z == j)), "truth": truth, "label": c.get("label"),
+           "label_probs": {k: round(float(v), 3) for k, v in (c.get("label_probs") or {}).items()}}
+    g = (geoms or [None] * (j + 1))[j]
+    if g:
+        for k in ERROR_GEOMETRY:
+            v = g.get(k)
+            if isinstance(v, float):
+                v = round(v, 3)
+            elif isinstance(v, (list, tuple)):
+                v = [None if s is None else [round(float(x), 2) for x in s] if isinstance(s, (list, tuple)) else s
+                     for s in v]
+            out[k] = v
+    return out
+
+
+def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
+    """Every false detection and every miss of a scene (:func:`metrics.match_objects`' rule), each
+    with the components behind it and what recognition read from them (``--errors``).
+
+    A false detection lists the object's components; a miss lists the components (and junk) its
+    returns went to.  Each component gives the truth of its returns (``"box3": 40``: 40 returns of
+    truth object 3), its class probabilities and its geometry (:data:`ERROR_GEOMETRY`; ``side``:
+    past each seen end, a box side's returns on it, through it, and the beams it would meet).
+    """
+    from bayesdock.classify import assign_points
+    from bayesdock.interpret import _geometries
+    from bayesdock.pipeline import component_labels
+
+    comps = res.get("components") or []
+    diag = res.get("diagnostics") or {}
+    box_sides = None
+    if target_size is not None:  # the box class the run's recognition used
+        from bayesdock.target import Target
+
+        box_sides = Target.of("box").with_(size=tuple(target_size)).box_sides
+    z = component_labels(X, res)
+    lab = _truth_of_points(sc, X)
+    geoms = _geometries(X, comps, assign_points(X, comps, res.get("junk_weight", 0.05), diag), diag,
+                        box_sides=box_sides) if comps else None
+    used = set(det_to_truth.values())
+    errors = []
+    for i, o in enumerate(res.get("objects") or []):
+        if o.get("kind") not in metrics.KINDS or o.get("probability", 0.0) < metrics.OBJ_MIN_PROB or i in det_to_truth:
+            continue
+        near = _nearest_truth(sc, o["center"])
+        if near is not None and near["kind"] in ("box", "wall") and o.get("yaw") is not None:
+            t = sc.truth[near["index"]]
+            near["yaw_error_deg"] = round(math.degrees(metrics.object_yaw_error(o["yaw"], t["yaw"], t["kind"])), 1)
+        errors.append({"error": "false", "kind": o["kind"], "object": i, "probability": round(float(o["probability"]), 3),
+                       "center": [round(float(v), 2) for v in o["center"][:2]], "nearest_truth": near,
+                       "components": [_component_evidence(sc, res, j, z, lab, geoms) for j in o.get("components") or []]})
+    for t_i, t in enumerate(sc.truth):
+        if t["kind"] not in metrics.KINDS or t["n_points"] < metrics.OBJ_MIN_POINTS[t["kind"]] or t_i in used:
+            continue
+        js, cnt = np.unique(z[lab == t_i], return_counts=True)
+        errors.append({"error": "missed", "kind": t["kind"], "truth": t_i, "extent": [round(float(v), 2) for v in t["extent"]],
+                       "n_points": int(t["n_points"]), "junk": int(sum(n for j, n in zip(js, cnt, strict=True) if j < 0)),
+                       "components": [_component_evidence(sc, res, int(j), z, lab, geoms)
+                                      for j, n in sorted(zip(js, cnt, strict=True), key=lambda v: -v[1]) if j >= 0]})
+    return errors
+
+
+def format_errors(set_name: str, seed: int, errors: list[dict]) -> str:
+    """The error listing's lines for one scene."""
+    lines = []
+    for e in errors:
+        if e["error"] == "false":
+            nt = e.get("nearest_truth")
+            head = (f"    false {e['kind']} (object {e['object']}, p {e['probability']:.2f}); nearest truth "
+                    + (f"{nt['kind']} " + " x ".join(f"{v:.2f}" for v in nt["extent"]) + f" at {nt['distance']:.2f} m"
+                       + (f", yaw {nt['yaw_error_deg']:.0f} deg off" if "yaw_error_deg" in nt else "") if nt else "none"))
+        else:
+            head = (f"    missed {e['kind']} {e['truth']} " + " x ".join(f"{v:.2f}" for v in e["extent"])
+                    + f" ({e['n_points']} returns, {e['junk']} to junk)")
+        lines.append(head)
+        for c in e["components"]:
+            lp = c["label_probs"]
+            geo = " ".join(f"{k}={c[k]}" for k in ("width", "height", "top_seen", "bottom_gap", "range",
+                                                     "thickness", "end_status", "side") if k in c)
+            lines.append(f"      c{c['component']} {c['n_points']} pts {c['truth']} {c['label']} "
+                         + "/".join(f"{k} {v:.2f}" for k, v in lp.items()) + f" | {geo}")
+    return f"  {set_name} {seed}:\n" + "\n".join(lines) if lines else ""
 
 
 #: the closed loop's odometry noise (the issue's: 2 % of each move plus 0.5 deg and 1 cm)
@@ -471,6 +573,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default="", help="appended to the runs' names in the JSON (e.g. the seeds)")
     ap.add_argument("--loops", type=int, default=0,
                     help="also run the closed loop (EM, <= 6 scans) on the first N scenes of each set with a box")
+    ap.add_argument("--errors", action="store_true",
+                    help="list every false detection and miss with its components' evidence (also in the JSON)")
     ap.add_argument("--json", default=str(ROOT / "reports" / "domain_shift.json"))
     a = ap.parse_args(argv)
     cache = Path(a.cache) if a.cache else None
@@ -488,13 +592,15 @@ def main(argv=None) -> int:
         rows = []
         for s in seeds:
             r = scene_row(set_name, s, a.method, cache, a.target_size == "auto" or SETS[set_name][0] == "decoy",
-                          classifier=a.classifier)
+                          classifier=a.classifier, errors=a.errors)
             rows.append(r)
             c = r["counts"]
             print(f"  {set_name} {s}: k={r['k']} {r['seconds']:.1f}s " + " ".join(
                 f"{k}:{c[k]['tp']}/{c[k]['fp']}/{c[k]['fn']}" for k in metrics.KINDS) +
                 (f" dock {r.get('goal_pos_err_m', math.nan) * 100:.1f} cm {r.get('goal_yaw_err_deg', math.nan):.1f} deg"
                  if r["dock_found"] else f" no dock ({r['dock_reason']})") + _dock_note(r), flush=True)
+            if r.get("errors"):
+                print(format_errors(set_name, s, r["errors"]), flush=True)
         told = a.target_size or SETS[set_name][0] == "decoy"
         name = (f"{a.method}{'+target' if told else ''}{'+learned' if a.classifier == 'learned' else ''} "
                 f"{set_name}{(' ' + a.tag) if a.tag else ''}")

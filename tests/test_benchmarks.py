@@ -274,3 +274,31 @@ def test_the_domain_shift_card_names_each_runs_seeds_and_its_closed_loop():
     assert "em shifted 6000-6029" in html and "em shifted 6060-6089</th>" in html
     assert "6060-6089 6060-6089" not in html and "19 / 20" in html and "closed loop docked" in html
     assert "closed loop docked (≤ 6 scans)" in html  # the loops' own limit, from the summary
+
+
+def test_the_error_listing_names_each_false_detection_and_miss_with_its_components():
+    from benchmarks import domain_shift as ds
+    from sim import simulate
+
+    sc = simulate("random", 5003)
+    res, X = ds.fit_scene(sc, "train_5003", "em", None)
+    counts, _, det = metrics.match_objects(sc, res["objects"])
+    # a wall found turned into a box: a false box and a missed wall, both made of its components
+    i = next(i for i, t in det.items() if res["objects"][i]["kind"] == "wall" and sc.truth[t]["kind"] == "wall")
+    res["objects"][i]["kind"] = "box"
+    counts, _, det = metrics.match_objects(sc, res["objects"])
+    errs = ds.error_anatomy(sc, res, X, det)
+    assert len(errs) == sum(counts[k][x] for k in metrics.KINDS for x in ("fp", "fn"))
+    false = next(e for e in errs if e["error"] == "false" and e["object"] == i)
+    missed = [e for e in errs if e["error"] == "missed" and e["kind"] == "wall"]
+    assert false["nearest_truth"]["kind"] == "wall" and false["nearest_truth"]["yaw_error_deg"] < 10
+    assert {c["component"] for c in false["components"]} == set(res["objects"][i]["components"])
+    t_i = false["nearest_truth"]["index"]
+    miss = next(e for e in missed if e["truth"] == t_i)
+    # every return of the missed wall is in its components or in junk
+    assert sum(c["truth"].get(f"wall{t_i}", 0) for c in miss["components"]) + miss["junk"] == \
+        int(np.sum(ds._truth_of_points(sc, X) == t_i))
+    c = false["components"][0]
+    assert c["label_probs"] and c["width"] > 0 and "side" in c
+    text = ds.format_errors("train", 5003, errs)
+    assert "false box" in text and f"missed wall {t_i}" in text
