@@ -5,9 +5,11 @@ ratio cuts a long wall into collinear pieces (``docs/derivations.md`` §3), a
 box shows up to two faces at 90 degrees, and a box face can itself be cut in
 two.  :func:`scene_objects` joins them:
 
-1. every wall- or box-labelled component becomes a *piece*: a line refitted by
-   total least squares to the points it is most responsible for (outliers
-   across the plane trimmed), its normal turned toward the robot, its extent
+1. every wall- or box-labelled component becomes a *piece*: a line through the
+   points it is most responsible for (outliers across the plane trimmed) --
+   a patch's own plane (its MAP yaw: the returns' line drifts where a patch
+   took a few of its neighbour's returns at a corner, shifted 6020), a Gaussian
+   component's refitted by total least squares --, its normal turned toward the robot, its extent
    along the line (the contiguous run of points around the median, ends
    extended by half the point spacing);
 2. pieces that are **collinear** (yaws within ``COLLINEAR_DEG``, each centre
@@ -96,6 +98,8 @@ def _toward_robot(c, n):
 def fit_piece(P: np.ndarray, yaw0: float | None = None) -> dict | None:
     """Line fit of a planar piece's points (horizontal), see the module doc.
 
+    ``yaw0``: the line's direction where the component's plane gives it (a patch's yaw); the
+    points are then trimmed about that line (3 MADs across it, at least 5 cm), not refitted.
     Returns None for fewer than 3 points.  Keys: ``m`` (2,) centroid, ``d``,
     ``n`` (unit, ``n`` toward the robot), ``t_lo``, ``t_hi`` (extent along
     ``d`` about ``m``), ``off`` (median offset along ``n``), ``center`` (3,),
@@ -108,6 +112,14 @@ def fit_piece(P: np.ndarray, yaw0: float | None = None) -> dict | None:
         return None
     xy = P[:, :2]
     keep = np.ones(P.shape[0], dtype=bool)
+    if yaw0 is not None:  # the component's own plane: only the trim and the extents come from the returns
+        d = np.array([math.cos(yaw0), math.sin(yaw0)])
+        n = np.array([-d[1], d[0]])
+        r = (xy - xy.mean(axis=0)) @ n
+        med = float(np.median(r))
+        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        new = np.abs(r - med) <= max(0.05, 3.0 * mad)
+        return _piece_geometry(P, new if new.sum() >= 3 else keep, d)
     for _ in range(2):
         m = xy[keep].mean(axis=0)
         S = np.cov((xy[keep] - m).T, bias=True)
@@ -353,7 +365,10 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     pieces = {}
     for j in range(K):
         if lab_of[j] in ("wall", "box"):
-            p = fit_piece(pts[j])
+            # a patch's yaw is its MAP plane (footprint, lattice and edges weighed); the returns' own
+            # line drifts where a patch took a few of its neighbour's returns at a corner
+            yaw0 = float(components[j]["yaw"]) if components[j].get("family") == "patch" else None
+            p = fit_piece(pts[j], yaw0)
             if p is not None:
                 pieces[j] = p
     info = {"errors": [j for j in range(K) if lab_of[j] == "error"], "dropped": []}

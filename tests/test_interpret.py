@@ -253,3 +253,22 @@ def test_a_wall_goes_on_behind_the_shadow_of_what_stands_in_front(behind_gap):
         assert len(walls) == 1 and walls[0]["components"] == [0, 1]
     else:
         assert len(walls) == 2
+
+
+def test_a_patch_piece_keeps_its_own_yaw_where_a_corner_pulls_the_returns_line():
+    from bayesdock.interpret import fit_piece
+
+    rng = np.random.default_rng(3)
+    yaw = math.radians(20.0)
+    d, n = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
+    s = rng.uniform(-0.15, 0.15, 60)
+    face = s[:, None] * d + rng.normal(0, 0.01, 60)[:, None] * n
+    # the neighbouring face's returns near the corner, running back from the face's end
+    u = rng.uniform(0.0, 0.12, 30)
+    stub = 0.15 * d + u[:, None] * (-n)
+    P = np.column_stack([np.vstack([face, stub]), rng.uniform(0, 0.5, 90)])
+    free = fit_piece(P)
+    own = fit_piece(P, yaw)
+    assert math.degrees(abs(free["yaw"] - yaw)) > 3.0  # the returns' line is pulled toward the corner
+    assert own["yaw"] == pytest.approx(yaw, abs=1e-12)
+    assert own["n_points"] < 90 and own["width"] == pytest.approx(0.30, abs=0.04)  # the stub past 5 cm is trimmed
