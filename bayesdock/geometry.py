@@ -961,10 +961,74 @@ def _coplanar(a: dict, b: dict) -> bool:
     return abs(off) <= CONTINUE_M
 
 
+#: two coplanar components one above the other are one surface where the upper one's bottom lies
+#: this close to the lower one's top (m, or two channel cells at their range where that is more)
+STACK_GAP_M = 0.1
+#: ... and where they overlap along the plane by this share of the narrower one's width
+STACK_OVERLAP = 0.5
+
+
+def stack_vertically(components: list[dict], gs: list[dict]) -> None:
+    """Read coplanar components stacked one above the other as one surface, in place.
+
+    A patch ends where the sensor stops seeing the surface or where another patch of the same
+    surface takes over; a wall cut by EM into an upper strip and the piece below it (decoy 6236)
+    has a "top" at the cut that is no top of anything.  Members of a vertical stack (coplanar,
+    overlapping along the plane by :data:`STACK_OVERLAP` of the narrower, the upper's bottom within
+    :data:`STACK_GAP_M` or two channel cells of the lower's top) all take the stack's heights:
+    its bottom, bottom gap and bottom cut from the lowest member, its top and whether that top
+    was seen from the highest, the height between them.
+    """
+    K = len(components)
+    parent = list(range(K))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a in range(K):
+        ga = gs[a]
+        if ga["n_points"] < 3 or "ends" not in ga:
+            continue
+        for b in range(K):
+            gb = gs[b]
+            if b == a or gb["n_points"] < 3 or "ends" not in gb or not _coplanar(components[a], components[b]):
+                continue
+            gap = gb["z_bottom"] - ga["z_top"]  # b above a
+            if gap < -STACK_GAP_M or gap > max(STACK_GAP_M, 2.0 * max(ga["cell_el"], gb["cell_el"])):
+                continue
+            if gb["z_top"] <= ga["z_top"]:
+                continue
+            th = float(components[a]["yaw"])
+            d = np.array([math.cos(th), math.sin(th)])
+            ia = sorted(float(np.asarray(e) @ d) for e in ga["ends"])
+            ib = sorted(float(np.asarray(e) @ d) for e in gb["ends"])
+            over = min(ia[1], ib[1]) - max(ia[0], ib[0])
+            if over >= STACK_OVERLAP * min(ia[1] - ia[0], ib[1] - ib[0]):
+                parent[find(a)] = find(b)
+    groups = {}
+    for j in range(K):
+        groups.setdefault(find(j), []).append(j)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        lo = min(members, key=lambda j: gs[j]["z_bottom"])
+        hi = max(members, key=lambda j: gs[j]["z_top"])
+        zb, zt = gs[lo]["z_bottom"], gs[hi]["z_top"]
+        for j in members:
+            g = gs[j]
+            g["stack"] = sorted(members)
+            g.update(z_bottom=zb, z_top=zt, height=float(zt - zb), top_seen=gs[hi]["top_seen"],
+                     bottom_gap=gs[lo]["bottom_gap"], bottom_cut=gs[lo]["bottom_cut"])
+
+
 def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None,
                box_sides=None) -> list[dict]:
     """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk).
 
+    Coplanar components one above the other take their stack's heights (:func:`stack_vertically`).
     Each component's geometry also says whether both its ends were seen (``ends_seen``,
     :func:`end_status`; None where it holds fewer than 3 returns), with the coplanar
     neighbours' returns as the ones that continue it, and past each seen end what a box's side
@@ -983,6 +1047,7 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
     for g in gs:  # the floor found in the scan, else where the surfaces' bottoms put it
         g["floor_seen"] = bool(floor_seen)
         g["floor_interval"] = fiv
+    stack_vertically(components, gs)
     for j, (c, g) in enumerate(zip(components, gs, strict=True)):
         if g["n_points"] < 3 or "ends" not in g:
             g["ends_seen"] = None

@@ -573,3 +573,28 @@ def test_a_faces_centre_errs_by_half_its_two_ends_errors():
     # the extent from the same ends: edge_scale's sd
     ext = (last + 0.5 * c) - (first - 0.5 * c) - W
     assert np.std(ext) == pytest.approx(math.hypot(c / math.sqrt(6.0), EDGE_NOISE_M), rel=0.01)
+
+
+def test_a_surface_cut_into_a_piece_and_the_strip_above_it_is_read_as_one():
+    """Decoy 6236: EM cut a wall into a 0.22 m wide piece from the floor and a strip above it, past
+    the top channel; the piece alone has a seen top at box height, which is only the cut."""
+    from bayesdock.geometry import stack_vertically
+
+    r = 2.23
+    lower, upper = _g(0.22, 1.03, r=r), _g(0.49, 0.16, r=r, z_bottom=0.53, top_seen=False)
+    beside = _g(0.3, 0.5, r=r, z_bottom=0.53)  # coplanar, above, but beside the piece: not its continuation
+    ahead = _g(0.22, 0.4, r=r, z_bottom=0.53)  # over the piece, but 0.3 m in front of its plane
+    for g, (lo, hi) in zip((lower, upper, beside, ahead), ((0.0, 0.22), (-0.1, 0.39), (1.0, 1.3), (0.0, 0.22)),
+                           strict=True):
+        g["ends"] = [[lo, r], [hi, r]]
+    comps = [{"mean": [0.5 * (lo + hi), r + off, 0.0], "yaw": 0.0}
+             for (lo, hi), off in (((0.0, 0.22), 0.0), ((-0.1, 0.39), 0.0), ((1.0, 1.3), 0.0), ((0.0, 0.22), -0.3))]
+    assert _p(lower)["box"] > 0.5  # alone: a box face
+    gs = [dict(g) for g in (lower, upper, beside, ahead)]
+    stack_vertically(comps, gs)
+    for g in gs[:2]:
+        assert g["stack"] == [0, 1] and g["top_seen"] is False
+        assert g["z_bottom"] == pytest.approx(-0.5) and g["z_top"] == pytest.approx(0.69)
+        assert g["height"] == pytest.approx(1.19) and g["bottom_gap"] == pytest.approx(0.0)
+    assert "stack" not in gs[2] and "stack" not in gs[3] and gs[2] == beside and gs[3] == ahead
+    assert _p(gs[0])["wall"] > _p(gs[0])["box"]  # the piece is the foot of a surface rising out of view
