@@ -26,7 +26,8 @@ Methods (each fitted as ``bayesdock fit`` fits, on the points its preprocessing 
 
 Reported per method: the share of scenes with k in range and within one of it, the mean posterior
 mass on the range (1 or 0 for a point estimate), and for RJMCMC R-hat and bulk ESS of k, R-hat
-of the log likelihood and the wall time (``diagnostics.seconds``, EM included).  The
+of the log likelihood, the wall time (``diagnostics.seconds``, EM included), each chain's k and
+the between-k moves' acceptance (split, merge, birth, death; per scene and their means).  The
 convergence target (4 chains on a ~1000-point scene: R-hat(k) < 1.01, ESS(k) >= 400 within 30 s)
 is counted on the scenes with 700-1400 points.  ``--lambdas``: p(k) of the patch RJMCMC under
 k - 1 ~ Poisson(lambda) on the first ``--lambda-scenes`` scenes.  Writes ``reports/surface_count.json``.
@@ -85,7 +86,9 @@ def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
     post = {int(k): float(v) for k, v in res["k"]["posterior"].items()}
     return {"k": int(res["k"]["map"]), "posterior": post, "n_points": int(pre.points.shape[0]),
             "seconds": float(d["seconds"]), "rhat_k": d.get("rhat_k"), "ess_k": d.get("ess_k"),
-            "rhat_log_lik": d.get("rhat_log_lik"), "measure": d.get("measure")}
+            "rhat_log_lik": d.get("rhat_log_lik"), "measure": d.get("measure"),
+            # why chains disagree: each chain's k and how often the between-k moves were accepted
+            "k_chain_modes": d.get("k_chain_modes"), "acceptance": d.get("acceptance")}
 
 
 def _fit_peer(method, sc, seed):
@@ -153,6 +156,11 @@ def summarise(cases, methods):
                      # every scene: chains that agree on k (R-hat(k) < 1.01 and ESS(k) >= 400), and those that do not
                      # (each chain keeps the K it started from: the between-k moves are rarely accepted)
                      chains_agree_on_k=len(agree), chains_disagree_on_k=len(rs) - len(agree),
+                     # the between-k moves' acceptance per attempt, mean over scenes
+                     between_k_acceptance={mv: float(np.mean([r["acceptance"][mv] for r in rs
+                                                              if (r.get("acceptance") or {}).get(mv) is not None]
+                                                             or [np.nan]))
+                                           for mv in ("split", "merge", "birth", "death")},
                      rhat_k_median=float(np.median([r["rhat_k"] for r in rs if fin(r["rhat_k"])] or [np.nan])),
                      ess_k_median=float(np.median([r["ess_k"] for r in rs if fin(r["ess_k"])] or [np.nan])))
         out[m] = s

@@ -302,3 +302,19 @@ def test_the_error_listing_names_each_false_detection_and_miss_with_its_componen
     assert c["label_probs"] and c["width"] > 0 and "side" in c
     text = ds.format_errors("train", 5003, errs)
     assert "false box" in text and f"missed wall {t_i}" in text
+
+
+def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance():
+    from benchmarks.surface_count import summarise
+
+    def row(k, rhat, ess, sec, acc):
+        return {"k": k, "posterior": {k: 1.0}, "n_points": 1000, "seconds": sec, "rhat_k": rhat, "ess_k": ess,
+                "rhat_log_lik": 1.0, "in_range": k == 3, "within_one": abs(k - 3) <= 1,
+                "mass_in_range": float(k == 3), "acceptance": acc}
+
+    cases = [{"methods": {"rjmcmc": row(3, 1.0, 6000, 20.0, {"split": 0.0, "merge": 0.0, "birth": 0.002, "death": 0.004})}},
+             {"methods": {"rjmcmc": row(4, 2.5, 5, 40.0, {"split": 0.01, "merge": 0.0, "birth": 0.0, "death": 0.0})}}]
+    s = summarise(cases, ["rjmcmc"])["rjmcmc"]
+    assert s["in_range"] == 0.5 and s["within_one"] == 1.0
+    assert s["convergence_scenes"] == 2 and s["converged_within_30s"] == 1 and s["chains_disagree_on_k"] == 1
+    assert s["between_k_acceptance"] == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})
