@@ -54,7 +54,7 @@ def _warm(method: str) -> None:
         return
     rng = np.random.default_rng(0)
     X = np.c_[rng.uniform(-1, 1, 300), 2 + 0.01 * rng.normal(size=300), rng.uniform(-0.3, 0.3, 300)]
-    if method in ("em", "rjmcmc", "loop"):
+    if method in ("em", "rjmcmc"):  # the Gaussian family (the closed loop fits patches)
         from bayesdock.em import fit_em
 
         fit_em(X, 2, n_init=1, max_iter=5, warn=False)
