@@ -51,6 +51,12 @@ def _side_scatter(S1, S2, n):
     return 0.5 * tr - np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
 
 
+def azimuth_order(P: np.ndarray) -> np.ndarray:
+    """Returns ``P`` (n, 3) sorted by azimuth about their median bearing (no wrap at +-pi)."""
+    az = np.arctan2(P[:, 1], P[:, 0])
+    return P[np.argsort(np.angle(np.exp(1j * (az - np.median(az)))))]
+
+
 def split_in_two(P: np.ndarray) -> int | None:
     """The cut of returns ``P`` (n, 3), in azimuth order, into two runs that two lines fit best:
     the number of returns before the cut in that order (None where no cut leaves
@@ -151,9 +157,7 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
             base = refit(rows, glob)
         kept = None
         for j in suspects:
-            P = X[labels == j]
-            az = np.arctan2(P[:, 1], P[:, 0])
-            P = P[np.argsort(np.angle(np.exp(1j * (az - np.median(az)))))]
+            P = azimuth_order(X[labels == j])
             b = split_in_two(P)
             if b is None or base.k + 1 > priors.k_max:
                 continue

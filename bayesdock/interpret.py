@@ -29,7 +29,10 @@ two.  :func:`scene_objects` joins them:
    of face A is the eigenvector of :math:`S_A - S_B` with the smallest
    eigenvalue, :math:`S` the faces' horizontal scatters) and each face's end
    at the corner is put where the two lines meet (points next to a corner are
-   often given to the other face's component);
+   often given to the other face's component); a box run of one component
+   whose returns are two perpendicular lines meeting at a convex corner
+   (:func:`corner_arms`: one patch stretched over the corner) is read as those
+   two faces, refitted so;
 4. leg components closer than ``LEG_JOIN`` horizontally are one leg;
 5. ``error`` components make no object; they are listed in
    ``diagnostics["interpret"]["errors"]`` (the paper re-runs EM there).
@@ -430,8 +433,12 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         comps_all = sorted(j for r in grp for j in runs[r])
         P = np.vstack([pts[j] for j in comps_all])
         faces = [(run_piece[r], runs[r]) for r in grp]
+        face_pts = [np.vstack([pts[j] for j in runs[r]]) for r in grp]
+        if len(faces) == 1 and (arms := corner_arms(P)) is not None:  # one patch over a corner: two faces
+            faces = [(fit_piece(A), runs[grp[0]]) for A in arms]
+            face_pts = list(arms)
         if len(faces) == 2 and min(f[0]["n_points"] for f in faces) >= 10:
-            faces = _perpendicular_refit(faces, [np.vstack([pts[j] for j in runs[r]]) for r in grp])
+            faces = _perpendicular_refit(faces, face_pts)
         faces.sort(key=lambda f: -f[0]["n_points"])
         fd = [_face_dict(f, c) for f, c in faces]
         objects.append({"kind": "box", "center": [float(v) for v in P.mean(axis=0)], "yaw": fd[0]["yaw"],
@@ -567,6 +574,57 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
     face["end_status"] = st
     face["width_complete"] = bool(ok)
     return ok
+
+
+#: a patch's returns are two faces meeting at a corner where two lines fit them with a residual sd
+#: at most this share of one line's (a flat face's one-line sd is its range noise, which no cut
+#: of its returns halves: 1.0-1.8 over the development seeds' single faces)
+CORNER_SD_RATIO = 0.5
+
+
+def corner_arms(P: np.ndarray):
+    """The returns ``P`` (n, 3) of one component cut into the two faces of a box corner, or None.
+
+    A patch that EM stretched over a box's corner (shifted 6007: 21 returns, 14 on one face and 7
+    on the other) gives a line between the two faces.  The returns in azimuth order are cut where
+    two lines fit them best (:func:`bayesdock.feedback.split_in_two`); they are a corner where the
+    two lines' residual sd is at most :data:`CORNER_SD_RATIO` of one line's, the lines are
+    perpendicular within :data:`CORNER_DEG`, and the corner is convex: their crossing lies
+    nearer the sensor than the midpoint of the two arms' far ends (a box seen from outside).
+    """
+    from bayesdock.feedback import azimuth_order, split_in_two
+
+    P = np.asarray(P, float).reshape(-1, 3)
+    if P.shape[0] < 8:
+        return None
+    P = azimuth_order(P)
+    b = split_in_two(P)
+    if b is None:
+        return None
+
+    def line(Q):
+        m = Q[:, :2].mean(axis=0)
+        w, V = np.linalg.eigh(np.cov((Q[:, :2] - m).T, bias=True))
+        return m, V[:, 1], max(float(w[0]), 0.0)
+
+    m0, _, v0 = line(P)
+    (ma, da, va), (mb, db, vb) = line(P[:b]), line(P[b:])
+    v2 = (b * va + (P.shape[0] - b) * vb) / P.shape[0]
+    if v0 <= 0.0 or math.sqrt(v2 / v0) > CORNER_SD_RATIO:
+        return None
+    if abs(float(da @ db)) > math.sin(math.radians(CORNER_DEG)):  # |cos| of the angle between them
+        return None
+    # the lines' crossing: ma + s da = mb + u db
+    A = np.column_stack([da, -db])
+    if abs(np.linalg.det(A)) < 1e-9:
+        return None
+    s_, _ = np.linalg.solve(A, mb - ma)
+    corner = ma + s_ * da
+    far_a = P[:b][int(np.argmax(np.linalg.norm(P[:b, :2] - corner, axis=1))), :2]
+    far_b = P[b:][int(np.argmax(np.linalg.norm(P[b:, :2] - corner, axis=1))), :2]
+    if np.linalg.norm(corner) >= np.linalg.norm(0.5 * (far_a + far_b)):
+        return None
+    return P[:b], P[b:]
 
 
 def _perpendicular_refit(faces, Ps):

@@ -272,3 +272,54 @@ def test_a_patch_piece_keeps_its_own_yaw_where_a_corner_pulls_the_returns_line()
     assert math.degrees(abs(free["yaw"] - yaw)) > 3.0  # the returns' line is pulled toward the corner
     assert own["yaw"] == pytest.approx(yaw, abs=1e-12)
     assert own["n_points"] < 90 and own["width"] == pytest.approx(0.30, abs=0.04)  # the stub past 5 cm is trimmed
+
+
+def _corner_returns(rng, corner, yaw, la, lb, n=40, noise=0.005):
+    """Returns of two perpendicular faces meeting at ``corner`` (x, y): face A along ``yaw`` for
+    ``la`` metres, face B along ``yaw + 90 deg`` for ``lb``, heights 0..0.4 m below the sensor."""
+    d = np.array([math.cos(yaw), math.sin(yaw)])
+    e = np.array([-d[1], d[0]])
+    c = np.asarray(corner, float)
+    na = int(n * la / (la + lb))
+    A = c + rng.uniform(0, la, na)[:, None] * d + rng.normal(0, noise, na)[:, None] * e
+    B = c + rng.uniform(0, lb, n - na)[:, None] * e + rng.normal(0, noise, n - na)[:, None] * d
+    xy = np.vstack([A, B])
+    return np.column_stack([xy, rng.uniform(-0.5, -0.1, n)])
+
+
+def test_one_patch_over_a_convex_box_corner_is_cut_into_its_two_faces():
+    from bayesdock.interpret import corner_arms
+
+    rng = np.random.default_rng(5)
+    # the corner nearest the sensor (at the origin), both faces running away from it: a box seen
+    # from outside
+    P = _corner_returns(rng, (0.0, 2.0), math.radians(30.0), 0.3, 0.2)
+    arms = corner_arms(P)
+    assert arms is not None  # 24 returns on face A, 16 on B; one near the corner may go either way
+    assert all(abs(n - m) <= 1 for n, m in zip(sorted(len(a) for a in arms), (16, 24), strict=True))
+    for A in arms:  # each arm is one face: a line with the range noise's scatter
+        m = A[:, :2].mean(axis=0)
+        assert np.linalg.eigvalsh(np.cov((A[:, :2] - m).T))[0] < 0.01**2
+    assert corner_arms(_corner_returns(rng, (0.0, 2.0), math.radians(30.0), 0.5, 0.0)) is None  # one flat face
+    # a room's corner seen from inside: both faces run toward the sensor (concave)
+    assert corner_arms(_corner_returns(rng, (0.0, 3.0), math.radians(-120.0), 0.4, 0.4)) is None
+    # two faces at 60 degrees: not a box corner
+    c = np.array([0.0, 2.0])
+    d1, d2 = np.array([math.cos(math.radians(60)), math.sin(math.radians(60))]), np.array([-1.0, 0.0])
+    u = rng.uniform(0, 0.3, 40)
+    V = np.vstack([c + u[:20, None] * d1, c + u[20:, None] * d2])
+    assert corner_arms(np.column_stack([V, rng.uniform(-0.5, -0.1, 40)])) is None
+
+
+def test_a_box_seen_as_one_corner_patch_gets_two_faces_at_right_angles():
+    rng = np.random.default_rng(6)
+    P = _corner_returns(rng, (0.5, 2.5), math.radians(20.0), 0.35, 0.25, n=60)
+    comp = {"mean": [float(v) for v in P.mean(axis=0)], "yaw": 0.3, "a": 0.01, "b": 0.02, "weight": 1.0}
+    probs = np.array([[0.0, 1.0, 0.0, 0.0]])
+    objs, _ = scene_objects(P, [comp], probs, np.zeros(len(P), int))
+    box = next(o for o in objs if o["kind"] == "box")
+    assert len(box["faces"]) == 2
+    ya, yb = (f["yaw"] for f in box["faces"])
+    assert abs(math.degrees(yaw_difference(ya, yb)) - 90.0) < 1.0
+    # the object's yaw is a face's, not that of the line through all the corner's returns
+    assert min(math.degrees(yaw_difference(box["yaw"], math.radians(t))) for t in (20.0, 110.0)) < 2.0
