@@ -32,7 +32,7 @@ two.  :func:`scene_objects` joins them:
    often given to the other face's component); a box run of one component
    whose returns are two perpendicular lines meeting at a convex corner
    (:func:`corner_arms`: one patch stretched over the corner) is read as those
-   two faces, refitted so;
+   two faces (refitted perpendicular where each holds 10 returns or more);
 4. leg components closer than ``LEG_JOIN`` horizontally are one leg;
 5. ``error`` components make no object; they are listed in
    ``diagnostics["interpret"]["errors"]`` (the paper re-runs EM there).
@@ -434,7 +434,8 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         P = np.vstack([pts[j] for j in comps_all])
         faces = [(run_piece[r], runs[r]) for r in grp]
         face_pts = [np.vstack([pts[j] for j in runs[r]]) for r in grp]
-        if len(faces) == 1 and (arms := corner_arms(P)) is not None:  # one patch over a corner: two faces
+        if len(faces) == 1 and len(runs[grp[0]]) == 1 and (arms := corner_arms(P)) is not None:
+            # one patch over a corner: its two faces
             faces = [(fit_piece(A), runs[grp[0]]) for A in arms]
             face_pts = list(arms)
         if len(faces) == 2 and min(f[0]["n_points"] for f in faces) >= 10:
@@ -577,8 +578,8 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
 
 
 #: a patch's returns are two faces meeting at a corner where two lines fit them with a residual sd
-#: at most this share of one line's (a flat face's one-line sd is its range noise, which no cut
-#: of its returns halves: 1.0-1.8 over the development seeds' single faces)
+#: at most this share of one line's (over the development seeds' single faces one line's sd is
+#: 1.0-1.8 times two lines': the range noise, which no cut of a flat face's returns halves)
 CORNER_SD_RATIO = 0.5
 
 
@@ -589,13 +590,15 @@ def corner_arms(P: np.ndarray):
     on the other) gives a line between the two faces.  The returns in azimuth order are cut where
     two lines fit them best (:func:`bayesdock.feedback.split_in_two`); they are a corner where the
     two lines' residual sd is at most :data:`CORNER_SD_RATIO` of one line's, the lines are
-    perpendicular within :data:`CORNER_DEG`, and the corner is convex: their crossing lies
-    nearer the sensor than the midpoint of the two arms' far ends (a box seen from outside).
+    perpendicular within :data:`CORNER_DEG`, and the corner is convex: seen from the sensor (the
+    origin), both arms run away from their crossing C (each arm's centroid m has (m - C) . C > 0;
+    at a box's corner with both faces in view each face runs along the other's inward normal,
+    which points away from a sensor outside both).
     """
     from bayesdock.feedback import azimuth_order, split_in_two
 
     P = np.asarray(P, float).reshape(-1, 3)
-    if P.shape[0] < 8:
+    if P.shape[0] < 8 or not np.all(np.isfinite(P)):
         return None
     P = azimuth_order(P)
     b = split_in_two(P)
@@ -607,22 +610,17 @@ def corner_arms(P: np.ndarray):
         w, V = np.linalg.eigh(np.cov((Q[:, :2] - m).T, bias=True))
         return m, V[:, 1], max(float(w[0]), 0.0)
 
-    m0, _, v0 = line(P)
+    _, _, v1 = line(P)
     (ma, da, va), (mb, db, vb) = line(P[:b]), line(P[b:])
     v2 = (b * va + (P.shape[0] - b) * vb) / P.shape[0]
-    if v0 <= 0.0 or math.sqrt(v2 / v0) > CORNER_SD_RATIO:
+    if v1 <= 0.0 or math.sqrt(v2 / v1) > CORNER_SD_RATIO:
         return None
     if abs(float(da @ db)) > math.sin(math.radians(CORNER_DEG)):  # |cos| of the angle between them
         return None
-    # the lines' crossing: ma + s da = mb + u db
-    A = np.column_stack([da, -db])
-    if abs(np.linalg.det(A)) < 1e-9:
-        return None
-    s_, _ = np.linalg.solve(A, mb - ma)
+    # the lines' crossing: ma + s da = mb + u db (perpendicular within CORNER_DEG: never parallel)
+    s_, _ = np.linalg.solve(np.column_stack([da, -db]), mb - ma)
     corner = ma + s_ * da
-    far_a = P[:b][int(np.argmax(np.linalg.norm(P[:b, :2] - corner, axis=1))), :2]
-    far_b = P[b:][int(np.argmax(np.linalg.norm(P[b:, :2] - corner, axis=1))), :2]
-    if np.linalg.norm(corner) >= np.linalg.norm(0.5 * (far_a + far_b)):
+    if float((ma - corner) @ corner) <= 0.0 or float((mb - corner) @ corner) <= 0.0:
         return None
     return P[:b], P[b:]
 

@@ -301,8 +301,10 @@ def test_one_patch_over_a_convex_box_corner_is_cut_into_its_two_faces():
         m = A[:, :2].mean(axis=0)
         assert np.linalg.eigvalsh(np.cov((A[:, :2] - m).T))[0] < 0.01**2
     assert corner_arms(_corner_returns(rng, (0.0, 2.0), math.radians(30.0), 0.5, 0.0)) is None  # one flat face
-    # a room's corner seen from inside: both faces run toward the sensor (concave)
+    # a room's corner seen from inside: both faces run toward the sensor (concave), far off and
+    # near, with arms five times longer than the distance to the walls
     assert corner_arms(_corner_returns(rng, (0.0, 3.0), math.radians(-120.0), 0.4, 0.4)) is None
+    assert corner_arms(_corner_returns(rng, (-0.3, -0.3), 0.0, 1.5, 1.5, n=60)) is None
     # two faces at 60 degrees: not a box corner
     c = np.array([0.0, 2.0])
     d1, d2 = np.array([math.cos(math.radians(60)), math.sin(math.radians(60))]), np.array([-1.0, 0.0])
