@@ -974,10 +974,13 @@ def stack_vertically(components: list[dict], gs: list[dict]) -> None:
     A patch ends where the sensor stops seeing the surface or where another patch of the same
     surface takes over; a wall cut by EM into an upper strip and the piece below it (decoy 6236)
     has a "top" at the cut that is no top of anything.  Members of a vertical stack (coplanar,
-    overlapping along the plane by :data:`STACK_OVERLAP` of the narrower, the upper's bottom within
-    :data:`STACK_GAP_M` or two channel cells of the lower's top) all take the stack's heights:
-    its bottom, bottom gap and bottom cut from the lowest member, its top and whether that top
-    was seen from the highest, the height between them.
+    overlapping along the plane by :data:`STACK_OVERLAP` of the narrower, the upper's bottom at
+    most :data:`STACK_GAP_M` below the lower's top -- they may overlap that much -- and at most
+    :data:`STACK_GAP_M` or two channel cells above it) all take the stack's heights: its bottom,
+    bottom gap, bottom cut and the interval its bottom edge may lie in from the lowest member,
+    its top, whether that top was seen, its interval and the top channel's reach from the
+    highest, the height between them.  Called after each component's ends were judged over its
+    own heights.
     """
     K = len(components)
     parent = list(range(K))
@@ -997,7 +1000,7 @@ def stack_vertically(components: list[dict], gs: list[dict]) -> None:
             if b == a or gb["n_points"] < 3 or "ends" not in gb or not _coplanar(components[a], components[b]):
                 continue
             gap = gb["z_bottom"] - ga["z_top"]  # b above a
-            if gap < -STACK_GAP_M or gap > max(STACK_GAP_M, 2.0 * max(ga["cell_el"], gb["cell_el"])):
+            if not -STACK_GAP_M <= gap <= max(STACK_GAP_M, 2.0 * max(ga["cell_el"], gb["cell_el"])):
                 continue
             if gb["z_top"] <= ga["z_top"]:
                 continue
@@ -1021,18 +1024,20 @@ def stack_vertically(components: list[dict], gs: list[dict]) -> None:
             g = gs[j]
             g["stack"] = sorted(members)
             g.update(z_bottom=zb, z_top=zt, height=float(zt - zb), top_seen=gs[hi]["top_seen"],
-                     bottom_gap=gs[lo]["bottom_gap"], bottom_cut=gs[lo]["bottom_cut"])
+                     reach_top=gs[hi]["reach_top"], top_interval=list(gs[hi]["top_interval"]),
+                     bottom_gap=gs[lo]["bottom_gap"], bottom_cut=gs[lo]["bottom_cut"],
+                     bottom_interval=list(gs[lo]["bottom_interval"]))
 
 
 def geometries(points, components: list[dict], labels, diagnostics=None, pol: Polar | None = None,
                box_sides=None) -> list[dict]:
     """:func:`component_geometry` of every component (``labels``: each point's component, -1 junk).
 
-    Coplanar components one above the other take their stack's heights (:func:`stack_vertically`).
     Each component's geometry also says whether both its ends were seen (``ends_seen``,
     :func:`end_status`; None where it holds fewer than 3 returns), with the coplanar
     neighbours' returns as the ones that continue it, and past each seen end what a box's side
-    would show there (``side``, :func:`side_returns` over :func:`side_depth` of ``box_sides``).
+    would show there (``side``, :func:`side_returns` over :func:`side_depth` of ``box_sides``); then
+    coplanar components one above the other take their stack's heights (:func:`stack_vertically`).
     """
     depth = side_depth(box_sides)
     X = np.asarray(points, float)
@@ -1047,7 +1052,6 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
     for g in gs:  # the floor found in the scan, else where the surfaces' bottoms put it
         g["floor_seen"] = bool(floor_seen)
         g["floor_interval"] = fiv
-    stack_vertically(components, gs)
     for j, (c, g) in enumerate(zip(components, gs, strict=True)):
         if g["n_points"] < 3 or "ends" not in g:
             g["ends_seen"] = None
@@ -1067,6 +1071,7 @@ def geometries(points, components: list[dict], labels, diagnostics=None, pol: Po
         g["side"] = [side_returns(e, e + sgn * inset * u, g["z_bottom"], g["z_top"], pol, view, g["thickness"],
                                   depth) if stt == "seen" else None
                      for e, sgn, stt in ((e0, 1.0, st[0]), (e1, -1.0, st[1]))]
+    stack_vertically(components, gs)  # after the ends: each was judged over its component's own heights
     return gs
 
 

@@ -587,6 +587,8 @@ def test_a_surface_cut_into_a_piece_and_the_strip_above_it_is_read_as_one():
     for g, (lo, hi) in zip((lower, upper, beside, ahead), ((0.0, 0.22), (-0.1, 0.39), (1.0, 1.3), (0.0, 0.22)),
                            strict=True):
         g["ends"] = [[lo, r], [hi, r]]
+        g["top_interval"] = [g["z_top"], g["z_top"] + 0.1 if g["top_seen"] else math.inf]
+        g["bottom_interval"] = [g["z_bottom"] - 0.1, g["z_bottom"]]
     comps = [{"mean": [0.5 * (lo + hi), r + off, 0.0], "yaw": 0.0}
              for (lo, hi), off in (((0.0, 0.22), 0.0), ((-0.1, 0.39), 0.0), ((1.0, 1.3), 0.0), ((0.0, 0.22), -0.3))]
     assert _p(lower)["box"] > 0.5  # alone: a box face
@@ -596,5 +598,6 @@ def test_a_surface_cut_into_a_piece_and_the_strip_above_it_is_read_as_one():
         assert g["stack"] == [0, 1] and g["top_seen"] is False
         assert g["z_bottom"] == pytest.approx(-0.5) and g["z_top"] == pytest.approx(0.69)
         assert g["height"] == pytest.approx(1.19) and g["bottom_gap"] == pytest.approx(0.0)
+        assert g["top_interval"] == upper["top_interval"] and g["bottom_interval"] == lower["bottom_interval"]
     assert "stack" not in gs[2] and "stack" not in gs[3] and gs[2] == beside and gs[3] == ahead
     assert _p(gs[0])["wall"] > _p(gs[0])["box"]  # the piece is the foot of a surface rising out of view
