@@ -52,9 +52,11 @@ def _side_scatter(S1, S2, n):
 
 
 def azimuth_order(P: np.ndarray) -> np.ndarray:
-    """Returns ``P`` (n, 3) sorted by azimuth about their median bearing (no wrap at +-pi)."""
+    """Returns ``P`` (n, 3) sorted by azimuth about their mean bearing (no wrap at +-pi: the bearings'
+    circular mean, not the median of their angles, which sits opposite returns split across -pi/pi)."""
     az = np.arctan2(P[:, 1], P[:, 0])
-    return P[np.argsort(np.angle(np.exp(1j * (az - np.median(az)))))]
+    ref = float(np.angle(np.mean(np.exp(1j * az))))
+    return P[np.argsort(np.angle(np.exp(1j * (az - ref))))]
 
 
 def split_in_two(P: np.ndarray) -> int | None:

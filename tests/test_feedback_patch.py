@@ -119,3 +119,13 @@ def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
     assert patch_starts(new, 2)[0][0].shape[0] == k + 1
     # a selection the feedback cannot improve is returned as it was
     assert P._with_feedback_start(new, X, prob, priors, dict(d), 2, 0.5, "box", None, None, {}) is new
+
+
+def test_returns_behind_the_sensor_are_put_in_azimuth_order_across_pi():
+    from bayesdock.feedback import azimuth_order
+
+    # a wall 2 m behind the sensor: half its returns at azimuths just below pi, half just above -pi
+    y = np.linspace(-0.5, 0.5, 10)
+    P = np.column_stack([np.full(10, -2.0), y, np.zeros(10)])
+    Q = azimuth_order(P[np.random.default_rng(0).permutation(10)])
+    assert np.all(np.diff(Q[:, 1]) < 0) or np.all(np.diff(Q[:, 1]) > 0)  # one sweep along the wall
