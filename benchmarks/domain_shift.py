@@ -341,7 +341,6 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
     truth object 3), its class probabilities and its geometry (:data:`ERROR_GEOMETRY`; ``side``:
     past each seen end, a box side's returns on it, through it, and the beams it would meet).
     """
-    from bayesdock.classify import assign_points
     from bayesdock.interpret import _geometries
     from bayesdock.pipeline import component_labels
 
@@ -354,8 +353,7 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
         box_sides = Target.of("box").with_(size=tuple(target_size)).box_sides
     z = component_labels(X, res)
     lab = _truth_of_points(sc, X)
-    geoms = _geometries(X, comps, assign_points(X, comps, res.get("junk_weight", 0.05), diag), diag,
-                        box_sides=box_sides) if comps else None
+    geoms = _geometries(X, comps, z, diag, box_sides=box_sides) if comps else None  # z: as classify.assign_points
     used = set(det_to_truth.values())
     errors = []
     for i, o in enumerate(res.get("objects") or []):

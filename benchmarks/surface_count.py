@@ -158,8 +158,8 @@ def summarise(cases, methods):
                      chains_agree_on_k=len(agree), chains_disagree_on_k=len(rs) - len(agree),
                      # the between-k moves' acceptance per attempt, mean over scenes
                      between_k_acceptance={mv: float(np.mean([r["acceptance"][mv] for r in rs
-                                                              if (r.get("acceptance") or {}).get(mv) is not None]
-                                                             or [np.nan]))
+                                                              if fin((r.get("acceptance") or {}).get(mv))]
+                                                             or [np.nan]))  # a move never tried: NaN
                                            for mv in ("split", "merge", "birth", "death")},
                      rhat_k_median=float(np.median([r["rhat_k"] for r in rs if fin(r["rhat_k"])] or [np.nan])),
                      ess_k_median=float(np.median([r["ess_k"] for r in rs if fin(r["ess_k"])] or [np.nan])))

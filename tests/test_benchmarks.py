@@ -313,8 +313,11 @@ def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance()
                 "mass_in_range": float(k == 3), "acceptance": acc}
 
     cases = [{"methods": {"rjmcmc": row(3, 1.0, 6000, 20.0, {"split": 0.0, "merge": 0.0, "birth": 0.002, "death": 0.004})}},
-             {"methods": {"rjmcmc": row(4, 2.5, 5, 40.0, {"split": 0.01, "merge": 0.0, "birth": 0.0, "death": 0.0})}}]
+             {"methods": {"rjmcmc": row(4, 2.5, 5, 40.0, {"split": 0.01, "merge": 0.0, "birth": 0.0, "death": 0.0})}},
+             # a scene where no merge was tried: its NaN stays out of the mean
+             {"methods": {"rjmcmc": row(3, 1.0, 6000, 20.0, {"split": 0.005, "merge": float("nan"), "birth": 0.001,
+                                                              "death": 0.002})}}]
     s = summarise(cases, ["rjmcmc"])["rjmcmc"]
-    assert s["in_range"] == 0.5 and s["within_one"] == 1.0
-    assert s["convergence_scenes"] == 2 and s["converged_within_30s"] == 1 and s["chains_disagree_on_k"] == 1
+    assert s["in_range"] == pytest.approx(2 / 3) and s["within_one"] == 1.0
+    assert s["convergence_scenes"] == 3 and s["converged_within_30s"] == 2 and s["chains_disagree_on_k"] == 1
     assert s["between_k_acceptance"] == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})
