@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-__all__ = ["refit_after_errors", "split_in_two", "SPLIT_MIN_POINTS"]
+__all__ = ["refit_after_errors", "split_in_two", "best_cut", "azimuth_order", "SPLIT_MIN_POINTS"]
 
 #: a component with fewer returns is not cut (each side needs enough for a line and its edges)
 SPLIT_MIN_POINTS = 10
@@ -63,6 +63,13 @@ def split_in_two(P: np.ndarray) -> int | None:
     """The cut of returns ``P`` (n, 3), in azimuth order, into two runs that two lines fit best:
     the number of returns before the cut in that order (None where no cut leaves
     :data:`SIDE_MIN_POINTS` on each side)."""
+    cut = best_cut(P)
+    return None if cut is None else cut[0]
+
+
+def best_cut(P: np.ndarray) -> tuple[int, float] | None:
+    r""":func:`split_in_two`'s cut and the two lines' residual variance there (the summed
+    :math:`n_i \lambda_{\min}(S_i)` over n), or None."""
     n = P.shape[0]
     if n < 2 * SIDE_MIN_POINTS:
         return None
@@ -73,7 +80,8 @@ def split_in_two(P: np.ndarray) -> int | None:
     b = np.arange(SIDE_MIN_POINTS, n - SIDE_MIN_POINTS + 1)
     left, right = c[b - 1], tot - c[b - 1]
     cost = b * _side_scatter(left[:, :2], left[:, 2:], b) + (n - b) * _side_scatter(right[:, :2], right[:, 2:], n - b)
-    return int(b[int(np.argmin(cost))])
+    i = int(np.argmin(cost))
+    return int(b[i]), float(cost[i]) / n
 
 
 def _piece(P: np.ndarray, weight: float, t: float, az_step: float, el_step: float) -> dict:

@@ -961,6 +961,29 @@ def _coplanar(a: dict, b: dict) -> bool:
     return abs(off) <= CONTINUE_M
 
 
+class UnionFind:
+    """Disjoint sets over 0..n-1 (path halving): ``union(i, j)``, ``find(i)``, ``groups(items)``."""
+
+    def __init__(self, n):
+        self.p = list(range(n))
+
+    def find(self, i):
+        while self.p[i] != i:
+            self.p[i] = self.p[self.p[i]]
+            i = self.p[i]
+        return i
+
+    def union(self, i, j):
+        self.p[self.find(i)] = self.find(j)
+
+    def groups(self, items):
+        """The sets that ``items`` fall in, each in the order of ``items``."""
+        g = {}
+        for i in items:
+            g.setdefault(self.find(i), []).append(i)
+        return list(g.values())
+
+
 #: two coplanar components one above the other are one surface where the upper one's bottom lies
 #: this close to the lower one's top (m, or two channel cells at their range where that is more)
 STACK_GAP_M = 0.1
@@ -983,14 +1006,7 @@ def stack_vertically(components: list[dict], gs: list[dict]) -> None:
     own heights.
     """
     K = len(components)
-    parent = list(range(K))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
+    uf = UnionFind(K)
     for a in range(K):
         ga = gs[a]
         if ga["n_points"] < 3 or "ends" not in ga:
@@ -1010,11 +1026,8 @@ def stack_vertically(components: list[dict], gs: list[dict]) -> None:
             ib = sorted(float(np.asarray(e) @ d) for e in gb["ends"])
             over = min(ia[1], ib[1]) - max(ia[0], ib[0])
             if over >= STACK_OVERLAP * min(ia[1] - ia[0], ib[1] - ib[0]):
-                parent[find(a)] = find(b)
-    groups = {}
-    for j in range(K):
-        groups.setdefault(find(j), []).append(j)
-    for members in groups.values():
+                uf.union(a, b)
+    for members in uf.groups(range(K)):
         if len(members) < 2:
             continue
         lo = min(members, key=lambda j: gs[j]["z_bottom"])

@@ -65,7 +65,7 @@ import math
 
 import numpy as np
 
-from bayesdock.geometry import extent_sd, polar
+from bayesdock.geometry import UnionFind, extent_sd, polar
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
@@ -98,6 +98,14 @@ def _toward_robot(c, n):
     return n if float(n @ -np.asarray(c[:2])) >= 0 else -n
 
 
+def _trim_across(r: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The points whose offsets ``r`` across a line lie within 3 MADs (at least 5 cm) of the median
+    offset of those in ``keep``."""
+    med = float(np.median(r[keep]))
+    mad = 1.4826 * float(np.median(np.abs(r[keep] - med)))
+    return np.abs(r - med) <= max(0.05, 3.0 * mad)
+
+
 def fit_piece(P: np.ndarray, yaw0: float | None = None) -> dict | None:
     """Line fit of a planar piece's points (horizontal), see the module doc.
 
@@ -117,22 +125,14 @@ def fit_piece(P: np.ndarray, yaw0: float | None = None) -> dict | None:
     keep = np.ones(P.shape[0], dtype=bool)
     if yaw0 is not None:  # the component's own plane: only the trim and the extents come from the returns
         d = np.array([math.cos(yaw0), math.sin(yaw0)])
-        n = np.array([-d[1], d[0]])
-        r = (xy - xy.mean(axis=0)) @ n
-        med = float(np.median(r))
-        mad = 1.4826 * float(np.median(np.abs(r - med)))
-        new = np.abs(r - med) <= max(0.05, 3.0 * mad)
+        new = _trim_across((xy - xy.mean(axis=0)) @ np.array([-d[1], d[0]]), keep)
         return _piece_geometry(P, new if new.sum() >= 3 else keep, d)
     for _ in range(2):
         m = xy[keep].mean(axis=0)
         S = np.cov((xy[keep] - m).T, bias=True)
         w, V = np.linalg.eigh(S)
         d = V[:, 1]
-        n = np.array([-d[1], d[0]])
-        r = (xy - m) @ n
-        med = float(np.median(r[keep]))
-        mad = 1.4826 * float(np.median(np.abs(r[keep] - med)))
-        new = np.abs(r - med) <= max(0.05, 3.0 * mad)
+        new = _trim_across((xy - m) @ np.array([-d[1], d[0]]), keep)
         if new.sum() < 3 or np.array_equal(new, keep):
             break
         keep = new
@@ -286,26 +286,6 @@ def _corner_gap(p, q):
     return min(dp, dq), max(dp, dq)
 
 
-class _UF:
-    def __init__(self, n):
-        self.p = list(range(n))
-
-    def find(self, i):
-        while self.p[i] != i:
-            self.p[i] = self.p[self.p[i]]
-            i = self.p[i]
-        return i
-
-    def union(self, i, j):
-        self.p[self.find(i)] = self.find(j)
-
-    def groups(self, items):
-        g = {}
-        for i in items:
-            g.setdefault(self.find(i), []).append(i)
-        return list(g.values())
-
-
 def _noisy_or(ps):
     q = 1.0
     for p in ps:
@@ -378,7 +358,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     info["dropped"] = [j for j in range(K) if lab_of[j] in ("wall", "box") and j not in pieces]
     # 1. collinear runs
     pj = sorted(pieces)
-    uf = _UF(K)
+    uf = UnionFind(K)
     pol = None  # the scan's polar coordinates, made once where a wide gap between walls is looked at
     for a_i, a in enumerate(pj):
         for b in pj[a_i + 1:]:
@@ -413,7 +393,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                 _corner_ok(r, s) for s in run_kind if run_kind[s] == "box"):
             run_kind[r] = "box"
     box_runs = [r for r in run_kind if run_kind[r] == "box"]
-    ufb = _UF(len(runs))
+    ufb = UnionFind(len(runs))
     for i, r in enumerate(box_runs):
         for s in box_runs[i + 1:]:
             if _corner_ok(r, s):
@@ -433,13 +413,13 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         comps_all = sorted(j for r in grp for j in runs[r])
         P = np.vstack([pts[j] for j in comps_all])
         faces = [(run_piece[r], runs[r]) for r in grp]
-        face_pts = [np.vstack([pts[j] for j in runs[r]]) for r in grp]
+        face_pts = None
         if len(faces) == 1 and len(runs[grp[0]]) == 1 and (arms := corner_arms(P)) is not None:
             # one patch over a corner: its two faces
             faces = [(fit_piece(A), runs[grp[0]]) for A in arms]
             face_pts = list(arms)
         if len(faces) == 2 and min(f[0]["n_points"] for f in faces) >= 10:
-            faces = _perpendicular_refit(faces, face_pts)
+            faces = _perpendicular_refit(faces, face_pts or [np.vstack([pts[j] for j in runs[r]]) for r in grp])
         faces.sort(key=lambda f: -f[0]["n_points"])
         fd = [_face_dict(f, c) for f, c in faces]
         objects.append({"kind": "box", "center": [float(v) for v in P.mean(axis=0)], "yaw": fd[0]["yaw"],
@@ -448,7 +428,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                         "extent": [f["width"] for f in fd] + [max(f["height"] for f in fd)], "faces": fd})
     # 3. legs
     legs = [j for j in range(K) if lab_of[j] == "leg" and len(pts[j]) > 0]
-    ufl = _UF(K)
+    ufl = UnionFind(K)
     for i, a in enumerate(legs):
         for b in legs[i + 1:]:
             if np.linalg.norm(pts[a][:, :2].mean(axis=0) - pts[b][:, :2].mean(axis=0)) < LEG_JOIN:
@@ -578,8 +558,9 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
 
 
 #: a patch's returns are two faces meeting at a corner where two lines fit them with a residual sd
-#: at most this share of one line's (over the development seeds' single faces one line's sd is
-#: 1.0-1.8 times two lines': the range noise, which no cut of a flat face's returns halves)
+#: at most this share of one line's: a flat face's scatter is the range noise, which no cut of its
+#: returns halves (one line's sd was 1.0-1.8 times two lines' over the development seeds' single
+#: faces, measured by hand on their cached fits, not by a benchmark; shifted 6007's corner: 4.1)
 CORNER_SD_RATIO = 0.5
 
 
@@ -595,15 +576,16 @@ def corner_arms(P: np.ndarray):
     at a box's corner with both faces in view each face runs along the other's inward normal,
     which points away from a sensor outside both).
     """
-    from bayesdock.feedback import azimuth_order, split_in_two
+    from bayesdock.feedback import azimuth_order, best_cut
 
     P = np.asarray(P, float).reshape(-1, 3)
     if P.shape[0] < 8 or not np.all(np.isfinite(P)):
         return None
     P = azimuth_order(P)
-    b = split_in_two(P)
-    if b is None:
+    cut = best_cut(P)
+    if cut is None:
         return None
+    b, v2 = cut  # the cut and the two lines' residual variance
 
     def line(Q):
         m = Q[:, :2].mean(axis=0)
@@ -611,10 +593,9 @@ def corner_arms(P: np.ndarray):
         return m, V[:, 1], max(float(w[0]), 0.0)
 
     _, _, v1 = line(P)
-    (ma, da, va), (mb, db, vb) = line(P[:b]), line(P[b:])
-    v2 = (b * va + (P.shape[0] - b) * vb) / P.shape[0]
-    if v1 <= 0.0 or math.sqrt(v2 / v1) > CORNER_SD_RATIO:
+    if v1 <= 0.0 or math.sqrt(max(v2, 0.0) / v1) > CORNER_SD_RATIO:
         return None
+    (ma, da, _), (mb, db, _) = line(P[:b]), line(P[b:])
     if abs(float(da @ db)) > math.sin(math.radians(CORNER_DEG)):  # |cos| of the angle between them
         return None
     # the lines' crossing: ma + s da = mb + u db (perpendicular within CORNER_DEG: never parallel)
