@@ -303,7 +303,7 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
         cal.append((float(c["label_probs"]["box"]), int(np.mean(kj == "box") > 0.5)))
     row["calibration"] = cal
     if errors:
-        row["errors"] = error_anatomy(sc, res, X, det_to_truth, tsize)
+        row["errors"] = error_anatomy(sc, res, X, det_to_truth, tsize, z=z, truth=lab)
     return row
 
 
@@ -332,7 +332,7 @@ def _component_evidence(sc, res, j: int, z, lab, geoms) -> dict:
     return out
 
 
-def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
+def error_anatomy(sc, res, X, det_to_truth, target_size=None, *, z=None, truth=None) -> list[dict]:
     """Every false detection and every miss of a scene (:func:`metrics.match_objects`' rule), each
     with the components behind it and what recognition read from them (``--errors``).
 
@@ -340,6 +340,8 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
     returns went to.  Each component gives the truth of its returns (``"box3": 40``: 40 returns of
     truth object 3), its class probabilities and its geometry (:data:`ERROR_GEOMETRY`; ``side``:
     past each seen end, a box side's returns on it, through it, and the beams it would meet).
+    ``z``, ``truth``: each point's component (:func:`bayesdock.pipeline.component_labels`) and
+    true object (:func:`_truth_of_points`), where the caller has them.
     """
     from bayesdock.interpret import _geometries
     from bayesdock.pipeline import component_labels
@@ -351,8 +353,8 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None) -> list[dict]:
         from bayesdock.target import Target
 
         box_sides = Target.of("box").with_(size=tuple(target_size)).box_sides
-    z = component_labels(X, res)
-    lab = _truth_of_points(sc, X)
+    z = component_labels(X, res) if z is None else z
+    lab = _truth_of_points(sc, X) if truth is None else truth
     geoms = _geometries(X, comps, z, diag, box_sides=box_sides) if comps else None  # z: as classify.assign_points
     used = set(det_to_truth.values())
     errors = []
