@@ -45,6 +45,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from bayesdock._jit import njit_exact as njit
+from samplers.families.labelling import log_mean_exp, log_permanent
 from bayesdock._jit import pjit_exact as pjit
 from bayesdock._jit import prange
 from bayesdock.em import _exp_neg_block, _junk_params
@@ -1719,36 +1720,8 @@ def _jump_comp_logq(p, jr, pri):
     return lq
 
 
-@njit
-def _log_perm(G, k, f):
-    """log of the permanent of ``exp(G[:k, :k])`` (the sum over the k! labellings), by the subset
-    recursion log f(S) = logsumexp_{l in S} (log f(S - l) + G[|S| - 1, l]) in the log domain (no
-    under- or overflow whatever the entries' scale). ``f`` is scratch of length 2^k."""
-    full = (1 << k) - 1
-    f[0] = 0.0
-    for mask in range(1, full + 1):
-        j = -1
-        mm = mask
-        while mm:
-            j += mm & 1
-            mm >>= 1
-        mx = -np.inf
-        for l in range(k):
-            if mask & (1 << l):
-                v = f[mask ^ (1 << l)] + G[j, l]
-                if v > mx:
-                    mx = v
-        if mx == -np.inf:
-            f[mask] = -np.inf
-            continue
-        s = 0.0
-        for l in range(k):
-            if mask & (1 << l):
-                v = f[mask ^ (1 << l)] + G[j, l]
-                if v > -np.inf:
-                    s += math.exp(v - mx)
-        f[mask] = mx + math.log(s)
-    return f[full]
+#: the sum over labellings (shared with the patch family)
+_log_perm = log_permanent
 
 
 @njit
@@ -1762,7 +1735,6 @@ def _jump_logq(par, k, jlib, jmodes, pri):
     G = np.empty((k, k))
     f = np.empty(1 << k)
     lw0 = math.log(par[0, W])
-    best = -np.inf
     vals = np.full(nm, -np.inf)
     for m in range(nm):
         if int(jmodes[m, JM_K]) != k:
@@ -1775,15 +1747,7 @@ def _jump_logq(par, k, jlib, jmodes, pri):
                 G[j, l] = _jump_comp_logq(par[j + 1], jr, pri) + (jr[JALPHA] - 1.0) * lwj - math.lgamma(jr[JALPHA])
         v = jmodes[m, JM_CONST] + (jmodes[m, JM_ALPHA0] - 1.0) * lw0 + _log_perm(G, k, f)
         vals[m] = v
-        if v > best:
-            best = v
-    if best == -np.inf:
-        return -np.inf
-    s = 0.0
-    for m in range(nm):
-        if vals[m] > -np.inf:
-            s += math.exp(vals[m] - best)
-    return best + math.log(s) - math.log(nm)
+    return log_mean_exp(vals)
 
 
 @njit
