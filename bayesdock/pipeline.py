@@ -37,9 +37,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
-             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False,
+             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool | None = None,
              family: str = "patch", sensor=None, target_size=None, min_probability: float | None = None,
-             interpret: bool = True) -> dict:
+             interpret: bool = True, junk_birth: bool = False) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
 
     Parameters
@@ -88,7 +88,10 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     family : {"patch", "gaussian"}
         The component family: the sensor-space flat patch (default, ``docs/patch_model.md``;
         k counts surfaces) or the paper's plane-constrained Gaussian (``thickness``,
-        ``em_thickness``, ``collapsed``, ``mode_jump`` and ``feedback_rounds`` are its options).
+        ``em_thickness``, ``collapsed`` and ``feedback_rounds`` are its options).  ``mode_jump`` works in
+        both; None: the family's default (the patch family's jump, ``docs/patch_model.md`` §9, on; the
+        Gaussian family's, ``docs/rjmcmc_plane.md`` §15, off).  ``junk_birth`` (births of small
+        patches at returns the junk holds, §9; off) is the patch family's.
     sensor : bayesdock.sensor.Sensor, optional
         The patch family's sensor; default ``preprocess_info["sensor"]`` (what preprocessing read
         off the raw scan), else estimated from ``points``.
@@ -107,7 +110,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
                           target=target, priors=priors, k_range=k_range, progress=progress, trace_path=trace_path,
                           preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
                           checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor,
-                          interpret=interpret, feedback_rounds=feedback_rounds)
+                          interpret=interpret, feedback_rounds=feedback_rounds,
+                          mode_jump=True if mode_jump is None else bool(mode_jump), junk_birth=junk_birth)
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
@@ -151,7 +155,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
             kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
         posterior = sample_planes(X, priors, chains=chains, seed=rng.integers(2**63), init=sel,
                                   progress=progress, thickness=thickness, collapsed=collapsed,
-                                  mode_jump=mode_jump, **kw)
+                                  mode_jump=bool(mode_jump), **kw)
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         diag["thickness"] = thickness
         best = posterior.best_model()
@@ -208,7 +212,7 @@ def _previous_patch_starts(previous, prob):
 
 def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors, k_range, progress, trace_path,
                preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor, interpret=True,
-               feedback_rounds=2):
+               feedback_rounds=2, mode_jump=False, junk_birth=False):
     """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
     :func:`bayesdock.feedback.refit_after_errors`)."""
     from bayesdock.priors import PatchPriors
@@ -259,7 +263,7 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
         if checkpoint is not None or resume:
             kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
         posterior = sample_patches(X, priors, sensor=prob.sensor, chains=chains, seed=rng.integers(2**63), init=sel,
-                                   progress=progress, **kw)
+                                   progress=progress, mode_jump=mode_jump, junk_birth=junk_birth, **kw)
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         best = posterior.best_model()
         comps = best.components()

@@ -2,6 +2,7 @@
 
     python benchmarks/surface_count.py [--set shifted|train] [--seeds 6000-6049] [--methods ...]
                                        [--lambdas 2,4,8] [--lambda-scenes 5] [--quick] [--json FILE]
+                                       [--[no-]mode-jump] [--[no-]junk-birth]
 
 Scenes: ``--set shifted`` (default) is the test set: the project's scene generator with its second
 parameterisation (``sim.simulate("shifted", seed)``: sensors of 8-32 channels, +-10 to +-25 deg,
@@ -30,7 +31,9 @@ of the log likelihood, the wall time (``diagnostics.seconds``, EM included), eac
 the between-k moves' acceptance (split, merge, birth, death; per scene and their means).  The
 convergence target (4 chains on a ~1000-point scene: R-hat(k) < 1.01, ESS(k) >= 400 within 30 s)
 is counted on the scenes with 700-1400 points.  ``--lambdas``: p(k) of the patch RJMCMC under
-k - 1 ~ Poisson(lambda) on the first ``--lambda-scenes`` scenes.  Writes ``reports/surface_count.json``.
+k - 1 ~ Poisson(lambda) on the first ``--lambda-scenes`` scenes.  ``--[no-]mode-jump`` and ``--[no-]junk-birth``
+switch the patch sampler's mode jump and births from the junk (``docs/patch_model.md`` §9) on or off;
+by default each is as ``bayesdock fit`` has it (the jump on, births from the junk off).  Writes ``reports/surface_count_<set>.json``.
 """
 
 from __future__ import annotations
@@ -67,6 +70,10 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
+#: the patch sampler's options from the command line (``--mode-jump``, ``--junk-birth``)
+SAMPLER_OPTIONS: dict = {}
+
+
 def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
     from bayesdock.pipeline import fit_scan
     from bayesdock.priors import PatchPriors
@@ -79,6 +86,8 @@ def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
     kw = dict(method=meth, seed=seed, family=family, progress=False, preprocess_info=pre.diagnostics)
     if meth == "rjmcmc":
         kw.update(chains=chains, sweeps=sweeps)
+        if family == "patch":
+            kw.update(SAMPLER_OPTIONS)
     if k_poisson is not None:
         kw["priors"] = PatchPriors(k_poisson=float(k_poisson))
     res = fit_scan(pre.points, **kw)
@@ -160,7 +169,7 @@ def summarise(cases, methods):
                      between_k_acceptance={mv: float(np.mean([r["acceptance"][mv] for r in rs
                                                               if fin((r.get("acceptance") or {}).get(mv))]
                                                              or [np.nan]))  # a move never tried: NaN
-                                           for mv in ("split", "merge", "birth", "death")},
+                                           for mv in ("split", "merge", "birth", "death", "jump")},
                      rhat_k_median=float(np.median([r["rhat_k"] for r in rs if fin(r["rhat_k"])] or [np.nan])),
                      ess_k_median=float(np.median([r["ess_k"] for r in rs if fin(r["ess_k"])] or [np.nan])))
         out[m] = s
@@ -178,7 +187,13 @@ def main(argv=None) -> int:
     ap.add_argument("--lambda-scenes", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="5 scenes, 600 sweeps")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--mode-jump", action=argparse.BooleanOptionalAction, default=None,
+                    help="the patch sampler's mode jump (docs/patch_model.md §9; default: bayesdock fit's, on)")
+    ap.add_argument("--junk-birth", action=argparse.BooleanOptionalAction, default=None,
+                    help="the patch sampler's births from the junk (§9; default: bayesdock fit's, off)")
     a = ap.parse_args(argv)
+    SAMPLER_OPTIONS.clear()
+    SAMPLER_OPTIONS.update({k: v for k, v in (("mode_jump", a.mode_jump), ("junk_birth", a.junk_birth)) if v is not None})
     name = "shifted" if a.set == "shifted" else "random"
     seeds = parse_seeds(a.seeds or ("6000-6049" if a.set == "shifted" else "5000-5049"))
     if a.quick:
@@ -197,6 +212,7 @@ def main(argv=None) -> int:
         ks = ", ".join(f"{m} {c['methods'][m].get('k', 'err')}" for m in methods)
         print(f"[{i + 1}/{len(seeds)}] {name} {s}: surfaces {c['must']}+{c['may']}: {ks}", file=sys.stderr, flush=True)
     doc = {"set": a.set, "scene": name, "seeds": [seeds[0], seeds[-1]], "chains": a.chains, "sweeps": a.sweeps,
+           "sampler_options": dict(SAMPLER_OPTIONS),
            "min_points": __import__("sim").lidar.SURFACE_MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS, "cases": cases,
            "summary": summarise(cases, methods)}
     lams = [float(x) for x in a.lambdas.split(",") if x.strip()]

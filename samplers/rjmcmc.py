@@ -25,6 +25,7 @@ finished block and raises :class:`SamplingInterrupted`.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import warnings
@@ -531,7 +532,7 @@ def _patch_digest(model) -> str:
 def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps: int = 2000, burn: int | None = None,
                    thin: int = 1, seed=0, init=None, processes: int | None = None, progress: bool | None = None,
                    prior_only: bool = False, checkpoint=None, checkpoint_every: int | None = None,
-                   resume: bool = False, k_range=None):
+                   resume: bool = False, k_range=None, mode_jump: bool = True, junk_birth: bool = False):
     """Sample the posterior of the sensor-space patch mixture with an unknown number of components.
 
     Parameters
@@ -545,6 +546,16 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
         As :func:`sample_planes`.
     init : samplers.families.patch.select.PatchSelection, optional
         The patch EM fits to start from (default: :func:`samplers.families.patch.select.select_k`).
+    mode_jump : bool
+        Run the mode jump (``docs/patch_model.md`` §9; on by default): before the chains, short pilot
+        runs from the EM fits (:func:`samplers.families.patch.modes.pilot_fits`, on the seed's child
+        number ``chains``) give the modes of an independence proposal of whole configurations,
+        tried once per sweep by every chain.  It lets a chain started in a poor mode (an EM fit at
+        another K) join the better one.
+    junk_birth : bool
+        Also propose births of small patches at returns the junk holds (``moves/birthdeath.py``), with
+        probability ``samplers.families.patch.model.JUNK_BIRTH_P`` of a birth; off by default
+        (``docs/patch_model.md`` §9: the posterior then puts patches on single stray returns).
 
     Returns
     -------
@@ -577,11 +588,25 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
         init = select_k(prob, k_range, seed=seed)
     prob = init.problem
     model = pm.make_model(None, problem=prob, prior_only=prior_only, fits=list(init.fits.values()))
+    if junk_birth:
+        model = dataclasses.replace(model, tune=model.tune._replace(p_junk=pm.JUNK_BIRTH_P))
     starts = patch_starts(init, chains)
+    if mode_jump:
+        from samplers.families.patch import modes
+
+        # the pilots' generator is the child after the chains' (theirs are the same with the jump or without)
+        pilot_rng = chain_generators(seed, chains + 1)[chains]
+        fits = modes.pilot_fits(model, init, [c.shape[0] for c, _ in starts])
+        model = modes.with_jump(model, modes.jump_library(model, modes.run_pilots(model, fits, pilot_rng)))
+        if model.jump.k.shape[0] == 0:
+            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
+                          f"{modes.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=2)
     settings = {"sampler": "samplers.rjmcmc/patch", "seed": ckpt.seed_key(seed), "chains": int(chains),
                 "sweeps": int(sweeps), "burn": int(burn), "thin": int(thin), "priors": priors.to_dict(),
                 "prior_only": bool(prior_only), "family": "patch", "n_points": int(X.shape[0]),
                 "data_sha256": ckpt.data_digest(X), "model_sha256": _patch_digest(model)}
+    # (named only where on, so a checkpoint written before these options existed still resumes)
+    settings.update({name: True for name, on in (("mode_jump", mode_jump), ("junk_birth", junk_birth)) if on})
     if resume:
         ckpt.check_settings(checkpoint, saved, settings)
         most = max(r.done for r in records)

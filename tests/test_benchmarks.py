@@ -320,4 +320,6 @@ def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance()
     s = summarise(cases, ["rjmcmc"])["rjmcmc"]
     assert s["in_range"] == pytest.approx(2 / 3) and s["within_one"] == 1.0
     assert s["convergence_scenes"] == 3 and s["converged_within_30s"] == 2 and s["chains_disagree_on_k"] == 1
-    assert s["between_k_acceptance"] == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})
+    acc = dict(s["between_k_acceptance"])
+    assert math.isnan(acc.pop("jump"))  # the mode jump never ran (off by default): NaN, not 0
+    assert acc == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})

@@ -137,9 +137,11 @@ def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
 
 
 def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
-    """A birth's proposed state, committed: the death of the newborn scores the opposite ratio."""
+    """A birth's proposed state, committed: the death of the newborn scores the opposite ratio (births from the
+    junk on, so half the births are theirs)."""
     m, _ = model
     p = m.problem
+    tune = m.tune._replace(p_junk=0.5)
     sc = M.make_scratch(m.n, m.k_max)
     counts = np.zeros((10, 2), np.int64)
     info = np.zeros(3)
@@ -148,7 +150,7 @@ def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
         cs = _state(model)
         st = cs.kernel()
         k0 = st.k[0]
-        birthdeath.birth_move(np.random.default_rng(seed), p.pts, p.grid, p.prior, m.tune, m.library, st, sc, counts,
+        birthdeath.birth_move(np.random.default_rng(seed), p.pts, p.grid, p.prior, tune, m.library, st, sc, counts,
                               info)
         if not np.isfinite(info[2]):
             continue
@@ -157,7 +159,7 @@ def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
             sc.glob[Glob.LOGLIK] = D.refresh(p.pts, sc.comp, k0 + 1, sc.glob, p.grid, sc.geo, sc.norm, sc.dens, sc.tot,
                                              sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
             common.commit_full(st, sc, k0 + 1, 1)
-        lr_death, _ = birthdeath.death_log_ratio(p.pts, p.grid, p.prior, m.tune, m.library, st,
+        lr_death, _ = birthdeath.death_log_ratio(p.pts, p.grid, p.prior, tune, m.library, st,
                                                  M.make_scratch(m.n, m.k_max), k0)
         assert lr_death == pytest.approx(-lr_birth, abs=1e-8 * max(1.0, abs(lr_birth)))
         checked += 1
@@ -237,3 +239,43 @@ def test_prior_only_chain_has_a_constant_likelihood(model):
     assert np.all(out["log_lik"] == 0.0)
     assert len(np.unique(out["k"])) > 1
     _ = NGLOB
+
+
+def test_junk_birth_density_matches_an_independent_numpy_version(model):
+    """q_j(x) = sum_i pi_i K_j(x | return i), pi the junk's share of each return: rebuilt with NumPy and SciPy."""
+    from scipy import stats
+
+    m, _ = model
+    p = m.problem
+    cs = _state(model)
+    st = cs.kernel()
+    pts, pr, tune = p.pts, p.prior, m.tune._replace(p_junk=0.5)
+    bt = cs.glob[Glob.BETA_T]
+    share = cs.dens[:, 0] / cs.tot
+    h = pts.r * pts.ceps
+    xyz = np.stack([h * np.cos(pts.phi), h * np.sin(pts.phi), pts.r * np.sin(pts.eps)], axis=1)
+    rng = np.random.default_rng(2)
+    x = np.zeros(NCOL)
+    checked = 0
+    for _ in range(12):
+        birthdeath._junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
+        dyaw = np.mod(x[Col.TH] - (pts.phi + np.pi / 2) + np.pi / 2, np.pi) - np.pi / 2
+        lk = (stats.norm.logpdf(x[Col.CX], xyz[:, 0], tune.bj_pos) + stats.norm.logpdf(x[Col.CY], xyz[:, 1], tune.bj_pos)
+              + stats.norm.logpdf(x[Col.CZ], xyz[:, 2], tune.bj_pos) + stats.norm.logpdf(dyaw, 0, tune.bj_th)
+              + stats.lognorm.logpdf(x[Col.LEN], tune.bj_log, scale=2 * h * pr.len_cell)
+              + stats.lognorm.logpdf(x[Col.HGT], tune.bj_log, scale=2 * h * pr.hgt_cell)
+              + stats.norm.logpdf(x[Col.LT], math.log(bt / pr.t_shape), tune.bj_lt))
+        want = np.logaddexp.reduce(lk + np.log(share / share.sum()))
+        got = birthdeath.junk_birth_log_q(x, bt, pr, tune, pts, st.dens, st.tot)
+        assert got == pytest.approx(want, abs=1e-9)
+        checked += 1
+    assert checked == 12
+    # the draws' returns follow the junk's shares: a draw's centre lies within 10 cm of a return the junk holds
+    held = share > 0.5
+    assert held.sum() >= 3
+    near = 0
+    for _ in range(200):
+        birthdeath._junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
+        d = np.hypot(xyz[:, 0] - x[Col.CX], xyz[:, 1] - x[Col.CY])
+        near += bool(np.any(held & (d < 0.1)))
+    assert near > 0.8 * 200 * share[held].sum() / share.sum()

@@ -21,6 +21,7 @@ LAM = 2.5
 
 def _broad(tune, **kw):
     """Proposal scales that move a component across its prior (the default ones are tuned to data)."""
+    kw.setdefault("p_junk", 0.5)  # births from the junk too (off by default), so prior recovery checks their ratio
     return tune._replace(s_d=0.5, s_n=300.0, s_th=50.0, s_th_max=0.8, s_edge=20.0, s_kappa=0.6, **kw)
 
 
@@ -200,7 +201,9 @@ def _geweke_model(X, sensor, priors, box, grid, prior_only=False):
     prob = make_problem(X, sensor, priors, box=box, likelihood=not prior_only)
     prob = prob.__class__(**{**prob.__dict__, "grid": grid, "sensor": sensor})
     m = M.make_model(None, problem=prob, prior_only=prior_only)
-    return M.PatchModel(problem=m.problem, tune=m.tune._replace(p_lib=0.0), library=m.library, prior_only=prior_only)
+    # births from the junk on (off by default): the test checks their ratio with the likelihood on
+    return M.PatchModel(problem=m.problem, tune=m.tune._replace(p_lib=0.0, p_junk=0.5), library=m.library,
+                        prior_only=prior_only)
 
 
 def _stats_of(rows, glob, X):

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["Col", "Glob", "Geo", "NCOL", "NGLOB", "NGEO", "Points", "Grid", "Prior", "Tune", "State", "Scratch",
-           "Library",
+           "Library", "JumpCol", "NJCOL", "Jump",
            "MOVES", "Move", "SWEEP_STATS", "Stat", "NSTAT"]
 
 
@@ -159,7 +159,13 @@ class Tune(NamedTuple):
     mg_th: float  # merge: closeness scales of the pair choice (yaw rad, offset m, gap m)
     mg_off: float
     mg_gap: float
-    p_lib: float  # birth: probability of a library candidate (else a prior draw)
+    p_lib: float  # birth (not from the junk): probability of a library candidate (else a prior draw)
+    p_junk: float  # birth: probability of a small patch at a return the junk holds (``moves/birthdeath.py``)
+    bj_pos: float  # junk birth: sd of the centre about the return (m)
+    bj_th: float  # junk birth: sd of the yaw about facing the sensor (rad)
+    bj_log: float  # junk birth: sd of log length and log height about two lattice cells
+    bj_lt: float  # junk birth: sd of log t about log(beta_t / t_shape)
+    bj_n: float  # junk birth: the newborn's weight is about this many returns (a Beta of mean bj_n / N)
     p_sm: float  # probability of a split/merge attempt in a sweep
     p_bd: float  # probability of a birth/death attempt in a sweep
 
@@ -202,6 +208,8 @@ class Scratch(NamedTuple):
     F: np.ndarray  # (k_max,) the proposal's normaliser parts, as State's
     P: np.ndarray  # (k_max, k_max)
     T: np.ndarray  # (k_max, k_max, k_max)
+    perm_g: np.ndarray  # (k_max, k_max) the mode jump's template log densities (``moves/jump.py``)
+    perm_f: np.ndarray  # (2^min(k_max, JUMP_KMAX),) its permanent's subset table
 
 
 class Library(NamedTuple):
@@ -213,6 +221,53 @@ class Library(NamedTuple):
     s_log: float  # log length / height sd
     s_cz: float  # centre height sd (m)
     s_lt: float  # log t sd
+
+
+class JumpCol(IntEnum):
+    """Columns of a mode-jump template: one component of one mode (``moves/jump.py``).
+
+    The template's frame is its centre ``(CX, CY)`` and direction ``(CT, ST)`` (yaw ``TH``).  A
+    component row is read in it as the along-plane coordinates of its two ends (``A``, ``B``), its
+    centre's offset across the plane (``V``), its bottom and top edges (``ZL``, ``ZH``) and log t
+    (``LT``); each has a normal density (``M_*`` mean, ``S_*`` sd; the bottom edge truncated to the
+    floor and the top edge to the ceiling), 2 TH a von Mises of concentration ``KAPPA``, and ``K0``
+    is the sum of their log normalisers.  ``ALPHA``: the component's Dirichlet concentration.
+    """
+
+    CX = 0
+    CY = 1
+    TH = 2
+    CT = 3
+    ST = 4
+    KAPPA = 5
+    M_A = 6
+    S_A = 7
+    M_B = 8
+    S_B = 9
+    M_V = 10
+    S_V = 11
+    M_ZL = 12
+    S_ZL = 13
+    M_ZH = 14
+    S_ZH = 15
+    M_LT = 16
+    S_LT = 17
+    ALPHA = 18
+    K0 = 19
+
+
+NJCOL = len(JumpCol)
+
+
+class Jump(NamedTuple):
+    """The mode jump's proposal: M modes, mode m the templates ``rows[off[m]:off[m] + k[m]]`` (``moves/jump.py``)."""
+
+    rows: np.ndarray  # (R, NJCOL) templates
+    off: np.ndarray  # (M,) int64 first template of each mode
+    k: np.ndarray  # (M,) int64 components of each mode
+    alpha0: np.ndarray  # (M,) the junk weight's Dirichlet concentration
+    const: np.ndarray  # (M,) lgamma(alpha0 + sum alpha) - lgamma(alpha0) - lgamma(k + 1)
+    tries: int  # attempts per sweep (0: the jump is off)
 
 
 class Move(IntEnum):
@@ -228,6 +283,7 @@ class Move(IntEnum):
     WEIGHTS = 7  # weights (data augmentation: allocations drawn, weights from the Dirichlet)
     KAPPA = 8  # detection falloff
     HYPER = 9  # beta_t (Gibbs)
+    JUMP = 10  # the mode jump: an independence proposal of a whole configuration (k, weights, rows)
 
 
 MOVES = tuple(m.name.lower() for m in Move)
@@ -248,6 +304,7 @@ class Stat(IntEnum):
     KAPPA = 9
     BETA_T = 10
     W0 = 11
+    JUMP_ACCEPT = 12  # mode jumps accepted this sweep
 
 
 NSTAT = len(Stat)
@@ -257,6 +314,6 @@ SWEEP_STATS = {
     "k": np.int64, "log_lik": np.float64, "log_post": np.float64,
     "sm_move": np.int64, "sm_accept": np.int64, "sm_log_ratio": np.float64,
     "bd_move": np.int64, "bd_accept": np.int64, "bd_log_ratio": np.float64,
-    "kappa": np.float64, "beta_t": np.float64, "junk_weight": np.float64,
+    "kappa": np.float64, "beta_t": np.float64, "junk_weight": np.float64, "jump_accept": np.int64,
 }
 assert len(SWEEP_STATS) == NSTAT

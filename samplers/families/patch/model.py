@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from samplers.families.patch import sweep as S
-from samplers.families.patch.layout import (NCOL, NGEO, NGLOB, NSTAT, Col, Glob, Library, Move, MOVES, Scratch,
-                                            State, Stat, Tune)
+from samplers.families.patch.layout import (NCOL, NGEO, NGLOB, NJCOL, NSTAT, Col, Glob, Jump, Library, Move, MOVES,
+                                            Scratch, State, Stat, Tune)
+from samplers.families.patch.moves.jump import JUMP_KMAX
 from samplers.families.patch.select import PatchProblem, make_problem
 
 __all__ = ["PatchModel", "ChainState", "make_model", "state_from_fit", "run_chain", "default_tune",
@@ -26,12 +27,17 @@ __all__ = ["PatchModel", "ChainState", "make_model", "state_from_fit", "run_chai
 FAMILY = "patch"
 
 
+#: the probability of a birth from the junk where it is switched on (``sample_patches(junk_birth=True)``;
+#: off by default: ``docs/patch_model.md`` §9 says why)
+JUNK_BIRTH_P = 0.5
+
+
 def default_tune() -> Tune:
     """Proposal scales that accept about 20-50 % on the benchmark scenes (``docs/patch_model.md`` §6)."""
     return Tune(s_d=0.01, s_n=1.0, s_th=1.0, s_th_max=0.05, s_edge=0.7, s_edge_wide=12.0, p_edge_wide=0.2, s_kappa=0.15,
                 sm_th=0.02, sm_th_wide=0.5, sm_p_wide=0.2, sm_n=0.01, sm_z=0.02, sm_h=0.05, sm_lt=0.1,
                 sm_gap=0.03, sm_p_gap_wide=0.2, sm_conc=30.0, p_vertical=0.4, p_nested=0.4, mg_th=0.15, mg_off=0.1, mg_gap=0.3, p_lib=0.7,
-                p_sm=1.0, p_bd=1.0)
+                p_junk=0.0, bj_pos=0.02, bj_th=0.2, bj_log=0.5, bj_lt=0.5, bj_n=3.0, p_sm=1.0, p_bd=1.0)
 
 
 @dataclass
@@ -42,6 +48,8 @@ class PatchModel:
     tune: Tune
     library: Library
     prior_only: bool = False
+    #: the mode jump's proposal (``moves/jump.py``; :func:`samplers.families.patch.modes.jump_library`); off by default
+    jump: Jump = dataclasses.field(default_factory=lambda: no_jump())
 
     @property
     def k_max(self) -> int:
@@ -71,10 +79,14 @@ class PatchModel:
     def digest_fields(self) -> dict:
         """What identifies the model for a checkpoint."""
         p = self.problem
-        return {"points": p.points, "grid": np.array([v for v in p.grid if np.isscalar(v)], float),
-                "chan": p.grid.chan, "prior": np.array([v for v in p.prior if np.isscalar(v)], float),
-                "box": p.box, "tune": np.array(list(self.tune), float), "library": self.library.rows,
-                "prior_only": np.array([self.prior_only])}
+        d = {"points": p.points, "grid": np.array([v for v in p.grid if np.isscalar(v)], float),
+             "chan": p.grid.chan, "prior": np.array([v for v in p.prior if np.isscalar(v)], float),
+             "box": p.box, "tune": np.array(list(self.tune), float), "library": self.library.rows,
+             "prior_only": np.array([self.prior_only])}
+        if self.jump.k.shape[0]:  # (without the jump, a checkpoint's digest is the one it had before the jump existed)
+            d["jump"] = self.jump.rows
+            d["jump_modes"] = np.concatenate([self.jump.off, self.jump.k, self.jump.alpha0, [self.jump.tries]])
+        return d
 
 
 @dataclass
@@ -115,7 +127,14 @@ def make_scratch(n: int, k_max: int) -> Scratch:
                    idx=np.zeros(k_max, np.int64), rho=np.zeros(k_max), hp=np.zeros(k_max), v=np.zeros(k_max),
                    lbuf=np.zeros(k_max), cols=np.zeros(k_max + 1, np.bool_), aff=np.zeros(k_max, np.bool_),
                    row=np.zeros(NCOL), row2=np.zeros(NCOL), alloc=np.zeros(n, np.int64), F=np.zeros(k_max),
-                   P=np.zeros((k_max, k_max)), T=np.zeros((k_max, k_max, k_max)))
+                   P=np.zeros((k_max, k_max)), T=np.zeros((k_max, k_max, k_max)), perm_g=np.zeros((k_max, k_max)),
+                   perm_f=np.zeros(1 << min(k_max, JUMP_KMAX)))
+
+
+def no_jump() -> Jump:
+    """The mode jump switched off (no modes)."""
+    return Jump(rows=np.zeros((0, NJCOL)), off=np.zeros(0, np.int64), k=np.zeros(0, np.int64), alpha0=np.zeros(0),
+                const=np.zeros(0), tries=0)
 
 
 def library_from_fits(fits, k_max: int) -> Library:
@@ -216,7 +235,7 @@ def run_chain(rng, model: PatchModel, state: ChainState, sweeps: int, *, burn: i
     d = 0
     while it < sweeps:
         nb = min(block, sweeps - it)
-        got = S.run_block(rng, p.pts, p.grid, p.prior, model.tune, model.library, st, sc, it0 + it, nb,
+        got = S.run_block(rng, p.pts, p.grid, p.prior, model.tune, model.library, model.jump, st, sc, it0 + it, nb,
                           it0 + burn, thin, stats[it:it + nb], par[d:], rows[d:], globs[d:], counts)
         d += got
         it += nb
@@ -245,5 +264,5 @@ def pointwise_log_lik(model: PatchModel, rows, globs) -> np.ndarray:
     return out
 
 
-__all__ += ["make_scratch", "library_from_fits", "Move", "Stat"]
+__all__ += ["make_scratch", "library_from_fits", "no_jump", "Move", "Stat"]
 _ = math

@@ -1,7 +1,8 @@
 """One sweep of the patch sampler, composed of its moves, and the compiled loop over sweeps.
 
-A sweep, in order (``docs/patch_model.md`` §6-§7):
+A sweep, in order (``docs/patch_model.md`` §6-§7, §9):
 
+0. the mode jump, ``Jump.tries`` times (none where the jump is off);
 1. split or merge (split with probability b_k = 1/2, 1 at k = 1, 0 at k_max);
 2. birth or death (the same b_k);
 3. the detection falloff kappa;
@@ -31,6 +32,7 @@ from samplers.families.patch.moves.birthdeath import birth_death_move
 from samplers.families.patch.moves.common import any_hidden
 from samplers.families.patch.moves.fixed import edge_move, place_move, yaw_move
 from samplers.families.patch.moves.hyper import kappa_move
+from samplers.families.patch.moves.jump import jump_move
 from samplers.families.patch.moves.splitmerge import split_merge_move
 from samplers.families.patch.prior import log_prior_state
 
@@ -59,8 +61,13 @@ def refresh_state(pts, grid, pr, st, sc):
 
 
 @njit
-def sweep(rng, pts, grid, pr, tune, lib, st, sc, counts, stat):
+def sweep(rng, pts, grid, pr, tune, lib, jl, st, sc, counts, stat):
     """One sweep; ``stat`` (NSTAT,) receives its statistics (:class:`~samplers.families.patch.layout.Stat`)."""
+    jumps = 0
+    if jl.k.shape[0] > 0:
+        for _ in range(jl.tries):
+            jumps += jump_move(rng, pts, grid, pr, jl, st, sc, counts)
+    stat[Stat.JUMP_ACCEPT] = jumps
     info = np.empty(3)
     info[0] = -1.0
     info[1] = 0.0
@@ -121,7 +128,7 @@ def _record(st, par, rows, globs, d):
 
 
 @njit
-def run_block(rng, pts, grid, pr, tune, lib, st, sc, it0, nb, burn, thin, stats, par, rows, globs, counts):
+def run_block(rng, pts, grid, pr, tune, lib, jl, st, sc, it0, nb, burn, thin, stats, par, rows, globs, counts):
     """Sweeps it0 .. it0 + nb - 1: per-sweep statistics into ``stats[:nb]``, kept draws into ``par``/``rows``.
 
     The draws kept are those of sweeps ``it >= burn`` with ``(it - burn) % thin == 0``; returns
@@ -132,7 +139,7 @@ def run_block(rng, pts, grid, pr, tune, lib, st, sc, it0, nb, burn, thin, stats,
         it = it0 + s
         if it % REFRESH == 0:
             refresh_state(pts, grid, pr, st, sc)
-        sweep(rng, pts, grid, pr, tune, lib, st, sc, counts, stats[s])
+        sweep(rng, pts, grid, pr, tune, lib, jl, st, sc, counts, stats[s])
         if it >= burn and (it - burn) % thin == 0:
             _record(st, par, rows, globs, d)
             d += 1

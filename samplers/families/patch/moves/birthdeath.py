@@ -1,19 +1,37 @@
-r"""Birth of a component (from a library of EM patches or from the prior) and death of one.
+r"""Birth of a component (at a return the junk holds, from a library of EM patches, or from the prior) and death of one.
 
-A birth proposes a row ``x`` from :math:`q_b = p_{lib} \frac1{|lib|}\sum_\ell K(x \mid \ell) + (1 - p_{lib})\, p(x)`
-(K a product of normals about a library patch, in log length and log height; p the component
-prior) and a weight :math:`w^* \sim \mathrm{Beta}(1, m)`, m = k + 1 the weights it takes from
-(junk included), all of them scaled by :math:`1 - w^*` (Jacobian :math:`(1 - w^*)^{m - 1}`); a death
-removes one of the k + 1 components uniformly and scales the others back.  With the set of
-components as the state (``docs/patch_model.md`` §7),
+A birth proposes a row ``x`` and a weight :math:`w^*` jointly from
+
+.. math::
+
+    q(x, w^*) = p_j\, q_j(x)\, \mathrm{Beta}(w^*; 2, b_j) + (1 - p_j)\, q_b(x)\, \mathrm{Beta}(w^*; 1, m),
+
+* the *junk birth* :math:`q_j(x) = \sum_i \pi_i K_j(x \mid x_i)`: a return i drawn in proportion to
+  the junk's share of it in the current state, :math:`\pi_i \propto w_0 p_0(x_i) / \sum_l w_l p_l(x_i)`
+  (uniform where the likelihood is off), and a small patch about it: the centre normal about
+  the return, the yaw normal about facing the sensor, length and height log-normal about two
+  lattice cells at its range, log t normal about :math:`\log(\beta_t / \text{t\_shape})`; its weight
+  has the mean :math:`b_n / N` (``Tune.bj_n`` returns, :math:`b_j = \max(2, 2N / b_n - 2)`).  A few
+  returns the junk holds -- a leg's, a stray reflection's -- are the states between which k
+  moves most often, and a birth from the prior or the library rarely lands on them
+  (``docs/patch_model.md`` §9);
+* :math:`q_b = p_{lib} \frac1{|lib|}\sum_\ell K(x \mid \ell) + (1 - p_{lib})\, p(x)` (K a product of
+  normals about a library patch, in log length and log height; p the component prior);
+
+m = k + 1 the weights it takes from (junk included), all of them scaled by :math:`1 - w^*`
+(Jacobian :math:`(1 - w^*)^{m - 1}`); a death removes one of the k + 1 components uniformly and
+scales the others back, and its reverse birth's :math:`\pi` is the junk's share in the state
+without the component.  With the set of components as the state (``docs/patch_model.md`` §7),
 
 .. math::
 
     \log A_{birth} = \Delta\ell + \log\frac{p(k+1)}{p(k)} + \log(k+1)
         + \log\frac{\mathrm{Dir}_{m+1}}{\mathrm{Dir}_m} + \log p(x) - \log q_b(x)
-        + \log\frac{d_{k+1}}{(k+1)\, b_k} - \log \mathrm{Beta}(w^*; 1, m) + (m - 1)\log(1 - w^*),
+        + \log\frac{d_{k+1}}{(k+1)\, b_k} - \log q(x, w^*) + \log q_b(x) + (m - 1)\log(1 - w^*),
 
-which for :math:`\alpha = 1` is :math:`\Delta\ell + \log p(k+1)/p(k) + \log p(x)/q_b(x) + \log d_{k+1}/b_k`.
+written with :math:`q_b(x)\,\mathrm{Beta}(w^*; 1, m)` in place of the joint q (the form without the
+junk birth); for :math:`\alpha = 1` and :math:`p_j = 0` it is
+:math:`\Delta\ell + \log p(k+1)/p(k) + \log p(x)/q_b(x) + \log d_{k+1}/b_k`.
 """
 
 from __future__ import annotations
@@ -25,7 +43,7 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import NCOL, Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_full, full_change
-from samplers.families.patch.moves.splitmerge import _lnorm, _move_probs, axial_diff
+from samplers.families.patch.moves.splitmerge import _lbeta_pdf, _lnorm, _move_probs, axial_diff
 from samplers.families.patch.prior import centre_heights, log_prior_component, log_prior_k
 
 _SQRT1_2 = 0.7071067811865476
@@ -45,6 +63,76 @@ def _kernel_log(x, lib_row, lib):
     lq += _lnorm(math.log(x[Col.HGT] / lib_row[Col.HGT]), lib.s_log) - math.log(x[Col.HGT])
     lq += _lnorm(x[Col.LT] - lib_row[Col.LT], lib.s_lt)
     return lq
+
+
+@njit
+def _junk_share(i, pr, dens, tot):
+    """The junk's unnormalised share of return i (1 where the likelihood is off)."""
+    return dens[i, 0] / tot[i] if pr.likelihood == 1 else 1.0
+
+
+@njit
+def _return_xyz(pts, i):
+    h = pts.r[i] * pts.ceps[i]
+    return h * math.cos(pts.phi[i]), h * math.sin(pts.phi[i]), pts.r[i] * math.sin(pts.eps[i]), h
+
+
+@njit
+def _junk_kernel_log(x, pts, i, bt, pr, tune):
+    """log K_j(x | return i): the junk birth's small patch about a return."""
+    px, py, pz, h = _return_xyz(pts, i)
+    lq = _lnorm(x[Col.CX] - px, tune.bj_pos) + _lnorm(x[Col.CY] - py, tune.bj_pos)
+    lq += _lnorm(x[Col.CZ] - pz, tune.bj_pos)
+    lq += _lnorm(axial_diff(x[Col.TH], pts.phi[i] + 0.5 * math.pi), tune.bj_th)
+    lq += _lnorm(math.log(x[Col.LEN] / (2.0 * h * pr.len_cell)), tune.bj_log) - math.log(x[Col.LEN])
+    lq += _lnorm(math.log(x[Col.HGT] / (2.0 * h * pr.hgt_cell)), tune.bj_log) - math.log(x[Col.HGT])
+    lq += _lnorm(x[Col.LT] - math.log(bt / pr.t_shape), tune.bj_lt)
+    return lq
+
+
+@njit
+def junk_birth_log_q(x, bt, pr, tune, pts, dens, tot):
+    """log q_j(x), the junk birth's density of a row, in the state whose caches are ``dens``, ``tot``."""
+    n = pts.phi.shape[0]
+    if n == 0 or x[Col.LEN] <= 0.0 or x[Col.HGT] <= 0.0:
+        return -np.inf
+    tot_share = 0.0
+    mx = -np.inf
+    for i in range(n):
+        tot_share += _junk_share(i, pr, dens, tot)
+        v = _junk_kernel_log(x, pts, i, bt, pr, tune)
+        if v > mx:
+            mx = v
+    if mx == -np.inf or not tot_share > 0.0:
+        return -np.inf
+    s = 0.0
+    for i in range(n):
+        s += _junk_share(i, pr, dens, tot) * math.exp(_junk_kernel_log(x, pts, i, bt, pr, tune) - mx)
+    return mx + math.log(s / tot_share)
+
+
+@njit
+def _junk_beta(n, tune):
+    return 2.0, max(2.0, 2.0 * n / tune.bj_n - 2.0)
+
+
+@njit
+def birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
+    """log q(x, w*), the birth's joint density of a row and its weight (docstring of this module)."""
+    m = k + 1
+    lw = math.log(m) + (m - 1.0) * math.log(1.0 - wstar)  # Beta(w*; 1, m)
+    lq = birth_log_q(x, bt, pr, tune, lib) + lw
+    pj = tune.p_junk
+    if pj <= 0.0:
+        return lq
+    a, b = _junk_beta(pts.phi.shape[0], tune)
+    lj = junk_birth_log_q(x, bt, pr, tune, pts, dens, tot) + _lbeta_pdf(wstar, a, b)
+    u = math.log(1.0 - pj) + lq
+    v = math.log(pj) + lj
+    hi = max(u, v)
+    if hi == -np.inf:
+        return -np.inf
+    return hi + math.log(math.exp(u - hi) + math.exp(v - hi))
 
 
 @njit
@@ -116,6 +204,29 @@ def prior_draw(rng, bt, pr, x):
 
 
 @njit
+def _junk_draw(rng, bt, pr, tune, pts, dens, tot, x):
+    """A row from the junk birth's q_j: a return drawn by the junk's share of it, a small patch about it."""
+    n = pts.phi.shape[0]
+    tot_share = 0.0
+    for i in range(n):
+        tot_share += _junk_share(i, pr, dens, tot)
+    u = rng.random() * tot_share
+    i = 0
+    c = _junk_share(0, pr, dens, tot)
+    while c < u and i < n - 1:
+        i += 1
+        c += _junk_share(i, pr, dens, tot)
+    px, py, pz, h = _return_xyz(pts, i)
+    x[Col.CX] = px + tune.bj_pos * rng.standard_normal()
+    x[Col.CY] = py + tune.bj_pos * rng.standard_normal()
+    x[Col.CZ] = pz + tune.bj_pos * rng.standard_normal()
+    x[Col.TH] = (pts.phi[i] + 0.5 * math.pi + tune.bj_th * rng.standard_normal()) % math.pi
+    x[Col.LEN] = 2.0 * h * pr.len_cell * math.exp(tune.bj_log * rng.standard_normal())
+    x[Col.HGT] = 2.0 * h * pr.hgt_cell * math.exp(tune.bj_log * rng.standard_normal())
+    x[Col.LT] = math.log(bt / pr.t_shape) + tune.bj_lt * rng.standard_normal()
+
+
+@njit
 def _birth_draw(rng, bt, pr, tune, lib, x):
     nl = lib.rows.shape[0]
     if nl > 0 and rng.random() < tune.p_lib:
@@ -132,8 +243,8 @@ def _birth_draw(rng, bt, pr, tune, lib, x):
 
 
 @njit
-def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib):
-    """log A of the birth of x with weight w* into a k-component state."""
+def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
+    """log A of the birth of x with weight w* into a k-component state (whose caches are ``dens``, ``tot``)."""
     m = k + 1
     a = pr.alpha
     lb, _ = _move_probs(k, pr.k_max)
@@ -141,9 +252,8 @@ def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib):
     lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
     lr += (math.lgamma((m + 1) * a) - math.lgamma(m * a) - math.lgamma(a) + (a - 1.0) * math.log(wstar)
            + m * (a - 1.0) * math.log(1.0 - wstar))
-    lr += log_prior_component(x, bt, pr) - birth_log_q(x, bt, pr, tune, lib)
+    lr += log_prior_component(x, bt, pr) - birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, pts, dens, tot)
     lr += ld - math.log(k + 1.0) - lb
-    lr -= math.log(m) + (m - 1.0) * math.log(1.0 - wstar)
     lr += (m - 1.0) * math.log(1.0 - wstar)
     return lr
 
@@ -158,8 +268,13 @@ def birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
     info[2] = -np.inf
     bt = st.glob[Glob.BETA_T]
     x = sc.row
-    _birth_draw(rng, bt, pr, tune, lib, x)
-    wstar = rng.beta(1.0, k + 1.0)
+    if tune.p_junk > 0.0 and rng.random() < tune.p_junk:
+        _junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
+        a, b = _junk_beta(pts.phi.shape[0], tune)
+        wstar = rng.beta(a, b)
+    else:
+        _birth_draw(rng, bt, pr, tune, lib, x)
+        wstar = rng.beta(1.0, k + 1.0)
     if log_prior_component(x, bt, pr) == -np.inf or not (0.0 < wstar < 1.0):
         rng.random()
         return False
@@ -175,7 +290,7 @@ def birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
     sc.glob[Glob.W0] = st.glob[Glob.W0] * (1.0 - wstar)
     ll = full_change(pts, grid, sc, k + 1, pr.likelihood)
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
-    lr = birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib)
+    lr = birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, st.dens, st.tot)
     info[2] = lr
     if accept(rng, lr):
         sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
@@ -202,7 +317,9 @@ def death_log_ratio(pts, grid, pr, tune, lib, st, sc, j):
     sc.glob[Glob.W0] = st.glob[Glob.W0] / (1.0 - wstar)
     ll = full_change(pts, grid, sc, k - 1, pr.likelihood)
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
-    return -birth_log_ratio(-dll, st.comp[j], wstar, k - 1, bt, pr, tune, lib), ll
+    if ll == -np.inf:
+        return -np.inf, ll
+    return -birth_log_ratio(-dll, st.comp[j], wstar, k - 1, bt, pr, tune, lib, pts, sc.dens, sc.tot), ll
 
 
 @njit
