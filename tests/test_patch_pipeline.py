@@ -33,6 +33,13 @@ def test_a_resumed_run_equals_an_uninterrupted_one(scan, tmp_path):
     resumed = sample_patches(X, sweeps=90, checkpoint=ck, resume=True, **kw)
     for name in ("k", "log_lik", "log_post", "par", "rows", "globs"):
         assert np.array_equal(getattr(resumed, name), getattr(ref, name), equal_nan=True), name
+    # the mode jump is on by default and ran: tried once per sweep in each chain (the resumed run rebuilt
+    # the same library from its pilots, or the checkpoint's model digest would have refused it)
+    from samplers.families.patch.layout import Move
+
+    assert np.all(ref.counts[:, Move.JUMP, 0] == 90) and np.all(resumed.counts[:, Move.JUMP, 0] == 90)
+    off = sample_patches(X, sweeps=90, mode_jump=False, **kw)
+    assert np.all(off.counts[:, Move.JUMP, 0] == 0)
     # another seed is refused: a checkpoint for other settings
     from bayesdock.errors import InputError
 
