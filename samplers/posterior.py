@@ -668,7 +668,9 @@ class PatchPosterior(PlanePosterior):
                    seconds=float(seconds), chain_seconds=np.array([r.get("seconds", np.nan) for r in results]),
                    start_k=np.array([r.get("start_k", -1) for r in results]), prior_only=prior_only,
                    family="patch", stats=stats, rows=st("rows"), globs=st("glob"),
-                   sensor=model.problem.sensor.to_dict())
+                   sensor=model.problem.sensor.to_dict(),
+                   # the k of each mode of the mode jump's library (docs/patch_model.md §9), None where it is off
+                   jump_mode_k=tuple(int(v) for v in model.jump.k) if model.jump.k.shape[0] else None)
 
     def acceptance(self) -> dict[str, float]:
         """Acceptance rate of every move of the patch sampler: ``{move: rate}``."""

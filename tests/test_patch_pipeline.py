@@ -38,8 +38,11 @@ def test_a_resumed_run_equals_an_uninterrupted_one(scan, tmp_path):
     from samplers.families.patch.layout import Move
 
     assert np.all(ref.counts[:, Move.JUMP, 0] == 90) and np.all(resumed.counts[:, Move.JUMP, 0] == 90)
+    assert ref.jump_mode_k and all(1 <= v <= 3 for v in ref.jump_mode_k) and resumed.jump_mode_k == ref.jump_mode_k
+    assert ref.diagnostics()["jump_mode_k"] == list(ref.jump_mode_k) and "jump" in ref.acceptance()
     off = sample_patches(X, sweeps=90, mode_jump=False, **kw)
-    assert np.all(off.counts[:, Move.JUMP, 0] == 0)
+    assert np.all(off.counts[:, Move.JUMP, 0] == 0) and off.jump_mode_k is None
+    assert "jump_mode_k" not in off.diagnostics()
     # another seed is refused: a checkpoint for other settings
     from bayesdock.errors import InputError
 
