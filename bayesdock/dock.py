@@ -62,6 +62,7 @@ import math
 
 import numpy as np
 
+from bayesdock.geometry import extents
 from bayesdock.interpret import CORNER_GAP
 from bayesdock.plane import wrap_angle
 from bayesdock.result import empty_dock
@@ -216,10 +217,8 @@ REGISTER_MIN_WIDTH = 0.5
 
 
 def _wall_width(c: dict) -> float:
-    ext = c.get("extent")
-    if ext:
-        return float(ext["along"][1] - ext["along"][0])
-    return math.sqrt(12.0 * max(float(c.get("a", 0.0)), 0.0))
+    (lo, hi), _ = extents(c)
+    return hi - lo
 
 
 def _is_wall(c: dict) -> bool:
@@ -264,19 +263,17 @@ def register_walls(previous: list[dict], components: list[dict]) -> dict | None:
             if best is None or abs(off) < abs(best[2]):
                 best = (c, dy, off)
         if best is not None:
-            pairs.append((q, *best))
+            pairs.append((q, *best, nq, mq))
     if not pairs:
         return None
-    w = np.array([float(min(_wall_width(q), _wall_width(c))) for q, c, _, _ in pairs])
+    w = np.array([float(min(_wall_width(p[0]), _wall_width(p[1]))) for p in pairs])
     dyaw = float(np.sum(w * np.array([p[2] for p in pairs])) / np.sum(w))
     R = np.array([[math.cos(dyaw), -math.sin(dyaw)], [math.sin(dyaw), math.cos(dyaw)]])
     A, b = [], []
-    for (q, c, _, _), wi in zip(pairs, w, strict=True):
-        yq = float(q["yaw"])
-        nq = np.array([-math.sin(yq), math.cos(yq)])
+    for (_, c, _, _, nq, mq), wi in zip(pairs, w, strict=True):
         n = R @ nq
         A.append(math.sqrt(wi) * n)
-        b.append(math.sqrt(wi) * (float(n @ np.asarray(c["mean"][:2], float)) - float(nq @ np.asarray(q["mean"][:2], float))))
+        b.append(math.sqrt(wi) * (float(n @ np.asarray(c["mean"][:2], float)) - float(nq @ mq)))
     t = np.linalg.lstsq(np.array(A), np.array(b), rcond=0.1)[0]  # walls all parallel: no shift along them
     return {"dyaw": dyaw, "dx": float(t[0]), "dy": float(t[1]), "walls": len(pairs)}
 

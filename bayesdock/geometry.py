@@ -86,7 +86,7 @@ from bayesdock.plane import wrap_angle, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
-__all__ = ["component_geometry", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
+__all__ = ["component_geometry", "extents", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
            "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries",
            "end_status", "segment_end_status", "through_returns"]
 
@@ -203,7 +203,9 @@ def floor_interval(gs: list[dict]) -> list[float]:
     return [max(lows, default=-math.inf), hi]
 
 
-def _extents(comp: dict):
+def extents(comp: dict):
+    """A component's extent in its own frame, ((along lo, hi), (up lo, hi)): the patch's, or the Gaussian's
+    uniform-equivalent +-sqrt(3a), +-sqrt(3b) about its mean."""
     e = comp.get("extent")
     if e:
         return (float(e["along"][0]), float(e["along"][1])), (float(e["up"][0]), float(e["up"][1]))
@@ -450,7 +452,7 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
     from a gap).
     """
     mu = np.asarray(comp["mean"], float)
-    (lo, hi), (dlo, dhi) = _extents(comp)
+    (lo, hi), (dlo, dhi) = extents(comp)
     r = max(float(math.hypot(mu[0], mu[1])), 0.05)
     cell_az = r * view["azimuth_step"]
     cell_el = r * view["elevation_step"]
