@@ -37,7 +37,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
              k_range=None, n_init: int = 10, progress=None, trace_path=None, preprocess_info=None,
              previous=None, feedback_rounds: int = 2, prefer_goal=None, checkpoint=None,
              checkpoint_every=None, resume: bool = False, thickness: str = "free",
-             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool | None = None,
+             em_thickness: str | None = None, collapsed: bool = False, mode_jump: bool = False,
              family: str = "patch", sensor=None, target_size=None, min_probability: float | None = None,
              interpret: bool = True, junk_birth: bool = False) -> dict:
     """Fit one scan and return the RESULT.json dictionary.
@@ -89,8 +89,8 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The component family: the sensor-space flat patch (default, ``docs/patch_model.md``;
         k counts surfaces) or the paper's plane-constrained Gaussian (``thickness``,
         ``em_thickness``, ``collapsed`` and ``feedback_rounds`` are its options).  ``mode_jump`` works in
-        both; None: the family's default (the patch family's jump, ``docs/patch_model.md`` §9, on; the
-        Gaussian family's, ``docs/rjmcmc_plane.md`` §15, off).  ``junk_birth`` (births of small
+        both (the patch family's is ``docs/patch_model.md`` §9, the Gaussian family's
+        ``docs/rjmcmc_plane.md`` §15; off by default in both).  ``junk_birth`` (births of small
         patches at returns the junk holds, §9; off) is the patch family's.
     sensor : bayesdock.sensor.Sensor, optional
         The patch family's sensor; default ``preprocess_info["sensor"]`` (what preprocessing read
@@ -111,7 +111,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
                           preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
                           checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor,
                           interpret=interpret, feedback_rounds=feedback_rounds,
-                          mode_jump=True if mode_jump is None else bool(mode_jump), junk_birth=junk_birth)
+                          mode_jump=bool(mode_jump), junk_birth=junk_birth)
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()

@@ -92,7 +92,7 @@ def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, s
                 raise SystemExit(f"unknown method {method!r} (known: {', '.join([*EM_METHODS, *RJ_METHODS])})")
             res = P.fit_scan(sc.points, method="rjmcmc", seed=0, standoff=standoff, chains=chains, sweeps=sweeps,
                              em_thickness=RJ_METHODS[method], collapsed=method in COLLAPSED_METHODS,
-                             mode_jump=True if method in JUMP_METHODS else None,
+                             mode_jump=method in JUMP_METHODS,
                              priors=None if k_max is None else PlanePriors(k_max=int(k_max)))
         sec = time.perf_counter() - t0
         counts, pairs, det_to_truth = match_scene(sc, res["objects"])

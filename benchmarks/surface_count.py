@@ -33,7 +33,7 @@ convergence target (4 chains on a ~1000-point scene: R-hat(k) < 1.01, ESS(k) >= 
 is counted on the scenes with 700-1400 points.  ``--lambdas``: p(k) of the patch RJMCMC under
 k - 1 ~ Poisson(lambda) on the first ``--lambda-scenes`` scenes.  ``--[no-]mode-jump`` and ``--[no-]junk-birth``
 switch the patch sampler's mode jump and births from the junk (``docs/patch_model.md`` §9) on or off;
-by default each is as ``bayesdock fit`` has it (the jump on, births from the junk off).  Writes ``reports/surface_count_<set>.json``.
+by default each is as ``bayesdock fit`` has it (both off).  Writes ``reports/surface_count_<set>.json``.
 """
 
 from __future__ import annotations
@@ -188,7 +188,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="5 scenes, 600 sweeps")
     ap.add_argument("--json", default=None)
     ap.add_argument("--mode-jump", action=argparse.BooleanOptionalAction, default=None,
-                    help="the patch sampler's mode jump (docs/patch_model.md §9; default: bayesdock fit's, on)")
+                    help="the patch sampler's mode jump (docs/patch_model.md §9; default: bayesdock fit's, off)")
     ap.add_argument("--junk-birth", action=argparse.BooleanOptionalAction, default=None,
                     help="the patch sampler's births from the junk (§9; default: bayesdock fit's, off)")
     a = ap.parse_args(argv)

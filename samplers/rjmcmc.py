@@ -532,7 +532,7 @@ def _patch_digest(model) -> str:
 def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps: int = 2000, burn: int | None = None,
                    thin: int = 1, seed=0, init=None, processes: int | None = None, progress: bool | None = None,
                    prior_only: bool = False, checkpoint=None, checkpoint_every: int | None = None,
-                   resume: bool = False, k_range=None, mode_jump: bool = True, junk_birth: bool = False):
+                   resume: bool = False, k_range=None, mode_jump: bool = False, junk_birth: bool = False):
     """Sample the posterior of the sensor-space patch mixture with an unknown number of components.
 
     Parameters
@@ -547,11 +547,12 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     init : samplers.families.patch.select.PatchSelection, optional
         The patch EM fits to start from (default: :func:`samplers.families.patch.select.select_k`).
     mode_jump : bool
-        Run the mode jump (``docs/patch_model.md`` §9; on by default): before the chains, short pilot
-        runs from the EM fits (:func:`samplers.families.patch.modes.pilot_fits`, on the seed's child
-        number ``chains``) give the modes of an independence proposal of whole configurations,
+        Also run the mode jump (``docs/patch_model.md`` §9; off by default): before the chains, short
+        pilot runs from the EM fits (:func:`samplers.families.patch.modes.pilot_fits`, on the seed's
+        child number ``chains``) give the modes of an independence proposal of whole configurations,
         tried once per sweep by every chain.  It lets a chain started in a poor mode (an EM fit at
-        another K) join the better one.
+        another K) join a better one; on the benchmark scenes it also takes chains to modes with
+        more components than surfaces, which is why it is off (§9).
     junk_birth : bool
         Also propose births of small patches at returns the junk holds (``moves/birthdeath.py``), with
         probability ``samplers.families.patch.model.JUNK_BIRTH_P`` of a birth; off by default

@@ -25,7 +25,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(scan, tmp_path):
     from samplers.rjmcmc import sample_patches
 
     X, prob, sel = scan
-    kw = dict(sensor=prob.sensor, chains=2, seed=5, init=sel, processes=1, progress=False, burn=20)
+    kw = dict(sensor=prob.sensor, chains=2, seed=5, init=sel, processes=1, progress=False, burn=20, mode_jump=True)
     ref = sample_patches(X, sweeps=90, **kw)
     ck = tmp_path / "run.npz"
     first = sample_patches(X, sweeps=50, checkpoint=ck, checkpoint_every=25, **kw)
@@ -33,14 +33,14 @@ def test_a_resumed_run_equals_an_uninterrupted_one(scan, tmp_path):
     resumed = sample_patches(X, sweeps=90, checkpoint=ck, resume=True, **kw)
     for name in ("k", "log_lik", "log_post", "par", "rows", "globs"):
         assert np.array_equal(getattr(resumed, name), getattr(ref, name), equal_nan=True), name
-    # the mode jump is on by default and ran: tried once per sweep in each chain (the resumed run rebuilt
-    # the same library from its pilots, or the checkpoint's model digest would have refused it)
+    # the mode jump ran: tried once per sweep in each chain (the resumed run rebuilt the same library from
+    # its pilots, or the checkpoint's model digest would have refused it)
     from samplers.families.patch.layout import Move
 
     assert np.all(ref.counts[:, Move.JUMP, 0] == 90) and np.all(resumed.counts[:, Move.JUMP, 0] == 90)
     assert ref.jump_mode_k and all(1 <= v <= 3 for v in ref.jump_mode_k) and resumed.jump_mode_k == ref.jump_mode_k
     assert ref.diagnostics()["jump_mode_k"] == list(ref.jump_mode_k) and "jump" in ref.acceptance()
-    off = sample_patches(X, sweeps=90, mode_jump=False, **kw)
+    off = sample_patches(X, sweeps=90, **{k: v for k, v in kw.items() if k != "mode_jump"})  # off by default
     assert np.all(off.counts[:, Move.JUMP, 0] == 0) and off.jump_mode_k is None
     assert "jump_mode_k" not in off.diagnostics()
     # another seed is refused: a checkpoint for other settings
