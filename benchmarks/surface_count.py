@@ -28,7 +28,9 @@ Methods (each fitted as ``bayesdock fit`` fits, on the points its preprocessing 
 Reported per method: the share of scenes with k in range and within one of it, the mean posterior
 mass on the range (1 or 0 for a point estimate), and for RJMCMC R-hat and bulk ESS of k, R-hat
 of the log likelihood, the wall time (``diagnostics.seconds``, EM included), each chain's k and
-the between-k moves' acceptance (split, merge, birth, death; per scene and their means).  The
+the between-k moves' acceptance (split, merge, birth, death, jump; per scene and their means), and
+how many of the scenes whose chains agree on k had chains started at different K (chains that all
+start at one K and never change k "agree" too).  The
 convergence target (4 chains on a ~1000-point scene: R-hat(k) < 1.01, ESS(k) >= 400 within 30 s)
 is counted on the scenes with 700-1400 points.  ``--lambdas``: p(k) of the patch RJMCMC under
 k - 1 ~ Poisson(lambda) on the first ``--lambda-scenes`` scenes.  ``--[no-]mode-jump`` and ``--[no-]junk-birth``
@@ -97,7 +99,8 @@ def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
             "seconds": float(d["seconds"]), "rhat_k": d.get("rhat_k"), "ess_k": d.get("ess_k"),
             "rhat_log_lik": d.get("rhat_log_lik"), "measure": d.get("measure"),
             # why chains disagree: each chain's k and how often the between-k moves were accepted
-            "k_chain_modes": d.get("k_chain_modes"), "acceptance": d.get("acceptance")}
+            "k_chain_modes": d.get("k_chain_modes"), "acceptance": d.get("acceptance"),
+            "chain_start_k": d.get("chain_start_k")}
 
 
 def _fit_peer(method, sc, seed):
@@ -165,6 +168,9 @@ def summarise(cases, methods):
                      # every scene: chains that agree on k (R-hat(k) < 1.01 and ESS(k) >= 400), and those that do not
                      # (each chain keeps the K it started from: the between-k moves are rarely accepted)
                      chains_agree_on_k=len(agree), chains_disagree_on_k=len(rs) - len(agree),
+                     # of those that agree, the scenes whose chains started from fits at different K (agreement
+                     # where every chain started at one K may only mean that no chain changed k)
+                     chains_agree_from_different_k=sum(1 for r in agree if len(set(r.get("chain_start_k") or [])) > 1),
                      # the between-k moves' acceptance per attempt, mean over scenes
                      between_k_acceptance={mv: float(np.mean([r["acceptance"][mv] for r in rs
                                                               if fin((r.get("acceptance") or {}).get(mv))]

@@ -407,6 +407,8 @@ class PlanePosterior:
         return {"rhat_k": self.rhat_k_occupied, "ess_k": self.ess_k_occupied,
                 # R-hat is undefined (null in JSON) when every chain holds one k: these say whether they agree
                 "k_chain_modes": modes, "k_chains_agree": len(set(modes)) <= 1,
+                # the k each chain started from: agreement says more where these differ
+                "chain_start_k": None if self.start_k is None else [int(v) for v in self.start_k],
                 "rhat_k_sampled": self.rhat_k, "ess_k_sampled": self.ess_k,
                 "k_sampled_posterior": {str(k): p for k, p in self.k_posterior().items()},
                 "rhat_log_lik": self.rhat_log_lik,

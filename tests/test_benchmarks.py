@@ -312,7 +312,8 @@ def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance()
                 "rhat_log_lik": 1.0, "in_range": k == 3, "within_one": abs(k - 3) <= 1,
                 "mass_in_range": float(k == 3), "acceptance": acc}
 
-    cases = [{"methods": {"rjmcmc": row(3, 1.0, 6000, 20.0, {"split": 0.0, "merge": 0.0, "birth": 0.002, "death": 0.004})}},
+    cases = [{"methods": {"rjmcmc": {**row(3, 1.0, 6000, 20.0, {"split": 0.0, "merge": 0.0, "birth": 0.002,
+                                                                  "death": 0.004}), "chain_start_k": [3, 4, 3, 3]}}},
              {"methods": {"rjmcmc": row(4, 2.5, 5, 40.0, {"split": 0.01, "merge": 0.0, "birth": 0.0, "death": 0.0})}},
              # a scene where no merge was tried: its NaN stays out of the mean
              {"methods": {"rjmcmc": row(3, 1.0, 6000, 20.0, {"split": 0.005, "merge": float("nan"), "birth": 0.001,
@@ -320,6 +321,8 @@ def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance()
     s = summarise(cases, ["rjmcmc"])["rjmcmc"]
     assert s["in_range"] == pytest.approx(2 / 3) and s["within_one"] == 1.0
     assert s["convergence_scenes"] == 3 and s["converged_within_30s"] == 2 and s["chains_disagree_on_k"] == 1
+    # two scenes agree; only the first had chains started at different K (the third's rows carry no starts)
+    assert s["chains_agree_on_k"] == 2 and s["chains_agree_from_different_k"] == 1
     acc = dict(s["between_k_acceptance"])
     assert math.isnan(acc.pop("jump"))  # the mode jump never ran (off by default): NaN, not 0
     assert acc == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})
