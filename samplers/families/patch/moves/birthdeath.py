@@ -96,18 +96,23 @@ def junk_birth_log_q(x, bt, pr, tune, pts, dens, tot):
     n = pts.phi.shape[0]
     if n == 0 or x[Col.LEN] <= 0.0 or x[Col.HGT] <= 0.0:
         return -np.inf
+    # one pass: a running log-sum-exp of share_i K_j(x | i) (each kernel evaluated once)
     tot_share = 0.0
     mx = -np.inf
-    for i in range(n):
-        tot_share += _junk_share(i, pr, dens, tot)
-        v = _junk_kernel_log(x, pts, i, bt, pr, tune)
-        if v > mx:
-            mx = v
-    if mx == -np.inf or not tot_share > 0.0:
-        return -np.inf
     s = 0.0
     for i in range(n):
-        s += _junk_share(i, pr, dens, tot) * math.exp(_junk_kernel_log(x, pts, i, bt, pr, tune) - mx)
+        a = _junk_share(i, pr, dens, tot)
+        tot_share += a
+        v = _junk_kernel_log(x, pts, i, bt, pr, tune)
+        if v == -np.inf or a <= 0.0:
+            continue
+        if v > mx:
+            s = s * math.exp(mx - v) + a
+            mx = v
+        else:
+            s += a * math.exp(v - mx)
+    if mx == -np.inf or not tot_share > 0.0:
+        return -np.inf
     return mx + math.log(s / tot_share)
 
 
