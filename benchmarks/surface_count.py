@@ -72,11 +72,8 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
-#: the patch sampler's options from the command line (``--mode-jump``, ``--junk-birth``)
-SAMPLER_OPTIONS: dict = {}
-
-
-def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
+def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None, options=None):
+    """``options``: the patch sampler's (``mode_jump``, ``junk_birth``) where given on the command line."""
     from bayesdock.pipeline import fit_scan
     from bayesdock.priors import PatchPriors
     from bayesdock.scan import Scan, preprocess
@@ -89,7 +86,7 @@ def _fit_ours(method, sc, seed, chains, sweeps, k_poisson=None):
     if meth == "rjmcmc":
         kw.update(chains=chains, sweeps=sweeps)
         if family == "patch":
-            kw.update(SAMPLER_OPTIONS)
+            kw.update(options or {})
     if k_poisson is not None:
         kw["priors"] = PatchPriors(k_poisson=float(k_poisson))
     res = fit_scan(pre.points, **kw)
@@ -123,14 +120,14 @@ def _fit_peer(method, sc, seed):
 PATCH_MAX_POINTS = 6000
 
 
-def scene_case(name, seed, methods, chains, sweeps):
+def scene_case(name, seed, methods, chains, sweeps, options=None):
     sc = simulate(name, seed=seed)
     must, may = visible_surfaces(sc.truth)
     out = {"scene": name, "seed": seed, "raw_points": int(sc.points.shape[0]), "must": must, "may": may,
            "methods": {}}
     for m in methods:
         try:
-            r = _fit_peer(m, sc, seed) if m in ("dpgmm", "gmm") else _fit_ours(m, sc, 0, chains, sweeps)
+            r = _fit_peer(m, sc, seed) if m in ("dpgmm", "gmm") else _fit_ours(m, sc, 0, chains, sweeps, options=options)
         except Exception as e:  # noqa: BLE001 - a method that fails on a scene is reported, not fatal
             r = {"error": f"{type(e).__name__}: {e}"}
         if "k" in r:
@@ -198,8 +195,7 @@ def main(argv=None) -> int:
     ap.add_argument("--junk-birth", action=argparse.BooleanOptionalAction, default=None,
                     help="the patch sampler's births from the junk (§9; default: bayesdock fit's, off)")
     a = ap.parse_args(argv)
-    SAMPLER_OPTIONS.clear()
-    SAMPLER_OPTIONS.update({k: v for k, v in (("mode_jump", a.mode_jump), ("junk_birth", a.junk_birth)) if v is not None})
+    options = {k: v for k, v in (("mode_jump", a.mode_jump), ("junk_birth", a.junk_birth)) if v is not None}
     name = "shifted" if a.set == "shifted" else "random"
     seeds = parse_seeds(a.seeds or ("6000-6049" if a.set == "shifted" else "5000-5049"))
     if a.quick:
@@ -213,12 +209,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     cases = []
     for i, s in enumerate(seeds):
-        c = scene_case(name, s, methods, a.chains, a.sweeps)
+        c = scene_case(name, s, methods, a.chains, a.sweeps, options)
         cases.append(c)
         ks = ", ".join(f"{m} {c['methods'][m].get('k', 'err')}" for m in methods)
         print(f"[{i + 1}/{len(seeds)}] {name} {s}: surfaces {c['must']}+{c['may']}: {ks}", file=sys.stderr, flush=True)
     doc = {"set": a.set, "scene": name, "seeds": [seeds[0], seeds[-1]], "chains": a.chains, "sweeps": a.sweeps,
-           "sampler_options": dict(SAMPLER_OPTIONS),
+           "sampler_options": options,
            "min_points": __import__("sim").lidar.SURFACE_MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS, "cases": cases,
            "summary": summarise(cases, methods)}
     lams = [float(x) for x in a.lambdas.split(",") if x.strip()]
@@ -229,7 +225,7 @@ def main(argv=None) -> int:
             must, may = visible_surfaces(sc.truth)
             row = {"seed": s, "must": must, "may": may}
             for lam in lams:
-                r = _fit_ours("rjmcmc", sc, 0, a.chains, a.sweeps, k_poisson=lam)
+                r = _fit_ours("rjmcmc", sc, 0, a.chains, a.sweeps, k_poisson=lam, options=options)
                 row[str(lam)] = {"k": r["k"], "posterior": {str(k): v for k, v in sorted(r["posterior"].items())}}
             sens.append(row)
             print(f"lambda {s}: " + ", ".join(f"{lam}: k={row[str(lam)]['k']}" for lam in lams), file=sys.stderr)
