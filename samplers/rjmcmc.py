@@ -606,8 +606,7 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
                 "sweeps": int(sweeps), "burn": int(burn), "thin": int(thin), "priors": priors.to_dict(),
                 "prior_only": bool(prior_only), "family": "patch", "n_points": int(X.shape[0]),
                 "data_sha256": ckpt.data_digest(X), "model_sha256": _patch_digest(model)}
-    # (named only where on, so a checkpoint written before these options existed still resumes)
-    settings.update({name: True for name, on in (("mode_jump", mode_jump), ("junk_birth", junk_birth)) if on})
+    settings.update(mode_jump=bool(mode_jump), junk_birth=bool(junk_birth))
     if resume:
         ckpt.check_settings(checkpoint, saved, settings)
         most = max(r.done for r in records)
