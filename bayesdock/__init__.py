@@ -2,7 +2,7 @@
 
 The data flow, one module per stage::
 
-    scan file -> bayesdock.scan -> bayesdock.em (MAP-EM)  -> samplers.rjmcmc
+    scan file -> bayesdock.io -> bayesdock.preprocess -> bayesdock.em (MAP-EM) -> samplers.rjmcmc
               -> posterior model set -> bayesdock.classify -> bayesdock.interpret
               -> bayesdock.dock -> bayesdock.result (RESULT.json) -> reports
 """

@@ -130,8 +130,8 @@ def _version():
 
 
 def _load_points(path, preprocess=True, family="gaussian"):
-    from bayesdock.scan import load_scan
-    from bayesdock.scan import preprocess as prep
+    from bayesdock.io import load_scan
+    from bayesdock.preprocess import preprocess as prep
 
     scan = load_scan(path)
     if preprocess:

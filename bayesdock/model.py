@@ -12,8 +12,8 @@
     post.trace                                       # ArviZ data (InferenceData / DataTree)
     print(post.summary())
 
-A *scan* argument is a file path (any format :func:`bayesdock.scan.load_scan`
-reads, preprocessed as the command line does), a :class:`bayesdock.scan.Scan`,
+A *scan* argument is a file path (any format :func:`bayesdock.io.load_scan`
+reads, preprocessed as the command line does), a :class:`bayesdock.io.Scan`,
 or an ndarray of shape (N, 3) used as it is.
 """
 
@@ -44,8 +44,8 @@ class SamplerSettings:
 
 def as_points(scan, preprocess: bool = True) -> np.ndarray:
     """Points of shape (N, 3) from a path, a Scan or an array."""
-    from bayesdock.scan import Scan, load_scan
-    from bayesdock.scan import preprocess as prep
+    from bayesdock.io import Scan, load_scan
+    from bayesdock.preprocess import preprocess as prep
 
     if isinstance(scan, (str, Path)):
         s = load_scan(scan)

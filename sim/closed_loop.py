@@ -176,7 +176,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     """
     from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach, correct_goal, register_walls
     from bayesdock.pipeline import fit_scan
-    from bayesdock.scan import Scan, preprocess
+    from bayesdock.io import Scan
+    from bayesdock.preprocess import preprocess
 
     stage_distance = STAGE_DISTANCE if stage_distance is None else float(stage_distance)
     near_lateral = NEAR_LATERAL if near_lateral is None else float(near_lateral)

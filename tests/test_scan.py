@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import struct
 import time
 import warnings
@@ -422,7 +423,7 @@ def test_signalling_nan_is_dropped_not_a_runtime_warning(tmp_path):
 
 def test_permission_error_is_input_error(tmp_path, monkeypatch):
     # tests run as root, so chmod 000 cannot make a file unreadable
-    import bayesdock.scan as scan_mod
+    import bayesdock.io.base as scan_mod
 
     path = write(tmp_path / "locked.csv", csv_text(cloud()))
 
@@ -507,6 +508,40 @@ def test_npy_int_and_structured(tmp_path):
     rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
     np.testing.assert_array_equal(load_scan(_mk_npy(tmp_path, "r.npy", rec)).points, p)
 
+
+
+def test_npy_version_3_header(tmp_path):
+    """A field name outside latin-1 makes NumPy write format 3.0 (a utf-8 header): read through
+    the public API, in .npy and in .npz, and a damaged 3.0 header is a one-line InputError."""
+    rec = np.zeros(20, dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("\u03b1", "f4")])
+    p = cloud(20)
+    rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "can only be read by NumPy >= 1.17"
+        f = _mk_npy(tmp_path, "v3.npy", rec)
+        np.savez(tmp_path / "v3.npz", points=rec)
+    good = f.read_bytes()
+    assert good[6:8] == b"\x03\x00"
+    np.testing.assert_array_equal(load_scan(f).points, p)
+    np.testing.assert_array_equal(load_scan(tmp_path / "v3.npz").points, p)
+    hl = struct.unpack("<I", good[8:12])[0]
+
+    def header(text: bytes) -> bytes:
+        return good[:12] + text.ljust(hl) + good[12 + hl:]
+
+    bad = {
+        "cut": (good[:10], "header length is cut off"),
+        "long": (good[:8] + struct.pack("<I", 10**6) + good[12:], "longer than 10000"),
+        "keys": (header(b"{'descr': '<f8', 'shape': (20, 3)}"), "not a dict of descr"),
+        "utf8": (header(b"\xff\xfe"), "can't decode"),
+        "shape": (header(b"{'descr': '<f8', 'fortran_order': False, 'shape': (3, -1)}"), "not a tuple of sizes"),
+        "nested": (header(b"[" * 3000), "not a valid .npy array"),
+    }
+    for name, (data, msg) in bad.items():
+        path = write(tmp_path / f"{name}.npy", data)
+        with pytest.raises(InputError, match=re.escape(msg)) as e:
+            load_scan(path)
+        assert str(path) in str(e.value) and "\n" not in str(e.value)
 
 @pytest.mark.parametrize(
     "name,sep,header",
@@ -806,7 +841,7 @@ def test_voxel_downsampling():
     assert a.diagnostics["n_out"] > 250  # not over-coarsened
     np.testing.assert_array_equal(a.points, b.points)
     # the budget's voxel is about the smallest that fits, also when the first guess fits
-    from bayesdock.scan import _voxel_count
+    from bayesdock.preprocess import voxel_count as _voxel_count
 
     kept = preprocess(Scan(pts), voxel=None, max_points=None).points  # floor, ceiling gone
     for mp in (500, 2000):
