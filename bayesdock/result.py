@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
+
+from bayesdock.files import atomic_write_text
 
 SCHEMA = "bayesdock.result/1"
 LABELS = ("wall", "box", "leg", "error")
@@ -69,17 +70,8 @@ def new_result(method: str, n_points: int, components: list[dict], k_map: int, k
 def write_json(path, data) -> Path:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(to_jsonable(data), fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    text = json.dumps(to_jsonable(data), indent=1, allow_nan=False) + "\n"
+    return atomic_write_text(path, text)
 
 
 def read_json(path) -> dict:

@@ -61,6 +61,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import cases as _cases  # noqa: E402  (the executors pickle benchmarks.cases.run_case)
+from bayesdock.files import atomic_write_text  # noqa: E402
 from benchmarks.metrics import pooled_summary  # noqa: E402
 
 SCHEMA = "bayesdock.bench.suite/1"
@@ -327,20 +328,7 @@ def summarise_loops(records) -> dict:
 
 def write_json_atomic(path: Path, obj) -> None:
     """Write JSON through a temporary file in the same folder and :func:`os.replace`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(obj, fh, indent=1, allow_nan=False)
-            fh.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
 
 
 def _machine() -> dict:

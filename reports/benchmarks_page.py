@@ -17,7 +17,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from reports._plots import png
-from reports.html import CSP, _e, _img, _write_atomic
+from bayesdock.files import atomic_write_text
+from reports.html import CSP, _e, _img
 
 __all__ = ["build_benchmarks_page"]
 
@@ -575,5 +576,5 @@ def build_benchmarks_page(doc: dict, out_path) -> Path:
 <footer>bayesdock benchmark page · self-contained (no scripts, no network) · schema {_e(doc.get("schema", "—"))}</footer>
 </body></html>
 """
-    _write_atomic(out, page)
+    atomic_write_text(out, page)
     return out

@@ -12,12 +12,11 @@ import base64
 import html
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from bayesdock.files import atomic_write_text
 from reports import _arviz, _plots
 from reports._model import (
     CLASSES,
@@ -651,7 +650,7 @@ def build_report(
 {_e(m.schema or "—")}</footer>
 </body></html>
 """
-    _write_atomic(out, doc)
+    atomic_write_text(out, doc)
     return out
 
 
@@ -665,19 +664,3 @@ def _figure(name: str, notes: list[str], fn, *args, **kw):
         return None
 
 
-def _write_atomic(out: Path, text: str) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

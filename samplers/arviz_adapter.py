@@ -12,6 +12,8 @@ import warnings
 
 import numpy as np
 
+from bayesdock.files import atomic_path
+
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", FutureWarning)
     import arviz as az
@@ -114,20 +116,11 @@ def ess(x, method: str = "bulk") -> float:
 
 def to_netcdf(data, path) -> None:
     """Write ArviZ data to NetCDF (atomically: a temporary file then a rename)."""
-    import os
-    from pathlib import Path
-
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         if ARVIZ_MAJOR >= 1:
             data.to_netcdf(tmp)
         else:
             data.to_netcdf(str(tmp))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def from_netcdf(path):

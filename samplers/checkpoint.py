@@ -27,12 +27,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from bayesdock.errors import InputError
+from bayesdock.files import atomic_write
 
 __all__ = ["FORMAT", "ChainRecord", "save", "load", "precheck", "data_digest", "model_digest", "seed_key",
            "n_draws", "draw_index", "check_settings"]
@@ -211,16 +211,8 @@ def save(path, settings: dict, records: list[ChainRecord], *, info: dict | None 
         chains.append(ch)
     meta = {"format": FORMAT, "settings": settings, "chains": chains, **(info or {})}
     arrays["meta"] = np.array(json.dumps(meta))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_write(path, "wb") as fh:
+        np.savez(fh, **arrays)
     return path
 
 

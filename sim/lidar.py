@@ -28,13 +28,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bayesdock.files import atomic_write
 from sim.scene import (
     Box,
     Leg,
@@ -281,27 +281,18 @@ class SimScan:
         meta = {"pose": self.pose, "config": self.config, "floor_z": float(self.floor_z),
                 "scene_name": self.scene_name, "scene_seed": self.scene_seed,
                 "scene": self.scene}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(
-                    f,
-                    points=np.asarray(self.points, dtype=np.float64),
-                    labels=np.asarray(self.labels, dtype=np.int64),
-                    faces=np.asarray(self.faces, dtype=np.int64),
-                    truth=np.array(json.dumps(self.truth)),
-                    meta=np.array(json.dumps(meta)),
-                    scene_name=np.array(self.scene_name),
-                    scene_seed=np.array(-1 if self.scene_seed is None else int(self.scene_seed),
-                                        dtype=np.int64),
-                )
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_write(path, "wb") as f:
+            np.savez_compressed(
+                f,
+                points=np.asarray(self.points, dtype=np.float64),
+                labels=np.asarray(self.labels, dtype=np.int64),
+                faces=np.asarray(self.faces, dtype=np.int64),
+                truth=np.array(json.dumps(self.truth)),
+                meta=np.array(json.dumps(meta)),
+                scene_name=np.array(self.scene_name),
+                scene_seed=np.array(-1 if self.scene_seed is None else int(self.scene_seed),
+                                    dtype=np.int64),
+            )
         return path
 
     @classmethod

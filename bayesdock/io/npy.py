@@ -8,7 +8,6 @@ import ast
 import math
 import os
 import struct
-import tempfile
 import tokenize
 import zipfile
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesdock.errors import InputError
+from bayesdock.files import atomic_write
 
 # numpy's own limit on a header it parses without allow_pickle
 _MAX_NPY_HEADER = 10000
@@ -197,18 +197,6 @@ def save_points_npz(path, points, **extra) -> Path:
         if a.dtype.hasobject:
             raise ValueError(f"extra array {k!r} is an object array")
         arrays[k] = a
-    d = p.parent if str(p.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_write(p, "wb") as f:
+        np.savez(f, **arrays)
     return p
