@@ -61,11 +61,21 @@ from pathlib import Path
 
 import numpy as np
 
+from bayesdock.components import component_labels
+from bayesdock.geometry import (
+    GEOMETRIC_FEATURES,
+    classify_geometric,
+    previous_class_prior,
+    with_class_prior,
+)
+from bayesdock.priors import PlanePriors
 from bayesdock.result import LABELS
+from bayesdock.sensor import DEFAULT_SENSOR
 
 __all__ = [
     "FEATURES",
     "DEFAULT_SENSOR",
+    "model_set",
     "Classifier",
     "load_classifier",
     "component_features",
@@ -80,8 +90,6 @@ __all__ = [
 FEATURES = ("log_a", "log_b", "log_n", "log_thick", "log_len", "log_height", "log_range", "incidence",
             "log_fill", "skew_n", "skew_d", "kurt_n", "z_top", "bend")
 
-#: the simulator's (and the classifier's training) sensor: sim.lidar.LidarConfig defaults
-DEFAULT_SENSOR = {"channels": 16, "elev_min_deg": -15.0, "elev_max_deg": 15.0, "hres_deg": 0.5}
 
 _SCHEMA = "bayesdock.classifier/1"
 
@@ -207,8 +215,6 @@ def em_equivalent(comp: dict, P: np.ndarray, priors=None) -> dict:
     most responsible for, about its mean.  The partition (which points, how
     many components) is the sampler's; only the summary is EM's.
     """
-    from bayesdock.priors import PlanePriors
-
     pr = priors or PlanePriors()
     P = np.asarray(P, dtype=float).reshape(-1, 3)
     n = P.shape[0]
@@ -242,8 +248,6 @@ def em_equivalent(comp: dict, P: np.ndarray, priors=None) -> dict:
 
 def assign_points(points, components: list[dict], junk_weight: float = 0.05, diagnostics: dict | None = None):
     """Most responsible component per point (-1 = junk) for a list of component dicts."""
-    from bayesdock.pipeline import component_labels
-
     X = np.ascontiguousarray(points, dtype=np.float64)
     if not components:
         return np.full(X.shape[0], -1)
@@ -451,10 +455,7 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
                          for j, c in enumerate(components)]).reshape(len(components), -1)
     pri = None
     if any("t" in c for c in components):
-        from bayesdock.priors import PlanePriors
-
-        d = (diagnostics or {}).get("priors", {})
-        pri = PlanePriors(**{k: v for k, v in d.items() if k in PlanePriors.__dataclass_fields__})
+        pri = PlanePriors.from_result((diagnostics or {}).get("priors"))
     return np.array([component_features(em_equivalent(c, X[labels == j], pri) if "t" in c else c, X[labels == j],
                                         sensor) for j, c in enumerate(components)]).reshape(len(components), -1)
 
@@ -478,8 +479,6 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
     if labels is None:
         labels = assign_points(X, components, junk_weight, diagnostics)
     if classifier is None and family_of(components) == "patch":
-        from bayesdock.geometry import classify_geometric, previous_class_prior, with_class_prior
-
         P = classify_geometric(X, components, labels, diagnostics, box_sides=box_sides, geoms=geoms,
                                box_target=box_target)
         return with_class_prior(P, previous_class_prior(components, previous)), labels
@@ -509,7 +508,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
                                  junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides,
                                  previous=previous, geoms=geoms, box_target=box_target)
     method = "em"
-    models = _model_set(posterior)
+    models = model_set(posterior)
     if models and comps:
         acc = np.zeros((len(comps), len(LABELS)))
         wsum = np.zeros(len(comps))
@@ -536,8 +535,6 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
         c["label"] = LABELS[int(np.argmax(P[j]))]
     d = res.setdefault("diagnostics", {})
     if classifier is None and family_of(comps) == "patch":
-        from bayesdock.geometry import GEOMETRIC_FEATURES
-
         d["classifier"] = {"labels_from": method, "features": list(GEOMETRIC_FEATURES),
                            "model": "geometric: class likelihoods from physical extents (bayesdock/geometry.py)"}
     else:
@@ -547,7 +544,7 @@ def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None 
     return res
 
 
-def _model_set(posterior):
+def model_set(posterior):
     """``[(weight, components, junk_weight)]`` of a posterior's model set; [] for None or on failure."""
     if posterior is None or not hasattr(posterior, "model_set"):
         return []

@@ -52,7 +52,8 @@ from bayesdock.errors import InputError
 from bayesdock.plane import wrap_yaw
 from bayesdock.priors import PlanePriors
 
-__all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior"]
+__all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior", "junk_params", "split_starts",
+           "exp_neg_block"]
 
 CHUNK = 2048  # points per parallel block (fixed: results independent of threads)
 SUB = 128  # points per vectorised sub-block
@@ -78,7 +79,7 @@ _LN2_LO = 1.9082149292705877e-10
 
 
 @njit
-def _exp_neg_block(buf, ibuf, n):
+def exp_neg_block(buf, ibuf, n):
     """In place ``buf[:n] = exp(buf[:n])`` for arguments <= 0 (vectorisable).
 
     ``ibuf`` is an int64 scratch array of length >= n whose memory is *not*
@@ -158,7 +159,7 @@ def _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, re
         for j in range(k1):
             for i in range(m):
                 flat[j * m + i] = buf[j, i] - mx[i]
-        _exp_neg_block(flat, ibuf, k1 * m)
+        exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             tot[i] = 0.0
         for j in range(k1):
@@ -807,7 +808,9 @@ class _Workspace:
         return float(self.ll.sum()), self.stats.sum(axis=0)
 
 
-def _junk_params(points, priors):
+def junk_params(points, priors):
+    """The Gaussian family's junk: the points' mean and ``junk_scale`` times their variance per
+    axis (at least 10 cm sd per axis)."""
     X = np.asarray(points)
     jm = X.mean(axis=0)
     var = X.var(axis=0)
@@ -862,7 +865,7 @@ def _two_means(P, iters: int = 10):
     return lab
 
 
-def _split_starts(fit: "EMResult", X, max_children: int, only=None):
+def split_starts(fit: "EMResult", X, max_children: int, only=None):
     """Starts for K+1 components: each of the heaviest components cut in two.
 
     The points a component is most responsible for are cut three ways: at the
@@ -973,7 +976,7 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
         Numba threads (results do not depend on it).
     extra_starts : list of tuple, optional
         Further full starts ``(mu, theta, a, b, w_all[, t])`` (``w_all`` with
-        the junk's weight first), e.g. from :func:`_split_starts`.
+        the junk's weight first), e.g. from :func:`split_starts`.
     score : callable, optional
         ``score(EMResult) -> float``, higher is better, to choose among the
         starts' fits (default: the log posterior).
@@ -1003,7 +1006,7 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     X = _validate(points, k)
     set_threads(threads)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    jm, jvar = _junk_params(X, priors) if junk is None else (np.asarray(junk[0], float), np.asarray(junk[1], float))
+    jm, jvar = junk_params(X, priors) if junk is None else (np.asarray(junk[0], float), np.asarray(junk[1], float))
     ws = _Workspace(X, k)
     starts = []
     if init is not None:
@@ -1130,7 +1133,7 @@ def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, to
 
     Candidates: the search's fit (``fit``), the ``extra`` starts and, when the
     refined fit for K - 1 (``prev``) is at hand, the cuts of its heaviest
-    components (:func:`_split_starts`, cut by its labels on all the points).
+    components (:func:`split_starts`, cut by its labels on all the points).
     With several, each runs ``screen_iter`` iterations on ``S`` and ``score``
     (on all the points) picks one; that one runs EM on all the points to
     convergence.
@@ -1140,7 +1143,7 @@ def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, to
     starts = [fit.start()]
     starts += list(extra)
     if prev is not None and prev.k == fit.k - 1:
-        starts += _split_starts(prev, X, max_children=6)
+        starts += split_starts(prev, X, max_children=6)
     start, bi = starts[0], 0
     if len(starts) > 1:
         c = _best_of_starts(_Workspace(S, fit.k), S, starts, p, fit.junk_mean, fit.junk_var,
@@ -1181,7 +1184,7 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
 
     The fit for K starts from ``n_init`` random starts and from every
     three-way cut of the heaviest components of the fit for K - 1
-    (:func:`_split_starts`).  The search stops once the criterion has not
+    (:func:`split_starts`).  The search stops once the criterion has not
     improved for ``patience`` consecutive K (None: try them all).
 
     ``thickness`` (``"fixed"`` or ``"free"``) is :func:`fit_em`'s: the
@@ -1225,7 +1228,7 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
             raise InputError(f"search_points = {search_points} is too few for K up to {max(k_range)}")
         Xv = _validate(X, 1)
         S = Xv[_search_subsample(n, search_points)]
-        kw["junk"] = _junk_params(Xv, priors)
+        kw["junk"] = junk_params(Xv, priors)
     else:
         S = X
     fits, scores = {}, {}
@@ -1243,7 +1246,7 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     prev = None
     best_score, since_best = np.inf, 0
     for k in it:
-        extra = _split_starts(prev, S, max_children=6) if prev is not None and prev.k == k - 1 else []
+        extra = split_starts(prev, S, max_children=6) if prev is not None and prev.k == k - 1 else []
         if previous is not None and len(previous[0]) == k:
             extra.append(_previous_start(previous, priors))
         with warnings.catch_warnings():

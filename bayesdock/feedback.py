@@ -31,57 +31,21 @@ import math
 
 import numpy as np
 
+from bayesdock import classify, interpret
+from bayesdock.geometry import PLANE_MAX_SD, azimuth_order, best_cut, split_in_two
+from bayesdock.priors import PatchPriors
+from bayesdock.result import new_result
+from bayesdock.sensor import scan_sensor
+from samplers.families.patch.em import fit_em
+from samplers.families.patch.layout import NGLOB, Col, Glob
+from samplers.families.patch.select import component_dicts, make_problem, rows_from_components
+
 __all__ = ["refit_after_errors", "split_in_two", "best_cut", "azimuth_order", "SPLIT_MIN_POINTS"]
 
 #: a component with fewer returns is not cut (each side needs enough for a line and its edges)
 SPLIT_MIN_POINTS = 10
-#: each side of a cut holds at least this many returns
-SIDE_MIN_POINTS = 4
 #: EM iterations of the refit and of the fit it is compared with
 REFIT_ITER = 40
-
-
-def _side_scatter(S1, S2, n):
-    """Smallest eigenvalue of the 2x2 scatter from sums S1 (x, y) and S2 (xx, xy, yy) of n points."""
-    mx, my = S1[..., 0] / n, S1[..., 1] / n
-    cxx = S2[..., 0] / n - mx * mx
-    cxy = S2[..., 1] / n - mx * my
-    cyy = S2[..., 2] / n - my * my
-    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    return 0.5 * tr - np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
-
-
-def azimuth_order(P: np.ndarray) -> np.ndarray:
-    """Returns ``P`` (n, 3) sorted by azimuth about their mean bearing (no wrap at +-pi: the bearings'
-    circular mean, not the median of their angles, which sits opposite returns split across -pi/pi)."""
-    az = np.arctan2(P[:, 1], P[:, 0])
-    ref = float(np.angle(np.mean(np.exp(1j * az))))
-    return P[np.argsort(np.angle(np.exp(1j * (az - ref))))]
-
-
-def split_in_two(P: np.ndarray) -> int | None:
-    """The cut of returns ``P`` (n, 3), in azimuth order, into two runs that two lines fit best:
-    the number of returns before the cut in that order (None where no cut leaves
-    :data:`SIDE_MIN_POINTS` on each side)."""
-    cut = best_cut(P)
-    return None if cut is None else cut[0]
-
-
-def best_cut(P: np.ndarray) -> tuple[int, float] | None:
-    r""":func:`split_in_two`'s cut and the two lines' residual variance there (the summed
-    :math:`n_i \lambda_{\min}(S_i)` over n), or None."""
-    n = P.shape[0]
-    if n < 2 * SIDE_MIN_POINTS:
-        return None
-    xy = P[:, :2] - P[:, :2].mean(axis=0)
-    q = np.column_stack([xy, xy[:, 0] ** 2, xy[:, 0] * xy[:, 1], xy[:, 1] ** 2])
-    c = np.cumsum(q, axis=0)
-    tot = c[-1]
-    b = np.arange(SIDE_MIN_POINTS, n - SIDE_MIN_POINTS + 1)
-    left, right = c[b - 1], tot - c[b - 1]
-    cost = b * _side_scatter(left[:, :2], left[:, 2:], b) + (n - b) * _side_scatter(right[:, :2], right[:, 2:], n - b)
-    i = int(np.argmin(cost))
-    return int(b[i]), float(cost[i]) / n
 
 
 def _piece(P: np.ndarray, weight: float, t: float, az_step: float, el_step: float) -> dict:
@@ -102,9 +66,6 @@ def _piece(P: np.ndarray, weight: float, t: float, az_step: float, el_step: floa
 
 def _suspects(res: dict, X: np.ndarray) -> tuple[list[int], np.ndarray]:
     """The components the feedback cuts, most returns first, and each point's component."""
-    from bayesdock import classify, interpret
-    from bayesdock.geometry import PLANE_MAX_SD
-
     comps = res.get("components") or []
     diag = res.get("diagnostics") or {}
     labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag)
@@ -128,13 +89,6 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
     most returns first, and keeps the first refit with a lower BIC; ``diagnostics["feedback"]`` logs
     every try (round, component, its returns, BIC before and after, kept).
     """
-    from bayesdock.pipeline import _patch_sensor
-    from bayesdock.priors import PatchPriors
-    from bayesdock.result import new_result
-    from samplers.families.patch.em import fit_em
-    from samplers.families.patch.layout import NGLOB, Col, Glob
-    from samplers.families.patch.select import component_dicts, make_problem, rows_from_components
-
     X = np.ascontiguousarray(X, dtype=np.float64)
     log = []
     if not rounds or not res.get("components"):
@@ -143,7 +97,7 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
     diag = res.get("diagnostics") or {}
     pre = diag.get("preprocess") or {}
     priors = priors or PatchPriors()
-    sen = _patch_sensor(X, sensor, pre)
+    sen = scan_sensor(X, sensor, pre)
     prob = make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
     kap = diag.get("kappa", 0.5)
 

@@ -77,18 +77,19 @@ evidence of a perpendicular neighbour: :mod:`bayesdock.interpret`).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
-from typing import NamedTuple
-
 from bayesdock.plane import wrap_angle, yaw_difference
 from bayesdock.result import LABELS
-from bayesdock.target import BOX_SIDES
+from bayesdock.sensor import DEFAULT_SENSOR, Sensor, sensor_coordinates
+from bayesdock.target import BOX_SIDES, WHOLE_IF_ENDS_HIDDEN, WHOLE_IF_ENDS_SEEN
 
 __all__ = ["component_geometry", "extents", "geometric_probs", "CLASS_PRIOR", "floor_estimate", "sensor_view",
            "GEOMETRIC_FEATURES", "previous_class_prior", "with_class_prior", "Polar", "polar", "geometries",
-           "end_status", "segment_end_status", "through_returns"]
+           "end_status", "segment_end_status", "through_returns", "azimuth_order", "best_cut", "split_in_two",
+           "SIDE_MIN_POINTS"]
 
 GEOMETRIC_FEATURES = ("width", "height", "top_seen", "bottom_gap", "bottom_cut", "thickness", "gap", "fill",
                       "range", "ends_seen", "through")
@@ -105,11 +106,10 @@ BOX_WHOLE = 0.75
 #: with a target size, the prior share of boxes that are the target (the rest: any box of the
 #: generic range); half and half says nothing about how many other boxes a scene holds
 TARGET_SHARE = 0.5
+#: each side of a two-line cut of returns (:func:`best_cut`) holds at least this many returns
+SIDE_MIN_POINTS = 4
 #: a wall seen whole is at least this wide (m; the issue's walls "from 0.5 m")
 WALL_MIN_WIDTH = 0.5
-#: probability that a face is seen whole where both its ends were seen / where one was not:
-#: an end judged seen may still be a dark stretch or a dropout, one judged hidden may not hide much
-WHOLE_IF_ENDS_SEEN, WHOLE_IF_ENDS_HIDDEN = 0.9, 0.5
 #: a surface returns at least this share of the beams of its footprint (dark or grazing ones few)
 SURFACE_MIN_FILL = 0.1
 #: a surface's returns leave no unexplained gap wider than this share of its span
@@ -132,12 +132,53 @@ class Polar(NamedTuple):
     rho: np.ndarray
 
 
+def _side_scatter(S1, S2, n):
+    """Smallest eigenvalue of the 2x2 scatter from sums S1 (x, y) and S2 (xx, xy, yy) of n points."""
+    mx, my = S1[..., 0] / n, S1[..., 1] / n
+    cxx = S2[..., 0] / n - mx * mx
+    cxy = S2[..., 1] / n - mx * my
+    cyy = S2[..., 2] / n - my * my
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    return 0.5 * tr - np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+
+
+def azimuth_order(P: np.ndarray) -> np.ndarray:
+    """Returns ``P`` (n, 3) sorted by azimuth about their mean bearing (no wrap at +-pi: the bearings'
+    circular mean, not the median of their angles, which sits opposite returns split across -pi/pi)."""
+    az = np.arctan2(P[:, 1], P[:, 0])
+    ref = float(np.angle(np.mean(np.exp(1j * az))))
+    return P[np.argsort(np.angle(np.exp(1j * (az - ref))))]
+
+
+def split_in_two(P: np.ndarray) -> int | None:
+    """The cut of returns ``P`` (n, 3), in azimuth order, into two runs that two lines fit best:
+    the number of returns before the cut in that order (None where no cut leaves
+    :data:`SIDE_MIN_POINTS` on each side)."""
+    cut = best_cut(P)
+    return None if cut is None else cut[0]
+
+
+def best_cut(P: np.ndarray) -> tuple[int, float] | None:
+    r""":func:`split_in_two`'s cut and the two lines' residual variance there (the summed
+    :math:`n_i \lambda_{\min}(S_i)` over n), or None."""
+    n = P.shape[0]
+    if n < 2 * SIDE_MIN_POINTS:
+        return None
+    xy = P[:, :2] - P[:, :2].mean(axis=0)
+    q = np.column_stack([xy, xy[:, 0] ** 2, xy[:, 0] * xy[:, 1], xy[:, 1] ** 2])
+    c = np.cumsum(q, axis=0)
+    tot = c[-1]
+    b = np.arange(SIDE_MIN_POINTS, n - SIDE_MIN_POINTS + 1)
+    left, right = c[b - 1], tot - c[b - 1]
+    cost = b * _side_scatter(left[:, :2], left[:, 2:], b) + (n - b) * _side_scatter(right[:, :2], right[:, 2:], n - b)
+    i = int(np.argmin(cost))
+    return int(b[i]), float(cost[i]) / n
+
+
 def polar(X) -> Polar:
     """:class:`Polar` of points ``X`` (N, 3) (:func:`bayesdock.sensor.sensor_coordinates`); a Polar passes through."""
     if isinstance(X, Polar):
         return X
-    from bayesdock.sensor import sensor_coordinates
-
     phi, eps, r = sensor_coordinates(np.asarray(X, float).reshape(-1, 3))
     return Polar(phi, eps, r * np.cos(eps))
 
@@ -147,10 +188,8 @@ def sensor_view(diagnostics: dict | None) -> dict:
 
     Keys ``azimuth_step``, ``elevation_step``, ``elevation_min``, ``elevation_max``,
     ``azimuth_min``, ``azimuth_max`` (rad) and ``full_turn``; where the result names no sensor,
-    the classifier's default (:data:`bayesdock.classify.DEFAULT_SENSOR`) with a whole turn.
+    the classifier's default (:data:`bayesdock.sensor.DEFAULT_SENSOR`) with a whole turn.
     """
-    from bayesdock.sensor import Sensor
-
     d = diagnostics or {}
     s = d.get("sensor") or (d.get("preprocess") or {}).get("sensor")
     if isinstance(s, dict) and s:
@@ -161,8 +200,7 @@ def sensor_view(diagnostics: dict | None) -> dict:
                 "elevation_max": hi, "azimuth_min": sen.azimuth_min, "azimuth_max": sen.azimuth_max,
                 "full_turn": sen.full_turn}
     else:
-        from bayesdock.classify import DEFAULT_SENSOR as D
-
+        D = DEFAULT_SENSOR
         lo, hi = math.radians(D["elev_min_deg"]), math.radians(D["elev_max_deg"])
         view = {"azimuth_step": math.radians(D["hres_deg"]), "elevation_step": (hi - lo) / max(D["channels"] - 1, 1),
                 "elevation_min": lo, "elevation_max": hi, "azimuth_min": -math.pi, "azimuth_max": math.pi,

@@ -65,7 +65,17 @@ import math
 
 import numpy as np
 
-from bayesdock.geometry import UnionFind, extent_sd, polar
+from bayesdock.classify import assign_points, classify_components, model_set
+from bayesdock.geometry import (
+    UnionFind,
+    azimuth_order,
+    best_cut,
+    extent_sd,
+    geometries,
+    polar,
+    segment_end_status,
+    sensor_view,
+)
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
@@ -542,7 +552,6 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
     ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
     along the face's yaw).
     """
-    from bayesdock.geometry import polar, segment_end_status
 
     c = np.asarray(face["center"][:2], float)
     yaw = float(face["yaw"])
@@ -569,15 +578,13 @@ def corner_arms(P: np.ndarray):
 
     A patch that EM stretched over a box's corner (shifted 6007: 21 returns, 14 on one face and 7
     on the other) gives a line between the two faces.  The returns in azimuth order are cut where
-    two lines fit them best (:func:`bayesdock.feedback.split_in_two`); they are a corner where the
+    two lines fit them best (:func:`bayesdock.geometry.split_in_two`); they are a corner where the
     two lines' residual sd is at most :data:`CORNER_SD_RATIO` of one line's, the lines are
     perpendicular within :data:`CORNER_DEG`, and the corner is convex: seen from the sensor (the
     origin), both arms run away from their crossing C (each arm's centroid m has (m - C) . C > 0;
     at a box's corner with both faces in view each face runs along the other's inward normal,
     which points away from a sensor outside both).
     """
-    from bayesdock.feedback import azimuth_order, best_cut
-
     P = np.asarray(P, float).reshape(-1, 3)
     if P.shape[0] < 8 or not np.all(np.isfinite(P)):
         return None
@@ -681,7 +688,6 @@ def _geometries(X, comps, lab, diag, pol=None, box_sides=None):
     class's, :func:`bayesdock.geometry.side_depth`)."""
     if not comps or not any(c.get("family") == "patch" for c in comps):
         return None
-    from bayesdock.geometry import geometries
 
     return geometries(X, comps, lab, diag, pol, box_sides)
 
@@ -698,8 +704,6 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     ``previous``: the last scan's components in this frame (class priors of the model set's models).
     ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
-    from bayesdock.classify import _model_set, assign_points, classify_components
-    from bayesdock.geometry import sensor_view
 
     X = np.ascontiguousarray(X, dtype=np.float64)
     comps = res.get("components") or []
@@ -716,7 +720,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
             if o["kind"] == "box":
                 for f in o["faces"]:
                     face_ends_seen(f, pol, view)
-    models = _model_set(posterior)
+    models = model_set(posterior)
     if models and objs:
         acc = np.zeros(len(objs))
         model_faces = [[] for _ in objs]

@@ -7,15 +7,24 @@ at the top of the import graph (nothing below imports it).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
 import numpy as np
 
-from bayesdock.em import select_k
+from bayesdock import classify, dock, interpret
+from bayesdock.components import component_labels
+from bayesdock.em import fit_em, select_k, split_starts
 from bayesdock.errors import InputError
-from bayesdock.priors import PlanePriors
+from bayesdock.feedback import refit_after_errors
+from bayesdock.priors import PatchPriors, PlanePriors
 from bayesdock.result import new_result
+from bayesdock.sensor import scan_sensor
+from bayesdock.target import Target
+from samplers.families.patch import select as patch_select
+from samplers.families.patch.layout import NGLOB, Col, Glob
+from samplers.rjmcmc import sample_patches, sample_planes
 
 __all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
 
@@ -98,8 +107,6 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     """
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
-    from bayesdock.target import Target
-
     target = Target.of(target).with_(size=target_size, min_probability=min_probability)
     if not (standoff > 0 and math.isfinite(standoff)):
         raise InputError(f"--standoff must be a positive number of metres, got {standoff}")
@@ -147,8 +154,6 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         posterior = None
         diag["thickness"] = em_thickness
     else:
-        from samplers.rjmcmc import sample_planes
-
         t = time.perf_counter()
         kw = {} if sweeps is None else {"sweeps": int(sweeps)}
         if checkpoint is not None or resume:
@@ -180,25 +185,11 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     return res
 
 
-def _patch_sensor(X, sensor, preprocess_info):
-    from bayesdock.sensor import Sensor, estimate_sensor
-
-    if sensor is not None:
-        return sensor
-    d = (preprocess_info or {}).get("sensor")
-    if d:
-        return Sensor.from_dict(d)
-    return estimate_sensor(X)
-
-
 def _previous_patch_starts(previous, prob):
     """The previous scan's patches moved into this frame (priors from previous scans, paper §3): a start."""
-    from samplers.families.patch.layout import NGLOB, Col, Glob
-    from samplers.families.patch.select import rows_from_components
-
     if not previous or not all(c.get("family") == "patch" for c in previous):
         return None
-    comp = rows_from_components(previous)
+    comp = patch_select.rows_from_components(previous)
     comp[:, Col.W] = np.maximum(comp[:, Col.W], 1e-3)
     glob = np.zeros(NGLOB)
     glob[Glob.W0] = prob.priors.junk_weight_init
@@ -215,10 +206,6 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
                feedback_rounds=2, mode_jump=False, junk_birth=False):
     """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
     :func:`bayesdock.feedback.refit_after_errors`)."""
-    from bayesdock.priors import PatchPriors
-    from samplers.families.patch.layout import Glob
-    from samplers.families.patch.select import component_dicts, make_problem, select_k
-
     if priors is None:
         priors = PatchPriors()
     elif not isinstance(priors, PatchPriors):
@@ -228,9 +215,9 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     timings = {}
-    sen = _patch_sensor(X, sensor, preprocess_info)
+    sen = scan_sensor(X, sensor, preprocess_info)
     pre = preprocess_info or {}
-    prob = make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
+    prob = patch_select.make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
     diag = {"family": "patch", "priors": priors.to_dict(), "seed": seed, "sensor": prob.sensor.to_dict(),
             "measure": prob.sensor.measure}
     if preprocess_info:
@@ -239,7 +226,7 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     prev = _previous_patch_starts(previous, prob)
     if prev is not None:
         diag["previous_components"] = len(previous)
-    sel = select_k(prob, k_range, seed=rng, extra_start=prev)
+    sel = patch_select.select_k(prob, k_range, seed=rng, extra_start=prev)
     timings["em_seconds"] = time.perf_counter() - t
     posterior = None
     if method != "em" and interpret and feedback_rounds:
@@ -250,14 +237,12 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
                   "best_k": sel.best_k, "family": "patch"}
     if method == "em":
         fit = sel.best
-        comps = component_dicts(fit.comp)
+        comps = patch_select.component_dicts(fit.comp)
         k_map, k_post, junk = fit.k, {fit.k: 1.0}, fit.junk_weight
         diag.update({"chains": 1, "sweeps": 0, "rhat_k": None, "ess_k": None, "converged": bool(fit.converged),
                      "iterations": int(fit.n_iter), "log_posterior": fit.log_post, "log_likelihood": fit.log_lik,
                      "kappa": float(fit.glob[Glob.KAPPA])})
     else:
-        from samplers.rjmcmc import sample_patches
-
         t = time.perf_counter()
         kw = {} if sweeps is None else {"sweeps": int(sweeps)}
         if checkpoint is not None or resume:
@@ -280,8 +265,6 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     if interpret:
         _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
         if method == "em" and feedback_rounds:
-            from bayesdock.feedback import refit_after_errors
-
             t = time.perf_counter()
             res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
                                      reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
@@ -295,16 +278,10 @@ def _with_feedback_start(sel, X, prob, priors, diag, rounds, standoff, target, p
     """``sel`` with the EM re-run after clustering errors (:func:`bayesdock.feedback.refit_after_errors`)
     of its best fit among its fits, so that RJMCMC's chains may start from it as from any EM fit
     within reach of the best (:func:`samplers.rjmcmc.patch_starts`); ``diag["feedback"]`` logs the tries."""
-    import dataclasses
-
-    from bayesdock.feedback import refit_after_errors
-    from samplers.families.patch.layout import Glob
-    from samplers.families.patch.select import component_dicts
-
     t = time.perf_counter()
     fit = sel.best
     d0 = dict(diag, kappa=float(fit.glob[Glob.KAPPA]))
-    res0 = new_result("em", X.shape[0], component_dicts(fit.comp), fit.k, {fit.k: 1.0}, fit.junk_weight, d0)
+    res0 = new_result("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0}, fit.junk_weight, d0)
     _interpret(res0, X, None, standoff, target, prefer_goal, previous=previous)
     res1, kept = refit_after_errors(res0, X, rounds=rounds, priors=priors, sensor=prob.sensor,
                                     reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
@@ -326,18 +303,16 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
     """The paper's feedback loop: a component labelled ``error`` makes EM re-run.
 
     Each round cuts every error component three ways (see
-    ``bayesdock.em._split_starts``), refits EM with one more component from
+    ``bayesdock.em.split_starts``), refits EM with one more component from
     those starts (and a random one), and keeps the new fit if the classifier
     then finds fewer errors.  Rounds stop when nothing improves.
     """
-    from bayesdock.em import _split_starts, fit_em
-
     log = []
     for r in range(rounds):
         errs = _errors(res)
         if not errs:
             break
-        starts = _split_starts(fit, X, max_children=0, only=errs)
+        starts = split_starts(fit, X, max_children=0, only=errs)
         if not starts:
             break
         cand = fit_em(X, fit.k + 1, priors, n_init=1, seed=rng, extra_starts=starts,
@@ -383,9 +358,6 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
     ``previous``: the last scan's components carried into this frame: their class probabilities are
     the priors of the components they match (priors from previous scans).
     """
-    from bayesdock import classify, dock, interpret
-    from bayesdock.target import Target
-
     tg = Target.of(target)
     if target_size is not None:
         tg = tg.with_(size=target_size)
@@ -399,47 +371,3 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
     interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,
                                   geoms=geoms, box_target=tg.box_target)
     dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
-
-
-def component_labels(points, result: dict) -> np.ndarray:
-    """Most responsible component per point for a result's components (-1 = junk).
-
-    Parameters
-    ----------
-    points : ndarray of shape (N, 3)
-    result : dict
-        A RESULT.json dictionary.
-
-    Returns
-    -------
-    ndarray of shape (N,) of int
-    """
-    from bayesdock.em import EMResult, _junk_params
-
-    comps = result.get("components") or []
-    X = np.ascontiguousarray(points, dtype=np.float64)
-    if not comps:
-        return np.full(X.shape[0], -1)
-    diag = result.get("diagnostics", {}) or {}
-    if any(c.get("family") == "patch" for c in comps):
-        from samplers.families.patch.select import component_labels as patch_labels
-
-        kap = diag.get("kappa", 0.5)
-        kap = kap.get("mean", 0.5) if isinstance(kap, dict) else float(kap)
-        return patch_labels(X, comps, float(result.get("junk_weight", 0.05)), kappa=kap, sensor=diag.get("sensor"))
-    pri = PlanePriors(**{k: v for k, v in result.get("diagnostics", {}).get("priors", {}).items()
-                         if k in PlanePriors.__dataclass_fields__})
-    jm, jv = _junk_params(X, pri)
-    gamma = float(result.get("diagnostics", {}).get("gamma", pri.gamma))
-    t = None
-    if any("t" in c for c in comps):
-        # free-thickness components (RJMCMC, EM's free family); one without t in the list is the
-        # fixed family's, t = gamma a
-        t = np.array([c["t"] if "t" in c else gamma * c["a"] for c in comps], float)
-    fit = EMResult(mu=np.array([c["mean"] for c in comps], float), theta=np.array([c["yaw"] for c in comps], float),
-                   a=np.array([c["a"] for c in comps], float), b=np.array([c["b"] for c in comps], float),
-                   weights=np.array([c["weight"] for c in comps], float),
-                   junk_weight=max(float(result.get("junk_weight", 0.05)), 1e-300), junk_mean=jm, junk_var=jv,
-                   gamma=gamma, log_lik=0.0, log_post=0.0, n_iter=0, converged=True, history=np.zeros(1),
-                   priors=pri, n_points=X.shape[0], t=t)
-    return fit.labels(X)

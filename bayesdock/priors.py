@@ -122,6 +122,13 @@ class PlanePriors:
         return {f.name: f.metadata["doc"] for f in fields(cls)}
 
     @classmethod
+    def from_result(cls, d: dict | None) -> "PlanePriors":
+        """The priors a result's ``diagnostics.priors`` names; names this family does not have (the
+        other family's) are left out, and missing ones take their defaults."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in (d or {}).items() if k in known})
+
+    @classmethod
     def from_dict(cls, d: dict, source: str = "priors") -> "PlanePriors":
         """Build from a mapping, rejecting unknown names."""
         known = {f.name for f in fields(cls)}

@@ -29,8 +29,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["Sensor", "estimate_sensor", "sensor_coordinates", "DEFAULT_RESOLUTION"]
+__all__ = ["Sensor", "estimate_sensor", "sensor_coordinates", "scan_sensor", "DEFAULT_RESOLUTION", "DEFAULT_SENSOR"]
 
+#: the simulator's (and the classifier's training) sensor: sim.lidar.LidarConfig defaults
+DEFAULT_SENSOR = {"channels": 16, "elev_min_deg": -15.0, "elev_max_deg": 15.0, "hres_deg": 0.5}
 #: angular resolution (rad) assumed when a scan gives no way to measure one (too few returns)
 DEFAULT_RESOLUTION = math.radians(0.5)
 #: elevations of one channel agree to this (rad); the clusters of a lattice are tighter
@@ -224,6 +226,18 @@ def _nn_resolution(phi, eps, sample: int = 4000, seed: int = 0):
     d = d[:, 1]
     d = d[d > 1e-9]
     return float(np.median(d)) if d.size else DEFAULT_RESOLUTION
+
+
+def scan_sensor(points, sensor: Sensor | None = None, preprocess_info: dict | None = None) -> Sensor:
+    """The sensor a fit uses: ``sensor`` if given, else the one preprocessing estimated
+    (``preprocess_info["sensor"]``, a :meth:`Sensor.to_dict`), else :func:`estimate_sensor` of
+    the points."""
+    if sensor is not None:
+        return sensor
+    d = (preprocess_info or {}).get("sensor")
+    if d:
+        return Sensor.from_dict(d)
+    return estimate_sensor(points)
 
 
 def estimate_sensor(points, *, range_points=None) -> Sensor:

@@ -61,6 +61,9 @@ MIN_PROBABILITY = 0.5
 TOLERANCE = 0.1
 #: a box without a target size: a cuboid with sides in this range (m)
 BOX_SIDES = (0.2, 1.2)
+#: probability that a face is seen whole where both its ends were seen / where one was not:
+#: an end judged seen may still be a dark stretch or a dropout, one judged hidden may not hide much
+WHOLE_IF_ENDS_SEEN, WHOLE_IF_ENDS_HIDDEN = 0.9, 0.5
 KINDS = ("box", "wall", "leg")
 
 
@@ -267,10 +270,8 @@ def size_consistency(obj: dict, target: Target) -> dict:
     def loglik(w_first):
         """log p(seen widths | the faces take W, D alternately, W first or not): a face is seen
         whole (its width ~ N(side, sd)) with probability 0.9 where both its ends were seen, 0.5
-        where not (:data:`bayesdock.geometry.WHOLE_IF_ENDS_SEEN`/``HIDDEN``), else in part
+        where not (:data:`WHOLE_IF_ENDS_SEEN`/``HIDDEN``), else in part
         (its width ~ U[0, side])."""
-        from bayesdock.geometry import WHOLE_IF_ENDS_HIDDEN, WHOLE_IF_ENDS_SEEN
-
         tot = 0.0
         for i, (w, c, t) in enumerate(widths):
             side = W if (i % 2 == 0) == w_first else D

@@ -60,7 +60,7 @@ def time_ours(X, K, iters, threads, reps):
     pri = PlanePriors()
     rng = np.random.default_rng(0)
     ws = em._Workspace(X, K)
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     init = em._random_init(rng, X, K, pri)
     em._run_em(ws, X, init, pri, jm, jv, 2, 0.0)  # warm
     best = np.inf

@@ -61,7 +61,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from bayesdock._jit import set_threads
-    from bayesdock.em import _junk_params, _Workspace, fit_em
+    from bayesdock.em import junk_params, _Workspace, fit_em
     from bayesdock.priors import PlanePriors
     from samplers.families import plane3d as P
 
@@ -74,7 +74,7 @@ def main(argv=None):
         X = _scene(rng, n, k)
         pr = PlanePriors(k_max=k)  # k stays <= K: the same K as the E-step
         fit = fit_em(X, k, pr, n_init=1, seed=0, max_iter=100, warn=False)
-        jm, jvar = _junk_params(X, pr)
+        jm, jvar = junk_params(X, pr)
         ws = _Workspace(X, k)
         w_all = np.concatenate([[fit.junk_weight], fit.weights])
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bayesdock import plane
-from bayesdock.em import EMResult, _junk_params
+from bayesdock.em import EMResult, junk_params
 from bayesdock.priors import PlanePriors
 
 __all__ = ["FixedKPosterior", "sample_fixed_k", "log_posterior_fixed_k", "pack", "unpack"]
@@ -69,7 +69,7 @@ class _Target:
         self.k = k
         self.p = priors
         self.lo, self.hi = box_lo, box_hi
-        jm, jv = _junk_params(self.X, priors)
+        jm, jv = junk_params(self.X, priors)
         self.junk = (-0.5 * np.sum((self.X - jm) ** 2 / jv, axis=1)
                      - 0.5 * (3 * math.log(2 * math.pi) + float(np.sum(np.log(jv)))))
         from scipy.special import i0e

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from samplers import arviz_adapter
-from samplers.families.plane3d import A, B, JM_K, MOVES, MX, MZ, N_ALLOC, TH, W, T
+from samplers.families.labelling import match
+from samplers.families.plane3d import JM_K, MOVES, MX, MZ, N_ALLOC, TH, A, B, T, W
 
 __all__ = ["PlanePosterior", "PosteriorModel", "relabel", "component_distance"]
 
@@ -65,24 +66,10 @@ def component_distance(comp, ref) -> np.ndarray:
 
 
 def relabel(comp, ref, distance=None):
-    """Match ``comp`` to ``ref`` (same k) by the Hungarian algorithm.
-
-    ``distance(comp, ref)`` gives the (k, k) cost matrix; default :func:`component_distance`.
-
-    Returns
-    -------
-    perm : ndarray of shape (k,)
-        ``comp[perm[j]]`` is matched to ``ref[j]``.
-    cost : ndarray of shape (k,)
-        Matched distances, in ``ref`` order.
-    """
-    from scipy.optimize import linear_sum_assignment
-
-    D = (component_distance if distance is None else distance)(comp, ref)
-    r, c = linear_sum_assignment(D)
-    perm = np.empty(len(c), dtype=int)
-    perm[c] = r
-    return perm, D[perm, np.arange(len(c))]
+    """Match ``comp`` to ``ref`` (same k) by the Hungarian algorithm: ``(perm, cost)`` as
+    :func:`samplers.families.labelling.match`, with ``distance`` by default
+    :func:`component_distance`."""
+    return match(comp, ref, component_distance if distance is None else distance)
 
 
 def _axial_mean_sd(theta):

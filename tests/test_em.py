@@ -61,7 +61,7 @@ def _naive_free(X, mu, theta, a, t, b, w_all, jm, jvar):
 def test_exp_kernel_accuracy():
     x = np.concatenate([-np.logspace(-12, math.log10(600), 5000), [0.0, -600.0]])
     buf = x.copy()
-    em._exp_neg_block(buf, np.empty(len(x), dtype=np.int64), len(x))
+    em.exp_neg_block(buf, np.empty(len(x), dtype=np.int64), len(x))
     near = x > -10
     np.testing.assert_allclose(buf[near], np.exp(x[near]), rtol=2e-15)
     np.testing.assert_allclose(buf, np.exp(x), rtol=5e-14)
@@ -75,7 +75,7 @@ def test_fused_estep_matches_numpy(n):
     pri = PlanePriors()
     mu, theta, a, b, w = em._random_init(rng, X if n >= K else np.vstack([X] * K), K, pri)
     a = rng.uniform(0.05, 0.5, K)
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     ws = em._Workspace(X, K)
     ll, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     ll_ref, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
@@ -122,7 +122,7 @@ def test_mstep_maximises_each_block(kappa):
     pri = PlanePriors(kappa_vis=kappa, alpha=2.0, a_shape=2.0, b_shape=1.5)
     K = 2
     mu, theta, a, b, w = em._random_init(rng, X, K, pri)
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     ws = em._Workspace(X, K)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
@@ -154,7 +154,7 @@ def test_mean_step_without_visibility_is_weighted_mean():
     X = _two_walls(rng)
     pri = PlanePriors(kappa_vis=0.0)
     mu, theta, a, b, w = em._random_init(rng, X, 2, pri)
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     ws = em._Workspace(X, 2)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
@@ -355,7 +355,7 @@ def test_subsample_search_is_scored_and_refined_on_all_points():
     assert n > 2000 and sel.search_points == 1000
     assert sel.best_k == min(sel.scores, key=sel.scores.get)
     assert sel.best_k in sel.refined and len(sel.refined) >= 2
-    jm, jv = em._junk_params(X, PlanePriors())
+    jm, jv = em.junk_params(X, PlanePriors())
     for k, f in sel.fits.items():
         assert f.n_points == n
         assert f.search_points == (0 if k in sel.refined else 1000)
@@ -447,7 +447,7 @@ def test_free_thickness_estep_matches_numpy(n):
     mu, theta = rng.normal(size=(K, 3)) + [0, 3, 0], rng.uniform(0, math.pi, K)
     a, t, b = rng.uniform(0.05, 0.5, K), rng.uniform(1e-4, 0.3, K), rng.uniform(0.02, 0.3, K)
     w = rng.dirichlet(np.ones(K + 1))
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     ll, st = em._Workspace(X, K).estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
     ll_ref, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
     assert ll == pytest.approx(ll_ref, rel=1e-12)
@@ -496,7 +496,7 @@ def test_free_thickness_mstep_maximises_each_block(kappa):
     K = 2
     mu, theta, a, b, w = em._random_init(rng, X, K, pri)
     t = pri.gamma * a
-    jm, jv = em._junk_params(X, pri)
+    jm, jv = em.junk_params(X, pri)
     ws = em._Workspace(X, K)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
     _, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)

@@ -1,4 +1,6 @@
-"""The sum over labellings that a label-invariant proposal density needs (shared by the families' mode jumps).
+"""Labellings of mixture components, shared by the families: the sum over labellings that a
+label-invariant proposal density needs (the mode jumps), and the matching of one set of
+components to another (:func:`match`, the relabelling of draws).
 
 A proposal that draws k components from k fixed templates and puts them in a uniformly random
 order has, at a state with components 1..k, the density (1/k!) sum over the k! assignments of
@@ -11,10 +13,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from bayesdock._jit import njit_exact as njit
 
-__all__ = ["log_permanent", "log_mean_exp"]
+__all__ = ["log_permanent", "log_mean_exp", "match"]
+
+
+def match(comp, ref, distance):
+    """Match ``comp`` to ``ref`` (same k) by the Hungarian algorithm on ``distance(comp, ref)``,
+    a (k, k) cost matrix.
+
+    Returns
+    -------
+    perm : ndarray of shape (k,)
+        ``comp[perm[j]]`` is matched to ``ref[j]``.
+    cost : ndarray of shape (k,)
+        Matched distances, in ``ref`` order.
+    """
+    D = distance(comp, ref)
+    r, c = linear_sum_assignment(D)
+    perm = np.empty(len(c), dtype=int)
+    perm[c] = r
+    return perm, D[perm, np.arange(len(c))]
 
 
 @njit

@@ -153,7 +153,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from numba.core import types
 from numba.extending import intrinsic
 

@@ -45,11 +45,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from bayesdock._jit import njit_exact as njit
-from samplers.families.labelling import log_mean_exp, log_permanent
 from bayesdock._jit import pjit_exact as pjit
 from bayesdock._jit import prange
-from bayesdock.em import _exp_neg_block, _junk_params
+from bayesdock.em import exp_neg_block, junk_params
 from bayesdock.priors import PlanePriors
+from samplers.families.labelling import log_mean_exp, log_permanent, match
 
 __all__ = [
     "MX", "MY", "MZ", "TH", "A", "B", "W", "T", "NPAR", "N_ALLOC", "NU", "THICKNESS",
@@ -497,7 +497,7 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc
     for s0 in range(lo, hi, SUB):
         m = min(SUB, hi - s0)
         _block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, noarg)
-        _exp_neg_block(flat, ibuf, k1 * m)
+        exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             tot = 0.0
             for j in range(k1):
@@ -1496,7 +1496,7 @@ def _mix_points(xs, ys, zs, lj, k, par, amax, out):
     for s0 in range(0, n, SUB):
         m = min(SUB, n - s0)
         _block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, amax)
-        _exp_neg_block(flat, ibuf, k1 * m)
+        exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             sm = 0.0
             for j in range(k1):
@@ -2491,7 +2491,7 @@ def make_model(points, priors: PlanePriors | None = None, *, box=None, junk=None
         box = default_box(X)
     box = np.ascontiguousarray(np.asarray(box, dtype=np.float64))
     if junk is None:
-        jm, jvar = _junk_params(X, p)
+        jm, jvar = junk_params(X, p)
     else:
         jm, jvar = (np.asarray(v, dtype=np.float64) for v in junk)
     c0 = X.mean(axis=0) if X.shape[0] else np.zeros(3)
@@ -2959,8 +2959,6 @@ def mode_marginals(par):
         ``k``, ``draws`` (how many had that k), ``centre`` (k, 7), ``sd`` (k, 7),
         ``weight_mean`` (k + 1,), ``concentration``; None without draws.
     """
-    from samplers.posterior import relabel
-
     par = np.asarray(par)
     ks = np.sum(np.isfinite(par[:, 1:, W]), axis=1)
     if ks.size == 0:
@@ -2974,7 +2972,7 @@ def mode_marginals(par):
     D = np.empty_like(sel)
     for s_ in range(sel.shape[0]):
         D[s_, 0] = sel[s_, 0]
-        D[s_, 1:] = sel[s_, 1:][relabel(sel[s_, 1:], ref, _place_distance)[0]]
+        D[s_, 1:] = sel[s_, 1:][match(sel[s_, 1:], ref, _place_distance)[0]]
     w = D[:, :, W]
     wm = w.mean(axis=0)
     wv = np.maximum(w.var(axis=0), 1e-300)

@@ -42,7 +42,7 @@ from bayesdock._jit import njit_exact as njit
 from bayesdock.errors import InputError
 from samplers.families.patch import density as dens_mod
 from samplers.families.patch.density import geometry, refresh, wrap
-from samplers.families.patch.layout import NCOL, NGEO, Col, Geo, Glob, NGLOB
+from samplers.families.patch.layout import NCOL, NGEO, NGLOB, Col, Geo, Glob
 from samplers.families.patch.prior import log_prior_component, log_prior_state
 
 __all__ = ["PatchFit", "fit_em", "em_iterate", "GOLDEN_STEPS"]

@@ -16,8 +16,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from samplers.families.patch import sweep as S
-from samplers.families.patch.layout import (NCOL, NGEO, NGLOB, NJCOL, NSTAT, Col, Glob, Jump, Library, Move, MOVES,
-                                            Scratch, State, Stat, Tune)
+from samplers.families.patch.layout import (
+    MOVES,
+    NCOL,
+    NGEO,
+    NGLOB,
+    NJCOL,
+    NSTAT,
+    Col,
+    Glob,
+    Jump,
+    Library,
+    Move,
+    Scratch,
+    Stat,
+    State,
+    Tune,
+)
 from samplers.families.patch.moves.jump import JUMP_KMAX
 from samplers.families.patch.select import PatchProblem, make_problem
 

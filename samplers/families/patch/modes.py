@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-from samplers.families.patch.layout import NJCOL, Col, Glob, Jump, JumpCol as J
+from samplers.families.patch.layout import NJCOL, Col, Glob, Jump
+from samplers.families.patch.layout import JumpCol as J
 from samplers.families.patch.moves.jump import JUMP_KMAX
 
 __all__ = ["JUMP_KMAX", "PILOT_SWEEPS", "pilot_fits", "run_pilots", "jump_library", "with_jump", "mode_templates"]

@@ -318,7 +318,8 @@ def _random_start(rng, prob: PatchProblem, k: int, priors):
 
 
 def _gaussian_fits(X, k_range, seed, n_init):
-    from bayesdock.em import ConvergenceWarning, select_k as gselect
+    from bayesdock.em import ConvergenceWarning
+    from bayesdock.em import select_k as gselect
     from bayesdock.priors import PlanePriors
 
     with warnings.catch_warnings():

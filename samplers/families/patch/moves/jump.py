@@ -40,7 +40,8 @@ import numpy as np
 
 from bayesdock._jit import njit_exact as njit
 from samplers.families.labelling import log_mean_exp, log_permanent
-from samplers.families.patch.layout import Col, Glob, JumpCol as J, Move
+from samplers.families.patch.layout import Col, Glob, Move
+from samplers.families.patch.layout import JumpCol as J
 from samplers.families.patch.moves.birthdeath import _von_mises
 from samplers.families.patch.moves.common import accept, commit_full, full_change
 from samplers.families.patch.prior import log_prior_state

@@ -30,6 +30,7 @@ from samplers.families.patch.layout import NCOL, Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_full, full_change
 from samplers.families.patch.prior import log_prior_component, log_prior_k
 
+
 @njit
 def _ncdf(x):
     return 0.5 * math.erfc(-x * _SQRT1_2)
