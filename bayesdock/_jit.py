@@ -4,12 +4,16 @@ Every compiled kernel in ``bayesdock``, ``samplers`` and ``sim`` is decorated
 with :data:`njit` or :data:`pjit` from here, never with a bare ``numba.njit``,
 so caching and fast-math choices stay uniform.
 
-* ``cache=True``: compiled code is cached on disk.  The cache lives outside
-  the source tree (``$NUMBA_CACHE_DIR``, by default
-  ``~/.cache/bayesdock/numba``) so a checkout stays clean.
+* ``cache=True``: compiled code is cached on disk where Numba puts it: in
+  ``$NUMBA_CACHE_DIR`` when that is set, else in the ``__pycache__`` folder beside
+  each source file (ignored by git, so a checkout stays clean), or in the user's
+  cache folder where the source's folder is read-only.
 * fast-math is limited to re-association and contraction flags.  ``nnan`` and
   ``ninf`` are left out on purpose: the samplers depend on ``-inf``
   log-densities comparing and propagating correctly.
+
+Importing this module sets nothing: the runtime settings (:func:`bayesdock.runtime.configure`)
+are an explicit call that the command line and the API entry points make.
 """
 
 from __future__ import annotations
@@ -17,19 +21,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-if "NUMBA_CACHE_DIR" not in os.environ:
-    _cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "bayesdock" / "numba"
-    try:
-        _cache.mkdir(parents=True, exist_ok=True)
-        os.environ["NUMBA_CACHE_DIR"] = str(_cache)
-    except OSError:  # read-only home: let Numba pick its default
-        pass
-
-# OpenMP threads that spin while waiting stall badly when the machine's cores are
-# busy with other work (a 2-core robot computer always is); let them sleep.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import numba  # noqa: E402  (must come after NUMBA_CACHE_DIR is set)
+import numba
 
 #: fast-math flags that keep IEEE inf/nan semantics
 FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
@@ -54,17 +46,20 @@ prange = numba.prange
 def cache_is_warm(source) -> bool:
     """Whether Numba's disk cache holds code compiled from ``source`` (a module's file) as it is now.
 
-    A heuristic for telling a user that the first run will compile: some cache
-    index of the module exists and is newer than the source file (Numba
-    recompiles when the source changed).  False when unsure.
+    A heuristic for telling a user that the first run will compile: some cache index of the module
+    exists and is newer than the source file (Numba recompiles when the source changed).  It looks
+    where Numba caches (``$NUMBA_CACHE_DIR``, else ``__pycache__`` beside the source).  False
+    when unsure.
     """
     src = Path(source)
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    if not root or not src.exists():
+    if not src.exists():
         return False
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    pattern = f"*/{src.stem}.*.nbi" if root else f"{src.stem}.*.nbi"
+    where = Path(root) if root else src.parent / "__pycache__"
     try:
         stamp = src.stat().st_mtime
-        return any(p.stat().st_mtime >= stamp for p in Path(root).glob(f"*/{src.stem}.*.nbi"))
+        return any(p.stat().st_mtime >= stamp for p in where.glob(pattern))
     except OSError:
         return False
 

@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 from bayesdock.errors import InputError
+from bayesdock.runtime import configure
 
 __all__ = ["main"]
 
@@ -362,6 +363,7 @@ def main(argv=None) -> int:
         if not a.cmd:
             parser.print_help(sys.stderr)
             return 2
+        configure()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             warnings.filterwarnings("ignore", category=FutureWarning)

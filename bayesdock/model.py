@@ -26,6 +26,7 @@ import numpy as np
 
 from bayesdock.em import EMSelection, select_k
 from bayesdock.priors import PlanePriors, load_priors
+from bayesdock.runtime import configure
 
 __all__ = ["PlaneMixtureModel", "SamplerSettings", "as_points"]
 
@@ -80,6 +81,7 @@ class PlaneMixtureModel:
     thickness: str = "free"
 
     def __post_init__(self):
+        configure()
         if self.priors is None:
             self.priors = PlanePriors()
         elif isinstance(self.priors, (str, Path)):

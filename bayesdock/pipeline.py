@@ -20,6 +20,7 @@ from bayesdock.errors import InputError
 from bayesdock.feedback import refit_after_errors
 from bayesdock.priors import PatchPriors, PlanePriors
 from bayesdock.result import new_result
+from bayesdock.runtime import configure
 from bayesdock.sensor import scan_sensor
 from bayesdock.target import Target
 from samplers.families.patch import select as patch_select
@@ -105,6 +106,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         The patch family's sensor; default ``preprocess_info["sensor"]`` (what preprocessing read
         off the raw scan), else estimated from ``points``.
     """
+    configure()
     if method not in ("em", "rjmcmc"):
         raise InputError(f"unknown method {method!r} (use em or rjmcmc)")
     target = Target.of(target).with_(size=target_size, min_probability=min_probability)

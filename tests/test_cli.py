@@ -1,6 +1,7 @@
 """The command line: contract fields, determinism, and bad input (exit 2, one line, no output file)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -218,3 +219,36 @@ def test_cache_is_warm_reads_numba_cache(tmp_path, monkeypatch):
     os.utime(src, (idx.stat().st_mtime + 10, idx.stat().st_mtime + 10))  # source edited since
     assert not cache_is_warm(src)
     assert not cache_is_warm(tmp_path / "missing.py")
+
+
+def test_cache_is_warm_looks_beside_the_source_without_numba_cache_dir(tmp_path, monkeypatch):
+    """Without NUMBA_CACHE_DIR Numba caches in __pycache__ beside the source; the notice looks there."""
+    import os
+
+    from bayesdock._jit import cache_is_warm
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    src = tmp_path / "kern.py"
+    src.write_text("x = 1\n")
+    assert not cache_is_warm(src)
+    (tmp_path / "__pycache__").mkdir()
+    idx = tmp_path / "__pycache__" / "kern.f-3.py311.nbi"
+    idx.write_bytes(b"")
+    os.utime(src, (1_000_000, 1_000_000))
+    assert cache_is_warm(src)
+
+
+def test_import_sets_no_environment():
+    """Importing the library writes nothing into the environment; configure() is the explicit call,
+    and it keeps a value the user set."""
+    code = ("import os, json; before = dict(os.environ); "
+            "import bayesdock, bayesdock.pipeline, bayesdock.em, samplers.rjmcmc; "
+            "changed = sorted(k for k in os.environ if os.environ.get(k) != before.get(k)); "
+            "from bayesdock.runtime import configure; configure(); "
+            "print(json.dumps([changed, os.environ.get('OMP_WAIT_POLICY')]))")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "NUMBA_CACHE_DIR")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert json.loads(out.stdout.splitlines()[-1]) == [[], "PASSIVE"]
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert json.loads(out.stdout.splitlines()[-1]) == [[], "ACTIVE"]

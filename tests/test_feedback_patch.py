@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from bayesdock.feedback import SIDE_MIN_POINTS, _piece, refit_after_errors, split_in_two
+from bayesdock.feedback import _piece, refit_after_errors
+from bayesdock.geometry import SIDE_MIN_POINTS, split_in_two
+from bayesdock.sensor import scan_sensor
 
 
 def test_the_cut_falls_at_the_corner_of_two_lines():
@@ -98,7 +100,7 @@ def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
     diag = res["diagnostics"]
     pre = diag["preprocess"]
     priors = PatchPriors()
-    sen = P._patch_sensor(X, None, pre)
+    sen = scan_sensor(X, None, pre)
     prob = make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
     rows = rows_from_components(comps)
     glob = np.zeros(NGLOB)
@@ -122,7 +124,7 @@ def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
 
 
 def test_returns_behind_the_sensor_are_put_in_azimuth_order_across_pi():
-    from bayesdock.feedback import azimuth_order
+    from bayesdock.geometry import azimuth_order
 
     # a wall 2 m behind the sensor: half its returns at azimuths just below pi, half just above -pi
     y = np.linspace(-0.5, 0.5, 10)
