@@ -74,7 +74,9 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--chains", type=_pos_int("--chains"), default=4)
 
     s = sub.add_parser("simulate", help="simulate a LIDAR scan of a scene")
-    s.add_argument("--scene", default="box-wall", help="scene name, 'random', 'shifted' (another sensor and sizes), 'decoy' (shifted, with a box of other dimensions) or 'room' (360 degrees)")
+    s.add_argument("--scene", default="box-wall",
+                   help="scene name, 'random', 'shifted' (another sensor and sizes), "
+                        "'decoy' (shifted, with a box of other dimensions) or 'room' (360 degrees)")
     s.add_argument("--seed", type=_pos_int("--seed", 0), default=0)
     s.add_argument("--out", required=True, help="SCAN.npz to write")
 
@@ -151,7 +153,8 @@ def _cmd_simulate(a):
     except (KeyError, ValueError) as e:
         from sim.scene import SCENE_NAMES
 
-        raise InputError(f"unknown scene {a.scene!r}; known: {', '.join(SCENE_NAMES)}, random, shifted, decoy, room") from e
+        raise InputError(f"unknown scene {a.scene!r}; known: {', '.join(SCENE_NAMES)}, "
+                         "random, shifted, decoy, room") from e
     sc.save(out)
     print(f"wrote {out}: {sc.points.shape[0]} points, {len(sc.truth)} objects", file=sys.stderr)
     return 0
@@ -284,7 +287,7 @@ def _write_report(res, points, out, trace_path=None):
 
     trace = None
     if trace_path:
-        from samplers.arviz_adapter import from_netcdf
+        from bayesdock.traces import from_netcdf
 
         try:
             trace = from_netcdf(trace_path)

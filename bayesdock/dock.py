@@ -431,7 +431,8 @@ def p_goal_within(s_along: float, s_across: float, s_yaw: float, tolerance=GOAL_
         P(r < t) = \int_{-t}^{t} \phi(x; s_\parallel)\,
         \operatorname{erf}\Big(\frac{\sqrt{t^2 - x^2}}{\sqrt 2\, s_\perp}\Big)\,dx
 
-    (48-point Gauss-Legendre over the position's integral, cut at 8 sd of the error along).  An sd of 0 is an exact value.
+    (48-point Gauss-Legendre over the position's integral, cut at 8 sd of the error along).
+    An sd of 0 is an exact value.
     """
     from scipy.special import erf
 

@@ -52,7 +52,8 @@ from bayesdock.errors import InputError
 from bayesdock.plane import wrap_yaw
 from bayesdock.priors import PlanePriors
 
-__all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior", "junk_params", "split_starts",
+__all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior", "junk_params",
+           "split_starts",
            "exp_neg_block"]
 
 CHUNK = 2048  # points per parallel block (fixed: results independent of threads)

@@ -135,7 +135,8 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
             g0[Glob.W0] /= tot
             new = refit(start, g0)
             step = {"round": r + 1, "component": int(j), "returns": int(P.shape[0]), "k_before": int(base.k),
-                    "bic_before": float(base.bic()), "bic_after": float(new.bic()), "kept": bool(new.bic() < base.bic())}
+                    "bic_before": float(base.bic()), "bic_after": float(new.bic()),
+                    "kept": bool(new.bic() < base.bic())}
             log.append(step)
             if step["kept"]:
                 kept = new

@@ -53,7 +53,8 @@ fitted (:data:`CLASSES`; their edges as soft as a seen extent's error, :func:`ed
   than the channel's reach (the share of box heights that are);
 * **wall**: at least :data:`WALL_MIN_WIDTH` wide and up to 30 m (log-uniform) where seen whole,
   and in part any width below that (the same weights of whole and part as a box face; where
-  the ends are unknown, log-uniform from 0.1 m: a wall is often seen in part), at least 0.5 m tall, its top seen only where it is lower than the reach;
+  the ends are unknown, log-uniform from 0.1 m: a wall is often seen in part), at least 0.5 m tall,
+  its top seen only where it is lower than the reach;
 * **leg**: a vertical line, seen width at most 0.1 m plus one azimuth cell, 0.2-1.5 m tall;
 * **error** (a clustering error): any width and height, floating or not, thick or not, its
   returns as sparse as they come.

@@ -552,7 +552,6 @@ def face_ends_seen(face: dict, X, view: dict) -> bool:
     ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
     along the face's yaw).
     """
-
     c = np.asarray(face["center"][:2], float)
     yaw = float(face["yaw"])
     d = np.array([math.cos(yaw), math.sin(yaw)])
@@ -704,7 +703,6 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     ``previous``: the last scan's components in this frame (class priors of the model set's models).
     ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
-
     X = np.ascontiguousarray(X, dtype=np.float64)
     comps = res.get("components") or []
     diag = res.setdefault("diagnostics", {})

@@ -37,7 +37,7 @@ class SamplerSettings:
 
     chains: int = 4
     sweeps: int = 2000
-    burn: int | None = None  #: default: half the sweeps
+    burn: int | None = None  #: default: a quarter of the sweeps
     thin: int = 1
     processes: int | None = None  #: default: one per core
     n_init: int = 4  #: EM random starts per K for the initial fits
@@ -72,7 +72,8 @@ class PlaneMixtureModel:
     thickness : {"free", "fixed"}
         The sampler's component family: ``"free"`` (default), each plane's
         thickness a parameter; ``"fixed"``, the paper's thickness gamma a
-        (docs/rjmcmc_plane.md §8, §10).  EM always fits the paper's family.
+        (docs/rjmcmc_plane.md §8, §10).  EM fits the free thickness too (the sampler's
+        starts), unless :meth:`fit_em` is told ``thickness="fixed"``.
     """
 
     priors: PlanePriors | str | Path | None = None

@@ -283,7 +283,8 @@ def _with_feedback_start(sel, X, prob, priors, diag, rounds, standoff, target, p
     t = time.perf_counter()
     fit = sel.best
     d0 = dict(diag, kappa=float(fit.glob[Glob.KAPPA]))
-    res0 = new_result("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0}, fit.junk_weight, d0)
+    res0 = new_result("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0},
+                      fit.junk_weight, d0)
     _interpret(res0, X, None, standoff, target, prefer_goal, previous=previous)
     res1, kept = refit_after_errors(res0, X, rounds=rounds, priors=priors, sensor=prob.sensor,
                                     reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,

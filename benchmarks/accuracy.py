@@ -47,9 +47,8 @@ for p in (ROOT, ROOT / "benchmarks"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from train_classifier import em_fit, parse_seeds  # noqa: E402
-
 import metrics  # noqa: E402  (the matching rule, shared with the benchmark suite)
+from train_classifier import em_fit, parse_seeds  # noqa: E402
 
 #: EM methods: name -> EM's thickness family (None: the pipeline's default)
 EM_METHODS = {"em": None, "em-free": "free", "em-fixed": "fixed"}
@@ -76,9 +75,10 @@ match_scene = metrics.match_objects
 
 def run_method(method: str, seeds, cache, standoff=0.5, chains=4, sweeps=None, scene: str = "random",
                k_max: int | None = None):
+    from train_classifier import training_scan
+
     import bayesdock.pipeline as P
     from bayesdock.priors import PlanePriors
-    from train_classifier import training_scan
 
     rows = []
     for s in seeds:
@@ -188,7 +188,8 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="em",
                     help="em, em-free, em-fixed (EM with that thickness family), rjmcmc, rjmcmc-free-starts, "
                          "rjmcmc-fixed-starts (the chains started from EM fits of that family), rjmcmc-collapsed "
-                         "(with the collapsed moves of docs/rjmcmc_plane.md §14), rjmcmc-jump (with the mode jump of §15), "
+                         "(with the collapsed moves of docs/rjmcmc_plane.md §14), "
+                         "rjmcmc-jump (with the mode jump of §15), "
                          "comma-separated")
     ap.add_argument("--cache", default=None, help="folder for cached EM fits")
     ap.add_argument("--scene", choices=("random", "room"), default="random",

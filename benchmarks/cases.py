@@ -209,9 +209,8 @@ def _loop_case(case):
 
 def run_case(case: dict) -> dict:
     """Run one case; never raises (a failure is recorded with its reason)."""
-    from threadpoolctl import threadpool_limits
-
     import numba
+    from threadpoolctl import threadpool_limits
 
     t0 = time.perf_counter()
     old_threads = numba.get_num_threads()

@@ -268,7 +268,8 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
         row["dock_probability"] = float(d["probability"])
         if row["dock_truth"] is not None:
             g = d["goal"]
-            errs = [(math.hypot(g["x"] - tg["x"], g["y"] - tg["y"]), abs(math.degrees(wrap_angle(g["yaw"] - tg["yaw"]))))
+            errs = [(math.hypot(g["x"] - tg["x"], g["y"] - tg["y"]),
+                     abs(math.degrees(wrap_angle(g["yaw"] - tg["yaw"]))))
                     for tg in _face_goals(sc.truth[t_i], standoff, front_only=target is not None)]
             if errs:
                 pe, he = min(errs, key=lambda e: e[0] / DOCK_TOL_M + e[1] / DOCK_TOL_DEG)
@@ -288,7 +289,8 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
                 row["docked_planted_decoy"] = sc.truth[t_i] is decoy
         else:
             # docked at no true box: what the returns nearest the docked face belong to
-            row["dock_at"] = _nearest_truth(sc, (d.get("face") or {}).get("center") or res["objects"][d["object"]]["center"])
+            row["dock_at"] = _nearest_truth(sc, (d.get("face") or {}).get("center")
+                                            or res["objects"][d["object"]]["center"])
     # calibration of the components' box probability
     lab = _truth_of_points(sc, X)
     z = component_labels(X, res)
@@ -365,15 +367,19 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None, *, z=None, truth=N
         if near is not None and near["kind"] in ("box", "wall") and o.get("yaw") is not None:
             t = sc.truth[near["index"]]
             near["yaw_error_deg"] = round(math.degrees(metrics.object_yaw_error(o["yaw"], t["yaw"], t["kind"])), 1)
-        errors.append({"error": "false", "kind": o["kind"], "object": i, "probability": round(float(o["probability"]), 3),
+        errors.append({"error": "false", "kind": o["kind"], "object": i,
+                       "probability": round(float(o["probability"]), 3),
                        "center": [round(float(v), 2) for v in o["center"][:2]], "nearest_truth": near,
-                       "components": [_component_evidence(sc, res, j, z, lab, geoms) for j in o.get("components") or []]})
+                       "components": [_component_evidence(sc, res, j, z, lab, geoms)
+                                      for j in o.get("components") or []]})
     for t_i, t in enumerate(sc.truth):
         if t["kind"] not in metrics.KINDS or t["n_points"] < metrics.OBJ_MIN_POINTS[t["kind"]] or t_i in used:
             continue
         js, cnt = np.unique(z[lab == t_i], return_counts=True)
-        errors.append({"error": "missed", "kind": t["kind"], "truth": t_i, "extent": [round(float(v), 2) for v in t["extent"]],
-                       "n_points": int(t["n_points"]), "junk": int(sum(n for j, n in zip(js, cnt, strict=True) if j < 0)),
+        errors.append({"error": "missed", "kind": t["kind"], "truth": t_i,
+                       "extent": [round(float(v), 2) for v in t["extent"]],
+                       "n_points": int(t["n_points"]),
+                       "junk": int(sum(n for j, n in zip(js, cnt, strict=True) if j < 0)),
                        "components": [_component_evidence(sc, res, int(j), z, lab, geoms)
                                       for j, n in sorted(zip(js, cnt, strict=True), key=lambda v: -v[1]) if j >= 0]})
     return errors
@@ -387,7 +393,8 @@ def format_errors(set_name: str, seed: int, errors: list[dict]) -> str:
             nt = e.get("nearest_truth")
             head = (f"    false {e['kind']} (object {e['object']}, p {e['probability']:.2f}); nearest truth "
                     + (f"{nt['kind']} " + " x ".join(f"{v:.2f}" for v in nt["extent"]) + f" at {nt['distance']:.2f} m"
-                       + (f", yaw {nt['yaw_error_deg']:.0f} deg off" if "yaw_error_deg" in nt else "") if nt else "none"))
+                       + (f", yaw {nt['yaw_error_deg']:.0f} deg off" if "yaw_error_deg" in nt else "")
+                       if nt else "none"))
         else:
             head = (f"    missed {e['kind']} {e['truth']} " + " x ".join(f"{v:.2f}" for v in e["extent"])
                     + f" ({e['n_points']} returns, {e['junk']} to junk)")
@@ -618,7 +625,8 @@ def main(argv=None) -> int:
             docked = sum(lr["docked"] for lr in loops)
             summ[name]["closed_loop"] = {"n": len(loops), "docked": docked,
                                          "rate": docked / len(loops) if loops else None,
-                                         "scans_median": float(np.median([lr["scans"] for lr in loops])) if loops else None,
+                                         "scans_median": (float(np.median([lr["scans"] for lr in loops]))
+                                                          if loops else None),
                                          "max_scans": LOOP_MAX_SCANS, "noise": LOOP_NOISE}
             rows_loops = loops
         else:

@@ -76,7 +76,8 @@ def main(argv=None) -> int:
         r = measure(name, int(seed))
         rows.append(r)
         print(f"{r['scene']}: N {r['n_points']} K {r['k']}: sweep {1e3 * r['sweep_s']:.2f} ms, patch-EM iteration "
-              f"{1e3 * r['patch_em_iteration_s']:.2f} ms, Gaussian-EM iteration {1e3 * r['gaussian_em_iteration_s']:.3f} ms"
+              f"{1e3 * r['patch_em_iteration_s']:.2f} ms, "
+              f"Gaussian-EM iteration {1e3 * r['gaussian_em_iteration_s']:.3f} ms"
               f" (ratios {r['sweep_over_patch_iteration']:.2f}, {r['patch_over_gaussian_iteration']:.1f})",
               file=sys.stderr, flush=True)
     doc = {"rows": rows,

@@ -61,7 +61,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from bayesdock._jit import set_threads
-    from bayesdock.em import junk_params, _Workspace, fit_em
+    from bayesdock.em import _Workspace, fit_em, junk_params
     from bayesdock.priors import PlanePriors
     from samplers.families import plane3d as P
 

@@ -26,12 +26,13 @@ for p in (ROOT, ROOT / "benchmarks"):
 
 
 def run(scene: str, seed: int, k_max: int | None, sweeps: int | None, chains: int = 4) -> dict:
+    from train_classifier import training_scan
+
     import bayesdock.pipeline as P
     from bayesdock.em import select_k
     from bayesdock.priors import PlanePriors
     from samplers.families import plane3d
     from samplers.rjmcmc import chain_loo, sample_planes
-    from train_classifier import training_scan
 
     sc, _ = training_scan(scene, seed)
     pri = PlanePriors() if k_max is None else PlanePriors(k_max=int(k_max))

@@ -62,7 +62,7 @@ def _scene_points(name, seed):
 def _ring_pieces(post, priors=None):
     """Mean number, per kept draw of each chain, of occupied components with b < 2 b_crit."""
     from bayesdock.priors import PlanePriors
-    from samplers.families.plane3d import B, N_ALLOC
+    from samplers.families.plane3d import N_ALLOC, B
 
     b_crit = (priors or PlanePriors()).b_crit
     par = post.par[:, :, 1:, :]
@@ -248,7 +248,8 @@ def main(argv=None):
     em_thickness = a.em_thickness or RJ_START_THICKNESS
     priors = None if a.b_crit is None else PlanePriors(b_crit=a.b_crit)
     if a.family_only:
-        res = {"schema": "bayesdock.bench.rj_convergence/1", "family": family_check(collapsed=a.collapsed, priors=priors)}
+        res = {"schema": "bayesdock.bench.rj_convergence/1",
+               "family": family_check(collapsed=a.collapsed, priors=priors)}
         from bayesdock.result import write_json
 
         write_json(a.out, res)

@@ -60,8 +60,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import cases as _cases  # noqa: E402  (the executors pickle benchmarks.cases.run_case)
 from bayesdock.files import atomic_write_text  # noqa: E402
+from benchmarks import cases as _cases  # noqa: E402  (the executors pickle benchmarks.cases.run_case)
 from benchmarks.metrics import pooled_summary  # noqa: E402
 
 SCHEMA = "bayesdock.bench.suite/1"
@@ -70,8 +70,8 @@ SEED_BASE = 7000
 TABLE1_GALAXY = {3: .061, 4: .128, 5: .182, 6: .199, 7: .160, 8: .109, 9: .071,
                  10: .040, 11: .023, 12: .013, 13: .006, 14: .003}
 REQUIRED_KEYS = ("schema", "created", "quick", "settings", "scenes", "methods_requested", "executor",
-                 "machine", "methods", "cases", "closed_loop", "rg1997", "em_speed", "domain_shift", "sweeps_per_second",
-                 "notes", "wall_seconds")
+                 "machine", "methods", "cases", "closed_loop", "rg1997", "em_speed", "domain_shift",
+                 "sweeps_per_second", "notes", "wall_seconds")
 
 
 def settings_for(args) -> dict:

@@ -127,7 +127,8 @@ def scene_case(name, seed, methods, chains, sweeps, options=None):
            "methods": {}}
     for m in methods:
         try:
-            r = _fit_peer(m, sc, seed) if m in ("dpgmm", "gmm") else _fit_ours(m, sc, 0, chains, sweeps, options=options)
+            r = (_fit_peer(m, sc, seed) if m in ("dpgmm", "gmm")
+                 else _fit_ours(m, sc, 0, chains, sweeps, options=options))
         except Exception as e:  # noqa: BLE001 - a method that fails on a scene is reported, not fatal
             r = {"error": f"{type(e).__name__}: {e}"}
         if "k" in r:
@@ -215,7 +216,8 @@ def main(argv=None) -> int:
         print(f"[{i + 1}/{len(seeds)}] {name} {s}: surfaces {c['must']}+{c['may']}: {ks}", file=sys.stderr, flush=True)
     doc = {"set": a.set, "scene": name, "seeds": [seeds[0], seeds[-1]], "chains": a.chains, "sweeps": a.sweeps,
            "sampler_options": options,
-           "min_points": __import__("sim").lidar.SURFACE_MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS, "cases": cases,
+           "min_points": __import__("sim").lidar.SURFACE_MIN_POINTS, "patch_max_points": PATCH_MAX_POINTS,
+           "cases": cases,
            "summary": summarise(cases, methods)}
     lams = [float(x) for x in a.lambdas.split(",") if x.strip()]
     if lams:

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Arc, Ellipse, FancyArrow, Patch, Polygon, Rectangle
 
-from reports import _arviz
+from bayesdock.traces import plot_trace as arviz_plot_trace
 from reports._model import CLASSES, R_HALF, Model, command_path, plot_text
 
 __all__ = [
@@ -454,7 +454,7 @@ def traces(arrays: dict[str, list[np.ndarray]], *, use_arviz: bool) -> tuple[byt
     arrays : dict of str to list of ndarray
         Variable name to per-chain 1-D arrays of draws.
     use_arviz : bool
-        Draw with :func:`arviz.plot_trace` (through :mod:`reports._arviz`);
+        Draw with :func:`arviz.plot_trace` (through :mod:`bayesdock.traces`);
         on any failure fall back to plain matplotlib.
 
     Returns
@@ -476,7 +476,7 @@ def traces(arrays: dict[str, list[np.ndarray]], *, use_arviz: bool) -> tuple[byt
                 if np.all(np.equal(np.mod(a, 1), 0)):
                     a = a.astype(np.int64)
                 stacked[k] = a
-            _arviz.plot_trace(stacked, axes)
+            arviz_plot_trace(stacked, axes)
             for ax in axes.ravel():
                 ax.tick_params(labelsize=7.5)
                 ax.title.set_fontsize(9)

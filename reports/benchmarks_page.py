@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from reports._plots import png
 from bayesdock.files import atomic_write_text
+from reports._plots import png
 from reports.html import CSP, _e, _img
 
 __all__ = ["build_benchmarks_page"]
@@ -244,12 +244,14 @@ def _domain_table(ds: dict) -> str:
     head = "".join(f"<th class='num'>{_e(name(n, r))}</th>" for n, r in runs.items())
 
     def row(label, f):
-        return f"<tr><td>{_e(label)}</td>" + "".join(f"<td class='num'>{_e(f(r))}</td>" for r in runs.values()) + "</tr>"
+        return (f"<tr><td>{_e(label)}</td>" + "".join(f"<td class='num'>{_e(f(r))}</td>" for r in runs.values())
+                + "</tr>")
 
     body = "".join(row(f"F1 {k}", lambda r, k=k: _f((r.get("per_kind") or {}).get(k, {}).get("f1"), 3))
                    for k in ("wall", "box", "leg"))
     d = lambda r: r.get("dock") or {}  # noqa: E731
-    body += row("dock success (5 cm, 3°)", lambda r: f"{d(r).get('success', '—')} / {d(r).get('scenes_with_dockable_box', '—')}")
+    body += row("dock success (5 cm, 3°)",
+                lambda r: f"{d(r).get('success', '—')} / {d(r).get('scenes_with_dockable_box', '—')}")
     body += row("wrong refusals", lambda r: d(r).get("wrong_refusals", "—"))
     body += row("docks at no true box", lambda r: d(r).get("docked_at_no_true_box", "—"))
     body += row("docks at a decoy", lambda r: d(r).get("docked_at_decoy", "—"))
@@ -373,8 +375,11 @@ def _loop_html(cl: dict) -> str:
         f"<tr><td>{_e(r['scene'])}</td><td>{_e(r['status'])}</td>"
         f"<td>{_e('yes' if r.get('docked') else 'no' if r.get('has_target') else 'no box')}</td>"
         f"<td class='num'>{_e(r.get('scans'))}</td>"
-        f"<td class='num'>{_e(_f(None if r.get('final_distance_error') is None else 100 * r['final_distance_error'], 1))}</td>"
-        f"<td class='num'>{_e(_f(None if r.get('final_heading_error') is None else math.degrees(r['final_heading_error']), 1))}</td></tr>"
+        f"<td class='num'>"
+        f"{_e(_f(None if r.get('final_distance_error') is None else 100 * r['final_distance_error'], 1))}</td>"
+        f"<td class='num'>"
+        f"{_e(_f(None if r.get('final_heading_error') is None else math.degrees(r['final_heading_error']), 1))}"
+        "</td></tr>"
         for r in cl.get("runs", []))
     fails = "".join(f"<li>scene {_e(f['scene'])}: {_e(f['reason'])}</li>" for f in cl.get("failures", []))
     return (head + sub + "<table class='grid small'><tr><th>scene</th><th>run</th><th>docked</th>"
@@ -384,7 +389,8 @@ def _loop_html(cl: dict) -> str:
 
 def _rg_table(rg: dict) -> str:
     if not rg.get("rows"):
-        return f"<p class='muted'>R&amp;G reproduction: {_e(rg.get('status', 'not run'))} {_e(rg.get('reason') or '')}</p>"
+        return (f"<p class='muted'>R&amp;G reproduction: {_e(rg.get('status', 'not run'))} "
+                f"{_e(rg.get('reason') or '')}</p>")
     rows = "".join(
         f"<tr><td class='num'>{r['k']}</td><td class='num'>{_e(_f(r['p'], 3))}</td>"
         f"<td class='num'>{_e(_f(r['mcse_ess'], 4))}</td><td class='num'>{_e(_f(r['mcse_chains'], 4))}</td>"
@@ -573,7 +579,8 @@ def build_benchmarks_page(doc: dict, out_path) -> Path:
  <section class="card"><h2>Settings</h2>{_settings_table(doc)}</section>
 </div>
 </main>
-<footer>bayesdock benchmark page · self-contained (no scripts, no network) · schema {_e(doc.get("schema", "—"))}</footer>
+<footer>bayesdock benchmark page · self-contained (no scripts, no network) · \
+schema {_e(doc.get("schema", "—"))}</footer>
 </body></html>
 """
     atomic_write_text(out, page)

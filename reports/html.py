@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bayesdock import traces
 from bayesdock.files import atomic_write_text
-from reports import _arviz, _plots
+from reports import _plots
 from reports._model import (
     CLASSES,
     KNOWN_DIAGNOSTICS,
@@ -358,8 +359,8 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
     for name, chains in arrays.items():
         n = min(len(x) for x in chains)
         a = np.stack([x[:n] for x in chains])
-        r = _arviz.rhat(a)
-        eb, et = _arviz.ess(a, "bulk"), _arviz.ess(a, "tail")
+        r = traces.report_rhat(a)
+        eb, et = traces.report_ess(a, "bulk"), traces.report_ess(a, "tail")
         with np.errstate(all="ignore"):
             mean, sd = float(a.mean()), float(a.std())
         rows.append(
@@ -570,7 +571,7 @@ def build_report(
     use_arviz = False
     if trace is not None:
         try:
-            got = _arviz.trace_arrays(trace)
+            got = traces.trace_arrays(trace)
         except Exception as exc:  # noqa: BLE001 - a bad trace must not stop the report
             got = {}
             m.notes.append(f"could not read the ArviZ trace ({type(exc).__name__})")
@@ -607,7 +608,7 @@ def build_report(
     extra = {}
     if pts is not None:
         extra["points drawn"] = str(len(pts))
-    av = _arviz.arviz_version()
+    av = traces.arviz_version()
     if av:
         extra["ArviZ"] = av
     notes_html = ""

@@ -1,7 +1,7 @@
 r"""The plane-mixture posterior at a fixed number of components, sampled with emcee.
 
-A cross-check of the RJ sampler's within-model posterior (and a peer in the
-benchmarks): the allocations are summed out, so the target is
+A cross-check of the RJ sampler's within-model posterior (``tests/test_fixedk_crosscheck.py``):
+the allocations are summed out, so the target is
 
 .. math::
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from samplers import arviz_adapter
+from bayesdock import traces
 from samplers.families.labelling import match
 from samplers.families.plane3d import JM_K, MOVES, MX, MZ, N_ALLOC, TH, A, B, T, W
 
@@ -349,32 +349,32 @@ class PlanePosterior:
     @property
     def rhat_k(self) -> float:
         """Rank-normalised split R-hat of k across chains."""
-        return arviz_adapter.rhat(self._post(self.k).astype(float))
+        return traces.rhat(self._post(self.k).astype(float))
 
     @property
     def ess_k(self) -> float:
         """Bulk ESS of k."""
-        return arviz_adapter.ess(self._post(self.k).astype(float))
+        return traces.ess(self._post(self.k).astype(float))
 
     @property
     def rhat_log_lik(self) -> float:
         """R-hat of the log likelihood."""
-        return arviz_adapter.rhat(self._post(self.log_lik))
+        return traces.rhat(self._post(self.log_lik))
 
     @property
     def ess_log_lik(self) -> float:
         """Bulk ESS of the log likelihood."""
-        return arviz_adapter.ess(self._post(self.log_lik))
+        return traces.ess(self._post(self.log_lik))
 
     @property
     def rhat_k_occupied(self) -> float:
         """R-hat of the occupied-component count across chains (kept draws)."""
-        return arviz_adapter.rhat(self.k_occupied_draws.astype(float))
+        return traces.rhat(self.k_occupied_draws.astype(float))
 
     @property
     def ess_k_occupied(self) -> float:
         """Bulk ESS of the occupied-component count (kept draws)."""
-        return arviz_adapter.ess(self.k_occupied_draws.astype(float))
+        return traces.ess(self.k_occupied_draws.astype(float))
 
     def acceptance(self) -> dict[str, float]:
         """Acceptance rate of every move over all chains and sweeps: ``{move: rate}``."""
@@ -409,7 +409,7 @@ class PlanePosterior:
     # ------------------------------------------------------------ ArviZ
     @property
     def trace(self):
-        """ArviZ data (via :mod:`samplers.arviz_adapter`) of the kept draws.
+        """ArviZ data (via :mod:`bayesdock.traces`) of the kept draws.
 
         ``posterior``: ``k``, ``k_occupied``, ``junk_weight``, ``beta_a``, ``beta_b``, ``beta_t``,
         ``yaw_sorted`` (C, D, k_max; NaN-padded), ``n_large`` (components with
@@ -454,14 +454,14 @@ class PlanePosterior:
                 # ArviZ 0.x pends a deprecation of log_likelihood in sample_stats;
                 # it is a trace of the mixture log likelihood here, not pointwise values
                 warnings.simplefilter("ignore", PendingDeprecationWarning)
-                self._trace = arviz_adapter.from_chains(post, stats, attrs={
+                self._trace = traces.from_chains(post, stats, attrs={
                     "sampler": "bayesdock.rjmcmc.plane3d", "burn": self.burn, "thin": self.thin,
                     "n_points": self.n_points, "prior_only": int(self.prior_only)})
         return self._trace
 
     def to_netcdf(self, path) -> None:
         """Write :attr:`trace` to NetCDF."""
-        arviz_adapter.to_netcdf(self.trace, path)
+        traces.to_netcdf(self.trace, path)
 
     # ------------------------------------------------------------ model set
     def model_set(self, *, max_per_k: int = 4, min_probability: float = 0.0,
@@ -587,8 +587,10 @@ class PlanePosterior:
         kp = self.k_posterior()
         lines.append(f"RJMCMC plane mixture: {self.chains} chains x {self.sweeps} sweeps "
                      f"(burn {self.burn}, thin {self.thin}), N = {self.n_points}, {self.seconds:.1f} s")
-        lines.append("p(k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(kp.items())) + "   (k counts empty components)")
-        lines.append("p(occupied k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
+        lines.append("p(k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(kp.items()))
+                     + "   (k counts empty components)")
+        lines.append("p(occupied k): "
+                     + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
                      + f"   R-hat = {self.rhat_k_occupied:.3f}  ESS = {self.ess_k_occupied:.0f}")
         lines.append(f"R-hat(k) = {self.rhat_k:.3f}  ESS(k) = {self.ess_k:.0f}  "
                      f"R-hat(loglik) = {self.rhat_log_lik:.3f}  ESS(loglik) = {self.ess_log_lik:.0f}")
@@ -701,7 +703,7 @@ class PatchPosterior(PlanePosterior):
                      "accept_birth_death": bd}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", PendingDeprecationWarning)
-                self._trace = arviz_adapter.from_chains(post, stats, attrs={
+                self._trace = traces.from_chains(post, stats, attrs={
                     "sampler": "bayesdock.rjmcmc.patch", "burn": self.burn, "thin": self.thin,
                     "n_points": self.n_points, "prior_only": int(self.prior_only)})
         return self._trace
@@ -711,13 +713,15 @@ class PatchPosterior(PlanePosterior):
         lines = []
         lines.append(f"RJMCMC patch mixture: {self.chains} chains x {self.sweeps} sweeps (burn {self.burn}, thin "
                      f"{self.thin}), N = {self.n_points}, {self.seconds:.1f} s")
-        lines.append("p(occupied k): " + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
+        lines.append("p(occupied k): "
+                     + "  ".join(f"{k}:{p:.3f}" for k, p in sorted(self.k_occupied_posterior().items()))
                      + f"   R-hat = {self.rhat_k_occupied:.3f}  ESS = {self.ess_k_occupied:.0f}")
         lines.append(f"R-hat(loglik) = {self.rhat_log_lik:.3f}  ESS(loglik) = {self.ess_log_lik:.0f}")
         acc = self.acceptance()
         lines.append("acceptance: " + "  ".join(f"{m} {v:.3f}" for m, v in acc.items() if v == v))
         ms = self.model_set()
-        lines.append(f"models: {len(ms)}; most probable: " + ", ".join(f"k={m.k} p={m.probability:.3f}" for m in ms[:5]))
+        lines.append(f"models: {len(ms)}; most probable: "
+                     + ", ".join(f"k={m.k} p={m.probability:.3f}" for m in ms[:5]))
         if ms:
             m = ms[0]
             lines.append(f"best model (k = {m.k}, p = {m.probability:.3f}, junk weight {m.junk_weight:.3f}):")
@@ -725,7 +729,8 @@ class PatchPosterior(PlanePosterior):
                          f"{'sqrt t':>7} {'weight':>7}")
             for i, c in enumerate(m.components()):
                 lines.append(f"{i:>3} {c['mean'][0]:7.3f} {c['mean'][1]:7.3f} {c['mean'][2]:7.3f} "
-                             f"{math.degrees(c['yaw']):8.1f} {math.sqrt(12 * c['a']):7.3f} {math.sqrt(12 * c['b']):7.3f} "
+                             f"{math.degrees(c['yaw']):8.1f} {math.sqrt(12 * c['a']):7.3f} "
+                             f"{math.sqrt(12 * c['b']):7.3f} "
                              f"{math.sqrt(c['t']):7.3f} {c['weight']:7.3f}")
         return "\n".join(lines)
 

@@ -502,7 +502,8 @@ def patch_starts(selection, chains: int):
     The chosen K first, then the other K whose BIC is within :data:`START_BIC_WINDOW` of the best
     (nearest K first); chains left over start again from the chosen K (their generators differ).
     A fit far worse by BIC is a mode of negligible posterior mass, but one the sampler may take
-    long to leave (measured by hand on the demo's scene, not by a benchmark): the K = 4 box-wall fit that cuts the occluded wall into a strip above the box
+    long to leave (measured by hand on the demo's scene, not by a benchmark): the K = 4 box-wall
+    fit that cuts the occluded wall into a strip above the box
     and two pieces beside it is 43 BIC-nats worse yet only 1 nat lower in log posterior, and the
     path out of it (merge the two side pieces, then merge up) crosses a valley 14 nats deep.
     Starting there would report a chain stuck in it, not the posterior.

@@ -102,7 +102,8 @@ def dock_faces(box: dict, width=None, tolerance: float = TOLERANCE, min_points: 
 
 
 def _scene(name, seed):
-    """``(scene, sensor config or None)`` for a scene name (``random``/``shifted``/``decoy`` with ``seed``) or a Scene."""
+    """``(scene, sensor config or None)`` for a scene name (``random``/``shifted``/``decoy`` with ``seed``)
+    or a Scene."""
     if isinstance(name, Scene):
         return name, None
     if name == "shifted":
@@ -150,7 +151,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     from the staging pose.  A view that saw less of the face than two
     earlier views agreed on keeps their centre along the face, and every view's
     heading of the face is fused with the one carried from the earlier views, its
-    variance grown by the odometry's turn noise (:class:`bayesdock.dock.FaceViews`).  It believes it has docked when a plan's
+    variance grown by the odometry's turn noise (:class:`bayesdock.dock.FaceViews`).  It believes it
+    has docked when a plan's
     correction is below ``stop_distance`` and ``stop_angle``,
     or when, after a final approach or a correction, the scan no longer
     shows the face it was docking at (a low box passes under the LIDAR's
@@ -175,8 +177,8 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         ``summary`` (one line).
     """
     from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach, correct_goal, register_walls
-    from bayesdock.pipeline import fit_scan
     from bayesdock.io import Scan
+    from bayesdock.pipeline import fit_scan
     from bayesdock.preprocess import preprocess
 
     stage_distance = STAGE_DISTANCE if stage_distance is None else float(stage_distance)

@@ -45,8 +45,8 @@ from sim.scene import (
     make_scene,
     object_faces,
     random_scene,
-    room_scene,
     robot_to_world,
+    room_scene,
     wrap_axis,
 )
 
@@ -593,7 +593,8 @@ def decoy_world(seed: int, tolerance: float | None = None):
     where no place for a decoy was found.
     """
     from bayesdock.target import TOLERANCE
-    from sim.scene import SHIFTED_RANGES as G, Box, add_box, decoy_size
+    from sim.scene import SHIFTED_RANGES as G
+    from sim.scene import Box, add_box, decoy_size
 
     tolerance = TOLERANCE if tolerance is None else float(tolerance)
     scene, cfg = shifted_world(seed)

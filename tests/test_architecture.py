@@ -1,5 +1,6 @@
 """The shape of the code, checked: imports follow the layers that pyproject.toml's import-linter
-contracts state (docs/architecture.md says what each layer may import)."""
+contracts state (docs/architecture.md says what each layer may import), and ruff passes with the
+project's rules."""
 
 import shutil
 import subprocess
@@ -18,3 +19,10 @@ def test_imports_follow_the_layers():
     out = subprocess.run([_tool("lint-imports"), "--no-cache"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
     assert "0 broken" in out.stdout
+
+
+def test_ruff_passes_with_the_project_config():
+    """`ruff check .` with pyproject.toml's rules (the house docstring style, 120 columns)."""
+    out = subprocess.run([_tool("ruff"), "check", ".", "--no-cache", "--output-format", "concise"], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]

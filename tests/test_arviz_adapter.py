@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from samplers import arviz_adapter as A
+from bayesdock import traces as A
 
 
 def test_rhat_and_ess_behave():

@@ -98,7 +98,8 @@ def test_object_metrics_small_objects_are_dont_care():
     object, missing it no miss; the rule is accuracy.py's (one function for both benchmarks)."""
     sc = next(sc for sc in (simulate("random", seed=s) for s in range(7000, 7060))
               if any(o["kind"] == "leg" and 0 < o["n_points"] < metrics.OBJ_MIN_POINTS["leg"] for o in sc.truth))
-    i = next(i for i, o in enumerate(sc.truth) if o["kind"] == "leg" and 0 < o["n_points"] < metrics.OBJ_MIN_POINTS["leg"])
+    i = next(i for i, o in enumerate(sc.truth)
+             if o["kind"] == "leg" and 0 < o["n_points"] < metrics.OBJ_MIN_POINTS["leg"])
     leg = {"kind": "leg", "center": list(sc.truth[i]["center"]), "yaw": None, "probability": 0.9}
     assert metrics.object_metrics(sc, [leg])["leg"] == {"tp": 0, "fp": 0,
                                                          "fn": sum(1 for o in sc.truth if o["kind"] == "leg"
@@ -194,10 +195,12 @@ def test_page_escapes_strings(tmp_path):
 
 @pytest.mark.filterwarnings("ignore")  # the cluster's own start-up chatter, not our code
 def test_dask_cluster_gives_the_local_results(tmp_path):
-    distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed (pip install bayesdock[bench])")
+    distributed = pytest.importorskip("distributed",
+                                      reason="dask.distributed is not installed (pip install bayesdock[bench])")
     args = ["--scenes", "1", "--methods", "em,sklearn_gmm,ransac", "--loops", "0", "--k-max", "3",
             "--n-init", "1", "--rg-sweeps", "0", "--speed-sweeps", "0", "--no-progress"]
-    local = suite.main(args + ["--workers", "1", "--json", str(tmp_path / "l.json"), "--html", str(tmp_path / "l.html")])
+    local = suite.main(args + ["--workers", "1", "--json", str(tmp_path / "l.json"),
+                               "--html", str(tmp_path / "l.html")])
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
         remote = suite.main(args + ["--dask", cluster.scheduler_address, "--json", str(tmp_path / "d.json"),

@@ -7,6 +7,7 @@ from importlib import resources
 import numba
 import numpy as np
 import pytest
+from fakes import FakeModel, FakePosterior  # tests/fakes.py
 
 from bayesdock.classify import (
     FEATURES,
@@ -21,7 +22,6 @@ from bayesdock.em import fit_em
 from bayesdock.plane import plane_from_scatter
 from bayesdock.result import LABELS
 from sim import simulate
-from fakes import FakeModel, FakePosterior  # tests/fakes.py
 
 
 def _fit(name, thickness=None):

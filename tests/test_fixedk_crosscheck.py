@@ -80,7 +80,7 @@ def _disagreements(em, post, ek, thickness):
     tau = float(np.nanmean(ek.autocorr)) if ek.autocorr is not None else 50.0
     neff_em = max(20.0, n_em * 5 / max(tau, 1.0))  # thin = 5
     neff_rj = 150.0  # conservative for 2 chains x 4500 kept sweeps
-    from samplers.families.plane3d import A, B, MX, TH, T  # column indices of the draws
+    from samplers.families.plane3d import MX, TH, A, B, T  # column indices of the draws
 
     MY = MX + 1
 

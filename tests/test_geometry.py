@@ -231,7 +231,8 @@ def test_seen_in_part_width_densities_are_the_marginals_of_a_uniform_part():
 
     rng = np.random.default_rng(1)
     for f, lo, hi, draw in ((_part_of_uniform, 0.2, 1.2, lambda n: rng.uniform(0.2, 1.2, n)),
-                            (_part_of_log_uniform, 0.5, 30.0, lambda n: np.exp(rng.uniform(math.log(0.5), math.log(30.0), n)))):
+                            (_part_of_log_uniform, 0.5, 30.0,
+                             lambda n: np.exp(rng.uniform(math.log(0.5), math.log(30.0), n)))):
         total = quad(lambda x, f=f, lo=lo, hi=hi: f(x, lo, hi), 0.0, hi, points=[lo], limit=200)[0]
         assert total == pytest.approx(1.0, abs=1e-6)
         w = rng.uniform(0.0, 1.0, 400_000) * draw(400_000)

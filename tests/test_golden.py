@@ -18,7 +18,8 @@ _spec.loader.exec_module(golden)
 def test_diff_finds_the_first_difference():
     a = {"k": {"map": 2}, "w": [0.5, 0.25]}
     assert golden._diff(a, {"k": {"map": 2}, "w": [0.5, 0.25]}) is None
-    assert golden._diff(a, {"k": {"map": 2}, "w": [0.5, 0.25000000000000006]}) == "/w[1]: 0.25 against 0.25000000000000006"
+    assert (golden._diff(a, {"k": {"map": 2}, "w": [0.5, 0.25000000000000006]})
+            == "/w[1]: 0.25 against 0.25000000000000006")
     assert golden._diff(a, {"k": {"map": 3}, "w": [0.5, 0.25]}) == "/k/map: 2 against 3"
     assert "keys" in golden._diff(a, {"k": {"map": 2}})
 

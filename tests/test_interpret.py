@@ -5,13 +5,13 @@ import math
 import numba
 import numpy as np
 import pytest
+from fakes import FakeModel, FakePosterior  # tests/fakes.py
 
 from bayesdock.classify import assign_points
 from bayesdock.interpret import fit_piece, match_objects, objects_into_result, scene_objects
 from bayesdock.plane import yaw_difference
 from bayesdock.result import LABELS
 from sim import simulate
-from fakes import FakeModel, FakePosterior  # tests/fakes.py
 
 
 def _fit(name):

@@ -3,9 +3,9 @@
 import math
 
 import numpy as np
+import patch_reference as R
 import pytest
 
-import patch_reference as R
 from bayesdock.sensor import Sensor
 from samplers.families.patch import density as D
 from samplers.families.patch.layout import NGEO, Col, Points

@@ -149,7 +149,8 @@ def test_select_k_skips_a_k_that_no_start_reaches(box_wall, monkeypatch):
 
     prob, _ = box_wall
     real = S._gaussian_fits
-    monkeypatch.setattr(S, "_gaussian_fits", lambda X, ks, rng, n: {k: f for k, f in real(X, ks, rng, n).items() if k <= 2})
+    monkeypatch.setattr(S, "_gaussian_fits",
+                        lambda X, ks, rng, n: {k: f for k, f in real(X, ks, rng, n).items() if k <= 2})
     monkeypatch.setattr(S, "_grow_starts", lambda fit, prob: [])
     sel = S.select_k(prob, range(1, 5), n_init=1, n_random=0)
     assert set(sel.fits) == {1, 2} and sel.best_k in (1, 2)

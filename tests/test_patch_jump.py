@@ -17,7 +17,8 @@ from test_patch_statistical import _k_prior, _z, prior_model  # noqa: F401  (a f
 
 from samplers.families.patch import model as M
 from samplers.families.patch import modes
-from samplers.families.patch.layout import NCOL, NGLOB, Col, Glob, JumpCol as J
+from samplers.families.patch.layout import NCOL, NGLOB, Col, Glob
+from samplers.families.patch.layout import JumpCol as J
 from samplers.families.patch.moves import jump as JM
 
 

@@ -260,7 +260,8 @@ def test_junk_birth_density_matches_an_independent_numpy_version(model):
     for _ in range(12):
         birthdeath._junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
         dyaw = np.mod(x[Col.TH] - (pts.phi + np.pi / 2) + np.pi / 2, np.pi) - np.pi / 2
-        lk = (stats.norm.logpdf(x[Col.CX], xyz[:, 0], tune.bj_pos) + stats.norm.logpdf(x[Col.CY], xyz[:, 1], tune.bj_pos)
+        lk = (stats.norm.logpdf(x[Col.CX], xyz[:, 0], tune.bj_pos)
+              + stats.norm.logpdf(x[Col.CY], xyz[:, 1], tune.bj_pos)
               + stats.norm.logpdf(x[Col.CZ], xyz[:, 2], tune.bj_pos) + stats.norm.logpdf(dyaw, 0, tune.bj_th)
               + stats.lognorm.logpdf(x[Col.LEN], tune.bj_log, scale=2 * h * pr.len_cell)
               + stats.lognorm.logpdf(x[Col.HGT], tune.bj_log, scale=2 * h * pr.hgt_cell)

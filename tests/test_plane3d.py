@@ -358,8 +358,8 @@ def test_collapsed_repartition_ratio_is_minus_its_reverse(thickness):
 def test_moves_do_not_change_their_input():
     rng, model, state = _data_state(seed=8)
     ref = state.copy()
-    for move in (P.split_move, P.birth_move, P.merge_split_move, P.collapsed_move, P.weights_move, P.components_move, P.hyper_move, P.allocation_move,
-                 P.sweep):
+    for move in (P.split_move, P.birth_move, P.merge_split_move, P.collapsed_move, P.weights_move, P.components_move,
+                 P.hyper_move, P.allocation_move, P.sweep):
         for _ in range(20):
             new, info = move(rng, model, state)
             assert np.array_equal(state.par, ref.par, equal_nan=True) and np.array_equal(state.z, ref.z)
@@ -437,7 +437,7 @@ def _prior_run(sweeps, seed, tune=None, k_max=5, kappa=2.0, thickness="free"):
 
 
 def _prior_pvalues(model, out, kappa_ref=None, h_scale=1.0):
-    from samplers.arviz_adapter import ess
+    from bayesdock.traces import ess
 
     pri = model.pri
     k = out["k"][1000:]
@@ -577,7 +577,7 @@ def _geweke(m, seed, n=8, thickness="free"):
         X = _simulate(rng, s, n)
         g_sc.append(_g(s, X))
     g_sc = np.array(g_sc)
-    from samplers.arviz_adapter import ess
+    from bayesdock.traces import ess
 
     n_eff = np.array([ess(g_sc[None, :, i]) for i in range(g_sc.shape[1])])
     se = np.sqrt(g_mc.var(axis=0) / m + g_sc.var(axis=0) / n_eff)
@@ -696,7 +696,7 @@ def test_scene_posterior_is_sensible(tmp_path):
     comps = m.components()
     assert len(comps) == m.k and all(0 <= c["yaw"] < math.pi for c in comps)
     tr = post.trace
-    from samplers.arviz_adapter import groups, posterior_dataset
+    from bayesdock.traces import groups, posterior_dataset
 
     assert {"posterior", "sample_stats"} <= set(groups(tr))
     ds = posterior_dataset(tr)

@@ -31,7 +31,7 @@ import pytest
 from scipy import stats
 
 from bayesdock.errors import InputError
-from samplers.arviz_adapter import ess
+from bayesdock.traces import ess
 from samplers.families import normal1d as nd
 
 DATA = Path(__file__).parent / "data" / "rg1997"
@@ -193,7 +193,9 @@ def test_split_log_ratio_independent():
         w_new = np.concatenate([w[:j], [w1, w2], w[j + 1:]])
         mu_new = np.concatenate([mu[:j], [m1, m2], mu[j + 1:]])
         v_new = np.concatenate([v[:j], [v1, v2], v[j + 1:]])
-        dl = lambda x: stats.dirichlet(np.full(x.size, pr.delta)).logpdf(x) if x.size > 1 else 0.0
+        def dl(x):
+            return stats.dirichlet(np.full(x.size, pr.delta)).logpdf(x) if x.size > 1 else 0.0
+
         log_target = (llr
                       + dl(w_new) - dl(w)
                       + l1 * np.log(w1) + l2 * np.log(w2) - (l1 + l2) * np.log(w[j])
@@ -227,7 +229,9 @@ def test_birth_log_ratio_independent():
         w = rng.dirichlet(np.full(k, 1.5))
         ws = rng.beta(1, k)
         w_new = np.concatenate([w * (1 - ws), [ws]])
-        dl = lambda x: stats.dirichlet(np.full(x.size, pr.delta)).logpdf(x) if x.size > 1 else 0.0
+        def dl(x):
+            return stats.dirichlet(np.full(x.size, pr.delta)).logpdf(x) if x.size > 1 else 0.0
+
         # allocations: each of the n points keeps its component, whose weight shrinks
         # mu*, sigma* prior densities cancel with their proposal densities; the
         # ordered-prior normaliser gives (k+1)!/k!

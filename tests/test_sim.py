@@ -19,8 +19,8 @@ from sim import (
     make_scene,
     pose_robot_to_world,
     random_scene,
-    room_scene,
     robot_to_world,
+    room_scene,
     scan,
     simulate,
 )

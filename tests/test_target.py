@@ -10,8 +10,15 @@ from bayesdock.cli import main
 from bayesdock.dock import plan
 from bayesdock.errors import InputError
 from bayesdock.priors import PatchPriors, load_priors
-from bayesdock.target import (MIN_PROBABILITY, TOLERANCE, Target, load_target, parse_size, size_consistency,
-                              target_from_toml)
+from bayesdock.target import (
+    MIN_PROBABILITY,
+    TOLERANCE,
+    Target,
+    load_target,
+    parse_size,
+    size_consistency,
+    target_from_toml,
+)
 
 
 def test_parse_size_takes_three_positive_numbers():

@@ -95,6 +95,7 @@ def _is_pointcloud2(msgtype: str) -> bool:
 
 
 def read_bag(path: Path, topic: str | None, index: int):
+    """The x, y, z of message ``index`` on PointCloud2 ``topic`` of a ROS 1 or ROS 2 bag: ``(points, meta)``."""
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore

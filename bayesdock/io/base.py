@@ -166,6 +166,7 @@ def check_path(path: Path) -> int:
 
 
 def read_bytes(path: Path) -> bytes:
+    """The whole file; :class:`InputError` naming it where it cannot be read."""
     try:
         with open(path, "rb") as f:
             return f.read()
@@ -176,6 +177,7 @@ def read_bytes(path: Path) -> bytes:
 
 
 def missing_extra(ext: str, extra: str, path):
+    """The :class:`InputError` for a format whose optional extra (``las``, ``ros``) is not installed."""
     what = "a ROS bag" if extra == "ros" else ext
     return InputError(
         f"reading {what} needs the {extra!r} extra: pip install 'bayesdock[{extra}]'", path

@@ -56,6 +56,7 @@ def _check_las_header(path: Path, size: int, ext: str) -> None:
 
 
 def read_las(path: Path, size: int, ext: str):
+    """The scaled x, y, z of a LAS / LAZ file (``size`` bytes), header checked first: ``(points, meta)``."""
     try:
         import laspy
     except ImportError:

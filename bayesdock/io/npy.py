@@ -128,6 +128,7 @@ def _to_xyz(arr: np.ndarray, path, what: str, meta: dict) -> np.ndarray:
 
 
 def read_npy(path: Path, size: int):
+    """The (N, 3) points of a ``.npy`` of ``size`` bytes, header and size checked before loading: ``(points, meta)``."""
     what = "the array"
     with open(path, "rb") as f:
         shape, _fortran, dtype, hlen = _npy_header(f, path, what)
@@ -138,6 +139,7 @@ def read_npy(path: Path, size: int):
 
 
 def read_npz(path: Path, key: str):
+    """The (N, 3) points of array ``key`` of an ``.npz``, header and size checked before loading: ``(points, meta)``."""
     try:
         zf = zipfile.ZipFile(path)
     except zipfile.BadZipFile:

@@ -261,6 +261,7 @@ def _pcd_layout(hdr: dict, path):
 
 
 def read_pcd(path: Path):
+    """The x, y, z of a PCD file (ascii, binary or binary_compressed): ``(points, meta)``."""
     buf = read_bytes(path)
     hdr, off = _parse_pcd_header(buf, path)
     fields, lower, dtypes, counts, sizes, width, height, npts = _pcd_layout(hdr, path)

@@ -173,6 +173,7 @@ def _ply_walk_binary(data, off: int, el: _PlyElement, order: str, path, keep=Non
 
 
 def read_ply(path: Path):
+    """The vertex x, y, z of a PLY file (ascii or binary): ``(points, meta)``."""
     buf = read_bytes(path)
     fmt, elements, comments, off = _parse_ply_header(buf, path)
     names = [e.name for e in elements]

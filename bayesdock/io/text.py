@@ -23,6 +23,7 @@ def _is_float(tok: str) -> bool:
 
 
 def decode_text(buf: bytes, path, what="text file") -> str:
+    """``buf`` as text (utf-8, a byte-order mark dropped); :class:`InputError` on binary data."""
     if b"\x00" in buf[: 1 << 16]:
         raise InputError(f"binary data (NUL bytes) in a {what}", path)
     if buf.startswith(b"\xef\xbb\xbf"):
@@ -104,6 +105,7 @@ def parse_numeric(lines, first_lineno: int, path, ncols_expected=None):
 
 
 def read_text(path: Path):
+    """The x, y, z columns of a text cloud (``.csv``, ``.xyz``, ``.txt``): ``(points, meta)``."""
     text = decode_text(read_bytes(path), path)
     head = text[: 1 << 16].splitlines()
     probe = next((s for s in head

@@ -2,7 +2,8 @@ r"""Richardson & Green (1997) reversible-jump sampler for univariate normal mixt
 
 This is the project's *reference* RJ sampler: the exact algorithm of
 Richardson & Green (1997, JRSS B 59, 731-792; with their 1998 correction), whole
-sweeps compiled with Numba.  It is what the general RJ engine is checked against.
+sweeps compiled with Numba, checked against Richardson & Green's published posteriors
+(``tests/test_rj1d.py``, ``benchmarks/rj1d_speed.py``).
 
 Model
 -----
@@ -1298,7 +1299,7 @@ def sample(y, sweeps, burn, seed, chains=1, priors=None, progress=None, *,
     -------
     Rj1dResult
     """
-    from samplers.arviz_adapter import ess, rhat
+    from bayesdock.traces import ess, rhat
     from samplers.chains import run_chains
 
     t0 = time.perf_counter()

@@ -56,11 +56,13 @@ __all__ = [
     "MOVES", "PlaneModel", "PlaneState", "make_model", "state_from_em", "state_from_prior",
     "split_transform", "merge_transform", "split_move", "merge_move", "birth_move",
     "death_move", "merge_split_move", "junk_move", "junk_birth_log_ratio", "junk_death_log_ratio",
-    "library_from_fits", "pointwise_log_lik", "weights_move", "components_move", "hyper_move", "allocation_move", "sweep", "run_chain",
+    "library_from_fits", "pointwise_log_lik", "weights_move", "components_move", "hyper_move", "allocation_move",
+    "sweep", "run_chain",
     "log_posterior", "log_gammainc_p", "rtrunc_ig", "rvonmises", "split_log_ratio", "merge_log_ratio",
     "make_state", "default_box", "log_k_prior", "DEFAULT_TUNE", "collapsed_split_log_ratio",
     "collapsed_merge_log_ratio", "collapsed_repartition_log_ratio", "collapsed_move", "collapsed_tune",
-    "jump_library", "mode_marginals", "with_jump", "jump_log_q", "jump_draw", "mode_jump_log_ratio", "mode_jump_move", "JLW",
+    "jump_library", "mode_marginals", "with_jump", "jump_log_q", "jump_draw", "mode_jump_log_ratio", "mode_jump_move",
+    "JLW",
 ]
 
 MX, MY, MZ, TH, A, B, W, T = 0, 1, 2, 3, 4, 5, 6, 7
@@ -2947,7 +2949,8 @@ def mode_marginals(par):
     """One mode's per-component marginals from a run's kept draws ``par`` (S, k_max + 1, >= NPAR).
 
     The draws with the run's most frequent k, relabelled to the last of them by place
-    (:func:`samplers.posterior.relabel` on :func:`_place_distance`: a leg's yaw is noise), give per component its centre (mean place, axial mean yaw, mean
+    (:func:`samplers.posterior.relabel` on :func:`_place_distance`: a leg's yaw is noise), give per
+    component its centre (mean place, axial mean yaw, mean
     log a, log b, log t) and marginal sds (along the centre's d, n and z, of the yaw, of the
     three log sizes), and the weights their means and Dirichlet concentration (method of
     moments, the median over the weights).  Used by :func:`jump_library` and

@@ -6,7 +6,8 @@
 Each case is a command a user runs (``bayesdock simulate``, ``fit --method em``, ``fit --method
 rjmcmc`` with both families, ``rj1d``), run as a whole process with a fixed seed.  A result is
 kept as its JSON with every wall-time field left out (keys that contain ``seconds``, and the
-``timings`` table) and its temporary and data folders named ``<tmp>`` and ``<data>``; a simulated scan as the SHA-256 of each array in its ``.npz``.  The check
+``timings`` table) and its temporary and data folders named ``<tmp>`` and ``<data>``; a simulated
+scan as the SHA-256 of each array in its ``.npz``.  The check
 compares the parsed JSON for equality, so every float must agree to the last bit.
 
 The files are this machine's (x86-64, the Numba and NumPy of ``.venv``): another CPU or library

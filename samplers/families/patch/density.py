@@ -42,7 +42,8 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Geo, Glob
 
-__all__ = ["VISIBLE_MIN", "geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts", "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
+__all__ = ["VISIBLE_MIN", "geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts",
+           "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
            "soft_box", "TAIL"]
 
 #: soft edges are cut to exactly zero this many softness widths outside the hard edge
@@ -689,7 +690,8 @@ def normaliser(geo, k, j, kappa, grid):
 
 @njit
 def point_log_density(pts, i, geo, k, norm, kappa, grid, idx, rho, hp, v, out):
-    """``out[j] = log(w_j p_j(x_i))`` for j < k (``-inf`` where 0) at point i; returns the junk's log(w0 p0) term's base.
+    """``out[j] = log(w_j p_j(x_i))`` for j < k (``-inf`` where 0) at point i; returns the junk's
+    log(w0 p0) term's base.
 
     ``out`` has length >= k; the junk's term is ``log w0 + grid.log_junk`` (not computed here).
     """

@@ -856,6 +856,7 @@ def _workspace(n, k):
 
 
 def em_args(ws, R, out):
+    """The workspace arrays, responsibilities ``R`` and output ``out`` in the order the EM kernels take them."""
     return (ws.geo, ws.geo_old, ws.norm, ws.norm_old, ws.dens, ws.tot, R, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
             ws.cols, out)
 

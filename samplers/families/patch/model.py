@@ -51,7 +51,8 @@ def default_tune() -> Tune:
     """Proposal scales that accept about 20-50 % on the benchmark scenes (``docs/patch_model.md`` §6)."""
     return Tune(s_d=0.01, s_n=1.0, s_th=1.0, s_th_max=0.05, s_edge=0.7, s_edge_wide=12.0, p_edge_wide=0.2, s_kappa=0.15,
                 sm_th=0.02, sm_th_wide=0.5, sm_p_wide=0.2, sm_n=0.01, sm_z=0.02, sm_h=0.05, sm_lt=0.1,
-                sm_gap=0.03, sm_p_gap_wide=0.2, sm_conc=30.0, p_vertical=0.4, p_nested=0.4, mg_th=0.15, mg_off=0.1, mg_gap=0.3, p_lib=0.7,
+                sm_gap=0.03, sm_p_gap_wide=0.2, sm_conc=30.0, p_vertical=0.4, p_nested=0.4, mg_th=0.15, mg_off=0.1,
+                mg_gap=0.3, p_lib=0.7,
                 p_junk=0.0, bj_pos=0.02, bj_th=0.2, bj_log=0.5, bj_lt=0.5, bj_n=3.0, p_sm=1.0, p_bd=1.0)
 
 

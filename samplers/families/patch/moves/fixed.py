@@ -4,7 +4,8 @@ Each proposes a new row for component j, scores it with
 :func:`~samplers.families.patch.moves.common.row_change` (the collapsed likelihood) and the
 component's prior, and accepts by Metropolis-Hastings.  The step sizes are functions of
 quantities the move leaves unchanged (t, the weight, the length, the plane's offset; not
-the last allocation draw's counts, which depend on the parameters the move changes), so the proposals are symmetric, except the along-plane edge step, whose size (one
+the last allocation draw's counts, which depend on the parameters the move changes), so the
+proposals are symmetric, except the along-plane edge step, whose size (one
 azimuth step in metres at the edge, :math:`\sigma(s) \propto (c^2 + s^2)/|c|`) depends on the edge
 itself: its Hastings ratio is included.  In the row's coordinates (centre, length, height)
 an edge step is a unit-Jacobian map of the edges, so no Jacobian enters.
