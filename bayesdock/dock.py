@@ -66,7 +66,12 @@ from bayesdock.geometry import extents
 from bayesdock.interpret import CORNER_GAP
 from bayesdock.plane import wrap_angle
 from bayesdock.result import empty_dock
-from bayesdock.target import MIN_PROBABILITY  # the default least target probability (re-exported)
+from bayesdock.target import (
+    BOX_SIDES,
+    MIN_PROBABILITY,  # the default least target probability (re-exported)
+    Target,
+    size_consistency,
+)
 
 __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
            "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
@@ -553,8 +558,6 @@ def _target_candidates(objects, target):
 
     Every object of the target's kind gets ``target`` (the rule, whether it is consistent, why).
     """
-    from bayesdock.target import size_consistency
-
     cands, rejected = [], []
     for i, o in enumerate(objects):
         if o.get("kind") != target.kind:
@@ -643,8 +646,6 @@ def _faces_for(obj: dict, target) -> list[dict]:
     faces = obj.get("faces") or []
     if target.size is None or target.kind != "box":
         if obj.get("kind") == "box":
-            from bayesdock.target import BOX_SIDES
-
             return [{**_corner_ends_seen(f, faces), "max_width": float(BOX_SIDES[1])} for f in faces]
         return faces
     idx = (obj.get("target") or {}).get("front_faces") or []
@@ -663,8 +664,6 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
     approaching (a box shows other faces as the robot moves) when a face gives a goal within
     :data:`PREFER_RADIUS` of it.
     """
-    from bayesdock.target import Target
-
     tg = Target.of(target)
     if min_probability is not None:
         tg = tg.with_(min_probability=float(min_probability))

@@ -49,7 +49,7 @@ import numpy as np
 
 from bayesdock._jit import njit, pjit, prange, set_threads
 from bayesdock.errors import InputError
-from bayesdock.plane import wrap_yaw
+from bayesdock.plane import plane_from_scatter, plane_from_scatter_free, wrap_yaw
 from bayesdock.priors import PlanePriors
 
 __all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior", "junk_params",
@@ -876,8 +876,6 @@ def split_starts(fit: "EMResult", X, max_children: int, only=None):
     fit.  This is how EM escapes the paper's Figure-3 optimum (one component
     over two faces of a box, or a box and part of a wall).
     """
-    from bayesdock.plane import plane_from_scatter, plane_from_scatter_free
-
     lab = fit.labels(X)
     order = np.argsort(-fit.weights)[:max_children] if only is None else [int(j) for j in only]
     starts = []

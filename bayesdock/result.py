@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bayesdock.errors import InputError
 from bayesdock.files import atomic_write_text
 
 SCHEMA = "bayesdock.result/1"
@@ -76,8 +77,6 @@ def write_json(path, data) -> Path:
 
 def read_json(path) -> dict:
     """Read a result file, with InputError on anything unusable."""
-    from bayesdock.errors import InputError
-
     p = Path(path)
     if p.is_dir():
         raise InputError("is a directory, expected a RESULT.json file", p)

@@ -51,6 +51,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 from bayesdock.errors import InputError
+from bayesdock.priors import PriorsError, read_toml
 
 __all__ = ["Target", "MIN_PROBABILITY", "TOLERANCE", "BOX_SIDES", "parse_size", "size_consistency",
            "target_from_toml", "load_target"]
@@ -166,8 +167,6 @@ def target_from_toml(data: dict, source: str = "") -> Target | None:
 
 def load_target(path) -> Target | None:
     """The ``[target]`` table of a priors TOML file (None when it has none); :class:`InputError` names the file."""
-    from bayesdock.priors import PriorsError, read_toml
-
     try:
         data = read_toml(path)
     except PriorsError as e:

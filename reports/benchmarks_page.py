@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 
 from bayesdock.files import atomic_write_text
 from reports._plots import png
-from reports.html import CSP, _e, _img
+from reports.html import CSP, esc, img_tag
 
 __all__ = ["build_benchmarks_page"]
 
@@ -236,15 +236,15 @@ def _fig_reliability(ds: dict) -> bytes | None:
 def _domain_table(ds: dict) -> str:
     runs = ds.get("runs") or {}
     if not runs:
-        return f"<p class='muted'>{_e(ds.get('note') or 'Not run: python benchmarks/domain_shift.py')}</p>"
+        return f"<p class='muted'>{esc(ds.get('note') or 'Not run: python benchmarks/domain_shift.py')}</p>"
     def name(n, r):
         sd = r.get("seeds")
         return n if not sd or sd in n else f"{n} {sd}"
 
-    head = "".join(f"<th class='num'>{_e(name(n, r))}</th>" for n, r in runs.items())
+    head = "".join(f"<th class='num'>{esc(name(n, r))}</th>" for n, r in runs.items())
 
     def row(label, f):
-        return (f"<tr><td>{_e(label)}</td>" + "".join(f"<td class='num'>{_e(f(r))}</td>" for r in runs.values())
+        return (f"<tr><td>{esc(label)}</td>" + "".join(f"<td class='num'>{esc(f(r))}</td>" for r in runs.values())
                 + "</tr>")
 
     body = "".join(row(f"F1 {k}", lambda r, k=k: _f((r.get("per_kind") or {}).get(k, {}).get("f1"), 3))
@@ -263,7 +263,7 @@ def _domain_table(ds: dict) -> str:
     body += row("box probability Brier", lambda r: _f((r.get("calibration") or {}).get("brier"), 3))
     body += row("box probability ECE", lambda r: _f((r.get("calibration") or {}).get("ece"), 3))
     return (f"<table class='grid small'><tr><th></th>{head}</tr>{body}</table>"
-            f"<p class='small muted'>{_e(ds.get('source', ''))}: train = the training simulator's ranges, "
+            f"<p class='small muted'>{esc(ds.get('source', ''))}: train = the training simulator's ranges, "
             "shifted = other sensors, sizes and layouts (benchmarks/domain_shift.py).</p>")
 
 
@@ -282,7 +282,7 @@ def _figure(fn, *args, notes):
 def _status_cell(d: dict) -> str:
     st = d.get("status", "?")
     cls = {"ok": "", "partial": "warn-text", "unavailable": "muted", "failed": "bad-text"}.get(st, "")
-    return f"<td class='{cls}'>{_e(st)}</td>"
+    return f"<td class='{cls}'>{esc(st)}</td>"
 
 
 def _methods_table(methods: dict) -> str:
@@ -305,19 +305,19 @@ def _methods_table(methods: dict) -> str:
         f1 = s.get("face_f1")
         f1cls = " class='num best'" if f1 is not None and f1 == best else " class='num'"
         rows.append(
-            f"<tr><td class='nw'><span class='sw' style='background:{_colour(m)}'></span>{_e(d.get('label', m))}"
-            f"</td>{_status_cell(d)}<td class='num'>{_e(s.get('n_ok', 0))}/{_e(s.get('n_cases', 0))}</td>"
-            f"<td class='num'>{_e(found)}</td><td class='num'>{_e(_f(s.get('face_recall')))}</td>"
-            f"<td class='num'>{_e(_f(s.get('face_precision')))}</td><td{f1cls}>{_e(_f(f1))}</td>"
-            f"<td class='num'>{_e(_f(s.get('yaw_error_wall_median_deg'), 2, '°'))}</td>"
-            f"<td class='num'>{_e(_f(s.get('yaw_error_box_median_deg'), 2, '°'))}</td>"
-            f"<td class='num'>{_e(krange)}</td><td class='num'>{_e(_f(s.get('seconds_median'), 2))}</td>"
-            f"<td class='num'>{_e(objtxt)}</td></tr>")
+            f"<tr><td class='nw'><span class='sw' style='background:{_colour(m)}'></span>{esc(d.get('label', m))}"
+            f"</td>{_status_cell(d)}<td class='num'>{esc(s.get('n_ok', 0))}/{esc(s.get('n_cases', 0))}</td>"
+            f"<td class='num'>{esc(found)}</td><td class='num'>{esc(_f(s.get('face_recall')))}</td>"
+            f"<td class='num'>{esc(_f(s.get('face_precision')))}</td><td{f1cls}>{esc(_f(f1))}</td>"
+            f"<td class='num'>{esc(_f(s.get('yaw_error_wall_median_deg'), 2, '°'))}</td>"
+            f"<td class='num'>{esc(_f(s.get('yaw_error_box_median_deg'), 2, '°'))}</td>"
+            f"<td class='num'>{esc(krange)}</td><td class='num'>{esc(_f(s.get('seconds_median'), 2))}</td>"
+            f"<td class='num'>{esc(objtxt)}</td></tr>")
     reasons = [(m, d) for m, d in methods.items() if d.get("reason")]
     extra = ""
     if reasons:
         extra = "<ul class='small'>" + "".join(
-            f"<li><b>{_e(_short(m))}</b> ({_e(d['status'])}): {_e(d['reason'])}</li>" for m, d in reasons) + "</ul>"
+            f"<li><b>{esc(_short(m))}</b> ({esc(d['status'])}): {esc(d['reason'])}</li>" for m, d in reasons) + "</ul>"
     return f"<table class='grid'>{head}{''.join(rows)}</table>{extra}"
 
 
@@ -345,19 +345,19 @@ def _em_mcmc_table(methods: dict, doc: dict) -> str:
     rj = [c for c in doc.get("cases", []) if c["method"] == "rjmcmc" and c.get("status") == "ok"]
     body = ""
     for lab, fn in rows:
-        body += f"<tr><th>{_e(lab)}</th>" + "".join(
-            f"<td class='num'>{_e(fn(methods[m], methods[m]['summary']))}</td>" for m in cols) + "</tr>"
+        body += f"<tr><th>{esc(lab)}</th>" + "".join(
+            f"<td class='num'>{esc(fn(methods[m], methods[m]['summary']))}</td>" for m in cols) + "</tr>"
     if rj:
         rh = [c["extra"].get("rhat_k") for c in rj if c.get("extra", {}).get("rhat_k") is not None]
         km = [c["extra"].get("k_mean") for c in rj if c.get("extra", {}).get("k_mean") is not None]
         body += (f"<tr><th>RJMCMC posterior mean k (median over scenes)</th><td class='num'>—</td>"
-                 f"<td class='num'>{_e(_f(np.median(km) if km else None, 1))}</td></tr>"
+                 f"<td class='num'>{esc(_f(np.median(km) if km else None, 1))}</td></tr>"
                  f"<tr><th>RJMCMC R̂(k) (median over scenes)</th><td class='num'>—</td>"
-                 f"<td class='num'>{_e(_f(np.median(rh) if rh else None, 2))}</td></tr>")
+                 f"<td class='num'>{esc(_f(np.median(rh) if rh else None, 2))}</td></tr>")
     st = doc.get("settings", {})
-    return ("<table class='grid'><tr><th></th>" + "".join(f"<th class='num'>{_e(_short(m))}</th>" for m in cols)
-            + f"</tr>{body}</table><p class='muted small'>RJMCMC: {_e(st.get('rj_chains'))} chains × "
-            f"{_e(st.get('rj_sweeps'))} sweeps per scan (a quarter burn-in), started from the EM fits; "
+    return ("<table class='grid'><tr><th></th>" + "".join(f"<th class='num'>{esc(_short(m))}</th>" for m in cols)
+            + f"</tr>{body}</table><p class='muted small'>RJMCMC: {esc(st.get('rj_chains'))} chains × "
+            f"{esc(st.get('rj_sweeps'))} sweeps per scan (a quarter burn-in), started from the EM fits; "
             "its time includes the EM run it starts from. Times per scan are the whole of fit_scan (fit, "
             "classifier, objects, dock plan).</p>")
 
@@ -366,22 +366,22 @@ def _loop_html(cl: dict) -> str:
     if not cl or not cl.get("n"):
         return "<p class='muted'>Closed loop not run.</p>"
     rate = cl.get("rate")
-    head = (f"<p class='big'>{_e(cl.get('docked', 0))} / {_e(cl.get('with_target', 0))} docked"
-            f" <span class='muted'>({_e(_f(100 * rate, 0) + ' %' if rate is not None else '—')})</span></p>")
-    sub = (f"<p class='small muted'>{_e(cl['n'])} loops (EM, scenes {_e(cl['runs'][0]['scene'])}…): "
-           f"{_e(cl.get('no_target', 0))} without a box to dock at, {_e(cl.get('failed', 0))} failed. "
+    head = (f"<p class='big'>{esc(cl.get('docked', 0))} / {esc(cl.get('with_target', 0))} docked"
+            f" <span class='muted'>({esc(_f(100 * rate, 0) + ' %' if rate is not None else '—')})</span></p>")
+    sub = (f"<p class='small muted'>{esc(cl['n'])} loops (EM, scenes {esc(cl['runs'][0]['scene'])}…): "
+           f"{esc(cl.get('no_target', 0))} without a box to dock at, {esc(cl.get('failed', 0))} failed. "
            "Success: within 5 cm and 3° of the true goal.</p>")
     rows = "".join(
-        f"<tr><td>{_e(r['scene'])}</td><td>{_e(r['status'])}</td>"
-        f"<td>{_e('yes' if r.get('docked') else 'no' if r.get('has_target') else 'no box')}</td>"
-        f"<td class='num'>{_e(r.get('scans'))}</td>"
+        f"<tr><td>{esc(r['scene'])}</td><td>{esc(r['status'])}</td>"
+        f"<td>{esc('yes' if r.get('docked') else 'no' if r.get('has_target') else 'no box')}</td>"
+        f"<td class='num'>{esc(r.get('scans'))}</td>"
         f"<td class='num'>"
-        f"{_e(_f(None if r.get('final_distance_error') is None else 100 * r['final_distance_error'], 1))}</td>"
+        f"{esc(_f(None if r.get('final_distance_error') is None else 100 * r['final_distance_error'], 1))}</td>"
         f"<td class='num'>"
-        f"{_e(_f(None if r.get('final_heading_error') is None else math.degrees(r['final_heading_error']), 1))}"
+        f"{esc(_f(None if r.get('final_heading_error') is None else math.degrees(r['final_heading_error']), 1))}"
         "</td></tr>"
         for r in cl.get("runs", []))
-    fails = "".join(f"<li>scene {_e(f['scene'])}: {_e(f['reason'])}</li>" for f in cl.get("failures", []))
+    fails = "".join(f"<li>scene {esc(f['scene'])}: {esc(f['reason'])}</li>" for f in cl.get("failures", []))
     return (head + sub + "<table class='grid small'><tr><th>scene</th><th>run</th><th>docked</th>"
             "<th class='num'>scans</th><th class='num'>final error cm</th><th class='num'>final error °</th></tr>"
             + rows + "</table>" + (f"<ul class='small bad-text'>{fails}</ul>" if fails else ""))
@@ -389,18 +389,18 @@ def _loop_html(cl: dict) -> str:
 
 def _rg_table(rg: dict) -> str:
     if not rg.get("rows"):
-        return (f"<p class='muted'>R&amp;G reproduction: {_e(rg.get('status', 'not run'))} "
-                f"{_e(rg.get('reason') or '')}</p>")
+        return (f"<p class='muted'>R&amp;G reproduction: {esc(rg.get('status', 'not run'))} "
+                f"{esc(rg.get('reason') or '')}</p>")
     rows = "".join(
-        f"<tr><td class='num'>{r['k']}</td><td class='num'>{_e(_f(r['p'], 3))}</td>"
-        f"<td class='num'>{_e(_f(r['mcse_ess'], 4))}</td><td class='num'>{_e(_f(r['mcse_chains'], 4))}</td>"
-        f"<td class='num'>{_e(_f(r.get('table1'), 3))}</td>"
-        f"<td class='num'>{_e(_f(None if r.get('table1') is None else r['p'] - r['table1'], 3))}</td></tr>"
+        f"<tr><td class='num'>{r['k']}</td><td class='num'>{esc(_f(r['p'], 3))}</td>"
+        f"<td class='num'>{esc(_f(r['mcse_ess'], 4))}</td><td class='num'>{esc(_f(r['mcse_chains'], 4))}</td>"
+        f"<td class='num'>{esc(_f(r.get('table1'), 3))}</td>"
+        f"<td class='num'>{esc(_f(None if r.get('table1') is None else r['p'] - r['table1'], 3))}</td></tr>"
         for r in rg["rows"] if r["k"] <= 15)
-    return (f"<p class='small'>{_e(rg['chains'])} chains × {_e(rg['sweeps'])} sweeps ({_e(rg['burn'])} burn-in), "
-            f"TV distance to Table 1 = <b>{_e(_f(rg['tv_to_table1'], 3))}</b>, largest |Δp| = "
-            f"{_e(_f(rg['max_abs_diff'], 3))} ({_e(_f(rg.get('max_diff_in_mcse'), 1))} MC s.e.), "
-            f"R̂(k) = {_e(_f(rg.get('rhat_k'), 3))}, ESS(k) = {_e(_f(rg.get('ess_k'), 0))}.</p>"
+    return (f"<p class='small'>{esc(rg['chains'])} chains × {esc(rg['sweeps'])} sweeps ({esc(rg['burn'])} burn-in), "
+            f"TV distance to Table 1 = <b>{esc(_f(rg['tv_to_table1'], 3))}</b>, largest |Δp| = "
+            f"{esc(_f(rg['max_abs_diff'], 3))} ({esc(_f(rg.get('max_diff_in_mcse'), 1))} MC s.e.), "
+            f"R̂(k) = {esc(_f(rg.get('rhat_k'), 3))}, ESS(k) = {esc(_f(rg.get('ess_k'), 0))}.</p>"
             "<table class='grid small'><tr><th class='num'>k</th><th class='num'>p(k) ours</th>"
             "<th class='num'>MC s.e. (ESS)</th><th class='num'>MC s.e. (chains)</th>"
             "<th class='num'>R&amp;G Table 1</th><th class='num'>difference</th></tr>" + rows + "</table>"
@@ -411,18 +411,18 @@ def _rg_table(rg: dict) -> str:
 def _em_speed_table(es: dict) -> str:
     rows = es.get("rows") or []
     if not rows:
-        return f"<p class='muted'>EM speed table: {_e(es.get('status', 'absent'))} {_e(es.get('reason') or '')}</p>"
+        return f"<p class='muted'>EM speed table: {esc(es.get('status', 'absent'))} {esc(es.get('reason') or '')}</p>"
     body = "".join(
-        f"<tr><td class='num'>{_e(r.get('N'))}</td><td class='num'>{_e(r.get('K'))}</td>"
-        f"<td class='num'>{_e(r.get('threads'))}</td><td class='num'>{_e(_f(r.get('ours_ms'), 3))}</td>"
-        f"<td class='num'>{_e(_f(r.get('sklearn_ms'), 2))}</td><td class='num'>{_e(_f(r.get('ratio'), 1))}×</td></tr>"
+        f"<tr><td class='num'>{esc(r.get('N'))}</td><td class='num'>{esc(r.get('K'))}</td>"
+        f"<td class='num'>{esc(r.get('threads'))}</td><td class='num'>{esc(_f(r.get('ours_ms'), 3))}</td>"
+        f"<td class='num'>{esc(_f(r.get('sklearn_ms'), 2))}</td><td class='num'>{esc(_f(r.get('ratio'), 1))}×</td></tr>"
         for r in rows)
     cold = es.get("compile_seconds_cold")
     return ("<table class='grid small'><tr><th class='num'>N</th><th class='num'>K</th><th class='num'>threads</th>"
             "<th class='num'>ours ms/iter</th><th class='num'>sklearn ms/iter</th><th class='num'>speed-up</th></tr>"
             + body + "</table>"
-            f"<p class='muted small'>Source: {_e(es.get('source', '—'))}; first-call compile "
-            f"{_e(_f(cold, 1))} s. Per EM iteration, same data and K, fixed iteration count.</p>")
+            f"<p class='muted small'>Source: {esc(es.get('source', '—'))}; first-call compile "
+            f"{esc(_f(cold, 1))} s. Per EM iteration, same data and K, fixed iteration count.</p>")
 
 
 def _sps_table(sps: dict) -> str:
@@ -445,7 +445,7 @@ def _sps_table(sps: dict) -> str:
     if not rows:
         return "<p class='muted'>No sampler timings.</p>"
     return ("<table class='grid small'><tr><th>sampler</th><th class='num'>sweeps / s</th><th>how</th></tr>"
-            + "".join(f"<tr><td>{_e(a)}</td><td class='num'>{_e(b)}</td><td class='small'>{_e(c)}</td></tr>"
+            + "".join(f"<tr><td>{esc(a)}</td><td class='num'>{esc(b)}</td><td class='small'>{esc(c)}</td></tr>"
                       for a, b, c in rows) + "</table>")
 
 
@@ -458,7 +458,7 @@ def _settings_table(doc: dict) -> str:
         if k in m:
             st[k] = m[k]
     return "<table class='kv settings'>" + "".join(
-        f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in st.items()) + "</table>"
+        f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in st.items()) + "</table>"
 
 
 def _headline(methods: dict) -> tuple[str, str]:
@@ -546,41 +546,41 @@ def build_benchmarks_page(doc: dict, out_path) -> Path:
 <html lang="en"><head><meta charset="utf-8">
 <meta http-equiv="Content-Security-Policy" content="{CSP}">
 <meta name="viewport" content="width=device-width, initial-scale=1">
-<title>bayesdock benchmarks — {_e(headline)}</title>
+<title>bayesdock benchmarks — {esc(headline)}</title>
 <style>{CSS}</style></head>
 <body>
 <header><div class="title">bayesdock benchmarks: EM, RJMCMC and peer methods on the same scans</div>
-<h1 class="{hcls}">{_e(headline)}</h1>
-<div class="sub">{_e(sub)}</div></header>
+<h1 class="{hcls}">{esc(headline)}</h1>
+<div class="sub">{esc(sub)}</div></header>
 <main>
 <section class="card"><h2>Which method finds the objects best</h2>{_methods_table(methods)}</section>
 <div class="row">
- <section class="card">{_img(f1png, "recall, precision and F1 per method")}</section>
- <section class="card">{_img(tpng, "time per scan per method")}</section>
+ <section class="card">{img_tag(f1png, "recall, precision and F1 per method")}</section>
+ <section class="card">{img_tag(tpng, "time per scan per method")}</section>
 </div>
 <div class="row">
- <section class="card"><h2>EM versus RJMCMC</h2>{_img(empng, "k distribution and per-scene F1, EM vs RJMCMC")}
+ <section class="card"><h2>EM versus RJMCMC</h2>{img_tag(empng, "k distribution and per-scene F1, EM vs RJMCMC")}
  {_em_mcmc_table(methods, doc)}</section>
  <section class="card"><h2>Closed-loop docking (ours, EM)</h2>{_loop_html(doc.get("closed_loop") or {})}</section>
 </div>
 <div class="row">
  <section class="card"><h2>Does rj1d reproduce Richardson &amp; Green (1997)?</h2>
- {_img(rgpng, "p(k) of the galaxy data against R&G Table 1")}{_rg_table(rg)}</section>
+ {img_tag(rgpng, "p(k) of the galaxy data against R&G Table 1")}{_rg_table(rg)}</section>
  <section class="card"><h2>EM speed against scikit-learn</h2>{_em_speed_table(doc.get("em_speed") or {})}
  <h2>Sampler sweeps per second</h2>{_sps_table(doc.get("sweeps_per_second") or {})}</section>
 </div>
 <div class="row">
  <section class="card"><h2>Recognition and docking under domain shift</h2>{_domain_table(ds)}</section>
- <section class="card">{_img(relpng, "reliability diagram of the box probability")}</section>
+ <section class="card">{img_tag(relpng, "reliability diagram of the box probability")}</section>
 </div>
 <div class="row">
- <section class="card notes"><h2>How to read this page</h2><ul>{"".join(f"<li>{_e(n)}</li>" for n in notes)}</ul>
+ <section class="card notes"><h2>How to read this page</h2><ul>{"".join(f"<li>{esc(n)}</li>" for n in notes)}</ul>
  </section>
  <section class="card"><h2>Settings</h2>{_settings_table(doc)}</section>
 </div>
 </main>
 <footer>bayesdock benchmark page · self-contained (no scripts, no network) · \
-schema {_e(doc.get("schema", "—"))}</footer>
+schema {esc(doc.get("schema", "—"))}</footer>
 </body></html>
 """
     atomic_write_text(out, page)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesdock import traces
+from bayesdock.errors import InputError
 from bayesdock.files import atomic_write_text
 from reports import _plots
 from reports._model import (
@@ -29,7 +30,7 @@ from reports._model import (
     num,
 )
 
-__all__ = ["build_report"]
+__all__ = ["build_report", "esc", "img_tag", "CSP"]
 
 MAX_PLOT_POINTS = 50_000
 
@@ -37,7 +38,7 @@ MAX_PLOT_POINTS = 50_000
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
 
 
-def _e(x) -> str:
+def esc(x) -> str:
     """Escape anything for HTML text or a quoted attribute."""
     return html.escape(str(x), quote=True)
 
@@ -59,11 +60,12 @@ def _fmt(x, digits: int = 2) -> str:
     return f"{v:.{digits}f}".replace("-", "−")
 
 
-def _img(data: bytes | None, alt: str, cls: str = "") -> str:
+def img_tag(data: bytes | None, alt: str, cls: str = "") -> str:
+    """An ``<img>`` with the PNG ``data`` inline (a note where there is nothing to draw)."""
     if data is None:
-        return f'<p class="muted">{_e(alt)}: nothing to draw.</p>'
+        return f'<p class="muted">{esc(alt)}: nothing to draw.</p>'
     b64 = base64.b64encode(data).decode("ascii")
-    return f'<img class="{_e(cls)}" alt="{_e(alt)}" src="data:image/png;base64,{b64}">'
+    return f'<img class="{esc(cls)}" alt="{esc(alt)}" src="data:image/png;base64,{b64}">'
 
 
 # --------------------------------------------------------------------------- inputs
@@ -71,8 +73,6 @@ def _img(data: bytes | None, alt: str, cls: str = "") -> str:
 
 def _points(points) -> tuple[np.ndarray | None, np.ndarray | None, list[str]]:
     """Validate the scan; return (finite points, mask of kept rows, notes)."""
-    from bayesdock.errors import InputError
-
     if points is None:
         return None, None, []
     try:
@@ -187,7 +187,7 @@ def _subline(m: Model, n_drawn: int | None) -> str:
     rh = num(diag.get("rhat_k"))
     if rh is not None:
         bits.append(f"R̂(k) = {rh:.3f}")
-    return " · ".join(_e(b) for b in bits)
+    return " · ".join(esc(b) for b in bits)
 
 
 def _plan_card(m: Model) -> str:
@@ -212,7 +212,7 @@ def _plan_card(m: Model) -> str:
         rows.append(("goal x", pm(g["x"], sd["x"], "m")))
         rows.append(("goal y", pm(g["y"], sd["y"], "m")))
         rows.append(("goal heading ψ", pm(g["yaw"], sd["yaw"], "", ang=True)))
-        body = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+        body = "".join(f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in rows)
         c = d.command
         steps = ""
         if None not in c.values():
@@ -222,11 +222,11 @@ def _plan_card(m: Model) -> str:
 
             steps = (
                 "<ol class='steps'>"
-                f"<li>turn <b>{_e(_deg(c['turn']))}</b> <span class='muted'>"
-                f"{_e(side(c['turn']))}</span></li>"
-                f"<li>drive <b>{_e(_fmt(c['forward']))} m</b></li>"
-                f"<li>turn <b>{_e(_deg(c['final_turn']))}</b> <span class='muted'>"
-                f"{_e(side(c['final_turn']))}</span></li></ol>"
+                f"<li>turn <b>{esc(_deg(c['turn']))}</b> <span class='muted'>"
+                f"{esc(side(c['turn']))}</span></li>"
+                f"<li>drive <b>{esc(_fmt(c['forward']))} m</b></li>"
+                f"<li>turn <b>{esc(_deg(c['final_turn']))}</b> <span class='muted'>"
+                f"{esc(side(c['final_turn']))}</span></li></ol>"
                 "<p class='muted small'>from the origin heading +y; counter-clockwise positive</p>"
             )
             path = command_path(c)
@@ -242,7 +242,7 @@ def _plan_card(m: Model) -> str:
     reason = d.reason or ("no dock section in the result" if not d.present else "none given")
     return (
         "<h2>Docking plan</h2><p class='bad-text'>No dock target.</p>"
-        f"<p class='small'>Reason: {_e(reason)}</p>"
+        f"<p class='small'>Reason: {esc(reason)}</p>"
     )
 
 
@@ -259,9 +259,9 @@ def _objects_table(m: Model) -> str:
         rows.append(
             f"<tr><td>{o.index}</td><td class='nw'><span class='sw' style='background:{col}'>"
             "</span>"
-            f"{_e(o.kind)}{_e(star)}</td><td>{_e(_fmt(o.probability))}</td>"
-            f"<td class='nw'>{_e(ctr)}</td>"
-            f"<td>{_e(_deg(o.yaw))}</td><td>{_e(comps)}</td></tr>"
+            f"{esc(o.kind)}{esc(star)}</td><td>{esc(_fmt(o.probability))}</td>"
+            f"<td class='nw'>{esc(ctr)}</td>"
+            f"<td>{esc(_deg(o.yaw))}</td><td>{esc(comps)}</td></tr>"
         )
     return (
         "<h2>Objects</h2><table class='grid objs'><tr><th>#</th><th>kind</th><th>p</th>"
@@ -279,10 +279,10 @@ def _prob_bar(probs: dict[str, float]) -> str:
         col = _plots.class_colour(k)
         segs.append(
             f"<span class='seg' style='width:{100 * p:.1f}%;background:{col}' "
-            f"title='{_e(k)} {p:.3f}'></span>"
+            f"title='{esc(k)} {p:.3f}'></span>"
         )
     cells = "".join(
-        f"<td class='num'>{_e(_fmt(probs.get(k)))}</td>" for k in CLASSES
+        f"<td class='num'>{esc(_fmt(probs.get(k)))}</td>" for k in CLASSES
     )
     return f"<td class='barcell'><div class='pbar'>{''.join(segs)}</div></td>{cells}"
 
@@ -305,21 +305,21 @@ def _components_table(m: Model) -> str:
         st = "—" if tv is None or tv < 0 else _fmt(math.sqrt(tv))
         rows.append(
             f"<tr><td>{comp.index}</td><td><span class='sw' style='background:{hexcol}'></span>"
-            f"{_e(comp.label)}</td><td class='num'>{_e(_fmt(comp.weight, 3))}</td>"
-            f"<td>{_e(mean)}</td><td class='num'>{_e(_deg(comp.yaw))}</td>"
-            f"<td class='num'>{_e(sa)}</td><td class='num'>{_e(st)}</td><td class='num'>{_e(sb)}</td>"
+            f"{esc(comp.label)}</td><td class='num'>{esc(_fmt(comp.weight, 3))}</td>"
+            f"<td>{esc(mean)}</td><td class='num'>{esc(_deg(comp.yaw))}</td>"
+            f"<td class='num'>{esc(sa)}</td><td class='num'>{esc(st)}</td><td class='num'>{esc(sb)}</td>"
             f"{_prob_bar(comp.label_probs)}</tr>"
         )
     if m.junk_weight is not None:
         rows.append(
             f"<tr class='muted'><td></td><td><span class='sw' style='background:"
             f"{_plots.JUNK_COLOUR}'></span>junk</td><td class='num'>"
-            f"{_e(_fmt(m.junk_weight, 3))}</td><td colspan='9'>broad outlier component "
+            f"{esc(_fmt(m.junk_weight, 3))}</td><td colspan='9'>broad outlier component "
             "(not counted in k)</td></tr>"
         )
     head = "".join(
         f"<th class='num'><span class='sw' style='background:{_plots.class_colour(c)}'></span>"
-        f"{_e(c)}</th>"
+        f"{esc(c)}</th>"
         for c in CLASSES
     )
     if patches:
@@ -330,7 +330,7 @@ def _components_table(m: Model) -> str:
     else:
         sizes = "<th class='num'>√a</th><th class='num'>√t</th><th class='num'>√b</th>"
         caption = (f"Σ = R(θ) diag(a, t, b) R(θ)ᵀ: t is the component's own (free thickness) "
-                   f"or γa with γ = {_e(_fmt(m.gamma, 3))} (the paper's family); "
+                   f"or γa with γ = {esc(_fmt(m.gamma, 3))} (the paper's family); "
                    "ellipses drawn at probability 0.5 (Mahalanobis radius √(2 ln 2)).")
     return (
         "<h2>Components and class probabilities</h2><table class='grid comps'>"
@@ -353,7 +353,7 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
     rh, es = num(diag.get("rhat_k")), num(diag.get("ess_k"))
     rows.append(
         "<tr><td>k (reported by the fit)</td><td class='num'>—</td><td class='num'>—</td>"
-        f"<td class='num'{rcls(rh)}>{_e(_fmt(rh, 3))}</td><td class='num'>{_e(_fmt(es, 0))}</td>"
+        f"<td class='num'{rcls(rh)}>{esc(_fmt(rh, 3))}</td><td class='num'>{esc(_fmt(es, 0))}</td>"
         "<td class='num'>—</td><td class='num'>—</td></tr>"
     )
     for name, chains in arrays.items():
@@ -364,10 +364,10 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
         with np.errstate(all="ignore"):
             mean, sd = float(a.mean()), float(a.std())
         rows.append(
-            f"<tr><td>{_e(name)}</td><td class='num'>{_e(_fmt(mean))}</td>"
-            f"<td class='num'>{_e(_fmt(sd))}</td>"
-            f"<td class='num'{rcls(r)}>{_e(_fmt(r, 3))}</td><td class='num'>{_e(_fmt(eb, 0))}</td>"
-            f"<td class='num'>{_e(_fmt(et, 0))}</td><td class='num'>{a.shape[0]} × {a.shape[1]}"
+            f"<tr><td>{esc(name)}</td><td class='num'>{esc(_fmt(mean))}</td>"
+            f"<td class='num'>{esc(_fmt(sd))}</td>"
+            f"<td class='num'{rcls(r)}>{esc(_fmt(r, 3))}</td><td class='num'>{esc(_fmt(eb, 0))}</td>"
+            f"<td class='num'>{esc(_fmt(et, 0))}</td><td class='num'>{a.shape[0]} × {a.shape[1]}"
             "</td></tr>"
         )
     note = ""
@@ -376,9 +376,9 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
     if isinstance(cw, dict) and str(cw.get("method", "")).startswith("stacking") and isinstance(wts, list):
         ws = ", ".join(_fmt(num(w), 3) for w in wts)
         note = (
-            "<p class='small'>The chains explore different modes (" + _e(str(cw.get("why", ""))) + "): p(k), "
+            "<p class='small'>The chains explore different modes (" + esc(str(cw.get("why", ""))) + "): p(k), "
             "the model set and the class and goal averages weight them by stacking their leave-one-out "
-            "predictive densities (docs/rjmcmc_plane.md §13), chain weights " + _e(ws) + ". That is a "
+            "predictive densities (docs/rjmcmc_plane.md §13), chain weights " + esc(ws) + ". That is a "
             "predictive combination of the modes found, not the exact posterior.</p>"
         )
     if m.method == "em" or (rh is None and not arrays):
@@ -419,10 +419,10 @@ def _kv_bars(d: dict, unit: str, title: str, as_percent: bool = False) -> str:
             width = 0.0 if v is None or v < 0 else 100 * v / top
             txt = "—" if v is None else f"{_fmt(v, 3)}{unit}"
         rows.append(
-            f"<tr><th>{_e(k)}</th><td class='barcell'><div class='hbar'><span "
-            f"style='width:{width:.1f}%'></span></div></td><td class='num'>{_e(txt)}</td></tr>"
+            f"<tr><th>{esc(k)}</th><td class='barcell'><div class='hbar'><span "
+            f"style='width:{width:.1f}%'></span></div></td><td class='num'>{esc(txt)}</td></tr>"
         )
-    return f"<h3>{_e(title)}</h3><table class='kv'>{''.join(rows)}</table>"
+    return f"<h3>{esc(title)}</h3><table class='kv'>{''.join(rows)}</table>"
 
 
 def _settings(m: Model, extra: dict) -> str:
@@ -440,7 +440,7 @@ def _settings(m: Model, extra: dict) -> str:
     rows += [(str(k), _short(v)) for k, v in sorted(diag.items(), key=lambda kv: str(kv[0]))
              if k not in KNOWN_DIAGNOSTICS]
     rows += list(extra.items())
-    body = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+    body = "".join(f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in rows)
     parts.append(f"<h3>Settings</h3><table class='kv settings'>{body}</table>")
     return "".join(parts)
 
@@ -543,8 +543,6 @@ def build_report(
     bayesdock.errors.InputError
         If ``points`` is not an (N, 3) numeric array, or ``out_path`` is missing.
     """
-    from bayesdock.errors import InputError
-
     if out_path is None:
         raise InputError("build_report needs out_path")
     out = Path(out_path)
@@ -596,8 +594,8 @@ def build_report(
             m.notes.append(tnote)
         src = "ArviZ" if use_arviz and not tnote else "matplotlib"
         trace_html = (
-            _img(tpng, "trace plots of k and the log-likelihood", "trace")
-            + f"<p class='muted small'>Traces drawn with {_e(src)}.</p>"
+            img_tag(tpng, "trace plots of k and the log-likelihood", "trace")
+            + f"<p class='muted small'>Traces drawn with {esc(src)}.</p>"
         )
     elif m.method != "em":
         trace_html = "<p class='muted'>No per-sweep traces in this result.</p>"
@@ -615,25 +613,25 @@ def build_report(
     if m.notes:
         notes_html = (
             "<section class='card notes'><h2>Notes</h2><ul>"
-            + "".join(f"<li>{_e(n)}</li>" for n in m.notes)
+            + "".join(f"<li>{esc(n)}</li>" for n in m.notes)
             + "</ul></section>"
         )
     doc = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta http-equiv="Content-Security-Policy" content="{CSP}">
 <meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{_e(page_title)} — {_e(headline)}</title>
+<title>{esc(page_title)} — {esc(headline)}</title>
 <style>{CSS}</style></head>
 <body>
-<header><div class="title">{_e(page_title)}</div>
-<h1 class="{vcls}">{_e(headline)}</h1>
+<header><div class="title">{esc(page_title)}</div>
+<h1 class="{vcls}">{esc(headline)}</h1>
 <div class="sub">{_subline(m, None if pts is None else len(pts))}</div></header>
 <main>
 <div class="row1">
- <section class="card">{_img(top, "top view of the scan and fit")}</section>
+ <section class="card">{img_tag(top, "top view of the scan and fit")}</section>
  <div class="stack">
-  <section class="card">{_img(side, "side view of the scan and fit")}</section>
-  <section class="card">{_img(kpost, "posterior of k")}</section>
+  <section class="card">{img_tag(side, "side view of the scan and fit")}</section>
+  <section class="card">{img_tag(kpost, "posterior of k")}</section>
  </div>
  <div class="stack">
   <section class="card">{plan_html}</section>
@@ -648,7 +646,7 @@ def build_report(
 <section class="card">{_components_table(m)}</section>
 </main>
 <footer>bayesdock report · self-contained page (no scripts, no network) · schema
-{_e(m.schema or "—")}</footer>
+{esc(m.schema or "—")}</footer>
 </body></html>
 """
     atomic_write_text(out, doc)

@@ -20,6 +20,8 @@ import numpy as np
 
 from bayesdock import traces
 from samplers.families.labelling import match
+from samplers.families.patch.layout import MOVES as PATCH_MOVES
+from samplers.families.patch.layout import Stat
 from samplers.families.plane3d import JM_K, MOVES, MX, MZ, N_ALLOC, TH, A, B, T, W
 
 __all__ = ["PlanePosterior", "PosteriorModel", "relabel", "component_distance"]
@@ -648,8 +650,6 @@ class PatchPosterior(PlanePosterior):
     @classmethod
     def from_chains(cls, results, *, model, burn, thin, seed=0, seconds=0.0, prior_only=False):
         """Stack the per-chain dictionaries of :func:`samplers.families.patch.model.run_chain`."""
-        from samplers.families.patch.layout import Stat
-
         st = lambda key: np.stack([r[key] for r in results])  # noqa: E731
         stats = st("stats")
         hyp = stats[:, :, [Stat.KAPPA, Stat.BETA_T, Stat.W0]]
@@ -665,8 +665,6 @@ class PatchPosterior(PlanePosterior):
 
     def acceptance(self) -> dict[str, float]:
         """Acceptance rate of every move of the patch sampler: ``{move: rate}``."""
-        from samplers.families.patch.layout import MOVES as PATCH_MOVES
-
         c = self.counts.sum(axis=0)
         return {m: (float(c[i, 1]) / c[i, 0] if c[i, 0] else float("nan")) for i, m in enumerate(PATCH_MOVES)}
 
@@ -686,8 +684,6 @@ class PatchPosterior(PlanePosterior):
     def trace(self):
         """ArviZ data of the kept draws: k, the occupied k, junk weight, kappa, beta_t, sorted yaws, n_large;
         ``sample_stats``: k, log likelihood, log posterior, and the split/merge and birth/death accept flags."""
-        from samplers.families.patch.layout import Stat
-
         if self._trace is None:
             di = self.draw_index
             yaw = np.sort(self.component_draws("yaw"), axis=2)

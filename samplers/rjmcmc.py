@@ -32,13 +32,19 @@ import warnings
 
 import numpy as np
 
+from bayesdock import __version__
+from bayesdock._jit import set_threads
 from bayesdock.em import ConvergenceWarning, EMResult, EMSelection, select_k
 from bayesdock.errors import InputError
-from bayesdock.priors import PlanePriors
+from bayesdock.priors import PatchPriors, PlanePriors
 from samplers import checkpoint as ckpt
+from samplers import stacking
 from samplers.chains import ChainsInterrupted, chain_generators, default_processes, run_chains
 from samplers.families import plane3d
-from samplers.posterior import PlanePosterior
+from samplers.families.patch import model as pm
+from samplers.families.patch import modes
+from samplers.families.patch import select as patch_select
+from samplers.posterior import PatchPosterior, PlanePosterior
 
 __all__ = ["sample_planes", "em_starts", "stack_chains", "chain_loo", "SamplingInterrupted"]
 
@@ -90,7 +96,6 @@ def em_starts(points, priors: PlanePriors, init=None, *, seed=0, n_init: int = 4
             k_range = range(1, max(1, min(int(priors.k_max), 8, n // 2)) + 1)
         import numba
 
-        from bayesdock._jit import set_threads
 
         prev = numba.get_num_threads()
         # one thread below 64k points: a parallel launch costs more than the
@@ -138,7 +143,6 @@ def _worker(rng, chain, task, report):
     """
     import numba
 
-    from bayesdock._jit import set_threads
 
     prev = numba.get_num_threads()
     set_threads(task["threads"])
@@ -220,7 +224,6 @@ class _Checkpointer:
     def write(self):
         if self.path is None:
             return
-        from bayesdock import __version__
 
         ckpt.save(self.path, self.settings, self.records, info={"bayesdock": __version__})
         self.dirty, self.last = False, time.monotonic()
@@ -410,8 +413,6 @@ def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = 
     chain, or with the likelihood off, they keep equal weights.  Returns
     ``post`` (weighted in place).
     """
-    from samplers import stacking
-
     thr = stacking.STACK_RHAT if rhat_threshold is None else float(rhat_threshold)
     if post.chains < 2 or post.prior_only or model.n == 0 or post.par.shape[1] < 2:
         return post
@@ -431,8 +432,6 @@ def chain_loo(post: PlanePosterior, model):
     Returns ``(weights (C,), elpd (C,), draws used per chain)``; :func:`stack_chains` applies
     the weights, this only computes them.
     """
-    from samplers import stacking
-
     D = post.par.shape[1]
     sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
     ll = [plane3d.pointwise_log_lik(model, post.par[c, sel]) for c in range(post.chains)]
@@ -465,8 +464,6 @@ def _patch_worker(rng, chain, task, report):
     """One chain of the patch sampler in blocks of ``task["every"]`` sweeps (as :func:`_worker`)."""
     import numba
 
-    from bayesdock._jit import set_threads
-    from samplers.families.patch import model as pm
 
     prev = numba.get_num_threads()
     set_threads(task["threads"])
@@ -563,11 +560,6 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     -------
     samplers.posterior.PatchPosterior
     """
-    from bayesdock.priors import PatchPriors
-    from samplers.families.patch import model as pm
-    from samplers.families.patch.select import make_problem, select_k
-    from samplers.posterior import PatchPosterior
-
     t0 = time.perf_counter()
     X = _validate(points)
     priors = priors or PatchPriors()
@@ -586,16 +578,14 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     elif checkpoint is not None:
         ckpt.precheck(checkpoint, resume=False)
     if init is None:
-        prob = make_problem(X, sensor, priors)
-        init = select_k(prob, k_range, seed=seed)
+        prob = patch_select.make_problem(X, sensor, priors)
+        init = patch_select.select_k(prob, k_range, seed=seed)
     prob = init.problem
     model = pm.make_model(None, problem=prob, prior_only=prior_only, fits=list(init.fits.values()))
     if junk_birth:
         model = dataclasses.replace(model, tune=model.tune._replace(p_junk=pm.JUNK_BIRTH_P))
     starts = patch_starts(init, chains)
     if mode_jump:
-        from samplers.families.patch import modes
-
         # the pilots' generator is the child after the chains' (theirs are the same with the jump or without)
         pilot_rng = chain_generators(seed, chains + 1)[chains]
         fits = modes.pilot_fits(model, init, [c.shape[0] for c, _ in starts])
@@ -657,9 +647,6 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
 
 def stack_patch_chains(post, model, *, rhat_threshold: float | None = None):
     """:func:`stack_chains` for the patch family (the chains' pointwise log likelihoods from its density)."""
-    from samplers import stacking
-    from samplers.families.patch import model as pm
-
     thr = stacking.STACK_RHAT if rhat_threshold is None else float(rhat_threshold)
     if post.chains < 2 or post.prior_only or model.n == 0 or post.par.shape[1] < 2:
         return post

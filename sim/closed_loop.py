@@ -25,10 +25,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bayesdock.dock import GOAL_TOLERANCE
+from bayesdock.dock import (
+    GOAL_TOLERANCE,
+    NEAR_LATERAL,
+    STAGE_DISTANCE,
+    FaceViews,
+    approach,
+    correct_goal,
+    register_walls,
+)
+from bayesdock.io import Scan
+from bayesdock.pipeline import fit_scan
+from bayesdock.preprocess import preprocess
 from bayesdock.target import TOLERANCE
+from sim.lidar import decoy_world, shifted_world
 from sim.lidar import scan as lidar_scan
-from sim.scene import Scene, goal_pose, make_scene, pose_robot_to_world, random_scene, wrap_angle
+from sim.scene import (
+    Scene,
+    goal_pose,
+    make_scene,
+    pose_robot_to_world,
+    pose_world_to_robot,
+    random_scene,
+    world_to_robot,
+    wrap_angle,
+)
 
 __all__ = ["OdometryNoise", "execute", "run_closed_loop", "move_components"]
 
@@ -69,8 +90,6 @@ def _intended_pose_in_old_frame(command):
 def move_components(components, command):
     """Carry components (mean, yaw, a, b; a patch's extent, t and weight; the class probabilities) into the
     frame the robot believes it is in after ``command``."""
-    from sim.scene import world_to_robot
-
     pose = _intended_pose_in_old_frame(command)
     dyaw = pose[2] - math.pi / 2
     out = []
@@ -87,8 +106,6 @@ def move_components(components, command):
 
 def move_goal(goal, command):
     """Carry a goal pose into the frame the robot believes it is in after ``command``."""
-    from sim.scene import pose_world_to_robot
-
     return pose_world_to_robot(goal, _intended_pose_in_old_frame(command))
 
 
@@ -107,12 +124,8 @@ def _scene(name, seed):
     if isinstance(name, Scene):
         return name, None
     if name == "shifted":
-        from sim.lidar import shifted_world
-
         return shifted_world(seed)
     if name == "decoy":
-        from sim.lidar import decoy_world
-
         return decoy_world(seed)[:2]
     return (random_scene(seed) if name == "random" else make_scene(name)), None
 
@@ -176,11 +189,6 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
         goal planned with instead), ``stop_reason``, final errors,
         ``summary`` (one line).
     """
-    from bayesdock.dock import NEAR_LATERAL, STAGE_DISTANCE, FaceViews, approach, correct_goal, register_walls
-    from bayesdock.io import Scan
-    from bayesdock.pipeline import fit_scan
-    from bayesdock.preprocess import preprocess
-
     stage_distance = STAGE_DISTANCE if stage_distance is None else float(stage_distance)
     near_lateral = NEAR_LATERAL if near_lateral is None else float(near_lateral)
     rng = np.random.default_rng(seed)

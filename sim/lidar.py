@@ -35,11 +35,15 @@ from typing import Any
 import numpy as np
 
 from bayesdock.files import atomic_write
+from bayesdock.target import TOLERANCE
 from sim.scene import (
+    SHIFTED_RANGES,
     Box,
     Leg,
     Scene,
     Wall,
+    add_box,
+    decoy_size,
     dock_face_index,
     goal_pose,
     make_scene,
@@ -49,6 +53,7 @@ from sim.scene import (
     room_scene,
     wrap_axis,
 )
+from sim.scene import SHIFTED_RANGES as G
 
 __all__ = ["LidarConfig", "SimScan", "scan", "simulate", "beam_directions", "DEFAULT_POSE", "SensorRanges",
            "SHIFTED_SENSORS", "random_sensor",
@@ -572,8 +577,6 @@ def random_sensor(rng: np.random.Generator, ranges: SensorRanges = SHIFTED_SENSO
 def shifted_world(seed: int):
     """The test set's second parameterisation: ``(scene, sensor config)`` drawn with ``seed`` from other
     ranges than the training scenes' (:data:`SHIFTED_SENSORS`, :data:`sim.scene.SHIFTED_RANGES`)."""
-    from sim.scene import SHIFTED_RANGES
-
     srng = np.random.default_rng([int(seed), 0x5EE5])
     cfg, height = random_sensor(srng)
     scene = random_scene(seed, sensor_height=height, fov_deg=cfg.hfov_deg, ranges=SHIFTED_RANGES)
@@ -592,10 +595,6 @@ def decoy_world(seed: int, tolerance: float | None = None):
     target's size, must dock at the target and never at the decoy.  ``decoy index`` is None
     where no place for a decoy was found.
     """
-    from bayesdock.target import TOLERANCE
-    from sim.scene import SHIFTED_RANGES as G
-    from sim.scene import Box, add_box, decoy_size
-
     tolerance = TOLERANCE if tolerance is None else float(tolerance)
     scene, cfg = shifted_world(seed)
     rng = np.random.default_rng([int(seed), 0xDEC0])

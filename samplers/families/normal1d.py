@@ -159,6 +159,8 @@ from numba.extending import intrinsic
 
 from bayesdock._jit import njit
 from bayesdock.errors import InputError
+from bayesdock.traces import ess, rhat
+from samplers.chains import run_chains
 
 __all__ = [
     "MOVE_NAMES",
@@ -1299,9 +1301,6 @@ def sample(y, sweeps, burn, seed, chains=1, priors=None, progress=None, *,
     -------
     Rj1dResult
     """
-    from bayesdock.traces import ess, rhat
-    from samplers.chains import run_chains
-
     t0 = time.perf_counter()
     y = _check_data(y)
     try:

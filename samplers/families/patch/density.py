@@ -40,7 +40,8 @@ import math
 import numpy as np
 
 from bayesdock._jit import njit_exact as njit
-from samplers.families.patch.layout import Col, Geo, Glob
+from bayesdock.sensor import sensor_coordinates
+from samplers.families.patch.layout import Col, Geo, Glob, Grid, Points
 
 __all__ = ["VISIBLE_MIN", "geometry", "normaliser", "parts", "from_parts", "update_parts", "refresh", "refresh_parts",
            "may_occlude", "overlaps", "point_log_density", "density_columns", "log_likelihood",
@@ -834,8 +835,6 @@ def make_grid(sensor, *, softness: float = SOFTNESS):
     elevation (continuous measure: at least 0.4 of the vertical resolution, see
     ``docs/patch_model.md`` §2).
     """
-    from samplers.families.patch.layout import Grid
-
     w_phi = softness * float(sensor.azimuth_step)
     w_eps = softness * float(sensor.elevation_step)
     if sensor.lattice:
@@ -865,9 +864,6 @@ def make_points(points):
     order : ndarray of shape (N,)
         ``pts`` row i is ``points[order[i]]``.
     """
-    from bayesdock.sensor import sensor_coordinates
-    from samplers.families.patch.layout import Points
-
     phi, eps, r = sensor_coordinates(points)
     order = np.argsort(phi, kind="stable")
     c = lambda a: np.ascontiguousarray(a[order], dtype=np.float64)  # noqa: E731

@@ -241,7 +241,7 @@ class Norms(NamedTuple):
 
 
 @dataclass
-class _WS:
+class EMWorkspace:
     """Scratch arrays of one fit (allocated once)."""
 
     k: int
@@ -719,7 +719,8 @@ def _weights(R, comp, k, glob, alpha):
 
 
 @njit
-def _responsibilities(dens, tot, k, R):
+def fill_responsibilities(dens, tot, k, R):
+    """``R[i, j] = dens[i, j] / tot[i]`` for the junk and the k patches (each point's responsibilities)."""
     for i in range(dens.shape[0]):
         s = tot[i]
         for j in range(k + 1):
@@ -738,7 +739,7 @@ def em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, geo,
     it = 0
     conv = False
     for it in range(1, max_iter + 1):
-        _responsibilities(dens, tot, k, R)
+        fill_responsibilities(dens, tot, k, R)
         _weights(R, comp, k, glob, pr.alpha)
         geometry(comp, k, grid, geo)
         mass = np.zeros(k)
@@ -852,7 +853,7 @@ class PatchFit:
 
 
 def _workspace(n, k):
-    return _WS(k=k, n=n)
+    return EMWorkspace(k=k, n=n)
 
 
 def em_args(ws, R, out):
@@ -889,7 +890,7 @@ def fit_em(pts, grid, pr, comp0, glob0, *, max_iter: int = 40, tol: float = TOL,
     if init_edges:
         refresh(pts, comp, k, glob, grid, ws.geo, ws.norm.n, ws.dens, ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
                 ws.cols)
-        _responsibilities(ws.dens, ws.tot, k, R)
+        fill_responsibilities(ws.dens, ws.tot, k, R)
         _init_edges(pts, R, comp, k, grid)
     history = np.zeros(max_iter + 1)
     it, conv, ll = em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, *em_args(ws, R, out))
@@ -918,5 +919,5 @@ def from_gaussian(mu, theta, a, b, weights, junk_weight, t=None, *, kappa: float
     return comp, glob
 
 
-__all__ += ["from_gaussian", "em_args"]
+__all__ += ["from_gaussian", "em_args", "EMWorkspace", "fill_responsibilities"]
 _ = warnings

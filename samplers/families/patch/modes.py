@@ -15,8 +15,10 @@ import math
 
 import numpy as np
 
+from samplers.families.patch import model as pm
 from samplers.families.patch.layout import NJCOL, Col, Glob, Jump
 from samplers.families.patch.layout import JumpCol as J
+from samplers.families.patch.model import no_jump
 from samplers.families.patch.moves.jump import JUMP_KMAX
 
 __all__ = ["JUMP_KMAX", "PILOT_SWEEPS", "pilot_fits", "run_pilots", "jump_library", "with_jump", "mode_templates"]
@@ -39,8 +41,6 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 def _log_post_of(model, fit) -> float:
-    from samplers.families.patch import model as pm
-
     s = pm.state_from_fit(model, fit.comp, fit.glob)
     return float(s.glob[Glob.LOGLIK] + s.glob[Glob.LOGPRIOR])
 
@@ -66,8 +66,6 @@ def pilot_fits(model, selection, starts_k) -> list:
 
 def run_pilots(model, fits, rng, sweeps: int = PILOT_SWEEPS) -> list:
     """One run of ``sweeps`` sweeps of the sampler (without the jump) from each fit, in order, on ``rng``."""
-    from samplers.families.patch import model as pm
-
     runs = []
     for fit in fits:
         state = pm.state_from_fit(model, fit.comp, fit.glob)
@@ -163,8 +161,6 @@ def jump_library(model, runs, *, tries: int = 1, inflate: float = INFLATE, conc:
             t[J.ALPHA] = alpha[1 + l]
             rows_out.append(t)
     if not ks:
-        from samplers.families.patch.model import no_jump
-
         return no_jump()
     return Jump(rows=np.ascontiguousarray(np.array(rows_out)), off=np.array(off, np.int64), k=np.array(ks, np.int64),
                 alpha0=np.array(a0s), const=np.array(consts), tries=int(tries))

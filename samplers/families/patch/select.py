@@ -24,9 +24,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bayesdock.em import ConvergenceWarning
+from bayesdock.em import select_k as gselect
 from bayesdock.errors import InputError
+from bayesdock.priors import PatchPriors, PlanePriors
+from bayesdock.sensor import Sensor, estimate_sensor, sensor_coordinates
 from samplers.families.patch import density as D
-from samplers.families.patch.em import PatchFit, fit_em, from_gaussian
+from samplers.families.patch.em import EMWorkspace, PatchFit, fill_responsibilities, fit_em, from_gaussian
 from samplers.families.patch.layout import NCOL, NGLOB, Col, Glob
 from samplers.families.patch.prior import kernel_prior, region_box
 
@@ -65,9 +69,6 @@ def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool
     floor_z, ceiling_z : float, optional
         The floor and ceiling preprocessing found: no patch reaches past them.
     """
-    from bayesdock.priors import PatchPriors
-    from bayesdock.sensor import estimate_sensor, sensor_coordinates
-
     X = np.ascontiguousarray(points, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3:
         raise InputError(f"points must have shape (N, 3), got {X.shape}")
@@ -218,15 +219,13 @@ def gaussian_start(g, X, sensor, priors):
 
 def responsibilities(prob: PatchProblem, comp, glob) -> np.ndarray:
     """Responsibilities (N, k + 1) of a fit at the points in ``prob.points`` order (column 0 the junk)."""
-    from samplers.families.patch.em import _WS, _responsibilities
-
     comp = np.ascontiguousarray(comp, dtype=np.float64)
     k = comp.shape[0]
-    ws = _WS(k=k, n=prob.points.shape[0])
+    ws = EMWorkspace(k=k, n=prob.points.shape[0])
     D.refresh(prob.pts, comp, k, np.ascontiguousarray(glob, dtype=np.float64), prob.grid, ws.geo, ws.norm.n, ws.dens,
               ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf, ws.cols)
     R = np.zeros((prob.points.shape[0], k + 1))
-    _responsibilities(ws.dens, ws.tot, k, R)
+    fill_responsibilities(ws.dens, ws.tot, k, R)
     out = np.empty_like(R)
     out[prob.order] = R
     return out
@@ -318,10 +317,6 @@ def _random_start(rng, prob: PatchProblem, k: int, priors):
 
 
 def _gaussian_fits(X, k_range, seed, n_init):
-    from bayesdock.em import ConvergenceWarning
-    from bayesdock.em import select_k as gselect
-    from bayesdock.priors import PlanePriors
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         sel = gselect(X, k_range, PlanePriors(k_max=max(k_range)), n_init=n_init, seed=seed, thickness="free",
@@ -470,8 +465,6 @@ def rows_from_components(components) -> np.ndarray:
 
 def component_labels(points, components, junk_weight: float, *, kappa: float = 0.5, sensor=None) -> np.ndarray:
     """Most responsible patch per point (-1: the junk), for RESULT.json components."""
-    from bayesdock.sensor import Sensor
-
     X = np.ascontiguousarray(points, dtype=np.float64)
     if not components:
         return np.full(X.shape[0], -1)

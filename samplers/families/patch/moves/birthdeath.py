@@ -42,8 +42,16 @@ import numpy as np
 
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch.layout import NCOL, Col, Glob, Move
-from samplers.families.patch.moves.common import accept, commit_full, full_change
-from samplers.families.patch.moves.splitmerge import _lbeta_pdf, _lnorm, _move_probs, axial_diff
+from samplers.families.patch.moves.common import (
+    accept,
+    axial_diff,
+    commit_full,
+    full_change,
+    lbeta_pdf,
+    lnorm,
+    move_probs,
+    von_mises,
+)
 from samplers.families.patch.prior import centre_heights, log_prior_component, log_prior_k
 
 _SQRT1_2 = 0.7071067811865476
@@ -54,14 +62,14 @@ _ID_DEATH = int(Move.DEATH)
 @njit
 def _kernel_log(x, lib_row, lib):
     """log K(x | a library row): normals in centre, axial yaw, log length, log height, centre height, tau."""
-    lq = _lnorm(x[Col.CX] - lib_row[Col.CX], lib.s_pos) + _lnorm(x[Col.CY] - lib_row[Col.CY], lib.s_pos)
-    lq += _lnorm(x[Col.CZ] - lib_row[Col.CZ], lib.s_cz)
-    lq += _lnorm(axial_diff(x[Col.TH], lib_row[Col.TH]), lib.s_th)
+    lq = lnorm(x[Col.CX] - lib_row[Col.CX], lib.s_pos) + lnorm(x[Col.CY] - lib_row[Col.CY], lib.s_pos)
+    lq += lnorm(x[Col.CZ] - lib_row[Col.CZ], lib.s_cz)
+    lq += lnorm(axial_diff(x[Col.TH], lib_row[Col.TH]), lib.s_th)
     if x[Col.LEN] <= 0.0 or x[Col.HGT] <= 0.0:
         return -np.inf
-    lq += _lnorm(math.log(x[Col.LEN] / lib_row[Col.LEN]), lib.s_log) - math.log(x[Col.LEN])
-    lq += _lnorm(math.log(x[Col.HGT] / lib_row[Col.HGT]), lib.s_log) - math.log(x[Col.HGT])
-    lq += _lnorm(x[Col.LT] - lib_row[Col.LT], lib.s_lt)
+    lq += lnorm(math.log(x[Col.LEN] / lib_row[Col.LEN]), lib.s_log) - math.log(x[Col.LEN])
+    lq += lnorm(math.log(x[Col.HGT] / lib_row[Col.HGT]), lib.s_log) - math.log(x[Col.HGT])
+    lq += lnorm(x[Col.LT] - lib_row[Col.LT], lib.s_lt)
     return lq
 
 
@@ -81,12 +89,12 @@ def _return_xyz(pts, i):
 def _junk_kernel_log(x, pts, i, bt, pr, tune):
     """log K_j(x | return i): the junk birth's small patch about a return."""
     px, py, pz, h = _return_xyz(pts, i)
-    lq = _lnorm(x[Col.CX] - px, tune.bj_pos) + _lnorm(x[Col.CY] - py, tune.bj_pos)
-    lq += _lnorm(x[Col.CZ] - pz, tune.bj_pos)
-    lq += _lnorm(axial_diff(x[Col.TH], pts.phi[i] + 0.5 * math.pi), tune.bj_th)
-    lq += _lnorm(math.log(x[Col.LEN] / (2.0 * h * pr.len_cell)), tune.bj_log) - math.log(x[Col.LEN])
-    lq += _lnorm(math.log(x[Col.HGT] / (2.0 * h * pr.hgt_cell)), tune.bj_log) - math.log(x[Col.HGT])
-    lq += _lnorm(x[Col.LT] - math.log(bt / pr.t_shape), tune.bj_lt)
+    lq = lnorm(x[Col.CX] - px, tune.bj_pos) + lnorm(x[Col.CY] - py, tune.bj_pos)
+    lq += lnorm(x[Col.CZ] - pz, tune.bj_pos)
+    lq += lnorm(axial_diff(x[Col.TH], pts.phi[i] + 0.5 * math.pi), tune.bj_th)
+    lq += lnorm(math.log(x[Col.LEN] / (2.0 * h * pr.len_cell)), tune.bj_log) - math.log(x[Col.LEN])
+    lq += lnorm(math.log(x[Col.HGT] / (2.0 * h * pr.hgt_cell)), tune.bj_log) - math.log(x[Col.HGT])
+    lq += lnorm(x[Col.LT] - math.log(bt / pr.t_shape), tune.bj_lt)
     return lq
 
 
@@ -131,7 +139,7 @@ def birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
     if pj <= 0.0:
         return lq
     a, b = _junk_beta(pts.phi.shape[0], tune)
-    lj = junk_birth_log_q(x, bt, pr, tune, pts, dens, tot) + _lbeta_pdf(wstar, a, b)
+    lj = junk_birth_log_q(x, bt, pr, tune, pts, dens, tot) + lbeta_pdf(wstar, a, b)
     u = math.log(1.0 - pj) + lq
     v = math.log(pj) + lj
     hi = max(u, v)
@@ -170,26 +178,6 @@ def _truncated_lognormal(rng, mu, sd, lo, hi):
 
 
 @njit
-def _von_mises(rng, mu, kappa):
-    """A draw of the von Mises distribution (Best & Fisher 1979)."""
-    if kappa < 1e-8:
-        return mu + math.pi * (2.0 * rng.random() - 1.0)
-    tau = 1.0 + math.sqrt(1.0 + 4.0 * kappa * kappa)
-    rho = (tau - math.sqrt(2.0 * tau)) / (2.0 * kappa)
-    r = (1.0 + rho * rho) / (2.0 * rho)
-    while True:
-        u1 = rng.random()
-        z = math.cos(math.pi * u1)
-        f = (1.0 + r * z) / (r + z)
-        c = kappa * (r - f)
-        u2 = rng.random()
-        if c * (2.0 - c) - u2 > 0.0 or math.log(c / u2) + 1.0 - c >= 0.0:
-            u3 = rng.random()
-            th = math.acos(max(-1.0, min(1.0, f)))
-            return mu + (th if u3 > 0.5 else -th)
-
-
-@njit
 def prior_draw(rng, bt, pr, x):
     """A component row from the component prior (geometry and tau; weight untouched)."""
     b = pr.box
@@ -199,7 +187,7 @@ def prior_draw(rng, bt, pr, x):
     x[Col.CZ] = z_lo + (z_hi - z_lo) * rng.random()
     bearing = math.atan2(x[Col.CY], x[Col.CX])
     # p(theta) ~ exp(kappa cos 2(theta - bearing - pi/2)): 2 theta is von Mises about 2 bearing + pi
-    phi2 = _von_mises(rng, 2.0 * bearing + math.pi, pr.kappa_vis)
+    phi2 = von_mises(rng, 2.0 * bearing + math.pi, pr.kappa_vis)
     x[Col.TH] = (0.5 * phi2) % math.pi
     R = math.hypot(x[Col.CX], x[Col.CY])
     x[Col.LEN] = _truncated_lognormal(rng, pr.len_mu, pr.len_sd, R * pr.len_cell, pr.len_max)
@@ -252,8 +240,8 @@ def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
     """log A of the birth of x with weight w* into a k-component state (whose caches are ``dens``, ``tot``)."""
     m = k + 1
     a = pr.alpha
-    lb, _ = _move_probs(k, pr.k_max)
-    _, ld = _move_probs(k + 1, pr.k_max)
+    lb, _ = move_probs(k, pr.k_max)
+    _, ld = move_probs(k + 1, pr.k_max)
     lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
     lr += (math.lgamma((m + 1) * a) - math.lgamma(m * a) - math.lgamma(a) + (a - 1.0) * math.log(wstar)
            + m * (a - 1.0) * math.log(1.0 - wstar))
@@ -351,7 +339,7 @@ def death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
 def birth_death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
     """Birth with probability b_k, else death."""
     k = st.k[0]
-    lb, _ = _move_probs(k, pr.k_max)
+    lb, _ = move_probs(k, pr.k_max)
     if rng.random() < math.exp(lb):
         return birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info)
     return death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info)

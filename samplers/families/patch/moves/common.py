@@ -256,3 +256,60 @@ def row_frame(row):
     ct = math.cos(row[Col.TH])
     st = math.sin(row[Col.TH])
     return ct, st, ct * row[Col.CX] + st * row[Col.CY], -st * row[Col.CX] + ct * row[Col.CY]
+
+
+# small densities and draws the moves share
+
+_LOG_2PI = 1.8378770664093453
+
+
+@njit
+def lnorm(x, sd):
+    """log of the N(0, sd^2) density at x."""
+    return -0.5 * (x / sd) ** 2 - math.log(sd) - 0.5 * _LOG_2PI
+
+
+@njit
+def lbeta_pdf(x, a, b):
+    """log of the Beta(a, b) density at x (-inf outside (0, 1))."""
+    if not (0.0 < x < 1.0):
+        return -np.inf
+    return (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + (a - 1.0) * math.log(x)
+            + (b - 1.0) * math.log(1.0 - x))
+
+
+@njit
+def axial_diff(a, b):
+    """a - b for axes, in (-pi/2, pi/2]."""
+    d = (a - b) % math.pi
+    return d - math.pi if d > 0.5 * math.pi else d
+
+
+@njit
+def move_probs(k, k_max):
+    """(log b_k, log d_k): split / birth with probability 1/2 except at k = 1 (always) and k_max (never)."""
+    if k <= 1:
+        return 0.0, -np.inf
+    if k >= k_max:
+        return -np.inf, 0.0
+    return math.log(0.5), math.log(0.5)
+
+
+@njit
+def von_mises(rng, mu, kappa):
+    """A draw of the von Mises distribution (Best & Fisher 1979)."""
+    if kappa < 1e-8:
+        return mu + math.pi * (2.0 * rng.random() - 1.0)
+    tau = 1.0 + math.sqrt(1.0 + 4.0 * kappa * kappa)
+    rho = (tau - math.sqrt(2.0 * tau)) / (2.0 * kappa)
+    r = (1.0 + rho * rho) / (2.0 * rho)
+    while True:
+        u1 = rng.random()
+        z = math.cos(math.pi * u1)
+        f = (1.0 + r * z) / (r + z)
+        c = kappa * (r - f)
+        u2 = rng.random()
+        if c * (2.0 - c) - u2 > 0.0 or math.log(c / u2) + 1.0 - c >= 0.0:
+            u3 = rng.random()
+            th = math.acos(max(-1.0, min(1.0, f)))
+            return mu + (th if u3 > 0.5 else -th)

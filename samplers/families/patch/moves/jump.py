@@ -42,8 +42,7 @@ from bayesdock._jit import njit_exact as njit
 from samplers.families.labelling import log_mean_exp, log_permanent
 from samplers.families.patch.layout import Col, Glob, Move
 from samplers.families.patch.layout import JumpCol as J
-from samplers.families.patch.moves.birthdeath import _von_mises
-from samplers.families.patch.moves.common import accept, commit_full, full_change
+from samplers.families.patch.moves.common import accept, commit_full, full_change, von_mises
 from samplers.families.patch.prior import log_prior_state
 
 __all__ = ["JUMP_KMAX", "template_log_q", "jump_log_q", "jump_draw", "jump_move"]
@@ -140,7 +139,7 @@ def jump_draw(rng, jl, m, pr, comp):
         x = comp[l]
         x[Col.W] = rng.gamma(jr[J.ALPHA], 1.0)
         s += x[Col.W]
-        x[Col.TH] = (0.5 * _von_mises(rng, 2.0 * jr[J.TH], jr[J.KAPPA])) % math.pi
+        x[Col.TH] = (0.5 * von_mises(rng, 2.0 * jr[J.TH], jr[J.KAPPA])) % math.pi
         a = jr[J.M_A] + jr[J.S_A] * rng.standard_normal()
         b = jr[J.M_B] + jr[J.S_B] * rng.standard_normal()
         v = jr[J.M_V] + jr[J.S_V] * rng.standard_normal()

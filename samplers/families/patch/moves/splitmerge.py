@@ -27,33 +27,21 @@ import numpy as np
 from bayesdock._jit import njit_exact as njit
 from samplers.families.patch import density as D
 from samplers.families.patch.layout import NCOL, Col, Glob, Move
-from samplers.families.patch.moves.common import accept, commit_full, full_change
+from samplers.families.patch.moves.common import (
+    accept,
+    axial_diff,
+    commit_full,
+    full_change,
+    lbeta_pdf,
+    lnorm,
+    move_probs,
+)
 from samplers.families.patch.prior import log_prior_component, log_prior_k
 
 
 @njit
 def _ncdf(x):
     return 0.5 * math.erfc(-x * _SQRT1_2)
-
-
-@njit
-def _lnorm(x, sd):
-    return -0.5 * (x / sd) ** 2 - math.log(sd) - 0.5 * _LOG_2PI
-
-
-@njit
-def _lbeta_pdf(x, a, b):
-    if not (0.0 < x < 1.0):
-        return -np.inf
-    return (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + (a - 1.0) * math.log(x)
-            + (b - 1.0) * math.log(1.0 - x))
-
-
-@njit
-def axial_diff(a, b):
-    """a - b for axes, in (-pi/2, pi/2]."""
-    d = (a - b) % math.pi
-    return d - math.pi if d > 0.5 * math.pi else d
 
 
 NAUX = 9
@@ -64,7 +52,6 @@ ALONG, UP, ALONG_NESTED, UP_NESTED = 0, 1, 2, 3
 _SQRT1_2 = 0.7071067811865476
 _ID_SPLIT = int(Move.SPLIT)
 _ID_MERGE = int(Move.MERGE)
-_LOG_2PI = 1.8378770664093453
 
 
 @njit
@@ -219,7 +206,7 @@ def _yaw_log_q(x, tune):
     q = 0.25 * math.pi
     p = tune.sm_p_wide
     z = (p * (2.0 * _ncdf(q / tune.sm_th_wide) - 1.0) + (1.0 - p) * (2.0 * _ncdf(q / tune.sm_th) - 1.0))
-    f = (p * math.exp(_lnorm(x, tune.sm_th_wide)) + (1.0 - p) * math.exp(_lnorm(x, tune.sm_th)))
+    f = (p * math.exp(lnorm(x, tune.sm_th_wide)) + (1.0 - p) * math.exp(lnorm(x, tune.sm_th)))
     return math.log(f / z) if f > 0.0 else -np.inf
 
 
@@ -230,7 +217,7 @@ def _gap_log_q(g, ext, tune):
     The narrow part proposes abutting halves; the wide one a surface seen in two runs with a stretch
     between them hidden by something nearer (a wall behind a box), which the narrow part would
     propose with a density of e^-17 at a gap of a fifth of the length."""
-    narrow = math.exp(_lnorm(g, tune.sm_gap * ext)) / (2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
+    narrow = math.exp(lnorm(g, tune.sm_gap * ext)) / (2.0 * _ncdf(1.0 / tune.sm_gap) - 1.0)
     return math.log((1.0 - tune.sm_p_gap_wide) * narrow + tune.sm_p_gap_wide / (2.0 * ext))
 
 
@@ -238,23 +225,23 @@ def _gap_log_q(g, ext, tune):
 def aux_log_q(aux, par, mode, m_area, tune):
     """Log density of the auxiliaries under map ``mode`` (u_w given the children's area share ``m_area``)."""
     ext = par[Col.HGT] if _cut_is_up(mode) else par[Col.LEN]
-    lq = _lbeta_pdf(aux[U1], 2.0, 2.0)
+    lq = lbeta_pdf(aux[U1], 2.0, 2.0)
     if not abs(aux[GAP]) < ext:
         return -np.inf
     lq += _gap_log_q(aux[GAP], ext, tune)
     lq += _yaw_log_q(aux[DTH], tune)
-    lq += _lnorm(aux[DN], tune.sm_n)
+    lq += lnorm(aux[DN], tune.sm_n)
     if _nested(mode):  # u_e and the short child's place uniform on (0, 1), which child is short: 1/2
         if not (0.0 < aux[DE] < 1.0 and 0.0 < aux[DS] < 1.0):
             return -np.inf
         lq += math.log(0.5)
     else:
-        lq += _lnorm(aux[DS], tune.sm_z)
-        lq += _lnorm(aux[DE], tune.sm_h)
-    lq += _lnorm(aux[DTAU], tune.sm_lt)
+        lq += lnorm(aux[DS], tune.sm_z)
+        lq += lnorm(aux[DE], tune.sm_h)
+    lq += lnorm(aux[DTAU], tune.sm_lt)
     if not (0.0 < m_area < 1.0):
         return -np.inf
-    lq += _lbeta_pdf(aux[UW], tune.sm_conc * m_area, tune.sm_conc * (1.0 - m_area))
+    lq += lbeta_pdf(aux[UW], tune.sm_conc * m_area, tune.sm_conc * (1.0 - m_area))
     return lq
 
 
@@ -339,16 +326,6 @@ def pair_log_prob(comp, k, a, b, vertical, tune):
 
 
 @njit
-def _move_probs(k, k_max):
-    """(log b_k, log d_k): split / birth with probability 1/2 except at k = 1 (always) and k_max (never)."""
-    if k <= 1:
-        return 0.0, -np.inf
-    if k >= k_max:
-        return -np.inf, 0.0
-    return math.log(0.5), math.log(0.5)
-
-
-@njit
 def log_dirichlet_ratio(alpha, m, wa, wb, w):
     """log of Dir_{m+1}(.., wa, wb, ..) / Dir_m(.., w, ..): one weight w of m split into wa + wb."""
     return (math.lgamma((m + 1) * alpha) - math.lgamma(m * alpha) - math.lgamma(alpha)
@@ -359,8 +336,8 @@ def log_dirichlet_ratio(alpha, m, wa, wb, w):
 def split_log_ratio(dll, par, c1, c2, aux, ljac, k, comp_big, ia, ib, vertical, m_area, bt, pr, tune):
     """log A of a split of ``par`` (in the k-component state) into ``c1``, ``c2`` (rows ia, ib of the
     (k+1)-component ``comp_big``), with log-likelihood change ``dll``."""
-    lb, _ = _move_probs(k, pr.k_max)
-    _, ld = _move_probs(k + 1, pr.k_max)
+    lb, _ = move_probs(k, pr.k_max)
+    _, ld = move_probs(k + 1, pr.k_max)
     lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
     lr += log_dirichlet_ratio(pr.alpha, k + 1, c1[Col.W], c2[Col.W], par[Col.W])
     lr += log_prior_component(c1, bt, pr) + log_prior_component(c2, bt, pr) - log_prior_component(par, bt, pr)
@@ -506,7 +483,7 @@ def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
 def split_merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
     """Split with probability b_k, else merge."""
     k = st.k[0]
-    lb, _ = _move_probs(k, pr.k_max)
+    lb, _ = move_probs(k, pr.k_max)
     if rng.random() < math.exp(lb):
         return split_move(rng, pts, grid, pr, tune, st, sc, counts, info)
     return merge_move(rng, pts, grid, pr, tune, st, sc, counts, info)
