@@ -62,6 +62,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesdock.components import component_labels
+from bayesdock.files import atomic_write_text
 from bayesdock.geometry import (
     GEOMETRIC_FEATURES,
     classify_geometric,
@@ -411,7 +412,7 @@ class Classifier:
         """Write the model as JSON."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1) + "\n")
         return path
 
 

@@ -40,7 +40,7 @@ def component_labels(points, result: dict) -> np.ndarray:
         return patch_labels(X, comps, float(result.get("junk_weight", 0.05)), kappa=kap, sensor=diag.get("sensor"))
     pri = PlanePriors.from_result(diag.get("priors"))
     jm, jv = junk_params(X, pri)
-    gamma = float(result.get("diagnostics", {}).get("gamma", pri.gamma))
+    gamma = float(diag.get("gamma", pri.gamma))
     t = None
     if any("t" in c for c in comps):
         # free-thickness components (RJMCMC, EM's free family); one without t in the list is the

@@ -51,6 +51,7 @@ from bayesdock._jit import njit, pjit, prange, set_threads
 from bayesdock.errors import InputError
 from bayesdock.plane import plane_from_scatter, plane_from_scatter_free, wrap_yaw
 from bayesdock.priors import PlanePriors
+from bayesdock.runtime import configure
 
 __all__ = ["EMResult", "EMSelection", "fit_em", "select_k", "ConvergenceWarning", "log_prior", "junk_params",
            "split_starts",
@@ -996,6 +997,7 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     -------
     EMResult
     """
+    configure()
     t0 = time.perf_counter()
     if thickness not in ("fixed", "free"):
         raise InputError(f"unknown thickness {thickness!r} (use fixed or free)")
@@ -1210,6 +1212,7 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     search's by about as much as the full search's own scatter over seeds
     (``tests/test_em.py`` checks the coverage of the scenes' faces).
     """
+    configure()
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
     if k_range is None:

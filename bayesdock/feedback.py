@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from bayesdock import classify, interpret
-from bayesdock.geometry import PLANE_MAX_SD, azimuth_order, best_cut, split_in_two
+from bayesdock.geometry import PLANE_MAX_SD, SIDE_MIN_POINTS, azimuth_order, best_cut, split_in_two
 from bayesdock.priors import PatchPriors
 from bayesdock.result import new_result
 from bayesdock.sensor import scan_sensor
@@ -40,7 +40,7 @@ from samplers.families.patch.em import fit_em
 from samplers.families.patch.layout import NGLOB, Col, Glob
 from samplers.families.patch.select import component_dicts, make_problem, rows_from_components
 
-__all__ = ["refit_after_errors", "split_in_two", "best_cut", "azimuth_order", "SPLIT_MIN_POINTS"]
+__all__ = ["refit_after_errors", "split_in_two", "best_cut", "azimuth_order", "SPLIT_MIN_POINTS", "SIDE_MIN_POINTS"]
 
 #: a component with fewer returns is not cut (each side needs enough for a line and its edges)
 SPLIT_MIN_POINTS = 10
@@ -69,7 +69,7 @@ def _suspects(res: dict, X: np.ndarray) -> tuple[list[int], np.ndarray]:
     comps = res.get("components") or []
     diag = res.get("diagnostics") or {}
     labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag)
-    gs = interpret._geometries(X, comps, labels, diag)
+    gs = interpret.component_geometries(X, comps, labels, diag)
     out = [j for j, (c, g) in enumerate(zip(comps, gs, strict=True))
            if g["n_points"] >= SPLIT_MIN_POINTS and (c.get("label") == "error" or g["thickness"] > PLANE_MAX_SD)]
     return sorted(out, key=lambda j: -gs[j]["n_points"]), labels

@@ -80,7 +80,7 @@ from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
-__all__ = ["scene_objects", "objects_into_result", "fit_piece", "match_objects"]
+__all__ = ["scene_objects", "objects_into_result", "fit_piece", "match_objects", "component_geometries"]
 
 COLLINEAR_DEG = 6.0
 COLLINEAR_OFFSET = 0.08
@@ -682,9 +682,10 @@ def _probs_matrix(components):
     return P
 
 
-def _geometries(X, comps, lab, diag, pol=None, box_sides=None):
-    """Per component geometry (patches only; None for the Gaussian family; ``box_sides``: the box
-    class's, :func:`bayesdock.geometry.side_depth`)."""
+def component_geometries(X, comps, lab, diag, pol=None, box_sides=None):
+    """Per component geometry, :func:`bayesdock.geometry.geometries` of the returns ``lab`` gives each
+    (patches only; None for the Gaussian family; ``box_sides``: the box class's,
+    :func:`bayesdock.geometry.side_depth`)."""
     if not comps or not any(c.get("family") == "patch" for c in comps):
         return None
 
@@ -710,7 +711,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     max_box_face = box_sides[1] + FACE_SLACK
     lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag) if labels is None else labels
     pol = polar(X)
-    gv = geoms if geoms is not None else _geometries(X, comps, lab, diag, pol, box_sides)
+    gv = geoms if geoms is not None else component_geometries(X, comps, lab, diag, pol, box_sides)
     objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv, max_box_face)
     if gv:
         view = sensor_view(diag)
@@ -724,7 +725,7 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
         model_faces = [[] for _ in objs]
         for w, mcomps, mjunk in models:
             labm = assign_points(X, mcomps, mjunk, diag)
-            gm = _geometries(X, mcomps, labm, diag, pol, box_sides)
+            gm = component_geometries(X, mcomps, labm, diag, pol, box_sides)
             Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
                                         previous=previous, geoms=gm, box_target=box_target)
             om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)

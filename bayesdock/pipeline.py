@@ -368,7 +368,8 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
     comps = res.get("components") or []
     diag = res.setdefault("diagnostics", {})
     labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag) if comps else None
-    geoms = interpret._geometries(X, comps, labels, diag, box_sides=tg.box_sides) if comps else None  # both stages
+    # the geometry both stages read
+    geoms = interpret.component_geometries(X, comps, labels, diag, box_sides=tg.box_sides) if comps else None
     classify.label_result(res, X, posterior, box_sides=tg.box_sides, classifier=classifier, previous=previous,
                           labels=labels, geoms=geoms, box_target=tg.box_target)
     interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,

@@ -17,6 +17,7 @@ Two kinds of callers, two kinds of answer:
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import numpy as np
@@ -75,6 +76,7 @@ def arviz_version() -> str | None:
         return None
 
 
+@functools.cache
 def arviz_major() -> int:
     """ArviZ's major version (0 where it cannot be imported)."""
     try:

@@ -200,6 +200,9 @@ def load_scan_array(P):
 
 def main(argv=None):
     """Run and write ``reports/big_cloud.json``."""
+    from bayesdock.runtime import configure
+
+    configure()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10^5 points instead of 10^6")
     ap.add_argument("--n", type=int, default=None, help="points (overrides --quick)")
@@ -233,7 +236,9 @@ def main(argv=None):
           file=sys.stderr)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=1))
+    from bayesdock.files import atomic_write_text
+
+    atomic_write_text(out, json.dumps(res, indent=1))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

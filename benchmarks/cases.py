@@ -212,6 +212,9 @@ def run_case(case: dict) -> dict:
     import numba
     from threadpoolctl import threadpool_limits
 
+    from bayesdock.runtime import configure
+
+    configure()  # before numba starts its thread pool (get_num_threads below)
     t0 = time.perf_counter()
     old_threads = numba.get_num_threads()
     _threads(case["settings"].get("threads", 1))

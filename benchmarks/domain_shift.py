@@ -106,10 +106,10 @@ def parse_seeds(s: str) -> list[int]:
 
 def _code_digest() -> str:
     """The fit cache's key: the patch family's sources and the preprocessing's
-    (:func:`train_classifier._patch_code_digest`)."""
-    from train_classifier import _patch_code_digest
+    (:func:`train_classifier.patch_code_digest`)."""
+    from train_classifier import patch_code_digest
 
-    return _patch_code_digest()
+    return patch_code_digest()
 
 
 def _bin(v: float, edges) -> str:
@@ -345,7 +345,7 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None, *, z=None, truth=N
     ``z``, ``truth``: each point's component (:func:`bayesdock.pipeline.component_labels`) and
     true object (:func:`_truth_of_points`), where the caller has them.
     """
-    from bayesdock.interpret import _geometries
+    from bayesdock.interpret import component_geometries
     from bayesdock.pipeline import component_labels
 
     comps = res.get("components") or []
@@ -357,7 +357,8 @@ def error_anatomy(sc, res, X, det_to_truth, target_size=None, *, z=None, truth=N
         box_sides = Target.of("box").with_(size=tuple(target_size)).box_sides
     z = component_labels(X, res) if z is None else z
     lab = _truth_of_points(sc, X) if truth is None else truth
-    geoms = _geometries(X, comps, z, diag, box_sides=box_sides) if comps else None  # z: as classify.assign_points
+    # z: each point's component, as classify.assign_points gives it
+    geoms = component_geometries(X, comps, z, diag, box_sides=box_sides) if comps else None
     used = set(det_to_truth.values())
     errors = []
     for i, o in enumerate(res.get("objects") or []):

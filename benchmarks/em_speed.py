@@ -139,7 +139,9 @@ def main(argv=None):
            "machine": {"python": platform.python_version(), "numba": numba.__version__, "sklearn": skv,
                        "cpus": os.cpu_count()}}
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=1))
+    from bayesdock.files import atomic_write_text
+
+    atomic_write_text(Path(a.out), json.dumps(out, indent=1))
     print(f"wrote {a.out}")
     return out
 

@@ -117,7 +117,9 @@ def main(argv=None):
            "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
            "python": platform.python_version(), "numba": numba.__version__}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(rep, indent=2))
+    from bayesdock.files import atomic_write_text
+
+    atomic_write_text(Path(args.out), json.dumps(rep, indent=2))
     print(f"wrote {args.out}")
 
 

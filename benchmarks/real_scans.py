@@ -391,6 +391,9 @@ def _pipeline_row(res, objs, found, seconds):
 
 def main(argv=None):
     """Run both scans and write the report."""
+    from bayesdock.runtime import configure
+
+    configure()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-points", type=int, default=20000,
                     help="preprocess voxel budget (default 20000, as the CLI)")
@@ -440,7 +443,9 @@ def main(argv=None):
             _print_scan(r)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=1))
+    from bayesdock.files import atomic_write_text
+
+    atomic_write_text(out, json.dumps(res, indent=1))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -114,7 +114,9 @@ def main(argv=None) -> dict:
                      machine=platform.machine()),
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=1))
+    from bayesdock.files import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(report, indent=1))
     print(f"\nwrote {args.out}")
     return report
 

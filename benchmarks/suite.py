@@ -377,6 +377,9 @@ NOTES = [
 
 def main(argv=None) -> dict:
     """Run the suite; returns the JSON document it wrote."""
+    from bayesdock.runtime import configure
+
+    configure()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=None, help="number of random scenes (default 50; quick 6)")
     ap.add_argument("--quick", action="store_true", help="6 scenes and small settings")

@@ -70,14 +70,14 @@ def parse_seeds(s: str) -> list[int]:
     return out
 
 
-def _patch_code_digest() -> str:
+def patch_code_digest() -> str:
     """Eight hex digits of a hash of the patch family's sources and the preprocessing's, sensor's and
     priors' (the cache key of its fits: a cached fit from other code is not reused)."""
     import hashlib
 
     h = hashlib.sha256()
     files = sorted((ROOT / "samplers" / "families" / "patch").rglob("*.py"))
-    files += [ROOT / "bayesdock" / "scan.py", ROOT / "bayesdock" / "sensor.py", ROOT / "bayesdock" / "priors.py"]
+    files += [ROOT / "bayesdock" / "preprocess.py", ROOT / "bayesdock" / "sensor.py", ROOT / "bayesdock" / "priors.py"]
     for f in files:
         h.update(f.read_bytes())
     return h.hexdigest()[:8]
@@ -100,7 +100,7 @@ def em_fit(sc, seed_key: str, cache: Path | None, fit_seed: int = 0, thickness: 
     if priors.k_max != PlanePriors().k_max:
         suffix += f"_k{priors.k_max}"
     if family == "patch":  # keyed by the family's code: a cached fit from older kernels is not reused
-        suffix, priors = f"em_patch_{_patch_code_digest()}", None
+        suffix, priors = f"em_patch_{patch_code_digest()}", None
     path = None if cache is None else Path(cache) / f"{seed_key}_{suffix}.json"
     if path is not None and path.exists():
         return read_json(path)

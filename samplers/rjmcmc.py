@@ -30,6 +30,7 @@ import os
 import time
 import warnings
 
+import numba
 import numpy as np
 
 from bayesdock import __version__
@@ -37,6 +38,7 @@ from bayesdock._jit import set_threads
 from bayesdock.em import ConvergenceWarning, EMResult, EMSelection, select_k
 from bayesdock.errors import InputError
 from bayesdock.priors import PatchPriors, PlanePriors
+from bayesdock.runtime import configure
 from samplers import checkpoint as ckpt
 from samplers import stacking
 from samplers.chains import ChainsInterrupted, chain_generators, default_processes, run_chains
@@ -94,9 +96,6 @@ def em_starts(points, priors: PlanePriors, init=None, *, seed=0, n_init: int = 4
         n = np.asarray(points).shape[0]
         if k_range is None:
             k_range = range(1, max(1, min(int(priors.k_max), 8, n // 2)) + 1)
-        import numba
-
-
         prev = numba.get_num_threads()
         # one thread below 64k points: a parallel launch costs more than the
         # pass, and far more on a loaded machine (select_k on 9k points: 7 s
@@ -141,9 +140,6 @@ def _worker(rng, chain, task, report):
     sweep ``done``, ``rng`` already moved on to match).  A block's message holds
     its outputs, the state and generator state at its end and the sweep count.
     """
-    import numba
-
-
     prev = numba.get_num_threads()
     set_threads(task["threads"])
     try:
@@ -312,6 +308,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         finished block is kept (in ``checkpoint`` when given) and the exception
         says how far each chain got.
     """
+    configure()
     t0 = time.perf_counter()
     X = _validate(points)
     priors = priors or PlanePriors()
@@ -462,9 +459,6 @@ def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_onl
 
 def _patch_worker(rng, chain, task, report):
     """One chain of the patch sampler in blocks of ``task["every"]`` sweeps (as :func:`_worker`)."""
-    import numba
-
-
     prev = numba.get_num_threads()
     set_threads(task["threads"])
     try:
@@ -560,6 +554,7 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     -------
     samplers.posterior.PatchPosterior
     """
+    configure()
     t0 = time.perf_counter()
     X = _validate(points)
     priors = priors or PatchPriors()

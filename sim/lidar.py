@@ -53,7 +53,6 @@ from sim.scene import (
     room_scene,
     wrap_axis,
 )
-from sim.scene import SHIFTED_RANGES as G
 
 __all__ = ["LidarConfig", "SimScan", "scan", "simulate", "beam_directions", "DEFAULT_POSE", "SensorRanges",
            "SHIFTED_SENSORS", "random_sensor",
@@ -602,13 +601,14 @@ def decoy_world(seed: int, tolerance: float | None = None):
     if boxes:
         ti = max(boxes, key=lambda i: scene.objects[i].width * scene.objects[i].depth * scene.objects[i].height)
     else:
-        size = (rng.uniform(*G.box_width), rng.uniform(*G.box_depth), rng.uniform(*G.box_height))
-        ti = add_box(scene, rng, size, fov_deg=cfg.hfov_deg, box_range=G.box_range)
+        size = (rng.uniform(*SHIFTED_RANGES.box_width), rng.uniform(*SHIFTED_RANGES.box_depth),
+                rng.uniform(*SHIFTED_RANGES.box_height))
+        ti = add_box(scene, rng, size, fov_deg=cfg.hfov_deg, box_range=SHIFTED_RANGES.box_range)
         if ti is None:
             raise ValueError(f"decoy scene {seed}: no place for the target box")
     t = scene.objects[ti]
-    di = add_box(scene, rng, decoy_size((t.width, t.depth, t.height), rng, tolerance, sides=G.box_width),
-                 fov_deg=cfg.hfov_deg, box_range=G.box_range)
+    di = add_box(scene, rng, decoy_size((t.width, t.depth, t.height), rng, tolerance, sides=SHIFTED_RANGES.box_width),
+                 fov_deg=cfg.hfov_deg, box_range=SHIFTED_RANGES.box_range)
     scene.name = "decoy"
     return scene, cfg, ti, di
 

@@ -71,7 +71,7 @@ class _FakePerception:
             return real_scan(world, pose=pose, config=config, rng=rng, standoff=standoff)
 
         monkeypatch.setattr(cl, "lidar_scan", scan)
-        monkeypatch.setattr("bayesdock.pipeline.fit_scan", self.fit)
+        monkeypatch.setattr("sim.closed_loop.fit_scan", self.fit)
 
     def fit(self, points, *, prefer_goal=None, **kw):
         from bayesdock.dock import command_to
@@ -101,7 +101,7 @@ def _not_preferred_from(monkeypatch, fake, scan_number):
             out["dock"]["preferred"] = False
         return out
 
-    monkeypatch.setattr("bayesdock.pipeline.fit_scan", fit)
+    monkeypatch.setattr("sim.closed_loop.fit_scan", fit)
 
 
 def test_perfect_perception_docks_in_stages(monkeypatch):

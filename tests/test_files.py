@@ -14,7 +14,9 @@ def test_a_write_replaces_the_file_whole(tmp_path):
     atomic_write_text(p, "old")
     atomic_write_text(p, "new")
     assert p.read_text() == "new"
-    assert stat.S_IMODE(os.stat(p).st_mode) == 0o644
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert stat.S_IMODE(os.stat(p).st_mode) == 0o666 & ~umask  # as a plain open() would give it
     assert sorted(os.listdir(p.parent)) == ["out.json"]
 
 

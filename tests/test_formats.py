@@ -1,4 +1,4 @@
-"""PLY, LAS/LAZ and ROS bag (PointCloud2) readers of :mod:`bayesdock.scan`.
+"""PLY, LAS/LAZ and ROS bag (PointCloud2) readers of :mod:`bayesdock.io` (through ``bayesdock.scan``).
 
 Every test writes its own small files: PLY bytes by hand, LAS/LAZ with laspy,
 bags with rosbags' writers.  Round trips check the coordinates; the hostile

@@ -530,11 +530,13 @@ def test_npy_version_3_header(tmp_path):
         return good[:12] + text.ljust(hl) + good[12 + hl:]
 
     bad = {
-        "cut": (good[:10], "header length is cut off"),
-        "long": (good[:8] + struct.pack("<I", 10**6) + good[12:], "longer than 10000"),
-        "keys": (header(b"{'descr': '<f8', 'shape': (20, 3)}"), "not a dict of descr"),
+        "cut": (good[:10], "EOF: reading array header length, expected 4 bytes got 2"),
+        "long": (good[:8] + struct.pack("<I", 10**6) + good[12:], "EOF: reading array header"),
+        "huge": (good[:8] + struct.pack("<I", 20000) + (b"{" + b" " * 19999) + good[12 + hl:],
+                 "Header info length (20000) is large"),
+        "keys": (header(b"{'descr': '<f8', 'shape': (20, 3)}"), "Header does not contain the correct keys"),
         "utf8": (header(b"\xff\xfe"), "can't decode"),
-        "shape": (header(b"{'descr': '<f8', 'fortran_order': False, 'shape': (3, -1)}"), "not a tuple of sizes"),
+        "shape": (header(b"{'descr': '<f8', 'fortran_order': False, 'shape': (3, 'a')}"), "shape is not valid"),
         "nested": (header(b"[" * 3000), "not a valid .npy array"),
     }
     for name, (data, msg) in bad.items():

@@ -1,10 +1,10 @@
 """Reading LIDAR scans: one module per format behind :func:`load_scan`.
 
 A *scan* is a cloud of ``N`` points in the sensor frame (sensor at the origin,
-x right, y forward, z up, metres).  This module turns a file into a
-:class:`Scan` (:func:`load_scan`) and cleans it for fitting
-(:func:`preprocess`): near-zero returns, range cropping, self-returns, floor and
-ceiling removal and voxel downsampling.
+x right, y forward, z up, metres).  This package turns a file into a
+:class:`Scan` (:func:`load_scan`); :func:`bayesdock.preprocess.preprocess` then
+cleans it for fitting (near-zero returns, range cropping, self-returns, floor and
+ceiling removal and voxel downsampling).
 
 Formats (chosen by extension, case-insensitive):
 

@@ -34,7 +34,7 @@ class Scan:
         What the reader learned: ``format``, ``original_count`` (points in the
         file), ``fields``, ``dropped_nonfinite``, notes, ...
     diagnostics : dict
-        Filled by :func:`preprocess` (counts removed per step, floor/ceiling
+        Filled by :func:`bayesdock.preprocess.preprocess` (counts removed per step, floor/ceiling
         z, voxel size, ...).
     """
 

@@ -21,30 +21,41 @@ from bayesdock.files import atomic_write
 _MAX_NPY_HEADER = 10000
 
 
-def _read_header_3_0(fp):
-    """The header of a version 3.0 ``.npy`` (a utf-8 dict; NumPy reads it only privately).
+def _read_exactly(fp, n: int, what: str) -> bytes:
+    data = fp.read(n)
+    if len(data) != n:
+        raise ValueError(f"EOF: reading {what}, expected {n} bytes got {len(data)}")
+    return data
 
-    After the magic: a little-endian uint32 length, then the dict literal with the keys
-    ``descr``, ``fortran_order`` and ``shape``, checked as NumPy checks them.
+
+def _read_header_3_0(fp):
+    """The header of a version 3.0 ``.npy`` (utf-8; NumPy reads it only through a private function).
+
+    After the magic: a little-endian uint32 length, then the dict literal with the keys ``descr``,
+    ``fortran_order`` and ``shape``.  The checks and their wording are NumPy's, so a damaged 3.0
+    header reads as a damaged 1.0 or 2.0 one does.
     """
-    raw = fp.read(4)
-    if len(raw) != 4:
-        raise ValueError("the header length is cut off")
-    (hlen,) = struct.unpack("<I", raw)
-    if hlen > _MAX_NPY_HEADER:
-        raise ValueError(f"header of {hlen} bytes is longer than {_MAX_NPY_HEADER}")
-    text = fp.read(hlen)
-    if len(text) != hlen:
-        raise ValueError(f"the header is cut off ({len(text)} of {hlen} bytes)")
-    d = ast.literal_eval(text.decode("utf-8"))
-    if not isinstance(d, dict) or set(d) != {"descr", "fortran_order", "shape"}:
-        raise ValueError(f"the header is not a dict of descr, fortran_order, shape: {text[:60]!r}")
-    shape, fortran = d["shape"], d["fortran_order"]
-    if not isinstance(shape, tuple) or not all(isinstance(n, int) and n >= 0 for n in shape):
-        raise ValueError(f"shape is not a tuple of sizes: {shape!r}")
-    if not isinstance(fortran, bool):
-        raise ValueError(f"fortran_order is not a bool: {fortran!r}")
-    return shape, fortran, np.lib.format.descr_to_dtype(d["descr"])
+    (hlen,) = struct.unpack("<I", _read_exactly(fp, 4, "array header length"))
+    header = _read_exactly(fp, hlen, "array header").decode("utf-8")
+    if len(header) > _MAX_NPY_HEADER:
+        raise ValueError(f"Header info length ({len(header)}) is large and may not be safe to load securely.")
+    try:
+        d = ast.literal_eval(header)
+    except SyntaxError as e:
+        raise ValueError(f"Cannot parse header: {header!r}") from e
+    if not isinstance(d, dict):
+        raise ValueError(f"Header is not a dictionary: {d!r}")
+    if d.keys() != {"descr", "fortran_order", "shape"}:
+        raise ValueError(f"Header does not contain the correct keys: {sorted(d.keys())!r}")
+    if not isinstance(d["shape"], tuple) or not all(isinstance(x, int) for x in d["shape"]):
+        raise ValueError(f"shape is not valid: {d['shape']!r}")
+    if not isinstance(d["fortran_order"], bool):
+        raise ValueError(f"fortran_order is not a valid bool: {d['fortran_order']!r}")
+    try:
+        dtype = np.lib.format.descr_to_dtype(d["descr"])
+    except TypeError as e:
+        raise ValueError(f"descr is not a valid dtype descriptor: {d['descr']!r}") from e
+    return d["shape"], d["fortran_order"], dtype
 
 
 def _npy_header(fp, path, what):

@@ -2949,7 +2949,7 @@ def mode_marginals(par):
     """One mode's per-component marginals from a run's kept draws ``par`` (S, k_max + 1, >= NPAR).
 
     The draws with the run's most frequent k, relabelled to the last of them by place
-    (:func:`samplers.posterior.relabel` on :func:`_place_distance`: a leg's yaw is noise), give per
+    (:func:`samplers.families.labelling.match` on :func:`_place_distance`: a leg's yaw is noise), give per
     component its centre (mean place, axial mean yaw, mean
     log a, log b, log t) and marginal sds (along the centre's d, n and z, of the yaw, of the
     three log sizes), and the weights their means and Dirichlet concentration (method of

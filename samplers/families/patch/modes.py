@@ -18,7 +18,6 @@ import numpy as np
 from samplers.families.patch import model as pm
 from samplers.families.patch.layout import NJCOL, Col, Glob, Jump
 from samplers.families.patch.layout import JumpCol as J
-from samplers.families.patch.model import no_jump
 from samplers.families.patch.moves.jump import JUMP_KMAX
 
 __all__ = ["JUMP_KMAX", "PILOT_SWEEPS", "pilot_fits", "run_pilots", "jump_library", "with_jump", "mode_templates"]
@@ -161,7 +160,7 @@ def jump_library(model, runs, *, tries: int = 1, inflate: float = INFLATE, conc:
             t[J.ALPHA] = alpha[1 + l]
             rows_out.append(t)
     if not ks:
-        return no_jump()
+        return pm.no_jump()
     return Jump(rows=np.ascontiguousarray(np.array(rows_out)), off=np.array(off, np.int64), k=np.array(ks, np.int64),
                 alpha0=np.array(a0s), const=np.array(consts), tries=int(tries))
 
