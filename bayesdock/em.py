@@ -1064,7 +1064,7 @@ def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
     (the E-step's serial path) they go to a pool of threads (the compiled kernels release the
     GIL): thread w runs starts w, w + T, w + 2T, ... in its own workspace.  The outputs are
     those of the serial loop, bit for bit: each run is deterministic and independent of the
-    others (``tests/test_em.py``).
+    others (``tests/unit/test_em.py``).
     """
     import numba
 
@@ -1210,7 +1210,7 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     in N, so on 20,000 points it costs about a quarter of the full search;
     over seeds and scans its criterion values scatter about the full
     search's by about as much as the full search's own scatter over seeds
-    (``tests/test_em.py`` checks the coverage of the scenes' faces).
+    (``tests/unit/test_em.py`` checks the coverage of the scenes' faces).
     """
     configure()
     priors = priors or PlanePriors()

@@ -22,7 +22,7 @@ The densities (all proper):
 * means: flat over the data's bounding box (EM) / uniform on it (RJMCMC).
 
 MAP-EM updates (derived in ``docs/derivations.md`` §1, tested in
-``tests/test_em.py``), with component sufficient statistics
+``tests/unit/test_em.py``), with component sufficient statistics
 :math:`N_i = \sum_n h_{in}`, :math:`S_\rho = \sum_n h_{in}\rho_{in}`,
 :math:`S_z = \sum_n h_{in} u_z^2`:
 

@@ -5,7 +5,7 @@ a list of *planes* (centre, yaw of the in-plane horizontal direction in
 ``[0, pi)`` or ``None`` for a plane that is not near-vertical) and, per scan
 point, the index of the plane it is assigned to (``-1``: junk / unassigned).
 
-Plane level (the rule of ``tests/test_em_accuracy.py``)
+Plane level (the rule of ``tests/unit/test_em_accuracy.py``)
     A true wall or box face with >= 12 returns and a horizontal normal is
     *found* if >= 80 % of its returns are assigned to planes whose yaw is
     within 5 degrees of the face's and whose centre lies within 0.15 m of the

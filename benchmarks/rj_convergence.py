@@ -202,7 +202,8 @@ def family_check(sweeps=2000, seed=17, collapsed=False, priors=None):
         warnings.simplefilter("ignore", ConvergenceWarning)
         sel = select_k(X, range(1, 9), pr, seed=0)
     lib = P.library_from_fits(X, [sel.fits[k] for k in sorted(sel.fits)], pr)
-    out = {"scene": "tests/test_plane3d.py::_scene (2 walls 4 m and 2.5 m, a 0.4 m box face, 10 clutter points)",
+    out = {"scene": ("tests/statistical/test_plane3d.py::_scene (2 walls 4 m and 2.5 m, a 0.4 m box face, "
+                     "10 clutter points)"),
            "n_points": int(X.shape[0]), "true_planes": 3, "em_k": int(sel.best_k), "sweeps": sweeps, "families": {}}
     for fam in ("free", "fixed"):
         model = P.make_model(X, pr, thickness=fam, library=lib, tune=P.collapsed_tune() if collapsed else None)

@@ -358,7 +358,8 @@ NOTES = [
     "A Gaussian component of the scikit-learn mixtures is read as a plane through its mean with the normal "
     "along the covariance's smallest axis (no yaw unless that normal is within 10° of horizontal).",
     "Face recall: a vertical wall or box face with ≥ 12 returns is found when ≥ 80 % of its returns are "
-    "assigned to planes within 5° yaw and 0.15 m of the face's plane (the rule of tests/test_em_accuracy.py). "
+    "assigned to planes within 5° yaw and 0.15 m of the face's plane "
+    "(the rule of tests/unit/test_em_accuracy.py). "
     "Box tops (horizontal faces) are left out.",
     "Precision: fitted planes with ≥ 12 points that pass the same yaw/distance test for a face whose returns "
     "make up most of the plane's points; planes made mostly of table-leg returns are left out (legs are not "

@@ -28,7 +28,7 @@ Features are :func:`bayesdock.classify.component_features`; the model is
 1..--max-terms full-covariance terms chosen by BIC (default 2: with the rooms the walls
 are two populations, short walls in front and long tall walls all around; with one
 term per class the canonical box-wall scene's box face falls below the p(box) > 0.8
-that ``tests/test_classify.py::test_box_in_box_wall_is_box`` asks for, at about the same
+that ``tests/unit/test_classify.py::test_box_in_box_wall_is_box`` asks for, at about the same
 2-fold CV accuracy, which the script prints; scikit-learn at training time only),
 shrunk covariances, smoothed class-frequency priors, temperature fitted to
 the labels).  The script also prints a 2-fold (even/odd seed) cross-validated

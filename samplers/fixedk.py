@@ -1,6 +1,6 @@
 r"""The plane-mixture posterior at a fixed number of components, sampled with emcee.
 
-A cross-check of the RJ sampler's within-model posterior (``tests/test_fixedk_crosscheck.py``):
+A cross-check of the RJ sampler's within-model posterior (``tests/statistical/test_fixedk_crosscheck.py``):
 the allocations are summed out, so the target is
 
 .. math::

@@ -3,7 +3,7 @@ r"""Richardson & Green (1997) reversible-jump sampler for univariate normal mixt
 This is the project's *reference* RJ sampler: the exact algorithm of
 Richardson & Green (1997, JRSS B 59, 731-792; with their 1998 correction), whole
 sweeps compiled with Numba, checked against Richardson & Green's published posteriors
-(``tests/test_rj1d.py``, ``benchmarks/rj1d_speed.py``).
+(``tests/statistical/test_rj1d.py``, ``benchmarks/rj1d_speed.py``).
 
 Model
 -----

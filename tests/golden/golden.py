@@ -11,7 +11,7 @@ scan as the SHA-256 of each array in its ``.npz``.  The check
 compares the parsed JSON for equality, so every float must agree to the last bit.
 
 The files are this machine's (x86-64, the Numba and NumPy of ``.venv``): another CPU or library
-version may round differently, which is why ``tests/test_golden.py`` is marked slow and is not
+version may round differently, which is why ``tests/integration/test_golden.py`` is marked slow and is not
 part of the default run.  Recapture only on purpose, and say why in the commit.
 """
 

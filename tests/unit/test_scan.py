@@ -31,7 +31,7 @@ from bayesdock.scan import (
     voxel_downsample,
 )
 
-REAL = Path(__file__).parent / "data" / "real"
+REAL = Path(__file__).parents[1] / "data" / "real"
 
 
 # --------------------------------------------------------------------------

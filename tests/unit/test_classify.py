@@ -225,7 +225,7 @@ def test_training_script_runs(tmp_path):
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     out = tmp_path / "clf.json"
     # one room, not the default 60 (at k_max 24 each takes ~30 s)
     r = subprocess.run([sys.executable, str(root / "benchmarks" / "train_classifier.py"), "--seeds", "1000-1003",

@@ -41,7 +41,7 @@ import pytest
 from bayesdock.em import select_k
 from bayesdock.scan import DEFAULT_VOXEL, load_scan, preprocess
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "real"
 VLP = DATA / "vlp16_room.pcd"
 PCL = DATA / "pcl_room_scan1.pcd"

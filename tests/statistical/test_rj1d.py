@@ -34,7 +34,7 @@ from bayesdock.errors import InputError
 from bayesdock.traces import ess
 from samplers.families import normal1d as nd
 
-DATA = Path(__file__).parent / "data" / "rg1997"
+DATA = Path(__file__).parents[1] / "data" / "rg1997"
 
 #: R&G (1997) Table 1, galaxy data, posterior of k under the default priors
 TABLE1_GALAXY = {3: .061, 4: .128, 5: .182, 6: .199, 7: .160, 8: .109, 9: .071,

@@ -27,7 +27,7 @@ from samplers import rjmcmc
 from samplers.families import plane3d
 from samplers.rjmcmc import SamplingInterrupted, em_starts, sample_planes
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PRI = PlanePriors(k_max=4)
 TRACES = ("k", "log_lik", "log_post", "hyp", "info", "par", "counts")
 

@@ -150,7 +150,7 @@ def test_priors_file(scan_file, tmp_path, capsys):
 def test_rj1d_command(tmp_path, capsys):
     from pathlib import Path
 
-    data = Path(__file__).parent / "data" / "rg1997" / "galaxy.dat"
+    data = Path(__file__).parents[1] / "data" / "rg1997" / "galaxy.dat"
     out = tmp_path / "g.json"
     rc, err = _run(["rj1d", str(data), "--sweeps", "20000", "--seed", "1", "--out", str(out)], capsys)
     assert rc == 0, err

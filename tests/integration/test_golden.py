@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location("golden", Path(__file__).parent / "golden" / "golden.py")
+_spec = importlib.util.spec_from_file_location("golden", Path(__file__).parents[1] / "golden" / "golden.py")
 golden = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(golden)
 

@@ -392,7 +392,7 @@ def test_subsample_search_deterministic_and_thread_independent():
 def test_subsample_search_as_good_as_full_search(scene):
     """On 4x dense named scenes the subsample search (a quarter to a fifth of the points) finds every face
     and the box's faces apart from the wall, and its criterion is within 0.1 per point of the full search's."""
-    from test_em_accuracy import _face_coverage, _wall_components  # tests/test_em_accuracy.py
+    from test_em_accuracy import _face_coverage, _wall_components  # tests/unit/test_em_accuracy.py
 
     sc = _dense(scene)
     X = sc.points
@@ -412,11 +412,11 @@ def test_subsample_search_as_good_as_full_search(scene):
 @pytest.mark.slow
 def test_subsample_search_dense_random_scenes_rate():
     """The subsample search on 4x dense random scenes (6-12k returns, a 2,500-point search) covers >= 95 % of
-    the walls and docking faces (tests/test_em_accuracy.py's rule).
+    the walls and docking faces (tests/unit/test_em_accuracy.py's rule).
 
     Seen: all 43 faces of seeds 0-11 covered; the full search misses one of them (seed 5).
     """
-    from test_em_accuracy import _face_coverage  # tests/test_em_accuracy.py
+    from test_em_accuracy import _face_coverage  # tests/unit/test_em_accuracy.py
 
     from sim import simulate
     from sim.lidar import LidarConfig
