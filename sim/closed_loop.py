@@ -88,16 +88,19 @@ def _intended_pose_in_old_frame(command):
 
 
 def move_components(components, command):
-    """Carry components (mean, yaw, a, b; a patch's extent, t and weight; the class probabilities) into the
-    frame the robot believes it is in after ``command``."""
+    """Carry components (mean, yaw, a, b; the thickness t of a patch or a free-thickness Gaussian; a
+    patch's family, extent and weight; the class probabilities) into the frame the robot believes it
+    is in after ``command``."""
     pose = _intended_pose_in_old_frame(command)
     dyaw = pose[2] - math.pi / 2
     out = []
     for c in components:
         m = world_to_robot(np.array([c["mean"]], float), pose)[0]
         moved = {"mean": m.tolist(), "yaw": float(np.mod(c["yaw"] - dyaw, math.pi)), "a": c["a"], "b": c["b"]}
-        if c.get("family") == "patch":  # a patch keeps its extents, thickness and weight (the frame moves, not they)
-            moved.update({k: c[k] for k in ("family", "extent", "t", "weight") if k in c})
+        if "t" in c:  # the thickness is the component's own (the frame moves, not it); EM's start uses it
+            moved["t"] = c["t"]
+        if c.get("family") == "patch":  # a patch keeps its extents and weight too
+            moved.update({k: c[k] for k in ("family", "extent", "weight") if k in c})
         if c.get("label_probs"):  # what it was taken for: the prior of what matches it next scan
             moved["label_probs"] = dict(c["label_probs"])
         out.append(moved)

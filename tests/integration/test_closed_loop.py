@@ -31,6 +31,19 @@ def test_moved_components_and_goal_agree_with_the_world():
     assert g == pytest.approx(pose_world_to_robot({"x": 0.2, "y": 1.5, "yaw": 1.0}, pose))
 
 
+def test_moved_components_keep_their_thickness():
+    """A free-thickness Gaussian's t travels with it (the next scan's EM starts from it), as a patch's
+    does; the paper's fixed family has none to carry."""
+    cmd = {"turn": 0.1, "forward": 0.5, "final_turn": 0.0}
+    free = {"mean": [0.5, 3.0, 0.1], "yaw": 0.2, "a": 0.1, "b": 0.05, "t": 4e-4, "weight": 0.3}
+    patch = {**free, "family": "patch", "extent": {"along": [-0.3, 0.3], "up": [-0.2, 0.2]}}
+    fixed = {"mean": [0.5, 3.0, 0.1], "yaw": 0.2, "a": 0.1, "b": 0.05}
+    got_free, got_patch, got_fixed = move_components([free, patch, fixed], cmd)
+    assert got_free["t"] == 4e-4 and "family" not in got_free
+    assert got_patch["t"] == 4e-4 and got_patch["extent"] == patch["extent"] and got_patch["weight"] == 0.3
+    assert "t" not in got_fixed
+
+
 def test_box_wall_docks_within_tolerance():
     r = run_closed_loop("box-wall", seed=0, method="em")
     assert r["docked"], r["summary"]
