@@ -27,6 +27,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
+if str(HERE.parent) not in sys.path:  # tests/helpers.py, also when run as a script
+    sys.path.insert(0, str(HERE.parent))
+from helpers import without_times  # noqa: E402
+
 DATA = ROOT.parent / "shared" / "data" / "rg1997"
 
 SCENES = {"box-wall": ("box-wall", 0), "shifted6001": ("shifted", 6001)}
@@ -49,13 +53,7 @@ RJ1D = {
 
 def _strip(x, tmp: Path):
     """The result without its wall times, with the run's folders written as ``<tmp>``, ``<data>``."""
-    if isinstance(x, dict):
-        return {k: _strip(v, tmp) for k, v in x.items() if "seconds" not in k and k != "timings"}
-    if isinstance(x, list):
-        return [_strip(v, tmp) for v in x]
-    if isinstance(x, str):
-        return x.replace(str(tmp), "<tmp>").replace(str(DATA), "<data>")
-    return x
+    return without_times(x, replace=((str(tmp), "<tmp>"), (str(DATA), "<data>")))
 
 
 def _bayesdock(args: list[str]) -> None:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import without_times
 
 from bayesdock.cli import main
 from bayesdock.errors import InputError
@@ -315,11 +316,7 @@ def _priors(folder):
 
 
 def _strip(d):
-    if isinstance(d, dict):
-        return {k: _strip(v) for k, v in d.items() if "seconds" not in k and k not in ("timings", "scan")}
-    if isinstance(d, list):
-        return [_strip(v) for v in d]
-    return d
+    return without_times(d, drop=("timings", "scan"))
 
 
 def _ck_arrays(path):

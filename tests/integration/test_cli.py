@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import without_times
 
 from bayesdock.cli import main
 
@@ -27,11 +28,7 @@ def scan_file(tmp_path_factory):
 
 
 def _strip_times(d):
-    if isinstance(d, dict):
-        return {k: _strip_times(v) for k, v in d.items() if "seconds" not in k and k not in ("timings", "scan")}
-    if isinstance(d, list):
-        return [_strip_times(v) for v in d]
-    return d
+    return without_times(d, drop=("timings", "scan"))
 
 
 def test_fit_em_writes_contract_result(scan_file, tmp_path, capsys):
