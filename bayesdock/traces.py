@@ -10,9 +10,10 @@ Two kinds of callers, two kinds of answer:
 
 * the samplers' :func:`rhat` and :func:`ess` give a float (``nan`` where undefined) and need
   ArviZ (a dependency of the project);
-* the report's :func:`report_rhat`, :func:`report_ess` and :func:`trace_arrays` are defensive: a
-  missing ArviZ, another API or an undefined value give ``None``, and :func:`plot_trace` raises
-  :class:`ArvizUnavailable`, so the page notes it instead of failing.
+* the report's :func:`report_rhat`, :func:`report_ess` (the same diagnostics) and
+  :func:`trace_arrays` are defensive: a missing ArviZ, another API or an undefined value give
+  ``None``, and :func:`plot_trace` raises :class:`ArvizUnavailable`, so the page notes it instead
+  of failing.
 """
 
 from __future__ import annotations
@@ -198,14 +199,14 @@ def ess(x, method: str = "bulk") -> float:
     return _diagnostic("ess", x, method=method, **kw)
 
 
-def _report_diagnostic(name: str, x, **kw) -> float | None:
-    """A diagnostic for the report: ``None`` where ArviZ is missing, fails, or the value is undefined
-    (fewer than 4 draws, non-finite values)."""
+def _defensive(diagnostic, x, **kw) -> float | None:
+    """``diagnostic(x)`` for the report: ``None`` where the value is undefined (not (chains, draws),
+    fewer than 4 draws, non-finite values) or ArviZ is missing or fails."""
     x = np.asarray(x, dtype=float)
     if x.ndim != 2 or x.shape[1] < 4 or not np.all(np.isfinite(x)):
         return None
     try:
-        val = _diagnostic(name, x, **kw)
+        val = diagnostic(x, **kw)
     except Exception:  # noqa: BLE001 - a diagnostic that cannot be computed is shown as "—"
         return None
     return val if np.isfinite(val) else None
@@ -216,7 +217,7 @@ def report_rhat(x) -> float | None:
     x = np.asarray(x, dtype=float)
     if x.size and np.all(x == x.flat[0]):
         return 1.0
-    return _report_diagnostic("rhat", x)
+    return _defensive(rhat, x)
 
 
 def report_ess(x, method: str = "bulk") -> float | None:
@@ -224,7 +225,7 @@ def report_ess(x, method: str = "bulk") -> float | None:
     x = np.asarray(x, dtype=float)
     if x.size and np.all(x == x.flat[0]):
         return float(x.size)
-    return _report_diagnostic("ess", x, method=method)
+    return _defensive(ess, x, method=method)
 
 
 # --------------------------------------------------------------------------
