@@ -282,7 +282,7 @@ def _cmd_report(a):
 
 
 def _write_report(res, points, out, trace_path=None):
-    from bayesdock.pipeline import component_labels
+    from bayesdock.components import component_labels
     from reports import build_report
 
     trace = None
