@@ -183,7 +183,7 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
         if family == "patch":
             from samplers.families.patch import sweep as kernels
         else:
-            from samplers.families import plane3d as kernels
+            from samplers.families.plane3d import kernel as kernels
 
         if not cache_is_warm(kernels.__file__):
             print("bayesdock: first RJMCMC run with this code on this machine: the sampler is compiled "

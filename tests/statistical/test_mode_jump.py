@@ -20,6 +20,8 @@ from test_plane3d import _scene
 
 from bayesdock.priors import PlanePriors
 from samplers.families import plane3d as P
+from samplers.families.labelling import log_permanent
+from samplers.families.plane3d.model import stats_from_z
 
 
 def _fake_runs(rng, model, ks=(1, 2, 3), n=150, spread=0.05):
@@ -106,7 +108,7 @@ def test_log_permanent_is_the_sum_over_labellings():
         G[rng.random((k, k)) < 0.2] = -np.inf
         terms = [sum(G[j, p[j]] for j in range(k)) for p in itertools.permutations(range(k))]
         ref = special.logsumexp(terms)
-        got = P._log_perm(G.copy(), k, np.empty(1 << k))
+        got = log_permanent(G.copy(), k, np.empty(1 << k))
         if np.isfinite(ref):
             assert got == pytest.approx(ref, abs=1e-9)
         else:
@@ -239,7 +241,7 @@ def test_mode_jump_move_is_pure_and_redraws_the_allocations():
             accepted += 1
             # the allocations follow the new parameters (stats consistent with z)
             st = np.zeros_like(s2.stats)
-            P._stats_from_z(model.xc, model.yc, model.zc, s2.z, s2.k, st)
+            stats_from_z(model.xc, model.yc, model.zc, s2.z, s2.k, st)
             np.testing.assert_allclose(st, s2.stats, atol=1e-9)
         else:
             np.testing.assert_array_equal(s2.par, s.par)

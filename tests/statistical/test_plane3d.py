@@ -15,6 +15,13 @@ from scipy import special, stats
 from bayesdock.plane import logpdf, yaw_difference
 from bayesdock.priors import PlanePriors
 from samplers.families import plane3d as P
+from samplers.families.plane3d.model import stats_from_z
+from samplers.families.plane3d.moves.allocation import alloc_pass
+from samplers.families.plane3d.moves.datadriven import cdd_fill, draw_u_dd, log_q_mix, points_of
+from samplers.families.plane3d.moves.junk import lib_draw
+from samplers.families.plane3d.moves.splitmerge import pair_logq
+from samplers.families.plane3d.prior import birth_prob, death_prob, log_prior
+from samplers.families.plane3d.wrappers import mix_ll
 from samplers.rjmcmc import sample_planes
 
 # ----------------------------------------------------------------------------- helpers
@@ -275,13 +282,13 @@ def test_collapsed_split_ratio_is_minus_merge_ratio(thickness, vertical):
         u = _random_u(rng)
         u[3:5] *= 0.3
         if r % 2:  # a draw near the data-driven target of j's points
-            ll, amax = P._mix_ll(model, state.k, state.par)
+            ll, amax = mix_ll(model, state.k, state.par)
             idx = np.empty(model.n, dtype=np.int64)
-            m = P._points_of(amax, j, idx)
+            m = points_of(amax, j, idx)
             dd = np.empty(2 * P.NU + 1)
-            P._cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], model.pri, model.tune, dd, int(vertical))
+            cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], model.pri, model.tune, dd, int(vertical))
             if dd[0] > 0:
-                P._draw_u_dd(rng, dd[1:1 + P.NU], dd[1 + P.NU:], u)
+                draw_u_dd(rng, dd[1:1 + P.NU], dd[1 + P.NU:], u)
                 n_dd += 1
         lr_s, k1, par1 = P.collapsed_split_log_ratio(model, state, j, u, vertical=vertical)
         if not np.isfinite(lr_s):
@@ -316,14 +323,14 @@ def test_collapsed_ratio_is_the_posterior_ratio_times_the_proposal_terms(vertica
         if not np.isfinite(lr):
             continue
         lp1 = P.log_posterior(model, P.PlaneState(k1, par1, state.z, state.stats, state.hyp))
-        _, amax = P._mix_ll(model, k, state.par)
+        _, amax = mix_ll(model, k, state.par)
         idx = np.empty(model.n, dtype=np.int64)
-        m = P._points_of(amax, j, idx)
+        m = points_of(amax, j, idx)
         dd = np.empty(2 * P.NU + 1)
-        P._cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], pri, tune, dd, v)
-        lq = P._log_q_mix(u, pri, tune, dd[0] > 0, dd[1:1 + P.NU], dd[1 + P.NU:])
-        want = (lp1 - lp0 + math.log(k + 1) + math.log(P._dk(k + 1, model.k_max))
-                + P._pair_logq(k1, par1, j, k1, tune) - math.log(P._bk(k, model.k_max)) + math.log(k)
+        cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], pri, tune, dd, v)
+        lq = log_q_mix(u, pri, tune, dd[0] > 0, dd[1:1 + P.NU], dd[1 + P.NU:])
+        want = (lp1 - lp0 + math.log(k + 1) + math.log(death_prob(k + 1, model.k_max))
+                + pair_logq(k1, par1, j, k1, tune) - math.log(birth_prob(k, model.k_max)) + math.log(k)
                 + P.split_transform(state.par[j], u, model, vertical=vertical)[2] - lq)
         assert lr == pytest.approx(want, rel=1e-9, abs=1e-7)
         n_checked += 1
@@ -385,15 +392,15 @@ def test_allocation_pass_matches_numpy(thickness):
     # check the kernel directly
     nch = max(1, -(-model.n // P.CHUNK))
     st = state.copy()
-    ll = P._alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, st.z, k, st.par,
+    ll = alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, st.z, k, st.par,
                        st.stats, model.pri, np.empty(model.n), np.zeros((nch, model.k_max + 1, 8)), np.zeros(nch),
                        np.zeros((model.k_max + 1, 8)))
     assert ll == pytest.approx(ll_ref, rel=1e-12)
     ref_stats = np.zeros_like(st.stats)
-    P._stats_from_z(model.xc, model.yc, model.zc, st.z, k, ref_stats)
+    stats_from_z(model.xc, model.yc, model.zc, st.z, k, ref_stats)
     assert np.allclose(st.stats, ref_stats)
     assert P.log_posterior(model, state) == pytest.approx(
-        ll_ref + P._log_prior(k, state.par, state.hyp, model.pri, model.logpk), rel=1e-12)
+        ll_ref + log_prior(k, state.par, state.hyp, model.pri, model.logpk), rel=1e-12)
 
 
 # ----------------------------------------------------------------------------- prior recovery
@@ -572,7 +579,7 @@ def _geweke(m, seed, n=8, thickness="free"):
     for _ in range(m):
         model = P.make_model(X, pr, box=GEWEKE_BOX, junk=GEWEKE_JUNK, tune=_tune(), thickness=thickness,
                              library=lib)
-        P._stats_from_z(model.xc, model.yc, model.zc, s.z, s.k, s.stats)
+        stats_from_z(model.xc, model.yc, model.zc, s.z, s.k, s.stats)
         s, _ = P.sweep(rng, model, s)
         X = _simulate(rng, s, n)
         g_sc.append(_g(s, X))
@@ -730,7 +737,7 @@ def test_junk_birth_ratio_is_minus_death_ratio(thickness):
     n_checked, best = 0, -np.inf
     for _ in range(200):
         row = np.empty(P.NPAR)
-        P._lib_draw(rng, model.lib, model.libsd, model.pri, row)
+        lib_draw(rng, model.lib, model.libsd, model.pri, row)
         wstar = rng.beta(1.0, state.k + 1.0)
         lr_b, prop = P.junk_birth_log_ratio(model, state, row, wstar, rng.random(model.n))
         if not np.isfinite(lr_b):

@@ -1,0 +1,1 @@
+"""The moves of the plane family's sampler, one module per kind."""
