@@ -23,6 +23,7 @@ from samplers.families.labelling import match
 from samplers.families.patch.layout import MOVES as PATCH_MOVES
 from samplers.families.patch.layout import Stat
 from samplers.families.plane3d import JM_K, MOVES, MX, MZ, N_ALLOC, TH, A, B, T, W
+from samplers.families.plane3d.layout import Info
 
 __all__ = ["PlanePosterior", "PosteriorModel", "relabel", "component_distance"]
 
@@ -435,16 +436,18 @@ class PlanePosterior:
                 "n_large": np.sum(np.nan_to_num(a, nan=0.0) > LARGE_A, axis=2),
                 "total_object_weight": np.nansum(self.component_draws("weight"), axis=2),
             }
-            sm = self.info[:, di, 1]
-            bd = self.info[:, di, 4]
-            ms = self.info[:, di, 7]
-            jk = self.info[:, di, 10] if self.info.shape[2] > 10 else np.zeros_like(sm)
+            sm = self.info[:, di, Info.SM_ACCEPT]
+            bd = self.info[:, di, Info.BD_ACCEPT]
+            ms = self.info[:, di, Info.MS_ACCEPT]
+            # records of older runs may be shorter (saved before the later moves existed)
+            jk = self.info[:, di, Info.JUNK_ACCEPT] if self.info.shape[2] > Info.JUNK_ACCEPT else np.zeros_like(sm)
             # the opt-in moves, the collapsed split/merge (i) and the mode jump (k), record
             # move -1 when they are off (the default): the mean acceptance leaves them out then
             rates, opt = [sm, bd, ms, jk], []
-            for move_col in (12, 15):
-                ran = self.info.shape[2] > move_col + 1 and bool(np.any(self.info[:, di, move_col] >= 0))
-                opt.append(self.info[:, di, move_col + 1] if ran else np.zeros_like(sm))
+            optional = ((Info.COLLAPSED_MOVE, Info.COLLAPSED_ACCEPT), (Info.JUMP_MOVE, Info.JUMP_ACCEPT))
+            for move_col, accept_col in optional:
+                ran = self.info.shape[2] > accept_col and bool(np.any(self.info[:, di, move_col] >= 0))
+                opt.append(self.info[:, di, accept_col] if ran else np.zeros_like(sm))
                 rates += [opt[-1]] if ran else []
             cs, mj = opt
             stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],

@@ -15,6 +15,7 @@ from scipy import special, stats
 from bayesdock.plane import logpdf, yaw_difference
 from bayesdock.priors import PlanePriors
 from samplers.families import plane3d as P
+from samplers.families.plane3d.kernel import new_scratch
 from samplers.families.plane3d.model import stats_from_z
 from samplers.families.plane3d.moves.allocation import alloc_pass
 from samplers.families.plane3d.moves.datadriven import cdd_fill, draw_u_dd, log_q_mix, points_of
@@ -286,7 +287,7 @@ def test_collapsed_split_ratio_is_minus_merge_ratio(thickness, vertical):
             idx = np.empty(model.n, dtype=np.int64)
             m = points_of(amax, j, idx)
             dd = np.empty(2 * P.NU + 1)
-            cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], model.pri, model.tune, dd, int(vertical))
+            cdd_fill(model.kernel_inputs()[0], idx[:m], state.par[j], model.pri, model.tune, dd, int(vertical))
             if dd[0] > 0:
                 draw_u_dd(rng, dd[1:1 + P.NU], dd[1 + P.NU:], u)
                 n_dd += 1
@@ -327,7 +328,7 @@ def test_collapsed_ratio_is_the_posterior_ratio_times_the_proposal_terms(vertica
         idx = np.empty(model.n, dtype=np.int64)
         m = points_of(amax, j, idx)
         dd = np.empty(2 * P.NU + 1)
-        cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[j], pri, tune, dd, v)
+        cdd_fill(model.kernel_inputs()[0], idx[:m], state.par[j], pri, tune, dd, v)
         lq = log_q_mix(u, pri, tune, dd[0] > 0, dd[1:1 + P.NU], dd[1 + P.NU:])
         want = (lp1 - lp0 + math.log(k + 1) + math.log(death_prob(k + 1, model.k_max))
                 + pair_logq(k1, par1, j, k1, tune) - math.log(birth_prob(k, model.k_max)) + math.log(k)
@@ -390,11 +391,8 @@ def test_allocation_pass_matches_numpy(thickness):
     ll_ref = float(np.sum(special.logsumexp(lf, axis=1)))
     # one sweep with every transdimensional and parameter move rejected is hard to force;
     # check the kernel directly
-    nch = max(1, -(-model.n // P.CHUNK))
     st = state.copy()
-    ll = alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, st.z, k, st.par,
-                       st.stats, model.pri, np.empty(model.n), np.zeros((nch, model.k_max + 1, 8)), np.zeros(nch),
-                       np.zeros((model.k_max + 1, 8)))
+    ll = alloc_pass(rng, model.kernel_inputs()[0], st.chain(), new_scratch(model.n, model.k_max))
     assert ll == pytest.approx(ll_ref, rel=1e-12)
     ref_stats = np.zeros_like(st.stats)
     stats_from_z(model.xc, model.yc, model.zc, st.z, k, ref_stats)

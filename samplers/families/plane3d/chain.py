@@ -6,33 +6,49 @@ import math
 
 import numpy as np
 
-from samplers.families.plane3d.kernel import run_kernel, sweep_kernel
-from samplers.families.plane3d.layout import CHUNK, NINFO, NMOVES, NPAR, NSTAT, NU, TH, A, B, T, W
+from samplers.families.plane3d.kernel import new_scratch, run_kernel, sweep_kernel
+from samplers.families.plane3d.layout import (
+    NINFO,
+    NMOVES,
+    NPAR,
+    TH,
+    A,
+    B,
+    Info,
+    Record,
+    Span,
+    T,
+    W,
+)
 from samplers.families.plane3d.model import PlaneModel, PlaneState
 from samplers.families.plane3d.prior import log_prior
-from samplers.families.plane3d.wrappers import move_info, scratch_for
+from samplers.families.plane3d.wrappers import move_info
 
 
 def sweep(rng, model: PlaneModel, state: PlaneState):
     """One full sweep. Returns ``(new state, info)`` with the log likelihood and move records."""
     s = state.copy()
-    kk = np.array([s.k], dtype=np.int64)
-    n = model.n
-    nch = max(1, -(-n // CHUNK))
+    st = s.chain()
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
-    info = np.empty(NINFO)
-    km = model.k_max
-    ll = sweep_kernel(rng, *model.kernel_args(), kk, s.par, s.z, s.stats, s.hyp, *scratch_for(model, s), np.empty(n),
-                np.zeros((nch, km + 1, NSTAT)), np.zeros(nch), np.zeros((km + 1, 8)), counts, info,
-                np.empty_like(s.par), np.empty_like(s.stats), np.empty_like(s.z), np.empty(NU),
-                np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
-                np.empty(1))
-    s.k = int(kk[0])
-    return s, {"log_lik": float(ll), "split_merge": move_info(*info[0:3]), "birth_death": move_info(*info[3:6]),
-               "merge_split": move_info(*info[6:9]), "junk": move_info(*info[9:12]),
-               "collapsed": {**move_info(info[12], info[13] > 0, info[14]), "accepted_fraction": float(info[13])},
-               "mode_jump": {**move_info(info[15], info[16] > 0, info[17]), "accepted_fraction": float(info[16])},
-               "counts": counts}
+    sc = new_scratch(model.n, model.k_max)
+    ll = sweep_kernel(rng, *model.kernel_inputs(), st, sc, counts)
+    s.k = int(st.kk[0])
+    info = sc.info
+    return s, {"log_lik": float(ll), "split_merge": _record_of(info, Info.SM_MOVE),
+               "birth_death": _record_of(info, Info.BD_MOVE), "merge_split": _record_of(info, Info.MS_MOVE),
+               "junk": _record_of(info, Info.JUNK_MOVE),
+               "collapsed": _fraction_record_of(info, Info.COLLAPSED_MOVE),
+               "mode_jump": _fraction_record_of(info, Info.JUMP_MOVE), "counts": counts}
+
+
+def _record_of(info, col) -> dict:
+    """A move's (move, accepted, log ratio) from the columns ``col, col + 1, col + 2`` of a record."""
+    return move_info(info[col], info[col + 1], info[col + 2])
+
+
+def _fraction_record_of(info, col) -> dict:
+    """The same for a move tried several times a sweep: its second column is the fraction accepted."""
+    return {**move_info(info[col], info[col + 1] > 0, info[col + 2]), "accepted_fraction": float(info[col + 1])}
 
 
 def log_posterior(model: PlaneModel, state: PlaneState) -> float:
@@ -82,7 +98,7 @@ def run_chain(rng, model: PlaneModel, state: PlaneState, sweeps: int, *, burn: i
         proposed/accepted per move, ``state`` the final PlaneState.
     """
     s = state.copy()
-    kk = np.array([s.k], dtype=np.int64)
+    st = s.chain()
     km = model.k_max
     nd = max(0, -(-(sweeps - burn) // thin)) if sweeps > burn else 0
     out = {
@@ -90,14 +106,15 @@ def run_chain(rng, model: PlaneModel, state: PlaneState, sweeps: int, *, burn: i
         "hyp": np.zeros((sweeps, s.hyp.shape[0])), "info": np.zeros((sweeps, NINFO)),
         "par": np.full((nd, km + 1, NPAR + 1), np.nan), "counts": np.zeros((NMOVES, 2), dtype=np.int64),
     }
+    rec = Record(out["k"], out["log_lik"], out["log_post"], out["hyp"], out["info"], out["par"], out["counts"])
+    data, prior, prop = model.kernel_inputs()
     it = 0
     while it < sweeps:
         nb = min(block, sweeps - it)
-        run_kernel(rng, *model.kernel_args(), kk, s.par, s.z, s.stats, s.hyp, it, nb, burn, thin, out["k"],
-             out["log_lik"], out["log_post"], out["hyp"], out["par"], out["info"], out["counts"])
+        run_kernel(rng, data, prior, prop, st, new_scratch(model.n, km), Span(it, nb, burn, thin), rec)
         it += nb
         if report is not None:
             report(nb)
-    s.k = int(kk[0])
+    s.k = int(st.kk[0])
     out["state"] = s
     return out

@@ -10,12 +10,12 @@ import numpy as np
 
 from bayesdock._jit import njit_exact as njit
 from bayesdock.em import exp_neg_block
-from samplers.families.plane3d.layout import MX, MY, MZ, SUB, TH, A, B, T, W
+from samplers.families.plane3d.layout import MX, MY, MZ, SUB, TH, A, B, Consts, T, W
 from samplers.families.plane3d.prior import log_norm
 
 
 @njit
-def pointwise_kernel(xs, ys, zs, lj, par, out):
+def pointwise_kernel(data, par, out):
     """``out[s, i]`` = log of the mixture density of point i under draw ``par[s]`` (rows beyond the
     draw's k are NaN)."""
     noarg = np.empty(0, dtype=np.int64)
@@ -23,7 +23,7 @@ def pointwise_kernel(xs, ys, zs, lj, par, out):
         k = 0
         while k + 1 < par.shape[1] and not math.isnan(par[s, k + 1, MX]):
             k += 1
-        _mix_points(xs, ys, zs, lj, k, par[s], noarg, out[s])
+        _mix_points(data, k, par[s], noarg, out[s])
 
 
 @njit
@@ -75,14 +75,16 @@ def comp_consts(k, par):
         it[j] = 1.0 / par[j, T]
         ib[j] = 1.0 / par[j, B]
         logc[j] = math.log(par[j, W]) + log_norm(par[j, A], par[j, T], par[j, B])
-    return mu, cs, sn, ia, it, ib, logc
+    return Consts(mu, cs, sn, ia, it, ib, logc)
 
 
 @njit
-def block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, amax):
+def block_logdens(data, s0, m, cc, flat, mx, amax):
     """``flat[j m + i] = log w_j f_j(x_{s0+i})`` minus the row maximum ``mx[i]``, for the ``m``
     points from ``s0`` (junk j = 0); the most probable component into ``amax[s0 + i]`` when
-    ``amax`` is not empty."""
+    ``amax`` is not empty.  ``cc`` are the components' constants (:func:`comp_consts`)."""
+    xs, ys, zs, lj = data.xs, data.ys, data.zs, data.lj
+    mu, cs, sn, ia, it, ib, logc = cc
     k1 = logc.shape[0]
     track = amax.shape[0] > 0
     for i in range(m):
@@ -119,24 +121,24 @@ def block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx,
 
 
 @njit
-def _mix_points(xs, ys, zs, lj, k, par, amax, out):
+def _mix_points(data, k, par, amax, out):
     """Mixture log likelihood ``sum_i log sum_c w_c f_c(x_i)`` (junk c = 0, allocations summed out).
 
     Each point's most probable component (0..k) goes to ``amax`` and its log density to ``out``
     (both (N,), or empty to skip).  Blocks of ``SUB`` points with the allocation pass's density
     block and vectorisable exponential.
     """
-    n = xs.shape[0]
+    n = data.xs.shape[0]
     k1 = k + 1
     keep = out.shape[0] > 0
-    mu, cs, sn, ia, it, ib, logc = comp_consts(k, par)
+    cc = comp_consts(k, par)
     flat = np.empty(k1 * SUB)
     ibuf = np.empty(k1 * SUB, dtype=np.int64)
     mx = np.empty(SUB)
     tot = 0.0
     for s0 in range(0, n, SUB):
         m = min(SUB, n - s0)
-        block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, amax)
+        block_logdens(data, s0, m, cc, flat, mx, amax)
         exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             sm = 0.0
@@ -150,6 +152,6 @@ def _mix_points(xs, ys, zs, lj, k, par, amax, out):
 
 
 @njit
-def mix_pass(xs, ys, zs, lj, k, par, amax):
+def mix_pass(data, k, par, amax):
     """:func:`_mix_points` without the per-point densities."""
-    return _mix_points(xs, ys, zs, lj, k, par, amax, np.empty(0))
+    return _mix_points(data, k, par, amax, np.empty(0))

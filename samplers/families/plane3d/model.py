@@ -39,6 +39,10 @@ from samplers.families.plane3d.layout import (
     THICKNESS,
     A,
     B,
+    Chain,
+    Data,
+    Prior,
+    Proposal,
     T,
     W,
 )
@@ -66,7 +70,7 @@ def pointwise_log_lik(model: "PlaneModel", draws) -> np.ndarray:
     par = np.ascontiguousarray(np.asarray(draws, dtype=np.float64)[:, :, :NPAR])
     out = np.empty((par.shape[0], model.n))
     if model.n:
-        pointwise_kernel(model.xs, model.ys, model.zs, model.lj, par, out)
+        pointwise_kernel(model.kernel_inputs()[0], par, out)
     return out
 
 
@@ -144,10 +148,11 @@ class PlaneModel:
         """The points, ndarray of shape (N, 3)."""
         return np.column_stack([self.xs, self.ys, self.zs])
 
-    def kernel_args(self):
-        """The model arrays in the order the kernels take them."""
-        return (self.xs, self.ys, self.zs, self.xc, self.yc, self.zc, self.lj, self.c0, self.box, self.pri,
-                self.logpk, self.k_max, self.tune, self.lib, self.libsd, self.jlib, self.jmodes)
+    def kernel_inputs(self) -> tuple[Data, Prior, Proposal]:
+        """The model's arrays as the kernels take them: ``(data, prior, proposal)``."""
+        return (Data(self.xs, self.ys, self.zs, self.xc, self.yc, self.zc, self.lj, self.c0),
+                Prior(self.pri, self.logpk, self.k_max, self.box),
+                Proposal(self.tune, self.lib, self.libsd, self.jlib, self.jmodes))
 
 
 def default_box(points, margin_rel: float = 0.1, margin_abs: float = 0.1) -> np.ndarray:
@@ -269,6 +274,11 @@ class PlaneState:
         """Object component rows, ndarray of shape (k, NPAR)."""
         return self.par[1:self.k + 1].copy()
 
+    def chain(self) -> Chain:
+        """The state as the kernels take it (its arrays, not copies; k in a new one-element array:
+        read it back with ``state.k = int(chain.kk[0])`` after a kernel changed it)."""
+        return Chain(np.array([self.k], dtype=np.int64), self.par, self.z, self.stats, self.hyp)
+
 
 @njit
 def stats_from_z(xc, yc, zc, z, k, stats):
@@ -280,7 +290,7 @@ def stats_from_z(xc, yc, zc, z, k, stats):
         add_stats(stats[j], px, py, pz, 1.0)
 
 
-def make_state(model: PlaneModel, mu, theta, a, b, w_all, z=None, hyp=None, t=None) -> PlaneState:
+def make_state(model: PlaneModel, mu, theta, a, b, w_all, *, z=None, hyp=None, t=None) -> PlaneState:
     """Assemble a state from component arrays.
 
     Parameters

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from samplers.families.plane3d.density import mix_pass
+from samplers.families.plane3d.kernel import new_scratch
 from samplers.families.plane3d.layout import (
-    CHUNK,
     DEFAULT_TUNE,
     M_ALLOC,
     M_BETA_A,
@@ -18,7 +18,6 @@ from samplers.families.plane3d.layout import (
     NMOVES,
     NPAR,
     NPRI,
-    NSTAT,
     NU,
     P_GAMMA,
     W,
@@ -26,14 +25,41 @@ from samplers.families.plane3d.layout import (
 from samplers.families.plane3d.model import PlaneModel, PlaneState, stats_from_z
 from samplers.families.plane3d.moves.allocation import alloc_pass
 from samplers.families.plane3d.moves.birthdeath import birth_death
-from samplers.families.plane3d.moves.collapsed import cmerge_core, collapsed_split_merge, crepart_core, csplit_core
+from samplers.families.plane3d.moves.collapsed import (
+    cmerge_core,
+    collapsed_split_merge,
+    crepart_core,
+    csplit_core,
+)
 from samplers.families.plane3d.moves.datadriven import cdd_fill, points_of
-from samplers.families.plane3d.moves.fixed import gibbs_weights, update_components, update_hyper
-from samplers.families.plane3d.moves.jump import draw_from_mode, jump_logq, modejump, modejump_core
-from samplers.families.plane3d.moves.junk import jbirth_core, jdeath_core, junk_birth_death
+from samplers.families.plane3d.moves.fixed import (
+    gibbs_weights,
+    update_components,
+    update_hyper,
+)
+from samplers.families.plane3d.moves.jump import (
+    draw_from_mode,
+    jump_logq,
+    modejump,
+    modejump_core,
+)
+from samplers.families.plane3d.moves.junk import (
+    jbirth_core,
+    jdeath_core,
+    junk_birth_death,
+)
 from samplers.families.plane3d.moves.mergesplit import merge_split
-from samplers.families.plane3d.moves.splitmap import merge_map_any, split_logjac_any, split_map_any
-from samplers.families.plane3d.moves.splitmerge import merge_core, remove_row, split_core, split_merge
+from samplers.families.plane3d.moves.splitmap import (
+    merge_map_any,
+    split_logjac_any,
+    split_map_any,
+)
+from samplers.families.plane3d.moves.splitmerge import (
+    merge_core,
+    remove_row,
+    split_core,
+    split_merge,
+)
 from samplers.families.plane3d.prior import tie_thickness
 
 
@@ -120,26 +146,23 @@ def split_log_ratio(model: PlaneModel, state: PlaneState, j: int, u, ualloc):
         The proposed (k+1)-state (child 1 at row j, child 2 at row k+1).
     """
     s = state.copy()
-    newpar = np.empty_like(s.par)
-    newstats = np.empty_like(s.stats)
-    idx = np.empty(model.n, dtype=np.int64)
-    side = np.empty(model.n, dtype=np.int64)
-    ualloc = np.ascontiguousarray(np.broadcast_to(np.asarray(ualloc, dtype=float), (model.n,)))
-    lr, m = split_core(model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, s.z, s.k, s.par, s.stats,
-                        s.hyp, model.pri, model.logpk, model.k_max, model.tune, model.box, int(j),
-                        np.asarray(u, dtype=float), ualloc, newpar, newstats, idx, side, np.full(2 * NU + 1, -1.0))
+    data, prior, prop = model.kernel_inputs()
+    sc = new_scratch(model.n, model.k_max)
+    sc.ualloc[:] = np.broadcast_to(np.asarray(ualloc, dtype=float), (model.n,))
+    sc.u[:] = np.asarray(u, dtype=float)
+    lr, m = split_core(data, prior, prop.tune, s.chain(), int(j), np.full(2 * NU + 1, -1.0), sc)
     z = s.z.copy()
-    z[idx[:m][side[:m] == 1]] = s.k + 1
-    return float(lr), PlaneState(s.k + 1, newpar, z, newstats, s.hyp.copy())
+    z[sc.idx[:m][sc.side[:m] == 1]] = s.k + 1
+    return float(lr), PlaneState(s.k + 1, sc.newpar, z, sc.newstats, s.hyp.copy())
 
 
 def merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int):
     """Log acceptance ratio of merging the pair {i, l}, and the proposed (k-1)-state."""
     s = state.copy()
+    data, prior, prop = model.kernel_inputs()
     newpar = np.empty_like(s.par)
     pu = np.empty(NU)
-    lr, order = merge_core(model.xs, model.ys, model.zs, s.z, s.k, s.par, s.stats, s.hyp, model.pri,
-                            model.logpk, model.k_max, model.tune, int(i), int(l), newpar, pu)
+    lr, order = merge_core(data, prior, prop.tune, s.chain(), int(i), int(l), newpar, pu)
     lo, hi = min(i, l), max(i, l)
     z = s.z.copy()
     stats = s.stats.copy()
@@ -153,7 +176,7 @@ def merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int):
 def mix_ll(model: PlaneModel, k: int, par):
     """The log likelihood with the allocations summed out, and each point's most probable component."""
     amax = np.empty(model.n, dtype=np.int64)
-    return float(mix_pass(model.xs, model.ys, model.zs, model.lj, int(k), par, amax)), amax
+    return float(mix_pass(model.kernel_inputs()[0], int(k), par, amax)), amax
 
 
 def collapsed_split_log_ratio(model: PlaneModel, state: PlaneState, j: int, u, vertical: bool = False):
@@ -169,27 +192,27 @@ def collapsed_split_log_ratio(model: PlaneModel, state: PlaneState, j: int, u, v
         allocations are not part of the move (they are redrawn after it).
     """
     v = int(bool(vertical))
+    data, prior, prop = model.kernel_inputs()
     ll0, amax = mix_ll(model, state.k, state.par)
     idx = np.empty(model.n, dtype=np.int64)
     m = points_of(amax, int(j), idx)
     dd = np.empty(2 * NU + 1)
-    cdd_fill(model.xs, model.ys, model.zs, idx, m, state.par[int(j)], model.pri, model.tune, dd, v)
+    cdd_fill(data, idx[:m], state.par[int(j)], model.pri, model.tune, dd, v)
     newpar = np.empty_like(state.par)
-    lr, _ = csplit_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
-                         model.logpk, model.k_max, model.tune, model.box, int(j), np.asarray(u, dtype=float), ll0,
-                         dd, newpar, np.empty(model.n, dtype=np.int64), v)
+    lr, _ = csplit_core(data, prior, prop.tune, (state.k, state.par, state.hyp),
+                        (int(j), np.asarray(u, dtype=float), dd, v), ll0, (newpar, np.empty(model.n, dtype=np.int64)))
     return float(lr), state.k + 1, newpar
 
 
 def collapsed_merge_log_ratio(model: PlaneModel, state: PlaneState, i: int, l: int, vertical: bool = False):
     """Log ratio of the collapsed merge (i) of the pair {i, l}, the proposed k and parameters, and the
     split variables ``u`` of the reverse split."""
+    data, prior, prop = model.kernel_inputs()
     ll0, _ = mix_ll(model, state.k, state.par)
     mpar = np.empty_like(state.par)
     pu = np.empty(NU)
-    lr, _ = cmerge_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
-                         model.logpk, model.k_max, model.tune, int(i), int(l), ll0, mpar, pu,
-                         np.empty(model.n, dtype=np.int64), np.empty(model.n, dtype=np.int64), int(bool(vertical)))
+    lr, _ = cmerge_core(data, prior, prop.tune, (state.k, state.par, state.hyp), (int(i), int(l), int(bool(vertical))),
+                        ll0, (mpar, pu, np.empty(model.n, dtype=np.int64)), np.empty(model.n, dtype=np.int64))
     return float(lr), state.k - 1, mpar, pu
 
 
@@ -201,42 +224,35 @@ def collapsed_repartition_log_ratio(model: PlaneModel, state: PlaneState, i: int
     Returns ``(log ratio, par, pu)``: the proposed parameters (same k; children at rows
     min(i, l) and k) and the u that splits the merged parent back into the pair.
     """
-    n = model.n
+    data, prior, prop = model.kernel_inputs()
     ll0, _ = mix_ll(model, state.k, state.par)
-    mpar = np.empty_like(state.par)
-    newpar = np.empty_like(state.par)
-    pu = np.empty(NU)
-    lr, _ = crepart_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
-                          model.logpk, model.k_max, model.tune, model.box, int(i), int(l),
-                          np.array(u, dtype=float), ll0, mpar, pu, newpar, np.empty(n, dtype=np.int64),
-                          np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), None, int(bool(vmerge)),
-                          int(bool(vsplit)))
-    return float(lr), newpar, pu
+    sc = new_scratch(model.n, model.k_max)
+    sc.u[:] = np.asarray(u, dtype=float)
+    lr, _ = crepart_core(data, prior, prop.tune, (state.k, state.par, state.hyp),
+                         (int(i), int(l), int(bool(vmerge)), int(bool(vsplit))), ll0, sc, None)
+    return float(lr), sc.newpar, sc.pu
 
 
 def _collapsed_setup(model: PlaneModel, state: PlaneState):
-    """A copy of ``state`` and the scratch of a move on the collapsed target: ``(s, kk, counts, llc, amax)``
-    with the copy's mixture log likelihood in ``llc[0]`` and its most probable components in ``amax``."""
+    """A copy of ``state`` and what a move on the collapsed target needs: ``(s, st, sc, counts)``, the
+    kernels' view of the copy, its scratch with the mixture log likelihood in ``sc.llc[0]`` and the
+    most probable components in ``sc.amax``, and zero counts."""
     s = state.copy()
-    kk = np.array([s.k], dtype=np.int64)
+    st = s.chain()
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
-    llc = np.empty(1)
-    amax = np.empty(model.n, dtype=np.int64)
-    llc[0] = mix_pass(model.xs, model.ys, model.zs, model.lj, s.k, s.par, amax)
-    return s, kk, counts, llc, amax
+    sc = new_scratch(model.n, model.k_max)
+    sc.llc[0] = mix_pass(model.kernel_inputs()[0], s.k, s.par, sc.amax)
+    return s, st, sc, counts
 
 
 def collapsed_move(rng, model: PlaneModel, state: PlaneState):
     """One collapsed split-or-merge (i), then (if accepted) the allocations redrawn given the new
     parameters (the Gibbs step that makes the pair a valid kernel on the joint). Returns
     ``(new state, info)``; the input is not changed."""
-    s, kk, counts, llc, amax = _collapsed_setup(model, state)
-    n = model.n
-    mid, acc, lr = collapsed_split_merge(rng, model.xs, model.ys, model.zs, model.lj, kk, s.par, s.hyp, model.pri,
-                                          model.logpk, model.k_max, model.tune, model.box, llc, amax,
-                                          np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(NU),
-                                          np.empty_like(s.par), counts)
-    s.k = int(kk[0])
+    s, st, sc, counts = _collapsed_setup(model, state)
+    data, prior, prop = model.kernel_inputs()
+    mid, acc, lr = collapsed_split_merge(rng, data, prior, prop.tune, st, sc, counts)
+    s.k = int(st.kk[0])
     if acc:
         s, _ = allocation_move(rng, model, s)
     return s, move_info(mid, acc, lr)
@@ -257,49 +273,38 @@ def jump_draw(rng, model: PlaneModel, mode: int):
 def mode_jump_log_ratio(model: PlaneModel, state: PlaneState, k2: int, par2) -> float:
     """Log ratio of the mode jump (k) from ``state`` to the parameters ``(k2, par2)`` (allocations summed out)."""
     ll0, _ = mix_ll(model, state.k, state.par)
-    lr, _ = modejump_core(model.xs, model.ys, model.zs, model.lj, state.k, state.par, state.hyp, model.pri,
-                           model.logpk, model.box, model.jlib, model.jmodes, ll0, int(k2),
-                           np.ascontiguousarray(par2, dtype=float), np.empty(model.n, dtype=np.int64))
+    lr, _ = modejump_core(*model.kernel_inputs(), (state.k, state.par, state.hyp), ll0, int(k2),
+                          np.ascontiguousarray(par2, dtype=float), np.empty(model.n, dtype=np.int64))
     return float(lr)
 
 
 def mode_jump_move(rng, model: PlaneModel, state: PlaneState):
     """One mode jump (k), then (if accepted) the allocations redrawn. Returns ``(new state, info)``."""
-    s, kk, counts, llc, amax = _collapsed_setup(model, state)
-    n = model.n
-    acc, lr = modejump(rng, model.xs, model.ys, model.zs, model.lj, kk, s.par, s.hyp, model.pri, model.logpk,
-                        model.k_max, model.box, model.jlib, model.jmodes, llc, amax,
-                        np.empty(n, dtype=np.int64), np.empty_like(s.par), counts)
-    s.k = int(kk[0])
+    s, st, sc, counts = _collapsed_setup(model, state)
+    acc, lr = modejump(rng, *model.kernel_inputs(), st, sc, counts)
+    s.k = int(st.kk[0])
     if acc:
         s, _ = allocation_move(rng, model, s)
     return s, move_info(M_JUMP, acc, lr)
 
 
-def scratch_for(model, state):
-    """Scratch buffers for the split/merge kernels, sized for the model and state."""
-    n = model.n
-    return (np.empty_like(state.par), np.empty_like(state.stats), np.empty(n, dtype=np.int64),
-            np.empty(n, dtype=np.int64), np.empty(n), np.empty(NU))
-
-
-def _jump_move(state: PlaneState, call):
-    """Run one compiled jump kernel on a copy of ``state``: ``call(s, kk, counts, info)``
-    writes the new k into ``kk`` and (move id, accepted, log ratio) into ``info``."""
+def _jump_move(model: PlaneModel, state: PlaneState, call):
+    """Run one compiled jump kernel on a copy of ``state``: ``call(st, sc, counts, info)`` changes the
+    copy's arrays ``st`` (k in ``st.kk``) and writes (move id, accepted, log ratio) into ``info``."""
     s = state.copy()
-    kk = np.array([s.k], dtype=np.int64)
+    st = s.chain()
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
     info = np.empty(3)
-    call(s, kk, counts, info)
-    s.k = int(kk[0])
+    call(st, new_scratch(model.n, model.k_max), counts, info)
+    s.k = int(st.kk[0])
     return s, move_info(info[0], info[1], info[2])
 
 
 def split_move(rng, model: PlaneModel, state: PlaneState):
     """Split-or-merge move (e). Returns ``(new state, info)``; the input is not changed."""
-    return _jump_move(state, lambda s, kk, counts, info: split_merge(
-        rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, s.z, kk, s.par, s.stats, s.hyp,
-        model.pri, model.logpk, model.k_max, model.tune, model.box, *scratch_for(model, s), counts, info))
+    data, prior, prop = model.kernel_inputs()
+    return _jump_move(model, state, lambda st, sc, counts, info: split_merge(
+        rng, data, prior, prop.tune, st, sc, counts, info))
 
 
 #: split and merge are one move (split with probability b_k, else merge)
@@ -308,9 +313,9 @@ merge_move = split_move
 
 def birth_move(rng, model: PlaneModel, state: PlaneState):
     """Birth-or-death move (f). Returns ``(new state, info)``; the input is not changed."""
-    return _jump_move(state, lambda s, kk, counts, info: birth_death(
-        rng, s.z, kk, s.par, s.stats, s.hyp, model.pri, model.logpk, model.k_max, model.box, float(model.n),
-        counts, info))
+    _, prior, _ = model.kernel_inputs()
+    return _jump_move(model, state, lambda st, sc, counts, info: birth_death(
+        rng, prior, st, float(model.n), counts, info))
 
 
 #: birth and death are one move (birth with probability b_k, else death)
@@ -329,7 +334,8 @@ def components_move(rng, model: PlaneModel, state: PlaneState):
     ``info["counts"]`` holds the proposed/accepted counts (the means' acceptance)."""
     s = state.copy()
     counts = np.zeros((NMOVES, 2), dtype=np.int64)
-    update_components(rng, s.k, s.par, s.stats, s.hyp, model.pri, model.box, model.c0, counts)
+    data, prior, _ = model.kernel_inputs()
+    update_components(rng, data, prior, s.chain(), counts)
     # the yaw and size updates are Gibbs (always accepted); the means' MH
     # acceptances are in counts[M_MEAN]
     info = move_info(M_MEAN, True, np.nan)
@@ -350,12 +356,7 @@ def hyper_move(rng, model: PlaneModel, state: PlaneState):
 def allocation_move(rng, model: PlaneModel, state: PlaneState):
     """(c) Gibbs update of all allocations. Returns ``(new state, info)`` with the log likelihood."""
     s = state.copy()
-    n = model.n
-    nch = max(1, -(-n // CHUNK))
-    km = model.k_max
-    ll = alloc_pass(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, s.z, s.k, s.par,
-                     s.stats, model.pri, np.empty(n), np.zeros((nch, km + 1, NSTAT)), np.zeros(nch),
-                     np.zeros((km + 1, 8)))
+    ll = alloc_pass(rng, model.kernel_inputs()[0], s.chain(), new_scratch(model.n, model.k_max))
     info = move_info(M_ALLOC, True, 0.0)
     info["log_lik"] = float(ll)
     return s, info
@@ -368,19 +369,17 @@ def junk_birth_log_ratio(model: PlaneModel, state: PlaneState, row, wstar: float
     """
     s = state.copy()
     n = model.n
-    idx = np.empty(n, dtype=np.int64)
-    side = np.empty(n, dtype=np.int64)
-    ua = np.ascontiguousarray(np.broadcast_to(np.asarray(ualloc, dtype=float), (n,)))
+    sc = new_scratch(n, model.k_max)
+    sc.ualloc[:] = np.broadcast_to(np.asarray(ualloc, dtype=float), (n,))
     row = np.asarray(row, dtype=float).copy()
     tie_thickness(row, model.pri)
-    lr, m = jbirth_core(model.xs, model.ys, model.zs, model.lj, s.z, s.k, s.par, s.hyp, model.pri, model.logpk,
-                         model.k_max, model.box, model.lib, model.libsd, row, float(wstar), ua, idx, side)
+    lr, m = jbirth_core(*model.kernel_inputs(), s.chain(), row, float(wstar), sc)
     par = s.par.copy()
     par[:s.k + 1, W] *= 1.0 - wstar
     par[s.k + 1] = row
     par[s.k + 1, W] = wstar
     z = s.z.copy()
-    z[idx[:m][side[:m] == 1]] = s.k + 1
+    z[sc.idx[:m][sc.side[:m] == 1]] = s.k + 1
     stats = np.zeros_like(s.stats)
     stats_from_z(model.xc, model.yc, model.zc, z, s.k + 1, stats)
     return float(lr), PlaneState(s.k + 1, par, z, stats, s.hyp.copy())
@@ -388,27 +387,18 @@ def junk_birth_log_ratio(model: PlaneModel, state: PlaneState, row, wstar: float
 
 def junk_death_log_ratio(model: PlaneModel, state: PlaneState, r: int) -> float:
     """Log ratio of giving component ``r``'s points back to the junk."""
-    return float(jdeath_core(model.xs, model.ys, model.zs, model.lj, state.z, state.k, state.par, state.hyp,
-                              model.pri, model.logpk, model.k_max, model.lib, model.libsd, int(r)))
+    return float(jdeath_core(*model.kernel_inputs(), state.chain(), int(r)))
 
 
 def junk_move(rng, model: PlaneModel, state: PlaneState):
     """Junk birth-or-death move (h). Returns ``(new state, info)``; the input is not changed."""
-    n = model.n
-    return _jump_move(state, lambda s, kk, counts, info: junk_birth_death(
-        rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, model.lj, s.z, kk, s.par, s.stats, s.hyp,
-        model.pri, model.logpk, model.k_max, model.box, model.lib, model.libsd, np.empty(n, dtype=np.int64),
-        np.empty(n, dtype=np.int64), np.empty(n), counts, info))
+    data, prior, prop = model.kernel_inputs()
+    return _jump_move(model, state, lambda st, sc, counts, info: junk_birth_death(
+        rng, data, prior, prop, st, sc, counts, info))
 
 
 def merge_split_move(rng, model: PlaneModel, state: PlaneState):
     """(g) fixed-k merge-then-split. Returns ``(new state, info)``; the input is not changed."""
-
-    def call(s, kk, counts, info):
-        newpar, newstats, idx, side, ualloc, u = scratch_for(model, s)
-        merge_split(rng, model.xs, model.ys, model.zs, model.xc, model.yc, model.zc, s.z, kk, s.par, s.stats,
-                     s.hyp, model.pri, model.logpk, model.k_max, model.tune, model.box, np.empty_like(s.par),
-                     np.empty_like(s.stats), np.empty_like(s.z), newpar, newstats, idx, side, ualloc, u,
-                     np.empty(NU), counts, info)
-
-    return _jump_move(state, call)
+    data, prior, prop = model.kernel_inputs()
+    return _jump_move(model, state, lambda st, sc, counts, info: merge_split(
+        rng, data, prior, prop.tune, st, sc, counts, info))

@@ -16,10 +16,11 @@ from samplers.families.plane3d.layout import SUB
 
 
 @njit
-def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll):
+def _alloc_chunk(ch, data, U, cc, z, cstats, cll):
     """Allocations of one fixed block of points (its partial sums to ``cstats[ch]``)."""
-    n = xs.shape[0]
-    k1 = logc.shape[0]
+    xc, yc, zc = data.xc, data.yc, data.zc
+    n = xc.shape[0]
+    k1 = cc.logc.shape[0]
     lo = ch * 2048
     hi = min(n, lo + 2048)
     acc = np.zeros((k1, 8))
@@ -30,7 +31,7 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc
     llc = 0.0
     for s0 in range(lo, hi, SUB):
         m = min(SUB, hi - s0)
-        block_logdens(xs, ys, zs, lj, s0, m, mu, cs, sn, ia, it, ib, logc, flat, mx, noarg)
+        block_logdens(data, s0, m, cc, flat, mx, noarg)
         exp_neg_block(flat, ibuf, k1 * m)
         for i in range(m):
             tot = 0.0
@@ -57,33 +58,36 @@ def _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc
 
 
 @pjit
-def _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll):
+def _alloc_kernel(data, U, cc, z, cstats, cll):
     """All chunks in parallel (results independent of the thread count)."""
     for ch in prange(cll.shape[0]):
-        _alloc_chunk(ch, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
+        _alloc_chunk(ch, data, U, cc, z, cstats, cll)
 
 
 @njit
-def alloc_pass(rng, xs, ys, zs, xc, yc, zc, lj, z, k, par, stats, pri, U, cstats, cll, comp):
+def alloc_pass(rng, data, st, sc):
     """Gibbs update of all allocations; refreshes ``stats``; returns the log likelihood.
 
-    ``U`` (N,), ``cstats`` (n_chunks, k_max + 1, 8), ``cll`` (n_chunks,) and
-    ``comp`` (k_max + 1, 8) are scratch.  The uniforms are drawn serially
-    first, so the result does not depend on the number of threads.
+    ``st`` is the :class:`~samplers.families.plane3d.layout.Chain` (its z and stats change);
+    ``sc.U`` (N,), ``sc.cstats`` (n_chunks, k_max + 1, 8) and ``sc.cll`` (n_chunks,) are
+    scratch.  The uniforms are drawn serially first, so the result does not depend on the
+    number of threads.
     """
-    n = xs.shape[0]
+    k, par, z, stats = st.kk[0], st.par, st.z, st.stats
+    U, cstats, cll = sc.U, sc.cstats, sc.cll
+    n = data.xs.shape[0]
     for i in range(n):
         U[i] = rng.random()
     k1 = k + 1
-    mu, cs, sn, ia, it, ib, logc = comp_consts(k, par)
+    cc = comp_consts(k, par)
     nch = cll.shape[0]
     if n == 0:
         stats[:, :] = 0.0
         return 0.0
     if nch == 1:  # no thread launch for small data
-        _alloc_chunk(0, xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
+        _alloc_chunk(0, data, U, cc, z, cstats, cll)
     else:
-        _alloc_kernel(xs, ys, zs, xc, yc, zc, lj, U, mu, cs, sn, ia, it, ib, logc, z, cstats, cll)
+        _alloc_kernel(data, U, cc, z, cstats, cll)
     stats[:, :] = 0.0
     ll = 0.0
     for ch in range(nch):

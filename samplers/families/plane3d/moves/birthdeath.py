@@ -86,8 +86,10 @@ def draw_prior_component(rng, hyp, pri, box, row):
 
 
 @njit
-def birth_death(rng, z, kk, par, stats, hyp, pri, logpk, kmax, box, n_points, counts, info):
-    """(f) birth or death of an empty component, in place on acceptance."""
+def birth_death(rng, prior, st, n_points, counts, info):
+    """(f) birth or death of an empty component of the chain ``st``, in place on acceptance."""
+    kk, par, z, stats, hyp = st.kk, st.par, st.z, st.stats, st.hyp
+    pri, logpk, kmax, box = prior
     k = kk[0]
     bk = birth_prob(k, kmax)
     if bk == 0.0 and death_prob(k, kmax) == 0.0:

@@ -9,16 +9,37 @@ import numpy as np
 
 from bayesdock._jit import njit_exact as njit
 from samplers.families.plane3d.density import mix_pass
-from samplers.families.plane3d.layout import M_CMERGE, M_CREPART, M_CSPLIT, NPAR, NU, T_VERT
-from samplers.families.plane3d.moves.datadriven import cdd_fill, draw_dd_or_blind, log_q_mix, points_of
-from samplers.families.plane3d.moves.splitmap import merge_map_any, split_logjac_any, split_map_any
-from samplers.families.plane3d.moves.splitmerge import choose_pair, pair_logq, sm_log_ratio
+from samplers.families.plane3d.layout import (
+    M_CMERGE,
+    M_CREPART,
+    M_CSPLIT,
+    NPAR,
+    NU,
+    T_VERT,
+)
+from samplers.families.plane3d.moves.datadriven import (
+    cdd_fill,
+    draw_dd_or_blind,
+    log_q_mix,
+    points_of,
+)
+from samplers.families.plane3d.moves.splitmap import (
+    merge_map_any,
+    split_logjac_any,
+    split_map_any,
+)
+from samplers.families.plane3d.moves.splitmerge import (
+    choose_pair,
+    pair_logq,
+    sm_log_ratio,
+)
 from samplers.families.plane3d.prior import birth_prob, children_ok, death_prob
 
 
 @njit
-def csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, ll0, dd, newpar, amax2, vert):
-    """Collapsed split of component ``j`` of a k-state given ``u``: log ratio and the proposal.
+def csplit_core(data, prior, tune, cfg, split, ll0, out):
+    """Collapsed split of component ``j`` of a k-state ``cfg = (k, par, hyp)`` given ``u``: log ratio
+    and the proposal; ``split = (j, u, dd, vert)``, ``out = (newpar, amax2)``.
 
     ``ll0`` is the current state's mixture log likelihood, ``dd`` the
     data-driven target of j's points (those whose most probable component is
@@ -27,6 +48,10 @@ def csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, 
     second and its most probable components are left in ``amax2``.  ``vert``: the map
     (0 horizontal, 1 vertical; :func:`split_map_any`), ``dd`` must be its target.
     """
+    k, par, hyp = cfg
+    j, u, dd, vert = split
+    newpar, amax2 = out
+    pri, box = prior.pri, prior.box
     newpar[:, :] = par
     p = par[j]
     c1 = newpar[j]
@@ -35,17 +60,18 @@ def csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, 
         return -np.inf, ll0
     if not children_ok(c1, c2, pri, box):
         return -np.inf, ll0
-    ll1 = mix_pass(xs, ys, zs, lj, k + 1, newpar, amax2)
+    ll1 = mix_pass(data, k + 1, newpar, amax2)
     logjac = split_logjac_any(p, u, pri, tune, vert)
     lq = pair_logq(k + 1, newpar, j, k + 1, tune)
     lqu = log_q_mix(u, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
-    lr = sm_log_ratio(k, p, c1, c2, lqu, logjac, ll1 - ll0, 0.0, 0.0, 0.0, lq, hyp, pri, logpk, kmax, tune)
+    lr = sm_log_ratio(prior, tune, hyp, k, p, c1, c2, (lqu, logjac, ll1 - ll0, 0.0, 0.0, 0.0, lq))
     return lr, ll1
 
 
 @njit
-def cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, mpar, pu, amax2, idx, vert):
-    """Collapsed merge of the pair {i, l} of a k-state: log ratio and the proposal.
+def cmerge_core(data, prior, tune, cfg, pair, ll0, out, idx):
+    """Collapsed merge of the pair {i, l} of a k-state ``cfg = (k, par, hyp)`` with map ``vert``
+    (``pair = (i, l, vert)``): log ratio and the proposal; ``out = (mpar, pu, amax2)``.
 
     The merged (k-1)-state goes to ``mpar`` (the parent at row min(i, l),
     row max(i, l) replaced by the last), the split variables to ``pu``; the
@@ -53,6 +79,10 @@ def cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, 
     points of the parent, as the split computes it.  Returns
     ``(log ratio, merged mixture log likelihood)``.
     """
+    k, par, hyp = cfg
+    i, l, vert = pair
+    mpar, pu, amax2 = out
+    pri = prior.pri
     lo = min(i, l)
     hi = max(i, l)
     p = np.empty(NPAR)
@@ -66,28 +96,29 @@ def cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, 
     if hi != k:
         mpar[hi, :] = mpar[k, :]
     mpar[k, :] = np.nan
-    llm = mix_pass(xs, ys, zs, lj, k - 1, mpar, amax2)
+    llm = mix_pass(data, k - 1, mpar, amax2)
     m = points_of(amax2, lo, idx)
     dd = np.empty(2 * NU + 1)
-    cdd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert)
+    cdd_fill(data, idx[:m], p, pri, tune, dd, vert)
     logjac = split_logjac_any(p, pu, pri, tune, vert)
     lq = pair_logq(k, par, i, l, tune)
     lqu = log_q_mix(pu, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
-    lr = sm_log_ratio(k - 1, p, par[first], par[second], lqu, logjac, ll0 - llm, 0.0, 0.0, 0.0, lq, hyp, pri,
-                       logpk, kmax, tune)
+    lr = sm_log_ratio(prior, tune, hyp, k - 1, p, par[first], par[second], (lqu, logjac, ll0 - llm, 0.0, 0.0, 0.0, lq))
     return -lr, llm
 
 
 @njit
-def collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune, box, llc, amax, amax2,
-                           idx, u, newpar, counts):
+def collapsed_split_merge(rng, data, prior, tune, st, sc, counts):
     """One split-or-merge of (i) on the target with the allocations summed out.
 
-    ``llc[0]`` holds the current mixture log likelihood and ``amax`` the
+    ``sc.llc[0]`` holds the current mixture log likelihood and ``sc.amax`` the
     current most probable components; both follow an accepted move.  The
     allocations (``z``, ``stats``) are *not* updated: the caller redraws them
     (Gibbs) after an accepted move.  Returns ``(move id, accepted, log ratio)``.
     """
+    kk, par, hyp = st.kk, st.par, st.hyp
+    llc, amax, amax2, idx, u, newpar = sc.llc, sc.amax, sc.amax2, sc.idx, sc.u, sc.newpar
+    kmax = prior.kmax
     k = kk[0]
     bk = birth_prob(k, kmax)
     if bk == 0.0 and death_prob(k, kmax) == 0.0:
@@ -97,10 +128,9 @@ def collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, t
         j = 1 + rng.integers(0, k)
         m = points_of(amax, j, idx)
         dd = np.empty(2 * NU + 1)
-        cdd_fill(xs, ys, zs, idx, m, par[j], pri, tune, dd, vert)
+        cdd_fill(data, idx[:m], par[j], prior.pri, tune, dd, vert)
         draw_dd_or_blind(rng, tune, dd, u)
-        lr, ll1 = csplit_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, j, u, llc[0], dd,
-                               newpar, amax2, vert)
+        lr, ll1 = csplit_core(data, prior, tune, (k, par, hyp), (j, u, dd, vert), llc[0], (newpar, amax2))
         counts[M_CSPLIT, 0] += 1
         acc = lr >= 0.0 or math.log(rng.random()) < lr
         if acc:
@@ -111,8 +141,7 @@ def collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, t
             counts[M_CSPLIT, 1] += 1
         return M_CSPLIT, acc, lr
     i, l = choose_pair(rng, k, par, tune)
-    lr, llm = cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, llc[0], newpar, u, amax2,
-                           idx, vert)
+    lr, llm = cmerge_core(data, prior, tune, (k, par, hyp), (i, l, vert), llc[0], (newpar, u, amax2), idx)
     counts[M_CMERGE, 0] += 1
     acc = lr >= 0.0 or math.log(rng.random()) < lr
     if acc:
@@ -125,10 +154,10 @@ def collapsed_split_merge(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, t
 
 
 @njit
-def crepart_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, i, l, u, ll0, mpar, pu, newpar,
-                  amax2, amax3, idx, rng, vmerge, vsplit):
-    """Collapsed re-partition (j) of the pair {i, l}: merge it, then split the merged parent again
-    (``u`` drawn here from the merged state's proposal when ``rng`` is given, else used as is).
+def crepart_core(data, prior, tune, cfg, pair, ll0, sc, rng):
+    """Collapsed re-partition (j) of the pair {i, l} of ``cfg = (k, par, hyp)``: merge it, then split
+    the merged parent again (``u = sc.u`` drawn here from the merged state's proposal when ``rng``
+    is given, else used as is); ``pair = (i, l, vmerge, vsplit)``.
 
     The intermediate merged state is the same in both directions (split then merge is the
     identity), so the log ratio is the merge's plus the split's: the k prior, the Dirichlet
@@ -138,41 +167,42 @@ def crepart_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, i, l,
     exchanges them, and both are drawn with the same probabilities, so a horizontal pair
     can become a vertical one (a band cut along the wall becomes two stacked bands).  Returns
     ``(log ratio, new mixture log likelihood)``; the proposal is in ``newpar`` (children at rows
-    min(i, l) and k), its most probable components in ``amax3``.
+    min(i, l) and k) in ``sc.newpar``, its most probable components in ``sc.amax3``; the merged
+    state in ``sc.mpar``.
     """
-    lr_m, llm = cmerge_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, i, l, ll0, mpar, pu, amax2,
-                             idx, vmerge)
+    k, _, hyp = cfg
+    i, l, vmerge, vsplit = pair
+    u, mpar, idx = sc.u, sc.mpar, sc.idx
+    lr_m, llm = cmerge_core(data, prior, tune, cfg, (i, l, vmerge), ll0, (mpar, sc.pu, sc.amax2), idx)
     if not lr_m > -np.inf:
         return -np.inf, ll0
     lo = min(i, l)
-    m = points_of(amax2, lo, idx)
+    m = points_of(sc.amax2, lo, idx)
     dd = np.empty(2 * NU + 1)
-    cdd_fill(xs, ys, zs, idx, m, mpar[lo], pri, tune, dd, vsplit)
+    cdd_fill(data, idx[:m], mpar[lo], prior.pri, tune, dd, vsplit)
     if rng is not None:
         draw_dd_or_blind(rng, tune, dd, u)
-    lr_s, ll1 = csplit_core(xs, ys, zs, lj, k - 1, mpar, hyp, pri, logpk, kmax, tune, box, lo, u, llm, dd,
-                             newpar, amax3, vsplit)
+    lr_s, ll1 = csplit_core(data, prior, tune, (k - 1, mpar, hyp), (lo, u, dd, vsplit), llm, (sc.newpar, sc.amax3))
     return lr_m + lr_s, ll1
 
 
 @njit
-def collapsed_repartition(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, tune, box, llc, amax, amax2,
-                           amax3, idx, u, pu, newpar, mpar, counts):
+def collapsed_repartition(rng, data, prior, tune, st, sc, counts):
     """One collapsed re-partition (j) of a pair chosen as the merge chooses it. Returns
     ``(move id, accepted, log ratio)``; like (i), it leaves z and stats to the caller."""
-    k = kk[0]
+    par = st.par
+    k = st.kk[0]
     if k < 2:
         return -1, False, np.nan
     i, l = choose_pair(rng, k, par, tune)
     vm = 1 if rng.random() < tune[T_VERT] else 0
     vs = 1 if rng.random() < tune[T_VERT] else 0
-    lr, ll1 = crepart_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, kmax, tune, box, i, l, u, llc[0], mpar, pu,
-                            newpar, amax2, amax3, idx, rng, vm, vs)
+    lr, ll1 = crepart_core(data, prior, tune, (k, par, st.hyp), (i, l, vm, vs), sc.llc[0], sc, rng)
     counts[M_CREPART, 0] += 1
     acc = lr >= 0.0 or math.log(rng.random()) < lr
     if acc:
-        par[:, :] = newpar
-        llc[0] = ll1
-        amax[:] = amax3
+        par[:, :] = sc.newpar
+        sc.llc[0] = ll1
+        sc.amax[:] = sc.amax3
         counts[M_CREPART, 1] += 1
     return M_CREPART, acc, lr

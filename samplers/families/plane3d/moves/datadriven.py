@@ -43,45 +43,37 @@ DD_EM_ITERS = 3
 
 
 @njit
-def dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd, vert=0, em_iters=0):
-    """The data-driven split proposal's centre ``ustar`` and scales ``usd`` (NU,).
-
-    From the parent's ``m`` points ``idx[:m]`` (ascending order) alone: they
-    are cut at the median of their projections on the parent's direction d,
-    ``em_iters`` EM iterations of two plane components refine the halves
-    (soft counts; the collapsed moves use ``DD_EM_ITERS``, (e) and (g) none);
-    each half's count, mean, scatter and principal yaw give the u that maps
-    the parent to children placed on the halves (inverting the split map's
-    definitions, docs/rjmcmc_plane.md §11), and the scales are those of the
-    halves' posterior (1.5 x the Laplace sds; Beta concentrations for u1..u3).
-    A deterministic function of (parent, point set), so the reverse merge
-    evaluates the same density.  Returns False when not available
-    (fewer than ``DD_MIN_POINTS`` points or a half with fewer than 3).
-    ``vert = 1``: the target of the vertical map (:func:`split_map_any`): the
-    cut is at the median height and u* inverts that map's definitions.
-    """
-    if m < DD_MIN_POINTS:
-        return False
+def _halves(data, pts, p, vert, acc):
+    """Cut the parent's points ``pts`` at the median of their projections on the parent's direction d
+    (``vert``: on z) and sum each half's statistics about the parent mean into ``acc`` (2, 10);
+    False when a half has fewer than 3 points."""
+    xs, ys, zs = data.xs, data.ys, data.zs
+    m = pts.shape[0]
     c = math.cos(p[TH])
     s = math.sin(p[TH])
     proj = np.empty(m)
     for q in range(m):
-        i = idx[q]
+        i = pts[q]
         proj[q] = (zs[i] - p[MZ]) if vert else (c * (xs[i] - p[MX]) + s * (ys[i] - p[MY]))
     med = np.median(proj)
-    acc = np.zeros((2, 10))  # n, sx, sy, sz, sxx, sxy, syy, szz (about the parent mean)
     for q in range(m):
-        i = idx[q]
+        i = pts[q]
         h = 0 if proj[q] < med else 1
         dx = xs[i] - p[MX]
         dy = ys[i] - p[MY]
         dz = zs[i] - p[MZ]
         add_stats(acc[h], dx, dy, dz, 1.0)
-    if acc[0, 0] < 3.0 or acc[1, 0] < 3.0:
-        return False
+    return not (acc[0, 0] < 3.0 or acc[1, 0] < 3.0)
+
+
+@njit
+def _refine(data, pts, p, pri, em_iters, acc):
+    """``em_iters`` EM iterations of two plane components from the halves in ``acc`` (soft counts in
+    place), so that u* sits near the children the posterior prefers (the cut between two rings, not
+    through one); False when a half falls below 3 points."""
+    xs, ys, zs = data.xs, data.ys, data.zs
+    m = pts.shape[0]
     free = pri[P_FREE] != 0.0
-    # a few EM iterations of two plane components from the cut, so that u* sits near the
-    # children the posterior prefers (the cut between two rings, not through one)
     row = np.empty((2, NPAR))
     for _ in range(em_iters):
         for h in range(2):
@@ -106,7 +98,7 @@ def dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd, vert=0, em_iters=0):
             row[h, W] = n / m
         acc[:, :] = 0.0
         for q in range(m):
-            i = idx[q]
+            i = pts[q]
             dx = xs[i] - p[MX]
             dy = ys[i] - p[MY]
             dz = zs[i] - p[MZ]
@@ -117,6 +109,16 @@ def dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd, vert=0, em_iters=0):
             add_stats(acc[1], dx, dy, dz, r1)
         if acc[0, 0] < 3.0 or acc[1, 0] < 3.0:
             return False
+    return True
+
+
+@njit
+def _target_u(acc, p, pri, tune, vert, ustar, usd):
+    """The u that maps the parent ``p`` to children placed on the halves ``acc`` (``ustar``) and the
+    scales of the halves' posterior (``usd``)."""
+    c = math.cos(p[TH])
+    s = math.sin(p[TH])
+    free = pri[P_FREE] != 0.0
     n0 = acc[0, 0]
     n1 = acc[1, 0]
     mean = np.empty((2, 3))
@@ -175,7 +177,34 @@ def dd_target(xs, ys, zs, idx, m, p, pri, tune, ustar, usd, vert=0, em_iters=0):
     usd[5] = max(1.5 * sdth / (2.0 * tune[T_SDTH]), 0.01)
     usd[6] = 1.5 * math.sqrt(2.0 / n0 + 2.0 / n1) / (2.0 * tune[T_SDB])
     usd[7] = 1.5 * math.sqrt(2.0 / n0 + 2.0 / n1) / (2.0 * tune[T_SDT])
-    return True
+
+
+@njit
+def dd_fill(data, pts, p, pri, tune, dd, vert=0, em_iters=0):
+    """The data-driven split proposal's target into ``dd`` (2 NU + 1,): an availability flag
+    (1 or 0), the centre u* (``dd[1:1 + NU]``) and the scales (``dd[1 + NU:]``).
+
+    From the parent's points ``pts`` (ascending order) alone: they
+    are cut at the median of their projections on the parent's direction d,
+    ``em_iters`` EM iterations of two plane components refine the halves
+    (soft counts; the collapsed moves use ``DD_EM_ITERS``, (e) and (g) none);
+    each half's count, mean, scatter and principal yaw give the u that maps
+    the parent to children placed on the halves (inverting the split map's
+    definitions, docs/rjmcmc_plane.md §11), and the scales are those of the
+    halves' posterior (1.5 x the Laplace sds; Beta concentrations for u1..u3).
+    A deterministic function of (parent, point set), so the reverse merge
+    evaluates the same density.  Not available
+    (fewer than ``DD_MIN_POINTS`` points or a half with fewer than 3): flag 0.
+    ``vert = 1``: the target of the vertical map (:func:`split_map_any`): the
+    cut is at the median height and u* inverts that map's definitions.
+    """
+    ok = False
+    if pts.shape[0] >= DD_MIN_POINTS:
+        acc = np.zeros((2, 10))  # n, sx, sy, sz, sxx, sxy, syy, szz (about the parent mean)
+        if _halves(data, pts, p, vert, acc) and _refine(data, pts, p, pri, em_iters, acc):
+            _target_u(acc, p, pri, tune, vert, dd[1:1 + NU], dd[1 + NU:])
+            ok = True
+    dd[0] = 1.0 if ok else 0.0
 
 
 @njit
@@ -232,16 +261,9 @@ def points_of(z, j, idx):
 
 
 @njit
-def dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert=0, em_iters=0):
-    """The data-driven target into ``dd`` (2 NU + 1,): availability flag, u*, scales."""
-    ok = dd_target(xs, ys, zs, idx, m, p, pri, tune, dd[1:1 + NU], dd[1 + NU:], vert, em_iters)
-    dd[0] = 1.0 if ok else 0.0
-
-
-@njit
-def cdd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert):
+def cdd_fill(data, pts, p, pri, tune, dd, vert):
     """The collapsed moves' data-driven target: map ``vert``, ``DD_EM_ITERS`` EM refinements."""
-    dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd, vert, DD_EM_ITERS)
+    dd_fill(data, pts, p, pri, tune, dd, vert, DD_EM_ITERS)
 
 
 @njit
@@ -254,11 +276,13 @@ def draw_dd_or_blind(rng, tune, dd, u):
 
 
 @njit
-def draw_split_u(rng, xs, ys, zs, z, j, p, pri, tune, idx, u, dd):
-    """Draw the split's u for component ``j`` (row ``p``) from the blind / data-driven mixture.
+def draw_split_u(rng, data, pri, tune, cfg, j, sc, dd):
+    """Draw the split's u (into ``sc.u``) for component ``j`` of the configuration ``cfg`` (a
+    :class:`~samplers.families.plane3d.layout.Chain`) from the blind / data-driven mixture.
 
-    The data-driven target is left in ``dd`` for :func:`split_core` (computed once).
+    The data-driven target is left in ``dd`` for :func:`split_core` (computed once); ``j``'s points
+    in ``sc.idx``.
     """
-    m = points_of(z, j, idx)
-    dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd)
-    draw_dd_or_blind(rng, tune, dd, u)
+    m = points_of(cfg.z, j, sc.idx)
+    dd_fill(data, sc.idx[:m], cfg.par[j], pri, tune, dd)
+    draw_dd_or_blind(rng, tune, dd, sc.u)

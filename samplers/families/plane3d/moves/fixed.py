@@ -39,7 +39,14 @@ from samplers.families.plane3d.layout import (
     W,
 )
 from samplers.families.plane3d.prior import in_box, log_vis
-from samplers.families.plane3d.special import PI, log_gamma_pdf, log_gammainc_p, rtrunc_ig, rvonmises, wrap_pi
+from samplers.families.plane3d.special import (
+    PI,
+    log_gamma_pdf,
+    log_gammainc_p,
+    rtrunc_ig,
+    rvonmises,
+    wrap_pi,
+)
 
 
 @njit
@@ -71,8 +78,10 @@ def scatter(st, mx, my, mz, c0):
 
 
 @njit
-def update_components(rng, k, par, stats, hyp, pri, box, c0, counts):
+def update_components(rng, data, prior, chain, counts):
     """(b) per component: mean (independence MH), yaw, a, b and (free family) t (exact Gibbs)."""
+    k, par, stats, hyp = chain.kk[0], chain.par, chain.stats, chain.hyp
+    pri, box, c0 = prior.pri, prior.box, data.c0
     gamma = pri[P_GAMMA]
     g1 = 1.0 / gamma - 1.0
     kappa = pri[P_KAPPA]

@@ -139,10 +139,13 @@ def draw_from_mode(rng, jlib, jmodes, mi, pri, out):
 
 
 @njit
-def modejump_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, box, jlib, jmodes, ll0, k2, newpar, amax2):
-    """Log ratio of the mode jump from ``(k, par)`` to the drawn ``(k2, newpar)``; and the latter's
+def modejump_core(data, prior, prop, cfg, ll0, k2, newpar, amax2):
+    """Log ratio of the mode jump from ``cfg = (k, par, hyp)`` to the drawn ``(k2, newpar)``; and the latter's
     mixture log likelihood. The ratio is p(theta') q(theta) / (p(theta) q(theta')): the proposal does not
     depend on the current state, so no Jacobian enters (the pair (theta, theta') maps to (theta', theta))."""
+    k, par, hyp = cfg
+    pri, logpk, box = prior.pri, prior.logpk, prior.box
+    jlib, jmodes = prop.jlib, prop.jmodes
     for j in range(1, k2 + 1):
         r = newpar[j]
         if not in_box(r[MX], r[MY], r[MZ], box) or not (r[W] > 0.0):
@@ -156,23 +159,26 @@ def modejump_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, box, jlib, jmodes, ll
     lp2pr = log_prior(k2, newpar, hyp, pri, logpk)
     if not (lp2pr > -np.inf):
         return -np.inf, ll0
-    ll2 = mix_pass(xs, ys, zs, lj, k2, newpar, amax2)
+    ll2 = mix_pass(data, k2, newpar, amax2)
     lp1 = ll0 + log_prior(k, par, hyp, pri, logpk)
     return (ll2 + lp2pr - lq2) - (lp1 - lq1), ll2
 
 
 @njit
-def modejump(rng, xs, ys, zs, lj, kk, par, hyp, pri, logpk, kmax, box, jlib, jmodes, llc, amax, amax2,
-              newpar, counts):
-    """One mode jump (k). Like (i), it leaves z and stats to the caller. Returns ``(accepted, log ratio)``."""
+def modejump(rng, data, prior, prop, st, sc, counts):
+    """One mode jump (k) of the chain ``st``, the current mixture log likelihood in ``sc.llc[0]``, the
+    most probable components in ``sc.amax`` (both follow an accepted jump).  Like (i), it leaves z and
+    stats to the caller. Returns ``(accepted, log ratio)``."""
+    kk, par = st.kk, st.par
+    llc, amax, amax2, newpar = sc.llc, sc.amax, sc.amax2, sc.newpar
+    jlib, jmodes = prop.jlib, prop.jmodes
     nm = jmodes.shape[0]
     if nm == 0:
         return False, np.nan
     mi = rng.integers(0, nm)
-    k2 = draw_from_mode(rng, jlib, jmodes, mi, pri, newpar)
+    k2 = draw_from_mode(rng, jlib, jmodes, mi, prior.pri, newpar)
     k = kk[0]
-    lr, ll2 = modejump_core(xs, ys, zs, lj, k, par, hyp, pri, logpk, box, jlib, jmodes, llc[0], k2, newpar,
-                             amax2)
+    lr, ll2 = modejump_core(data, prior, prop, (k, par, st.hyp), llc[0], k2, newpar, amax2)
     counts[M_JUMP, 0] += 1
     acc = lr >= 0.0 or math.log(rng.random()) < lr
     if acc:

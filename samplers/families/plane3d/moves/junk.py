@@ -30,7 +30,12 @@ from samplers.families.plane3d.layout import (
 )
 from samplers.families.plane3d.moves.birthdeath import add_component, drop_component
 from samplers.families.plane3d.moves.datadriven import points_of
-from samplers.families.plane3d.prior import birth_prob, death_prob, in_box, log_comp_prior
+from samplers.families.plane3d.prior import (
+    birth_prob,
+    death_prob,
+    in_box,
+    log_comp_prior,
+)
 from samplers.families.plane3d.special import HALF_LOG_2PI, PI, wrap_half, wrap_pi
 
 
@@ -94,10 +99,14 @@ def lib_draw(rng, lib, libsd, pri, row):
 
 
 @njit
-def _jb_log_ratio(k, row, wstar, w0, n_points, n_new, llr, lpa, hyp, pri, logpk, kmax, lib, libsd):
+def _jb_log_ratio(prior, prop, hyp, k, row, wstar, terms):
     """Log ratio of a birth from the junk (k -> k+1): component ``row`` of weight ``wstar``
     takes ``n_new`` of the junk's points (log likelihood gain ``llr``, allocation
-    proposal log probability ``lpa``); ``w0`` the junk's weight before (docs/rjmcmc_plane.md §12)."""
+    proposal log probability ``lpa``); ``w0`` the junk's weight before, ``n_points`` all points;
+    ``terms = (w0, n_points, n_new, llr, lpa)`` (docs/rjmcmc_plane.md §12)."""
+    w0, n_points, n_new, llr, lpa = terms
+    pri, logpk, kmax = prior.pri, prior.logpk, prior.kmax
+    lib, libsd = prop.lib, prop.libsd
     alpha = pri[P_ALPHA]
     m = k + 1
     lr = logpk[k + 1] - logpk[k] + math.log(k + 1.0)
@@ -111,13 +120,17 @@ def _jb_log_ratio(k, row, wstar, w0, n_points, n_new, llr, lpa, hyp, pri, logpk,
 
 
 @njit
-def jbirth_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, box, lib, libsd, row, wstar, ualloc, idx,
-                 side):
-    """Deterministic junk birth of ``row`` with weight ``wstar`` given the junk points' uniforms.
+def jbirth_core(data, prior, prop, cfg, row, wstar, sc):
+    """Deterministic junk birth of ``row`` with weight ``wstar`` into the configuration ``cfg`` (a
+    :class:`~samplers.families.plane3d.layout.Chain`) given the junk points' uniforms ``sc.ualloc``.
 
-    ``idx[:m]`` gets the junk's points, ``side[:m]`` 1 for those that move to
+    ``sc.idx[:m]`` gets the junk's points, ``sc.side[:m]`` 1 for those that move to
     the new component.  Returns ``(log ratio, m)``.
     """
+    xs, ys, zs, lj = data.xs, data.ys, data.zs, data.lj
+    z, k, par, hyp = cfg.z, cfg.kk[0], cfg.par, cfg.hyp
+    pri, box = prior.pri, prior.box
+    ualloc, idx, side = sc.ualloc, sc.idx, sc.side
     m = points_of(z, 0, idx)
     if (not (0.0 < wstar < 1.0) or not (row[A] >= pri[P_ACRIT] and row[B] >= pri[P_BCRIT])
             or not in_box(row[MX], row[MY], row[MZ], box)):
@@ -143,15 +156,17 @@ def jbirth_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, box, lib, libs
         else:
             side[t] = 0
             lpa += v0 - lse
-    lr = _jb_log_ratio(k, row, wstar, w0, float(xs.shape[0]), float(n_new), llr, lpa, hyp, pri, logpk, kmax,
-                       lib, libsd)
+    lr = _jb_log_ratio(prior, prop, hyp, k, row, wstar, (w0, float(xs.shape[0]), float(n_new), llr, lpa))
     return lr, m
 
 
 @njit
-def jdeath_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, lib, libsd, r):
-    """Log ratio of giving component ``r``'s points back to the junk (k -> k-1): minus the
-    ratio of the junk birth that would recreate it."""
+def jdeath_core(data, prior, prop, cfg, r):
+    """Log ratio of giving component ``r``'s points back to the junk (k -> k-1) in the configuration
+    ``cfg`` (a :class:`~samplers.families.plane3d.layout.Chain`): minus the ratio of the junk birth
+    that would recreate it."""
+    xs, ys, zs, lj = data.xs, data.ys, data.zs, data.lj
+    z, k, par, hyp = cfg.z, cfg.kk[0], cfg.par, cfg.hyp
     row = par[r]
     wstar = row[W]
     w0 = par[0, W] / (1.0 - wstar)  # the junk's weight after the death
@@ -175,13 +190,11 @@ def jdeath_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, lib, libsd, r)
             n_new += 1
         else:
             lpa += v0 - lse
-    return -_jb_log_ratio(k - 1, row, wstar, w0, float(xs.shape[0]), float(n_new), llr, lpa, hyp, pri, logpk,
-                          kmax, lib, libsd)
+    return -_jb_log_ratio(prior, prop, hyp, k - 1, row, wstar, (w0, float(xs.shape[0]), float(n_new), llr, lpa))
 
 
 @njit
-def junk_birth_death(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pri, logpk, kmax, box, lib, libsd,
-               idx, side, ualloc, counts, info):
+def junk_birth_death(rng, data, prior, prop, st, sc, counts, info):
     """(h) birth of a component from the junk's points, or death of one into the junk.
 
     Birth: a component drawn from the library proposal (candidates from the
@@ -191,6 +204,11 @@ def junk_birth_death(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pr
     (f), this creates and removes *occupied* components, so a chain can gain
     a surface whose points sit in the junk (a leg, a box face) or lose one.
     """
+    xc, yc, zc = data.xc, data.yc, data.zc
+    kk, par, z, stats = st.kk, st.par, st.z, st.stats
+    pri, kmax = prior.pri, prior.kmax
+    lib, libsd = prop.lib, prop.libsd
+    idx, side, ualloc = sc.idx, sc.side, sc.ualloc
     k = kk[0]
     bk = birth_prob(k, kmax)
     dk = death_prob(k, kmax)
@@ -208,8 +226,7 @@ def junk_birth_death(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pr
         m = int(stats[0, 0])
         for t in range(m):
             ualloc[t] = rng.random()
-        lr, m = jbirth_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, box, lib, libsd, row, wstar,
-                             ualloc, idx, side)
+        lr, m = jbirth_core(data, prior, prop, st, row, wstar, sc)
         info[2] = lr
         if lr >= 0.0 or math.log(rng.random()) < lr:
             add_component(par, stats, k, row, wstar)
@@ -229,7 +246,7 @@ def junk_birth_death(rng, xs, ys, zs, xc, yc, zc, lj, z, kk, par, stats, hyp, pr
         info[0] = M_JDEATH
         r = 1 + rng.integers(0, k)
         wstar = par[r, W]
-        lr = jdeath_core(xs, ys, zs, lj, z, k, par, hyp, pri, logpk, kmax, lib, libsd, r)
+        lr = jdeath_core(data, prior, prop, st, r)
         info[2] = lr
         if lr >= 0.0 or math.log(rng.random()) < lr:
             for i in range(z.shape[0]):

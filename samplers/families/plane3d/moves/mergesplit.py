@@ -7,21 +7,29 @@ import math
 import numpy as np
 
 from bayesdock._jit import njit_exact as njit
-from samplers.families.plane3d.layout import M_MERGESPLIT, NSTAT, NU, T_MSPROB
+from samplers.families.plane3d.layout import M_MERGESPLIT, NSTAT, NU, T_MSPROB, Chain
 from samplers.families.plane3d.moves.datadriven import draw_split_u
-from samplers.families.plane3d.moves.splitmerge import choose_pair, merge_core, remove_row, split_core
+from samplers.families.plane3d.moves.splitmerge import (
+    choose_pair,
+    merge_core,
+    remove_row,
+    split_core,
+)
 
 
 @njit
-def merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
-                 mpar, mstats, mz, newpar, newstats, idx, side, ualloc, u, pu, counts, info):
+def merge_split(rng, data, prior, tune, st, sc, counts, info):
     """(g) fixed-k merge-then-split: merge a pair, split a component of the result.
 
     Its ratio is the sum of the two log ratios (the k-prior and the b/d move
     probabilities cancel; docs/rjmcmc_plane.md §3).  It moves a piece from
     one place to another (or re-partitions a pair) at fixed k, which the
-    one-step moves cannot do when every merge alone is very unlikely.
+    one-step moves cannot do when every merge alone is very unlikely.  The merged intermediate
+    state is in ``sc.mpar``, ``sc.mstats``, ``sc.mz``.
     """
+    kk, par, z, stats, hyp = st.kk, st.par, st.z, st.stats, st.hyp
+    mpar, mstats, mz, newpar, newstats = sc.mpar, sc.mstats, sc.mz, sc.newpar, sc.newstats
+    idx, side, ualloc = sc.idx, sc.side, sc.ualloc
     k = kk[0]
     if k < 2 or tune[T_MSPROB] <= 0.0 or (tune[T_MSPROB] < 1.0 and rng.random() >= tune[T_MSPROB]):
         info[0] = -1.0
@@ -29,7 +37,7 @@ def merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk,
         info[2] = np.nan
         return
     i, l = choose_pair(rng, k, par, tune)
-    lr_m, order = merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l, mpar, pu)
+    lr_m, order = merge_core(data, prior, tune, st, i, l, mpar, sc.pu)
     lo = min(i, l)
     hi = max(i, l)
     mstats[:, :] = stats
@@ -43,11 +51,11 @@ def merge_split(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk,
     remove_row(mz, k, mpar, mstats, hi)
     j = 1 + rng.integers(0, k - 1)
     dd = np.empty(2 * NU + 1)
-    draw_split_u(rng, xs, ys, zs, mz, j, mpar[j], pri, tune, idx, u, dd)
+    merged = Chain(np.array([k - 1], dtype=np.int64), mpar, mz, mstats, hyp)
+    draw_split_u(rng, data, prior.pri, tune, merged, j, sc, dd)
     for t in range(int(mstats[j, 0])):
         ualloc[t] = rng.random()
-    lr_s, m = split_core(xs, ys, zs, xc, yc, zc, mz, k - 1, mpar, mstats, hyp, pri, logpk, kmax, tune, box,
-                          j, u, ualloc, newpar, newstats, idx, side, dd)
+    lr_s, m = split_core(data, prior, tune, merged, j, dd, sc)
     lr = lr_m + lr_s
     counts[M_MERGESPLIT, 0] += 1
     info[0] = M_MERGESPLIT

@@ -25,9 +25,19 @@ from samplers.families.plane3d.layout import (
     B,
     W,
 )
-from samplers.families.plane3d.moves.datadriven import dd_fill, dd_target, draw_split_u, log_q_mix, points_of
+from samplers.families.plane3d.moves.datadriven import (
+    dd_fill,
+    draw_split_u,
+    log_q_mix,
+    points_of,
+)
 from samplers.families.plane3d.moves.splitmap import merge_map, split_logjac, split_map
-from samplers.families.plane3d.prior import birth_prob, children_ok, death_prob, log_comp_prior
+from samplers.families.plane3d.prior import (
+    birth_prob,
+    children_ok,
+    death_prob,
+    log_comp_prior,
+)
 from samplers.families.plane3d.special import wrap_half
 
 
@@ -56,14 +66,17 @@ def _pair_weight(par, p, q, tune):
 
 
 @njit
-def sm_log_ratio(k, p, c1, c2, lq_u, logjac, llr, logpalloc, n1, n2, logq_pair, hyp, pri, logpk, kmax, tune):
-    """Log acceptance ratio of the split (k -> k+1) in the split direction.
+def sm_log_ratio(prior, tune, hyp, k, p, c1, c2, terms):
+    """Log acceptance ratio of the split (k -> k+1) of ``p`` into ``c1``, ``c2`` in the split direction.
 
-    ``llr`` is the log likelihood ratio of the reallocated points (children
-    over parent), ``logpalloc`` the log probability of their allocation
-    proposal, ``logq_pair`` the log probability of the reverse merge choosing
-    this pair in the (k+1)-state, ``lq_u`` the log proposal density of u.
+    ``terms`` = (lq_u, logjac, llr, logpalloc, n1, n2, logq_pair): ``lq_u`` the log proposal
+    density of u, ``logjac`` the log Jacobian, ``llr`` the log likelihood ratio of the
+    reallocated points (children over parent), ``logpalloc`` the log probability of their
+    allocation proposal, ``n1``, ``n2`` the children's point counts, ``logq_pair`` the log
+    probability of the reverse merge choosing this pair in the (k+1)-state.
     """
+    lq_u, logjac, llr, logpalloc, n1, n2, logq_pair = terms
+    pri, logpk, kmax = prior.pri, prior.logpk, prior.kmax
     alpha = pri[P_ALPHA]
     w = p[W]
     w1 = c1[W]
@@ -80,19 +93,24 @@ def sm_log_ratio(k, p, c1, c2, lq_u, logjac, llr, logpalloc, n1, n2, logq_pair, 
 
 
 @njit
-def split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
-                j, u, ualloc, newpar, newstats, idx, side, dd):
-    """Deterministic split of component ``j`` given ``u`` (NU,) and allocation uniforms.
+def split_core(data, prior, tune, cfg, j, dd, sc):
+    """Deterministic split of component ``j`` of the configuration ``cfg`` (a
+    :class:`~samplers.families.plane3d.layout.Chain`) given ``u = sc.u`` (NU,) and the allocation
+    uniforms ``ualloc = sc.ualloc``.
 
     ``dd`` holds the data-driven proposal's target for j (from
     :func:`draw_split_u`), or ``dd[0] < 0`` to compute it here.
 
-    Writes the proposed state to ``newpar``/``newstats`` (child 1 at row j,
-    child 2 at row k+1) and, for the ``m`` points of j (``idx[:m]``), their
-    child in ``side[:m]`` (0 or 1).  ``ualloc[i]`` is the uniform of the i-th
+    Writes the proposed state to ``sc.newpar``/``sc.newstats`` (child 1 at row j,
+    child 2 at row k+1) and, for the ``m`` points of j (``sc.idx[:m]``), their
+    child in ``sc.side[:m]`` (0 or 1).  ``ualloc[i]`` is the uniform of the i-th
     point of j.  Returns ``(log ratio, m)``; the ratio is -inf if the
     proposal is outside the support.
     """
+    xs, ys, zs, xc, yc, zc = data.xs, data.ys, data.zs, data.xc, data.yc, data.zc
+    z, k, par, stats, hyp = cfg.z, cfg.kk[0], cfg.par, cfg.stats, cfg.hyp
+    pri, box = prior.pri, prior.box
+    u, ualloc, newpar, newstats, idx, side = sc.u, sc.ualloc, sc.newpar, sc.newstats, sc.idx, sc.side
     newpar[:, :] = par
     newstats[:, :] = stats
     p = par[j]
@@ -135,10 +153,9 @@ def split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, 
     logjac = split_logjac(p, u, pri, tune)
     lq = pair_logq(k + 1, newpar, j, k + 1, tune)
     if dd[0] < 0.0:
-        dd_fill(xs, ys, zs, idx, m, p, pri, tune, dd)
+        dd_fill(data, idx[:m], p, pri, tune, dd)
     lqu = log_q_mix(u, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
-    lr = sm_log_ratio(k, p, c1, c2, lqu, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq, hyp, pri,
-                       logpk, kmax, tune)
+    lr = sm_log_ratio(prior, tune, hyp, k, p, c1, c2, (lqu, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq))
     return lr, m
 
 
@@ -157,14 +174,18 @@ def remove_row(z, kcur, par, stats, r):
 
 
 @njit
-def merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l, newpar, pu):
-    """Deterministic merge of the pair {i, l} of a k-state.
+def merge_core(data, prior, tune, cfg, i, l, newpar, pu):
+    """Deterministic merge of the pair {i, l} of the configuration ``cfg`` (a k-state, a
+    :class:`~samplers.families.plane3d.layout.Chain`).
 
     Writes the merged parent into ``newpar`` row ``min(i, l)`` (other rows
     unchanged; the caller removes ``max(i, l)``), the split variables in
     ``pu`` (NU,).  Returns ``(log ratio, order)`` with ``order`` 0 when ``i`` is
     the first child, 1 when ``l`` is.
     """
+    xs, ys, zs = data.xs, data.ys, data.zs
+    z, k, par, stats, hyp = cfg.z, cfg.kk[0], cfg.par, cfg.stats, cfg.hyp
+    pri = prior.pri
     newpar[:, :] = par
     lo = min(i, l)
     p = newpar[lo]
@@ -208,12 +229,11 @@ def merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l, 
             llr += l2 - lp
     logjac = split_logjac(p, pu, pri, tune)
     lq = pair_logq(k, par, i, l, tune)
-    ustar = np.empty(NU)
-    usd = np.empty(NU)
-    ok = dd_target(xs, ys, zs, pts, m, p, pri, tune, ustar, usd)
-    lqu = log_q_mix(pu, pri, tune, ok, ustar, usd)
-    lr = sm_log_ratio(k - 1, p, c1, c2, lqu, logjac, llr, lpa, stats[first, 0], stats[second, 0], lq, hyp, pri,
-                       logpk, kmax, tune)
+    dd = np.empty(2 * NU + 1)
+    dd_fill(data, pts[:m], p, pri, tune, dd)
+    lqu = log_q_mix(pu, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
+    terms = (lqu, logjac, llr, lpa, stats[first, 0], stats[second, 0], lq)
+    lr = sm_log_ratio(prior, tune, hyp, k - 1, p, c1, c2, terms)
     return -lr, order
 
 
@@ -235,9 +255,11 @@ def choose_pair(rng, k, par, tune):
 
 
 @njit
-def split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk, kmax, tune, box,
-                 newpar, newstats, idx, side, ualloc, u, counts, info):
-    """(e) split or merge, in place on acceptance; ``info`` = (move, accepted, log ratio)."""
+def split_merge(rng, data, prior, tune, st, sc, counts, info):
+    """(e) split or merge of the chain ``st``, in place on acceptance; ``info`` = (move, accepted, log ratio)."""
+    kk, par, z, stats = st.kk, st.par, st.z, st.stats
+    newpar, newstats, idx, side, ualloc = sc.newpar, sc.newstats, sc.idx, sc.side, sc.ualloc
+    kmax = prior.kmax
     k = kk[0]
     bk = birth_prob(k, kmax)
     if bk == 0.0 and death_prob(k, kmax) == 0.0:
@@ -248,11 +270,10 @@ def split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk,
     if rng.random() < bk:
         j = 1 + rng.integers(0, k)
         dd = np.empty(2 * NU + 1)
-        draw_split_u(rng, xs, ys, zs, z, j, par[j], pri, tune, idx, u, dd)
+        draw_split_u(rng, data, prior.pri, tune, st, j, sc, dd)
         for t in range(int(stats[j, 0])):
             ualloc[t] = rng.random()
-        lr, m = split_core(xs, ys, zs, xc, yc, zc, z, k, par, stats, hyp, pri, logpk, kmax, tune, box,
-                            j, u, ualloc, newpar, newstats, idx, side, dd)
+        lr, m = split_core(data, prior, tune, st, j, dd, sc)
         counts[M_SPLIT, 0] += 1
         info[0] = M_SPLIT
         info[2] = lr
@@ -269,7 +290,7 @@ def split_merge(rng, xs, ys, zs, xc, yc, zc, z, kk, par, stats, hyp, pri, logpk,
             info[1] = 0.0
     else:
         i, l = choose_pair(rng, k, par, tune)
-        lr, order = merge_core(xs, ys, zs, z, k, par, stats, hyp, pri, logpk, kmax, tune, i, l, newpar, u)
+        lr, order = merge_core(data, prior, tune, st, i, l, newpar, sc.u)
         counts[M_MERGE, 0] += 1
         info[0] = M_MERGE
         info[2] = lr
