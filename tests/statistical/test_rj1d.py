@@ -33,6 +33,10 @@ from scipy import stats
 from bayesdock.errors import InputError
 from bayesdock.traces import ess
 from samplers.families import normal1d as nd
+from samplers.families.normal1d.layout import Consts, State
+from samplers.families.normal1d.moves.birthdeath import birth_death
+from samplers.families.normal1d.moves.splitmerge import split_merge
+from samplers.families.normal1d.sweep import new_state
 
 DATA = Path(__file__).parents[1] / "data" / "rg1997"
 
@@ -209,7 +213,7 @@ def test_split_log_ratio_independent():
         log_rev = np.log(d_k1) - np.log(k)              # k adjacent pairs among k+1
         jac = abs(np.linalg.det(_num_jacobian(nd.split_transform, (w[j], mu[j], v[j]) + u)))
         expected = log_target + log_rev - log_fwd + np.log(jac)
-        got = nd.split_log_ratio(k, w[j], mu[j], v[j], *u, l1, l2, llr, lpalloc, beta, pr)
+        got = nd.split_log_ratio(k, (w[j], mu[j], v[j]), u, (l1, l2, llr, lpalloc), beta, pr)
         assert got == pytest.approx(expected, abs=1e-6)
 
 
@@ -250,7 +254,7 @@ def test_birth_log_ratio_independent():
 
 def _random_state(rng, y, pr, k):
     n, kmax = y.size, pr.k_max
-    st = nd._new_state(n, kmax)
+    st = new_state(n, kmax)[0]._asdict()
     st["K"][:] = k
     st["W"][0, :k] = rng.dirichlet(np.ones(k))
     st["MU"][0, :k] = np.sort(rng.normal(pr.xi, 1 / np.sqrt(pr.kappa), k))
@@ -284,13 +288,9 @@ def test_moves_leave_state_untouched_when_rejected_and_valid_when_accepted(galax
         before = {key: st[key][0].copy() for key in ("W", "MU", "V", "Z", "NJ")}
         kb = int(st["K"][0])
         if trial % 2:
-            c, mid, acc, la = nd._split_merge(rng, 0, galaxy, 1.0, P, pr.k_max, 1.0,
-                                              st["W"], st["MU"], st["V"], st["Z"], st["NJ"],
-                                              st["K"], 0)
+            c, mid, acc, la = split_merge(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), 1.0, State(**st))
         else:
-            c, mid, acc, la = nd._birth_death(rng, 0, galaxy, P, pr.k_max, 1.0,
-                                              st["W"], st["MU"], st["V"], st["Z"], st["NJ"],
-                                              st["K"], 0)
+            c, mid, acc, la = birth_death(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), 1.0, State(**st))
         seen[(mid, acc)] = seen.get((mid, acc), 0) + 1
         for key, val in before.items():                 # the current buffer never changes
             assert np.array_equal(st[key][0], val)

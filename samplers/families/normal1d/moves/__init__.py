@@ -1,0 +1,1 @@
+"""The moves of the R&G sampler, one module per kind."""
