@@ -54,19 +54,21 @@ def scene_like(n, rng):
 def time_ours(X, K, iters, threads, reps):
     from bayesdock import em
     from bayesdock._jit import set_threads
+    from bayesdock.em import fit as em_fit
+    from bayesdock.em import workspace as em_workspace
     from bayesdock.priors import PlanePriors
 
     set_threads(threads)
     pri = PlanePriors()
     rng = np.random.default_rng(0)
-    ws = em._Workspace(X, K)
+    ws = em_workspace.Workspace(X, K)
     jm, jv = em.junk_params(X, pri)
-    init = em._random_init(rng, X, K, pri)
-    em._run_em(ws, X, init, pri, jm, jv, 2, 0.0)  # warm
+    init = em_fit.random_init(rng, X, K, pri)
+    em_fit.run_em(ws, X, init, pri, jm, jv, 2, 0.0)  # warm
     best = np.inf
     for _ in range(reps):
         t0 = time.perf_counter()
-        out = em._run_em(ws, X, init, pri, jm, jv, iters, 0.0)
+        out = em_fit.run_em(ws, X, init, pri, jm, jv, iters, 0.0)
         dt = time.perf_counter() - t0
         best = min(best, dt / (out[-1] + 1))  # iterations + the final E-step
     return best

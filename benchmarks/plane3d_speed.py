@@ -5,7 +5,7 @@ Run: ``python benchmarks/plane3d_speed.py [--quick]``; writes
 warm-up call (compile time is measured apart), in interleaved rounds whose
 minimum is kept (robust to other load), with all threads and with one.  The
 sweep runs from an EM fit with K components and ``k_max = K`` (so k <= K);
-the E-step is :meth:`bayesdock.em._Workspace.estep` at the EM fit.
+the E-step is :meth:`bayesdock.em.workspace.Workspace.estep` at the EM fit.
 """
 
 from __future__ import annotations

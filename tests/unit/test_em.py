@@ -8,6 +8,9 @@ import pytest
 from scipy.special import logsumexp
 
 from bayesdock import em, plane
+from bayesdock.em import fit as em_fit
+from bayesdock.em import m_step as em_mstep
+from bayesdock.em import workspace as em_workspace
 from bayesdock.errors import InputError
 from bayesdock.priors import PlanePriors
 
@@ -30,9 +33,9 @@ def _naive(X, mu, theta, a, b, w_all, gamma, jm, jvar):
 
 
 def _mstep(st, ref, mu, theta, a, b, t, w_all, pri):
-    """``em._mstep`` with the priors' hyperparameters; ``t`` None: the fixed family."""
+    """``em_mstep.mstep`` with the priors' hyperparameters; ``t`` None: the fixed family."""
     free = t is not None
-    em._mstep(st, ref, mu, theta, a, b, t if free else a.copy(), free, w_all, pri.gamma, pri.alpha, pri.a_shape,
+    em_mstep.mstep(st, ref, mu, theta, a, b, t if free else a.copy(), free, w_all, pri.gamma, pri.alpha, pri.a_shape,
               pri.a_expected, pri.a_crit, pri.b_shape, pri.b_expected, pri.b_crit, pri.t_shape, pri.t_expected,
               pri.t_crit, pri.kappa_vis)
 
@@ -73,10 +76,10 @@ def test_fused_estep_matches_numpy(n):
     X = rng.normal(size=(n, 3)) * [2, 2, 0.5] + [0, 3, 0]
     K = 3
     pri = PlanePriors()
-    mu, theta, a, b, w = em._random_init(rng, X if n >= K else np.vstack([X] * K), K, pri)
+    mu, theta, a, b, w = em_fit.random_init(rng, X if n >= K else np.vstack([X] * K), K, pri)
     a = rng.uniform(0.05, 0.5, K)
     jm, jv = em.junk_params(X, pri)
-    ws = em._Workspace(X, K)
+    ws = em_workspace.Workspace(X, K)
     ll, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     ll_ref, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     assert ll == pytest.approx(ll_ref, rel=1e-12)
@@ -121,9 +124,9 @@ def test_mstep_maximises_each_block(kappa):
     X = _two_walls(rng)
     pri = PlanePriors(kappa_vis=kappa, alpha=2.0, a_shape=2.0, b_shape=1.5)
     K = 2
-    mu, theta, a, b, w = em._random_init(rng, X, K, pri)
+    mu, theta, a, b, w = em_fit.random_init(rng, X, K, pri)
     jm, jv = em.junk_params(X, pri)
-    ws = em._Workspace(X, K)
+    ws = em_workspace.Workspace(X, K)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1, th1, a1, b1, w1 = mu.copy(), theta.copy(), a.copy(), b.copy(), w.copy()
@@ -153,9 +156,9 @@ def test_mean_step_without_visibility_is_weighted_mean():
     rng = np.random.default_rng(4)
     X = _two_walls(rng)
     pri = PlanePriors(kappa_vis=0.0)
-    mu, theta, a, b, w = em._random_init(rng, X, 2, pri)
+    mu, theta, a, b, w = em_fit.random_init(rng, X, 2, pri)
     jm, jv = em.junk_params(X, pri)
-    ws = em._Workspace(X, 2)
+    ws = em_workspace.Workspace(X, 2)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1 = mu.copy()
@@ -205,7 +208,7 @@ def test_threaded_screening_equals_the_serial_loop(thickness, monkeypatch):
     rng = np.random.default_rng(9)
     X = _two_walls(rng)
     calls = []
-    real = em._run_em
+    real = em_fit.run_em
 
     def spy(*a, **k):
         import threading
@@ -217,10 +220,10 @@ def test_threaded_screening_equals_the_serial_loop(thickness, monkeypatch):
         time.sleep(0.05)
         return real(*a, **k)
 
-    monkeypatch.setattr(em, "_run_em", spy)
+    monkeypatch.setattr(em_fit, "run_em", spy)
     fits = {}
     for n in (1, 4):
-        monkeypatch.setattr(em, "SCREEN_THREADS", n)
+        monkeypatch.setattr(em_fit, "SCREEN_THREADS", n)
         calls.clear()
         fits[n] = em.fit_em(X, 3, n_init=8, seed=5, thickness=thickness, threads=2)
         fits[n, "threads"] = set(calls)
@@ -327,7 +330,7 @@ def test_compiled_log_prior_matches_log_prior():
             a, b, w = rng.uniform(0.01, 1, k), rng.uniform(0.01, 1, k), rng.dirichlet(np.ones(k + 1))
             for t in (None, rng.uniform(1e-4, 1e-2, k)):
                 free = t is not None
-                got = em._log_prior_const(k, pri, free) + em._log_prior_terms(
+                got = em_mstep.log_prior_const(k, pri, free) + em_mstep.log_prior_terms(
                     mu, th, a, b, t if free else a, free, w, pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected,
                     pri.b_shape, pri.b_shape * pri.b_expected, pri.t_shape, pri.t_shape * pri.t_expected,
                     pri.kappa_vis)
@@ -362,7 +365,7 @@ def test_subsample_search_is_scored_and_refined_on_all_points():
         np.testing.assert_array_equal(f.junk_mean, jm)  # the whole scan's junk, also in the search
         # scores, log likelihood and log posterior are those of all the points
         assert sel.scores[k] == pytest.approx(f.fbic(X), rel=1e-12)
-        ll, _ = em._Workspace(X, k).estep(f.mu, f.theta, f.a, f.b, np.r_[f.junk_weight, f.weights], f.gamma,
+        ll, _ = em_workspace.Workspace(X, k).estep(f.mu, f.theta, f.a, f.b, np.r_[f.junk_weight, f.weights], f.gamma,
                                           f.junk_mean, f.junk_var)
         assert f.log_lik == pytest.approx(ll, rel=1e-10)
         if k in sel.refined:  # EM iterated on all the points: its history is monotone and ends at log_post
@@ -448,7 +451,7 @@ def test_free_thickness_estep_matches_numpy(n):
     a, t, b = rng.uniform(0.05, 0.5, K), rng.uniform(1e-4, 0.3, K), rng.uniform(0.02, 0.3, K)
     w = rng.dirichlet(np.ones(K + 1))
     jm, jv = em.junk_params(X, pri)
-    ll, st = em._Workspace(X, K).estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
+    ll, st = em_workspace.Workspace(X, K).estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
     ll_ref, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
     assert ll == pytest.approx(ll_ref, rel=1e-12)
     for j in range(1, K + 1):
@@ -494,10 +497,10 @@ def test_free_thickness_mstep_maximises_each_block(kappa):
     X = _two_walls(rng)
     pri = PlanePriors(kappa_vis=kappa, alpha=2.0, a_shape=2.0, b_shape=1.5, t_shape=3.0)
     K = 2
-    mu, theta, a, b, w = em._random_init(rng, X, K, pri)
+    mu, theta, a, b, w = em_fit.random_init(rng, X, K, pri)
     t = pri.gamma * a
     jm, jv = em.junk_params(X, pri)
-    ws = em._Workspace(X, K)
+    ws = em_workspace.Workspace(X, K)
     _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
     _, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
     mu1, th1, a1, t1, b1, w1 = mu.copy(), theta.copy(), a.copy(), t.copy(), b.copy(), w.copy()

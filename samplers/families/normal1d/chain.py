@@ -12,7 +12,7 @@ from samplers.chains import run_chains
 from samplers.families.normal1d.data import check_data
 from samplers.families.normal1d.layout import MOVE_BIRTH, MOVE_DEATH, MOVE_MERGE, MOVE_SPLIT, Consts, Trace
 from samplers.families.normal1d.priors import Normal1dPriors
-from samplers.families.normal1d.result import Rj1dResult, rhat_k
+from samplers.families.normal1d.result import Rj1dResult, rhat_of_k
 from samplers.families.normal1d.sweep import init_state, new_state, run_sweeps
 
 
@@ -145,7 +145,7 @@ def sample(y, sweeps, burn, seed, chains=1, priors=None, progress=None, *,
         k=k, k_empty=stack("k_empty"), loglik=stack("loglik"), beta=stack("beta"),
         mu_bar=stack("mu_bar"), sum_prec=stack("sum_prec"), move=move, accepted=accd,
         log_ratio=stack("log_ratio"), k_posterior=k_post, acceptance=acceptance,
-        proposed=proposed, rhat_k=rhat_k(kp, rhat), ess_k=ess(kp), mcse=mcse,
+        proposed=proposed, rhat_k=rhat_of_k(kp, rhat), ess_k=ess(kp), mcse=mcse,
         seconds=time.perf_counter() - t0,
         kernel_seconds=[float(o["seconds"]) for o in outs],
         final=[o["final"] for o in outs],

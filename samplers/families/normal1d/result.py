@@ -127,7 +127,7 @@ class Rj1dResult:
         }
 
 
-def rhat_k(kp, rhat):
+def rhat_of_k(kp, rhat):
     """R-hat of k; one chain is split into its two halves first (ArviZ needs 2)."""
     if kp.shape[0] == 1:
         half = kp.shape[1] // 2

@@ -1,0 +1,217 @@
+"""The M-step of the Gaussian plane family's MAP-EM (closed-form updates under the priors) and the log
+prior it maximises."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bayesdock._jit import njit
+from bayesdock.priors import PlanePriors
+
+
+@njit
+def prep(mu, theta, a, b, t, free, w_all, gamma, jvar, cs, sn, inv_a, inv_b, g1, logc, jinv, ref):
+    """:func:`kernel_args` in place (arrays of a :class:`Workspace`), and the moments' reference points.
+
+    ``free``: the thickness ``t`` is each component's own; otherwise t = gamma a.
+    """
+    k = a.shape[0]
+    l2pi = 1.8378770664093453
+    logc[0] = math.log(w_all[0]) - 0.5 * (3.0 * l2pi + (math.log(jvar[0]) + math.log(jvar[1]) + math.log(jvar[2])))
+    for d in range(3):
+        jinv[d] = 1.0 / jvar[d]
+    lg = math.log(gamma)
+    for j in range(k):
+        cs[j] = math.cos(theta[j])
+        sn[j] = math.sin(theta[j])
+        inv_a[j] = 1.0 / a[j]
+        inv_b[j] = 1.0 / b[j]
+        if free:
+            g1[j] = a[j] / t[j] - 1.0
+            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + math.log(a[j]) + math.log(t[j])
+                                                          + math.log(b[j]))
+        else:
+            g1[j] = 1.0 / gamma - 1.0
+            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + lg + 2.0 * math.log(a[j]) + math.log(b[j]))
+        for d in range(3):
+            ref[j + 1, d] = mu[j, d]
+
+
+@njit
+def log_prior_terms(mu, theta, a, b, t, free, w_all, alpha, sa, ba, sb, bb, st, bt, kappa):
+    """The parameter-dependent terms of :func:`log_prior` (its constants are :func:`log_prior_const`)."""
+    lp = 0.0
+    if alpha != 1.0:
+        for j in range(w_all.shape[0]):
+            lp += (alpha - 1.0) * math.log(w_all[j])
+    for j in range(a.shape[0]):
+        lp -= (sa + 1.0) * math.log(a[j]) + ba / a[j]
+        lp -= (sb + 1.0) * math.log(b[j]) + bb / b[j]
+        if free:
+            lp -= (st + 1.0) * math.log(t[j]) + bt / t[j]
+        if kappa > 0.0:
+            lp += kappa * math.cos(2.0 * (theta[j] - _vis_yaw(mu[j, 0], mu[j, 1])))
+    return lp
+
+
+@njit
+def _vis_yaw(mx, my):
+    # yaw of the plane perpendicular to the bearing of (mx, my)
+    return math.atan2(my, mx) + 0.5 * math.pi
+
+
+@njit
+def _log_ig(x, shape, scale):
+    return shape * math.log(scale) - math.lgamma(shape) - (shape + 1.0) * math.log(x) - scale / x
+
+
+@njit
+def mstep(stats_tot, ref, mu, theta, a, b, t, free, w, gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit,
+           st_, t_bar, t_crit, kappa):
+    """Conditional M-steps in place (weights, means, yaw, a, [t,] b); see module doc.
+
+    ``free``: t is a parameter with the IG(st_, st_ t_bar) prior truncated at
+    ``t_crit`` (``docs/derivations.md`` §1b); otherwise t = gamma a.
+    """
+    k = mu.shape[0]
+    g1f = 1.0 / gamma - 1.0
+    ntot = 0.0
+    for j in range(k + 1):
+        ntot += stats_tot[j, 0]
+    # weights (index 0 = junk), Dirichlet(alpha) with alpha >= 1
+    den = ntot + (k + 1) * (alpha - 1.0)
+    for j in range(k + 1):
+        w[j] = (stats_tot[j, 0] + alpha - 1.0) / den
+    for j in range(k):
+        st = stats_tot[j + 1]
+        nj = st[0]
+        if nj < 1e-10:
+            continue  # no data: keep the component where it is
+        rx, ry, rz = ref[j + 1, 0], ref[j + 1, 1], ref[j + 1, 2]
+        # (u.d^2 + g1 u.n^2) / a = u.d^2 / a + u.n^2 / t: the same forms serve both families
+        g1 = a[j] / t[j] - 1.0 if free else g1f
+        # --- mean: weighted mean, backtracked if the visibility prior loses
+        cx = rx + st[1] / nj
+        cy = ry + st[2] / nj
+        cz = rz + st[3] / nj
+        ox, oy, oz = mu[j, 0], mu[j, 1], mu[j, 2]
+        if kappa > 0.0:
+            c0 = math.cos(theta[j])
+            s0 = math.sin(theta[j])
+            ia = 1.0 / a[j]
+            ib = 1.0 / b[j]
+            # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
+            dx, dy, dz = ox - cx, oy - cy, oz - cz
+            dn = c0 * dy - s0 * dx
+            q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                2.0 * (theta[j] - _vis_yaw(ox, oy))
+            )
+            step = 1.0
+            nx, ny, nz = cx, cy, cz
+            for _ in range(30):
+                nx = ox + step * (cx - ox)
+                ny = oy + step * (cy - oy)
+                nz = oz + step * (cz - oz)
+                dx, dy, dz = nx - cx, ny - cy, nz - cz
+                dn = c0 * dy - s0 * dx
+                q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                    2.0 * (theta[j] - _vis_yaw(nx, ny))
+                )
+                if q_new >= q_old:
+                    break
+                step *= 0.5
+            else:
+                nx, ny, nz = ox, oy, oz
+            mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
+        else:
+            mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
+        # centred (total) scatter about the new mean: S = sum h (u - d)(u - d)'
+        ddx = mu[j, 0] - rx
+        ddy = mu[j, 1] - ry
+        ddz = mu[j, 2] - rz
+        sxx = st[4] - 2.0 * ddx * st[1] + nj * ddx * ddx
+        sxy = st[5] - ddx * st[2] - ddy * st[1] + nj * ddx * ddy
+        syy = st[6] - 2.0 * ddy * st[2] + nj * ddy * ddy
+        szz = st[7] - 2.0 * ddz * st[3] + nj * ddz * ddz
+        sxx = max(sxx, 0.0)
+        syy = max(syy, 0.0)
+        szz = max(szz, 0.0)
+        # --- yaw: maximise c * [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)
+        cc = g1 / (2.0 * a[j])
+        px = cc * 0.5 * (sxx - syy)
+        py = cc * sxy
+        if kappa > 0.0:
+            phi = _vis_yaw(mu[j, 0], mu[j, 1])
+            px += kappa * math.cos(2.0 * phi)
+            py += kappa * math.sin(2.0 * phi)
+        if px != 0.0 or py != 0.0:
+            th = 0.5 * math.atan2(py, px)
+            if th < 0.0:
+                th += math.pi
+            theta[j] = th
+        c0 = math.cos(theta[j])
+        s0 = math.sin(theta[j])
+        nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
+        srho = sxx + syy + g1 * nsn
+        # --- sizes (inverse-gamma priors, truncated below)
+        if free:
+            sdd = sxx * c0 * c0 + 2.0 * sxy * s0 * c0 + syy * s0 * s0
+            a[j] = max(a_crit, (0.5 * max(sdd, 0.0) + sa * a_bar) / (0.5 * nj + sa + 1.0))
+            t[j] = max(t_crit, (0.5 * max(nsn, 0.0) + st_ * t_bar) / (0.5 * nj + st_ + 1.0))
+        else:
+            a[j] = max(a_crit, (0.5 * srho + sa * a_bar) / (nj + sa + 1.0))
+        b[j] = max(b_crit, (0.5 * szz + sb * b_bar) / (0.5 * nj + sb + 1.0))
+
+
+def log_prior(mu, theta, a, b, w_all, priors: PlanePriors, t=None) -> float:
+    """Log prior density of the MAP-EM model (up to the truncation constants).
+
+    Dirichlet(alpha) on all K + 1 weights, truncated IG on a and b (and on
+    the thickness t when it is free: ``t`` not None), the visibility prior
+    on each yaw; the means' flat prior is a constant.
+    """
+    p = priors
+    w_all = np.asarray(w_all)
+    a = np.asarray(a)
+    b = np.asarray(b)
+    kk = len(w_all)
+    lp = math.lgamma(kk * p.alpha) - kk * math.lgamma(p.alpha)
+    if p.alpha != 1.0:
+        lp += (p.alpha - 1.0) * float(np.sum(np.log(w_all)))
+    sa, sb = p.a_shape, p.b_shape
+    ba, bb = sa * p.a_expected, sb * p.b_expected
+    lp += float(np.sum(sa * math.log(ba) - math.lgamma(sa) - (sa + 1.0) * np.log(a) - ba / a))
+    lp += float(np.sum(sb * math.log(bb) - math.lgamma(sb) - (sb + 1.0) * np.log(b) - bb / b))
+    if t is not None:
+        t = np.asarray(t)
+        st, bt = p.t_shape, p.t_shape * p.t_expected
+        lp += float(np.sum(st * math.log(bt) - math.lgamma(st) - (st + 1.0) * np.log(t) - bt / t))
+    if p.kappa_vis > 0:
+        phi = np.arctan2(mu[:, 1], mu[:, 0]) + 0.5 * math.pi
+        lp += float(np.sum(p.kappa_vis * np.cos(2.0 * (theta - phi)))) - len(a) * _log_vm_norm(p.kappa_vis)
+    return lp
+
+
+def log_prior_const(k: int, priors: PlanePriors, free: bool = False) -> float:
+    """The terms of :func:`log_prior` that depend on K only."""
+    p = priors
+    kk = k + 1
+    sa, sb = p.a_shape, p.b_shape
+    ba, bb = sa * p.a_expected, sb * p.b_expected
+    c = math.lgamma(kk * p.alpha) - kk * math.lgamma(p.alpha)
+    c += k * (sa * math.log(ba) - math.lgamma(sa)) + k * (sb * math.log(bb) - math.lgamma(sb))
+    if free:
+        st = p.t_shape
+        c += k * (st * math.log(st * p.t_expected) - math.lgamma(st))
+    if p.kappa_vis > 0:
+        c -= k * _log_vm_norm(p.kappa_vis)
+    return c
+
+
+def _log_vm_norm(kappa: float) -> float:
+    """log(pi I0(kappa)): normaliser of the visibility prior on [0, pi)."""
+    from scipy.special import i0e
+
+    return math.log(math.pi) + math.log(float(i0e(kappa))) + kappa
