@@ -245,7 +245,7 @@ def _geweke(n_iter, seed, wrong_noise=1.0, n_points=30):
         st.comp[:k] = comp
         st.glob[:] = gl
         st.k[0] = k
-        refresh_state(m.problem.pts, m.problem.grid, m.problem.prior, st.kernel(), M.make_scratch(m.n, m.k_max))
+        refresh_state(m.problem.kernel(), st.kernel(), M.make_scratch(m.n, m.k_max))
         res = M.run_chain(rng, m, st, 2)
         s = res["state"]
         k = s.n_components

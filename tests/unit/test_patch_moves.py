@@ -39,7 +39,7 @@ def _state(model, comp=None):
 def _assert_caches_exact(m, cs):
     """The state's cached densities equal a fresh computation (to rounding)."""
     fresh = cs.copy()
-    SW.refresh_state(m.problem.pts, m.problem.grid, m.problem.prior, fresh.kernel(), M.make_scratch(m.n, m.k_max))
+    SW.refresh_state(m.problem.kernel(), fresh.kernel(), M.make_scratch(m.n, m.k_max))
     k = cs.n_components
     np.testing.assert_allclose(cs.norm[:k], fresh.norm[:k], rtol=1e-12)
     np.testing.assert_allclose(cs.dens[:, :k + 1], fresh.dens[:, :k + 1], rtol=1e-9, atol=1e-300)
@@ -110,7 +110,7 @@ def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
         cs = cs0.copy()
         st = cs.kernel()
         k0 = st.k[0]
-        splitmerge.split_move(np.random.default_rng(seed), p.pts, p.grid, p.prior, m.tune, st, sc, counts, info)
+        splitmerge.split_move(np.random.default_rng(seed), p.kernel(), m.tune, st, sc, counts, info)
         if not np.isfinite(info[2]):
             continue
         g = np.random.default_rng(seed)
@@ -128,8 +128,8 @@ def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
                              np.zeros(k0 + 1), np.zeros((m.n, k0 + 2)), np.zeros(m.n), np.zeros(k0 + 1, np.int64),
                              *(np.zeros(k0 + 1) for _ in range(4)), np.zeros(k0 + 2, np.bool_))
         dll = ll_split - cs0.glob[Glob.LOGLIK]
-        lr_merge = -splitmerge.split_log_ratio(dll, par, big[i1], big[i2], aux, lj, k0, big, i1, i2, vertical,
-                                               n1 / (n1 + n2), cs0.glob[Glob.BETA_T], p.prior, m.tune)
+        lr_merge = -splitmerge.split_log_ratio(p.prior, m.tune, k0, dll, cs0.glob[Glob.BETA_T], (par, big[i1], big[i2]),
+                                               (big, i1, i2), (aux, lj, vertical, n1 / (n1 + n2)))
         np.testing.assert_allclose(par[[2, 3, 4, 5, 6]], cs0.comp[j, [2, 3, 4, 5, 6]], atol=1e-10)
         assert info[2] == pytest.approx(-lr_merge, abs=1e-6 * max(1.0, abs(info[2])))
         checked += 1
@@ -150,7 +150,7 @@ def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
         cs = _state(model)
         st = cs.kernel()
         k0 = st.k[0]
-        birthdeath.birth_move(np.random.default_rng(seed), p.pts, p.grid, p.prior, tune, m.library, st, sc, counts,
+        birthdeath.birth_move(np.random.default_rng(seed), p.kernel(), tune, m.library, st, sc, counts,
                               info)
         if not np.isfinite(info[2]):
             continue
@@ -159,7 +159,7 @@ def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
             sc.glob[Glob.LOGLIK] = D.refresh(p.pts, sc.comp, k0 + 1, sc.glob, p.grid, sc.geo, sc.norm, sc.dens, sc.tot,
                                              sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
             common.commit_full(st, sc, k0 + 1, 1)
-        lr_death, _ = birthdeath.death_log_ratio(p.pts, p.grid, p.prior, tune, m.library, st,
+        lr_death, _ = birthdeath.death_log_ratio(p.kernel(), tune, m.library, st,
                                                  M.make_scratch(m.n, m.k_max), k0)
         assert lr_death == pytest.approx(-lr_birth, abs=1e-8 * max(1.0, abs(lr_birth)))
         checked += 1
@@ -180,11 +180,11 @@ def test_fixed_moves_keep_the_cached_likelihood_exact_and_a_rejection_changes_no
     for _ in range(40):
         before = cs.copy()
         if move == "place":
-            ok = fixed.place_move(rng, p.pts, p.grid, p.prior, m.tune, st, sc, j, counts)
+            ok = fixed.place_move(rng, p.kernel(), m.tune, st, sc, j, counts)
         elif move == "yaw":
-            ok = fixed.yaw_move(rng, p.pts, p.grid, p.prior, m.tune, st, sc, j, counts)
+            ok = fixed.yaw_move(rng, p.kernel(), m.tune, st, sc, j, counts)
         else:
-            ok = fixed.edge_move(rng, p.pts, p.grid, p.prior, m.tune, st, sc, j, int(move[-1]), counts)
+            ok = fixed.edge_move(rng, p.kernel(), m.tune, st, sc, j, int(move[-1]), counts)
         if ok:
             accepted += 1
         else:
@@ -205,10 +205,10 @@ def test_rj_moves_and_the_allocation_block_keep_the_caches_exact(model):
     info = np.zeros(3)
     rng = np.random.default_rng(3)
     for _ in range(30):
-        splitmerge.split_merge_move(rng, p.pts, p.grid, p.prior, m.tune, st, sc, counts, info)
-        birthdeath.birth_death_move(rng, p.pts, p.grid, p.prior, m.tune, m.library, st, sc, counts, info)
-        hyper.kappa_move(rng, p.pts, p.grid, p.prior, m.tune, st, sc, counts)
-        allocation.allocation_move(rng, p.pts, p.grid, p.prior, st, sc, counts)
+        splitmerge.split_merge_move(rng, p.kernel(), m.tune, st, sc, counts, info)
+        birthdeath.birth_death_move(rng, p.kernel(), m.tune, m.library, st, sc, counts, info)
+        hyper.kappa_move(rng, p.kernel(), m.tune, st, sc, counts)
+        allocation.allocation_move(rng, p.kernel(), st, sc, counts)
     assert counts[:, 1].sum() > 30
     _assert_caches_exact(m, cs)
     # the weights still sum to one

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["Col", "Glob", "Geo", "NCOL", "NGLOB", "NGEO", "Points", "Grid", "Prior", "Tune", "State", "Scratch",
-           "Library", "JumpCol", "NJCOL", "Jump",
+           "Library", "JumpCol", "NJCOL", "Jump", "Problem", "Proposal",
            "MOVES", "Move", "SWEEP_STATS", "Stat", "NSTAT"]
 
 
@@ -268,6 +268,22 @@ class Jump(NamedTuple):
     alpha0: np.ndarray  # (M,) the junk weight's Dirichlet concentration
     const: np.ndarray  # (M,) lgamma(alpha0 + sum alpha) - lgamma(alpha0) - lgamma(k + 1)
     tries: int  # attempts per sweep (0: the jump is off)
+
+
+class Problem(NamedTuple):
+    """The scan as the kernels see it: the returns, the sensor's grid, the prior (``PatchProblem.kernel()``)."""
+
+    pts: Points
+    grid: Grid
+    pr: Prior
+
+
+class Proposal(NamedTuple):
+    """The proposals' constants: the tuning, the birth library, the mode jump (``PatchModel.proposal()``)."""
+
+    tune: Tune
+    lib: Library
+    jl: Jump
 
 
 class Move(IntEnum):

@@ -28,6 +28,7 @@ from samplers.families.patch.layout import (
     Jump,
     Library,
     Move,
+    Proposal,
     Scratch,
     Stat,
     State,
@@ -91,6 +92,10 @@ class PatchModel:
     def xs(self) -> np.ndarray:
         """The points' x (the posterior reads the point count from it)."""
         return self.problem.points[:, 0]
+
+    def proposal(self) -> Proposal:
+        """The proposals' constants as the kernels take them."""
+        return Proposal(self.tune, self.library, self.jump)
 
     def digest_fields(self) -> dict:
         """What identifies the model for a checkpoint."""
@@ -211,7 +216,7 @@ def state_from_fit(model: PatchModel, comp, glob) -> ChainState:
     s.comp[:k, Col.W] = w[1:]
     s.nalloc[: k + 1] = w * model.n
     sc = make_scratch(model.n, model.k_max)
-    S.refresh_state(model.problem.pts, model.problem.grid, model.problem.prior, s.kernel(), sc)
+    S.refresh_state(model.problem.kernel(), s.kernel(), sc)
     return s
 
 
@@ -251,8 +256,8 @@ def run_chain(rng, model: PatchModel, state: ChainState, sweeps: int, *, burn: i
     d = 0
     while it < sweeps:
         nb = min(block, sweeps - it)
-        got = S.run_block(rng, p.pts, p.grid, p.prior, model.tune, model.library, model.jump, st, sc, it0 + it, nb,
-                          it0 + burn, thin, stats[it:it + nb], par[d:], rows[d:], globs[d:], counts)
+        got = S.run_block(rng, p.kernel(), model.proposal(), st, sc, (it0 + it, nb, it0 + burn, thin),
+                          (stats[it:it + nb], par[d:], rows[d:], globs[d:]), counts)
         d += got
         it += nb
         if report is not None:
@@ -275,7 +280,7 @@ def pointwise_log_lik(model: PatchModel, rows, globs) -> np.ndarray:
         s.comp[:k] = rows[d, :k]
         s.glob[:] = globs[d]
         s.k[0] = k
-        S.refresh_state(p.pts, p.grid, p.prior, s.kernel(), sc)
+        S.refresh_state(p.kernel(), s.kernel(), sc)
         out[d, p.order] = np.log(s.tot)
     return out
 

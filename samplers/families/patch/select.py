@@ -31,7 +31,7 @@ from bayesdock.priors import PatchPriors, PlanePriors
 from bayesdock.sensor import Sensor, estimate_sensor, sensor_coordinates
 from samplers.families.patch import density as D
 from samplers.families.patch.em import EMWorkspace, PatchFit, fill_responsibilities, fit_em, from_gaussian
-from samplers.families.patch.layout import NCOL, NGLOB, Col, Glob
+from samplers.families.patch.layout import NCOL, NGLOB, Col, Glob, Problem
 from samplers.families.patch.prior import kernel_prior, region_box
 
 __all__ = ["PatchSelection", "PatchProblem", "make_problem", "select_k", "merge_rows", "component_dicts"]
@@ -52,6 +52,10 @@ class PatchProblem:
     sensor: object  # bayesdock.sensor.Sensor
     priors: object  # bayesdock.priors.PatchPriors
     box: np.ndarray
+
+    def kernel(self) -> Problem:
+        """The kernels' view: returns, grid, prior."""
+        return Problem(self.pts, self.grid, self.prior)
 
 
 def make_problem(points, sensor=None, priors=None, *, box=None, likelihood: bool = True, floor_z=None,

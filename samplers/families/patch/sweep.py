@@ -44,8 +44,9 @@ NPAR_OUT = 9
 
 
 @njit
-def refresh_state(pts, grid, pr, st, sc):
+def refresh_state(prob, st, sc):
     """Recompute the state's caches and its log likelihood and log prior."""
+    pts, grid, pr = prob
     k = st.k[0]
     if pr.likelihood == 1:
         ll = D.refresh_parts(pts, st.comp, k, st.glob, grid, st.geo, st.norm, st.F, st.P, st.T, st.dens, st.tot,
@@ -61,19 +62,21 @@ def refresh_state(pts, grid, pr, st, sc):
 
 
 @njit
-def sweep(rng, pts, grid, pr, tune, lib, jl, st, sc, counts, stat):
+def sweep(rng, prob, prop, st, sc, counts, stat):
     """One sweep; ``stat`` (NSTAT,) receives its statistics (:class:`~samplers.families.patch.layout.Stat`)."""
+    tune, lib, jl = prop
+    pr = prob.pr
     jumps = 0
     if jl.k.shape[0] > 0:
         for _ in range(jl.tries):
-            jumps += jump_move(rng, pts, grid, pr, jl, st, sc, counts)
+            jumps += jump_move(rng, prob, jl, st, sc, counts)
     stat[Stat.JUMP_ACCEPT] = jumps
     info = np.empty(3)
     info[0] = -1.0
     info[1] = 0.0
     info[2] = np.nan
     if tune.p_sm >= 1.0 or rng.random() < tune.p_sm:
-        split_merge_move(rng, pts, grid, pr, tune, st, sc, counts, info)
+        split_merge_move(rng, prob, tune, st, sc, counts, info)
     stat[Stat.SM_MOVE] = info[0]
     stat[Stat.SM_ACCEPT] = info[1]
     stat[Stat.SM_LOGR] = info[2]
@@ -81,19 +84,19 @@ def sweep(rng, pts, grid, pr, tune, lib, jl, st, sc, counts, stat):
     info[1] = 0.0
     info[2] = np.nan
     if tune.p_bd >= 1.0 or rng.random() < tune.p_bd:
-        birth_death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info)
+        birth_death_move(rng, prob, tune, lib, st, sc, counts, info)
     stat[Stat.BD_MOVE] = info[0]
     stat[Stat.BD_ACCEPT] = info[1]
     stat[Stat.BD_LOGR] = info[2]
-    kappa_move(rng, pts, grid, pr, tune, st, sc, counts)
+    kappa_move(rng, prob, tune, st, sc, counts)
     k = st.k[0]
     for j in range(k):
         if rng.random() < 0.5:
-            place_move(rng, pts, grid, pr, tune, st, sc, j, counts)
+            place_move(rng, prob, tune, st, sc, j, counts)
         else:
-            yaw_move(rng, pts, grid, pr, tune, st, sc, j, counts)
-        edge_move(rng, pts, grid, pr, tune, st, sc, j, rng.integers(0, 4), counts)
-    allocation_move(rng, pts, grid, pr, st, sc, counts)
+            yaw_move(rng, prob, tune, st, sc, j, counts)
+        edge_move(rng, prob, tune, st, sc, j, rng.integers(0, 4), counts)
+    allocation_move(rng, prob, st, sc, counts)
     st.glob[Glob.LOGPRIOR] = log_prior_state(st.comp, k, st.glob, pr)
     stat[Stat.K] = k
     stat[Stat.LOGLIK] = st.glob[Glob.LOGLIK]
@@ -128,18 +131,22 @@ def _record(st, par, rows, globs, d):
 
 
 @njit
-def run_block(rng, pts, grid, pr, tune, lib, jl, st, sc, it0, nb, burn, thin, stats, par, rows, globs, counts):
-    """Sweeps it0 .. it0 + nb - 1: per-sweep statistics into ``stats[:nb]``, kept draws into ``par``/``rows``.
+def run_block(rng, prob, prop, st, sc, span, out, counts):
+    """Sweeps it0 .. it0 + nb - 1 (``span = (it0, nb, burn, thin)``): per-sweep statistics into
+    ``stats[:nb]``, kept draws into ``par``/``rows`` (``out = (stats, par, rows, globs)``).
 
     The draws kept are those of sweeps ``it >= burn`` with ``(it - burn) % thin == 0``; returns
-    how many this block kept.
+    how many this block kept.  ``prob`` is the :class:`~samplers.families.patch.layout.Problem`,
+    ``prop`` the :class:`~samplers.families.patch.layout.Proposal`.
     """
+    it0, nb, burn, thin = span
+    stats, par, rows, globs = out
     d = 0
     for s in range(nb):
         it = it0 + s
         if it % REFRESH == 0:
-            refresh_state(pts, grid, pr, st, sc)
-        sweep(rng, pts, grid, pr, tune, lib, jl, st, sc, counts, stats[s])
+            refresh_state(prob, st, sc)
+        sweep(rng, prob, prop, st, sc, counts, stats[s])
         if it >= burn and (it - burn) % thin == 0:
             _record(st, par, rows, globs, d)
             d += 1

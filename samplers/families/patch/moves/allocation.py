@@ -25,8 +25,9 @@ from samplers.families.patch.layout import Col, Geo, Glob, Move
 
 
 @njit
-def allocation_move(rng, pts, grid, pr, st, sc, counts):
+def allocation_move(rng, prob, st, sc, counts):
     """One allocation block (always accepted); updates weights, every t, beta_t and the caches."""
+    pts, pr = prob.pts, prob.pr
     k = st.k[0]
     n = pts.phi.shape[0]
     cnt = np.zeros(k + 1)

@@ -130,8 +130,10 @@ def _junk_beta(n, tune):
 
 
 @njit
-def birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
-    """log q(x, w*), the birth's joint density of a row and its weight (docstring of this module)."""
+def birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, caches):
+    """log q(x, w*), the birth's joint density of a row and its weight (docstring of this module);
+    ``caches = (pts, dens, tot)``: the returns and the state's density caches."""
+    pts, dens, tot = caches
     m = k + 1
     lw = math.log(m) + (m - 1.0) * math.log(1.0 - wstar)  # Beta(w*; 1, m)
     lq = birth_log_q(x, bt, pr, tune, lib) + lw
@@ -236,8 +238,10 @@ def _birth_draw(rng, bt, pr, tune, lib, x):
 
 
 @njit
-def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
-    """log A of the birth of x with weight w* into a k-component state (whose caches are ``dens``, ``tot``)."""
+def birth_log_ratio(dll, born, k, bt, pr, tune, lib, caches):
+    """log A of the birth of x with weight w* (``born = (x, wstar)``) into a k-component state (whose
+    caches are ``caches = (pts, dens, tot)``)."""
+    x, wstar = born
     m = k + 1
     a = pr.alpha
     lb, _ = move_probs(k, pr.k_max)
@@ -245,15 +249,16 @@ def birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, dens, tot):
     lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
     lr += (math.lgamma((m + 1) * a) - math.lgamma(m * a) - math.lgamma(a) + (a - 1.0) * math.log(wstar)
            + m * (a - 1.0) * math.log(1.0 - wstar))
-    lr += log_prior_component(x, bt, pr) - birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, pts, dens, tot)
+    lr += log_prior_component(x, bt, pr) - birth_log_q_joint(x, wstar, k, bt, pr, tune, lib, caches)
     lr += ld - math.log(k + 1.0) - lb
     lr += (m - 1.0) * math.log(1.0 - wstar)
     return lr
 
 
 @njit
-def birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
+def birth_move(rng, prob, tune, lib, st, sc, counts, info):
     """Add one component; ``info`` gets (Move.BIRTH, accepted, log A)."""
+    pts, grid, pr = prob
     k = st.k[0]
     counts[Move.BIRTH, 0] += 1
     info[0] = float(_ID_BIRTH)
@@ -283,7 +288,7 @@ def birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
     sc.glob[Glob.W0] = st.glob[Glob.W0] * (1.0 - wstar)
     ll = full_change(pts, grid, sc, k + 1, pr.likelihood)
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
-    lr = birth_log_ratio(dll, x, wstar, k, bt, pr, tune, lib, pts, st.dens, st.tot)
+    lr = birth_log_ratio(dll, (x, wstar), k, bt, pr, tune, lib, (pts, st.dens, st.tot))
     info[2] = lr
     if accept(rng, lr):
         sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
@@ -295,8 +300,9 @@ def birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
 
 
 @njit
-def death_log_ratio(pts, grid, pr, tune, lib, st, sc, j):
+def death_log_ratio(prob, tune, lib, st, sc, j):
     """log A of removing component j; the (k-1)-component state goes to ``sc``. Returns (log A, its log likelihood)."""
+    pts, grid, pr = prob
     k = st.k[0]
     bt = st.glob[Glob.BETA_T]
     wstar = st.comp[j, Col.W]
@@ -312,19 +318,20 @@ def death_log_ratio(pts, grid, pr, tune, lib, st, sc, j):
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
     if ll == -np.inf:
         return -np.inf, ll
-    return -birth_log_ratio(-dll, st.comp[j], wstar, k - 1, bt, pr, tune, lib, pts, sc.dens, sc.tot), ll
+    return -birth_log_ratio(-dll, (st.comp[j], wstar), k - 1, bt, pr, tune, lib, (pts, sc.dens, sc.tot)), ll
 
 
 @njit
-def death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
+def death_move(rng, prob, tune, lib, st, sc, counts, info):
     """Remove one component chosen uniformly; ``info`` gets (Move.DEATH, accepted, log A)."""
+    pr = prob.pr
     k = st.k[0]
     counts[Move.DEATH, 0] += 1
     info[0] = float(_ID_DEATH)
     info[1] = 0
     info[2] = -np.inf
     j = rng.integers(0, k)
-    lr, ll = death_log_ratio(pts, grid, pr, tune, lib, st, sc, j)
+    lr, ll = death_log_ratio(prob, tune, lib, st, sc, j)
     info[2] = lr
     if accept(rng, lr):
         sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
@@ -336,10 +343,11 @@ def death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
 
 
 @njit
-def birth_death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info):
+def birth_death_move(rng, prob, tune, lib, st, sc, counts, info):
     """Birth with probability b_k, else death."""
+    pr = prob.pr
     k = st.k[0]
     lb, _ = move_probs(k, pr.k_max)
     if rng.random() < math.exp(lb):
-        return birth_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info)
-    return death_move(rng, pts, grid, pr, tune, lib, st, sc, counts, info)
+        return birth_move(rng, prob, tune, lib, st, sc, counts, info)
+    return death_move(rng, prob, tune, lib, st, sc, counts, info)

@@ -52,16 +52,18 @@ def ranges(phi, a, b):
 
 
 @njit
-def row_change(pts, grid, st, sc, j, newrow, likelihood, za_rel=-10.0, zb_rel=-10.0):
+def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
     """Log-likelihood change of replacing component j's row by ``newrow``; the proposal goes to ``sc``.
 
     The components whose columns change (``sc.aff``): j and those it may occlude before or
-    after (:func:`may_occlude`).  On the *zone* -- bearings ``[za_rel, zb_rel]`` relative to j's
-    current bearing, by default j's old and new windows -- their columns are recomputed; on the
+    after (:func:`may_occlude`).  On the *zone* -- bearings ``zone = (za_rel, zb_rel)`` relative to
+    j's current bearing, or j's old and new windows when ``za_rel`` is -10 (``fixed.ANY_ZONE``) --
+    their columns are recomputed; on the
     rest of their windows their footprints do not change, so their columns scale by the change of
     their normalisers.  Returns ``(dll, i0, i1, i2, i3)`` (the ranges of the points touched);
     ``dll = -inf`` when the proposal explains some point with 0.
     """
+    za_rel, zb_rel = zone
     k = st.k[0]
     for a in range(k):
         for c in range(NCOL):

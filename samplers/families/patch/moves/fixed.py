@@ -21,20 +21,27 @@ from samplers.families.patch.layout import Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_row, row_change, row_frame
 from samplers.families.patch.prior import log_prior_component
 
+#: no zone given: the changed component's old and new windows (``row_change``)
+ANY_ZONE = (-10.0, -10.0)
+
 
 @njit
-def _try(rng, pts, grid, pr, st, sc, j, newrow, log_q, counts, move, za=-10.0, zb=-10.0):
-    """Score ``newrow`` for j (plus ``log_q``, the proposal's Hastings term), accept or not, count.
+def _try(rng, prob, st, sc, j, proposal, counts, zone):
+    """Score the proposal ``(newrow, log_q, move)`` for j (``log_q`` the proposal's Hastings term), accept
+    or not, count it under ``move``.
 
-    ``za``, ``zb``: the bearings (relative to j's) where j's footprint changes, when narrower than its window.
+    ``zone = (za, zb)``: the bearings (relative to j's) where j's footprint changes, when narrower than
+    its window (``ANY_ZONE``: j's old and new windows).
     """
+    pts, grid, pr = prob
+    newrow, log_q, move = proposal
     counts[move, 0] += 1
     lp_new = log_prior_component(newrow, st.glob[Glob.BETA_T], pr)
     if lp_new == -math.inf:
         rng.random()  # the same number of draws either way
         return False
     lp_old = log_prior_component(st.comp[j], st.glob[Glob.BETA_T], pr)
-    dll, i0, i1, i2, i3 = row_change(pts, grid, st, sc, j, newrow, pr.likelihood, za, zb)
+    dll, i0, i1, i2, i3 = row_change(pts, grid, st, sc, j, newrow, pr.likelihood, zone)
     if accept(rng, dll + lp_new - lp_old + log_q):
         commit_row(st, sc, j, i0, i1, i2, i3, pr.likelihood)
         st.glob[Glob.LOGLIK] += dll
@@ -44,8 +51,9 @@ def _try(rng, pts, grid, pr, st, sc, j, newrow, log_q, counts, move, za=-10.0, z
 
 
 @njit
-def place_move(rng, pts, grid, pr, tune, st, sc, j, counts):
+def place_move(rng, prob, tune, st, sc, j, counts):
     """The centre moved along and across the plane (sizes, yaw and height kept)."""
+    pts = prob.pts
     row = st.comp[j]
     ct, sn, _, _ = row_frame(row)
     t = math.exp(row[Col.LT])
@@ -60,12 +68,13 @@ def place_move(rng, pts, grid, pr, tune, st, sc, j, counts):
         new[c] = row[c]
     new[Col.CX] = row[Col.CX] + dd * ct - dn * sn
     new[Col.CY] = row[Col.CY] + dd * sn + dn * ct
-    return _try(rng, pts, grid, pr, st, sc, j, new, 0.0, counts, Move.PLACE)
+    return _try(rng, prob, st, sc, j, (new, 0.0, Move.PLACE), counts, ANY_ZONE)
 
 
 @njit
-def yaw_move(rng, pts, grid, pr, tune, st, sc, j, counts):
+def yaw_move(rng, prob, tune, st, sc, j, counts):
     """The yaw turned about the centre."""
+    pts = prob.pts
     row = st.comp[j]
     t = math.exp(row[Col.LT])
     n = max(pts.phi.shape[0] * row[Col.W], 1.0)
@@ -75,7 +84,7 @@ def yaw_move(rng, pts, grid, pr, tune, st, sc, j, counts):
     for c in range(new.shape[0]):
         new[c] = row[c]
     new[Col.TH] = (row[Col.TH] + sd * rng.standard_normal()) % math.pi
-    return _try(rng, pts, grid, pr, st, sc, j, new, 0.0, counts, Move.PLACE)
+    return _try(rng, prob, st, sc, j, (new, 0.0, Move.PLACE), counts, ANY_ZONE)
 
 
 @njit
@@ -95,13 +104,14 @@ def _step_log_q(x, sd, tune):
 
 
 @njit
-def edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts):
+def edge_move(rng, prob, tune, st, sc, j, which, counts):
     """One edge moved: which 0 / 1 the ends along the plane, 2 / 3 the bottom / top.
 
     The step is drawn from a mixture: with probability ``p_edge_wide`` ``s_edge_wide`` times wider.
     An edge past the last beam that reaches the surface (a leg's foot below the lowest channel, a
     wall's end beyond the field) sits on a plateau of flat likelihood up to the prior's bound, half a
     metre or more, which the narrow step alone crosses in hundreds of sweeps."""
+    grid, pr = prob.grid, prob.pr
     row = st.comp[j]
     ct, sn, sc_along, cn = row_frame(row)
     new = sc.row
@@ -138,8 +148,7 @@ def edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts):
         r0 = wrap(b0 - beta)
         r1 = wrap(b1 - beta)
         t = 2.0 * TAIL * grid.w_phi
-        return _try(rng, pts, grid, pr, st, sc, j, new, log_q, counts, Move.EXTENT, min(r0, r1) - t,
-                    max(r0, r1) + t)
+        return _try(rng, prob, st, sc, j, (new, log_q, Move.EXTENT), counts, (min(r0, r1) - t, max(r0, r1) + t))
     else:
         lo = row[Col.CZ] - 0.5 * row[Col.HGT]
         hi = row[Col.CZ] + 0.5 * row[Col.HGT]
@@ -154,4 +163,4 @@ def edge_move(rng, pts, grid, pr, tune, st, sc, j, which, counts):
             return False
         new[Col.CZ] = 0.5 * (lo + hi)
         new[Col.HGT] = hi - lo
-    return _try(rng, pts, grid, pr, st, sc, j, new, log_q, counts, Move.EXTENT)
+    return _try(rng, prob, st, sc, j, (new, log_q, Move.EXTENT), counts, ANY_ZONE)

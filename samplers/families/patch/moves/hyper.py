@@ -8,8 +8,9 @@ from samplers.families.patch.moves.common import accept, commit_full, full_chang
 
 
 @njit
-def kappa_move(rng, pts, grid, pr, tune, st, sc, counts):
+def kappa_move(rng, prob, tune, st, sc, counts):
     """kappa' = kappa + s_kappa N(0, 1) (rejected below 0), scored on the whole likelihood and its prior."""
+    pts, grid, pr = prob
     counts[Move.KAPPA, 0] += 1
     kap = st.glob[Glob.KAPPA]
     new = kap + tune.s_kappa * rng.standard_normal()

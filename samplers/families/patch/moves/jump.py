@@ -165,8 +165,9 @@ def jump_draw(rng, jl, m, pr, comp):
 
 
 @njit
-def jump_move(rng, pts, grid, pr, jl, st, sc, counts):
+def jump_move(rng, prob, jl, st, sc, counts):
     """One mode jump; returns whether it was accepted (the allocation block then redraws the allocations)."""
+    pts, grid, pr = prob
     G = sc.perm_g
     f = sc.perm_f
     counts[Move.JUMP, 0] += 1

@@ -333,9 +333,15 @@ def log_dirichlet_ratio(alpha, m, wa, wb, w):
 
 
 @njit
-def split_log_ratio(dll, par, c1, c2, aux, ljac, k, comp_big, ia, ib, vertical, m_area, bt, pr, tune):
-    """log A of a split of ``par`` (in the k-component state) into ``c1``, ``c2`` (rows ia, ib of the
-    (k+1)-component ``comp_big``), with log-likelihood change ``dll``."""
+def split_log_ratio(pr, tune, k, dll, bt, split, big, aux_q):
+    """log A of a split of ``par`` (in the k-component state) into ``c1``, ``c2`` (``split = (par, c1,
+    c2)``; rows ia, ib of the (k+1)-component ``comp_big``, ``big = (comp_big, ia, ib)``), with
+    log-likelihood change ``dll`` and beta_t ``bt``; ``aux_q = (aux, ljac, vertical, m_area)``: the
+    auxiliary draws, the log Jacobian, the map (up or along) and the area share the weight's
+    proposal centres on."""
+    par, c1, c2 = split
+    comp_big, ia, ib = big
+    aux, ljac, vertical, m_area = aux_q
     lb, _ = move_probs(k, pr.k_max)
     _, ld = move_probs(k + 1, pr.k_max)
     lr = dll + log_prior_k(k + 1, pr) - log_prior_k(k, pr) + math.log(k + 1.0)
@@ -355,8 +361,9 @@ def _area_share(sc, k2, ia, ib, kappa, grid):
 
 
 @njit
-def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+def split_move(rng, prob, tune, st, sc, counts, info):
     """Split a random component (along or up); ``info`` gets (Move.SPLIT, accepted, log A)."""
+    pts, grid, pr = prob
     k = st.k[0]
     counts[Move.SPLIT, 0] += 1
     info[0] = float(_ID_SPLIT)
@@ -400,7 +407,7 @@ def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
         return False
     ll = full_change(pts, grid, sc, k + 1, pr.likelihood)
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
-    lr = split_log_ratio(dll, par, c1, c2, aux, ljac, k, sc.comp, j, k, vertical, m, bt, pr, tune)
+    lr = split_log_ratio(pr, tune, k, dll, bt, (par, c1, c2), (sc.comp, j, k), (aux, ljac, vertical, m))
     info[2] = lr
     if accept(rng, lr):
         sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
@@ -412,8 +419,9 @@ def split_move(rng, pts, grid, pr, tune, st, sc, counts, info):
 
 
 @njit
-def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+def merge_move(rng, prob, tune, st, sc, counts, info):
     """Merge a pair chosen by :func:`pair_log_prob`'s rule; ``info`` gets (Move.MERGE, accepted, log A)."""
+    pts, grid, pr = prob
     k = st.k[0]
     counts[Move.MERGE, 0] += 1
     info[0] = float(_ID_MERGE)
@@ -467,8 +475,8 @@ def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
         return False
     ll = full_change(pts, grid, sc, k - 1, pr.likelihood)
     dll = ll - st.glob[Glob.LOGLIK] if pr.likelihood == 1 else 0.0
-    lr = -split_log_ratio(-dll, par, st.comp[i1], st.comp[i2], aux, ljac, k - 1, st.comp, i1, i2, vertical, m, bt,
-                          pr, tune)
+    lr = -split_log_ratio(pr, tune, k - 1, -dll, bt, (par, st.comp[i1], st.comp[i2]), (st.comp, i1, i2),
+                          (aux, ljac, vertical, m))
     info[2] = lr
     if accept(rng, lr):
         sc.glob[Glob.LOGLIK] = ll if pr.likelihood == 1 else 0.0
@@ -480,10 +488,11 @@ def merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
 
 
 @njit
-def split_merge_move(rng, pts, grid, pr, tune, st, sc, counts, info):
+def split_merge_move(rng, prob, tune, st, sc, counts, info):
     """Split with probability b_k, else merge."""
+    pr = prob.pr
     k = st.k[0]
     lb, _ = move_probs(k, pr.k_max)
     if rng.random() < math.exp(lb):
-        return split_move(rng, pts, grid, pr, tune, st, sc, counts, info)
-    return merge_move(rng, pts, grid, pr, tune, st, sc, counts, info)
+        return split_move(rng, prob, tune, st, sc, counts, info)
+    return merge_move(rng, prob, tune, st, sc, counts, info)
