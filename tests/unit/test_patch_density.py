@@ -47,7 +47,7 @@ def densities(comp, grid, kappa, w0, pts):
     dens = np.zeros((pts.phi.size, k + 1))
     cols = np.ones(k + 1, np.bool_)
     s = [np.zeros(k, dtype) for dtype in (np.int64, float, float, float, float)]
-    D.density_columns(pts, 0, pts.phi.size, geo, k, norm, kappa, w0, grid, cols, dens, *s)
+    D.density_columns(pts, grid, (0, pts.phi.size), (geo, k, norm, kappa, w0), cols, dens, tuple(s))
     return dens
 
 

@@ -124,9 +124,10 @@ def test_log_a_of_a_split_is_minus_that_of_its_merge(model):
         i1, i2 = (k0, j) if swapped else (j, k0)
         kap = cs0.glob[Glob.KAPPA]
         n1, n2 = (D.normaliser(geo, k0 + 1, i, kap, p.grid) for i in (i1, i2))
-        ll_split = D.refresh(p.pts, big, k0 + 1, sc.glob.copy(), p.grid, np.zeros((k0 + 1, NGEO)),
-                             np.zeros(k0 + 1), np.zeros((m.n, k0 + 2)), np.zeros(m.n), np.zeros(k0 + 1, np.int64),
-                             *(np.zeros(k0 + 1) for _ in range(4)), np.zeros(k0 + 2, np.bool_))
+        ll_split = D.refresh(p.pts, p.grid, (big, k0 + 1, sc.glob.copy()),
+                             (np.zeros((k0 + 1, NGEO)), np.zeros(k0 + 1), np.zeros((m.n, k0 + 2)), np.zeros(m.n)),
+                             (np.zeros(k0 + 1, np.int64), *(np.zeros(k0 + 1) for _ in range(4)),
+                              np.zeros(k0 + 2, np.bool_)))
         dll = ll_split - cs0.glob[Glob.LOGLIK]
         lr_merge = -splitmerge.split_log_ratio(p.prior, m.tune, k0, dll, cs0.glob[Glob.BETA_T], (par, big[i1], big[i2]),
                                                (big, i1, i2), (aux, lj, vertical, n1 / (n1 + n2)))
@@ -156,8 +157,9 @@ def test_log_a_of_a_birth_is_minus_that_of_its_death(model):
             continue
         lr_birth = info[2]
         if st.k[0] == k0:  # rejected: commit the proposal by hand
-            sc.glob[Glob.LOGLIK] = D.refresh(p.pts, sc.comp, k0 + 1, sc.glob, p.grid, sc.geo, sc.norm, sc.dens, sc.tot,
-                                             sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+            sc.glob[Glob.LOGLIK] = D.refresh(p.pts, p.grid, (sc.comp, k0 + 1, sc.glob),
+                                             (sc.geo, sc.norm, sc.dens, sc.tot),
+                                             (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols))
             common.commit_full(st, sc, k0 + 1, 1)
         lr_death, _ = birthdeath.death_log_ratio(p.kernel(), tune, m.library, st,
                                                  M.make_scratch(m.n, m.k_max), k0)

@@ -390,26 +390,32 @@ def _derivs(mode, geo, j, l, l2, x, kappa, grid):
 
 
 @njit
-def _edge_term(mode, geo, j, l, l2, x, kappa, grid, sign):
-    """A lone soft edge's correction at x: ``sign (w^2/2 s1 + w^4/8 s3)``, s1 and s3 the derivatives.
+def _edge_term(who, geo, x, kappa, grid, sign):
+    """A lone soft edge's correction at x: ``sign (w^2/2 s1 + w^4/8 s3)``, s1 and s3 the derivatives
+    of the integrand ``who = (mode, j, l, l2)`` (:func:`_s`).
 
     The soft box is the hard box convolved with N(0, w^2), so its integral against s is the hard
     box's integral of s smoothed by the same Gaussian, whose expansion in w gives these terms.
     """
+    mode, j, l, l2 = who
     w = grid.w_phi
     d1, d3 = _derivs(mode, geo, j, l, l2, x, kappa, grid)
     return sign * (0.5 * w * w * d1 + 0.125 * w * w * w * w * d3)
 
 
 @njit
-def _fine(mode, geo, j, l, l2, a, b, nb, blo, bhi, kappa, grid, open_end):
-    """Midpoint sum of boxes times s over [a, b] with a step of at most ``grid.dphi``.
+def _fine(who, geo, span, boxes, kappa, grid, open_end):
+    """Midpoint sum of boxes times s over ``span = (a, b)`` with a step of at most ``grid.dphi``
+    (``who = (mode, j, l, l2)`` names the integrand, ``boxes = (nb, blo, bhi)`` the boxes).
 
     The integrand vanishes at both ends except at the one ``open_end`` names (-1: a, +1: b,
     0: none), where it meets the smooth middle; there the midpoint rule's Euler-Maclaurin terms
     (h^2/24 and 7 h^4/5760 times the first and third derivatives) are added; the soft edges are
     resolved by the step, so nothing else is left.
     """
+    mode, j, l, l2 = who
+    a, b = span
+    nb, blo, bhi = boxes
     n = int(math.ceil((b - a) / grid.dphi))
     if n < 4:
         n = 4
@@ -430,8 +436,9 @@ def _fine(mode, geo, j, l, l2, a, b, nb, blo, bhi, kappa, grid, open_end):
 
 
 @njit
-def _gauss(mode, geo, j, l, l2, a, b, kappa, grid):
-    """Gauss-Legendre panels of s over [a, b] (where every box is 1)."""
+def _gauss(who, geo, a, b, kappa, grid):
+    """Gauss-Legendre panels of s over [a, b] (where every box is 1); ``who = (mode, j, l, l2)``."""
+    mode, j, l, l2 = who
     if b <= a:
         return 0.0
     n = int(math.ceil((b - a) / PANEL))
@@ -445,13 +452,15 @@ def _gauss(mode, geo, j, l, l2, a, b, kappa, grid):
 
 
 @njit
-def _integrate(mode, geo, j, l, l2, nb, blo, bhi, kappa, grid):
-    """Integral over d of ``prod_b softbox_b(d) s(d)`` (boxes in d = phi - beta_j coordinates).
+def _integrate(who, geo, boxes, kappa, grid):
+    """Integral over d of ``prod_b softbox_b(d) s(d)`` (``boxes = (nb, blo, bhi)`` in d = phi - beta_j
+    coordinates; ``who = (mode, j, l, l2)`` names s, :func:`_s`).
 
     A soft box is the hard box convolved with N(0, w^2), so where one edge is alone (no other
     edge within 2 TAIL w) its box is the hard one plus the correction of :func:`_edge_term`;
     clustered edges are summed on fine nodes; the smooth middle is Gauss-Legendre.
     """
+    nb, blo, bhi = boxes
     w = grid.w_phi
     A = blo[0]
     B = bhi[0]
@@ -473,21 +482,21 @@ def _integrate(mode, geo, j, l, l2, nb, blo, bhi, kappa, grid):
             nright += 1
             rmax = max(rmax, bhi[b])
     if B - A < 2.0 * span:  # narrow: fine nodes over the whole support
-        return _fine(mode, geo, j, l, l2, lmin - TAIL * w, rmax + TAIL * w, nb, blo, bhi, kappa, grid, 0)
+        return _fine(who, geo, (lmin - TAIL * w, rmax + TAIL * w), boxes, kappa, grid, 0)
     tot = 0.0
     if nleft == 1:
         g0 = A
-        tot += _edge_term(mode, geo, j, l, l2, A, kappa, grid, -1.0)
+        tot += _edge_term(who, geo, A, kappa, grid, -1.0)
     else:
         g0 = A + TAIL * w
-        tot += _fine(mode, geo, j, l, l2, lmin - TAIL * w, g0, nb, blo, bhi, kappa, grid, 1)
+        tot += _fine(who, geo, (lmin - TAIL * w, g0), boxes, kappa, grid, 1)
     if nright == 1:
         g1 = B
-        tot += _edge_term(mode, geo, j, l, l2, B, kappa, grid, 1.0)
+        tot += _edge_term(who, geo, B, kappa, grid, 1.0)
     else:
         g1 = B - TAIL * w
-        tot += _fine(mode, geo, j, l, l2, g1, rmax + TAIL * w, nb, blo, bhi, kappa, grid, -1)
-    return tot + _gauss(mode, geo, j, l, l2, g0, g1, kappa, grid)
+        tot += _fine(who, geo, (g1, rmax + TAIL * w), boxes, kappa, grid, -1)
+    return tot + _gauss(who, geo, g0, g1, kappa, grid)
 
 
 @njit
@@ -560,7 +569,7 @@ def _free(geo, j, kappa, grid):
     blo = np.empty(4)
     bhi = np.empty(4)
     nb = _own_boxes(geo, j, grid, blo, bhi)
-    return _integrate(0, geo, j, j, j, nb, blo, bhi, kappa, grid)
+    return _integrate((0, j, j, j), geo, (nb, blo, bhi), kappa, grid)
 
 
 @njit
@@ -574,7 +583,7 @@ def _pair(geo, j, l, kappa, grid):
     off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
     blo[nb] = geo[l, Geo.LO] + off
     bhi[nb] = geo[l, Geo.HI] + off
-    return _integrate(1, geo, j, l, l, nb + 1, blo, bhi, kappa, grid)
+    return _integrate((1, j, l, l), geo, (nb + 1, blo, bhi), kappa, grid)
 
 
 @njit
@@ -593,7 +602,7 @@ def _triple(geo, j, l, l2, kappa, grid):
     off2 = wrap(geo[l2, Geo.BETA] - geo[j, Geo.BETA])
     blo[nb + 1] = geo[l2, Geo.LO] + off2
     bhi[nb + 1] = geo[l2, Geo.HI] + off2
-    return _integrate(2, geo, j, l, l2, nb + 2, blo, bhi, kappa, grid)
+    return _integrate((2, j, l, l2), geo, (nb + 2, blo, bhi), kappa, grid)
 
 
 #: a component whose visible footprint is below this share of its free one is hidden: N_j = 0.
@@ -642,12 +651,14 @@ def parts(geo, k, j, kappa, grid, F, P, T):
 
 
 @njit
-def update_parts(geo, k, c, kappa, grid, F, P, T, norm, aff):
-    """After component c changed: its own parts, and the terms that involve c of every other l with ``aff[l]``.
+def update_parts(geo, k, c, kappa, grid, FPT, norm, aff):
+    """After component c changed: its own parts (``FPT = (F, P, T)``, :func:`parts`), and the terms that
+    involve c of every other l with ``aff[l]``.
 
     ``aff`` must hold every l whose parts involve c before or after (those c may occlude); their
     normalisers are then re-summed into ``norm``.
     """
+    F, P, T = FPT
     norm[c] = parts(geo, k, c, kappa, grid, F, P, T)
     for l in range(k):  # noqa: E741
         if l == c or not aff[l]:
@@ -690,12 +701,14 @@ def normaliser(geo, k, j, kappa, grid):
 
 
 @njit
-def point_log_density(pts, i, geo, k, norm, kappa, grid, idx, rho, hp, v, out):
-    """``out[j] = log(w_j p_j(x_i))`` for j < k (``-inf`` where 0) at point i; returns the junk's
-    log(w0 p0) term's base.
+def point_log_density(pts, grid, i, comps, cbuf, out):
+    """``out[j] = log(w_j p_j(x_i))`` for j < k (``-inf`` where 0) at point i, for the components
+    ``comps = (geo, k, norm, kappa)``; ``cbuf = (idx, rho, hp, v)`` is the column scratch.
 
     ``out`` has length >= k; the junk's term is ``log w0 + grid.log_junk`` (not computed here).
     """
+    geo, k, norm, kappa = comps
+    idx, rho, hp, v = cbuf
     phi = pts.phi[i]
     eps = pts.eps[i]
     for j in range(k):
@@ -724,13 +737,18 @@ def point_log_density(pts, i, geo, k, norm, kappa, grid, idx, rho, hp, v, out):
 
 
 @njit
-def density_columns(pts, lo, hi, geo, k, norm, kappa, w0, grid, cols, dens, idx, rho, hp, v, lbuf):
-    """``dens[i, 1 + j] = w_j p_j(x_i)`` for points ``lo <= i < hi`` and the components j with ``cols[j]``.
+def density_columns(pts, grid, rows, comps, cols, dens, buf):
+    """``dens[i, 1 + j] = w_j p_j(x_i)`` for points ``lo <= i < hi`` (``rows = (lo, hi)``) and the
+    components j with ``cols[j]`` of ``comps = (geo, k, norm, kappa, w0)``.
 
-    ``dens[i, 0] = w0 p0`` too when ``cols[k]`` (the junk).  ``lbuf``: scratch of length >= k (it
-    gets each component's constant ``w_j / (N_j sqrt(2 pi t_j))``).  The same density as
-    :func:`point_log_density`, computed without logarithms.
+    ``dens[i, 0] = w0 p0`` too when ``cols[k]`` (the junk).  ``buf = (idx, rho, hp, v, lbuf)`` is
+    scratch: the column buffers and ``lbuf`` of length >= k (it gets each component's constant
+    ``w_j / (N_j sqrt(2 pi t_j))``).  The same density as :func:`point_log_density`, computed
+    without logarithms.
     """
+    lo, hi = rows
+    geo, k, norm, kappa, w0 = comps
+    idx, rho, hp, v, lbuf = buf
     junk = w0 * math.exp(grid.log_junk)
     for j in range(k):
         t = geo[j, Geo.T]
@@ -781,32 +799,46 @@ def log_likelihood(dens, k, tot):
 
 
 @njit
-def refresh(pts, comp, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols):
-    """Recompute geometry, every normaliser, every density column and the log likelihood of a state."""
+def refresh(pts, grid, state, caches, work):
+    """Recompute geometry, every normaliser, every density column and the log likelihood of a state.
+
+    ``state = (comp, k, glob)``; ``caches = (geo, norm, dens, tot)`` are recomputed; ``work = (idx,
+    rho, hp, v, lbuf, cols)`` is scratch.
+    """
+    comp, k, glob = state
+    geo, norm = caches[0], caches[1]
     geometry(comp, k, grid, geo)
     kappa = glob[Glob.KAPPA]
     for j in range(k):
         norm[j] = normaliser(geo, k, j, kappa, grid)
-    return _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols)
+    return _columns_and_likelihood(pts, grid, (k, glob), caches, work)
 
 
 @njit
-def refresh_parts(pts, comp, k, glob, grid, geo, norm, F, P, T, dens, tot, idx, rho, hp, v, lbuf, cols):
-    """:func:`refresh`, keeping every normaliser's parts in F, P, T (:func:`parts`)."""
+def refresh_parts(pts, grid, state, caches, FPT, work):
+    """:func:`refresh`, keeping every normaliser's parts in ``FPT = (F, P, T)`` (:func:`parts`)."""
+    comp, k, glob = state
+    geo, norm = caches[0], caches[1]
+    F, P, T = FPT
     geometry(comp, k, grid, geo)
     kappa = glob[Glob.KAPPA]
     for j in range(k):
         norm[j] = parts(geo, k, j, kappa, grid, F, P, T)
-    return _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols)
+    return _columns_and_likelihood(pts, grid, (k, glob), caches, work)
 
 
 @njit
-def _columns_and_likelihood(pts, k, glob, grid, geo, norm, dens, tot, idx, rho, hp, v, lbuf, cols):
+def _columns_and_likelihood(pts, grid, kg, caches, work):
+    """Every density column of ``kg = (k, glob)`` into ``caches``'s dens (the normalisers in place),
+    and the log likelihood."""
+    k, glob = kg
+    geo, norm, dens, tot = caches
+    idx, rho, hp, v, lbuf, cols = work
     kappa = glob[Glob.KAPPA]
     for j in range(k + 1):
         cols[j] = True
-    density_columns(pts, 0, pts.phi.shape[0], geo, k, norm, kappa, glob[Glob.W0], grid, cols, dens, idx, rho,
-                    hp, v, lbuf)
+    density_columns(pts, grid, (0, pts.phi.shape[0]), (geo, k, norm, kappa, glob[Glob.W0]), cols, dens,
+                    (idx, rho, hp, v, lbuf))
     for i in range(dens.shape[0]):
         for j in range(k + 1, dens.shape[1]):
             dens[i, j] = 0.0

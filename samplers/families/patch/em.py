@@ -82,8 +82,11 @@ def _window(geo, j, grid):
 
 
 @njit
-def _log_ps(pts, i, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out):
-    """``out[l]`` = log of component l's density at point i without weight and normaliser, for l in A."""
+def _log_ps(pts, i, grid, comps, cb):
+    """``out[l]`` = log of component l's density at point i without weight and normaliser, for l in A
+    (``comps = (geo, k, A, kappa)``; ``cb = (idx, rho, hp, v, out)`` the column scratch and output)."""
+    geo, k, A, kappa = comps
+    sc_idx, sc_rho, sc_hp, sc_v, out = cb
     phi = pts.phi[i]
     for l in range(k):  # noqa: E741
         if A[l]:
@@ -128,8 +131,11 @@ def _in_band(pts, i, geo, zone, grid):
 
 
 @njit
-def _score(pts, R, zone, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out):
-    """Sum over the zone's points and the components l in A of R_nl times l's log density (as :func:`_log_ps`)."""
+def _score(pts, R, zone, grid, comps, cb):
+    """Sum over the zone's points and the components l in A of R_nl times l's log density (as :func:`_log_ps`;
+    ``comps = (geo, k, A, kappa)``)."""
+    geo, k, A = comps[0], comps[1], comps[2]
+    out = cb[4]
     q = 0.0
     for rr in range(2):
         lo = zone.i0 if rr == 0 else zone.i2
@@ -142,7 +148,7 @@ def _score(pts, R, zone, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, ou
                     break
             if not held or not _in_band(pts, i, geo, zone, grid):
                 continue
-            _log_ps(pts, i, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+            _log_ps(pts, i, grid, comps, cb)
             for l in range(k):  # noqa: E741
                 r = R[i, 1 + l]
                 if A[l] and r > R_MIN:
@@ -160,20 +166,25 @@ def _affected(j, geo, k, grid, A):
 
 
 @njit
-def _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out, band=0, z_a=0.0, z_b=0.0,
-           window=1):
-    """A search's fixed part: the affected set, its zone and the current score on it."""
+def _begin(j, fit, geo, A, cb, spec):
+    """A search's fixed part: the affected set, its zone and the current score on it.
+
+    ``spec = (za, zb, band, z_a, z_b, window)``: the azimuth zone, the elevation band (``band`` 1:
+    heights ``z_a..z_b``), whether trials must keep j's window inside the zone (:class:`Zone`).
+    """
+    pts, R, k, glob, grid = fit.pts, fit.R, fit.k, fit.glob, fit.grid
+    za, zb, band, z_a, z_b, window = spec
     _affected(j, geo, k, grid, A)
     i0, i1, i2, i3 = _ranges(pts.phi, za, zb)
     zone = Zone(i0=i0, i1=i1, i2=i2, i3=i3, band=band, j=j, z_a=z_a, z_b=z_b, window=window)
-    q = _score(pts, R, zone, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+    q = _score(pts, R, zone, grid, (geo, k, A, glob[Glob.KAPPA]), cb)
     return zone, q
 
 
 @njit
-def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone, q_old,
-           sc_idx, sc_rho, sc_hp, sc_v, out):
-    """Q(trial) - Q(current) for row j replaced by ``trial``.
+def _trial(j, trial, fit, caches, search, cb):
+    """Q(trial) - Q(current) for row j replaced by ``trial`` (``search = (za, zb, A, zone, q_old)``: the
+    search's zone, affected set and current score, :func:`_begin`).
 
     Only j and the components it may occlude (A) change: their densities where j's footprint
     changes -- the zone [za, zb], which must hold j's window before and after -- and their
@@ -183,6 +194,9 @@ def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, 
     ``geo``/``norm`` equal ``geo_old``/``norm_old``; on return they hold the trial
     (:func:`_restore` undoes it).
     """
+    pts, R, mass, comp, k, glob, grid, pr = fit
+    geo, geo_old, norm, norm_old = caches
+    za, zb, A, zone, q_old = search
     kappa = glob[Glob.KAPPA]
     bt = glob[Glob.BETA_T]
     lp_old = log_prior_component(comp[j], bt, pr)
@@ -200,7 +214,7 @@ def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, 
     for l in range(k):  # noqa: E741
         if not A[l] and dens_mod.overlaps(geo, j, l, grid) and dens_mod.may_occlude(geo, j, l, grid):
             return -np.inf
-    dens_mod.update_parts(geo, k, j, kappa, grid, norm.F, norm.P, norm.T, norm.n, A)
+    dens_mod.update_parts(geo, k, j, kappa, grid, (norm.F, norm.P, norm.T), norm.n, A)
     dq = 0.0
     for l in range(k):  # noqa: E741
         if A[l]:
@@ -208,7 +222,7 @@ def _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, 
                 if norm.n[l] <= 0.0:
                     return -np.inf
                 dq -= mass[l] * (math.log(norm.n[l]) - math.log(norm_old.n[l]))
-    q_new = _score(pts, R, zone, geo, k, A, kappa, grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+    q_new = _score(pts, R, zone, grid, (geo, k, A, kappa), cb)
     return q_new - q_old + dq + log_prior_component(comp[j], bt, pr) - lp_old
 
 
@@ -229,6 +243,29 @@ class Zone(NamedTuple):
     z_a: float
     z_b: float
     window: int
+
+
+class Fit(NamedTuple):
+    """What one component's M-steps work on: the returns and their responsibilities, the masses
+    (sum of responsibilities per component), the rows (changed in place), the grid, the prior."""
+
+    pts: object  # layout.Points
+    R: np.ndarray  # (N, k + 1)
+    mass: np.ndarray  # (k,)
+    comp: np.ndarray  # (k, NCOL)
+    k: int
+    glob: np.ndarray  # (NGLOB,)
+    grid: object  # layout.Grid
+    pr: object  # layout.Prior
+
+
+class Caches(NamedTuple):
+    """The geometry and normalisers of the rows, and the copies a trial is undone from."""
+
+    geo: np.ndarray  # (k, NGEO)
+    geo_old: np.ndarray
+    norm: object  # Norms
+    norm_old: object  # Norms
 
 
 class Norms(NamedTuple):
@@ -343,10 +380,18 @@ def _edge_factor(pts, i, which, geo, j, rho_i, grid):
 
 
 @njit
-def _edge_fast(j, which, x, row0, pts, sel, rsel, rho_sel, base, mass_j, comp, k, glob, grid, pr, geo, norm,
-               n_old, lp_old):
+def _edge_fast(j, which, x, row0, fit, held, caches, old):
     """Q(trial) - Q(current) for one edge of a component that occludes nothing: only its footprint factor
-    at its own points and its normaliser change (its plane, detection and occlusion stay)."""
+    at its own points and its normaliser change (its plane, detection and occlusion stay).
+
+    ``held = (sel, rsel, rho_sel, base)``: j's points, their responsibilities, plane distances and
+    current log footprint factors; ``old = (n_old, lp_old)``: j's normaliser and log prior now.
+    """
+    pts, comp, k, glob, grid, pr = fit.pts, fit.comp, fit.k, fit.glob, fit.grid, fit.pr
+    mass_j = fit.mass[j]
+    sel, rsel, rho_sel, base = held
+    geo, norm = caches.geo, caches.norm
+    n_old, lp_old = old
     trial = _edge_row(row0, which, x)
     if trial[Col.LEN] <= 0.0 or trial[Col.HGT] <= 0.0:
         return -np.inf
@@ -369,9 +414,9 @@ def _edge_fast(j, which, x, row0, pts, sel, rsel, rho_sel, base, mass_j, comp, k
 
 
 @njit
-def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, pr, ws_geo, ws_geo_old, ws_norm,
-                 ws_norm_old, sc_idx, sc_rho, sc_hp, sc_v, out, row0, za, zb, fast, sel, rsel, rho_sel):
-    """One edge's step: the best of four trial positions in [a, b] if it beats the current one.
+def _golden_edge(j, which, bracket, fit, caches, cb, edge):
+    """One edge's step: the best of four trial positions in [a, b] if it beats the current one
+    (``bracket = (a, b, xc, xd, h)``, ``edge = (row0, za, zb, fast, sel, rsel, rho_sel)``).
 
     The trials: one cell h either side of the current position xc, the vertex of the parabola
     through those and xc (at most 4 h away), and xd, just beyond the outermost point the
@@ -380,6 +425,10 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
     ``fast``: j occludes nothing, so a trial is scored by :func:`_edge_fast` on j's points ``sel``
     (responsibilities ``rsel``, plane distances ``rho_sel``); otherwise by :func:`_trial`.
     """
+    a, b, xc, xd, h = bracket
+    row0, za, zb, fast, sel, rsel, rho_sel = edge
+    pts, comp, k, glob, grid, pr = fit.pts, fit.comp, fit.k, fit.glob, fit.grid, fit.pr
+    ws_geo, ws_geo_old, ws_norm, ws_norm_old = caches
     base = np.empty(sel.shape[0])
     lp_old = log_prior_component(row0, glob[Glob.BETA_T], pr)
     n_old = ws_norm_old.n[j]
@@ -393,11 +442,9 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
     else:
         A = np.zeros(k, np.bool_)
         if which < 2:  # an end moves: the footprint changes only about it
-            zone, q_old = _begin(j, pts, R, k, glob, grid, ws_geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out,
-                                 window=0)
+            zone, q_old = _begin(j, fit, ws_geo, A, cb, (za, zb, 0, 0.0, 0.0, 0))
         else:  # the bottom or top moves: only about its height
-            zone, q_old = _begin(j, pts, R, k, glob, grid, ws_geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out,
-                                 band=1, z_a=a, z_b=b, window=0)
+            zone, q_old = _begin(j, fit, ws_geo, A, cb, (za, zb, 1, a, b, 0))
     # candidates: a step of one cell either way, the parabola through them and the current
     # position (Q change 0), and the outermost point's position; a, b bound them all
     x0 = xc
@@ -422,14 +469,12 @@ def _golden_edge(j, which, a, b, xc, xd, h, pts, R, mass, comp, k, glob, grid, p
             x = xd
         x = min(max(x, a), b)
         if fast:
-            f = _edge_fast(j, which, x, row0, pts, sel, rsel, rho_sel, base, mass[j], comp, k, glob, grid, pr,
-                           ws_geo, ws_norm, n_old, lp_old)
+            f = _edge_fast(j, which, x, row0, fit, (sel, rsel, rho_sel, base), caches, (n_old, lp_old))
         else:
             trial = _edge_row(row0, which, x)
             f = -np.inf
             if trial[Col.LEN] > 0.0 and trial[Col.HGT] > 0.0:
-                f = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, ws_geo, ws_geo_old, ws_norm,
-                           ws_norm_old, za, zb, A, zone, q_old, sc_idx, sc_rho, sc_hp, sc_v, out)
+                f = _trial(j, trial, fit, caches, (za, zb, A, zone, q_old), cb)
         _restore(comp, j, ws_geo, ws_geo_old, ws_norm, ws_norm_old, row0)
         xs[n] = x
         fs[n] = f
@@ -472,8 +517,9 @@ def _component_points(j, pts, R, comp):
 
 
 @njit
-def _update_thickness(j, pts, R, comp, k, glob, grid, geo, pr):
+def _update_thickness(j, fit, geo):
     """Closed-form t given the plane: the maximiser of Q in tau = log t under IG(t_shape, beta_t)."""
+    pts, R, comp, glob, pr = fit.pts, fit.R, fit.comp, fit.glob, fit.pr
     S = 0.0
     nj = 0.0
     for i in range(pts.phi.shape[0]):
@@ -555,31 +601,40 @@ def _wls_yaw(j, pts, R):
 
 
 @njit
-def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, sc_idx, sc_rho,
-                      sc_hp, sc_v, out, steps):
+def _update_component(j, fit, caches, cb, steps):
     """The conditional M-steps of component j: thickness, plane, yaw refinement, the four edges."""
     row0 = np.empty(NCOL)
-    _update_thickness(j, pts, R, comp, k, glob, grid, geo, pr)
-    if mass[j] < 1e-6:
+    _update_thickness(j, fit, caches.geo)
+    if fit.mass[j] < 1e-6:
         return
     # the zone of a plane change: j's window now (and the trial's, contained in the union below)
-    wa, wb = _window(geo, j, grid)
-    # plane and yaw: one search context on j's window (a little wider, for the trials' windows)
+    window = _window(caches.geo, j, fit.grid)
+    _update_plane(j, fit, caches, cb, row0, window)
+    _update_edges(j, fit, caches, cb, row0, window)
+
+
+@njit
+def _update_plane(j, fit, caches, cb, row0, window):
+    """Component j's plane: the weighted least-squares line as a candidate, then the yaw refined (the
+    offset refitted at each yaw); the search's zone is j's ``window`` (a little wider)."""
+    pts, R, comp, k, glob, grid = fit.pts, fit.R, fit.comp, fit.k, fit.glob, fit.grid
+    geo, geo_old, norm, norm_old = caches
+    wa, wb = window
+    # one search context on j's window (a little wider, for the trials' windows)
     za = wa - 0.05
     zb = wb + 0.05
     A = np.zeros(k, np.bool_)
     _save(comp, j, geo, geo_old, norm, norm_old, row0)
-    zone, q0 = _begin(j, pts, R, k, glob, grid, geo, za, zb, A, sc_idx, sc_rho, sc_hp, sc_v, out)
+    zone, q0 = _begin(j, fit, geo, A, cb, (za, zb, 0, 0.0, 0.0, 1))
     # the weighted least-squares line as a candidate
     th = _wls_yaw(j, pts, R)
     if th >= 0.0:
         trial = _plane_row(j, th, pts, R, comp)
-        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone,
-                   q0, sc_idx, sc_rho, sc_hp, sc_v, out)
+        d = _trial(j, trial, fit, caches, (za, zb, A, zone, q0), cb)
         if d > 1e-10:
             _save(comp, j, geo, geo_old, norm, norm_old, row0)
             _affected(j, geo, k, grid, A)
-            q0 = _score(pts, R, zone, geo, k, A, glob[Glob.KAPPA], grid, sc_idx, sc_rho, sc_hp, sc_v, out)
+            q0 = _score(pts, R, zone, grid, (geo, k, A, glob[Glob.KAPPA]), cb)
         else:
             _restore(comp, j, geo, geo_old, norm, norm_old, row0)
     # yaw: a step either way and the parabola's vertex (at most 1 deg away), the offset refitted at each yaw
@@ -603,8 +658,7 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             x = min(max(x, th0 - 4.0 * hth), th0 + 4.0 * hth)
         tt = x % math.pi
         trial = _plane_row(j, tt, pts, R, comp)
-        d = _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone,
-                   q0, sc_idx, sc_rho, sc_hp, sc_v, out)
+        d = _trial(j, trial, fit, caches, (za, zb, A, zone, q0), cb)
         _restore(comp, j, geo, geo_old, norm, norm_old, row0)
         if s == 0:
             fm = d
@@ -615,9 +669,16 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             best_th = tt
     if best_d > 1e-10:
         trial = _plane_row(j, best_th, pts, R, comp)
-        _trial(j, trial, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, za, zb, A, zone, q0,
-               sc_idx, sc_rho, sc_hp, sc_v, out)
-    # edges, bracketed about the outermost point the component holds
+        _trial(j, trial, fit, caches, (za, zb, A, zone, q0), cb)
+
+
+@njit
+def _update_edges(j, fit, caches, cb, row0, window):
+    """Component j's four edges, each bracketed about the outermost point the component holds and
+    stepped by :func:`_golden_edge`; an up edge's zone is j's ``window`` before the plane step."""
+    pts, R, comp, k, grid = fit.pts, fit.R, fit.comp, fit.k, fit.grid
+    geo, geo_old, norm, norm_old = caches
+    wa, wb = window
     smin, smax, zmin, zmax = _component_points(j, pts, R, comp)
     nsel = 0
     for i in range(pts.phi.shape[0]):
@@ -690,14 +751,17 @@ def _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, no
             za = wa - 0.02
             zb = wb + 0.02
         xd = data - 0.5 * cell if which in (0, 2) else data + 0.5 * cell
-        _golden_edge(j, which, a, b, cur, xd, 0.5 * cell, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm,
-                     norm_old, sc_idx, sc_rho, sc_hp, sc_v, out, row0, za, zb, fast, sel, rsel, rho_sel)
+        _golden_edge(j, which, (a, b, cur, xd, 0.5 * cell), fit, caches, cb, (row0, za, zb, fast, sel, rsel, rho_sel))
 
 
 @njit
-def _log_post(pts, comp, k, glob, grid, pr, geo, norm, dens, tot, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols):
-    ll = dens_mod.refresh_parts(pts, comp, k, glob, grid, geo, norm.n, norm.F, norm.P, norm.T, dens, tot, sc_idx,
-                                sc_rho, sc_hp, sc_v, lbuf, cols)
+def _log_post(prob, state, caches, work):
+    """The log likelihood and log posterior of ``state = (comp, k, glob)``, refreshing every cache
+    (``caches = (geo, norm, dens, tot)``, ``norm`` a :class:`Norms`; ``work`` the column scratch)."""
+    pts, grid, pr = prob
+    comp, k, glob = state
+    geo, norm, dens, tot = caches
+    ll = dens_mod.refresh_parts(pts, grid, state, (geo, norm.n, dens, tot), (norm.F, norm.P, norm.T), work)
     return ll, ll + log_prior_state(comp, k, glob, pr)
 
 
@@ -728,13 +792,22 @@ def fill_responsibilities(dens, tot, k, R):
 
 
 @njit
-def em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, geo, geo_old, norm, norm_old, dens,
-               tot, R, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols, out):
-    """Iterate GEM from ``comp``/``glob`` in place; ``history[i]`` the log posterior before iteration i.
+def em_iterate(prob, state, control, arrays):
+    """Iterate GEM from ``state = (comp, k, glob)`` in place; ``history[i]`` the log posterior before
+    iteration i (``control = (max_iter, tol, steps, history)``; ``prob = (pts, grid, pr)``; ``arrays``
+    the workspace as :func:`em_args` gives it).
 
     Stops when an iteration gains less than ``tol`` nats.  Returns (iterations done, converged, log likelihood).
     """
-    ll, lp = _log_post(pts, comp, k, glob, grid, pr, geo, norm, dens, tot, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols)
+    pts, grid, pr = prob
+    comp, k, glob = state
+    max_iter, tol, steps, history = control
+    geo, geo_old, norm, norm_old, dens, tot, R, sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols, out = arrays
+    caches = Caches(geo, geo_old, norm, norm_old)
+    post = (geo, norm, dens, tot)
+    work = (sc_idx, sc_rho, sc_hp, sc_v, lbuf, cols)
+    cb = (sc_idx, sc_rho, sc_hp, sc_v, out)
+    ll, lp = _log_post(prob, state, post, work)
     history[0] = lp
     it = 0
     conv = False
@@ -746,11 +819,10 @@ def em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, geo,
         for i in range(R.shape[0]):
             for j in range(k):
                 mass[j] += R[i, 1 + j]
+        fit = Fit(pts, R, mass, comp, k, glob, grid, pr)
         for j in range(k):
-            _update_component(j, pts, R, mass, comp, k, glob, grid, pr, geo, geo_old, norm, norm_old, sc_idx,
-                              sc_rho, sc_hp, sc_v, out, steps)
-        ll, lp = _log_post(pts, comp, k, glob, grid, pr, geo, norm, dens, tot, sc_idx, sc_rho, sc_hp, sc_v, lbuf,
-                           cols)
+            _update_component(j, fit, caches, cb, steps)
+        ll, lp = _log_post(prob, state, post, work)
         history[it] = lp
         if abs(lp - history[it - 1]) <= tol:
             conv = True
@@ -888,12 +960,12 @@ def fit_em(pts, grid, pr, comp0, glob0, *, max_iter: int = 40, tol: float = TOL,
     R = np.zeros((n, k + 1))
     out = np.zeros(k)
     if init_edges:
-        refresh(pts, comp, k, glob, grid, ws.geo, ws.norm.n, ws.dens, ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
-                ws.cols)
+        refresh(pts, grid, (comp, k, glob), (ws.geo, ws.norm.n, ws.dens, ws.tot), (ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf,
+                ws.cols))
         fill_responsibilities(ws.dens, ws.tot, k, R)
         _init_edges(pts, R, comp, k, grid)
     history = np.zeros(max_iter + 1)
-    it, conv, ll = em_iterate(pts, comp, k, glob, grid, pr, max_iter, tol, steps, history, *em_args(ws, R, out))
+    it, conv, ll = em_iterate((pts, grid, pr), (comp, k, glob), (max_iter, tol, steps, history), em_args(ws, R, out))
     hist = history[:it + 1].copy()
     return PatchFit(comp=comp, glob=glob, log_lik=float(ll), log_post=float(hist[-1]), n_iter=int(it),
                     converged=bool(conv), history=hist, n_points=n, seconds=time.perf_counter() - t0, start=start)

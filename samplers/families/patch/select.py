@@ -226,8 +226,8 @@ def responsibilities(prob: PatchProblem, comp, glob) -> np.ndarray:
     comp = np.ascontiguousarray(comp, dtype=np.float64)
     k = comp.shape[0]
     ws = EMWorkspace(k=k, n=prob.points.shape[0])
-    D.refresh(prob.pts, comp, k, np.ascontiguousarray(glob, dtype=np.float64), prob.grid, ws.geo, ws.norm.n, ws.dens,
-              ws.tot, ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf, ws.cols)
+    D.refresh(prob.pts, prob.grid, (comp, k, np.ascontiguousarray(glob, dtype=np.float64)),
+              (ws.geo, ws.norm.n, ws.dens, ws.tot), (ws.idx, ws.rho, ws.hp, ws.v, ws.lbuf, ws.cols))
     R = np.zeros((prob.points.shape[0], k + 1))
     fill_responsibilities(ws.dens, ws.tot, k, R)
     out = np.empty_like(R)

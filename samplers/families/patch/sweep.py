@@ -49,8 +49,8 @@ def refresh_state(prob, st, sc):
     pts, grid, pr = prob
     k = st.k[0]
     if pr.likelihood == 1:
-        ll = D.refresh_parts(pts, st.comp, k, st.glob, grid, st.geo, st.norm, st.F, st.P, st.T, st.dens, st.tot,
-                             sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+        ll = D.refresh_parts(pts, grid, (st.comp, k, st.glob), (st.geo, st.norm, st.dens, st.tot), (st.F, st.P, st.T),
+                             (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols))
         if any_hidden(st.norm, k):
             ll = -np.inf
     else:

@@ -103,7 +103,7 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
                 sc.P[l, b] = st.P[l, b]
                 for c in range(k):
                     sc.T[l, b, c] = st.T[l, b, c]
-    D.update_parts(sc.geo, k, j, kappa, grid, sc.F, sc.P, sc.T, sc.norm, sc.aff)
+    D.update_parts(sc.geo, k, j, kappa, grid, (sc.F, sc.P, sc.T), sc.norm, sc.aff)
     for l in range(k):  # noqa: E741
         if not sc.aff[l]:
             continue
@@ -128,8 +128,8 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
         a = z0 if rr == 0 else z2
         b = z1 if rr == 0 else z3
         if b > a:
-            D.density_columns(pts, a, b, sc.geo, k, sc.norm, kappa, w0, grid, sc.cols, sc.dens, sc.idx, sc.rho,
-                              sc.hp, sc.v, sc.lbuf)
+            D.density_columns(pts, grid, (a, b), (sc.geo, k, sc.norm, kappa, w0), sc.cols, sc.dens,
+                              (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf))
     dll = 0.0
     for rr in range(2):
         a = i0 if rr == 0 else i2
@@ -184,8 +184,8 @@ def full_change(pts, grid, sc, k2, likelihood):
     if likelihood == 0:
         D.geometry(sc.comp, k2, grid, sc.geo)
         return 0.0
-    ll = D.refresh_parts(pts, sc.comp, k2, sc.glob, grid, sc.geo, sc.norm, sc.F, sc.P, sc.T, sc.dens, sc.tot,
-                         sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols)
+    ll = D.refresh_parts(pts, grid, (sc.comp, k2, sc.glob), (sc.geo, sc.norm, sc.dens, sc.tot), (sc.F, sc.P, sc.T),
+                         (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf, sc.cols))
     return _NEG_INF if any_hidden(sc.norm, k2) else ll
 
 
