@@ -61,7 +61,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from bayesdock._jit import set_threads
-    from bayesdock.em import _Workspace, fit_em, junk_params
+    from bayesdock.em import fit_em, junk_params
+    from bayesdock.em.workspace import Workspace
     from bayesdock.priors import PlanePriors
     from samplers.families import plane3d as P
 
@@ -75,7 +76,7 @@ def main(argv=None):
         pr = PlanePriors(k_max=k)  # k stays <= K: the same K as the E-step
         fit = fit_em(X, k, pr, n_init=1, seed=0, max_iter=100, warn=False)
         jm, jvar = junk_params(X, pr)
-        ws = _Workspace(X, k)
+        ws = Workspace(X, k)
         w_all = np.concatenate([[fit.junk_weight], fit.weights])
 
         def estep():
