@@ -63,13 +63,8 @@ import numpy as np
 
 from bayesdock.components import component_labels
 from bayesdock.files import atomic_write_text
-from bayesdock.geometry import (
-    GEOMETRIC_FEATURES,
-    classify_geometric,
-    previous_class_prior,
-    with_class_prior,
-)
 from bayesdock.priors import PlanePriors
+from bayesdock.recognition import GEOMETRIC_FEATURES, classify_geometric, previous_class_prior, with_class_prior
 from bayesdock.result import LABELS
 from bayesdock.sensor import DEFAULT_SENSOR
 
@@ -467,12 +462,12 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
     """Class probabilities of each component, shape (K, 4) in the order of :data:`LABELS`.
 
     ``labels`` (per point, -1 junk) are computed from the components when not given.  Patches
-    are labelled from their geometry (:mod:`bayesdock.geometry`; ``box_sides`` the box class's
+    are labelled from their geometry (:mod:`bayesdock.recognition`; ``box_sides`` the box class's
     side range, ``box_target`` the target's ``(W, D, H, tolerance)`` where the user named one)
     unless a ``classifier`` is given; Gaussian components by the learned classifier.
     ``previous``: the last scan's components carried into this frame; their class probabilities
-    are the matching patches' priors (:func:`bayesdock.geometry.previous_class_prior`).  ``geoms``:
-    the patches' :func:`bayesdock.geometry.geometries`, where the caller has them.
+    are the matching patches' priors (:func:`bayesdock.recognition.previous_class_prior`).  ``geoms``:
+    the patches' :func:`bayesdock.recognition.geometries`, where the caller has them.
     """
     X = np.asarray(points, dtype=float)
     if not components:

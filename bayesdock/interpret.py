@@ -66,17 +66,9 @@ import math
 import numpy as np
 
 from bayesdock.classify import assign_points, classify_components, model_set
-from bayesdock.geometry import (
-    UnionFind,
-    azimuth_order,
-    best_cut,
-    extent_sd,
-    geometries,
-    polar,
-    segment_end_status,
-    sensor_view,
-)
+from bayesdock.geometry import UnionFind, azimuth_order, best_cut, extent_sd, polar, sensor_view
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
+from bayesdock.recognition import geometries, segment_end_status
 from bayesdock.result import LABELS
 from bayesdock.target import BOX_SIDES
 
@@ -541,12 +533,12 @@ def _face_edges(face: dict, gs: list[dict], ends: bool = False):
 
 
 def face_ends_seen(face: dict, X, view: dict) -> bool:
-    """Whether both ends of a face were seen (:func:`bayesdock.geometry.end_status` is not ``hidden``).
+    """Whether both ends of a face were seen (:func:`bayesdock.recognition.end_status` is not ``hidden``).
 
     An end is hidden where something nearer may hide more of the face (returns nearer than the
     face just past the end, or an empty stretch of beams ending at nearer returns), where it is
     at the field of view's edge or in its edge rings, or where the beams graze the face there;
-    :func:`bayesdock.geometry.end_status` has the thresholds.  ``view``:
+    :func:`bayesdock.recognition.end_status` has the thresholds.  ``view``:
     :func:`bayesdock.geometry.sensor_view`; ``X``: the scan's points or their
     :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]`` and
     ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
@@ -683,9 +675,9 @@ def _probs_matrix(components):
 
 
 def component_geometries(X, comps, lab, diag, pol=None, box_sides=None):
-    """Per component geometry, :func:`bayesdock.geometry.geometries` of the returns ``lab`` gives each
+    """Per component geometry, :func:`bayesdock.recognition.geometries` of the returns ``lab`` gives each
     (patches only; None for the Gaussian family; ``box_sides``: the box class's,
-    :func:`bayesdock.geometry.side_depth`)."""
+    :func:`bayesdock.recognition.side_depth`)."""
     if not comps or not any(c.get("family") == "patch" for c in comps):
         return None
 

@@ -138,7 +138,7 @@ class Target:
     @property
     def box_target(self):
         """``(W, D, H, tolerance)`` for the box class's likelihood (the box named is likelier a box,
-        :func:`bayesdock.geometry.geometric_probs`), or None without a size."""
+        :func:`bayesdock.recognition.geometric_probs`), or None without a size."""
         if self.size is None or self.kind != "box":
             return None
         return (*(float(v) for v in self.size), float(self.tolerance))

@@ -309,7 +309,7 @@ def scene_row(set_name: str, seed: int, method: str, cache, target_auto: bool, s
     return row
 
 
-#: the geometry the error listing gives for each component (``bayesdock.geometry.geometries``)
+#: the geometry the error listing gives for each component (``bayesdock.recognition.geometries``)
 ERROR_GEOMETRY = ("width", "height", "z_bottom", "z_top", "top_seen", "bottom_gap", "thickness", "range",
                   "cos_incidence", "fill", "through", "ends_seen", "end_status", "side")
 

@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from bayesdock.geometry import component_geometry, geometric_probs, polar, through_returns, unexplained_gap
+from bayesdock.geometry import component_geometry, polar, through_returns, unexplained_gap
 from bayesdock.interpret import face_ends_seen
+from bayesdock.recognition import geometric_probs
 from bayesdock.result import LABELS
 
 VIEW = {"azimuth_step": math.radians(0.5), "elevation_step": math.radians(2.0),
@@ -114,7 +115,7 @@ def test_face_ends_are_hidden_by_nearer_returns():
 
 
 def test_a_previous_scans_labels_are_the_prior_of_what_matches_them():
-    from bayesdock.geometry import CLASS_PRIOR, previous_class_prior, with_class_prior
+    from bayesdock.recognition import CLASS_PRIOR, previous_class_prior, with_class_prior
 
     comps = [{"mean": [0.0, 1.0, 0.0], "yaw": 0.0}, {"mean": [2.0, 3.0, 0.0], "yaw": 1.0}]
     prev = [{"mean": [0.1, 1.05, 0.0], "yaw": 0.05, "label_probs": {"wall": 0.02, "box": 0.95, "leg": 0.02,
@@ -148,7 +149,8 @@ def _face_pts(x_lo=-0.26, x_hi=0.26, y=3.0, z=np.arange(-0.48, 0.0, 0.1), step_d
 
 
 def test_end_status_tells_seen_hidden_and_continued_ends():
-    from bayesdock.geometry import end_status, polar
+    from bayesdock.geometry import polar
+    from bayesdock.recognition import end_status
 
     P = _face_pts()
     end, inner = np.array([0.26, 3.0]), np.array([0.21, 3.0])
@@ -171,7 +173,8 @@ def test_end_status_tells_seen_hidden_and_continued_ends():
 
 
 def test_an_end_may_be_lost_to_the_field_of_view_grazing_or_the_lowest_ring():
-    from bayesdock.geometry import END_GRAZING_DEG, end_status, polar
+    from bayesdock.geometry import polar
+    from bayesdock.recognition import END_GRAZING_DEG, end_status
 
     P = _face_pts()
     end, inner = np.array([0.26, 3.0]), np.array([0.21, 3.0])
@@ -195,7 +198,7 @@ def test_an_end_may_be_lost_to_the_field_of_view_grazing_or_the_lowest_ring():
 
 
 def test_geometries_mark_the_ends_a_coplanar_neighbour_continues():
-    from bayesdock.geometry import geometries
+    from bayesdock.recognition import geometries
 
     left, right = _face_pts(-0.8, 0.0), _face_pts(0.01, 0.8)
     X = np.vstack([left, right])
@@ -227,7 +230,7 @@ def test_seen_in_part_width_densities_are_the_marginals_of_a_uniform_part():
     """w ~ U[0, W], W ~ U[lo, hi] (or log-uniform): the closed forms integrate to one and match sampling."""
     from scipy.integrate import quad
 
-    from bayesdock.geometry import _part_of_log_uniform, _part_of_uniform
+    from bayesdock.recognition import _part_of_log_uniform, _part_of_uniform
 
     rng = np.random.default_rng(1)
     for f, lo, hi, draw in ((_part_of_uniform, 0.2, 1.2, lambda n: rng.uniform(0.2, 1.2, n)),
@@ -245,7 +248,8 @@ def test_seen_in_part_width_densities_are_the_marginals_of_a_uniform_part():
 def test_an_end_next_to_empty_beams_and_then_a_nearer_object_is_hidden():
     """A nearer box's side at grazing incidence blocks beams without returning: the far surface's
     end beside that empty stretch may go on behind it."""
-    from bayesdock.geometry import END_SHADOW_M, end_status, polar
+    from bayesdock.geometry import polar
+    from bayesdock.recognition import END_SHADOW_M, end_status
 
     P = _face_pts(-0.26, 0.26, y=3.0)
     end, inner = np.array([-0.26, 3.0]), np.array([-0.21, 3.0])  # the end at larger azimuth
@@ -293,7 +297,8 @@ def test_the_through_ratio_is_the_ratio_of_the_two_binomial_marginals():
     from scipy.integrate import quad
     from scipy.stats import binom
 
-    from bayesdock.geometry import THROUGH_MAX_SHARE, _through_ratio
+    from bayesdock.geometry import THROUGH_MAX_SHARE
+    from bayesdock.recognition import _through_ratio
 
     for m, n in ((0, 40), (3, 40), (32, 5), (10, 10)):
         surf = quad(lambda q: binom.pmf(m, n + m, q), 0.0, THROUGH_MAX_SHARE)[0] / THROUGH_MAX_SHARE
@@ -469,7 +474,7 @@ def test_past_a_seen_end_a_boxs_side_returns_and_a_panels_beams_go_through():
     """A face 0.6 m wide, 0.5 m tall, 3 m in front, seen from 2 m beyond its right end: a box's side runs
     back from that end and takes the beams just past it; past a wall panel's end they go on to the
     wall behind (or meet nothing).  Seen from in front, no side faces the beams."""
-    from bayesdock.geometry import side_ratios, side_returns
+    from bayesdock.recognition import side_ratios, side_returns
 
     front = (-2.6, 3.0, -2.0, 3.0, -0.5, 0.0)
     side = (-2.0, 3.0, -2.0, 3.6, -0.5, 0.0)
@@ -508,7 +513,7 @@ def test_a_shallow_targets_side_is_looked_for_only_as_deep_as_the_target_allows(
     that go on to the wall behind.  Looked for over the generic 0.2 m, the side reads as partly gone
     through (evidence against a box); over the target's smallest side less its tolerance (0.02 m,
     so the 5 cm floor) it is a side."""
-    from bayesdock.geometry import SIDE_DEPTH_M, SIDE_MIN_DEPTH_M, side_depth, side_ratios, side_returns
+    from bayesdock.recognition import SIDE_DEPTH_M, SIDE_MIN_DEPTH_M, side_depth, side_ratios, side_returns
     from bayesdock.target import Target
 
     front = (-2.6, 3.0, -2.0, 3.0, -0.5, 0.0)
@@ -533,7 +538,7 @@ def test_the_side_share_ratio_is_the_ratio_of_the_two_binomial_marginals():
     from scipy.integrate import quad
     from scipy.stats import binom
 
-    from bayesdock.geometry import _share_ratio
+    from bayesdock.recognition import _share_ratio
 
     for k, n, lo, hi in ((0, 12, 0.1, 1.0), (9, 12, 0.1, 1.0), (0, 12, 0.0, 0.2), (5, 30, 0.0, 0.2), (0, 0, 0.1, 1.0)):
         num = quad(lambda q: binom.pmf(k, n, q), lo, hi)[0] / (hi - lo)
