@@ -151,7 +151,7 @@ def _cmd_simulate(a):
     try:
         sc = simulate(a.scene, seed=a.seed)
     except (KeyError, ValueError) as e:
-        from sim.scene import SCENE_NAMES
+        from sim.layouts import SCENE_NAMES
 
         raise InputError(f"unknown scene {a.scene!r}; known: {', '.join(SCENE_NAMES)}, "
                          "random, shifted, decoy, room") from e

@@ -12,7 +12,7 @@ Three sets, all from the project's scene generator, never used to train the clas
   16-channel +-15 deg 0.5 deg sensor 0.5 m above the floor, 1.5 cm noise; boxes 0.35-0.7 m wide,
   0.35-0.6 m tall; legs 2-3 cm; walls 2-6 m by 1-1.5 m);
 * ``shifted`` -- ``sim.simulate("shifted", seed)``: the second parameterisation
-  (:data:`sim.lidar.SHIFTED_SENSORS`, :data:`sim.scene.SHIFTED_RANGES`: 8-32 channels, +-10 to +-25
+  (:data:`sim.lidar.SHIFTED_SENSORS`, :data:`sim.layouts.SHIFTED_RANGES`: 8-32 channels, +-10 to +-25
   deg, 0.2-1 deg steps, 0.3-1 m high, 0.5-3 cm noise, up to 12 % dropouts; boxes 0.2-1.2 m a side,
   legs 1-5 cm, walls 0.8-8 m by 0.6-2.5 m).  Default seeds 6030-6059, which nobody looked at
   while the geometric recognition (:mod:`bayesdock.geometry`) was written; seeds 6000-6029 were

@@ -7,10 +7,12 @@ Quick use::
     s.points, s.labels, s.faces, s.truth      # (N,3), (N,), (N,), list of dicts
     s.save("scan.npz"); SimScan.load("scan.npz")
 
-See :mod:`sim.scene` (geometry, named and random scenes, frame helpers) and
+See :mod:`sim.scene` (objects, frames, faces, goal poses), :mod:`sim.layouts` (named, random and room
+scenes, decoys) and
 :mod:`sim.lidar` (sensor model, :func:`scan`).
 """
 
+from sim.layouts import SCENE_NAMES, footprint_overlap, make_scene, random_scene, room_scene
 from sim.lidar import (
     DEFAULT_POSE,
     LABEL_FLOOR,
@@ -24,21 +26,16 @@ from sim.lidar import (
 )
 from sim.scene import (
     DEFAULT_SENSOR_HEIGHT,
-    SCENE_NAMES,
     Box,
     Leg,
     Scene,
     Wall,
     dock_face_index,
-    footprint_overlap,
     goal_pose,
-    make_scene,
     object_faces,
     pose_robot_to_world,
     pose_world_to_robot,
-    random_scene,
     robot_to_world,
-    room_scene,
     world_to_robot,
     wrap_angle,
     wrap_axis,

@@ -38,18 +38,10 @@ from bayesdock.io import Scan
 from bayesdock.pipeline import fit_scan
 from bayesdock.preprocess import preprocess
 from bayesdock.target import TOLERANCE
+from sim.layouts import make_scene, random_scene
 from sim.lidar import decoy_world, shifted_world
 from sim.lidar import scan as lidar_scan
-from sim.scene import (
-    Scene,
-    goal_pose,
-    make_scene,
-    pose_robot_to_world,
-    pose_world_to_robot,
-    random_scene,
-    world_to_robot,
-    wrap_angle,
-)
+from sim.scene import Scene, goal_pose, pose_robot_to_world, pose_world_to_robot, world_to_robot, wrap_angle
 
 __all__ = ["OdometryNoise", "execute", "run_closed_loop", "move_components"]
 

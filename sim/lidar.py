@@ -36,23 +36,8 @@ import numpy as np
 
 from bayesdock.files import atomic_write
 from bayesdock.target import TOLERANCE
-from sim.scene import (
-    SHIFTED_RANGES,
-    Box,
-    Leg,
-    Scene,
-    Wall,
-    add_box,
-    decoy_size,
-    dock_face_index,
-    goal_pose,
-    make_scene,
-    object_faces,
-    random_scene,
-    robot_to_world,
-    room_scene,
-    wrap_axis,
-)
+from sim.layouts import SHIFTED_RANGES, add_box, decoy_size, make_scene, random_scene, room_scene
+from sim.scene import Box, Leg, Scene, Wall, dock_face_index, goal_pose, object_faces, robot_to_world, wrap_axis
 
 __all__ = ["LidarConfig", "SimScan", "scan", "simulate", "beam_directions", "DEFAULT_POSE", "SensorRanges",
            "SHIFTED_SENSORS", "random_sensor",
@@ -575,7 +560,7 @@ def random_sensor(rng: np.random.Generator, ranges: SensorRanges = SHIFTED_SENSO
 
 def shifted_world(seed: int):
     """The test set's second parameterisation: ``(scene, sensor config)`` drawn with ``seed`` from other
-    ranges than the training scenes' (:data:`SHIFTED_SENSORS`, :data:`sim.scene.SHIFTED_RANGES`)."""
+    ranges than the training scenes' (:data:`SHIFTED_SENSORS`, :data:`sim.layouts.SHIFTED_RANGES`)."""
     srng = np.random.default_rng([int(seed), 0x5EE5])
     cfg, height = random_sensor(srng)
     scene = random_scene(seed, sensor_height=height, fov_deg=cfg.hfov_deg, ranges=SHIFTED_RANGES)
@@ -587,9 +572,9 @@ def decoy_world(seed: int, tolerance: float | None = None):
     """A test scene with a decoy: ``(scene, sensor config, target index, decoy index)``.
 
     The scene and sensor are :func:`shifted_world`'s; its largest box (by volume) is the
-    target -- where it has none, one is drawn from :data:`sim.scene.SHIFTED_RANGES` and placed.
+    target -- where it has none, one is drawn from :data:`sim.layouts.SHIFTED_RANGES` and placed.
     A decoy box whose sides all differ from the target's by more than twice ``tolerance``
-    (:func:`sim.scene.decoy_size`; default the target tolerance,
+    (:func:`sim.layouts.decoy_size`; default the target tolerance,
     :data:`bayesdock.target.TOLERANCE`) is added where it is in sight; the planner, told the
     target's size, must dock at the target and never at the decoy.  ``decoy index`` is None
     where no place for a decoy was found.
@@ -622,12 +607,12 @@ def simulate(name: str = "box-wall", seed: int = 0,
     Parameters
     ----------
     name : str
-        A name in :data:`sim.scene.SCENE_NAMES`, ``"random"`` for
-        :func:`sim.scene.random_scene` with ``seed``, ``"shifted"`` for a scene and a sensor drawn
+        A name in :data:`sim.layouts.SCENE_NAMES`, ``"random"`` for
+        :func:`sim.layouts.random_scene` with ``seed``, ``"shifted"`` for a scene and a sensor drawn
         with ``seed`` from the test set's ranges (:data:`SHIFTED_SENSORS`,
-        :data:`sim.scene.SHIFTED_RANGES`), ``"decoy"`` for that scene with a target box and a
+        :data:`sim.layouts.SHIFTED_RANGES`), ``"decoy"`` for that scene with a target box and a
         decoy of other dimensions (:func:`decoy_world`), or ``"room"`` for
-        :func:`sim.scene.room_scene` with ``seed`` (seen by a 360-degree sensor
+        :func:`sim.layouts.room_scene` with ``seed`` (seen by a 360-degree sensor
         unless ``config`` says otherwise).
     seed : int
         Seeds the sensor noise (unless ``config.seed`` is set) and, for
@@ -640,7 +625,7 @@ def simulate(name: str = "box-wall", seed: int = 0,
         Goal distance in front of each box's docking face (m).
     jitter : bool
         For a named scene, perturb its layout with ``seed`` (see
-        :func:`sim.scene.make_scene`); otherwise the canonical layout is used.
+        :func:`sim.layouts.make_scene`); otherwise the canonical layout is used.
 
     Returns
     -------

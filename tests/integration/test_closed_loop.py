@@ -70,8 +70,8 @@ class _FakePerception:
 
     def __init__(self, monkeypatch, perturb=None):
         import sim.closed_loop as cl
+        from sim.layouts import make_scene
         from sim.lidar import scan as real_scan
-        from sim.scene import make_scene
 
         sc = real_scan(make_scene("box-wall"))
         # from the start pose the robot frame is the world frame
@@ -259,8 +259,8 @@ def test_the_shifted_world_is_the_simulators_shifted_scene():
 
 def test_only_the_named_targets_w_faces_are_true_goals(monkeypatch):
     """With a target, a dock counts only at that object, and with its size only at a W-wide face."""
+    from sim.layouts import make_scene
     from sim.lidar import scan as real_scan
-    from sim.scene import make_scene
 
     truth = real_scan(make_scene("box-wall")).truth
     box = next(t for t in truth if t["kind"] == "box")

@@ -563,8 +563,8 @@ def test_room_scenes_enclose_the_robot():
 
 
 def test_decoy_scenes_hold_a_target_and_a_decoy_of_other_dimensions():
+    from sim.layouts import DECOY_MARGIN_TOLERANCES, decoy_size
     from sim.lidar import decoy_world, shifted_world
-    from sim.scene import DECOY_MARGIN_TOLERANCES, decoy_size
 
     tol = 0.1
     seen = 0
