@@ -162,8 +162,12 @@ def log_norm_const(a: float, b: float, gamma: float) -> float:
 
 
 @njit
-def mahalanobis2(x, y, z, mx, my, mz, c, s, inv_a, inv_b, g1):
-    """Squared Mahalanobis distance; ``g1 = 1/gamma - 1``, ``(c, s)`` = cos, sin of yaw."""
+def mahalanobis2(point, mean, shape):
+    """Squared Mahalanobis distance of ``point = (x, y, z)`` from ``mean = (mx, my, mz)`` under
+    ``shape = (c, s, inv_a, inv_b, g1)``: ``(c, s)`` = cos, sin of yaw, 1/a, 1/b, ``g1 = 1/gamma - 1``."""
+    x, y, z = point
+    mx, my, mz = mean
+    c, s, inv_a, inv_b, g1 = shape
     ux = x - mx
     uy = y - my
     uz = z - mz
@@ -184,9 +188,7 @@ def _logpdf_kernel(X, mu, theta, a, b, gamma, out):
         lc = log_norm_const(a[j], b[j], gamma)
         mx, my, mz = mu[j, 0], mu[j, 1], mu[j, 2]
         for i in prange(n):
-            out[i, j] = lc - 0.5 * mahalanobis2(
-                X[i, 0], X[i, 1], X[i, 2], mx, my, mz, c, s, ia, ib, g1
-            )
+            out[i, j] = lc - 0.5 * mahalanobis2((X[i, 0], X[i, 1], X[i, 2]), (mx, my, mz), (c, s, ia, ib, g1))
 
 
 def logpdf(X, mu, theta, a, b, gamma: float) -> np.ndarray:

@@ -351,7 +351,11 @@ def _ray_plane(dirs: np.ndarray, center: np.ndarray, normal: np.ndarray,
     return t, np.abs(den)
 
 
-def _cast_rect(hits: _Hits, dirs, center, normal, u, v, hu, hv, label, face, refl, t_min):
+def _cast_rect(hits: _Hits, dirs, rect, tag, t_min):
+    """Rays ``dirs`` against a rectangle ``rect = (center, normal, u, v, hu, hv)`` (half-extents ``hu``
+    along ``u``, ``hv`` along ``v``); hits go to ``hits`` under ``tag = (label, face, reflectance)``."""
+    center, normal, u, v, hu, hv = rect
+    label, face, refl = tag
     t, cos = _ray_plane(dirs, center, normal, t_min)
     fin = np.isfinite(t)
     if not fin.any():
@@ -415,8 +419,7 @@ def _raycast(scene_r: Scene, dirs: np.ndarray, t_min: float) -> _Hits:
             yaw = obj.yaw + (math.pi / 2.0 if (isinstance(obj, Box) and j in (1, 3)) else 0.0)
             u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
             v = np.array([-u[1], u[0], 0.0]) if f["kind"] == "top" else np.array([0.0, 0.0, 1.0])
-            _cast_rect(hits, dirs, c, n, u, v, f["width"] / 2.0, f["height"] / 2.0,
-                       i, j, refl, t_min)
+            _cast_rect(hits, dirs, (c, n, u, v, f["width"] / 2.0, f["height"] / 2.0), (i, j, refl), t_min)
     # the floor: an infinite plane
     t, cos = _ray_plane(dirs, np.array([0.0, 0.0, scene_r.floor_z]),
                         np.array([0.0, 0.0, 1.0]), t_min)

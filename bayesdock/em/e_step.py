@@ -70,8 +70,11 @@ def exp_neg_block(buf, ibuf, n):
 
 
 @njit
-def _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, stats, ll):
+def _estep_chunk(c, cloud, comps, junk, ref, stats, ll):
     """One fixed block of CHUNK points of the fused E-step (see :func:`estep_stats`)."""
+    jm, jinv = junk
+    mu, cs, sn, inv_a, inv_b, logc, g1 = comps
+    xs, ys, zs = cloud
     n = xs.shape[0]
     k1 = logc.shape[0]
     lo = c * 2048
@@ -165,22 +168,19 @@ def _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, re
 
 
 @pjit
-def estep_stats(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, stats, ll):
+def estep_stats(cloud, comps, junk, ref, stats, ll):
     """Fused E-step: log likelihood and per-component sufficient statistics.
 
     Parameters
     ----------
-    xs, ys, zs : ndarray of shape (N,)
+    cloud : (xs, ys, zs), ndarrays of shape (N,)
         Point coordinates (structure of arrays).
-    mu : ndarray of shape (K, 3)
-    cs, sn, inv_a, inv_b : ndarray of shape (K,)
-        cos and sin of yaw, 1/a, 1/b.
-    logc : ndarray of shape (K + 1,)
-        log weight + log normaliser; index 0 is the junk component.
-    g1 : ndarray of shape (K,)
-        ``a/t - 1`` per component, t its variance across the plane (the
-        fixed family's t = gamma a makes it ``1/gamma - 1`` for all).
-    jm, jinv : ndarray of shape (3,)
+    comps : (mu, cs, sn, inv_a, inv_b, logc, g1)
+        The components' constants (:func:`bayesdock.em.m_step.prep`): ``mu`` (K, 3); ``cs``, ``sn``,
+        ``inv_a``, ``inv_b`` (K,): cos and sin of yaw, 1/a, 1/b; ``logc`` (K + 1,): log weight + log
+        normaliser, index 0 the junk component; ``g1`` (K,): ``a/t - 1`` per component, t its
+        variance across the plane (the fixed family's t = gamma a makes it ``1/gamma - 1`` for all).
+    junk : (jm, jinv), ndarrays of shape (3,)
         Junk mean and inverse variances (diagonal).
     ref : ndarray of shape (K + 1, 3)
         Reference points for the moments (index 0 unused).
@@ -190,19 +190,22 @@ def estep_stats(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, s
         Out: log likelihood per chunk.
     """
     for c in prange(stats.shape[0]):
-        _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, stats, ll)
+        _estep_chunk(c, cloud, comps, junk, ref, stats, ll)
 
 
 @njit
-def estep_stats_serial(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, stats, ll):
+def estep_stats_serial(cloud, comps, junk, ref, stats, ll):
     """:func:`estep_stats` on one thread (small scans: no parallel launch cost)."""
     for c in range(stats.shape[0]):
-        _estep_chunk(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, ref, stats, ll)
+        _estep_chunk(c, cloud, comps, junk, ref, stats, ll)
 
 
 @pjit
-def log_resp(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, out):
+def log_resp(cloud, comps, junk, out):
     """Log responsibilities (N, K+1), column 0 the junk; normalised per row."""
+    jm, jinv = junk
+    mu, cs, sn, inv_a, inv_b, logc, g1 = comps
+    xs, ys, zs = cloud
     n = xs.shape[0]
     k1 = logc.shape[0]
     for i in prange(n):
@@ -228,8 +231,11 @@ def log_resp(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, out):
 
 
 @njit
-def _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+def _ft_chunk_moments(c, cloud, comps, junk, mom):
     """Pass 1 of :func:`_free_thickness`: per component sum h, sum h (u.d)^2, sum h (u.n)^2 of one block."""
+    jm, jinv = junk
+    mu, cs, sn, inv_a, inv_b, logc, g1 = comps
+    xs, ys, zs = cloud
     n = xs.shape[0]
     k1 = logc.shape[0]
     lo = c * 2048
@@ -271,8 +277,12 @@ def _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jin
 
 
 @njit
-def _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+def _ft_chunk_loglik(c, cloud, frame, junk, terms, ll):
     """Pass 2 of :func:`_free_thickness`: the free-thickness log likelihood of one block."""
+    lc_free, inv_ad, inv_t, inv_b = terms
+    mu, cs, sn = frame
+    jm, jinv = junk
+    xs, ys, zs = cloud
     n = xs.shape[0]
     k1 = lc_free.shape[0]
     lo = c * 2048
@@ -303,28 +313,28 @@ def _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t
 
 
 @pjit
-def ft_moments_par(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+def ft_moments_par(cloud, comps, junk, mom):
     """Free-thickness moments of every block (in parallel); see :func:`_ft_chunk_moments`."""
     for c in prange(mom.shape[0]):
-        _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom)
+        _ft_chunk_moments(c, cloud, comps, junk, mom)
 
 
 @njit
-def ft_moments_serial(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom):
+def ft_moments_serial(cloud, comps, junk, mom):
     """The same, one thread (small data)."""
     for c in range(mom.shape[0]):
-        _ft_chunk_moments(c, xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv, mom)
+        _ft_chunk_moments(c, cloud, comps, junk, mom)
 
 
 @pjit
-def ft_loglik_par(xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+def ft_loglik_par(cloud, frame, junk, terms, ll):
     """Free-thickness log likelihood of every block (in parallel); see :func:`_ft_chunk_loglik`."""
     for c in prange(ll.shape[0]):
-        _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll)
+        _ft_chunk_loglik(c, cloud, frame, junk, terms, ll)
 
 
 @njit
-def ft_loglik_serial(xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll):
+def ft_loglik_serial(cloud, frame, junk, terms, ll):
     """The same, one thread (small data)."""
     for c in range(ll.shape[0]):
-        _ft_chunk_loglik(c, xs, ys, zs, mu, cs, sn, jm, jinv, lc_free, inv_ad, inv_t, inv_b, ll)
+        _ft_chunk_loglik(c, cloud, frame, junk, terms, ll)

@@ -11,7 +11,7 @@ import numpy as np
 
 from bayesdock._jit import set_threads
 from bayesdock.em.e_step import PARALLEL_MIN_CHUNKS
-from bayesdock.em.m_step import log_prior_const, log_prior_terms, mstep
+from bayesdock.em.m_step import log_prior_const, log_prior_terms, mstep, mstep_hyper
 from bayesdock.em.result import ConvergenceWarning, EMResult
 from bayesdock.em.workspace import Workspace, junk_params
 from bayesdock.errors import InputError
@@ -139,8 +139,8 @@ def run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
     ba, bb, bt = sa * p.a_expected, sb * p.b_expected, stt * p.t_expected
     for it in range(max_iter + 1):
         ll, st = ws.estep(mu, theta, a, b, w_all, p.gamma, jm, jvar, t if free else None)
-        lp = ll + lp0 + log_prior_terms(mu, theta, a, b, t, free, w_all, p.alpha, sa, ba, sb, bb, stt, bt,
-                                         p.kappa_vis)
+        lp = ll + lp0 + log_prior_terms((mu, theta, a, b, t, w_all), free,
+                                        (p.alpha, sa, ba, sb, bb, stt, bt, p.kappa_vis))
         hist.append(lp)
         if it > 0 and (lp - lp_prev) <= tol * ws.n:
             converged = True
@@ -148,8 +148,7 @@ def run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
         if it == max_iter:
             break
         lp_prev = lp
-        mstep(st, ws.ref, mu, theta, a, b, t, free, w_all, p.gamma, p.alpha, p.a_shape, p.a_expected, p.a_crit,
-               p.b_shape, p.b_expected, p.b_crit, p.t_shape, p.t_expected, p.t_crit, p.kappa_vis)
+        mstep(st, ws.ref, (mu, theta, a, b, t, w_all), free, mstep_hyper(p))
     return mu, theta, a, b, (t if free else None), w_all, ll, hist[-1], np.array(hist), converged, len(hist) - 1
 
 

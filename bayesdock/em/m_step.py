@@ -12,11 +12,15 @@ from bayesdock.priors import PlanePriors
 
 
 @njit
-def prep(mu, theta, a, b, t, free, w_all, gamma, jvar, cs, sn, inv_a, inv_b, g1, logc, jinv, ref):
-    """:func:`kernel_args` in place (arrays of a :class:`Workspace`), and the moments' reference points.
+def prep(params, free, gamma, jvar, out):
+    """The E-step kernels' arguments in place (``out = (cs, sn, inv_a, inv_b, g1, logc, jinv, ref)``,
+    arrays of a :class:`~bayesdock.em.workspace.Workspace`), ``ref`` the moments' reference points,
+    from ``params = (mu, theta, a, b, t, w_all)`` and the junk's variances ``jvar``.
 
     ``free``: the thickness ``t`` is each component's own; otherwise t = gamma a.
     """
+    mu, theta, a, b, t, w_all = params
+    cs, sn, inv_a, inv_b, g1, logc, jinv, ref = out
     k = a.shape[0]
     l2pi = 1.8378770664093453
     logc[0] = math.log(w_all[0]) - 0.5 * (3.0 * l2pi + (math.log(jvar[0]) + math.log(jvar[1]) + math.log(jvar[2])))
@@ -40,8 +44,13 @@ def prep(mu, theta, a, b, t, free, w_all, gamma, jvar, cs, sn, inv_a, inv_b, g1,
 
 
 @njit
-def log_prior_terms(mu, theta, a, b, t, free, w_all, alpha, sa, ba, sb, bb, st, bt, kappa):
-    """The parameter-dependent terms of :func:`log_prior` (its constants are :func:`log_prior_const`)."""
+def log_prior_terms(params, free, hyper):
+    """The parameter-dependent terms of :func:`log_prior` (its constants are :func:`log_prior_const`) at
+    ``params = (mu, theta, a, b, t, w_all)``; ``hyper = (alpha, sa, ba, sb, bb, st, bt, kappa)``: the
+    Dirichlet parameter, the inverse-gamma shapes and scales of a, b and t, the visibility prior's
+    concentration."""
+    mu, theta, a, b, t, w_all = params
+    alpha, sa, ba, sb, bb, st, bt, kappa = hyper
     lp = 0.0
     if alpha != 1.0:
         for j in range(w_all.shape[0]):
@@ -68,13 +77,16 @@ def _log_ig(x, shape, scale):
 
 
 @njit
-def mstep(stats_tot, ref, mu, theta, a, b, t, free, w, gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit,
-           st_, t_bar, t_crit, kappa):
-    """Conditional M-steps in place (weights, means, yaw, a, [t,] b); see module doc.
+def mstep(stats_tot, ref, params, free, hyper):
+    """Conditional M-steps in place of ``params = (mu, theta, a, b, t, w)`` (weights, means, yaw, a,
+    [t,] b); see the package docstring.  ``hyper = (gamma, alpha, sa, a_bar, a_crit, sb, b_bar,
+    b_crit, st_, t_bar, t_crit, kappa)``: the priors' constants (:func:`mstep_hyper`).
 
     ``free``: t is a parameter with the IG(st_, st_ t_bar) prior truncated at
     ``t_crit`` (``docs/derivations.md`` §1b); otherwise t = gamma a.
     """
+    mu, theta, a, b, t, w = params
+    gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit, st_, t_bar, t_crit, kappa = hyper
     k = mu.shape[0]
     g1f = 1.0 / gamma - 1.0
     ntot = 0.0
@@ -215,3 +227,9 @@ def _log_vm_norm(kappa: float) -> float:
     from scipy.special import i0e
 
     return math.log(math.pi) + math.log(float(i0e(kappa))) + kappa
+
+
+def mstep_hyper(p: PlanePriors) -> tuple:
+    """The priors' constants in the order :func:`mstep` takes them."""
+    return (p.gamma, p.alpha, p.a_shape, p.a_expected, p.a_crit, p.b_shape, p.b_expected, p.b_crit, p.t_shape,
+            p.t_expected, p.t_crit, p.kappa_vis)

@@ -112,14 +112,13 @@ class EMResult:
         """
         xs, ys, zs = soa(points)
         w_all = np.concatenate([[self.junk_weight], self.weights])
-        mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv = kernel_args(self.mu, self.theta, self.a, self.b, w_all,
-                                                                    self.gamma, self.junk_mean, self.junk_var,
-                                                                    self.t if self.free else None)
+        comps, junk = kernel_args(self.mu, self.theta, self.a, self.b, w_all, self.gamma, self.junk_mean,
+                                  self.junk_var, self.t if self.free else None)
+        mu, cs, sn, inv_a, inv_b, logc, g1 = comps
         nchunks = max(1, -(-xs.shape[0] // CHUNK))
         par = nchunks >= PARALLEL_MIN_CHUNKS
         mom = np.empty((nchunks, self.k + 1, 3))
-        (ft_moments_par if par else ft_moments_serial)(xs, ys, zs, mu, cs, sn, inv_a, inv_b, logc, g1, jm, jinv,
-                                                         mom)
+        (ft_moments_par if par else ft_moments_serial)((xs, ys, zs), comps, junk, mom)
         mom = mom.sum(axis=0)[1:]  # chunk order: independent of the number of threads
         nj = np.maximum(mom[:, 0], 1e-12)
         t = np.maximum(floor, mom[:, 2] / nj)
@@ -129,8 +128,8 @@ class EMResult:
         lc[1:] = (np.log(np.maximum(self.weights, 1e-300))
                   - 0.5 * (3 * math.log(2 * math.pi) + np.log(ad) + np.log(t) + np.log(self.b)))
         ll = np.empty(nchunks)
-        (ft_loglik_par if par else ft_loglik_serial)(xs, ys, zs, mu, cs, sn, jm, jinv, lc, 1.0 / ad, 1.0 / t,
-                                                       inv_b, ll)
+        (ft_loglik_par if par else ft_loglik_serial)((xs, ys, zs), (mu, cs, sn), junk, (lc, 1.0 / ad, 1.0 / t, inv_b),
+                                                     ll)
         return float(ll.sum())
 
     def fbic(self, points) -> float:
@@ -140,11 +139,11 @@ class EMResult:
     def log_responsibilities(self, points) -> np.ndarray:
         """Log responsibilities, ndarray of shape (N, K + 1); column 0 is the junk."""
         xs, ys, zs = soa(points)
-        args = kernel_args(self.mu, self.theta, self.a, self.b,
-                            np.concatenate([[self.junk_weight], self.weights]),
-                            self.gamma, self.junk_mean, self.junk_var, self.t if self.free else None)
+        comps, junk = kernel_args(self.mu, self.theta, self.a, self.b,
+                                  np.concatenate([[self.junk_weight], self.weights]),
+                                  self.gamma, self.junk_mean, self.junk_var, self.t if self.free else None)
         out = np.empty((xs.shape[0], self.k + 1))
-        log_resp(xs, ys, zs, args[0], args[1], args[2], args[3], args[4], args[5], args[6], args[7], args[8], out)
+        log_resp((xs, ys, zs), comps, junk, out)
         return out
 
     def labels(self, points) -> np.ndarray:

@@ -19,7 +19,8 @@ def soa(points):
 
 
 def kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
-    """The kernels' arguments (by :func:`prep`); ``t`` (free thickness per component) or None (t = gamma a)."""
+    """The kernels' arguments (by :func:`prep`): ``(comps, junk)``, ``comps = (mu, cs, sn, inv_a, inv_b,
+    logc, g1)``, ``junk = (jm, jinv)``; ``t`` (free thickness per component) or None (t = gamma a)."""
     f64 = np.float64
     mu = np.ascontiguousarray(mu, dtype=f64)
     a, b, theta = (np.ascontiguousarray(v, dtype=f64) for v in (a, b, theta))
@@ -27,10 +28,11 @@ def kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
     cs, sn, inv_a, inv_b, g1 = (np.empty(k) for _ in range(5))
     logc, jinv = np.empty(k + 1), np.empty(3)
     free = t is not None
-    prep(mu, theta, a, b, np.ascontiguousarray(t, dtype=f64) if free else a, free,
-          np.ascontiguousarray(w_all, dtype=f64), gamma, np.ascontiguousarray(jvar, dtype=f64), cs, sn, inv_a,
-          inv_b, g1, logc, jinv, np.zeros((k + 1, 3)))
-    return mu, cs, sn, inv_a, inv_b, logc, g1, np.ascontiguousarray(jm, dtype=f64), jinv
+    tt = np.ascontiguousarray(t, dtype=f64) if free else a
+    params = (mu, theta, a, b, tt, np.ascontiguousarray(w_all, dtype=f64))
+    out = (cs, sn, inv_a, inv_b, g1, logc, jinv, np.zeros((k + 1, 3)))
+    prep(params, free, gamma, np.ascontiguousarray(jvar, dtype=f64), out)
+    return (mu, cs, sn, inv_a, inv_b, logc, g1), (np.ascontiguousarray(jm, dtype=f64), jinv)
 
 
 class Workspace:
@@ -68,10 +70,10 @@ class Workspace:
         ``t``: the free thickness per component (None: the fixed family, t = gamma a).
         """
         free = t is not None
-        prep(mu, theta, a, b, t if free else a, free, w_all, gamma, jvar, self.cs, self.sn, self.inv_a,
-              self.inv_b, self.g1, self.logc, self.jinv, self.ref)
-        self.kern(self.xs, self.ys, self.zs, mu, self.cs, self.sn, self.inv_a, self.inv_b, self.logc,
-                  self.g1, jm, self.jinv, self.ref, self.stats, self.ll)
+        prep((mu, theta, a, b, t if free else a, w_all), free, gamma, jvar,
+             (self.cs, self.sn, self.inv_a, self.inv_b, self.g1, self.logc, self.jinv, self.ref))
+        self.kern((self.xs, self.ys, self.zs), (mu, self.cs, self.sn, self.inv_a, self.inv_b, self.logc, self.g1),
+                  (jm, self.jinv), self.ref, self.stats, self.ll)
         return float(self.ll.sum()), self.stats.sum(axis=0)
 
 

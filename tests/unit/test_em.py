@@ -35,9 +35,7 @@ def _naive(X, mu, theta, a, b, w_all, gamma, jm, jvar):
 def _mstep(st, ref, mu, theta, a, b, t, w_all, pri):
     """``em_mstep.mstep`` with the priors' hyperparameters; ``t`` None: the fixed family."""
     free = t is not None
-    em_mstep.mstep(st, ref, mu, theta, a, b, t if free else a.copy(), free, w_all, pri.gamma, pri.alpha, pri.a_shape,
-              pri.a_expected, pri.a_crit, pri.b_shape, pri.b_expected, pri.b_crit, pri.t_shape, pri.t_expected,
-              pri.t_crit, pri.kappa_vis)
+    em_mstep.mstep(st, ref, (mu, theta, a, b, t if free else a.copy(), w_all), free, em_mstep.mstep_hyper(pri))
 
 
 def _free_logpdf(X, mu, theta, a, t, b):
@@ -331,9 +329,9 @@ def test_compiled_log_prior_matches_log_prior():
             for t in (None, rng.uniform(1e-4, 1e-2, k)):
                 free = t is not None
                 got = em_mstep.log_prior_const(k, pri, free) + em_mstep.log_prior_terms(
-                    mu, th, a, b, t if free else a, free, w, pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected,
-                    pri.b_shape, pri.b_shape * pri.b_expected, pri.t_shape, pri.t_shape * pri.t_expected,
-                    pri.kappa_vis)
+                    (mu, th, a, b, t if free else a, w), free,
+                    (pri.alpha, pri.a_shape, pri.a_shape * pri.a_expected, pri.b_shape, pri.b_shape * pri.b_expected,
+                     pri.t_shape, pri.t_shape * pri.t_expected, pri.kappa_vis))
                 assert got == pytest.approx(em.log_prior(mu, th, a, b, w, pri, t), rel=1e-12, abs=1e-12)
     # and the history EM reports is log likelihood + log_prior
     X = _two_walls(rng)

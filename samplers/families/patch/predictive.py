@@ -19,7 +19,11 @@ from samplers.families.patch.layout import NGEO, Col, Geo, Glob
 __all__ = ["sample_returns"]
 
 
-def _direction(rng, geo, k, j, kappa, grid, idx, rho, hp, v, max_tries=200000):
+def _direction(rng, geo, k, j, kappa, grid, cbuf, max_tries=200000):
+    """A beam (azimuth, elevation, and the range to j's plane on it) drawn from component j's visible,
+    detected footprint by rejection (``cbuf = (idx, rho, hp, v)`` the column scratch); None where
+    its window holds no channel or no detection."""
+    idx, rho, hp, v = cbuf
     t = D.TAIL
     w = grid.w_phi
     lo, hi = geo[j, Geo.LO] - t * w, geo[j, Geo.HI] + t * w
@@ -96,7 +100,7 @@ def sample_returns(rng, comp, glob, grid, n: int, *, sensor=None) -> np.ndarray:
         z = rng.choice(k + 1, p=w)
         got = None
         if z > 0 and geo[z - 1, Geo.VALID] == 1.0:
-            got = _direction(rng, geo, k, z - 1, kappa, grid, idx, rho, hp, v)
+            got = _direction(rng, geo, k, z - 1, kappa, grid, (idx, rho, hp, v))
         if got is None:
             phi = D.wrap(grid.az_lo + (grid.az_hi - grid.az_lo) * rng.random()) if not grid.full else \
                 rng.uniform(-math.pi, math.pi)
