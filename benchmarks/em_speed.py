@@ -64,11 +64,12 @@ def time_ours(X, K, iters, threads, reps):
     ws = em_workspace.Workspace(X, K)
     jm, jv = em.junk_params(X, pri)
     init = em_fit.random_init(rng, X, K, pri)
-    em_fit.run_em(ws, X, init, pri, jm, jv, 2, 0.0)  # warm
+    setup = em_fit.EMSetup(X, pri, jm, jv)
+    em_fit.run_em(ws, setup, init, 2, 0.0)  # warm
     best = np.inf
     for _ in range(reps):
         t0 = time.perf_counter()
-        out = em_fit.run_em(ws, X, init, pri, jm, jv, iters, 0.0)
+        out = em_fit.run_em(ws, setup, init, iters, 0.0)
         dt = time.perf_counter() - t0
         best = min(best, dt / (out[-1] + 1))  # iterations + the final E-step
     return best

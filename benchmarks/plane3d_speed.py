@@ -80,7 +80,7 @@ def main(argv=None):
         w_all = np.concatenate([[fit.junk_weight], fit.weights])
 
         def estep():
-            ws.estep(fit.mu, fit.theta, fit.a, fit.b, w_all, pr.gamma, jm, jvar)
+            ws.estep((fit.mu, fit.theta, fit.a, fit.b, w_all), pr.gamma, (jm, jvar))
 
         model = P.make_model(X, pr)
         state = P.state_from_em(rng, model, fit)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -120,10 +121,20 @@ def split_starts(fit: "EMResult", X, max_children: int, only=None):
     return starts
 
 
-def run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
+class EMSetup(NamedTuple):
+    """What every EM run of one fit shares: the points, the priors, the junk component, the family."""
+
+    X: np.ndarray  # (N, 3)
+    priors: PlanePriors
+    jm: np.ndarray  # (3,) the junk's mean
+    jvar: np.ndarray  # (3,) and variances
+    free: bool = False  # the free-thickness family (else t = gamma a)
+
+
+def run_em(ws, setup: EMSetup, init, max_iter, tol):
     """EM from one start ``(mu, theta, a, b, w_all[, t])`` (a start without t begins at t = gamma a)."""
     mu, theta, a, b, w_all = (np.array(v, dtype=np.float64, copy=True) for v in init[:5])
-    p = priors
+    p, jm, jvar, free = setup.priors, setup.jm, setup.jvar, setup.free
     if free:
         t = (np.array(init[5], dtype=np.float64, copy=True) if len(init) > 5 and init[5] is not None
              else p.gamma * a)
@@ -138,7 +149,7 @@ def run_em(ws, X, init, priors, jm, jvar, max_iter, tol, free=False):
     sa, sb, stt = p.a_shape, p.b_shape, p.t_shape
     ba, bb, bt = sa * p.a_expected, sb * p.b_expected, stt * p.t_expected
     for it in range(max_iter + 1):
-        ll, st = ws.estep(mu, theta, a, b, w_all, p.gamma, jm, jvar, t if free else None)
+        ll, st = ws.estep((mu, theta, a, b, w_all), p.gamma, (jm, jvar), t if free else None)
         lp = ll + lp0 + log_prior_terms((mu, theta, a, b, t, w_all), free,
                                         (p.alpha, sa, ba, sb, bb, stt, bt, p.kappa_vis))
         hist.append(lp)
@@ -225,8 +236,8 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     while len(starts) < max(1, n_init):
         starts.append(random_init(rng, X, k, priors))
     starts.extend(extra_starts or [])
-    best = best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score,
-                           thickness == "free")
+    best = best_of_starts(ws, EMSetup(X, priors, jm, jvar, thickness == "free"), starts, (max_iter, tol, screen_iter),
+                          score)
     if warn and not best.converged:
         warnings.warn(f"EM did not converge in {max_iter} iterations (K={k}); raise max_iter or tol",
                       ConvergenceWarning, stacklevel=2)
@@ -234,11 +245,13 @@ def fit_em(points, k: int, priors: PlanePriors | None = None, *, n_init: int = 1
     return best
 
 
-def best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, score, free=False) -> EMResult:
-    """Screen ``starts`` and run the best to convergence (the body of :func:`fit_em`)."""
+def best_of_starts(ws, setup: EMSetup, starts, schedule, score) -> EMResult:
+    """Screen ``starts`` and run the best to convergence (the body of :func:`fit_em`); ``schedule =
+    (max_iter, tol, screen_iter)``, ``score`` as :func:`fit_em`'s."""
+    max_iter, tol, screen_iter = schedule
 
     def as_result(out):
-        return result_from_run(out, X, priors, jm, jvar, free)
+        return result_from_run(out, setup)
 
     # Every start runs `screen_iter` iterations; the best of them (by `score`)
     # is then run to convergence.  Short runs rank starts almost as well as
@@ -247,7 +260,7 @@ def best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, 
     short = max_iter if (screen_iter is None or len(starts) == 1) else min(screen_iter, max_iter)
     best, best_score, bi, best_out = None, -np.inf, 0, None
     all_lp = []
-    for s_i, out in enumerate(_screen(ws, X, starts, priors, jm, jvar, short, tol, free)):
+    for s_i, out in enumerate(_screen(ws, setup, starts, short, tol)):
         res = as_result(out)
         all_lp.append(res.log_post)
         sc = res.log_post if score is None else score(res)
@@ -255,7 +268,7 @@ def best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, 
             best, best_score, bi, best_out = res, sc, s_i, out
     if not best.converged and short < max_iter:
         mu, theta, a, b, t, w_all, _, _, hist0, _, nit0 = best_out
-        out = run_em(ws, X, (mu, theta, a, b, w_all, t), priors, jm, jvar, max_iter - short, tol, free)
+        out = run_em(ws, setup, (mu, theta, a, b, w_all, t), max_iter - short, tol)
         best = as_result(out)
         best.history = np.concatenate([hist0[:-1], best.history])
         best.n_iter += nit0
@@ -263,7 +276,7 @@ def best_of_starts(ws, X, starts, priors, jm, jvar, max_iter, tol, screen_iter, 
     return best
 
 
-def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
+def _screen(ws, setup, starts, iters, tol):
     """``run_em`` from every start, in start order; the runs share nothing, so on small data
     (the E-step's serial path) they go to a pool of threads (the compiled kernels release the
     GIL): thread w runs starts w, w + T, w + 2T, ... in its own workspace.  The outputs are
@@ -274,7 +287,7 @@ def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
 
     workers = min(len(starts), numba.get_num_threads(), SCREEN_THREADS)
     if workers < 2 or ws.nchunks >= PARALLEL_MIN_CHUNKS:  # parallel kernels must not run concurrently
-        return [run_em(ws, X, st, priors, jm, jvar, iters, tol, free) for st in starts]
+        return [run_em(ws, setup, st, iters, tol) for st in starts]
     from concurrent.futures import ThreadPoolExecutor
 
     out = [None] * len(starts)
@@ -282,15 +295,16 @@ def _screen(ws, X, starts, priors, jm, jvar, iters, tol, free):
     def run(w):
         wsw = ws if w == 0 else ws.twin()
         for i in range(w, len(starts), workers):
-            out[i] = run_em(wsw, X, starts[i], priors, jm, jvar, iters, tol, free)
+            out[i] = run_em(wsw, setup, starts[i], iters, tol)
 
     with ThreadPoolExecutor(max_workers=workers) as ex:
         list(ex.map(run, range(workers)))
     return out
 
 
-def result_from_run(out, X, priors, jm, jvar, free, **extra) -> EMResult:
+def result_from_run(out, setup: EMSetup, **extra) -> EMResult:
     """An :class:`EMResult` from :func:`run_em`'s output."""
+    X, priors, jm, jvar = setup.X, setup.priors, setup.jm, setup.jvar
     mu, theta, a, b, t, w_all, ll, lp, hist, conv, nit = out
     return EMResult(mu=mu, theta=wrap_yaw(theta), a=a, b=b, weights=w_all[1:].copy(),
                     junk_weight=float(w_all[0]), junk_mean=jm, junk_var=jvar, gamma=priors.gamma, log_lik=ll,

@@ -112,8 +112,8 @@ class EMResult:
         """
         xs, ys, zs = soa(points)
         w_all = np.concatenate([[self.junk_weight], self.weights])
-        comps, junk = kernel_args(self.mu, self.theta, self.a, self.b, w_all, self.gamma, self.junk_mean,
-                                  self.junk_var, self.t if self.free else None)
+        comps, junk = kernel_args((self.mu, self.theta, self.a, self.b, w_all), self.gamma,
+                                  (self.junk_mean, self.junk_var), self.t if self.free else None)
         mu, cs, sn, inv_a, inv_b, logc, g1 = comps
         nchunks = max(1, -(-xs.shape[0] // CHUNK))
         par = nchunks >= PARALLEL_MIN_CHUNKS
@@ -139,9 +139,9 @@ class EMResult:
     def log_responsibilities(self, points) -> np.ndarray:
         """Log responsibilities, ndarray of shape (N, K + 1); column 0 is the junk."""
         xs, ys, zs = soa(points)
-        comps, junk = kernel_args(self.mu, self.theta, self.a, self.b,
-                                  np.concatenate([[self.junk_weight], self.weights]),
-                                  self.gamma, self.junk_mean, self.junk_var, self.t if self.free else None)
+        w_all = np.concatenate([[self.junk_weight], self.weights])
+        comps, junk = kernel_args((self.mu, self.theta, self.a, self.b, w_all), self.gamma,
+                                  (self.junk_mean, self.junk_var), self.t if self.free else None)
         out = np.empty((xs.shape[0], self.k + 1))
         log_resp((xs, ys, zs), comps, junk, out)
         return out

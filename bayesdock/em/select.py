@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 
-from bayesdock.em.fit import best_of_starts, fit_em, result_from_run, run_em, split_starts, validate
+from bayesdock.em.fit import EMSetup, best_of_starts, fit_em, result_from_run, run_em, split_starts, validate
 from bayesdock.em.m_step import log_prior
 from bayesdock.em.result import ConvergenceWarning, EMResult, EMSelection
 from bayesdock.em.workspace import Workspace, junk_params
@@ -45,7 +45,7 @@ def _on_points(fit: EMResult, X, search_points: int) -> EMResult:
     w_all = np.concatenate([[fit.junk_weight], fit.weights])
     ws = Workspace(X, fit.k)
     tf = fit.t if fit.free else None
-    ll, _ = ws.estep(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.gamma, fit.junk_mean, fit.junk_var, tf)
+    ll, _ = ws.estep((fit.mu, fit.theta, fit.a, fit.b, w_all), fit.gamma, (fit.junk_mean, fit.junk_var), tf)
     lp = ll + log_prior(fit.mu, fit.theta, fit.a, fit.b, w_all, fit.priors, tf)
     return EMResult(mu=fit.mu, theta=fit.theta, a=fit.a, b=fit.b, weights=fit.weights, junk_weight=fit.junk_weight,
                     junk_mean=fit.junk_mean, junk_var=fit.junk_var, gamma=fit.gamma, log_lik=ll, log_post=lp,
@@ -54,9 +54,9 @@ def _on_points(fit: EMResult, X, search_points: int) -> EMResult:
                     seconds=fit.seconds, search_points=search_points, t=fit.t)
 
 
-def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, tol: float, screen_iter,
-            score) -> EMResult:
-    """The fit for K on all of ``X`` after the search on the subsample ``S``.
+def _refine(fit: EMResult, points, prev: EMResult | None, extra, schedule, score) -> EMResult:
+    """The fit for K on all of ``X`` after the search on the subsample ``S`` (``points = (X, S)``;
+    ``schedule = (max_iter, tol, screen_iter)``).
 
     Candidates: the search's fit (``fit``), the ``extra`` starts and, when the
     refined fit for K - 1 (``prev``) is at hand, the cuts of its heaviest
@@ -65,6 +65,8 @@ def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, to
     (on all the points) picks one; that one runs EM on all the points to
     convergence.
     """
+    X, S = points
+    max_iter, tol, screen_iter = schedule
     t0 = time.perf_counter()
     p = fit.priors
     starts = [fit.start()]
@@ -73,12 +75,12 @@ def _refine(fit: EMResult, X, S, prev: EMResult | None, extra, max_iter: int, to
         starts += split_starts(prev, X, max_children=6)
     start, bi = starts[0], 0
     if len(starts) > 1:
-        c = best_of_starts(Workspace(S, fit.k), S, starts, p, fit.junk_mean, fit.junk_var,
-                            screen_iter or max_iter, tol, None, score, fit.free)
+        c = best_of_starts(Workspace(S, fit.k), EMSetup(S, p, fit.junk_mean, fit.junk_var, fit.free), starts,
+                           (screen_iter or max_iter, tol, None), score)
         start, bi = c.start(), c.best_init
-    out = run_em(Workspace(X, fit.k), X, start, p, fit.junk_mean, fit.junk_var, max_iter, tol, fit.free)
-    return result_from_run(out, X, p, fit.junk_mean, fit.junk_var, fit.free, n_init=len(starts), best_init=bi,
-                      seconds=fit.seconds + time.perf_counter() - t0)
+    setup = EMSetup(X, p, fit.junk_mean, fit.junk_var, fit.free)
+    out = run_em(Workspace(X, fit.k), setup, start, max_iter, tol)
+    return result_from_run(out, setup, n_init=len(starts), best_init=bi, seconds=fit.seconds + time.perf_counter() - t0)
 
 
 def _previous_start(previous, priors):
@@ -199,8 +201,8 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
         while todo:
             for k in sorted(todo):  # K - 1 first: its cuts are starts for K
                 ex = [] if previous is None or len(previous[0]) != k else [_previous_start(previous, priors)]
-                fits[k] = _refine(fits[k], X, S, fits[k - 1] if k - 1 in refined else None, ex, max_iter, tol,
-                                  screen_iter, rank_all)
+                fits[k] = _refine(fits[k], (X, S), fits[k - 1] if k - 1 in refined else None, ex,
+                                  (max_iter, tol, screen_iter), rank_all)
                 scores[k] = crit(fits[k])
                 refined.append(k)
             bk = min(scores, key=scores.get)

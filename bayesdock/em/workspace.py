@@ -18,9 +18,12 @@ def soa(points):
     return (np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(X[:, 1]), np.ascontiguousarray(X[:, 2]))
 
 
-def kernel_args(mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
-    """The kernels' arguments (by :func:`prep`): ``(comps, junk)``, ``comps = (mu, cs, sn, inv_a, inv_b,
-    logc, g1)``, ``junk = (jm, jinv)``; ``t`` (free thickness per component) or None (t = gamma a)."""
+def kernel_args(params, gamma, junk, t=None):
+    """The kernels' arguments (by :func:`prep`) at ``params = (mu, theta, a, b, w_all)`` with the junk
+    ``junk = (jm, jvar)``: ``(comps, (jm, jinv))``, ``comps = (mu, cs, sn, inv_a, inv_b, logc, g1)``;
+    ``t`` (free thickness per component) or None (t = gamma a)."""
+    mu, theta, a, b, w_all = params
+    jm, jvar = junk
     f64 = np.float64
     mu = np.ascontiguousarray(mu, dtype=f64)
     a, b, theta = (np.ascontiguousarray(v, dtype=f64) for v in (a, b, theta))
@@ -64,11 +67,14 @@ class Workspace:
         new._scratch(self.k)
         return new
 
-    def estep(self, mu, theta, a, b, w_all, gamma, jm, jvar, t=None):
-        """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at these parameters.
+    def estep(self, params, gamma, junk, t=None):
+        """Log likelihood and the summed sufficient statistics (K + 1, NSTAT) at ``params = (mu, theta,
+        a, b, w_all)`` with the junk ``junk = (jm, jvar)``.
 
         ``t``: the free thickness per component (None: the fixed family, t = gamma a).
         """
+        mu, theta, a, b, w_all = params
+        jm, jvar = junk
         free = t is not None
         prep((mu, theta, a, b, t if free else a, w_all), free, gamma, jvar,
              (self.cs, self.sn, self.inv_a, self.inv_b, self.g1, self.logc, self.jinv, self.ref))

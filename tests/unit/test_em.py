@@ -78,7 +78,7 @@ def test_fused_estep_matches_numpy(n):
     a = rng.uniform(0.05, 0.5, K)
     jm, jv = em.junk_params(X, pri)
     ws = em_workspace.Workspace(X, K)
-    ll, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
+    ll, st = ws.estep((mu, theta, a, b, w), pri.gamma, (jm, jv))
     ll_ref, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     assert ll == pytest.approx(ll_ref, rel=1e-12)
     for j in range(1, K + 1):
@@ -125,7 +125,7 @@ def test_mstep_maximises_each_block(kappa):
     mu, theta, a, b, w = em_fit.random_init(rng, X, K, pri)
     jm, jv = em.junk_params(X, pri)
     ws = em_workspace.Workspace(X, K)
-    _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
+    _, st = ws.estep((mu, theta, a, b, w), pri.gamma, (jm, jv))
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1, th1, a1, b1, w1 = mu.copy(), theta.copy(), a.copy(), b.copy(), w.copy()
     _mstep(st, ws.ref, mu1, th1, a1, b1, None, w1, pri)
@@ -157,7 +157,7 @@ def test_mean_step_without_visibility_is_weighted_mean():
     mu, theta, a, b, w = em_fit.random_init(rng, X, 2, pri)
     jm, jv = em.junk_params(X, pri)
     ws = em_workspace.Workspace(X, 2)
-    _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv)
+    _, st = ws.estep((mu, theta, a, b, w), pri.gamma, (jm, jv))
     _, h = _naive(X, mu, theta, a, b, w, pri.gamma, jm, jv)
     mu1 = mu.copy()
     _mstep(st, ws.ref, mu1, theta.copy(), a.copy(), b.copy(), None, w.copy(), pri)
@@ -363,8 +363,8 @@ def test_subsample_search_is_scored_and_refined_on_all_points():
         np.testing.assert_array_equal(f.junk_mean, jm)  # the whole scan's junk, also in the search
         # scores, log likelihood and log posterior are those of all the points
         assert sel.scores[k] == pytest.approx(f.fbic(X), rel=1e-12)
-        ll, _ = em_workspace.Workspace(X, k).estep(f.mu, f.theta, f.a, f.b, np.r_[f.junk_weight, f.weights], f.gamma,
-                                          f.junk_mean, f.junk_var)
+        ll, _ = em_workspace.Workspace(X, k).estep((f.mu, f.theta, f.a, f.b, np.r_[f.junk_weight, f.weights]), f.gamma,
+                                                   (f.junk_mean, f.junk_var))
         assert f.log_lik == pytest.approx(ll, rel=1e-10)
         if k in sel.refined:  # EM iterated on all the points: its history is monotone and ends at log_post
             assert np.diff(f.history).min() >= -1e-9 * abs(f.log_post)
@@ -449,7 +449,7 @@ def test_free_thickness_estep_matches_numpy(n):
     a, t, b = rng.uniform(0.05, 0.5, K), rng.uniform(1e-4, 0.3, K), rng.uniform(0.02, 0.3, K)
     w = rng.dirichlet(np.ones(K + 1))
     jm, jv = em.junk_params(X, pri)
-    ll, st = em_workspace.Workspace(X, K).estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
+    ll, st = em_workspace.Workspace(X, K).estep((mu, theta, a, b, w), pri.gamma, (jm, jv), t)
     ll_ref, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
     assert ll == pytest.approx(ll_ref, rel=1e-12)
     for j in range(1, K + 1):
@@ -499,7 +499,7 @@ def test_free_thickness_mstep_maximises_each_block(kappa):
     t = pri.gamma * a
     jm, jv = em.junk_params(X, pri)
     ws = em_workspace.Workspace(X, K)
-    _, st = ws.estep(mu, theta, a, b, w, pri.gamma, jm, jv, t)
+    _, st = ws.estep((mu, theta, a, b, w), pri.gamma, (jm, jv), t)
     _, h = _naive_free(X, mu, theta, a, t, b, w, jm, jv)
     mu1, th1, a1, t1, b1, w1 = mu.copy(), theta.copy(), a.copy(), t.copy(), b.copy(), w.copy()
     _mstep(st, ws.ref, mu1, th1, a1, b1, t1, w1, pri)
