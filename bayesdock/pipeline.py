@@ -180,9 +180,10 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
     if not interpret:
         return res
-    _interpret(res, X, posterior, standoff, target, prefer_goal)
+    req = Request(standoff, target, prefer_goal)
+    _interpret(res, X, posterior, req)
     if method == "em" and feedback_rounds:
-        res = _feedback(res, X, sel.best, priors, rng, standoff, target, feedback_rounds, prefer_goal)
+        res = _feedback(res, X, sel.best, priors, rng, req, feedback_rounds)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -232,8 +233,8 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     timings["em_seconds"] = time.perf_counter() - t
     posterior = None
     if method != "em" and interpret and feedback_rounds:
-        sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds, standoff, target, prefer_goal,
-                                   previous, timings)
+        sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds,
+                                   Request(standoff, target, prefer_goal, previous), timings)
     # the selection the result (EM) or the chains (RJMCMC) start from
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}
@@ -265,18 +266,18 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
     diag["timings"] = timings
     res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
     if interpret:
-        _interpret(res, X, posterior, standoff, target, prefer_goal, previous=previous)
+        req = Request(standoff, target, prefer_goal, previous)
+        _interpret(res, X, posterior, req)
         if method == "em" and feedback_rounds:
             t = time.perf_counter()
             res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
-                                     reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
-                                                                      previous=previous))
+                                     reinterpret=lambda r: _interpret(r, X, None, req))
             res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
 
-def _with_feedback_start(sel, X, prob, priors, diag, rounds, standoff, target, prefer_goal, previous, timings):
+def _with_feedback_start(sel, X, prob, priors, diag, rounds, req, timings):
     """``sel`` with the EM re-run after clustering errors (:func:`bayesdock.feedback.refit_after_errors`)
     of its best fit among its fits, so that RJMCMC's chains may start from it as from any EM fit
     within reach of the best (:func:`samplers.rjmcmc.patch_starts`); ``diag["feedback"]`` logs the tries."""
@@ -285,10 +286,9 @@ def _with_feedback_start(sel, X, prob, priors, diag, rounds, standoff, target, p
     d0 = dict(diag, kappa=float(fit.glob[Glob.KAPPA]))
     res0 = new_result("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0},
                       fit.junk_weight, d0)
-    _interpret(res0, X, None, standoff, target, prefer_goal, previous=previous)
+    _interpret(res0, X, None, req)
     res1, kept = refit_after_errors(res0, X, rounds=rounds, priors=priors, sensor=prob.sensor,
-                                    reinterpret=lambda r: _interpret(r, X, None, standoff, target, prefer_goal,
-                                                                     previous=previous), return_fit=True)
+                                    reinterpret=lambda r: _interpret(r, X, None, req), return_fit=True)
     diag["feedback"] = res1["diagnostics"].get("feedback", [])
     timings["feedback_seconds"] = time.perf_counter() - t
     if kept is None or (kept.k in sel.fits and sel.fits[kept.k].log_post >= kept.log_post):
@@ -302,7 +302,7 @@ def _errors(res) -> list[int]:
     return [i for i, c in enumerate(res["components"]) if c.get("label") == "error"]
 
 
-def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=None):
+def _feedback(res, X, fit, priors, rng, req, rounds):
     """The paper's feedback loop: a component labelled ``error`` makes EM re-run.
 
     Each round cuts every error component three ways (see
@@ -324,7 +324,7 @@ def _feedback(res, X, fit, priors, rng, standoff, target, rounds, prefer_goal=No
                          dict(res["diagnostics"]))
         new["diagnostics"].update(converged=bool(cand.converged), iterations=int(cand.n_iter),
                                   log_posterior=cand.log_post, log_likelihood=cand.log_lik)
-        _interpret(new, X, None, standoff, target, prefer_goal)
+        _interpret(new, X, None, req)
         step = {"round": r + 1, "errors_before": errs, "k_before": fit.k, "errors_after": _errors(new),
                 "k_after": cand.k}
         if len(step["errors_after"]) < len(errs):
@@ -346,22 +346,34 @@ def interpret_result(res: dict, points, posterior=None, *, standoff: float = 0.5
     In place; returns ``res``.  The arguments are :func:`fit_scan`'s; ``classifier`` a learned
     :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
     """
-    _interpret(res, points, posterior, standoff, target, prefer_goal, target_size=target_size,
-               classifier=classifier, previous=previous)
+    _interpret(res, points, posterior, Request(standoff, target, prefer_goal, previous), target_size=target_size,
+               classifier=classifier)
     return res
 
 
-def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_size=None, classifier=None,
-               previous=None):
-    """Classifier, objects and dock planner.
+@dataclasses.dataclass(frozen=True)
+class Request:
+    """What the stages after fitting are asked for: the dock's standoff (m), the target (a kind or a
+    :class:`bayesdock.target.Target`), the goal to prefer (:func:`fit_scan`'s ``prefer_goal``) and the
+    last scan's components carried into this frame (``previous``)."""
 
-    ``target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
+    standoff: float
+    target: object
+    prefer_goal: object = None
+    previous: object = None
+
+
+def _interpret(res, X, posterior, req: Request, target_size=None, classifier=None):
+    """Classifier, objects and dock planner, as ``req`` asks.
+
+    ``req.target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
     A target box larger than the recognition's box sides widens the box class to it.  ``classifier``:
     a learned :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
-    ``previous``: the last scan's components carried into this frame: their class probabilities are
+    ``req.previous``: the last scan's components carried into this frame: their class probabilities are
     the priors of the components they match (priors from previous scans).
     """
-    tg = Target.of(target)
+    previous = req.previous
+    tg = Target.of(req.target)
     if target_size is not None:
         tg = tg.with_(size=target_size)
     X = np.ascontiguousarray(X, dtype=np.float64)
@@ -374,4 +386,4 @@ def _interpret(res, X, posterior, standoff, target, prefer_goal=None, target_siz
                           labels=labels, geoms=geoms, box_target=tg.box_target)
     interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,
                                   geoms=geoms, box_target=tg.box_target)
-    dock.plan_into_result(res, posterior, standoff=standoff, target=tg, prefer=prefer_goal)
+    dock.plan_into_result(res, posterior, standoff=req.standoff, target=tg, prefer=req.prefer_goal)

@@ -3,7 +3,7 @@
 import numpy as np
 
 from bayesdock.em import fit_em
-from bayesdock.pipeline import _feedback, _interpret
+from bayesdock.pipeline import Request, _feedback, _interpret
 from bayesdock.priors import PlanePriors
 from bayesdock.result import new_result
 from sim import simulate
@@ -20,7 +20,7 @@ def _bad_fit():
 
 def _result(X, f):
     res = new_result("em", X.shape[0], f.components(), f.k, {f.k: 1.0}, f.junk_weight, {"gamma": f.gamma})
-    _interpret(res, X, None, 0.5, "box")
+    _interpret(res, X, None, Request(0.5, "box"))
     return res
 
 
@@ -29,7 +29,7 @@ def test_figure3_is_separated_after_feedback():
     before = _result(X, f)
     assert "error" in [c["label"] for c in before["components"]]
     assert not before["dock"]["found"] or before["dock"]["probability"] < 0.9
-    after = _feedback(before, X, f, PlanePriors(), np.random.default_rng(0), 0.5, "box", 2)
+    after = _feedback(before, X, f, PlanePriors(), np.random.default_rng(0), Request(0.5, "box"), 2)
     log = after["diagnostics"]["feedback"]
     assert log and log[0]["kept"] and log[0]["errors_before"]
     assert "error" not in [c["label"] for c in after["components"]]

@@ -114,13 +114,13 @@ def test_rjmcmc_chains_may_start_from_the_feedbacks_refit(clutter):
     bad = new_result("em", X.shape[0], comps, k, {k: 1.0}, res["junk_weight"], dict(d))
     P.interpret_result(bad, X)
     assert not any(len(o["components"]) == 2 for o in bad["objects"] if o["kind"] == "box")
-    new = P._with_feedback_start(sel, X, prob, priors, d, 2, 0.5, "box", None, None, {})
+    new = P._with_feedback_start(sel, X, prob, priors, d, 2, P.Request(0.5, "box"), {})
     assert any(t["kept"] for t in d["feedback"])
     assert new.best_k == k + 1 and new.scores[k + 1] < sel.scores[k]
     assert new.fits[k] is fit  # the fit it came from stays a start too
     assert patch_starts(new, 2)[0][0].shape[0] == k + 1
     # a selection the feedback cannot improve is returned as it was
-    assert P._with_feedback_start(new, X, prob, priors, dict(d), 2, 0.5, "box", None, None, {}) is new
+    assert P._with_feedback_start(new, X, prob, priors, dict(d), 2, P.Request(0.5, "box"), {}) is new
 
 
 def test_returns_behind_the_sensor_are_put_in_azimuth_order_across_pi():
