@@ -295,7 +295,7 @@ class Classifier:
 
     # -- fitting -----------------------------------------------------------
     @classmethod
-    def fit(cls, F, y, labels=LABELS, shrink: float = 0.1, prior_power: float = 1.0, temperature=None,
+    def fit(cls, F, y, labels=LABELS, *, shrink: float = 0.1, prior_power: float = 1.0, temperature=None,
             max_terms: int = 3, seed: int = 0, meta=None):
         """Fit from features ``F`` (n, F) and labels ``y`` (n,) of str.
 

@@ -373,7 +373,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
                        on_idle=writer.maybe_write)
         except ChainsInterrupted:
             writer.write()
-            raise _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0) from None
+            raise _interrupted(records, (sweeps, burn, thin, seed, prior_only), checkpoint, model, t0) from None
     writer.write()  # the finished run: resumable to extend it
     post = PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
                                       seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
@@ -436,7 +436,11 @@ def chain_loo(post: PlanePosterior, model):
     return w, elpd, int(sel.size)
 
 
-def _interrupted(records, sweeps, burn, thin, checkpoint, model, seed, prior_only, t0):
+def _interrupted(records, run, checkpoint, model, t0):
+    """The SamplingInterrupted of a Ctrl-C: the chains' progress, the posterior of the sweeps every
+    chain finished (past the burn-in), where the checkpoint is; ``run = (sweeps, burn, thin, seed,
+    prior_only)`` as sample_planes was called."""
+    sweeps, burn, thin, seed, prior_only = run
     done = [r.done for r in records]
     m = min(done)
     post = None
