@@ -1,7 +1,9 @@
 """The shape of the code, checked: imports follow the layers that pyproject.toml's import-linter
-contracts state (docs/architecture.md says what each layer may import), and ruff passes with the
-project's rules."""
+contracts state (docs/architecture.md says what each layer may import), ruff passes with the
+project's rules, and the size targets of issue #9 hold (no library module over 800 lines, no
+compiled kernel over 8 arguments)."""
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -26,3 +28,34 @@ def test_ruff_passes_with_the_project_config():
     out = subprocess.run([_tool("ruff"), "check", ".", "--no-cache", "--output-format", "concise"], cwd=ROOT,
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
+
+
+# --------------------------------------------------------------------------- the shape targets of issue #9
+
+LIBRARY = ("bayesdock", "samplers", "sim", "reports")
+#: decorators that make a compiled kernel
+KERNEL_DECORATORS = {"njit", "pjit", "intrinsic"}
+
+
+def _library_files():
+    for pkg in LIBRARY:
+        yield from sorted((ROOT / pkg).rglob("*.py"))
+
+
+def test_no_library_module_over_800_lines():
+    """Issue #9's size target: a module a newcomer can read (docstrings and comments count)."""
+    long = {str(p.relative_to(ROOT)): n for p in _library_files() if (n := p.read_text().count("\n")) > 800}
+    assert not long, long
+
+
+def test_no_compiled_kernel_over_8_arguments():
+    """Issue #9: kernels take a few named tuples (a family's layout) instead of their arrays one by one."""
+    many = []
+    for p in _library_files():
+        for f in ast.walk(ast.parse(p.read_text())):
+            if isinstance(f, ast.FunctionDef) and any(
+                    isinstance(d, ast.Name) and d.id in KERNEL_DECORATORS for d in f.decorator_list):
+                n = len(f.args.posonlyargs) + len(f.args.args) + len(f.args.kwonlyargs)
+                if n > 8:
+                    many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
+    assert not many, many
