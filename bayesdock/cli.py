@@ -7,6 +7,7 @@ the file and the problem, no traceback, no output written); 1 anything else.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -160,13 +161,30 @@ def _cmd_simulate(a):
     return 0
 
 
-def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=None, trace=None,
-              preprocess=True, standoff=0.5, target="box", family="patch", **rj):
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """What ``fit`` and ``demo`` ask :func:`_fit_file` for (the command line's options)."""
+
+    method: str
+    seed: int
+    chains: int
+    sweeps: int | None = None
+    priors_path: str | None = None
+    trace: object = None  # where the RJMCMC trace goes (NetCDF), or None
+    preprocess: bool = True
+    standoff: float = 0.5
+    target: str = "box"
+    family: str = "patch"
+
+
+def _fit_file(a, scan_path, out, job: _Job, **rj):
+    """Read ``scan_path``, fit it as ``job`` says (``rj``: the RJMCMC and EM options), write ``out``."""
     from bayesdock.pipeline import fit_scan
     from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, priors_from_toml, read_toml
     from bayesdock.result import write_json
     from bayesdock.target import target_from_toml
 
+    method, family, priors_path = job.method, job.family, job.priors_path
     priors = file_target = None
     if priors_path:  # one file: the [priors] and the [target] tables
         try:
@@ -175,8 +193,8 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
         except PriorsError as e:
             raise InputError(str(e)) from None
         file_target = target_from_toml(doc, source=str(priors_path))
-    target = _target_of(a, file_target, target)
-    scan = _load_points(scan_path, preprocess, family)
+    target = _target_of(a, file_target, job.target)
+    scan = _load_points(scan_path, job.preprocess, family)
     if method == "rjmcmc":
         from bayesdock._jit import cache_is_warm
 
@@ -188,8 +206,8 @@ def _fit_file(a, scan_path, out, method, seed, chains, sweeps=None, priors_path=
         if not cache_is_warm(kernels.__file__):
             print("bayesdock: first RJMCMC run with this code on this machine: the sampler is compiled "
                   "first (1-2 minutes, once; later runs load it from the cache)", file=sys.stderr)
-    res = fit_scan(scan.points, method=method, seed=seed, chains=chains, sweeps=sweeps, priors=priors,
-                   standoff=standoff, target=target, trace_path=trace, progress=sys.stderr.isatty(),
+    res = fit_scan(scan.points, method=method, seed=job.seed, chains=job.chains, sweeps=job.sweeps, priors=priors,
+                   standoff=job.standoff, target=target, trace_path=job.trace, progress=sys.stderr.isatty(),
                    preprocess_info=scan.diagnostics or None, family=family, **rj)
     res["diagnostics"]["scan"] = str(scan_path)
     write_json(out, res)
@@ -242,8 +260,9 @@ def _cmd_fit(a):
     if a.method == "rjmcmc":
         from samplers.rjmcmc import SamplingInterrupted as interrupted
     try:
-        res, _ = _fit_file(a, a.scan, out, a.method, a.seed, a.chains, a.sweeps, a.priors, trace,
-                           not a.no_preprocess, a.standoff, a.target, a.family, **rj)
+        job = _Job(a.method, a.seed, a.chains, a.sweeps, a.priors, trace, not a.no_preprocess, a.standoff, a.target,
+                   a.family)
+        res, _ = _fit_file(a, a.scan, out, job, **rj)
     except interrupted as e:
         kept = (f"kept in {e.checkpoint}; continue with the same command and --resume" if e.checkpoint else
                 "not kept (--checkpoint FILE keeps them)")
@@ -334,8 +353,8 @@ def _cmd_demo(a):
     print(f"simulated scene {a.scene!r} (seed {a.seed}): {sc.points.shape[0]} points -> {scan_path}",
           file=sys.stderr)
     trace = outdir / "trace.nc" if a.method == "rjmcmc" else None  # for the report's trace plots
-    res, scan = _fit_file(a, scan_path, outdir / "result.json", a.method, a.seed, a.chains, trace=trace,
-                          family=a.family)
+    res, scan = _fit_file(a, scan_path, outdir / "result.json",
+                          _Job(a.method, a.seed, a.chains, trace=trace, family=a.family))
     must, may = sc.surfaces()  # ground truth, for the report's p(k) plot: what k should count
     res["diagnostics"]["true_surfaces"] = {"must": must, "may": may}
     write_json(outdir / "result.json", res)
