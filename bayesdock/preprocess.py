@@ -502,6 +502,32 @@ def preprocess(
         "remove_floor": remove_floor, "remove_ceiling": remove_ceiling, "voxel": voxel,
         "max_points": max_points, "seed": seed}}
 
+    pts, r = _range_gate(pts, min_range, max_range, removed)
+    pts = _without_self_returns(pts, r, remove_self, removed, diag)
+    sensor = estimate_sensor(pts) if pts.shape[0] else None
+    diag["sensor"] = sensor.to_dict() if sensor is not None else None
+    keep_lattice = bool(lattice_aware and sensor is not None and sensor.lattice)
+    pts = _without_floor_ceiling(pts, (remove_floor, remove_ceiling), removed, diag)
+    pts, vsize, auto, voxel = _thinned(pts, sensor if keep_lattice else None, (voxel, max_points, seed), removed, diag)
+    diag["voxel_size"] = vsize
+    diag["voxel_auto"] = auto
+    diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
+    diag["n_out"] = int(pts.shape[0])
+    diag["seconds"] = time.perf_counter() - t0
+    if pts.shape[0] < min_points:
+        steps = ", ".join(f"{k} {v}" for k, v in removed.items() if v)
+        raise InputError(
+            f"only {pts.shape[0]} points left after preprocessing "
+            f"(from {n_in}; removed: {steps or 'nothing'}), at least {min_points} needed",
+            scan.source,
+        )
+    return replace(scan, points=np.ascontiguousarray(pts), meta=dict(scan.meta),
+                   diagnostics=diag)
+
+
+def _range_gate(pts, min_range, max_range, removed):
+    """Steps 1-2: the returns within ``[min_range, max_range]``, and their ranges."""
+    n_in = int(pts.shape[0])
     r = np.sqrt(np.einsum("ij,ij->i", pts, pts))
     keep = r >= max(min_range, 1e-9)
     removed["near_zero"] = int(n_in - np.count_nonzero(keep))
@@ -511,9 +537,11 @@ def preprocess(
         keep &= ~far
     else:
         removed["max_range"] = 0
-    pts = pts[keep]
-    r = r[keep]
+    return pts[keep], r[keep]
 
+
+def _without_self_returns(pts, r, remove_self, removed, diag):
+    """Step 3: the returns off the robot's own body (:func:`find_self_returns`) dropped."""
     removed["self_returns"] = 0
     if remove_self:
         res = find_self_returns(pts)
@@ -524,10 +552,13 @@ def preprocess(
             pts = pts[~mine]
     else:
         diag["self_returns"] = {"found": False, "reason": "not requested"}
+    return pts
 
-    sensor = estimate_sensor(pts) if pts.shape[0] else None
-    diag["sensor"] = sensor.to_dict() if sensor is not None else None
-    keep_lattice = bool(lattice_aware and sensor is not None and sensor.lattice)
+
+def _without_floor_ceiling(pts, which, removed, diag):
+    """Step 4: the floor and the ceiling (``which = (remove_floor, remove_ceiling)``) and what lies
+    beyond them dropped."""
+    remove_floor, remove_ceiling = which
     # both searches look at the same points; their removals are then combined
     covered = None
     if (remove_floor or remove_ceiling) and pts.shape[0] >= 3:
@@ -555,7 +586,16 @@ def preprocess(
         drop |= on | past
     if drop.any():
         pts = pts[~drop]
+    return pts
 
+
+def _thinned(pts, lattice, budget, removed, diag):
+    """Steps 5-6: voxel thinning to the budget ``(voxel, max_points, seed)``, then a random subsample;
+    a lattice sensor (``lattice``, else None) is thinned by whole azimuth columns instead of voxels.
+    Returns the points, the voxel edge used, whether the budget chose it, and the fixed voxel asked for."""
+    voxel, max_points, seed = budget
+    sensor = lattice
+    keep_lattice = lattice is not None
     n_before_voxel = int(pts.shape[0])
     unvoxelled = pts
     vsize = None
@@ -587,17 +627,4 @@ def preprocess(
         idx = np.sort(rng.choice(pts.shape[0], size=max_points, replace=False))
         removed["subsample"] = int(pts.shape[0] - max_points)
         pts = pts[idx]
-    diag["voxel_size"] = vsize
-    diag["voxel_auto"] = auto
-    diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
-    diag["n_out"] = int(pts.shape[0])
-    diag["seconds"] = time.perf_counter() - t0
-    if pts.shape[0] < min_points:
-        steps = ", ".join(f"{k} {v}" for k, v in removed.items() if v)
-        raise InputError(
-            f"only {pts.shape[0]} points left after preprocessing "
-            f"(from {n_in}; removed: {steps or 'nothing'}), at least {min_points} needed",
-            scan.source,
-        )
-    return replace(scan, points=np.ascontiguousarray(pts), meta=dict(scan.meta),
-                   diagnostics=diag)
+    return pts, vsize, auto, voxel
