@@ -345,10 +345,32 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     K = len(components)
     probs = np.asarray(probs, dtype=float).reshape(K, len(LABELS))
     lab_of = [LABELS[int(np.argmax(probs[j]))] if K else None for j in range(K)]
-    iw, ib, il = LABELS.index("wall"), LABELS.index("box"), LABELS.index("leg")
     pts = [X[labels == j] for j in range(K)]
+    pieces = _pieces(components, pts, lab_of)
+    info = {"errors": [j for j in range(K) if lab_of[j] == "error"], "dropped": []}
+    info["dropped"] = [j for j in range(K) if lab_of[j] in ("wall", "box") and j not in pieces]
+    # 1. collinear runs; 2. boxes: runs meeting at a corner
+    runs = _collinear_runs(X, pieces, lab_of)
+    run_kind, run_piece = _run_kinds(runs, pieces, pts, probs, max_box_face)
+    objects = _wall_objects(runs, run_kind, run_piece, pts, probs)
+    objects += _box_objects(runs, run_kind, run_piece, pts, probs)
+    # 3. legs
+    objects += _leg_objects(pts, probs, lab_of)
+    if geoms is not None:
+        for o in objects:
+            for f in o.get("faces") or []:
+                _face_edges(f, [geoms[j] for j in f["components"]], ends=o["kind"] == "box" and len(o["faces"]) == 1)
+                f.pop("kept_ends", None)  # a working value of the line fit, not a result
+            if o["kind"] == "box" and o.get("faces"):
+                o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
+    objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
+    return objects, info
+
+
+def _pieces(components, pts, lab_of) -> dict:
+    """The line fit (:func:`fit_piece`) of each component labelled wall or box (those it fits)."""
     pieces = {}
-    for j in range(K):
+    for j in range(len(components)):
         if lab_of[j] in ("wall", "box"):
             # a patch's yaw is its MAP plane (footprint, lattice and edges weighed); the returns' own
             # line drifts where a patch took a few of its neighbour's returns at a corner
@@ -356,11 +378,14 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
             p = fit_piece(pts[j], yaw0)
             if p is not None:
                 pieces[j] = p
-    info = {"errors": [j for j in range(K) if lab_of[j] == "error"], "dropped": []}
-    info["dropped"] = [j for j in range(K) if lab_of[j] in ("wall", "box") and j not in pieces]
-    # 1. collinear runs
+    return pieces
+
+
+def _collinear_runs(X, pieces, lab_of) -> list:
+    """Step 1: the pieces joined into collinear runs (a small gap, or a wall's gap that a nearer
+    return shadows)."""
     pj = sorted(pieces)
-    uf = UnionFind(K)
+    uf = UnionFind(len(lab_of))
     pol = None  # the scan's polar coordinates, made once where a wide gap between walls is looked at
     for a_i, a in enumerate(pj):
         for b in pj[a_i + 1:]:
@@ -372,7 +397,20 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                 pol = polar(X)
             if gap <= GAP_ANY or (both_wall and (gap <= GAP_WALL or _gap_shadowed(pieces[a], pieces[b], pol))):
                 uf.union(a, b)
-    runs = uf.groups(pj)
+    return uf.groups(pj)
+
+
+def _corner_ok(run_piece, r, s) -> bool:
+    """Whether runs r and s meet at a corner (:func:`_corner_gap` within CORNER_GAP, CORNER_GAP_FAR)."""
+    g = _corner_gap(run_piece[r], run_piece[s])
+    return g is not None and g[0] <= CORNER_GAP and g[1] <= CORNER_GAP_FAR
+
+
+def _run_kinds(runs, pieces, pts, probs, max_box_face):
+    """Each run's kind (wall or box, by its points' class probabilities and its width) and line fit.
+    A short, low run labelled wall that meets a box run at a corner is a box face (no wall ends
+    below the sensor)."""
+    iw, ib = LABELS.index("wall"), LABELS.index("box")
     run_kind, run_piece = {}, {}
     for r_i, run in enumerate(runs):
         P = np.vstack([pts[j] for j in run])
@@ -383,23 +421,17 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         mb = sum(len(pts[j]) * probs[j, ib] for j in run)
         kind = "wall" if (mw >= mb or piece["width"] > max_box_face) else "box"
         run_kind[r_i], run_piece[r_i] = kind, piece
-    # 2. boxes: runs meeting at a corner.  A short, low run labelled wall that
-    # meets a box run at a corner is a box face (no wall ends below the sensor)
-    def _corner_ok(r, s):
-        g = _corner_gap(run_piece[r], run_piece[s])
-        return g is not None and g[0] <= CORNER_GAP and g[1] <= CORNER_GAP_FAR
-
     for r in [r for r in run_kind if run_kind[r] == "wall"]:
         p = run_piece[r]
         if p["width"] <= max_box_face and p["z_hi"] <= BOX_TOP_MAX and any(
-                _corner_ok(r, s) for s in run_kind if run_kind[s] == "box"):
+                _corner_ok(run_piece, r, s) for s in run_kind if run_kind[s] == "box"):
             run_kind[r] = "box"
-    box_runs = [r for r in run_kind if run_kind[r] == "box"]
-    ufb = UnionFind(len(runs))
-    for i, r in enumerate(box_runs):
-        for s in box_runs[i + 1:]:
-            if _corner_ok(r, s):
-                ufb.union(r, s)
+    return run_kind, run_piece
+
+
+def _wall_objects(runs, run_kind, run_piece, pts, probs) -> list:
+    """One wall object per wall run."""
+    iw = LABELS.index("wall")
     objects = []
     for r in run_kind:
         if run_kind[r] != "wall":
@@ -411,6 +443,20 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                         "probability": _noisy_or(probs[j, iw] for j in run), "components": sorted(run),
                         "n_points": int(P.shape[0]), "extent": [float(p["width"]), float(p["z_hi"] - p["z_lo"])],
                         "faces": [_face_dict(p, run)]})
+    return objects
+
+
+def _box_objects(runs, run_kind, run_piece, pts, probs) -> list:
+    """Box runs meeting at corners joined into boxes; a box seen as one patch over a corner gets its
+    two faces; two faces are refitted at a right angle."""
+    ib = LABELS.index("box")
+    box_runs = [r for r in run_kind if run_kind[r] == "box"]
+    ufb = UnionFind(len(runs))
+    for i, r in enumerate(box_runs):
+        for s in box_runs[i + 1:]:
+            if _corner_ok(run_piece, r, s):
+                ufb.union(r, s)
+    objects = []
     for grp in ufb.groups(box_runs):
         comps_all = sorted(j for r in grp for j in runs[r])
         P = np.vstack([pts[j] for j in comps_all])
@@ -428,13 +474,21 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
                         "probability": _noisy_or(probs[j, ib] for j in comps_all), "components": comps_all,
                         "n_points": int(P.shape[0]),
                         "extent": [f["width"] for f in fd] + [max(f["height"] for f in fd)], "faces": fd})
-    # 3. legs
+    return objects
+
+
+def _leg_objects(pts, probs, lab_of) -> list:
+    """Step 3: leg components within LEG_JOIN of each other joined; each leg centred where most of
+    its returns are."""
+    il = LABELS.index("leg")
+    K = len(lab_of)
     legs = [j for j in range(K) if lab_of[j] == "leg" and len(pts[j]) > 0]
     ufl = UnionFind(K)
     for i, a in enumerate(legs):
         for b in legs[i + 1:]:
             if np.linalg.norm(pts[a][:, :2].mean(axis=0) - pts[b][:, :2].mean(axis=0)) < LEG_JOIN:
                 ufl.union(a, b)
+    objects = []
     for grp in ufl.groups(legs):
         P = np.vstack([pts[j] for j in grp])
         # the leg where most of its returns are: a stray return or two that its component took in
@@ -451,15 +505,7 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         objects.append({"kind": "leg", "center": centre, "yaw": None,
                         "probability": _noisy_or(probs[j, il] for j in grp), "components": sorted(grp),
                         "n_points": int(P.shape[0]), "extent": [dia, float(np.ptp(P[own, 2]))]})
-    if geoms is not None:
-        for o in objects:
-            for f in o.get("faces") or []:
-                _face_edges(f, [geoms[j] for j in f["components"]], ends=o["kind"] == "box" and len(o["faces"]) == 1)
-                f.pop("kept_ends", None)  # a working value of the line fit, not a result
-            if o["kind"] == "box" and o.get("faces"):
-                o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
-    objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
-    return objects, info
+    return objects
 
 
 #: a patch whose returns scatter less than this across it (m) holds one surface: its edges may widen a face
