@@ -1,0 +1,92 @@
+"""Cold start: each command's wall time on an empty Numba cache, then again on the cache it left.
+
+    python benchmarks/cold_start.py                      # this checkout
+    python benchmarks/cold_start.py --root /path/to/other/checkout --label before
+
+Each command runs as a whole process (the ``bayesdock`` command line, ``bayesdock.cli.main``, with
+the checkout first on ``PYTHONPATH``), once with ``NUMBA_CACHE_DIR`` pointing at a new empty folder (every kernel is
+compiled) and once more with the same folder (every kernel is loaded). The difference is the
+compile time a first-time user waits for. The commands share nothing: each gets its own cache
+folder, so a kernel two commands use is compiled in both. Scans are simulated first, by the
+checkout under test.  Writes ``reports/cold_start.json`` (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from bayesdock.files import atomic_write_text  # noqa: E402
+
+#: name -> the command's arguments after ``bayesdock`` (``{scan}``: a simulated box-wall scan,
+#: ``{out}``: a result file in the run's folder, ``{galaxy}``: R&G's galaxy data)
+COMMANDS = {
+    "fit em (patch)": ["fit", "{scan}", "--method", "em", "--out", "{out}"],
+    "fit rjmcmc (patch)": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2", "--sweeps", "200", "--out", "{out}"],
+    "fit rjmcmc (gaussian)": ["fit", "{scan}", "--method", "rjmcmc", "--family", "gaussian", "--chains", "2",
+                              "--sweeps", "200", "--out", "{out}"],
+    "rj1d": ["rj1d", "{galaxy}", "--sweeps", "20000", "--out", "{out}"],
+}
+
+
+_MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def _run(root: Path, args: list[str], cache: Path) -> float:
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(root))
+    t = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _MAIN, *args], cwd=root, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} failed ({done.returncode}): {done.stderr[-2000:]}")
+    return seconds
+
+
+def main(argv=None) -> dict:
+    """Time every command cold and warm; returns the report."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", type=Path, default=ROOT, help="the checkout to measure (default: this one)")
+    ap.add_argument("--label", default="", help="a name for the checkout in the report")
+    ap.add_argument("--commands", default=",".join(COMMANDS), help="comma-separated names of COMMANDS")
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "cold_start.json")
+    a = ap.parse_args(argv)
+    root = a.root.resolve()
+    names = [n.strip() for n in a.commands.split(",") if n.strip()]
+    unknown = [n for n in names if n not in COMMANDS]
+    if unknown:
+        ap.error(f"unknown command names {unknown} (known: {list(COMMANDS)})")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bayesdock-cold-") as tmp:
+        tmp = Path(tmp)
+        scan = tmp / "box-wall.npz"
+        _run(root, ["simulate", "--scene", "box-wall", "--seed", "0", "--out", str(scan)], tmp / "cache-sim")
+        galaxy = root / "tests" / "data" / "rg1997" / "galaxy.dat"
+        for i, name in enumerate(names):
+            cache = tmp / f"cache-{i}"
+            cache.mkdir()
+            args = [x.format(scan=scan, out=tmp / f"out-{i}.json", galaxy=galaxy) for x in COMMANDS[name]]
+            cold = _run(root, args, cache)
+            warm = _run(root, args, cache)
+            rows.append({"command": name, "cold_seconds": cold, "warm_seconds": warm, "compile_seconds": cold - warm})
+            print(f"{name:24s} cold {cold:7.1f} s  warm {warm:6.1f} s  compile {cold - warm:7.1f} s", flush=True)
+    report = {"benchmark": "cold_start", "root": str(root), "label": a.label, "python": platform.python_version(),
+              "machine": platform.machine(), "cpus": os.cpu_count(), "rows": rows}
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(a.out, json.dumps(report, indent=1))
+    print(f"wrote {a.out}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
