@@ -9,8 +9,8 @@ import math
 import numpy as np
 
 from bayesdock._jit import njit
-from samplers.families.normal1d.layout import ALPHA, DELTA, KAPPA, VAR_FLOOR, XI, Consts, G, H, State, Trace, Work
-from samplers.families.normal1d.sweep import run_sweeps
+from samplers.families.normal1d.layout import ALPHA, DELTA, KAPPA, VAR_FLOOR, XI, Consts, G, H, Trace
+from samplers.families.normal1d.sweep import new_state, run_sweeps
 
 # number of statistics recorded per Geweke draw (see geweke_marginal)
 GEWEKE_STATS = ("k", "k_empty", "mu_bar", "log_beta", "log_mean_prec", "y_bar", "w_first")
@@ -90,29 +90,18 @@ def _geweke_stats(c, y, st, beta, out, r):
 
 
 @njit
-def _buffers(n, kmax):
-    """Empty buffers (as ``sweep.new_state``, compiled)."""
-    return State(np.zeros((2, kmax)), np.zeros((2, kmax)), np.ones((2, kmax)), np.zeros((2, n), dtype=np.int64),
-                 np.zeros((2, kmax), dtype=np.int64), np.ones(2, dtype=np.int64))
-
-
-@njit
-def _geweke_mc(rng, n, P, kmax, m, out):
-    """``m`` draws of the marginal-conditional simulator into ``out``."""
-    st = _buffers(n, kmax)
-    cst = Consts(np.zeros(n), P, kmax, 1.0, 0)
+def _geweke_mc(rng, cst, st, m, out):
+    """``m`` draws of the marginal-conditional simulator into ``out`` (the data drawn into ``cst.y``)."""
     for r in range(m):
         beta = _draw_prior_state(rng, cst, 0, st)
         _geweke_stats(0, cst.y, st, beta, out, r)
 
 
 @njit
-def _geweke_sc(rng, n, P, kmax, m, sweeps_per_draw, flags, out):
-    """``m`` draws of the successive-conditional simulator into ``out``."""
-    st = _buffers(n, kmax)
-    y = np.zeros(n)
-    cst = Consts(y, P, kmax, 1.0, flags)
-    wk = Work(np.zeros((4, max(kmax, n))), np.zeros((kmax, n)))
+def _geweke_sc(rng, cst, st, wk, m, sweeps_per_draw, out):
+    """``m`` draws of the successive-conditional simulator into ``out`` (the data drawn into ``cst.y``)."""
+    y = cst.y
+    n = y.shape[0]
     tr = Trace(np.zeros(1, dtype=np.int16), np.zeros(1, dtype=np.int16), np.zeros(1), np.zeros(1), np.zeros(1),
                np.zeros(1), np.zeros((1, 2), dtype=np.int8), np.zeros((1, 3), dtype=np.bool_), np.zeros((1, 2)))
     cur = 0
@@ -144,7 +133,8 @@ def draw_prior(rng, n, priors, draws):
         The statistics :data:`GEWEKE_STATS` of each draw.
     """
     out = np.zeros((int(draws), len(GEWEKE_STATS)))
-    _geweke_mc(rng, int(n), priors.as_array(), int(priors.k_max), int(draws), out)
+    st, _ = new_state(int(n), int(priors.k_max))
+    _geweke_mc(rng, Consts(np.zeros(int(n)), priors.as_array(), int(priors.k_max), 1.0, 0), st, int(draws), out)
     return out
 
 
@@ -176,6 +166,7 @@ def geweke_successive(rng, n, priors, draws, sweeps_per_draw=1, flags=0):
         The statistics :data:`GEWEKE_STATS` after each y draw.
     """
     out = np.zeros((int(draws), len(GEWEKE_STATS)))
-    _geweke_sc(rng, int(n), priors.as_array(), int(priors.k_max), int(draws),
-               int(sweeps_per_draw), int(flags), out)
+    st, wk = new_state(int(n), int(priors.k_max))
+    cst = Consts(np.zeros(int(n)), priors.as_array(), int(priors.k_max), 1.0, int(flags))
+    _geweke_sc(rng, cst, st, wk, int(draws), int(sweeps_per_draw), out)
     return out
