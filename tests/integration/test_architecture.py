@@ -59,3 +59,17 @@ def test_no_compiled_kernel_over_8_arguments():
                 if n > 8:
                     many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
     assert not many, many
+
+
+def test_no_function_over_8_positional_parameters():
+    """Issue #9: related values travel grouped (a tuple, a small frozen value); options are keyword-only."""
+    many = []
+    for p in _library_files():
+        for f in ast.walk(ast.parse(p.read_text())):
+            if isinstance(f, ast.FunctionDef):
+                n = len(f.args.posonlyargs) + len(f.args.args)
+                if f.args.args and f.args.args[0].arg in ("self", "cls"):
+                    n -= 1
+                if n > 8:
+                    many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
+    assert not many, many
