@@ -65,8 +65,10 @@ from bayesdock.components import component_labels
 from bayesdock.files import atomic_write_text
 from bayesdock.priors import PlanePriors
 from bayesdock.recognition import GEOMETRIC_FEATURES, classify_geometric, previous_class_prior, with_class_prior
-from bayesdock.result import LABELS
+from bayesdock.result import LABELS, fit_from_result, probs_dict
 from bayesdock.sensor import DEFAULT_SENSOR
+from bayesdock.values import Fit, Labelling, has_free_thickness
+from bayesdock.values import family_of as _family_of
 
 __all__ = [
     "FEATURES",
@@ -78,6 +80,7 @@ __all__ = [
     "assign_points",
     "classify_components",
     "features_of",
+    "label_fit",
     "label_result",
     "family_of",
     "CLASSIFIER_FILES",
@@ -429,8 +432,9 @@ def load_classifier(path=None, family: str = "gaussian") -> Classifier:
 
 
 def family_of(components) -> str:
-    """``"patch"`` when the components are sensor-space patches, else ``"gaussian"``."""
-    return "patch" if any(c.get("family") == "patch" for c in components or []) else "gaussian"
+    """``"patch"`` when the components are sensor-space patches, else ``"gaussian"``
+    (:func:`bayesdock.values.family_of`)."""
+    return _family_of(components)
 
 
 # ----------------------------------------------------------------------------
@@ -450,9 +454,10 @@ def features_of(points, components: list[dict], labels, diagnostics=None, sensor
         return np.array([component_features(c, X[labels == j], sensor)
                          for j, c in enumerate(components)]).reshape(len(components), -1)
     pri = None
-    if any("t" in c for c in components):
+    if any(has_free_thickness(c) for c in components):
         pri = PlanePriors.from_result((diagnostics or {}).get("priors"))
-    return np.array([component_features(em_equivalent(c, X[labels == j], pri) if "t" in c else c, X[labels == j],
+    return np.array([component_features(em_equivalent(c, X[labels == j], pri) if has_free_thickness(c) else c,
+                                        X[labels == j],
                                         sensor) for j, c in enumerate(components)]).reshape(len(components), -1)
 
 
@@ -484,59 +489,68 @@ def classify_components(points, components: list[dict], labels=None, *, classifi
     return P[:, order], labels
 
 
-def _probs_dict(p):
-    return {c: float(v) for c, v in zip(LABELS, p, strict=True)}
+def label_fit(fit: Fit, X, posterior=None, *, classifier: Classifier | None = None, sensor: dict | None = None,
+              box_sides=None, previous=None, labels=None, geoms=None, box_target=None) -> Labelling:
+    """The class probabilities of a fit's components: a new :class:`~bayesdock.values.Labelling`.
 
-
-def label_result(res: dict, X, posterior=None, *, classifier: Classifier | None = None,
-                 sensor: dict | None = None, box_sides=None, previous=None, labels=None, geoms=None,
-                 box_target=None) -> dict:
-    """Fill ``label`` and ``label_probs`` of every component of a result, in place.
-
-    For ``posterior=None`` (EM) from ``res["components"]`` alone; for a
-    posterior with ``model_set()`` the probabilities are averaged over its
-    models (see the module doc).
+    For ``posterior=None`` (EM) from the fit's components alone; for a posterior with
+    ``model_set()`` the probabilities are averaged over its models (see the module doc).
+    ``labels``, ``geoms``: each point's component and the components' geometry, where the caller
+    has them; the other options are :func:`classify_components`'.
     """
     X = np.ascontiguousarray(X, dtype=np.float64)
-    comps = res.get("components") or []
-    diag = res.get("diagnostics", {})
-    P, lab = classify_components(X, comps, labels, classifier=classifier, sensor=sensor,
-                                 junk_weight=res.get("junk_weight", 0.05), diagnostics=diag, box_sides=box_sides,
-                                 previous=previous, geoms=geoms, box_target=box_target)
+    comps = list(fit.components)
+    diag = fit.diagnostics
+    opts = {"classifier": classifier, "sensor": sensor, "diagnostics": diag, "box_sides": box_sides,
+            "previous": previous, "box_target": box_target}
+    P, lab = classify_components(X, comps, labels, junk_weight=fit.junk_weight, geoms=geoms, **opts)
     method = "em"
     models = model_set(posterior)
     if models and comps:
-        acc = np.zeros((len(comps), len(LABELS)))
-        wsum = np.zeros(len(comps))
-        for w, mcomps, mjunk in models:
-            Pm, labm = classify_components(X, mcomps, classifier=classifier, sensor=sensor, junk_weight=mjunk,
-                                           diagnostics=diag, box_sides=box_sides, previous=previous,
-                                           box_target=box_target)
-            for j in range(len(comps)):
-                sel = lab == j
-                if not sel.any():
-                    continue
-                lm = labm[sel]
-                inm = lm >= 0
-                if not inm.any():
-                    continue
-                acc[j] += w * Pm[lm[inm]].mean(axis=0) * inm.mean()
-                wsum[j] += w * inm.mean()
-        ok = wsum > 0
-        P = P.copy()
-        P[ok] = acc[ok] / wsum[ok, None]
+        P = _model_set_average(X, P, lab, models, opts)
         method = f"posterior model set ({len(models)} models)"
-    for j, c in enumerate(comps):
-        c["label_probs"] = _probs_dict(P[j])
-        c["label"] = LABELS[int(np.argmax(P[j]))]
-    d = res.setdefault("diagnostics", {})
     if classifier is None and family_of(comps) == "patch":
-        d["classifier"] = {"labels_from": method, "features": list(GEOMETRIC_FEATURES),
-                           "model": "geometric: class likelihoods from physical extents (bayesdock/geometry.py)"}
+        info = {"labels_from": method, "features": list(GEOMETRIC_FEATURES),
+                "model": "geometric: class likelihoods from physical extents (bayesdock/geometry.py)"}
     else:
-        d["classifier"] = {"labels_from": method, "features": list(FEATURES),
-                           "model": "Gaussian-mixture class-conditionals, bayesdock/"
-                                    + CLASSIFIER_FILES[family_of(comps)]}
+        info = {"labels_from": method, "features": list(FEATURES),
+                "model": "Gaussian-mixture class-conditionals, bayesdock/" + CLASSIFIER_FILES[family_of(comps)]}
+    return Labelling(P, info)
+
+
+def _model_set_average(X, P, lab, models, opts):
+    """The representative components' class probabilities averaged over the model set: each model
+    labels its own components, each point inherits its component's, each representative component
+    takes the model-weighted mean over its points (components no model covers keep ``P``)."""
+    acc = np.zeros_like(P)
+    wsum = np.zeros(P.shape[0])
+    for w, mcomps, mjunk in models:
+        Pm, labm = classify_components(X, mcomps, junk_weight=mjunk, **opts)
+        for j in range(P.shape[0]):
+            sel = lab == j
+            if not sel.any():
+                continue
+            lm = labm[sel]
+            inm = lm >= 0
+            if not inm.any():
+                continue
+            acc[j] += w * Pm[lm[inm]].mean(axis=0) * inm.mean()
+            wsum[j] += w * inm.mean()
+    ok = wsum > 0
+    P = P.copy()
+    P[ok] = acc[ok] / wsum[ok, None]
+    return P
+
+
+def label_result(res: dict, X, posterior=None, **options) -> dict:
+    """:func:`label_fit` for a RESULT.json dictionary: fills every component's ``label`` and
+    ``label_probs`` and ``diagnostics.classifier``, in place (for scripts that hold a result file;
+    the pipeline passes values).  ``options``: :func:`label_fit`'s."""
+    lab = label_fit(fit_from_result(res), X, posterior, **options)
+    for c, p in zip(res.get("components") or [], lab.probs, strict=True):
+        c["label_probs"] = probs_dict(p)
+        c["label"] = LABELS[int(np.argmax(p))]
+    res.setdefault("diagnostics", {})["classifier"] = dict(lab.classifier)
     return res
 
 

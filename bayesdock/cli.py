@@ -288,12 +288,13 @@ def _say(res, out):
 
 def _cmd_report(a):
     from bayesdock.result import read_json
+    from bayesdock.values import family_of
 
     out = _out_path(a.out, (".html", ".htm"))
     res = read_json(a.result)
     points = None
     if a.scan:
-        fam = "patch" if any(c.get("family") == "patch" for c in res.get("components") or []) else "gaussian"
+        fam = family_of(res.get("components") or [])
         points = _load_points(a.scan, preprocess=True, family=fam).points
     _write_report(res, points, out, a.trace)
     print(f"wrote {out}", file=sys.stderr)

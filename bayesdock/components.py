@@ -11,6 +11,7 @@ import numpy as np
 
 from bayesdock.em import EMResult, junk_params
 from bayesdock.priors import PlanePriors
+from bayesdock.values import has_free_thickness, is_patch
 from samplers.families.patch.select import component_labels as patch_labels
 
 __all__ = ["component_labels"]
@@ -34,7 +35,7 @@ def component_labels(points, result: dict) -> np.ndarray:
     if not comps:
         return np.full(X.shape[0], -1)
     diag = result.get("diagnostics", {}) or {}
-    if any(c.get("family") == "patch" for c in comps):
+    if is_patch(comps):
         kap = diag.get("kappa", 0.5)
         kap = kap.get("mean", 0.5) if isinstance(kap, dict) else float(kap)
         return patch_labels(X, comps, float(result.get("junk_weight", 0.05)), kappa=kap, sensor=diag.get("sensor"))
@@ -42,10 +43,10 @@ def component_labels(points, result: dict) -> np.ndarray:
     jm, jv = junk_params(X, pri)
     gamma = float(diag.get("gamma", pri.gamma))
     t = None
-    if any("t" in c for c in comps):
+    if any(has_free_thickness(c) for c in comps):
         # free-thickness components (RJMCMC, EM's free family); one without t in the list is the
         # fixed family's, t = gamma a
-        t = np.array([c["t"] if "t" in c else gamma * c["a"] for c in comps], float)
+        t = np.array([c["t"] if has_free_thickness(c) else gamma * c["a"] for c in comps], float)
     fit = EMResult(mu=np.array([c["mean"] for c in comps], float), theta=np.array([c["yaw"] for c in comps], float),
                    a=np.array([c["a"] for c in comps], float), b=np.array([c["b"] for c in comps], float),
                    weights=np.array([c["weight"] for c in comps], float),

@@ -28,22 +28,9 @@ most squarely).  For a leg: the point on its circle nearest the robot.  ``dock``
 Goal: ``standoff`` metres in front of the face centre along the normal,
 heading :math:`\psi = \operatorname{atan2}(-n_y, -n_x)` (facing the face).
 
-Command from the current pose (origin, heading +y = pi/2): ``turn`` to face
-the goal, drive ``forward`` = |goal|, ``final_turn`` to the goal heading:
-
-.. math::
-
-    \beta = \operatorname{atan2}(g_y, g_x),\quad
-    \text{turn} = \mathrm{wrap}(\beta - \pi/2),\quad
-    \text{final\_turn} = \mathrm{wrap}(\psi - \beta),
-
-all in (-pi, pi]; :func:`compose` applies a command to a pose.
-
-Docking in stages (the closed loop, :mod:`sim.closed_loop`): :func:`approach`
-turns the goal into a command to a *staging pose* :data:`STAGE_DISTANCE`
-behind the goal, then the final straight approach, then straight corrections
-along the dock axis (backing out to the staging pose for a near miss);
-:class:`FaceViews` keeps the goal's position along the face from the views
+The move command (``command``) and the staged approach of the closed loop are
+:mod:`bayesdock.motion`'s (re-exported here: :func:`command_to`, :func:`compose`,
+:func:`approach`, ...).  :class:`FaceViews` keeps the goal's position along the face from the views
 that saw all of it when a later view sees only part.
 
 ``goal_sd`` (EM): the delta method on the face's line fit: offset sd
@@ -64,6 +51,15 @@ import numpy as np
 
 from bayesdock.geometry import extents
 from bayesdock.interpret import CORNER_GAP
+from bayesdock.motion import (
+    NEAR_LATERAL,
+    STAGE_DISTANCE,
+    approach,
+    command_to,
+    compose,
+    goal_frame_offset,
+    slide_to_depth,
+)
 from bayesdock.plane import wrap_angle
 from bayesdock.result import empty_dock
 from bayesdock.target import (
@@ -72,9 +68,10 @@ from bayesdock.target import (
     Target,
     size_consistency,
 )
+from bayesdock.values import DockPlan
 
-__all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_into_result",
-           "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
+__all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_dock",
+           "plan_into_result", "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
            "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN", "FUSE_GATE", "GOAL_TOLERANCE", "p_goal_within",
            "goal_axes_sd"]
 
@@ -84,53 +81,6 @@ __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_
 PREFER_RADIUS = 0.6
 
 
-def command_to(goal: dict, start_heading: float = math.pi / 2) -> dict:
-    """``{"turn", "forward", "final_turn"}`` taking the robot from the origin to ``goal``."""
-    gx, gy, psi = float(goal["x"]), float(goal["y"]), float(goal["yaw"])
-    dist = math.hypot(gx, gy)
-    if dist < 1e-9:
-        return {"turn": 0.0, "forward": 0.0, "final_turn": wrap_angle(psi - start_heading)}
-    beta = math.atan2(gy, gx)
-    return {"turn": wrap_angle(beta - start_heading), "forward": dist, "final_turn": wrap_angle(psi - beta)}
-
-
-def _reverse_command(goal: dict, start_heading: float = math.pi / 2) -> dict:
-    """Like :func:`command_to`, but backing up to the goal (``forward`` < 0, turns below 90 deg)."""
-    gx, gy, psi = float(goal["x"]), float(goal["y"]), float(goal["yaw"])
-    back = math.atan2(-gy, -gx)  # the heading whose rear points at the goal
-    return {"turn": wrap_angle(back - start_heading), "forward": -math.hypot(gx, gy),
-            "final_turn": wrap_angle(psi - back)}
-
-
-def compose(command: dict, start=(0.0, 0.0, math.pi / 2)) -> tuple[float, float, float]:
-    """The pose ``(x, y, heading)`` after executing a command from ``start``."""
-    x, y, h = (float(v) for v in start)
-    h = h + float(command["turn"])
-    x += float(command["forward"]) * math.cos(h)
-    y += float(command["forward"]) * math.sin(h)
-    h = wrap_angle(h + float(command["final_turn"]))
-    return x, y, h
-
-
-#: the staging pose lies this far behind the goal on the approach axis (m): with the default
-#: 0.5 m standoff the robot stops 1 m from the face, where the 16-line LIDAR still puts 4 lines on
-#: a box 0.35 m tall (at the goal, 0.5 m from the face, the lowest line passes above such a box)
-STAGE_DISTANCE = 0.5
-#: the final straight approach starts within this share of the stage distance behind the goal ...
-_FINAL_ALONG = (0.3, 1.6)
-#: ... the lateral offset at most this fraction of the distance to go (a turn of about 17 deg) ...
-_FINAL_LATERAL = 0.3
-#: ... and the heading within this of the goal's (rad)
-_FINAL_HEADING = math.radians(25.0)
-#: near the goal (m): corrections are straight moves along the dock axis, never a turn toward a
-#: point a few centimetres away (a 90-degree turn there costs more heading than it gains)
-_NEAR = 0.15
-#: near the goal, a lateral offset above this (m) backs out to the staging pose and approaches
-#: again (a docking server's retry): opennav_docking's 0.05 m docking threshold less a 0.015 m
-#: margin for the error of the goal estimate at the goal (closed loop: median 0.4 cm)
-NEAR_LATERAL = 0.035
-#: reversing is only used for moves up to this length (m): backing out of a near miss
-_MAX_REVERSE = 1.0
 #: two views of a face whose widths differ by at most this (m) saw the same extent of it
 WIDTH_SLACK = 0.04
 #: the odometry's heading noise per turn, for carrying a goal's heading from one scan to the next:
@@ -139,78 +89,6 @@ ODOMETRY_TURN = (0.02, math.radians(0.5))
 #: two headings of the face more than this many sds apart are not fused (the new one is taken)
 FUSE_GATE = 3.0
 
-
-def goal_frame_offset(goal: dict, start_heading: float = math.pi / 2) -> tuple[float, float, float]:
-    """Where the robot (at the origin, heading ``start_heading``) is relative to ``goal``.
-
-    Returns ``(along, lateral, heading)``: ``along`` the distance still to drive on the approach
-    axis (positive when the robot is behind the goal), ``lateral`` its offset across that axis
-    (positive to the left of the goal's heading), ``heading`` the robot's heading minus the
-    goal's, in (-pi, pi].
-    """
-    gx, gy, psi = float(goal["x"]), float(goal["y"]), float(goal["yaw"])
-    ux, uy = math.cos(psi), math.sin(psi)
-    return gx * ux + gy * uy, gx * uy - gy * ux, wrap_angle(start_heading - psi)
-
-
-def approach(goal: dict, *, stage_distance: float = STAGE_DISTANCE,
-             near_lateral: float = NEAR_LATERAL) -> dict:
-    r"""Plan a staged docking command toward ``goal`` (robot frame: origin, heading +y).
-
-    A robot docks in stages, as a docking server does: a coarse move to a
-    *staging pose* ``stage_distance`` behind the goal on its approach axis,
-    facing the goal's heading; a rescan there (close enough for a good view
-    of the face, far enough that the sensor still sees all of it); then a
-    *final* short straight approach; a small straight correction along the
-    dock axis when the robot is already near the goal.  ``phase`` says which:
-
-    * ``"final"``: the robot is on the approach axis behind the goal
-      (``along`` within :data:`_FINAL_ALONG` times the stage distance, the
-      lateral offset within :data:`_FINAL_LATERAL` of ``along``, heading
-      within :data:`_FINAL_HEADING`): :func:`command_to` the goal;
-    * ``"correct"``: within :data:`_NEAR` of the goal, heading within
-      :data:`_FINAL_HEADING` and lateral offset within ``near_lateral``:
-      turn to the goal's heading, drive the remaining ``along`` (either
-      sign), no final turn -- what is left is the lateral offset;
-    * ``"stage"``: anywhere else: go to the staging pose, backing up to it
-      when it lies behind the robot within :data:`_MAX_REVERSE` (backing out
-      of a near miss costs two small turns, not two half turns).
-
-    Returns ``{"phase", "command", "via", "offset"}`` with ``via`` the pose the
-    command drives to and ``offset`` the robot's ``{"along", "lateral",
-    "heading"}`` relative to the goal (:func:`goal_frame_offset`).
-    """
-    along, lateral, dh = goal_frame_offset(goal)
-    gx, gy, psi = float(goal["x"]), float(goal["y"]), float(goal["yaw"])
-    aligned = abs(dh) <= _FINAL_HEADING
-    lo, hi = _FINAL_ALONG[0] * stage_distance, _FINAL_ALONG[1] * stage_distance
-    if math.hypot(gx, gy) <= _NEAR and aligned and abs(lateral) <= near_lateral:
-        phase, via = "correct", {"x": gx, "y": gy, "yaw": psi}
-        cmd = {"turn": wrap_angle(psi - math.pi / 2), "forward": along, "final_turn": 0.0}
-    elif lo <= along <= hi and aligned and abs(lateral) <= _FINAL_LATERAL * along:
-        phase, via = "final", {"x": gx, "y": gy, "yaw": psi}
-        cmd = command_to(via)
-    else:
-        phase = "stage"
-        via = {"x": gx - stage_distance * math.cos(psi), "y": gy - stage_distance * math.sin(psi),
-               "yaw": psi}
-        cmd = command_to(via)
-        if abs(cmd["turn"]) > math.pi / 2 and cmd["forward"] <= _MAX_REVERSE:
-            cmd = _reverse_command(via)
-    return {"phase": phase, "command": cmd, "via": via,
-            "offset": {"along": along, "lateral": lateral, "heading": dh}}
-
-
-def slide_to_depth(ref: dict, goal: dict) -> dict:
-    """Move ``ref`` along its own approach axis to ``goal``'s distance from the face.
-
-    The result keeps ``ref``'s heading and position along the face and takes ``goal``'s depth:
-    a view that saw only part of a face (``goal``) still measures how far away the face is.
-    """
-    psi = float(ref["yaw"])
-    ux, uy = math.cos(psi), math.sin(psi)
-    s = (float(goal["x"]) - float(ref["x"])) * ux + (float(goal["y"]) - float(ref["y"])) * uy
-    return {"x": float(ref["x"]) + s * ux, "y": float(ref["y"]) + s * uy, "yaw": psi}
 
 
 #: a wall of the last scan, carried here by odometry, and one of this scan are the same wall when
@@ -737,58 +615,76 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
     return found(i, obj, face, goal, sd)
 
 
-def plan_into_result(res: dict, posterior=None, *, standoff: float = 0.5, target="box",
-                     min_probability: float | None = None, prefer: dict | None = None) -> dict:
-    """Fill ``res["dock"]`` in place (needs ``res["objects"]``)."""
-    diag = res.setdefault("diagnostics", {})
-    dock = plan(res.get("objects") or [], standoff=standoff, target=target, min_probability=min_probability,
-                prefer=prefer)
+def plan_dock(objects, posterior=None, *, standoff: float = 0.5, target="box", min_probability: float | None = None,
+              prefer: dict | None = None) -> DockPlan:
+    """The dock plan for a scene's objects (RESULT.json ``objects``; an
+    :class:`~bayesdock.values.Interpretation`'s): a new :class:`~bayesdock.values.DockPlan`.
+
+    :func:`plan` in the representative model; with a ``posterior``, the goal's standard deviations
+    add the spread of the goal over the models of its model set (:func:`_posterior_goals`).
+    """
+    objects = list(objects or [])
+    dock = plan(objects, standoff=standoff, target=target, min_probability=min_probability, prefer=prefer)
     method = ("EM: delta method on the dock face's line fit (residual sd across the face -> yaw and offset), "
               "the face's ends each within one azimuth column -> centre along the face, and a hidden end's "
               "unseen part (dock.hidden_end_var); no parameter uncertainty of the mixture itself")
-    res["dock"] = dock
-    goals = _posterior_goals(res, posterior, standoff, target) if dock["found"] else []
+    goals = _posterior_goals(objects, dock, posterior, standoff) if dock["found"] else []
     if goals:
-        w = np.array([g[0] for g in goals])
-        w = w / w.sum()
-        xs = np.array([g[1]["x"] for g in goals])
-        ys = np.array([g[1]["y"] for g in goals])
-        hs = np.array([g[1]["yaw"] for g in goals])
-        mx, my = float(w @ xs), float(w @ ys)
-        mh = math.atan2(float(w @ np.sin(hs)), float(w @ np.cos(hs)))
-        dh = np.array([wrap_angle(h - mh) for h in hs])
-        within = dock["goal_sd"]
-        dock["goal_sd"] = {"x": math.sqrt(float(w @ (xs - mx) ** 2) + within["x"] ** 2),
-                           "y": math.sqrt(float(w @ (ys - my) ** 2) + within["y"] ** 2),
-                           "yaw": math.sqrt(float(w @ dh**2) + within["yaw"] ** 2)}
-        if dock.get("p_goal_within") is not None:
-            # the models' spread along and across the goal's heading, added to the within-model sds
-            u = np.array([math.cos(mh), math.sin(mh)])  # across the face (the goal faces it)
-            e_ac = (xs - mx) * u[0] + (ys - my) * u[1]
-            e_al = -(xs - mx) * u[1] + (ys - my) * u[0]
-            s_al, s_ac = dock["goal_sd_face"]["along"], dock["goal_sd_face"]["across"]
-            s_al, s_ac = math.sqrt(float(w @ e_al**2) + s_al**2), math.sqrt(float(w @ e_ac**2) + s_ac**2)
-            dock["goal_sd_face"] = {"along": s_al, "across": s_ac}
-            dock["p_goal_within"] = p_goal_within(s_al, s_ac, dock["goal_sd"]["yaw"])
+        _with_model_spread(dock, goals)
         method = (f"posterior: spread of the goal over {len(goals)} models of the model set (weighted) "
                   "combined with the within-model delta-method sd")
-    if dock["found"]:
-        diag["goal_sd_method"] = method
-    res["dock"] = dock
+    return DockPlan(dock, method if dock["found"] else None)
+
+
+def _with_model_spread(dock: dict, goals) -> None:
+    """``dock``'s goal sds (and the chance of arriving within tolerance) with the spread of the goal
+    over the models (``goals``: ``[(weight, goal)]``) added to the within-model sds (the plan being built)."""
+    w = np.array([g[0] for g in goals])
+    w = w / w.sum()
+    xs = np.array([g[1]["x"] for g in goals])
+    ys = np.array([g[1]["y"] for g in goals])
+    hs = np.array([g[1]["yaw"] for g in goals])
+    mx, my = float(w @ xs), float(w @ ys)
+    mh = math.atan2(float(w @ np.sin(hs)), float(w @ np.cos(hs)))
+    dh = np.array([wrap_angle(h - mh) for h in hs])
+    within = dock["goal_sd"]
+    dock["goal_sd"] = {"x": math.sqrt(float(w @ (xs - mx) ** 2) + within["x"] ** 2),
+                       "y": math.sqrt(float(w @ (ys - my) ** 2) + within["y"] ** 2),
+                       "yaw": math.sqrt(float(w @ dh**2) + within["yaw"] ** 2)}
+    if dock.get("p_goal_within") is not None:
+        # the models' spread along and across the goal's heading, added to the within-model sds
+        u = np.array([math.cos(mh), math.sin(mh)])  # across the face (the goal faces it)
+        e_ac = (xs - mx) * u[0] + (ys - my) * u[1]
+        e_al = -(xs - mx) * u[1] + (ys - my) * u[0]
+        s_al, s_ac = dock["goal_sd_face"]["along"], dock["goal_sd_face"]["across"]
+        s_al, s_ac = math.sqrt(float(w @ e_al**2) + s_al**2), math.sqrt(float(w @ e_ac**2) + s_ac**2)
+        dock["goal_sd_face"] = {"along": s_al, "across": s_ac}
+        dock["p_goal_within"] = p_goal_within(s_al, s_ac, dock["goal_sd"]["yaw"])
+
+
+def plan_into_result(res: dict, posterior=None, **options) -> dict:
+    """:func:`plan_dock` for a RESULT.json dictionary: fills ``res["dock"]`` (and, for a found target,
+    ``diagnostics.goal_sd_method``) in place from ``res["objects"]`` (for scripts that hold a result
+    file; the pipeline passes values).  ``options``: :func:`plan_dock`'s."""
+    p = plan_dock(res.get("objects") or [], posterior, **options)
+    diag = res.setdefault("diagnostics", {})
+    res["dock"] = dict(p.dock)
+    if p.goal_sd_method is not None:
+        diag["goal_sd_method"] = p.goal_sd_method
     return res
 
 
-def _posterior_goals(res, posterior, standoff, target):
+def _posterior_goals(objects, dock, posterior, standoff):
     """``[(weight, goal)]``: the target's goal in every model of the model set that has it.
 
-    Uses the faces that :func:`bayesdock.interpret.objects_into_result` matched in every model
+    Uses the faces that :func:`bayesdock.interpret.find_objects` matched in every model
     (``model_faces`` of the target object); in each model the face whose goal is nearest the
     planned one (the same face of the box).
     """
     if posterior is None:
         return []
-    obj = res["objects"][res["dock"]["object"]]
-    ref = res["dock"]["goal"]
+    obj = objects[dock["object"]]
+    ref = dock["goal"]
     out = []
     for mf in obj.get("model_faces") or []:
         faces = mf.get("faces") or []

@@ -85,7 +85,8 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
     ``res``: an interpreted patch EM result (labels in its components) of the points ``X``;
     ``priors`` (:class:`bayesdock.priors.PatchPriors`) and ``sensor`` (:class:`bayesdock.sensor.Sensor`)
     as the fit had them (defaults: the fit's own, from its diagnostics).  ``reinterpret(new)``
-    labels, joins and plans a new result in place.  Each round cuts the suspects one at a time,
+    labels, joins and plans a new result: it returns the interpreted result (or None, having
+    interpreted ``new`` in place).  Each round cuts the suspects one at a time,
     most returns first, and keeps the first refit with a lower BIC; ``diagnostics["feedback"]`` logs
     every try (round, component, its returns, BIC before and after, kept).
     """
@@ -149,7 +150,8 @@ def refit_after_errors(res: dict, X, *, rounds: int = 2, priors=None, sensor=Non
         new_res = new_result(res.get("method", "em"), X.shape[0], component_dicts(kept.comp), kept.k,
                              {kept.k: 1.0}, kept.junk_weight, nd)
         if reinterpret is not None:
-            reinterpret(new_res)
+            out = reinterpret(new_res)
+            new_res = new_res if out is None else out
         res, base, diag, last = new_res, kept, nd, kept
     res.setdefault("diagnostics", {})["feedback"] = log
     return (res, last) if return_fit else res

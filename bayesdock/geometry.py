@@ -17,6 +17,7 @@ import numpy as np
 
 from bayesdock.plane import yaw_difference
 from bayesdock.sensor import DEFAULT_SENSOR, Sensor, sensor_coordinates
+from bayesdock.values import has_free_thickness
 
 __all__ = [
     "component_geometry",
@@ -461,7 +462,7 @@ def component_geometry(comp: dict, P: np.ndarray, view: dict, floor_z: float | N
     top_seen = bool(z_top < reach_top - 1.0 * cell_el)
     if P.shape[0] > 2:
         thick = float(np.std((P[:, :2] - mu[:2]) @ nrm))
-    elif "t" in comp:
+    elif has_free_thickness(comp):
         thick = math.sqrt(max(float(comp["t"]), 0.0))
     else:
         thick = 0.0

@@ -69,10 +69,11 @@ from bayesdock.classify import assign_points, classify_components, model_set
 from bayesdock.geometry import UnionFind, azimuth_order, best_cut, extent_sd, polar, sensor_view
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
 from bayesdock.recognition import geometries, segment_end_status
-from bayesdock.result import LABELS
+from bayesdock.result import LABELS, fit_from_result, labelling_from_result
 from bayesdock.target import BOX_SIDES
+from bayesdock.values import Fit, Interpretation, Labelling, family_of_component, is_patch
 
-__all__ = ["scene_objects", "objects_into_result", "fit_piece", "match_objects", "component_geometries"]
+__all__ = ["find_objects", "scene_objects", "objects_into_result", "fit_piece", "match_objects", "component_geometries"]
 
 COLLINEAR_DEG = 6.0
 COLLINEAR_OFFSET = 0.08
@@ -374,7 +375,7 @@ def _pieces(components, pts, lab_of) -> dict:
         if lab_of[j] in ("wall", "box"):
             # a patch's yaw is its MAP plane (footprint, lattice and edges weighed); the returns' own
             # line drifts where a patch took a few of its neighbour's returns at a corner
-            yaw0 = float(components[j]["yaw"]) if components[j].get("family") == "patch" else None
+            yaw0 = float(components[j]["yaw"]) if family_of_component(components[j]) == "patch" else None
             p = fit_piece(pts[j], yaw0)
             if p is not None:
                 pieces[j] = p
@@ -709,32 +710,20 @@ def match_objects(objs_ref: list[dict], objs: list[dict]) -> list[int | None]:
     return out
 
 
-def _probs_matrix(components):
-    P = np.zeros((len(components), len(LABELS)))
-    for j, c in enumerate(components):
-        lp = c.get("label_probs") or {}
-        if lp:
-            P[j] = [float(lp.get(k, 0.0)) for k in LABELS]
-        else:
-            P[j, LABELS.index(c.get("label") or "error")] = 1.0
-    return P
-
-
 def component_geometries(X, comps, lab, diag, pol=None, box_sides=None):
     """Per component geometry, :func:`bayesdock.recognition.geometries` of the returns ``lab`` gives each
     (patches only; None for the Gaussian family; ``box_sides``: the box class's,
     :func:`bayesdock.recognition.side_depth`)."""
-    if not comps or not any(c.get("family") == "patch" for c in comps):
+    if not comps or not is_patch(comps):
         return None
 
     return geometries(X, comps, lab, diag, pol, box_sides)
 
 
-def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previous=None, labels=None,
-                        geoms=None, box_target=None) -> dict:
-    """Fill ``res["objects"]`` (and ``diagnostics["interpret"]``) in place.
+def find_objects(fit: Fit, labelling: Labelling, X, posterior=None, *, box_sides=None, previous=None,
+                 labels=None, geoms=None, box_target=None) -> Interpretation:
+    """The scene's objects of a labelled fit: a new :class:`~bayesdock.values.Interpretation`.
 
-    Needs the components' ``label_probs`` (:func:`bayesdock.classify.label_result`).
     ``box_sides``: the box class's sides (m; default :data:`bayesdock.target.BOX_SIDES`; a target size
     may widen it): a run up to the largest plus :data:`FACE_SLACK` may be a box face.  ``box_target``:
     the target's ``(W, D, H, tolerance)`` (:attr:`bayesdock.target.Target.box_target`) for the
@@ -743,14 +732,14 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
     ``labels``, ``geoms``: each point's component and the components' geometry, where the caller has them.
     """
     X = np.ascontiguousarray(X, dtype=np.float64)
-    comps = res.get("components") or []
-    diag = res.setdefault("diagnostics", {})
+    comps = list(fit.components)
+    diag = fit.diagnostics
     box_sides = tuple(box_sides or BOX_SIDES)
     max_box_face = box_sides[1] + FACE_SLACK
-    lab = assign_points(X, comps, res.get("junk_weight", 0.05), diag) if labels is None else labels
+    lab = assign_points(X, comps, fit.junk_weight, diag) if labels is None else labels
     pol = polar(X)
     gv = geoms if geoms is not None else component_geometries(X, comps, lab, diag, pol, box_sides)
-    objs, info = scene_objects(X, comps, _probs_matrix(comps), lab, gv, max_box_face)
+    objs, info = scene_objects(X, comps, np.array(labelling.probs), lab, gv, max_box_face)
     if gv:
         view = sensor_view(diag)
         for o in objs:
@@ -759,27 +748,45 @@ def objects_into_result(res: dict, X, posterior=None, *, box_sides=None, previou
                     face_ends_seen(f, pol, view)
     models = model_set(posterior)
     if models and objs:
-        acc = np.zeros(len(objs))
-        model_faces = [[] for _ in objs]
-        for w, mcomps, mjunk in models:
-            labm = assign_points(X, mcomps, mjunk, diag)
-            gm = component_geometries(X, mcomps, labm, diag, pol, box_sides)
-            Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, diagnostics=diag, box_sides=box_sides,
-                                        previous=previous, geoms=gm, box_target=box_target)
-            om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)
-            for i, k in enumerate(match_objects(objs, om)):
-                if k is not None:
-                    acc[i] += w * om[k]["probability"]
-                    if om[k].get("faces"):
-                        model_faces[i].append({"weight": float(w), "faces": om[k]["faces"]})
-        for o, p, mf in zip(objs, acc, model_faces, strict=True):
-            o["probability_map_model"] = o["probability"]
-            o["probability"] = float(p)
-            if mf:
-                o["model_faces"] = mf
+        _model_set_probabilities(objs, X, models, pol,
+                                 {"diagnostics": diag, "box_sides": box_sides, "previous": previous,
+                                  "box_target": box_target})
         info["probability_from"] = f"posterior model set ({len(models)} models)"
     else:
         info["probability_from"] = "EM fit: noisy-or of the components' class probabilities"
-    res["objects"] = objs
-    diag["interpret"] = info
+    return Interpretation(tuple(objs), info)
+
+
+def _model_set_probabilities(objs, X, models, pol, opts):
+    """Each object's probability over the model set (the weight of the models that have a matching
+    object, times its probability there; the MAP model's kept as ``probability_map_model``) and the
+    matching objects' faces per model (``model_faces``), set on the objects being built."""
+    diag, box_sides = opts["diagnostics"], opts["box_sides"]
+    max_box_face = box_sides[1] + FACE_SLACK
+    acc = np.zeros(len(objs))
+    model_faces = [[] for _ in objs]
+    for w, mcomps, mjunk in models:
+        labm = assign_points(X, mcomps, mjunk, diag)
+        gm = component_geometries(X, mcomps, labm, diag, pol, box_sides)
+        Pm, _ = classify_components(X, mcomps, labm, junk_weight=mjunk, geoms=gm, **opts)
+        om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)
+        for i, k in enumerate(match_objects(objs, om)):
+            if k is not None:
+                acc[i] += w * om[k]["probability"]
+                if om[k].get("faces"):
+                    model_faces[i].append({"weight": float(w), "faces": om[k]["faces"]})
+    for o, p, mf in zip(objs, acc, model_faces, strict=True):
+        o["probability_map_model"] = o["probability"]
+        o["probability"] = float(p)
+        if mf:
+            o["model_faces"] = mf
+
+
+def objects_into_result(res: dict, X, posterior=None, **options) -> dict:
+    """:func:`find_objects` for a RESULT.json dictionary: fills ``res["objects"]`` and
+    ``diagnostics.interpret`` in place from the components and their ``label_probs`` (for scripts
+    that hold a result file; the pipeline passes values).  ``options``: :func:`find_objects`'."""
+    found = find_objects(fit_from_result(res), labelling_from_result(res), X, posterior, **options)
+    res["objects"] = list(found.objects)
+    res.setdefault("diagnostics", {})["interpret"] = dict(found.info)
     return res

@@ -19,10 +19,11 @@ from bayesdock.em import fit_em, select_k, split_starts
 from bayesdock.errors import InputError
 from bayesdock.feedback import refit_after_errors
 from bayesdock.priors import PatchPriors, PlanePriors
-from bayesdock.result import new_result
+from bayesdock.result import fit_from_result, to_result
 from bayesdock.runtime import configure
 from bayesdock.sensor import scan_sensor
 from bayesdock.target import Target
+from bayesdock.values import Fit, family_of_component, has_free_thickness
 from samplers.families.patch import select as patch_select
 from samplers.families.patch.layout import NGLOB, Col, Glob
 from samplers.rjmcmc import sample_patches, sample_planes
@@ -135,7 +136,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     if previous:
         prev = (np.array([c["mean"] for c in previous], float), np.array([c["yaw"] for c in previous], float),
                 np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float),
-                np.array([c["t"] for c in previous], float) if all("t" in c for c in previous) else None)
+                np.array([c["t"] for c in previous], float) if all(has_free_thickness(c) for c in previous) else None)
         kr = range(min(kr), max(max(kr), len(previous)) + 1)
         diag["previous_components"] = len(previous)
     if em_thickness is None:
@@ -177,11 +178,11 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
             diag["trace"] = str(trace_path)
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
-    res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
+    fit = Fit(method, X.shape[0], comps, k_map, k_post, junk, diag)
     if not interpret:
-        return res
+        return to_result(fit)
     req = Request(standoff, target, prefer_goal)
-    _interpret(res, X, posterior, req)
+    res = _interpret(fit, X, posterior, req)
     if method == "em" and feedback_rounds:
         res = _feedback(res, X, sel.best, priors, rng, req, feedback_rounds)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
@@ -190,7 +191,7 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
 
 def _previous_patch_starts(previous, prob):
     """The previous scan's patches moved into this frame (priors from previous scans, paper §3): a start."""
-    if not previous or not all(c.get("family") == "patch" for c in previous):
+    if not previous or not all(family_of_component(c) == "patch" for c in previous):
         return None
     comp = patch_select.rows_from_components(previous)
     comp[:, Col.W] = np.maximum(comp[:, Col.W], 1e-3)
@@ -264,15 +265,16 @@ def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors
             diag["trace"] = str(trace_path)
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
-    res = new_result(method, X.shape[0], comps, k_map, k_post, junk, diag)
-    if interpret:
-        req = Request(standoff, target, prefer_goal, previous)
-        _interpret(res, X, posterior, req)
-        if method == "em" and feedback_rounds:
-            t = time.perf_counter()
-            res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
-                                     reinterpret=lambda r: _interpret(r, X, None, req))
-            res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
+    fit = Fit(method, X.shape[0], comps, k_map, k_post, junk, diag)
+    if not interpret:
+        return to_result(fit)
+    req = Request(standoff, target, prefer_goal, previous)
+    res = _interpret(fit, X, posterior, req)
+    if method == "em" and feedback_rounds:
+        t = time.perf_counter()
+        res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
+                                 reinterpret=lambda r: _interpret(fit_from_result(r), X, None, req))
+        res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -284,11 +286,11 @@ def _with_feedback_start(sel, X, prob, priors, diag, rounds, req, timings):
     t = time.perf_counter()
     fit = sel.best
     d0 = dict(diag, kappa=float(fit.glob[Glob.KAPPA]))
-    res0 = new_result("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0},
-                      fit.junk_weight, d0)
-    _interpret(res0, X, None, req)
+    res0 = _interpret(Fit("em", X.shape[0], patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0},
+                          fit.junk_weight, d0), X, None, req)
     res1, kept = refit_after_errors(res0, X, rounds=rounds, priors=priors, sensor=prob.sensor,
-                                    reinterpret=lambda r: _interpret(r, X, None, req), return_fit=True)
+                                    reinterpret=lambda r: _interpret(fit_from_result(r), X, None, req),
+                                    return_fit=True)
     diag["feedback"] = res1["diagnostics"].get("feedback", [])
     timings["feedback_seconds"] = time.perf_counter() - t
     if kept is None or (kept.k in sel.fits and sel.fits[kept.k].log_post >= kept.log_post):
@@ -320,11 +322,10 @@ def _feedback(res, X, fit, priors, rng, req, rounds):
             break
         cand = fit_em(X, fit.k + 1, priors, n_init=1, seed=rng, extra_starts=starts,
                       score=lambda f: -f.fbic(X), warn=False, thickness=fit.thickness)
-        new = new_result("em", X.shape[0], cand.components(), cand.k, {cand.k: 1.0}, cand.junk_weight,
-                         dict(res["diagnostics"]))
-        new["diagnostics"].update(converged=bool(cand.converged), iterations=int(cand.n_iter),
-                                  log_posterior=cand.log_post, log_likelihood=cand.log_lik)
-        _interpret(new, X, None, req)
+        nd = dict(res["diagnostics"], converged=bool(cand.converged), iterations=int(cand.n_iter),
+                  log_posterior=cand.log_post, log_likelihood=cand.log_lik)
+        new = _interpret(Fit("em", X.shape[0], cand.components(), cand.k, {cand.k: 1.0}, cand.junk_weight, nd),
+                         X, None, req)
         step = {"round": r + 1, "errors_before": errs, "k_before": fit.k, "errors_after": _errors(new),
                 "k_after": cand.k}
         if len(step["errors_after"]) < len(errs):
@@ -346,9 +347,8 @@ def interpret_result(res: dict, points, posterior=None, *, standoff: float = 0.5
     In place; returns ``res``.  The arguments are :func:`fit_scan`'s; ``classifier`` a learned
     :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
     """
-    _interpret(res, points, posterior, Request(standoff, target, prefer_goal, previous), target_size=target_size,
-               classifier=classifier)
-    return res
+    return _interpret(res, points, posterior, Request(standoff, target, prefer_goal, previous),
+                      target_size=target_size, classifier=classifier)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -363,27 +363,35 @@ class Request:
     previous: object = None
 
 
-def _interpret(res, X, posterior, req: Request, target_size=None, classifier=None):
-    """Classifier, objects and dock planner, as ``req`` asks.
+def _interpret(fit, X, posterior, req: Request, target_size=None, classifier=None) -> dict:
+    """Classifier, objects and dock planner on a :class:`~bayesdock.values.Fit`, as ``req`` asks: the
+    result dictionary (:func:`bayesdock.result.to_result`), new.
 
+    A result dictionary in place of ``fit`` is interpreted in place and returned (the form of
+    :func:`interpret_result` and of scripts that hold a result).
     ``req.target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
     A target box larger than the recognition's box sides widens the box class to it.  ``classifier``:
     a learned :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
     ``req.previous``: the last scan's components carried into this frame: their class probabilities are
     the priors of the components they match (priors from previous scans).
     """
-    previous = req.previous
+    if isinstance(fit, dict):
+        res = fit
+        new = _interpret(fit_from_result(res), X, posterior, req, target_size, classifier)
+        res.clear()
+        res.update(new)
+        return res
     tg = Target.of(req.target)
     if target_size is not None:
         tg = tg.with_(size=target_size)
     X = np.ascontiguousarray(X, dtype=np.float64)
-    comps = res.get("components") or []
-    diag = res.setdefault("diagnostics", {})
-    labels = classify.assign_points(X, comps, res.get("junk_weight", 0.05), diag) if comps else None
-    # the geometry both stages read
+    comps, diag = list(fit.components), fit.diagnostics
+    # each point's component and the geometry that the classifier and the objects both read
+    labels = classify.assign_points(X, comps, fit.junk_weight, diag) if comps else None
     geoms = interpret.component_geometries(X, comps, labels, diag, box_sides=tg.box_sides) if comps else None
-    classify.label_result(res, X, posterior, box_sides=tg.box_sides, classifier=classifier, previous=previous,
-                          labels=labels, geoms=geoms, box_target=tg.box_target)
-    interpret.objects_into_result(res, X, posterior, box_sides=tg.box_sides, previous=previous, labels=labels,
-                                  geoms=geoms, box_target=tg.box_target)
-    dock.plan_into_result(res, posterior, standoff=req.standoff, target=tg, prefer=req.prefer_goal)
+    shared = {"box_sides": tg.box_sides, "previous": req.previous, "labels": labels, "geoms": geoms,
+              "box_target": tg.box_target}
+    labelling = classify.label_fit(fit, X, posterior, classifier=classifier, **shared)
+    found = interpret.find_objects(fit, labelling, X, posterior, **shared)
+    plan = dock.plan_dock(found.objects, posterior, standoff=req.standoff, target=tg, prefer=req.prefer_goal)
+    return to_result(fit, labelling, found, plan)

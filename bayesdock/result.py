@@ -1,8 +1,13 @@
-"""RESULT.json of ``bayesdock fit`` (schema ``bayesdock.result/1``, see CONTRACT.md).
+"""RESULT.json of ``bayesdock fit`` (schema ``bayesdock.result/1``, see CONTRACT.md): the one place
+that turns the stages' values (:mod:`bayesdock.values`) into the dictionary and back.
 
-:func:`new_result` fills every key of the contract, so a stage that has not
-run yet still leaves a valid file (``dock.found`` false with a reason);
-:func:`write_json` writes atomically, so a crash never leaves half a file.
+:func:`to_result` assembles a result from a :class:`~bayesdock.values.Fit` and what the later
+stages returned (:class:`~bayesdock.values.Labelling`, :class:`~bayesdock.values.Interpretation`,
+:class:`~bayesdock.values.DockPlan`); :func:`fit_from_result` and :func:`labelling_from_result` read a
+result back into values.  Every key of the contract is filled, so a stage that has not run yet
+still leaves a valid file (``dock.found`` false with a reason); :func:`write_json` writes
+atomically, so a crash never leaves half a file.  :func:`new_result` is the older dictionary
+builder (components as dictionaries, kept as they come).
 """
 
 from __future__ import annotations
@@ -15,11 +20,13 @@ import numpy as np
 
 from bayesdock.errors import InputError
 from bayesdock.files import atomic_write_text
+from bayesdock.values import Component, DockPlan, Fit, Interpretation, Labelling
 
 SCHEMA = "bayesdock.result/1"
 LABELS = ("wall", "box", "leg", "error")
 
-__all__ = ["SCHEMA", "LABELS", "new_result", "write_json", "read_json", "to_jsonable"]
+__all__ = ["SCHEMA", "LABELS", "new_result", "to_result", "fit_from_result", "labelling_from_result",
+           "interpretation_from_result", "write_json", "read_json", "to_jsonable"]
 
 
 def to_jsonable(obj):
@@ -66,6 +73,70 @@ def new_result(method: str, n_points: int, components: list[dict], k_map: int, k
         "dock": empty_dock(),
         "diagnostics": dict(diagnostics),
     }
+
+
+def probs_dict(p) -> dict:
+    """A component's ``label_probs``: class name -> probability, in the order of :data:`LABELS`."""
+    return {c: float(v) for c, v in zip(LABELS, p, strict=True)}
+
+
+def to_result(fit: Fit, labelling: Labelling | None = None, interpretation: Interpretation | None = None,
+              plan: DockPlan | None = None) -> dict:
+    """The ``bayesdock.result/1`` dictionary of a fit and of what the later stages made of it.
+
+    A stage not given leaves its keys as :func:`new_result` does (labels None, no objects, no dock).
+    """
+    comps = [c.as_dict() for c in fit.components]
+    if labelling is not None:
+        for c, p in zip(comps, labelling.probs, strict=True):
+            c["label_probs"] = probs_dict(p)
+            c["label"] = LABELS[int(np.argmax(p))]
+    res = new_result(fit.method, fit.n_points, comps, fit.k_map, fit.k_posterior, fit.junk_weight,
+                     fit.diagnostics)
+    diag = res["diagnostics"]
+    if labelling is not None:
+        diag["classifier"] = dict(labelling.classifier)
+    if interpretation is not None:
+        res["objects"] = list(interpretation.objects)
+        diag["interpret"] = dict(interpretation.info)
+    if plan is not None:
+        res["dock"] = dict(plan.dock)
+        if plan.goal_sd_method is not None:
+            diag["goal_sd_method"] = plan.goal_sd_method
+    return res
+
+
+def fit_from_result(res: dict) -> Fit:
+    """The :class:`~bayesdock.values.Fit` a result holds (its labels, objects and dock left out).
+
+    Lenient about what a script's partial result leaves out: ``method`` (em), ``n_points`` (0) and
+    ``k`` (the components' count).
+    """
+    comps = tuple(Component.from_mapping(c) for c in res.get("components") or [])
+    k = res.get("k") or {}
+    post = {int(kk): float(p) for kk, p in (k.get("posterior") or {}).items()}
+    return Fit(method=str(res.get("method", "em")), n_points=int(res.get("n_points", 0)), components=comps,
+               k_map=int(k.get("map", len(comps))), k_posterior=post,
+               junk_weight=float(res.get("junk_weight", 0.05)), diagnostics=res.get("diagnostics") or {})
+
+
+def labelling_from_result(res: dict) -> Labelling:
+    """The class probabilities a result's components carry (``label_probs``, else one-hot on ``label``;
+    a component with neither counts as ``error``)."""
+    comps = res.get("components") or []
+    P = np.zeros((len(comps), len(LABELS)))
+    for j, c in enumerate(comps):
+        lp = c.get("label_probs") or {}
+        if lp:
+            P[j] = [float(lp.get(k, 0.0)) for k in LABELS]
+        else:
+            P[j, LABELS.index(c.get("label") or "error")] = 1.0
+    return Labelling(P, (res.get("diagnostics") or {}).get("classifier") or {})
+
+
+def interpretation_from_result(res: dict) -> Interpretation:
+    """A result's objects and ``diagnostics.interpret``."""
+    return Interpretation(tuple(res.get("objects") or ()), (res.get("diagnostics") or {}).get("interpret") or {})
 
 
 def write_json(path, data) -> Path:
