@@ -73,3 +73,22 @@ def test_no_function_over_8_positional_parameters():
                 if n > 8:
                     many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
     assert not many, many
+
+
+def test_tests_reach_private_library_names_only_through_the_internals_helper():
+    """Issue #9: a test uses a module's public names, or the internals that ``tests/internals.py``
+    lists (one place to change when an internal is renamed)."""
+    found = []
+    for p in sorted((ROOT / "tests").rglob("*.py")):
+        if p.name == "internals.py":
+            continue
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in LIBRARY:
+                private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                if private or any(part.startswith("_") and not part.startswith("__")
+                                  for part in node.module.split(".")):
+                    found.append(f"{p.relative_to(ROOT)}:{node.lineno} from {node.module} import {private}")
+            elif isinstance(node, ast.Import):
+                found += [f"{p.relative_to(ROOT)}:{node.lineno} import {a.name}" for a in node.names
+                          if a.name.split(".")[0] in LIBRARY and any(q.startswith("_") for q in a.name.split("."))]
+    assert not found, found

@@ -268,7 +268,7 @@ def test_domain_shift_scores_a_scene_and_its_summary():
 
 
 def test_the_domain_shift_card_names_each_runs_seeds_and_its_closed_loop():
-    from reports.benchmarks_page import _domain_table
+    from internals import _domain_table
 
     runs = {"em shifted": {"per_kind": {"wall": {"f1": 0.98}}, "seeds": "6000-6029",
                            "closed_loop": {"n": 20, "docked": 19, "max_scans": 6}},

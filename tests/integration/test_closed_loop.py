@@ -247,8 +247,9 @@ def test_a_partly_hidden_face_at_the_goal_does_not_send_the_robot_back(monkeypat
 
 def test_the_shifted_world_is_the_simulators_shifted_scene():
     """The closed loop on ``"shifted"`` scans the same scene with the same sensor as simulate("shifted")."""
+    from internals import _scene
+
     from sim import simulate
-    from sim.closed_loop import _scene
     from sim.lidar import DEFAULT_POSE, scan
 
     world, cfg = _scene("shifted", 6003)

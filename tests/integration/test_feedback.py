@@ -1,9 +1,10 @@
 """The paper's feedback loop: an ``error`` component makes EM re-run, and the Figure-3 case is separated."""
 
 import numpy as np
+from internals import _feedback, _interpret  # tests/internals.py
 
 from bayesdock.em import fit_em
-from bayesdock.pipeline import Request, _feedback, _interpret
+from bayesdock.pipeline import Request
 from bayesdock.priors import PlanePriors
 from bayesdock.result import new_result
 from sim import simulate

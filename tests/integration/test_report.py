@@ -238,7 +238,7 @@ def _patch_result() -> dict:
 
 def test_patch_components_drawn_as_rectangles(tmp_path):
     """Patches: the table gives length and height and the model keeps their extents."""
-    from reports._model import normalise
+    from internals import report_model as normalise
 
     res = _patch_result()
     m = normalise(res)
@@ -258,15 +258,16 @@ def test_patch_components_drawn_as_rectangles(tmp_path):
 
 def test_true_surface_count_marked_on_k_plot():
     """A simulated scene's true surface count shades the p(k) plot; bad counts are ignored."""
-    from reports import _plots
-    from reports._model import normalise
+    from internals import _dict_get
+    from internals import report_model as normalise
+    from internals import report_plots as _plots
 
     res = _patch_result()
     plain = _plots.k_posterior(normalise(res))
     res["diagnostics"]["true_surfaces"] = {"must": 3, "may": 1}
     marked = _plots.k_posterior(normalise(res))
     assert plain != marked and marked.startswith(b"\x89PNG")
-    assert _plots._dict_get(normalise(res).diagnostics, "true_surfaces") == (3, 1)
+    assert _dict_get(normalise(res).diagnostics, "true_surfaces") == (3, 1)
     for bad in ({"must": -1, "may": 0}, {"must": True, "may": 0}, {"must": 2}, "3"):
         res["diagnostics"]["true_surfaces"] = bad
         assert _plots.k_posterior(normalise(res)) == plain

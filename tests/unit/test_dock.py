@@ -431,7 +431,7 @@ def test_the_dock_face_is_the_one_likeliest_within_tolerance():
     assert dk["found"] and dk["face"]["width"] == pytest.approx(0.6)  # the whole face, not the squarer part
     assert 0.9 < dk["p_goal_within"] <= 1.0 and dk["goal_tolerance"] == {"m": 0.05, "deg": pytest.approx(3.0)}
     # hidden at the corner instead: the end is the corner, both faces are seen whole, the squarer wins
-    from bayesdock.dock import _corner_ends_seen
+    from internals import _corner_ends_seen
 
     at_corner = dict(square, end_status=["seen", "hidden"])
     assert _corner_ends_seen(at_corner, [at_corner, side])["end_status"] == ["seen", "seen"]

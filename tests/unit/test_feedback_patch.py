@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from internals import _piece  # tests/internals.py
 
-from bayesdock.feedback import _piece, refit_after_errors
+from bayesdock.feedback import refit_after_errors
 from bayesdock.geometry import SIDE_MIN_POINTS, split_in_two
 from bayesdock.sensor import scan_sensor
 

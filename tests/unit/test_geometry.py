@@ -228,9 +228,8 @@ def test_a_narrow_face_with_both_ends_seen_is_a_box_not_a_wall_in_part():
 
 def test_seen_in_part_width_densities_are_the_marginals_of_a_uniform_part():
     """w ~ U[0, W], W ~ U[lo, hi] (or log-uniform): the closed forms integrate to one and match sampling."""
+    from internals import _part_of_log_uniform, _part_of_uniform
     from scipy.integrate import quad
-
-    from bayesdock.recognition import _part_of_log_uniform, _part_of_uniform
 
     rng = np.random.default_rng(1)
     for f, lo, hi, draw in ((_part_of_uniform, 0.2, 1.2, lambda n: rng.uniform(0.2, 1.2, n)),
@@ -294,11 +293,11 @@ def test_returns_behind_a_components_footprint_went_through_it():
 
 
 def test_the_through_ratio_is_the_ratio_of_the_two_binomial_marginals():
+    from internals import _through_ratio
     from scipy.integrate import quad
     from scipy.stats import binom
 
     from bayesdock.geometry import THROUGH_MAX_SHARE
-    from bayesdock.recognition import _through_ratio
 
     for m, n in ((0, 40), (3, 40), (32, 5), (10, 10)):
         surf = quad(lambda q: binom.pmf(m, n + m, q), 0.0, THROUGH_MAX_SHARE)[0] / THROUGH_MAX_SHARE
@@ -535,10 +534,9 @@ def test_a_shallow_targets_side_is_looked_for_only_as_deep_as_the_target_allows(
 
 
 def test_the_side_share_ratio_is_the_ratio_of_the_two_binomial_marginals():
+    from internals import _share_ratio
     from scipy.integrate import quad
     from scipy.stats import binom
-
-    from bayesdock.recognition import _share_ratio
 
     for k, n, lo, hi in ((0, 12, 0.1, 1.0), (9, 12, 0.1, 1.0), (0, 12, 0.0, 0.2), (5, 30, 0.0, 0.2), (0, 0, 0.1, 1.0)):
         num = quad(lambda q: binom.pmf(k, n, q), lo, hi)[0] / (hi - lo)

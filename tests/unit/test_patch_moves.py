@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from internals import _junk_draw  # tests/internals.py
 
 from bayesdock.priors import PatchPriors
 from bayesdock.scan import Scan, preprocess
@@ -260,7 +261,7 @@ def test_junk_birth_density_matches_an_independent_numpy_version(model):
     x = np.zeros(NCOL)
     checked = 0
     for _ in range(12):
-        birthdeath._junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
+        _junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
         dyaw = np.mod(x[Col.TH] - (pts.phi + np.pi / 2) + np.pi / 2, np.pi) - np.pi / 2
         lk = (stats.norm.logpdf(x[Col.CX], xyz[:, 0], tune.bj_pos)
               + stats.norm.logpdf(x[Col.CY], xyz[:, 1], tune.bj_pos)
@@ -278,7 +279,7 @@ def test_junk_birth_density_matches_an_independent_numpy_version(model):
     assert held.sum() >= 3
     near = 0
     for _ in range(200):
-        birthdeath._junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
+        _junk_draw(rng, bt, pr, tune, pts, st.dens, st.tot, x)
         d = np.hypot(xyz[:, 0] - x[Col.CX], xyz[:, 1] - x[Col.CY])
         near += bool(np.any(held & (d < 0.1)))
     assert near > 0.8 * 200 * share[held].sum() / share.sum()

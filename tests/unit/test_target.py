@@ -255,7 +255,9 @@ def test_a_height_between_the_rings_is_read_as_an_interval():
     """A seen top is known only to lie between the highest ring that hit the face and the next
     ring up; a box taller than its highest return by most of a ring spacing still fits its size
     (shifted 6016: 0.41 m seen top, 0.27 m ring spacing, a 1.07 m box), one shorter does not."""
-    from bayesdock.target import _height_log_likelihood, height_interval
+    from internals import _height_log_likelihood
+
+    from bayesdock.target import height_interval
 
     t = Target(size=(0.27, 0.26, 1.07), tolerance=0.1)
     f = _face(0.27, height=0.81)
