@@ -550,37 +550,14 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
     cands, rejected = _target_candidates(objects, tg)
     spec = {"target": kind, "rule": tg.rule, "target_spec": tg.to_dict()}
 
-    def found(i, obj, face, goal, sd, **extra):
-        if face is not None:
-            s_al, s_ac, s_y = goal_axes_sd(face, standoff)
-        else:  # a leg: the goal's sd is the same every way
-            s_al, s_ac, s_y = sd["x"], sd["y"], sd["yaw"]
-        out = {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
-               "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff), **spec,
-               "goal_sd_face": {"along": float(s_al), "across": float(s_ac)},
-               "p_goal_within": p_goal_within(s_al, s_ac, s_y), "goal_tolerance": dict(_TOLERANCE_OUT), **extra}
-        if face is not None:
-            out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
-                           "width": face.get("width")}
-            if "anchored" in face:
-                out["face"].update(anchored=face["anchored"], seen_width=face["seen_width"])
-        return out
-
     if prefer is not None and cands:
         hit = _preferred([(i, {**o, "faces": _faces_for(o, tg)}) for i, o in cands], prefer, standoff, pmin)
         if hit is not None:
             _, i, obj, face = hit
             goal, sd = goal_from_face(face, standoff)
-            return found(i, objects[i], face, goal, sd, preferred=True)
+            return _found((i, objects[i]), (face, goal, sd), standoff, spec, preferred=True)
     if not cands:
-        kinds = sorted({o.get("kind") for o in objects})
-        if rejected:
-            why = "; ".join(f"object {i}: {o['target']['why']}" for i, o in rejected)
-            d = empty_dock(f"no {kind} consistent with the target ({tg.rule}): {why}")
-        else:
-            d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
-        d.update(spec)
-        return d
+        return _no_candidate(objects, rejected, tg, spec)
     # the box likeliest to give a good dock: its probability of being a box times the chance of a
     # goal within the tolerance at its best face, and with a size times how well its seen sides and
     # height fit the size (size_consistency's log likelihood, near a Bayes factor against another box)
@@ -612,7 +589,40 @@ def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
             d.update(spec, probability=p, candidate=i)
             return d
         face, goal, sd, _ = best[i]
-    return found(i, obj, face, goal, sd)
+    return _found((i, obj), (face, goal, sd), standoff, spec)
+
+
+def _found(target, dock, standoff: float, spec: dict, **extra) -> dict:
+    """The ``dock`` entry of a found target: ``target`` (index, object), ``dock`` (face or None for a
+    leg, goal, goal sd); ``spec`` the target's rule, ``extra`` more keys (``preferred``)."""
+    (i, obj), (face, goal, sd) = target, dock
+    if face is not None:
+        s_al, s_ac, s_y = goal_axes_sd(face, standoff)
+    else:  # a leg: the goal's sd is the same every way
+        s_al, s_ac, s_y = sd["x"], sd["y"], sd["yaw"]
+    out = {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
+           "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff), **spec,
+           "goal_sd_face": {"along": float(s_al), "across": float(s_ac)},
+           "p_goal_within": p_goal_within(s_al, s_ac, s_y), "goal_tolerance": dict(_TOLERANCE_OUT), **extra}
+    if face is not None:
+        out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
+                       "width": face.get("width")}
+        if "anchored" in face:
+            out["face"].update(anchored=face["anchored"], seen_width=face["seen_width"])
+    return out
+
+
+def _no_candidate(objects, rejected, tg, spec: dict) -> dict:
+    """The refusal when no object is a target: none of the kind, or none consistent with its size."""
+    kind = tg.kind
+    kinds = sorted({o.get("kind") for o in objects})
+    if rejected:
+        why = "; ".join(f"object {i}: {o['target']['why']}" for i, o in rejected)
+        d = empty_dock(f"no {kind} consistent with the target ({tg.rule}): {why}")
+    else:
+        d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
+    d.update(spec)
+    return d
 
 
 def plan_dock(objects, posterior=None, *, standoff: float = 0.5, target="box", min_probability: float | None = None,

@@ -115,76 +115,132 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         raise InputError(f"--standoff must be a positive number of metres, got {standoff}")
     if family not in FAMILIES:
         raise InputError(f"unknown family {family!r} (use {' or '.join(FAMILIES)})")
-    if family == "patch":
-        return _fit_patch(points, method=method, seed=seed, chains=chains, sweeps=sweeps, standoff=standoff,
-                          target=target, priors=priors, k_range=k_range, progress=progress, trace_path=trace_path,
-                          preprocess_info=preprocess_info, previous=previous, prefer_goal=prefer_goal,
-                          checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume, sensor=sensor,
-                          interpret=interpret, feedback_rounds=feedback_rounds,
-                          mode_jump=bool(mode_jump), junk_birth=junk_birth)
-    priors = priors or PlanePriors()
+    o = FitOptions(method=method, seed=seed, chains=chains, sweeps=sweeps, standoff=standoff, target=target,
+                   priors=priors, k_range=k_range, n_init=n_init, progress=progress, trace_path=trace_path,
+                   preprocess_info=preprocess_info, previous=previous, feedback_rounds=feedback_rounds,
+                   prefer_goal=prefer_goal, checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
+                   thickness=thickness, em_thickness=em_thickness, collapsed=collapsed, mode_jump=bool(mode_jump),
+                   sensor=sensor, interpret=interpret, junk_birth=junk_birth)
     X = np.ascontiguousarray(points, dtype=np.float64)
+    return _fit_patch(X, o) if family == "patch" else _fit_gaussian(X, o)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """:func:`fit_scan`'s options, checked (``target`` a :class:`bayesdock.target.Target`)."""
+
+    method: str = "rjmcmc"
+    seed: object = 0
+    chains: int = 4
+    sweeps: int | None = None
+    standoff: float = 0.5
+    target: object = "box"
+    priors: object = None
+    k_range: object = None
+    n_init: int = 10
+    progress: object = None
+    trace_path: object = None
+    preprocess_info: object = None
+    previous: object = None
+    feedback_rounds: int = 2
+    prefer_goal: object = None
+    checkpoint: object = None
+    checkpoint_every: object = None
+    resume: bool = False
+    thickness: str = "free"
+    em_thickness: str | None = None
+    collapsed: bool = False
+    mode_jump: bool = False
+    sensor: object = None
+    interpret: bool = True
+    junk_birth: bool = False
+
+    def sampler_options(self) -> dict:
+        """The sweeps and checkpoint options a sampler takes (those the caller set)."""
+        kw = {} if self.sweeps is None else {"sweeps": int(self.sweeps)}
+        if self.checkpoint is not None or self.resume:
+            kw.update(checkpoint=self.checkpoint, checkpoint_every=self.checkpoint_every, resume=self.resume)
+        return kw
+
+
+def _em_fit_diagnostics(fit) -> dict:
+    """A result's diagnostics of an EM fit (either family): no chains, EM's convergence and objective."""
+    return {"chains": 1, "sweeps": 0, "rhat_k": None, "ess_k": None, "converged": bool(fit.converged),
+            "iterations": int(fit.n_iter), "log_posterior": fit.log_post, "log_likelihood": fit.log_lik}
+
+
+def _from_posterior(posterior, diag: dict, trace_path):
+    """The representative model of a sampler's posterior: (components, k map, occupied-k posterior, junk
+    weight); its diagnostics into ``diag``, and its trace written to ``trace_path`` if given."""
+    best = posterior.best_model()
+    # k: the occupied components (R&G's k, which counts empty ones too, is in diagnostics)
+    k_post = posterior.k_occupied_posterior()
+    k_map = int(max(k_post.items(), key=lambda kv: kv[1])[0])
+    diag.update(posterior.diagnostics())
+    if trace_path is not None:
+        posterior.to_netcdf(trace_path)
+        diag["trace"] = str(trace_path)
+    return best.components(), k_map, k_post, best.junk_weight
+
+
+def _gaussian_previous(previous, kr):
+    """The previous scan's Gaussian components as an EM start ``(mu, theta, a, b, t or None)`` and the
+    range of K widened to their count (priors from previous scans, paper §3)."""
+    prev = (np.array([c["mean"] for c in previous], float), np.array([c["yaw"] for c in previous], float),
+            np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float),
+            np.array([c["t"] for c in previous], float) if all(has_free_thickness(c) for c in previous) else None)
+    return prev, range(min(kr), max(max(kr), len(previous)) + 1)
+
+
+def _fit_gaussian(X, o: FitOptions) -> dict:
+    """:func:`fit_scan` for the paper's plane-constrained Gaussian family (EM re-runs after
+    clustering errors: :func:`_feedback`)."""
+    priors = o.priors or PlanePriors()
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(o.seed)
     timings = {}
-    diag = {"gamma": priors.gamma, "priors": priors.to_dict(), "seed": seed}
-    if preprocess_info:
-        diag["preprocess"] = preprocess_info
-    kr = k_range or range(1, int(priors.k_max) + 1)
+    diag = {"gamma": priors.gamma, "priors": priors.to_dict(), "seed": o.seed}
+    if o.preprocess_info:
+        diag["preprocess"] = o.preprocess_info
+    kr = o.k_range or range(1, int(priors.k_max) + 1)
     t = time.perf_counter()
     prev = None
-    if previous:
-        prev = (np.array([c["mean"] for c in previous], float), np.array([c["yaw"] for c in previous], float),
-                np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float),
-                np.array([c["t"] for c in previous], float) if all(has_free_thickness(c) for c in previous) else None)
-        kr = range(min(kr), max(max(kr), len(previous)) + 1)
-        diag["previous_components"] = len(previous)
+    if o.previous:
+        prev, kr = _gaussian_previous(o.previous, kr)
+        diag["previous_components"] = len(o.previous)
+    em_thickness = o.em_thickness
     if em_thickness is None:
-        em_thickness = EM_THICKNESS if method == "em" else RJ_START_THICKNESS
+        em_thickness = EM_THICKNESS if o.method == "em" else RJ_START_THICKNESS
     if em_thickness not in ("fixed", "free"):
         raise InputError(f"unknown thickness {em_thickness!r} (use fixed or free)")
-    sel = select_k(X, kr, priors, n_init=n_init, seed=rng, progress=progress, previous=prev, thickness=em_thickness)
+    sel = select_k(X, kr, priors, n_init=o.n_init, seed=rng, progress=o.progress, previous=prev,
+                   thickness=em_thickness)
     timings["em_seconds"] = time.perf_counter() - t
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
-                  "best_k": sel.best_k, "n_init": n_init, "thickness": em_thickness}
-    if method == "em":
+                  "best_k": sel.best_k, "n_init": o.n_init, "thickness": em_thickness}
+    posterior = None
+    if o.method == "em":
         fit = sel.best
-        comps = fit.components()
-        k_map, k_post, junk = fit.k, {fit.k: 1.0}, fit.junk_weight
-        diag.update({"chains": 1, "sweeps": 0, "rhat_k": None, "ess_k": None,
-                     "converged": bool(fit.converged), "iterations": int(fit.n_iter),
-                     "log_posterior": fit.log_post, "log_likelihood": fit.log_lik})
-        posterior = None
+        comps, k_map, k_post, junk = fit.components(), fit.k, {fit.k: 1.0}, fit.junk_weight
+        diag.update(_em_fit_diagnostics(fit))
         diag["thickness"] = em_thickness
     else:
         t = time.perf_counter()
-        kw = {} if sweeps is None else {"sweeps": int(sweeps)}
-        if checkpoint is not None or resume:
-            kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
-        posterior = sample_planes(X, priors, chains=chains, seed=rng.integers(2**63), init=sel,
-                                  progress=progress, thickness=thickness, collapsed=collapsed,
-                                  mode_jump=bool(mode_jump), **kw)
+        posterior = sample_planes(X, priors, chains=o.chains, seed=rng.integers(2**63), init=sel,
+                                  progress=o.progress, thickness=o.thickness, collapsed=o.collapsed,
+                                  mode_jump=o.mode_jump, **o.sampler_options())
         timings["rjmcmc_seconds"] = time.perf_counter() - t
-        diag["thickness"] = thickness
-        best = posterior.best_model()
-        comps = best.components()
-        # k: the occupied components (R&G's k, which counts empty ones too, is in diagnostics)
-        k_post = posterior.k_occupied_posterior()
-        k_map = int(max(k_post.items(), key=lambda kv: kv[1])[0])
-        junk = best.junk_weight
-        diag.update(posterior.diagnostics())
-        if trace_path is not None:
-            posterior.to_netcdf(trace_path)
-            diag["trace"] = str(trace_path)
+        diag["thickness"] = o.thickness
+        comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
-    fit = Fit(method, X.shape[0], comps, k_map, k_post, junk, diag)
-    if not interpret:
+    fit = Fit(o.method, X.shape[0], comps, k_map, k_post, junk, diag)
+    if not o.interpret:
         return to_result(fit)
-    req = Request(standoff, target, prefer_goal)
+    req = Request(o.standoff, o.target, o.prefer_goal)
     res = _interpret(fit, X, posterior, req)
-    if method == "em" and feedback_rounds:
-        res = _feedback(res, X, sel.best, priors, rng, req, feedback_rounds)
+    if o.method == "em" and o.feedback_rounds:
+        res = _feedback(res, X, sel.best, priors, rng, req, o.feedback_rounds)
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
 
@@ -205,74 +261,62 @@ def _previous_patch_starts(previous, prob):
     return comp, glob
 
 
-def _fit_patch(points, *, method, seed, chains, sweeps, standoff, target, priors, k_range, progress, trace_path,
-               preprocess_info, previous, prefer_goal, checkpoint, checkpoint_every, resume, sensor, interpret=True,
-               feedback_rounds=2, mode_jump=False, junk_birth=False):
-    """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
-    :func:`bayesdock.feedback.refit_after_errors`)."""
+def _patch_priors(priors) -> PatchPriors:
     if priors is None:
-        priors = PatchPriors()
-    elif not isinstance(priors, PatchPriors):
+        return PatchPriors()
+    if not isinstance(priors, PatchPriors):
         raise InputError("the patch family takes PatchPriors (a [priors] table of its own names; "
                          "bayesdock.priors.PatchPriors.describe() lists them)")
-    X = np.ascontiguousarray(points, dtype=np.float64)
+    return priors
+
+
+def _fit_patch(X, o: FitOptions) -> dict:
+    """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
+    :func:`bayesdock.feedback.refit_after_errors`)."""
+    priors = _patch_priors(o.priors)
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(o.seed)
     timings = {}
-    sen = scan_sensor(X, sensor, preprocess_info)
-    pre = preprocess_info or {}
+    sen = scan_sensor(X, o.sensor, o.preprocess_info)
+    pre = o.preprocess_info or {}
     prob = patch_select.make_problem(X, sen, priors, floor_z=pre.get("floor_z"), ceiling_z=pre.get("ceiling_z"))
-    diag = {"family": "patch", "priors": priors.to_dict(), "seed": seed, "sensor": prob.sensor.to_dict(),
+    diag = {"family": "patch", "priors": priors.to_dict(), "seed": o.seed, "sensor": prob.sensor.to_dict(),
             "measure": prob.sensor.measure}
-    if preprocess_info:
-        diag["preprocess"] = preprocess_info
+    if o.preprocess_info:
+        diag["preprocess"] = o.preprocess_info
     t = time.perf_counter()
-    prev = _previous_patch_starts(previous, prob)
+    prev = _previous_patch_starts(o.previous, prob)
     if prev is not None:
-        diag["previous_components"] = len(previous)
-    sel = patch_select.select_k(prob, k_range, seed=rng, extra_start=prev)
+        diag["previous_components"] = len(o.previous)
+    sel = patch_select.select_k(prob, o.k_range, seed=rng, extra_start=prev)
     timings["em_seconds"] = time.perf_counter() - t
-    posterior = None
-    if method != "em" and interpret and feedback_rounds:
-        sel = _with_feedback_start(sel, X, prob, priors, diag, feedback_rounds,
-                                   Request(standoff, target, prefer_goal, previous), timings)
+    req = Request(o.standoff, o.target, o.prefer_goal, o.previous)
+    if o.method != "em" and o.interpret and o.feedback_rounds:
+        sel = _with_feedback_start(sel, X, prob, priors, diag, o.feedback_rounds, req, timings)
     # the selection the result (EM) or the chains (RJMCMC) start from
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}
-    if method == "em":
+    posterior = None
+    if o.method == "em":
         fit = sel.best
-        comps = patch_select.component_dicts(fit.comp)
-        k_map, k_post, junk = fit.k, {fit.k: 1.0}, fit.junk_weight
-        diag.update({"chains": 1, "sweeps": 0, "rhat_k": None, "ess_k": None, "converged": bool(fit.converged),
-                     "iterations": int(fit.n_iter), "log_posterior": fit.log_post, "log_likelihood": fit.log_lik,
-                     "kappa": float(fit.glob[Glob.KAPPA])})
+        comps, k_map, k_post, junk = patch_select.component_dicts(fit.comp), fit.k, {fit.k: 1.0}, fit.junk_weight
+        diag.update(_em_fit_diagnostics(fit), kappa=float(fit.glob[Glob.KAPPA]))
     else:
         t = time.perf_counter()
-        kw = {} if sweeps is None else {"sweeps": int(sweeps)}
-        if checkpoint is not None or resume:
-            kw.update(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
-        posterior = sample_patches(X, priors, sensor=prob.sensor, chains=chains, seed=rng.integers(2**63), init=sel,
-                                   progress=progress, mode_jump=mode_jump, junk_birth=junk_birth, **kw)
+        posterior = sample_patches(X, priors, sensor=prob.sensor, chains=o.chains, seed=rng.integers(2**63),
+                                   init=sel, progress=o.progress, mode_jump=o.mode_jump, junk_birth=o.junk_birth,
+                                   **o.sampler_options())
         timings["rjmcmc_seconds"] = time.perf_counter() - t
-        best = posterior.best_model()
-        comps = best.components()
-        k_post = posterior.k_occupied_posterior()
-        k_map = int(max(k_post.items(), key=lambda kv: kv[1])[0])
-        junk = best.junk_weight
-        diag.update(posterior.diagnostics())
-        if trace_path is not None:
-            posterior.to_netcdf(trace_path)
-            diag["trace"] = str(trace_path)
+        comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
     diag["seconds"] = time.perf_counter() - t0
     diag["timings"] = timings
-    fit = Fit(method, X.shape[0], comps, k_map, k_post, junk, diag)
-    if not interpret:
+    fit = Fit(o.method, X.shape[0], comps, k_map, k_post, junk, diag)
+    if not o.interpret:
         return to_result(fit)
-    req = Request(standoff, target, prefer_goal, previous)
     res = _interpret(fit, X, posterior, req)
-    if method == "em" and feedback_rounds:
+    if o.method == "em" and o.feedback_rounds:
         t = time.perf_counter()
-        res = refit_after_errors(res, X, rounds=feedback_rounds, priors=priors, sensor=prob.sensor,
+        res = refit_after_errors(res, X, rounds=o.feedback_rounds, priors=priors, sensor=prob.sensor,
                                  reinterpret=lambda r: _interpret(fit_from_result(r), X, None, req))
         res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
