@@ -91,22 +91,18 @@ def arviz_major() -> int:
 # --------------------------------------------------------------------------
 
 
-def from_chains(posterior: dict, sample_stats: dict | None = None, attrs: dict | None = None):
+def from_chains(posterior: dict, sample_stats: dict | None = None, attrs: dict | None = None,
+                log_likelihood: dict | None = None):
     """ArviZ data from arrays of shape (chains, draws, ...).
 
+    ``log_likelihood``: ArviZ's group of that name (the samplers put each draw's log likelihood of
+    the whole scan there, one observation: ``{"scan": (chains, draws)}``).
     Returns an ``InferenceData`` (ArviZ 0.x) or a ``DataTree`` (ArviZ 1.x).
     """
     az = _az()
-    posterior = {k: np.asarray(v) for k, v in posterior.items()}
-    sample_stats = {k: np.asarray(v) for k, v in (sample_stats or {}).items()}
-    kw = {"posterior": posterior}
-    if sample_stats:
-        kw["sample_stats"] = sample_stats
-    with warnings.catch_warnings():
-        # ArviZ 0.x warns about a "log_likelihood" variable in sample_stats; we keep
-        # the per-sweep total there on purpose (it is a trace, not pointwise values)
-        warnings.simplefilter("ignore", PendingDeprecationWarning)
-        data = az.from_dict(kw) if arviz_major() >= 1 else az.from_dict(**kw)
+    groups_in = {"posterior": posterior, "sample_stats": sample_stats, "log_likelihood": log_likelihood}
+    kw = {g: {k: np.asarray(v) for k, v in d.items()} for g, d in groups_in.items() if d}
+    data = az.from_dict(kw) if arviz_major() >= 1 else az.from_dict(**kw)
     if attrs:
         for g in groups(data):
             group(data, g).attrs.update({k: _attr(v) for k, v in attrs.items()})
@@ -261,21 +257,24 @@ def _as_chains(values) -> np.ndarray | None:
     return x
 
 
+def _named_log_likelihood(g) -> np.ndarray | None:
+    """The first of :data:`LOGLIK_NAMES` in a group, as (chains, draws)."""
+    names = list(getattr(g, "data_vars", {})) if g is not None else []
+    for cand in LOGLIK_NAMES:
+        if cand in names:
+            ll = _as_chains(g[cand].values)
+            if ll is not None:
+                return ll
+    return None
+
+
 def _log_likelihood(post, stats, ll_group) -> np.ndarray | None:
-    for g in (post, stats):
-        if g is None:
-            continue
-        names = list(getattr(g, "data_vars", {}))
-        for cand in LOGLIK_NAMES:
-            if cand in names:
-                ll = _as_chains(g[cand].values)
-                if ll is not None:
-                    return ll
-    if ll_group is not None:
+    ll = _named_log_likelihood(post)
+    if ll is None and ll_group is not None:
         names = list(getattr(ll_group, "data_vars", {}))
         if names:
-            return _as_chains(ll_group[names[0]].values)
-    return None
+            ll = _as_chains(ll_group[names[0]].values)
+    return ll if ll is not None else _named_log_likelihood(stats)
 
 
 def trace_arrays(data) -> dict[str, np.ndarray]:
@@ -285,8 +284,9 @@ def trace_arrays(data) -> dict[str, np.ndarray]:
     ----------
     data : arviz.InferenceData or xarray.DataTree or xarray.Dataset
         The trace.  ``k`` is looked for in the posterior group; the log-likelihood in the
-        posterior, then ``sample_stats`` (the first of :data:`LOGLIK_NAMES` in a group), then the
-        ``log_likelihood`` group (summed over observations).
+        posterior (the first of :data:`LOGLIK_NAMES`), then the ``log_likelihood`` group (its first
+        variable, summed over observations: where the samplers write it), then ``sample_stats``
+        (the first of :data:`LOGLIK_NAMES`: traces written before the group was used).
 
     Returns
     -------

@@ -13,7 +13,6 @@ their posterior probabilities.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -417,9 +416,10 @@ class PlanePosterior:
         ``posterior``: ``k``, ``k_occupied``, ``junk_weight``, ``beta_a``, ``beta_b``, ``beta_t``,
         ``yaw_sorted`` (C, D, k_max; NaN-padded), ``n_large`` (components with
         ``a > LARGE_A``), ``total_object_weight``.  ``sample_stats``:
-        ``k``, ``log_likelihood``, ``log_posterior`` (= ``lp``), ``acceptance``
+        ``k``, ``log_posterior`` (= ``lp``), ``acceptance``
         (mean of the sweep's split/merge, birth/death, merge-split and junk
-        birth/death accept flags) and each flag.
+        birth/death accept flags) and each flag.  ``log_likelihood`` (ArviZ's group): ``scan``, each
+        draw's log likelihood of the whole scan (one observation).
         """
         if self._trace is None:
             di = self.draw_index
@@ -450,18 +450,15 @@ class PlanePosterior:
                 opt.append(self.info[:, di, accept_col] if ran else np.zeros_like(sm))
                 rates += [opt[-1]] if ran else []
             cs, mj = opt
-            stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di],
-                     "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
+            stats = {"k": self.k_draws, "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
                      "acceptance": sum(rates) / len(rates), "accept_split_merge": sm,
                      "accept_birth_death": bd, "accept_merge_split": ms, "accept_junk_birth_death": jk,
                      "accept_collapsed_split_merge": cs, "accept_mode_jump": mj}
-            with warnings.catch_warnings():
-                # ArviZ 0.x pends a deprecation of log_likelihood in sample_stats;
-                # it is a trace of the mixture log likelihood here, not pointwise values
-                warnings.simplefilter("ignore", PendingDeprecationWarning)
-                self._trace = traces.from_chains(post, stats, attrs={
-                    "sampler": "bayesdock.rjmcmc.plane3d", "burn": self.burn, "thin": self.thin,
-                    "n_points": self.n_points, "prior_only": int(self.prior_only)})
+            # each draw's log likelihood of the whole scan: ArviZ's log_likelihood group, one observation
+            self._trace = traces.from_chains(post, stats, attrs={
+                "sampler": "bayesdock.rjmcmc.plane3d", "burn": self.burn, "thin": self.thin,
+                "n_points": self.n_points, "prior_only": int(self.prior_only)},
+                log_likelihood={"scan": self.log_lik[:, di]})
         return self._trace
 
     def to_netcdf(self, path) -> None:
@@ -686,7 +683,8 @@ class PatchPosterior(PlanePosterior):
     @property
     def trace(self):
         """ArviZ data of the kept draws: k, the occupied k, junk weight, kappa, beta_t, sorted yaws, n_large;
-        ``sample_stats``: k, log likelihood, log posterior, and the split/merge and birth/death accept flags."""
+        ``sample_stats``: k, log posterior, and the split/merge and birth/death accept flags; ``log_likelihood``
+        (ArviZ's group): ``scan``, each draw's log likelihood of the whole scan."""
         if self._trace is None:
             di = self.draw_index
             yaw = np.sort(self.component_draws("yaw"), axis=2)
@@ -697,14 +695,12 @@ class PatchPosterior(PlanePosterior):
                     "total_object_weight": np.nansum(self.component_draws("weight"), axis=2)}
             sm = self.stats[:, di, Stat.SM_ACCEPT]
             bd = self.stats[:, di, Stat.BD_ACCEPT]
-            stats = {"k": self.k_draws, "log_likelihood": self.log_lik[:, di], "log_posterior": self.log_post[:, di],
-                     "lp": self.log_post[:, di], "acceptance": 0.5 * (sm + bd), "accept_split_merge": sm,
-                     "accept_birth_death": bd}
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", PendingDeprecationWarning)
-                self._trace = traces.from_chains(post, stats, attrs={
-                    "sampler": "bayesdock.rjmcmc.patch", "burn": self.burn, "thin": self.thin,
-                    "n_points": self.n_points, "prior_only": int(self.prior_only)})
+            stats = {"k": self.k_draws, "log_posterior": self.log_post[:, di], "lp": self.log_post[:, di],
+                     "acceptance": 0.5 * (sm + bd), "accept_split_merge": sm, "accept_birth_death": bd}
+            self._trace = traces.from_chains(post, stats, attrs={
+                "sampler": "bayesdock.rjmcmc.patch", "burn": self.burn, "thin": self.thin,
+                "n_points": self.n_points, "prior_only": int(self.prior_only)},
+                log_likelihood={"scan": self.log_lik[:, di]})
         return self._trace
 
     def summary(self) -> str:
