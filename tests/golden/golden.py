@@ -11,7 +11,8 @@ scan as the SHA-256 of each array in its ``.npz``.  The check
 compares the parsed JSON for equality, so every float must agree to the last bit.
 
 The files are this machine's (x86-64, the Numba and NumPy of ``.venv``): another CPU or library
-version may round differently, which is why ``tests/integration/test_golden.py`` is marked slow and is not
+version may round differently (``environment.json`` says which versions the files are of, and
+``check`` says so when they differ), which is why ``tests/integration/test_golden.py`` is marked slow and is not
 part of the default run.  Recapture only on purpose, and say why in the commit.
 """
 
@@ -138,6 +139,16 @@ def check(only: set[str] | None = None) -> list[str]:
     return bad
 
 
+def _environment() -> dict:
+    """The library versions the bits depend on (written beside the files at capture)."""
+    import numba
+    import numpy
+    import scipy
+
+    return {"python": sys.version.split()[0], "numpy": numpy.__version__, "numba": numba.__version__,
+            "scipy": scipy.__version__}
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] not in ("capture", "check"):
@@ -149,10 +160,16 @@ def main(argv=None) -> int:
         for case, res in run_all(only).items():
             (HERE / f"{case}.json").write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
             print(f"wrote {case}.json")
+        (HERE / "environment.json").write_text(json.dumps(_environment(), indent=1, sort_keys=True) + "\n")
         return 0
     bad = check(only)
     for line in bad:
         print(line)
+    env_file = HERE / "environment.json"
+    was = json.loads(env_file.read_text()) if env_file.exists() else None
+    if bad and was != _environment():
+        print(f"golden: the files were captured with {was}; this is {_environment()}: last-bit differences "
+              "may be the environment's (recapture from the unchanged code to tell)")
     print("golden: all cases identical" if not bad else f"golden: {len(bad)} case(s) differ")
     return 1 if bad else 0
 
