@@ -122,32 +122,46 @@ def load_scan(path, *, topic: str | None = None, index: int = 0,
         nothing finite, absurd coordinates, too few or identical points).
     """
     p = Path(os.fspath(path))
-    ext = p.suffix.lower()
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
         raise InputError(f"the message index must be an integer, got {index!r}", p)
     index = int(index)
-    bag_dir = False
-    try:
-        bag_dir = p.is_dir() and (p / "metadata.yaml").is_file()
-    except OSError:
-        pass
-    if bag_dir:
-        size = 0
-        ext = ".ros2"
-    else:
-        size = check_path(p)
-    if not bag_dir and ext not in SUPPORTED_EXTENSIONS:
-        raise InputError(
-            f"unknown scan file extension {p.suffix or '(none)'!r}; supported: "
-            + ", ".join(SUPPORTED_EXTENSIONS),
-            p,
-        )
+    ext, size, bag_dir = _scan_kind(p)
     is_bag = bag_dir or ext in BAG_EXTENSIONS
     if topic is not None and ext != ".npz" and not is_bag:
         raise InputError(
             f"a topic ({topic!r}) can only be chosen in a .npz file or a ROS bag", p)
     if index != 0 and not is_bag:
         raise InputError(f"a message index ({index}) can only be chosen in a ROS bag", p)
+    raw, meta = _read_raw(p, ext, size, is_bag, topic, index)
+    meta["format"] = "ros2" if bag_dir else ext[1:]
+    meta.setdefault("original_count", int(raw.shape[0]))
+    pts, n_bad = validate_points(raw, p, min_points=min_points)
+    meta["dropped_nonfinite"] = n_bad
+    return Scan(points=pts, source=str(p), meta=meta)
+
+
+def _scan_kind(p: Path):
+    """The scan's extension (``.ros2`` for a ROS 2 bag folder), file size and whether it is a bag folder."""
+    ext = p.suffix.lower()
+    bag_dir = False
+    try:
+        bag_dir = p.is_dir() and (p / "metadata.yaml").is_file()
+    except OSError:
+        pass
+    if bag_dir:
+        return ".ros2", 0, True
+    size = check_path(p)
+    if ext not in SUPPORTED_EXTENSIONS:
+        raise InputError(
+            f"unknown scan file extension {p.suffix or '(none)'!r}; supported: "
+            + ", ".join(SUPPORTED_EXTENSIONS),
+            p,
+        )
+    return ext, size, False
+
+
+def _read_raw(p: Path, ext: str, size: int, is_bag: bool, topic, index: int):
+    """The format reader's ``(float64 points, meta)``, its low-level errors as :class:`InputError`."""
     try:
         # signalling NaNs in binary data raise "invalid value" when cast
         with np.errstate(invalid="ignore", over="ignore"):
@@ -182,8 +196,4 @@ def load_scan(path, *, topic: str | None = None, index: int = 0,
     ) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"cannot read {ext} file ({msg})", p) from None
-    meta["format"] = "ros2" if bag_dir else ext[1:]
-    meta.setdefault("original_count", int(raw.shape[0]))
-    pts, n_bad = validate_points(raw, p, min_points=min_points)
-    meta["dropped_nonfinite"] = n_bad
-    return Scan(points=pts, source=str(p), meta=meta)
+    return raw, meta
