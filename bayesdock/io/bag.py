@@ -94,6 +94,48 @@ def _is_pointcloud2(msgtype: str) -> bool:
     return msgtype.replace("/msg/", "/") == "sensor_msgs/PointCloud2"
 
 
+def _choose_topic(present: dict, topic, kind: str, path):
+    """The PointCloud2 topic to read: ``topic`` checked against the bag's topics, or the only one."""
+    listing = ", ".join(f"{t} ({m})" for t, m in sorted(present.items())) or "none"
+    clouds = sorted(t for t, m in present.items() if _is_pointcloud2(m))
+    if topic is None:
+        if not clouds:
+            raise InputError(
+                f"{kind} has no sensor_msgs/PointCloud2 topic (topics: {listing})", path)
+        if len(clouds) > 1:
+            raise InputError(
+                f"{kind} has {len(clouds)} PointCloud2 topics, choose one with topic= "
+                f"(PointCloud2 topics: {', '.join(clouds)})", path)
+        topic = clouds[0]
+    elif topic not in present:
+        raise InputError(f"no topic {topic!r} in the {kind} (topics: {listing})", path)
+    elif not _is_pointcloud2(present[topic]):
+        raise InputError(
+            f"topic {topic!r} holds {present[topic]}, not sensor_msgs/PointCloud2 "
+            f"(PointCloud2 topics: {', '.join(clouds) or 'none'})", path)
+    return topic
+
+
+def _nth_message(reader, sel: list, topic: str, index: int, path):
+    """Message ``index`` of the connections ``sel``: ``(i, n_msgs, (conn, stamp, raw))``, ``i >= 0``."""
+    n_msgs = sum(int(c.msgcount) for c in sel)
+    i = index + n_msgs if index < 0 else index
+    if not 0 <= i < n_msgs:
+        raise InputError(
+            f"message index {index} out of range: topic {topic!r} has {n_msgs} "
+            f"message{'s' if n_msgs != 1 else ''}", path)
+    found = None
+    for j, (conn, stamp, raw) in enumerate(reader.messages(connections=sel)):
+        if j == i:
+            found = (conn, stamp, raw)
+            break
+    if found is None:
+        raise InputError(
+            f"message index {index} out of range: topic {topic!r} yields fewer "
+            f"messages than its count {n_msgs}", path)
+    return i, n_msgs, found
+
+
 def read_bag(path: Path, topic: str | None, index: int):
     """The x, y, z of message ``index`` on PointCloud2 ``topic`` of a ROS 1 or ROS 2 bag: ``(points, meta)``."""
     try:
@@ -111,40 +153,9 @@ def read_bag(path: Path, topic: str | None, index: int):
             present = {}
             for c in conns:
                 present.setdefault(c.topic, c.msgtype)
-            listing = ", ".join(f"{t} ({m})" for t, m in sorted(present.items())) or "none"
-            clouds = sorted(t for t, m in present.items() if _is_pointcloud2(m))
-            if topic is None:
-                if not clouds:
-                    raise InputError(
-                        f"{kind} has no sensor_msgs/PointCloud2 topic (topics: {listing})", path)
-                if len(clouds) > 1:
-                    raise InputError(
-                        f"{kind} has {len(clouds)} PointCloud2 topics, choose one with topic= "
-                        f"(PointCloud2 topics: {', '.join(clouds)})", path)
-                topic = clouds[0]
-            elif topic not in present:
-                raise InputError(f"no topic {topic!r} in the {kind} (topics: {listing})", path)
-            elif not _is_pointcloud2(present[topic]):
-                raise InputError(
-                    f"topic {topic!r} holds {present[topic]}, not sensor_msgs/PointCloud2 "
-                    f"(PointCloud2 topics: {', '.join(clouds) or 'none'})", path)
+            topic = _choose_topic(present, topic, kind, path)
             sel = [c for c in conns if c.topic == topic]
-            n_msgs = sum(int(c.msgcount) for c in sel)
-            i = index + n_msgs if index < 0 else index
-            if not 0 <= i < n_msgs:
-                raise InputError(
-                    f"message index {index} out of range: topic {topic!r} has {n_msgs} "
-                    f"message{'s' if n_msgs != 1 else ''}", path)
-            found = None
-            for j, (conn, stamp, raw) in enumerate(reader.messages(connections=sel)):
-                if j == i:
-                    found = (conn, stamp, raw)
-                    break
-            if found is None:
-                raise InputError(
-                    f"message index {index} out of range: topic {topic!r} yields fewer "
-                    f"messages than its count {n_msgs}", path)
-            conn, stamp, raw = found
+            i, n_msgs, (conn, stamp, raw) = _nth_message(reader, sel, topic, index, path)
             msg = reader.deserialize(raw, conn.msgtype)
     except (InputError, MemoryError):
         raise
@@ -158,14 +169,20 @@ def read_bag(path: Path, topic: str | None, index: int):
                                  is_bigendian=bool(msg.is_bigendian), data=msg.data)
     except InputError as exc:
         raise InputError(f"topic {topic!r} message {i}: {exc}", path) from None
+    return pts, _bag_meta(msg, fields, kind=kind, topic=topic, index=i, n_messages=n_msgs,
+                          topics=present, msgtype=conn.msgtype, stamp=stamp)
+
+
+def _bag_meta(msg, fields: list, *, kind, topic, index, n_messages, topics, msgtype, stamp) -> dict:
+    """The scan's meta: the message's layout, its ``fields`` and where in the bag it was found."""
     header = getattr(msg, "header", None)
     meta = {
         "bag": "ros2" if kind.startswith("ROS 2") else "ros1",
         "topic": topic,
-        "index": i,
-        "n_messages": n_msgs,
-        "topics": present,
-        "msgtype": conn.msgtype,
+        "index": index,
+        "n_messages": n_messages,
+        "topics": topics,
+        "msgtype": msgtype,
         "timestamp_ns": int(stamp),
         "frame_id": getattr(header, "frame_id", None),
         "fields": [f[0] for f in fields],
@@ -175,4 +192,4 @@ def read_bag(path: Path, topic: str | None, index: int):
         "is_dense": bool(msg.is_dense),
         "original_count": int(msg.width) * int(msg.height),
     }
-    return pts, meta
+    return meta
