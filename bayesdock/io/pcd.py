@@ -287,44 +287,62 @@ def read_pcd(path: Path):
             path,
         )
     if enc == "ascii":
-        text = decode_text(bytes(data), path, "PCD ascii body")
-        lines = text.splitlines()
         first = buf[:off].count(b"\n") + 1
-        nvals = sum(counts)
-        # only parse the lines needed: never more than the claim (plus trailing)
-        rows = parse_numeric(lines, first, path, ncols_expected=nvals)
-        if rows.shape[0] < npts:
-            raise InputError(
-                f"PCD header claims {npts} points but the data has only {rows.shape[0]} rows",
-                path,
-            )
-        if rows.shape[0] > npts:
-            meta["note"] = f"{rows.shape[0] - npts} rows beyond POINTS ignored"
-            rows = rows[:npts]
-        col0 = np.cumsum([0] + counts[:-1])
-        out = rows[:, [int(col0[i]) for i in xyz_idx]]
-        return out, meta
+        return _pcd_ascii(data, first, counts, npts, xyz_idx, meta, path)
     if enc == "binary":
-        need = npts * point_size
-        if avail < need:
-            raise InputError(
-                f"truncated binary PCD: header claims {npts} points ({need} bytes) but "
-                f"only {avail} bytes of data follow",
-                path,
-            )
-        if avail > need:
-            meta["trailing_bytes"] = avail - need
-        names = [f"f{i}" for i in range(len(fields))]
-        dt = np.dtype([(nm, d, (c,)) if c > 1 else (nm, d)
-                       for nm, d, c in zip(names, dtypes, counts)])
-        assert dt.itemsize == point_size
-        arr = np.frombuffer(data, dtype=dt, count=npts)
-        cols = []
-        for i in xyz_idx:
-            col = arr[names[i]]
-            cols.append(col[:, 0] if col.ndim == 2 else col)
-        return np.stack(cols, axis=1).astype(np.float64), meta
-    # binary_compressed
+        return _pcd_binary(data, npts, xyz_idx, meta, path, dtypes=dtypes, counts=counts,
+                           point_size=point_size)
+    return _pcd_compressed(data, npts, xyz_idx, meta, path, dtypes=dtypes, sizes=sizes,
+                           counts=counts, point_size=point_size)
+
+
+def _pcd_ascii(data, first: int, counts, npts: int, xyz_idx, meta: dict, path):
+    """The x, y, z rows of a ``DATA ascii`` body (file line ``first`` on); notes extra rows in ``meta``."""
+    text = decode_text(bytes(data), path, "PCD ascii body")
+    lines = text.splitlines()
+    nvals = sum(counts)
+    # only parse the lines needed: never more than the claim (plus trailing)
+    rows = parse_numeric(lines, first, path, ncols_expected=nvals)
+    if rows.shape[0] < npts:
+        raise InputError(
+            f"PCD header claims {npts} points but the data has only {rows.shape[0]} rows",
+            path,
+        )
+    if rows.shape[0] > npts:
+        meta["note"] = f"{rows.shape[0] - npts} rows beyond POINTS ignored"
+        rows = rows[:npts]
+    col0 = np.cumsum([0] + counts[:-1])
+    out = rows[:, [int(col0[i]) for i in xyz_idx]]
+    return out, meta
+
+
+def _pcd_binary(data, npts: int, xyz_idx, meta: dict, path, *, dtypes, counts, point_size):
+    """The x, y, z of a ``DATA binary`` body (one record per point); notes trailing bytes in ``meta``."""
+    avail = len(data)
+    need = npts * point_size
+    if avail < need:
+        raise InputError(
+            f"truncated binary PCD: header claims {npts} points ({need} bytes) but "
+            f"only {avail} bytes of data follow",
+            path,
+        )
+    if avail > need:
+        meta["trailing_bytes"] = avail - need
+    names = [f"f{i}" for i in range(len(dtypes))]
+    dt = np.dtype([(nm, d, (c,)) if c > 1 else (nm, d)
+                   for nm, d, c in zip(names, dtypes, counts)])
+    assert dt.itemsize == point_size
+    arr = np.frombuffer(data, dtype=dt, count=npts)
+    cols = []
+    for i in xyz_idx:
+        col = arr[names[i]]
+        cols.append(col[:, 0] if col.ndim == 2 else col)
+    return np.stack(cols, axis=1).astype(np.float64), meta
+
+
+def _pcd_compressed(data, npts: int, xyz_idx, meta: dict, path, *, dtypes, sizes, counts, point_size):
+    """The x, y, z of a ``DATA binary_compressed`` body: sizes checked, LZF, field-by-field layout."""
+    avail = len(data)
     if avail < 8:
         raise InputError(
             f"truncated binary_compressed PCD: {avail} bytes after the header, the 8-byte "
