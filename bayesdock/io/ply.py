@@ -36,8 +36,8 @@ class _PlyElement:
         return any(len(p) == 3 for p in self.props)
 
 
-def _parse_ply_header(buf: bytes, path):
-    """Parse a PLY header: (format, elements, comments, offset of the body)."""
+def _ply_header_text(buf: bytes, path):
+    """The header's text up to ``end_header`` and the offset of the body, the header's frame checked."""
     if not (buf.startswith(b"ply\n") or buf.startswith(b"ply\r\n")):
         raise InputError("not a PLY file (it does not start with the line 'ply')", path)
     end = buf.find(b"end_header", 0, _MAX_PLY_HEADER)
@@ -55,6 +55,12 @@ def _parse_ply_header(buf: bytes, path):
         head = buf[:end].decode("ascii")
     except UnicodeDecodeError:
         raise InputError("PLY header holds non-ASCII bytes", path) from None
+    return head, nl + 1
+
+
+def _parse_ply_header(buf: bytes, path):
+    """Parse a PLY header: (format, elements, comments, offset of the body)."""
+    head, body_offset = _ply_header_text(buf, path)
     fmt = None
     elements: list[_PlyElement] = []
     comments = []
@@ -70,66 +76,80 @@ def _parse_ply_header(buf: bytes, path):
         if key == "format":
             if fmt is not None:
                 raise InputError(f"PLY header line {lineno}: format given twice", path)
-            if len(toks) != 3 or toks[1] not in _PLY_FORMATS:
-                raise InputError(
-                    f"PLY header line {lineno}: bad format line {line[:60]!r} (ascii, "
-                    "binary_little_endian or binary_big_endian, version 1.0)", path)
-            if toks[2] not in ("1.0", "1"):
-                raise InputError(f"PLY header line {lineno}: unsupported PLY version "
-                                 f"{toks[2][:20]!r} (1.0)", path)
-            fmt = toks[1]
+            fmt = _ply_format(toks, line, lineno, path)
             continue
         if fmt is None:
             raise InputError(f"PLY header line {lineno}: {key[:20]!r} before the format line",
                              path)
         if key == "element":
-            if len(toks) != 3:
-                raise InputError(f"PLY header line {lineno}: element needs a name and a count",
-                                 path)
-            try:
-                count = int(toks[2])
-            except ValueError:
-                raise InputError(f"PLY header line {lineno}: element count {toks[2][:20]!r} "
-                                 "is not an integer", path) from None
-            if count < 0:
-                raise InputError(f"PLY header line {lineno}: element count {count} is negative",
-                                 path)
-            if any(e.name == toks[1] for e in elements):
-                raise InputError(f"PLY header line {lineno}: element {toks[1]!r} given twice",
-                                 path)
-            elements.append(_PlyElement(toks[1], count, lineno))
+            elements.append(_ply_element(toks, lineno, elements, path))
             continue
         if key == "property":
             if not elements:
                 raise InputError(f"PLY header line {lineno}: property before any element", path)
-            el = elements[-1]
-            if len(toks) == 5 and toks[1] == "list":
-                ct, it, name = toks[2], toks[3], toks[4]
-                for t in (ct, it):
-                    if t not in _PLY_TYPES:
-                        raise InputError(f"PLY header line {lineno}: unknown property type "
-                                         f"{t[:20]!r}", path)
-                if _PLY_TYPES[ct][0] == "f":
-                    raise InputError(f"PLY header line {lineno}: list count type {ct} is not "
-                                     "an integer type", path)
-                prop = (name, _PLY_TYPES[ct], _PLY_TYPES[it])
-            elif len(toks) == 3 and toks[1] != "list":
-                if toks[1] not in _PLY_TYPES:
-                    raise InputError(f"PLY header line {lineno}: unknown property type "
-                                     f"{toks[1][:20]!r}", path)
-                prop = (toks[2], _PLY_TYPES[toks[1]])
-            else:
-                raise InputError(f"PLY header line {lineno}: bad property line "
-                                 f"{line[:60]!r}", path)
-            if any(p[0] == prop[0] for p in el.props):
-                raise InputError(f"PLY header line {lineno}: property {prop[0]!r} given twice "
-                                 f"in element {el.name!r}", path)
-            el.props.append(prop)
+            _ply_add_property(elements[-1], toks, line, lineno, path)
             continue
         raise InputError(f"PLY header line {lineno}: unexpected {key[:20]!r}", path)
     if fmt is None:
         raise InputError("PLY header has no format line", path)
-    return fmt, elements, comments, nl + 1
+    return fmt, elements, comments, body_offset
+
+
+def _ply_format(toks: list, line: str, lineno: int, path) -> str:
+    """The encoding a ``format`` header line names, the line checked."""
+    if len(toks) != 3 or toks[1] not in _PLY_FORMATS:
+        raise InputError(
+            f"PLY header line {lineno}: bad format line {line[:60]!r} (ascii, "
+            "binary_little_endian or binary_big_endian, version 1.0)", path)
+    if toks[2] not in ("1.0", "1"):
+        raise InputError(f"PLY header line {lineno}: unsupported PLY version "
+                         f"{toks[2][:20]!r} (1.0)", path)
+    return toks[1]
+
+
+def _ply_element(toks: list, lineno: int, elements: list, path) -> _PlyElement:
+    """The element an ``element`` header line declares, checked against those before it."""
+    if len(toks) != 3:
+        raise InputError(f"PLY header line {lineno}: element needs a name and a count",
+                         path)
+    try:
+        count = int(toks[2])
+    except ValueError:
+        raise InputError(f"PLY header line {lineno}: element count {toks[2][:20]!r} "
+                         "is not an integer", path) from None
+    if count < 0:
+        raise InputError(f"PLY header line {lineno}: element count {count} is negative",
+                         path)
+    if any(e.name == toks[1] for e in elements):
+        raise InputError(f"PLY header line {lineno}: element {toks[1]!r} given twice",
+                         path)
+    return _PlyElement(toks[1], count, lineno)
+
+
+def _ply_add_property(el: _PlyElement, toks: list, line: str, lineno: int, path) -> None:
+    """Append the property a ``property`` header line declares (scalar or list) to ``el``."""
+    if len(toks) == 5 and toks[1] == "list":
+        ct, it, name = toks[2], toks[3], toks[4]
+        for t in (ct, it):
+            if t not in _PLY_TYPES:
+                raise InputError(f"PLY header line {lineno}: unknown property type "
+                                 f"{t[:20]!r}", path)
+        if _PLY_TYPES[ct][0] == "f":
+            raise InputError(f"PLY header line {lineno}: list count type {ct} is not "
+                             "an integer type", path)
+        prop = (name, _PLY_TYPES[ct], _PLY_TYPES[it])
+    elif len(toks) == 3 and toks[1] != "list":
+        if toks[1] not in _PLY_TYPES:
+            raise InputError(f"PLY header line {lineno}: unknown property type "
+                             f"{toks[1][:20]!r}", path)
+        prop = (toks[2], _PLY_TYPES[toks[1]])
+    else:
+        raise InputError(f"PLY header line {lineno}: bad property line "
+                         f"{line[:60]!r}", path)
+    if any(p[0] == prop[0] for p in el.props):
+        raise InputError(f"PLY header line {lineno}: property {prop[0]!r} given twice "
+                         f"in element {el.name!r}", path)
+    el.props.append(prop)
 
 
 def _ply_scalar_dtype(el: _PlyElement, order: str) -> np.dtype:
