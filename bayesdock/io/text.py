@@ -104,9 +104,8 @@ def parse_numeric(lines, first_lineno: int, path, ncols_expected=None):
     return np.array(rows, dtype=np.float64).reshape(len(rows), ncols or 0)
 
 
-def read_text(path: Path):
-    """The x, y, z columns of a text cloud (``.csv``, ``.xyz``, ``.txt``): ``(points, meta)``."""
-    text = decode_text(read_bytes(path), path)
+def _delimited_lines(text: str):
+    """The text's lines with its delimiter (detected on the first data line) made spaces, and the delimiter."""
     head = text[: 1 << 16].splitlines()
     probe = next((s for s in head
                   if s.strip() and not s.lstrip().startswith(_COMMENT_PREFIXES)),
@@ -115,19 +114,11 @@ def read_text(path: Path):
     table = _normaliser(delim)
     if table is not None:  # one pass over the whole text: delimiters -> spaces
         text = text.translate(table)
-    lines = text.splitlines()
-    # first content line
-    idx = None
-    for i, line in enumerate(lines):
-        if line.strip():
-            idx = i
-            break
-    if idx is None:
-        raise InputError("contains no data (only blank lines)", path)
-    meta: dict = {"delimiter": {" ": "whitespace", ",": "comma", ";": "semicolon"}[delim]}
+    return text.splitlines(), delim
 
-    header = None
-    start = idx
+
+def _header_line(lines: list, idx: int):
+    """The column names of a header line at or after line ``idx`` (or None) and the first line after it."""
     # a header line: names, possibly behind a comment marker (CloudCompare "//X,Y,Z")
     for i in range(idx, len(lines)):
         s = lines[i].strip()
@@ -142,30 +133,23 @@ def read_text(path: Path):
                 break
         toks = bare.split()
         if not toks:
-            start = i + 1
             continue
         if all(_is_float(t) for t in toks) and not commented:
-            start = i
-            break
+            return None, i
         names = [t.strip("\"'").lower() for t in toks]
         if commented and not all(k in names for k in "xyz"):
-            start = i + 1  # an ordinary comment
-            continue
+            continue  # an ordinary comment
         if not commented and any(_is_float(t) for t in toks) and \
                 not all(k in names for k in "xyz"):
             # a data row with a bad value: leave it to the parser to report
-            start = i
-            break
-        header = names
-        start = i + 1
-        break
-    else:
-        start = len(lines)
-    if header is not None:
-        meta["header"] = header
-    body = lines[start:]
+            return None, i
+        return names, i + 1
+    return None, len(lines)
+
+
+def _count_line(body: list, start: int):
+    """An optional first line holding the number of points: ``(body, start, (lineno, count) or None)``."""
     count_line = None
-    # an optional first line holding the number of points
     for j, s in enumerate(body):
         toks = s.split("#")[0].split()
         if not toks:
@@ -175,6 +159,45 @@ def read_text(path: Path):
             body = body[j + 1:]
             start = start + j + 1
         break
+    return body, start, count_line
+
+
+def _xyz_columns(header, ncols: int, meta: dict, path) -> list:
+    """The indices of the x, y, z columns (named in ``header`` or the first three); notes how in ``meta``."""
+    cols = [0, 1, 2]
+    if header is not None:
+        if all(k in header for k in "xyz"):
+            cols = [header.index(k) for k in "xyz"]
+            if max(cols) >= ncols:
+                raise InputError(
+                    f"the header names {len(header)} columns but the rows have {ncols}",
+                    path,
+                )
+            meta["note"] = "columns named x, y, z used"
+        elif ncols > 3:
+            meta["note"] = "no columns named x, y, z: the first three used"
+    elif ncols > 3:
+        meta["note"] = f"{ncols} columns: the first three taken as x, y, z"
+    return cols
+
+
+def read_text(path: Path):
+    """The x, y, z columns of a text cloud (``.csv``, ``.xyz``, ``.txt``): ``(points, meta)``."""
+    text = decode_text(read_bytes(path), path)
+    lines, delim = _delimited_lines(text)
+    # first content line
+    idx = None
+    for i, line in enumerate(lines):
+        if line.strip():
+            idx = i
+            break
+    if idx is None:
+        raise InputError("contains no data (only blank lines)", path)
+    meta: dict = {"delimiter": {" ": "whitespace", ",": "comma", ";": "semicolon"}[delim]}
+    header, start = _header_line(lines, idx)
+    if header is not None:
+        meta["header"] = header
+    body, start, count_line = _count_line(lines[start:], start)
     if not any(s.strip() and not s.lstrip().startswith(_COMMENT_PREFIXES) for s in body):
         if header is not None or count_line is not None:
             raise InputError("header only: no data rows after the header line", path)
@@ -191,20 +214,7 @@ def read_text(path: Path):
         raise InputError(
             f"expected at least 3 columns (x y z), found {ncols}", path
         )
-    cols = [0, 1, 2]
-    if header is not None:
-        if all(k in header for k in "xyz"):
-            cols = [header.index(k) for k in "xyz"]
-            if max(cols) >= ncols:
-                raise InputError(
-                    f"the header names {len(header)} columns but the rows have {ncols}",
-                    path,
-                )
-            meta["note"] = "columns named x, y, z used"
-        elif ncols > 3:
-            meta["note"] = "no columns named x, y, z: the first three used"
-    elif ncols > 3:
-        meta["note"] = f"{ncols} columns: the first three taken as x, y, z"
+    cols = _xyz_columns(header, ncols, meta, path)
     meta["columns"] = ncols
     meta["fields"] = header if header is not None else ["x", "y", "z"][:ncols] + [
         f"c{k}" for k in range(3, ncols)]
