@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -59,27 +60,38 @@ def _covered(points: np.ndarray, cell: float, lo: float, hi: float):
     return above, below
 
 
-def find_horizontal_surface(
-    points: np.ndarray,
-    side: str = "floor",
-    *,
-    bin_width: float = 0.01,
-    half_thickness: float = 0.03,
-    min_fraction: float = 0.01,
-    min_count: int = 15,
-    contrast: float = 3.0,
-    beyond_fraction: float = 0.05,
-    beyond_plane_fraction: float = 0.02,
-    min_offset: float = 0.10,
-    max_tilt_deg: float = 8.0,
-    min_extent: float = 0.25,
-    max_thickness: float = 0.15,
-    column_cell: float = _COLUMN_CELL,
-    column_gap: float = _COLUMN_GAP,
-    column_height: float = _COLUMN_HEIGHT,
-    max_column_fraction: float = 0.5,
-    covered: tuple | None = None,
-):
+class _NoSurface(Exception):
+    """A step of :func:`find_horizontal_surface` found no surface; the argument says why."""
+
+
+class _SurfaceSearch(NamedTuple):
+    """The tuning options of :func:`find_horizontal_surface` (its keyword arguments but ``covered``)."""
+
+    bin_width: float
+    half_thickness: float
+    min_fraction: float
+    min_count: int
+    contrast: float
+    beyond_fraction: float
+    beyond_plane_fraction: float
+    min_offset: float
+    max_tilt_deg: float
+    min_extent: float
+    max_thickness: float
+    column_cell: float
+    column_gap: float
+    column_height: float
+    max_column_fraction: float
+
+
+def find_horizontal_surface(points: np.ndarray, side: str = "floor", *, bin_width: float = 0.01,
+                            half_thickness: float = 0.03, min_fraction: float = 0.01, min_count: int = 15,
+                            contrast: float = 3.0, beyond_fraction: float = 0.05,
+                            beyond_plane_fraction: float = 0.02, min_offset: float = 0.10,
+                            max_tilt_deg: float = 8.0, min_extent: float = 0.25, max_thickness: float = 0.15,
+                            column_cell: float = _COLUMN_CELL, column_gap: float = _COLUMN_GAP,
+                            column_height: float = _COLUMN_HEIGHT, max_column_fraction: float = 0.5,
+                            covered: tuple | None = None):
     """Find the floor (or ceiling): a dense, thin, horizontal surface at the low (high) end.
 
     Method (for a ceiling read "below" for "above" and vice versa):
@@ -124,27 +136,65 @@ def find_horizontal_surface(
     """
     if side not in ("floor", "ceiling"):
         raise ValueError("side must be 'floor' or 'ceiling'")
+    o = _SurfaceSearch(
+        bin_width=bin_width, half_thickness=half_thickness, min_fraction=min_fraction, min_count=min_count,
+        contrast=contrast, beyond_fraction=beyond_fraction, beyond_plane_fraction=beyond_plane_fraction,
+        min_offset=min_offset, max_tilt_deg=max_tilt_deg, min_extent=min_extent, max_thickness=max_thickness,
+        column_cell=column_cell, column_gap=column_gap, column_height=column_height,
+        max_column_fraction=max_column_fraction)
+    try:
+        z, zall, span, cov = _surface_heights(points, side, covered, o)
+        zc = _densest_level(z, zall, span, cov, o)
+        coef, tilt, d = _level_plane(points, z, cov, zc, o)
+        thick, inslab, extent, colfrac = _surface_slab(points, d, cov, o)
+    except _NoSurface as exc:
+        return {"found": False, "reason": exc.args[0]}
+    sgn = 1.0 if side == "floor" else -1.0
+    plane = (sgn * float(coef[0]), sgn * float(coef[1]), sgn * float(coef[2]))
+    return {
+        "found": True,
+        "z": plane[2],
+        "plane": plane,
+        "tilt_deg": tilt,
+        "thickness": thick,
+        "count": int(inslab.sum()),
+        "extent": extent,
+        "column_fraction": colfrac,
+    }
+
+
+def _surface_heights(points: np.ndarray, side: str, covered, o: _SurfaceSearch):
+    """Step 1: the heights with the surface looked for at their low end, sorted, the range ``(lo, top)``
+    searched, and which points are covered (from ``covered``, else computed)."""
     n = points.shape[0]
-    if n < max(min_count, 3):
-        return {"found": False, "reason": "too few points"}
+    if n < max(o.min_count, 3):
+        raise _NoSurface("too few points")
     sgn = 1.0 if side == "floor" else -1.0
     z = sgn * points[:, 2]  # the surface looked for is at the low end of z
     zall = np.sort(z)
     lo, hi = float(zall[0]), float(zall[-1])
-    if hi - lo < 4 * half_thickness:
-        return {"found": False, "reason": "scan too flat"}
-    top = min(hi, -min_offset)
+    if hi - lo < 4 * o.half_thickness:
+        raise _NoSurface("scan too flat")
+    top = min(hi, -o.min_offset)
     if top <= lo:
-        return {"found": False, "reason": f"no points {min_offset} m beyond the sensor"}
+        raise _NoSurface(f"no points {o.min_offset} m beyond the sensor")
     if covered is None:
-        covered = _covered(points, column_cell, column_gap, column_height)
+        covered = _covered(points, o.column_cell, o.column_gap, o.column_height)
     cov = covered[0] if side == "floor" else covered[1]
+    return z, zall, (lo, top), cov
+
+
+def _densest_level(z: np.ndarray, zall: np.ndarray, span: tuple, cov: np.ndarray, o: _SurfaceSearch) -> float:
+    """Step 2: the centre of the fullest candidate level, a thin slab of uncovered points in ``span``."""
+    lo, top = span
+    n = zall.shape[0]
     zf = np.sort(z[~cov])
-    bw = max(bin_width, (top - lo) / 200000.0)
+    half_thickness = o.half_thickness
+    bw = max(o.bin_width, (top - lo) / 200000.0)
     centres = np.arange(lo + 0.5 * half_thickness, top + bw, bw)
     centres = centres[centres <= top]
     if centres.size == 0 or zf.size == 0:
-        return {"found": False, "reason": "no candidate levels"}
+        raise _NoSurface("no candidate levels")
     a = np.searchsorted(zf, centres - half_thickness, side="left")
     b = np.searchsorted(zf, centres + half_thickness, side="right")
     slab = b - a
@@ -154,14 +204,20 @@ def find_horizontal_surface(
     dens_above = (c - b) / shell
     beyond = np.searchsorted(zall, centres - half_thickness, side="left") / n
     ok = (
-        (slab >= max(min_count, min_fraction * n))
-        & (dens_slab >= contrast * dens_above)
-        & (beyond <= beyond_fraction)
+        (slab >= max(o.min_count, o.min_fraction * n))
+        & (dens_slab >= o.contrast * dens_above)
+        & (beyond <= o.beyond_fraction)
     )
     if not ok.any():
-        return {"found": False, "reason": "no dense thin level at the end of the z range"}
+        raise _NoSurface("no dense thin level at the end of the z range")
     k = int(np.argmax(np.where(ok, slab, -1)))
-    zc = float(centres[k])
+    return float(centres[k])
+
+
+def _level_plane(points: np.ndarray, z: np.ndarray, cov: np.ndarray, zc: float, o: _SurfaceSearch):
+    """Step 3: the plane fitted to the level at ``zc`` (its ``(a, b, c)``), its tilt (deg) and every
+    point's height above it, checked for tilt and for points beyond it."""
+    half_thickness = o.half_thickness
     sel = (np.abs(z - zc) <= half_thickness) & ~cov
     zc = float(np.median(z[sel]))
     sel = (np.abs(z - zc) <= half_thickness) & ~cov
@@ -178,15 +234,22 @@ def find_horizontal_surface(
             break
         A, zz = A[keep], zz[keep]
     tilt = math.degrees(math.atan(math.hypot(coef[0], coef[1])))
-    if tilt > max_tilt_deg:
-        return {"found": False, "reason": f"densest level tilts {tilt:.1f} deg"}
+    if tilt > o.max_tilt_deg:
+        raise _NoSurface(f"densest level tilts {tilt:.1f} deg")
     # d > 0: toward the room
     d = z - (points[:, 0] * coef[0] + points[:, 1] * coef[1] + coef[2])
     # nothing lies beyond a floor: a tilted fit to one scan line, or a box's top, has the walls or the
     # box's faces below it
     past = float(np.mean(d < -max(2.0 * half_thickness, 0.05)))
-    if past > beyond_plane_fraction:
-        return {"found": False, "reason": f"{past:.0%} of the points lie beyond the fitted plane"}
+    if past > o.beyond_plane_fraction:
+        raise _NoSurface(f"{past:.0%} of the points lie beyond the fitted plane")
+    return coef, tilt, d
+
+
+def _surface_slab(points: np.ndarray, d: np.ndarray, cov: np.ndarray, o: _SurfaceSearch):
+    """Steps 4-5: the surface's half-thickness, which points lie within it, their extent and the
+    fraction of them covered, checked to be a surface rather than a line or scan lines on walls."""
+    max_thickness = o.max_thickness
     step = 0.01
     ds = np.sort(d)
     cnt = np.diff(np.searchsorted(ds, np.arange(0.0, max_thickness + step / 2, step)))
@@ -199,28 +262,32 @@ def find_horizontal_surface(
     xy = P[:, :2] - P[:, :2].mean(axis=0)
     ev = np.linalg.eigvalsh(xy.T @ xy / max(1, xy.shape[0]))
     extent = 2.0 * math.sqrt(max(float(ev[0]), 0.0))
-    if extent < min_extent:
-        return {"found": False,
-                "reason": f"level is a line, not a surface (extent {extent:.2f} m)"}
+    if extent < o.min_extent:
+        raise _NoSurface(f"level is a line, not a surface (extent {extent:.2f} m)")
     colfrac = float(cov[inslab].mean())
-    if colfrac > max_column_fraction:
-        return {"found": False,
-                "reason": f"level looks like scan lines on walls ({colfrac:.0%} of it "
-                          "lies under other points)"}
-    plane = (sgn * float(coef[0]), sgn * float(coef[1]), sgn * float(coef[2]))
-    return {
-        "found": True,
-        "z": plane[2],
-        "plane": plane,
-        "tilt_deg": tilt,
-        "thickness": thick,
-        "count": int(inslab.sum()),
-        "extent": extent,
-        "column_fraction": colfrac,
-    }
+    if colfrac > o.max_column_fraction:
+        raise _NoSurface(f"level looks like scan lines on walls ({colfrac:.0%} of it "
+                         "lies under other points)")
+    return thick, inslab, extent, colfrac
 
 
-#: default voxel edge of :func:`preprocess` (metres); see its docstring for why 2 cm
+#: default voxel edge of :func:`preprocess` (metres).
+#:
+#: Why a 2 cm voxel by default: a LIDAR samples a fixed angular grid, so a
+#: surface's point density grows as ``1/r^2`` toward the sensor, and a real
+#: scan's near field (clutter on the desk or cart carrying the sensor, the
+#: robot's own mount) can hold most of the points; every point weighs the
+#: same in the mixture's likelihood.  Merging points closer than 2 cm loses
+#: nothing the fit can resolve -- 2 cm is the priors' floor on a component's
+#: size (``sqrt(a_crit) = sqrt(b_crit)``) and the order of a LIDAR's range noise
+#: (VLP-16: about 3 cm; the simulator: 1.5 cm) -- and caps the density at
+#: one point per 2 cm, which only the near field exceeds.  Measured: the
+#: VLP-16 room frame (0.2 deg azimuth step) goes from 14 831 to 9 354 points,
+#: its returns within 1 m from 44 % to 26 % of them; the simulator's sparse
+#: scans (0.5 deg step) lose a median 0.4 % (at most 6 %) of their points;
+#: a box face 0.5 m ahead (samples 4 mm apart along a scan line, 17 mm
+#: between lines) keeps about one point per 2 cm cell of its face.
+#: Pass ``voxel=None`` to :func:`preprocess` for the raw density.
 DEFAULT_VOXEL = 0.02
 
 # the self-return search of find_self_returns: ranges searched (m), window width
@@ -285,16 +352,8 @@ def find_self_returns(
     bear = np.arctan2(points[near, 1], points[near, 0]) % (2.0 * math.pi)
     sector = np.minimum((bear * (bearing_bins / (2.0 * math.pi))).astype(np.int64),
                         bearing_bins - 1)
-    # per (1-step range bin, sector) counts; a window sums consecutive range bins
-    nb = int(math.ceil(max_range / step))
-    rbin = np.minimum((Rn / step).astype(np.int64), nb - 1)
-    counts = np.zeros((nb, bearing_bins), dtype=np.int64)
-    np.add.at(counts, (rbin, sector), 1)
-    w = max(1, int(round(window / step)))
-    csum = np.vstack([np.zeros((1, bearing_bins), dtype=np.int64), np.cumsum(counts, axis=0)])
-    starts = np.arange(0, max(1, nb - w + 1))
-    win = csum[np.minimum(starts + w, nb)] - csum[starts]
-    cover = (win >= min_per_bin).sum(axis=1) / bearing_bins
+    starts, w, cover = _window_coverage(Rn, sector, max_range=max_range, step=step, window=window,
+                                        bearing_bins=bearing_bins, min_per_bin=min_per_bin)
     best = float(cover.max())
     ok = cover >= min_coverage
     if not ok.any():
@@ -313,6 +372,22 @@ def find_self_returns(
     return {"found": True, "inner": inner, "outer": outer,
             "coverage": round(float(cover[i0:i1 + 1].max()), 3),
             "count": int(np.count_nonzero(R <= outer))}
+
+
+def _window_coverage(Rn: np.ndarray, sector: np.ndarray, *, max_range, step, window, bearing_bins, min_per_bin):
+    """Step 2 of :func:`find_self_returns`: each range window's first range bin, the window's width in
+    bins, and each window's share of the bearing sectors that hold ``min_per_bin`` of its points."""
+    # per (1-step range bin, sector) counts; a window sums consecutive range bins
+    nb = int(math.ceil(max_range / step))
+    rbin = np.minimum((Rn / step).astype(np.int64), nb - 1)
+    counts = np.zeros((nb, bearing_bins), dtype=np.int64)
+    np.add.at(counts, (rbin, sector), 1)
+    w = max(1, int(round(window / step)))
+    csum = np.vstack([np.zeros((1, bearing_bins), dtype=np.int64), np.cumsum(counts, axis=0)])
+    starts = np.arange(0, max(1, nb - w + 1))
+    win = csum[np.minimum(starts + w, nb)] - csum[starts]
+    cover = (win >= min_per_bin).sum(axis=1) / bearing_bins
+    return starts, w, cover
 
 
 def _voxel_keys(points: np.ndarray, voxel: float):
@@ -394,60 +469,32 @@ def _auto_voxel(points: np.ndarray, max_points: int, start: float | None = None)
     return hi
 
 
-def preprocess(
-    scan: Scan,
-    *,
-    max_range: float | None = None,
-    min_range: float = 0.05,
-    remove_self: bool = True,
-    remove_floor: bool = True,
-    remove_ceiling: bool = True,
-    voxel: float | None = DEFAULT_VOXEL,
-    max_points: int | None = 20000,
-    seed: int = 0,
-    min_points: int = 10,
-    lattice_aware: bool = False,
-) -> Scan:
+def preprocess(scan: Scan, *, max_range: float | None = None, min_range: float = 0.05, remove_self: bool = True,
+               remove_floor: bool = True, remove_ceiling: bool = True, voxel: float | None = DEFAULT_VOXEL,
+               max_points: int | None = 20000, seed: int = 0, min_points: int = 10,
+               lattice_aware: bool = False) -> Scan:
     """Clean a scan for fitting; returns a new :class:`Scan`.
 
     Steps, each counted in ``diagnostics``:
 
     1. drop returns closer than ``min_range`` (zero / near-zero returns);
     2. drop returns beyond ``max_range`` (if given);
-    3. drop *self-returns*: a dense shell of returns all around the sensor
-       (its housing, mount or the robot's body) and anything inside it, found
-       by :func:`find_self_returns` -- only when the shell holds returns in at
-       least 80 % of the bearings of the full circle within 1 m; a docking
-       target, however close, covers a narrow sector and is kept;
-    4. remove the floor (and points below it) and the ceiling (and points above
-       it), found by :func:`find_horizontal_surface`;
+    3. drop *self-returns*: a dense shell of returns all around the sensor (its housing, mount or the
+       robot's body) and anything inside it, found by :func:`find_self_returns` -- only when the shell
+       holds returns in at least 80 % of the bearings of the full circle within 1 m; a docking target,
+       however close, covers a narrow sector and is kept;
+    4. remove the floor (and points below it) and the ceiling (and points above it), found by
+       :func:`find_horizontal_surface`;
     5. voxel downsampling (centroid per voxel) with edge ``voxel``, by default
-       :data:`DEFAULT_VOXEL` = 2 cm (``None``: none); if more than ``max_points``
-       remain, a larger voxel is chosen automatically (deterministic);
-    6. if still more than ``max_points`` (a pathological cloud), a random
-       subset drawn with ``seed``.
+       :data:`DEFAULT_VOXEL` = 2 cm (``None``: none; why 2 cm: see :data:`DEFAULT_VOXEL`);
+       if more than ``max_points`` remain, a larger voxel is chosen automatically (deterministic);
+    6. if still more than ``max_points`` (a pathological cloud), a random subset drawn with ``seed``.
 
     The sensor (:func:`bayesdock.sensor.estimate_sensor`: its channel lattice, azimuth step and
     field of view) is read off the returns after step 3, before the floor is removed, and kept in
     ``diagnostics["sensor"]``.  With ``lattice_aware`` (the patch family's preprocessing) and a
     lattice found, step 5 keeps the lattice: no voxel, and over ``max_points`` every m-th
     azimuth column is kept instead (the sensor's azimuth step then m times larger).
-
-    Why a 2 cm voxel by default: a LIDAR samples a fixed angular grid, so a
-    surface's point density grows as ``1/r^2`` toward the sensor, and a real
-    scan's near field (clutter on the desk or cart carrying the sensor, the
-    robot's own mount) can hold most of the points; every point weighs the
-    same in the mixture's likelihood.  Merging points closer than 2 cm loses
-    nothing the fit can resolve -- 2 cm is the priors' floor on a component's
-    size (``sqrt(a_crit) = sqrt(b_crit)``) and the order of a LIDAR's range noise
-    (VLP-16: about 3 cm; the simulator: 1.5 cm) -- and caps the density at
-    one point per 2 cm, which only the near field exceeds.  Measured: the
-    VLP-16 room frame (0.2 deg azimuth step) goes from 14 831 to 9 354 points,
-    its returns within 1 m from 44 % to 26 % of them; the simulator's sparse
-    scans (0.5 deg step) lose a median 0.4 % (at most 6 %) of their points;
-    a box face 0.5 m ahead (samples 4 mm apart along a scan line, 17 mm
-    between lines) keeps about one point per 2 cm cell of its face.
-    Pass ``voxel=None`` for the raw density.
 
     Parameters
     ----------
@@ -460,8 +507,8 @@ def preprocess(
     remove_floor, remove_ceiling : bool
         Whether to look for and remove the floor / ceiling.
     voxel : float or None
-        Voxel edge (metres); default :data:`DEFAULT_VOXEL`; ``None``: no
-        fixed voxel (only the ``max_points`` budget may choose one).
+        Voxel edge (metres); default :data:`DEFAULT_VOXEL`; ``None``: no fixed voxel (only the
+        ``max_points`` budget may choose one).
     max_points : int or None
         Most points kept (None: no limit).
     seed : int
@@ -472,13 +519,11 @@ def preprocess(
     Returns
     -------
     Scan
-        ``points`` of shape (M, 3); ``diagnostics`` with ``n_in``, ``n_out``,
-        ``removed`` (per step: ``near_zero``, ``max_range``, ``self_returns``,
-        ``floor``, ``below_floor``, ``ceiling``, ``above_ceiling``, ``voxel``,
-        ``subsample``), ``self_returns`` / ``floor`` / ``ceiling`` (search
-        results), ``floor_z``, ``ceiling_z``, ``voxel_size`` (edge used or
-        None), ``voxel_auto`` (chosen by the budget), ``voxel_default`` (the
-        default edge was used), ``params`` and ``seconds``.
+        ``points`` of shape (M, 3); ``diagnostics`` with ``n_in``, ``n_out``, ``removed`` (per step:
+        ``near_zero``, ``max_range``, ``self_returns``, ``floor``, ``below_floor``, ``ceiling``,
+        ``above_ceiling``, ``voxel``, ``subsample``), ``self_returns`` / ``floor`` / ``ceiling`` (search
+        results), ``floor_z``, ``ceiling_z``, ``voxel_size`` (edge used or None), ``voxel_auto`` (chosen
+        by the budget), ``voxel_default`` (the default edge was used), ``params`` and ``seconds``.
 
     Raises
     ------
@@ -486,6 +531,27 @@ def preprocess(
         Fewer than ``min_points`` points left, or bad arguments.
     """
     t0 = time.perf_counter()
+    _check_options(min_range, max_range, voxel, max_points)
+    pts = scan.points
+    n_in = int(pts.shape[0])
+    removed: dict = {}
+    diag: dict = {"n_in": n_in, "removed": removed, "params": {
+        "max_range": max_range, "min_range": min_range, "remove_self": remove_self, "remove_floor": remove_floor,
+        "remove_ceiling": remove_ceiling, "voxel": voxel, "max_points": max_points, "seed": seed}}
+
+    pts, r = _range_gate(pts, min_range, max_range, removed)
+    pts = _without_self_returns(pts, r, remove_self, removed, diag)
+    lattice = _lattice_sensor(pts, lattice_aware, diag)
+    pts = _without_floor_ceiling(pts, (remove_floor, remove_ceiling), removed, diag)
+    pts = _thinned(pts, lattice, (voxel, max_points, seed), removed, diag)
+    diag["n_out"] = int(pts.shape[0])
+    diag["seconds"] = time.perf_counter() - t0
+    _check_enough_left(pts, n_in, removed, min_points, scan.source)
+    return replace(scan, points=np.ascontiguousarray(pts), meta=dict(scan.meta), diagnostics=diag)
+
+
+def _check_options(min_range, max_range, voxel, max_points) -> None:
+    """:class:`InputError` on a bad range limit, voxel edge or point budget of :func:`preprocess`."""
     if min_range < 0:
         raise InputError(f"min_range must be >= 0, got {min_range}")
     if max_range is not None and not max_range > min_range:
@@ -494,35 +560,26 @@ def preprocess(
         raise InputError(f"voxel must be a positive length, got {voxel}")
     if max_points is not None and max_points < 1:
         raise InputError(f"max_points must be >= 1, got {max_points}")
-    pts = scan.points
-    n_in = int(pts.shape[0])
-    removed: dict = {}
-    diag: dict = {"n_in": n_in, "removed": removed, "params": {
-        "max_range": max_range, "min_range": min_range, "remove_self": remove_self,
-        "remove_floor": remove_floor, "remove_ceiling": remove_ceiling, "voxel": voxel,
-        "max_points": max_points, "seed": seed}}
 
-    pts, r = _range_gate(pts, min_range, max_range, removed)
-    pts = _without_self_returns(pts, r, remove_self, removed, diag)
+
+def _lattice_sensor(pts, lattice_aware, diag):
+    """The sensor read off the returns (kept in ``diag["sensor"]``) when step 5 is to keep its lattice,
+    else None."""
     sensor = estimate_sensor(pts) if pts.shape[0] else None
     diag["sensor"] = sensor.to_dict() if sensor is not None else None
     keep_lattice = bool(lattice_aware and sensor is not None and sensor.lattice)
-    pts = _without_floor_ceiling(pts, (remove_floor, remove_ceiling), removed, diag)
-    pts, vsize, auto, voxel = _thinned(pts, sensor if keep_lattice else None, (voxel, max_points, seed), removed, diag)
-    diag["voxel_size"] = vsize
-    diag["voxel_auto"] = auto
-    diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
-    diag["n_out"] = int(pts.shape[0])
-    diag["seconds"] = time.perf_counter() - t0
+    return sensor if keep_lattice else None
+
+
+def _check_enough_left(pts, n_in, removed, min_points, source) -> None:
+    """:class:`InputError` when fewer than ``min_points`` points survive the steps (``removed``)."""
     if pts.shape[0] < min_points:
         steps = ", ".join(f"{k} {v}" for k, v in removed.items() if v)
         raise InputError(
             f"only {pts.shape[0]} points left after preprocessing "
             f"(from {n_in}; removed: {steps or 'nothing'}), at least {min_points} needed",
-            scan.source,
+            source,
         )
-    return replace(scan, points=np.ascontiguousarray(pts), meta=dict(scan.meta),
-                   diagnostics=diag)
 
 
 def _range_gate(pts, min_range, max_range, removed):
@@ -592,7 +649,8 @@ def _without_floor_ceiling(pts, which, removed, diag):
 def _thinned(pts, lattice, budget, removed, diag):
     """Steps 5-6: voxel thinning to the budget ``(voxel, max_points, seed)``, then a random subsample;
     a lattice sensor (``lattice``, else None) is thinned by whole azimuth columns instead of voxels.
-    Returns the points, the voxel edge used, whether the budget chose it, and the fixed voxel asked for."""
+    Returns the points; the voxel edge used, whether the budget chose it and whether it is the default
+    go to ``diag``."""
     voxel, max_points, seed = budget
     sensor = lattice
     keep_lattice = lattice is not None
@@ -627,4 +685,7 @@ def _thinned(pts, lattice, budget, removed, diag):
         idx = np.sort(rng.choice(pts.shape[0], size=max_points, replace=False))
         removed["subsample"] = int(pts.shape[0] - max_points)
         pts = pts[idx]
-    return pts, vsize, auto, voxel
+    diag["voxel_size"] = vsize
+    diag["voxel_auto"] = auto
+    diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
+    return pts
