@@ -261,6 +261,59 @@ def _in_sight(o: SceneObject, occluders) -> bool:
     return True
 
 
+@dataclass(frozen=True)
+class _Draws:
+    """Rejection sampling of :func:`random_scene`'s objects into scene ``s``, all from ``rng``:
+    bearings within ``half`` of +y, ``max_tries`` tries per object, footprints ``margin`` apart."""
+
+    s: Scene
+    rng: np.random.Generator
+    half: float
+    max_tries: int
+    margin: float
+
+    def bearing(self) -> float:
+        """A bearing (rad) within ``half`` of +y."""
+        return math.pi / 2.0 + float(self.rng.uniform(-self.half, self.half))
+
+    def free(self, o: SceneObject) -> bool:
+        """``o`` clear of the sensor and, by ``margin``, of the scene's objects."""
+        return _free(self.s, o, self.margin)
+
+    def place(self, make, g: SceneRanges, ok, reflectance: tuple) -> SceneObject | None:
+        """The first of up to ``max_tries`` objects ``make(self, g)`` that ``ok`` accepts, added to the
+        scene with a reflectance drawn from ``reflectance``; None when every try failed."""
+        for _ in range(self.max_tries):
+            o = make(self, g)
+            if ok(o):
+                self.s.add(o, float(self.rng.uniform(*reflectance)))
+                return o
+        return None
+
+
+def _random_wall(d: _Draws, g: SceneRanges) -> Wall:
+    """A wall at a random bearing and range, facing the robot within ``g.wall_facing_deg``."""
+    b, r = d.bearing(), float(d.rng.uniform(*g.wall_range))
+    yaw = b + math.pi / 2.0 + float(d.rng.uniform(-1.0, 1.0) * math.radians(g.wall_facing_deg))
+    return Wall(r * math.cos(b), r * math.sin(b), wrap_axis(yaw),
+                float(d.rng.uniform(*g.wall_length)), float(d.rng.uniform(*g.wall_height)))
+
+
+def _random_box(d: _Draws, g: SceneRanges) -> Box:
+    """A box at a random bearing and range, of any yaw."""
+    b, r = d.bearing(), float(d.rng.uniform(*g.box_range))
+    return Box(r * math.cos(b), r * math.sin(b), float(d.rng.uniform(0.0, math.pi)),
+               float(d.rng.uniform(*g.box_width)), float(d.rng.uniform(*g.box_depth)),
+               float(d.rng.uniform(*g.box_height)))
+
+
+def _random_leg(d: _Draws, g: SceneRanges) -> Leg:
+    """A leg at a random bearing and range."""
+    b, r = d.bearing(), float(d.rng.uniform(*g.leg_range))
+    return Leg(r * math.cos(b), r * math.sin(b), float(d.rng.uniform(*g.leg_radius)),
+               float(d.rng.uniform(*g.leg_height)))
+
+
 def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
                  fov_deg: float = 180.0, max_tries: int = 300, ranges: SceneRanges | None = None) -> Scene:
     """A plausible random room scene.
@@ -295,57 +348,33 @@ def random_scene(seed: int, sensor_height: float = DEFAULT_SENSOR_HEIGHT,
     rng = np.random.default_rng(seed)
     s = Scene(floor_z=-float(sensor_height), name="random", seed=int(seed))
     half = math.radians(min(fov_deg, 360.0)) / 2.0 * 0.8
-    margin = 0.15
-
-    def bearing() -> float:
-        return math.pi / 2.0 + float(rng.uniform(-half, half))
-
-    def free(o: SceneObject) -> bool:
-        return _free(s, o, margin)
-
+    draw = _Draws(s, rng, half, max_tries, margin=0.15)
     n_walls = int(rng.integers(g.n_walls[0], g.n_walls[1] + 1))
     n_boxes = int(rng.integers(g.n_boxes[0], g.n_boxes[1] + 1))
     n_legs = int(rng.integers(g.n_legs[0], g.n_legs[1] + 1))
 
-    in_sight = _in_sight
+    def wall_ok(w: SceneObject) -> bool:
+        return draw.free(w) and not footprint_overlap(w, Leg(0.0, 0.0, 1.0, 1.0)) and _in_sight(w, s.objects)
 
     for _ in range(n_walls):
-        for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(*g.wall_range))
-            yaw = b + math.pi / 2.0 + float(rng.uniform(-1.0, 1.0) * math.radians(g.wall_facing_deg))
-            w = Wall(r * math.cos(b), r * math.sin(b), wrap_axis(yaw),
-                     float(rng.uniform(*g.wall_length)), float(rng.uniform(*g.wall_height)))
-            if free(w) and not footprint_overlap(w, Leg(0.0, 0.0, 1.0, 1.0)) \
-                    and in_sight(w, s.objects):
-                s.add(w, float(rng.uniform(0.5, 0.95)))
-                break
+        draw.place(_random_wall, g, wall_ok, (0.5, 0.95))
     if not s.objects:  # always at least one wall
         s.add(Wall(0.0, 4.0, 0.0, 4.0, 1.2), 0.8)
     walls = list(s.objects)
     boxes: list[SceneObject] = []
 
-    def visible(o: SceneObject) -> bool:
+    def clear_and_visible(o: SceneObject) -> bool:
+        if not draw.free(o):
+            return False
         p = np.array([o.x, o.y])
-        return not any(_blocks(w, p) for w in walls) and in_sight(o, boxes)
+        return not any(_blocks(w, p) for w in walls) and _in_sight(o, boxes)
 
     for _ in range(n_boxes):
-        for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(*g.box_range))
-            bx = Box(r * math.cos(b), r * math.sin(b), float(rng.uniform(0.0, math.pi)),
-                     float(rng.uniform(*g.box_width)), float(rng.uniform(*g.box_depth)),
-                     float(rng.uniform(*g.box_height)))
-            if free(bx) and visible(bx):
-                s.add(bx, float(rng.uniform(0.6, 0.95)))
-                boxes.append(bx)
-                break
+        bx = draw.place(_random_box, g, clear_and_visible, (0.6, 0.95))
+        if bx is not None:
+            boxes.append(bx)
     for _ in range(n_legs):
-        for _ in range(max_tries):
-            b, r = bearing(), float(rng.uniform(*g.leg_range))
-            lg = Leg(r * math.cos(b), r * math.sin(b), float(rng.uniform(*g.leg_radius)),
-                     float(rng.uniform(*g.leg_height)))
-            if free(lg) and visible(lg):
-                s.add(lg, float(rng.uniform(0.6, 0.95)))
-                break
+        draw.place(_random_leg, g, clear_and_visible, (0.6, 0.95))
     return s
 
 
