@@ -234,14 +234,42 @@ def normalise(result: dict) -> Model:
     method = result.get("method")
     method = None if method is None else str(method)
     diagnostics = _dict(result.get("diagnostics"))
+    gamma = _gamma(diagnostics, notes)
+    kd = _dict(result.get("k"))
+    k_post = _k_posterior(kd, notes)
+    k_map = num(kd.get("map"))
+    comps = _components(result, notes)
+    objs = _objects(result, len(comps))
+    dock = _dock(result, len(objs), notes)
+    return Model(
+        schema=schema,
+        method=method,
+        n_points=num(result.get("n_points")),
+        k_map=k_map,
+        k_posterior=k_post,
+        components=comps,
+        junk_weight=num(result.get("junk_weight")),
+        objects=objs,
+        dock=dock,
+        diagnostics=diagnostics,
+        gamma=gamma,
+        notes=notes,
+    )
 
+
+def _gamma(diagnostics: dict, notes: list[str]) -> float:
+    """``diagnostics["gamma"]`` where it is a number in (0, 1], else 0.1 (with a note when it was given)."""
     gamma = num(diagnostics.get("gamma"))
     if gamma is None or not 0 < gamma <= 1:
         if "gamma" in diagnostics:
             notes.append("diagnostics.gamma is not a number in (0, 1]; 0.1 used")
         gamma = 0.1
+    return gamma
 
-    kd = _dict(result.get("k"))
+
+def _k_posterior(kd: dict, notes: list[str]) -> list[tuple[int, float]]:
+    """``k.posterior`` as sorted ``(k, p)`` pairs: non-integer keys noted and skipped, invalid or
+    negative probabilities dropped."""
     k_post: list[tuple[int, float]] = []
     for key, p in _dict(kd.get("posterior")).items():
         try:
@@ -254,45 +282,57 @@ def normalise(result: dict) -> Model:
             continue
         k_post.append((kk, pv))
     k_post.sort()
-    k_map = num(kd.get("map"))
+    return k_post
 
+
+def _component(i: int, c) -> Component:
+    """Component ``i`` of the result, every field checked (class probabilities clipped to [0, 1])."""
+    c = _dict(c)
+    probs = {}
+    for lab, p in _dict(c.get("label_probs")).items():
+        pv = num(p)
+        if pv is not None:
+            probs[str(lab)] = min(max(pv, 0.0), 1.0)
+    label = c.get("label")
+    label = "?" if label is None else str(label)
+    return Component(
+        index=i,
+        label=label,
+        mean=_vec(c.get("mean"), 3),
+        yaw=coord(c.get("yaw")),
+        a=_size(c.get("a")),
+        b=_size(c.get("b")),
+        weight=num(c.get("weight")),
+        label_probs=probs,
+        t=_positive_size(c.get("t")),
+        family="patch" if c.get("family") == "patch" else None,
+        extent=_extent(c.get("extent")),
+    )
+
+
+def _components(result: dict, notes: list[str]) -> list[Component]:
+    """The result's components (a note counts those that cannot be drawn)."""
     comps: list[Component] = []
     bad = 0
     for i, c in enumerate(_list(result.get("components"))):
-        c = _dict(c)
-        probs = {}
-        for lab, p in _dict(c.get("label_probs")).items():
-            pv = num(p)
-            if pv is not None:
-                probs[str(lab)] = min(max(pv, 0.0), 1.0)
-        label = c.get("label")
-        label = "?" if label is None else str(label)
-        comp = Component(
-            index=i,
-            label=label,
-            mean=_vec(c.get("mean"), 3),
-            yaw=coord(c.get("yaw")),
-            a=_size(c.get("a")),
-            b=_size(c.get("b")),
-            weight=num(c.get("weight")),
-            label_probs=probs,
-            t=_positive_size(c.get("t")),
-            family="patch" if c.get("family") == "patch" else None,
-            extent=_extent(c.get("extent")),
-        )
+        comp = _component(i, c)
         if not comp.drawable:
             bad += 1
         comps.append(comp)
     if bad:
         notes.append(f"{bad} component(s) with missing or invalid mean/yaw/a/b are not drawn")
+    return comps
 
+
+def _objects(result: dict, n_comps: int) -> list[Obj]:
+    """The result's objects, their component indices kept where they index the ``n_comps`` components."""
     objs: list[Obj] = []
     for i, o in enumerate(_list(result.get("objects"))):
         o = _dict(o)
         kind = o.get("kind")
         idx = []
         for j in _list(o.get("components")):
-            if isinstance(j, int) and not isinstance(j, bool) and 0 <= j < len(comps):
+            if isinstance(j, int) and not isinstance(j, bool) and 0 <= j < n_comps:
                 idx.append(j)
         objs.append(
             Obj(
@@ -304,12 +344,17 @@ def normalise(result: dict) -> Model:
                 components=idx,
             )
         )
+    return objs
 
+
+def _dock(result: dict, n_objs: int, notes: list[str]) -> Dock:
+    """The result's docking plan (``present`` False without one; ``object`` None unless it indexes
+    the ``n_objs`` objects)."""
     d = result.get("dock")
     present = isinstance(d, dict)
     d = _dict(d)
     obj_i = d.get("object")
-    if not (isinstance(obj_i, int) and not isinstance(obj_i, bool) and 0 <= obj_i < len(objs)):
+    if not (isinstance(obj_i, int) and not isinstance(obj_i, bool) and 0 <= obj_i < n_objs):
         if obj_i is not None:
             notes.append("dock.object does not index objects")
         obj_i = None
@@ -329,21 +374,7 @@ def normalise(result: dict) -> Model:
     )
     if dock.found and None in dock.command.values():
         notes.append("dock.found is true but dock.command is incomplete")
-
-    return Model(
-        schema=schema,
-        method=method,
-        n_points=num(result.get("n_points")),
-        k_map=k_map,
-        k_posterior=k_post,
-        components=comps,
-        junk_weight=num(result.get("junk_weight")),
-        objects=objs,
-        dock=dock,
-        diagnostics=diagnostics,
-        gamma=gamma,
-        notes=notes,
-    )
+    return dock
 
 
 def command_path(command: dict[str, float | None]):
