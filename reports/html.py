@@ -491,15 +491,8 @@ footer{padding:4px 18px 12px;color:#8a9099;font-size:11px}
 """
 
 
-def build_report(
-    result: dict,
-    points=None,
-    out_path=None,
-    *,
-    trace=None,
-    title: str | None = None,
-    responsibilities_labels=None,
-) -> Path:
+def build_report(result: dict, points=None, out_path=None, *, trace=None, title: str | None = None,
+                 responsibilities_labels=None) -> Path:
     """Write a self-contained HTML report of a bayesdock fit.
 
     Parameters
@@ -547,6 +540,16 @@ def build_report(
         raise InputError("build_report needs out_path")
     out = Path(out_path)
     m = normalise(result)
+    pts, labels = _plot_points(m, points, responsibilities_labels)
+    arrays, use_arviz = _trace_arrays(m, trace)
+    figures = _figures(m, pts, labels, arrays, use_arviz)
+    atomic_write_text(out, _page(m, title, pts, figures, arrays))
+    return out
+
+
+def _plot_points(m: Model, points, responsibilities_labels):
+    """``(points, labels)`` to draw: the scan's finite rows (at most :data:`MAX_PLOT_POINTS`, evenly
+    picked) and their components (None: grey); what was left out or ignored goes to ``m.notes``."""
     pts, keep, pnotes = _points(points)
     m.notes.extend(pnotes)
 
@@ -563,8 +566,12 @@ def build_report(
             labels = None if labels is None else labels[idx]
     elif raw_labels is not None and responsibilities_labels is not None:
         m.notes.append("responsibilities_labels given without points; ignored")
+    return pts, labels
 
-    # traces: ArviZ data first, then the diagnostics lists
+
+def _trace_arrays(m: Model, trace) -> tuple[dict[str, list[np.ndarray]], bool]:
+    """``(per-chain traces by name, whether they are ArviZ's)``: the ArviZ data first, then the
+    diagnostics lists."""
     arrays: dict[str, list[np.ndarray]] = {}
     use_arviz = False
     if trace is not None:
@@ -580,7 +587,12 @@ def build_report(
             m.notes.append("the ArviZ trace has no k or log-likelihood variable")
     if not arrays:
         arrays = _trace_from_diagnostics(m.diagnostics, m.notes)
+    return arrays, use_arviz
 
+
+def _figures(m: Model, pts, labels, arrays, use_arviz: bool) -> tuple:
+    """``(top view, side view, posterior of k, trace section's HTML)``: the figures as PNG bytes (None
+    where one could not be drawn, with a note)."""
     top = _figure("top view", m.notes, _plots.scene_top, m, pts, labels)
     side = _figure("side view", m.notes, _plots.scene_side, m, pts, labels)
     kpost = _figure("posterior of k", m.notes, _plots.k_posterior, m)
@@ -599,7 +611,12 @@ def build_report(
         )
     elif m.method != "em":
         trace_html = "<p class='muted'>No per-sweep traces in this result.</p>"
+    return top, side, kpost, trace_html
 
+
+def _page(m: Model, title: str | None, pts, figures: tuple, arrays) -> str:
+    """The page's HTML: the verdict, the figures of :func:`_figures`, the plan, the tables and the notes."""
+    top, side, kpost, trace_html = figures
     headline, vcls = _verdict(m)
     page_title = title if title is not None else "bayesdock report"
     plan_html = _plan_card(m)  # may add a note: build before the notes block
@@ -616,7 +633,7 @@ def build_report(
             + "".join(f"<li>{esc(n)}</li>" for n in m.notes)
             + "</ul></section>"
         )
-    doc = f"""<!DOCTYPE html>
+    return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta http-equiv="Content-Security-Policy" content="{CSP}">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -649,8 +666,6 @@ def build_report(
 {esc(m.schema or "—")}</footer>
 </body></html>
 """
-    atomic_write_text(out, doc)
-    return out
 
 
 def _figure(name: str, notes: list[str], fn, *args, **kw):
