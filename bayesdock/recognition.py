@@ -259,8 +259,27 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
     s_h = edge_scale(g["cell_el"])
     blo, bhi = box_sides
     hlo, hhi = box_sides
+    lik = _width_likelihoods(g, w, s_w, (blo, bhi))
+    _times_height(lik, g, h, s_h, (hlo, hhi))
+    if target is not None:
+        ends = g.get("ends_seen")
+        p_whole = BOX_WHOLE if ends is None else (WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN)
+        lik["box"] = ((1.0 - TARGET_SHARE) * lik["box"]
+                      + TARGET_SHARE * _target_width_height(g, w, h, s_w, s_h, p_whole, target))
+    _times_sides(lik, g)
+    _times_bottom(lik, g)
+    _times_surface(lik, g)
+    post = np.array([CLASS_PRIOR[c] * lik[c] for c in LABELS], float)
+    z = post.sum()
+    if not np.isfinite(z) or z <= 0:
+        return np.array([0.0 if c != "error" else 1.0 for c in LABELS])
+    return post / z
+
+
+def _width_likelihoods(g: dict, w: float, s_w: float, box_sides) -> dict[str, float]:
+    """Each class's likelihood of the seen width ``w`` (of :func:`geometric_probs`), by class."""
+    blo, bhi = box_sides
     lik = {}
-    # width
     ends = g.get("ends_seen")
     if ends is None:  # not measured: the older, flat reading of a part
         lik["box"] = BOX_WHOLE * _soft_box(w, blo, bhi, s_w) + (1 - BOX_WHOLE) * _soft_box(w, 0.0, bhi, s_w)
@@ -274,7 +293,13 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
                        + (1 - whole) * _part_of_log_uniform(w, WALL_MIN_WIDTH, WALL_WIDTHS[1]))
     lik["leg"] = _soft_box(w, 0.0, LEG_MAX_WIDTH + g["cell_az"], s_w)
     lik["error"] = _log_uniform(w, 0.02, WALL_WIDTHS[1], s_w)
-    # height and top: where the top is seen its height is the object's; where not, a lower bound
+    return lik
+
+
+def _times_height(lik: dict, g: dict, h: float, s_h: float, box_heights) -> None:
+    """``lik`` times the height and top factors: where the top is seen its height is the object's;
+    where not, a lower bound."""
+    hlo, hhi = box_heights
     floor = g["floor_z"]
     if floor is not None:
         above = g["reach_top"] - floor  # how tall an object on the floor may be and still show its top
@@ -292,26 +317,33 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
         else:
             # the top out of view: the field of view sets the seen height; it only may not exceed the class's
             lik[c] *= (1.0 - p_top[c]) * _sig((hi - h) / s_h)
-    if target is not None:
-        p_whole = BOX_WHOLE if ends is None else (WHOLE_IF_ENDS_SEEN if ends else WHOLE_IF_ENDS_HIDDEN)
-        lik["box"] = ((1.0 - TARGET_SHARE) * lik["box"]
-                      + TARGET_SHARE * _target_width_height(g, w, h, s_w, s_h, p_whole, target))
-    # a box's side past a seen end, where it would face the beams (:func:`side_returns`): a wall
-    # panel's end has none, a box's face ends at its side
+
+
+def _times_sides(lik: dict, g: dict) -> None:
+    """``lik`` times the factors of a box's side past a seen end, where it would face the beams
+    (:func:`side_returns`): a wall panel's end has none, a box's face ends at its side."""
     for side in g.get("side") or ():
         if side is not None:
             rb, ro = side_ratios(side)
             lik["box"] *= rb
             lik["wall"] *= ro
             lik["leg"] *= ro
-    # bottom on the floor (where the floor is in view at that range)
-    if not cut and g["bottom_gap"] is not None:
+
+
+def _times_bottom(lik: dict, g: dict) -> None:
+    """``lik`` times the bottom's factors: on the floor (where the floor is in view at that range)."""
+    if not g["bottom_cut"] and g["bottom_gap"] is not None:
         gap = g["bottom_gap"]
         s_b = g["cell_el"] + 0.05
         on_floor = math.exp(-0.5 * (max(gap, 0.0) / s_b) ** 2) / (s_b * math.sqrt(math.pi / 2))
         for c in ("box", "wall", "leg"):
             lik[c] *= 0.95 * on_floor + 0.05 * _soft_box(gap, 0.0, 2.0, s_b)
         lik["error"] *= 0.5 * on_floor + 0.5 * _soft_box(gap, 0.0, 2.0, s_b)
+
+
+def _times_surface(lik: dict, g: dict) -> None:
+    """``lik`` times the factors of a surface against a clustering error: its thickness, its gaps,
+    the beams it returned and the returns that went through it."""
     # thickness: a plane's returns lie within the range noise of it
     t = g["thickness"]
     measured = g.get("n_points", 3) >= 3  # scatter and gaps of fewer than 3 returns say nothing
@@ -343,11 +375,6 @@ def geometric_probs(g: dict, box_sides=BOX_SIDES, target=None) -> np.ndarray:
         ratio = _through_ratio(int(m), int(g["n_points"]))
         for c in ("box", "wall", "leg"):
             lik[c] *= max(ratio, 1e-300)
-    post = np.array([CLASS_PRIOR[c] * lik[c] for c in LABELS], float)
-    z = post.sum()
-    if not np.isfinite(z) or z <= 0:
-        return np.array([0.0 if c != "error" else 1.0 for c in LABELS])
-    return post / z
 
 
 #: beams past a face's end looked at (azimuth cells) when deciding whether the end was seen
