@@ -21,6 +21,46 @@ chain's own ``numpy.random.Generator``, whose state is carried along with the
 sampler state), so a run resumed from a checkpoint (``resume=True``) is
 bit-identical to an uninterrupted one.  Ctrl-C stops the workers, keeps every
 finished block and raises :class:`SamplingInterrupted`.
+
+Six options of :func:`sample_planes` in full (its docstring sums them up):
+
+thickness : {"free", "fixed"}
+    The component family: ``"free"`` (default) samples each component's
+    thickness t; ``"fixed"`` is the paper's t = gamma a, whose p(k) runs to
+    k_max on real scenes (``docs/rjmcmc_plane.md`` §8, §10).
+checkpoint : str or Path, optional
+    Checkpoint file (see :mod:`samplers.checkpoint`), rewritten as the
+    chains go (after every ``checkpoint_every`` sweeps of a chain), when
+    the run ends, and on Ctrl-C.  Without ``resume`` it must not exist yet.
+checkpoint_every : int, optional
+    Sweeps per block.  Default :data:`DEFAULT_CHECKPOINT_EVERY`, with the
+    file then rewritten at most every :data:`DEFAULT_CHECKPOINT_SECONDS`
+    seconds; given, the file is rewritten after every block.  Blocks do
+    not change the chains.
+resume : bool
+    Continue the run in ``checkpoint``: the result equals that of one
+    uninterrupted run with these arguments, bit for bit.  The data, seed,
+    chains, priors, ``prior_only``, box, ``thickness`` and the EM fits (through
+    the model they shape) must be the checkpoint's (else ``InputError``);
+    ``sweeps`` may be larger than the checkpoint's (the run is extended) but
+    not smaller than a chain's finished sweeps; ``burn`` and ``thin`` may
+    change when the draws the checkpoint kept cover the new ones.
+collapsed : bool
+    Also run the split/merge and re-partition moves with the allocations
+    summed out, with the vertical split map (``docs/rjmcmc_plane.md`` §14).
+    Off by default: they let the chains leave their EM starts, and under
+    the default priors the chains then climb to pieces of single scan rings
+    (p(k) towards k_max), at an O(NK) pass per attempt.
+mode_jump : bool
+    Also run the mode jump (k) of ``docs/rjmcmc_plane.md`` §15: before the chains, a
+    short pilot run of the chains' sampler (with the collapsed moves when
+    ``collapsed``) from each distinct EM start (:data:`JUMP_PILOT_SWEEPS` sweeps, one
+    after another in this process, on generator ``chains`` of the seed's children)
+    gives one mode each (:func:`plane3d.jump_library`); every sweep of every chain
+    then proposes a whole new state from one of those modes, so chains started in
+    different modes can meet in the best of them.  Modes the pilots did not find
+    are out of its reach.  The pilots are a function of the data, the seed and
+    ``chains``, so a resumed run rebuilds the same library.  Off by default (§15).
 """
 
 from __future__ import annotations
@@ -225,12 +265,122 @@ class _Checkpointer:
         self.dirty, self.last = False, time.monotonic()
 
 
+@dataclasses.dataclass(frozen=True)
+class _Run:
+    """How the chains of :func:`sample_planes` or :func:`sample_patches` run: their arguments, checked."""
+
+    seed: object
+    chains: int
+    sweeps: int
+    burn: int
+    thin: int
+    prior_only: bool
+    processes: int | None
+    progress: bool | None
+    checkpoint: object
+    checkpoint_every: int | None
+    resume: bool
+
+
+def _run_args(*, family, seed, chains, sweeps, burn, thin, prior_only, processes, progress, checkpoint,
+              checkpoint_every, resume, thickness=None) -> _Run:
+    """The run's arguments, checked in turn (``InputError`` on the first that is wrong; the plane
+    ``family``'s ``thickness`` too); ``burn`` by default ``sweeps // 4``."""
+    if sweeps < 1 or chains < 1 or thin < 1:
+        raise InputError("sweeps, chains and thin must be >= 1")
+    burn = sweeps // 4 if burn is None else int(burn)
+    if not 0 <= burn < sweeps:
+        raise InputError(f"burn must be in [0, sweeps), got {burn}")
+    if checkpoint_every is not None and int(checkpoint_every) < 1:
+        raise InputError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if family == "plane" and thickness not in plane3d.THICKNESS:
+        raise InputError(f"thickness must be one of {', '.join(plane3d.THICKNESS)}, got {thickness!r}")
+    if resume and checkpoint is None:
+        raise InputError("resume needs a checkpoint file")
+    return _Run(seed=seed, chains=chains, sweeps=int(sweeps), burn=burn, thin=int(thin), prior_only=prior_only,
+                processes=processes, progress=progress, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
+                resume=resume)
+
+
+def _open_checkpoint(run: _Run, state_type):
+    """``(settings, chain records)`` of the checkpoint to resume, else ``(None, None)`` (a new
+    checkpoint file checked not to exist yet)."""
+    if run.resume:
+        return ckpt.load(run.checkpoint, state_type)
+    if run.checkpoint is not None:
+        ckpt.precheck(run.checkpoint, resume=False)
+    return None, None
+
+
+def _resumed_records(run: _Run, saved, records, settings):
+    """The checkpoint's chain records, checked against this run's ``settings`` (``InputError`` where
+    they differ) and their kept draws rebased onto this run's burn-in and thinning."""
+    ckpt.check_settings(run.checkpoint, saved, settings)
+    most = max(r.done for r in records)
+    if most > run.sweeps:
+        raise InputError(f"checkpoint has {most} sweeps of a chain, more than the {run.sweeps} asked for "
+                         "(ask for at least as many)", run.checkpoint)
+    for r in records:
+        if not r.rebase_draws(int(saved["burn"]), int(saved["thin"]), run.burn, run.thin):
+            raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
+                             f"{saved['thin']}) do not hold those of burn {run.burn}, thin {run.thin}", run.checkpoint)
+    return records
+
+
+def _run_blocks(worker, model, starts, records, settings, run: _Run) -> None:
+    """The unfinished chains run (``worker`` in :func:`run_chains`' processes, in blocks of
+    ``checkpoint_every`` sweeps, into ``records``), then the checkpoint file is written; on Ctrl-C it
+    is written and :class:`ChainsInterrupted` raised again."""
+    every = int(run.checkpoint_every) if run.checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
+    min_interval = 0.0 if run.checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
+    writer = _Checkpointer(run.checkpoint, settings, records, min_interval)
+    todo = [r.done < run.sweeps for r in records]
+    if any(todo):
+        nproc = default_processes(sum(todo)) if run.processes is None else max(1, int(run.processes))
+        threads = max(1, (os.cpu_count() or 1) // nproc)
+        task = {"model": model, "starts": starts, "sweeps": run.sweeps, "burn": run.burn, "thin": run.thin,
+                "threads": threads, "every": every,
+                "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
+                           for r in records]}
+        try:
+            run_chains(worker, task, seed=run.seed, chains=run.chains, processes=nproc,
+                       total_sweeps_per_chain=run.sweeps, progress=run.progress, desc="RJMCMC",
+                       rng_states=[r.rng for r in records], initial_sweeps=[r.done for r in records],
+                       on_message=writer.on_message, on_idle=writer.maybe_write)
+        except ChainsInterrupted:
+            writer.write()
+            raise
+    writer.write()  # the finished run: resumable to extend it
+
+
+def _plane_model(X, priors, init, run: _Run, *, box, thickness, collapsed, mode_jump):
+    """``(model, EM starts, generators)`` of :func:`sample_planes`: the model's junk library from the
+    EM fits, its mode jump's from pilot runs when ``mode_jump``; the seed's children."""
+    starts = em_starts(X, priors, init, seed=run.seed)
+    # the junk birth/death move proposes components like those of the EM fits
+    library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
+    model = plane3d.make_model(X, priors, box=box, prior_only=run.prior_only, thickness=thickness, library=library,
+                               tune=plane3d.collapsed_tune() if collapsed else None)
+    # one spawn of the seed: child c drives chain c; child `chains`, the mode jump's pilots
+    chains = run.chains
+    gens = chain_generators(run.seed, chains + 1 if mode_jump else chains)
+    if mode_jump:
+        library = jump_pilots(model, [starts[c % len(starts)] for c in range(chains)], gens[chains])
+        if library[1].shape[0] == 0:  # stacklevel: sample_planes' caller
+            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
+                          f"{plane3d.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=3)
+        model = plane3d.with_jump(model, library)
+    return model, starts, gens
+
+
 def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4, sweeps: int = 2000,
                   burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
                   progress: bool | None = None, prior_only: bool = False, box=None,
                   thickness: str = "free", checkpoint=None, checkpoint_every: int | None = None,
                   resume: bool = False, collapsed: bool = False, mode_jump: bool = False) -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
+
+    The module docstring describes the last six options in full.
 
     Parameters
     ----------
@@ -246,8 +396,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     thin : int
         Keep every ``thin``-th post-burn sweep's parameters.
     seed : int
-        The run's seed: EM restarts and chain c's generator
-        (``default_rng(seed).spawn(chains)[c]``) derive from it.
+        The run's seed: EM restarts and chain c's generator (``default_rng(seed).spawn(chains)[c]``) derive from it.
     init : EMSelection or list of EMResult, optional
         EM fits to start from (default: :func:`em_starts`).
     processes : int, optional
@@ -257,45 +406,19 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     prior_only : bool
         Switch the likelihood off: the chains then sample the prior (a check).
     box : ndarray of shape (2, 3), optional
-        The means' uniform prior box (default: the bounding box enlarged by
-        10 % of the range + 0.1 m per side).
+        The means' uniform prior box (default: the bounding box enlarged by 10 % of the range + 0.1 m per side).
     thickness : {"free", "fixed"}
-        The component family: ``"free"`` (default) samples each component's
-        thickness t; ``"fixed"`` is the paper's t = gamma a, whose p(k) runs to
-        k_max on real scenes (``docs/rjmcmc_plane.md`` §8, §10).
+        ``"free"`` (default) samples each component's thickness t; ``"fixed"``: the paper's t = gamma a.
     checkpoint : str or Path, optional
-        Checkpoint file (see :mod:`samplers.checkpoint`), rewritten as the
-        chains go (after every ``checkpoint_every`` sweeps of a chain), when
-        the run ends, and on Ctrl-C.  Without ``resume`` it must not exist yet.
+        Checkpoint file, rewritten as the chains go, at the end and on Ctrl-C; new unless ``resume``.
     checkpoint_every : int, optional
-        Sweeps per block.  Default :data:`DEFAULT_CHECKPOINT_EVERY`, with the
-        file then rewritten at most every :data:`DEFAULT_CHECKPOINT_SECONDS`
-        seconds; given, the file is rewritten after every block.  Blocks do
-        not change the chains.
+        Sweeps per block (default :data:`DEFAULT_CHECKPOINT_EVERY`); blocks do not change the chains.
     resume : bool
-        Continue the run in ``checkpoint``: the result equals that of one
-        uninterrupted run with these arguments, bit for bit.  The data, seed,
-        chains, priors, ``prior_only``, box, ``thickness`` and the EM fits (through
-        the model they shape) must be the checkpoint's (else ``InputError``);
-        ``sweeps`` may be larger than the checkpoint's (the run is extended) but
-        not smaller than a chain's finished sweeps; ``burn`` and ``thin`` may
-        change when the draws the checkpoint kept cover the new ones.
+        Continue the run in ``checkpoint``, bit for bit as one uninterrupted run would have gone.
     collapsed : bool
-        Also run the split/merge and re-partition moves with the allocations
-        summed out, with the vertical split map (``docs/rjmcmc_plane.md`` §14).
-        Off by default: they let the chains leave their EM starts, and under
-        the default priors the chains then climb to pieces of single scan rings
-        (p(k) towards k_max), at an O(NK) pass per attempt.
+        Also the split/merge and re-partition moves with the allocations summed out (off by default).
     mode_jump : bool
-        Also run the mode jump (k) of ``docs/rjmcmc_plane.md`` §15: before the chains, a
-        short pilot run of the chains' sampler (with the collapsed moves when
-        ``collapsed``) from each distinct EM start (:data:`JUMP_PILOT_SWEEPS` sweeps, one
-        after another in this process, on generator ``chains`` of the seed's children)
-        gives one mode each (:func:`plane3d.jump_library`); every sweep of every chain
-        then proposes a whole new state from one of those modes, so chains started in
-        different modes can meet in the best of them.  Modes the pilots did not find
-        are out of its reach.  The pilots are a function of the data, the seed and
-        ``chains``, so a resumed run rebuilds the same library.  Off by default (§15).
+        Also the mode jump (k) from pilot runs (``docs/rjmcmc_plane.md`` §15; off by default).
 
     Returns
     -------
@@ -304,78 +427,28 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     Raises
     ------
     SamplingInterrupted
-        On Ctrl-C (SIGINT) while the chains run: the workers are stopped, every
-        finished block is kept (in ``checkpoint`` when given) and the exception
-        says how far each chain got.
+        On Ctrl-C (SIGINT) while the chains run: the workers are stopped, every finished block is kept
+        (in ``checkpoint`` when given) and the exception says how far each chain got.
     """
     configure()
     t0 = time.perf_counter()
     X = _validate(points)
     priors = priors or PlanePriors()
-    if sweeps < 1 or chains < 1 or thin < 1:
-        raise InputError("sweeps, chains and thin must be >= 1")
-    burn = sweeps // 4 if burn is None else int(burn)
-    if not 0 <= burn < sweeps:
-        raise InputError(f"burn must be in [0, sweeps), got {burn}")
-    if checkpoint_every is not None and int(checkpoint_every) < 1:
-        raise InputError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    if thickness not in plane3d.THICKNESS:
-        raise InputError(f"thickness must be one of {', '.join(plane3d.THICKNESS)}, got {thickness!r}")
-    if resume and checkpoint is None:
-        raise InputError("resume needs a checkpoint file")
-    sweeps, thin = int(sweeps), int(thin)
-    if resume:  # before EM: a wrong or damaged file fails at once
-        saved, records = ckpt.load(checkpoint, plane3d.PlaneState)
-    elif checkpoint is not None:
-        ckpt.precheck(checkpoint, resume=False)
-    starts = em_starts(X, priors, init, seed=seed)
-    # the junk birth/death move proposes components like those of the EM fits
-    library = plane3d.library_from_fits(X, _all_fits(init, starts), priors)
-    model = plane3d.make_model(X, priors, box=box, prior_only=prior_only, thickness=thickness, library=library,
-                               tune=plane3d.collapsed_tune() if collapsed else None)
-    # one spawn of the seed: child c drives chain c; child `chains`, the mode jump's pilots
-    gens = chain_generators(seed, chains + 1 if mode_jump else chains)
-    if mode_jump:
-        library = jump_pilots(model, [starts[c % len(starts)] for c in range(chains)], gens[chains])
-        if library[1].shape[0] == 0:
-            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
-                          f"{plane3d.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=2)
-        model = plane3d.with_jump(model, library)
-    settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
+    run = _run_args(family="plane", seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
+                    prior_only=prior_only, processes=processes, progress=progress, checkpoint=checkpoint,
+                    checkpoint_every=checkpoint_every, resume=resume, thickness=thickness)
+    saved, records = _open_checkpoint(run, plane3d.PlaneState)  # before EM: a wrong or damaged file fails at once
+    model, starts, gens = _plane_model(X, priors, init, run, box=box, thickness=thickness, collapsed=collapsed,
+                                       mode_jump=mode_jump)
+    settings = _settings(X, model, priors, seed=seed, chains=chains, sweeps=run.sweeps, burn=run.burn, thin=run.thin,
                          prior_only=prior_only, thickness=thickness)
-    if resume:
-        ckpt.check_settings(checkpoint, saved, settings)
-        most = max(r.done for r in records)
-        if most > sweeps:
-            raise InputError(f"checkpoint has {most} sweeps of a chain, more than the {sweeps} asked for "
-                             "(ask for at least as many)", checkpoint)
-        for c, r in enumerate(records):
-            if not r.rebase_draws(int(saved["burn"]), int(saved["thin"]), burn, thin):
-                raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
-                                 f"{saved['thin']}) do not hold those of burn {burn}, thin {thin}", checkpoint)
-    else:
-        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in gens[:chains]]
-    every = int(checkpoint_every) if checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
-    min_interval = 0.0 if checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
-    writer = _Checkpointer(checkpoint, settings, records, min_interval)
-    todo = [r.done < sweeps for r in records]
-    if any(todo):
-        nproc = default_processes(sum(todo)) if processes is None else max(1, int(processes))
-        threads = max(1, (os.cpu_count() or 1) // nproc)
-        task = {"model": model, "starts": starts, "sweeps": sweeps, "burn": burn, "thin": thin,
-                "threads": threads, "every": every,
-                "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
-                           for r in records]}
-        try:
-            run_chains(_worker, task, seed=seed, chains=chains, processes=nproc, total_sweeps_per_chain=sweeps,
-                       progress=progress, desc="RJMCMC", rng_states=[r.rng for r in records],
-                       initial_sweeps=[r.done for r in records], on_message=writer.on_message,
-                       on_idle=writer.maybe_write)
-        except ChainsInterrupted:
-            writer.write()
-            raise _interrupted(records, (sweeps, burn, thin, seed, prior_only), checkpoint, model, t0) from None
-    writer.write()  # the finished run: resumable to extend it
-    post = PlanePosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin,
+    records = (_resumed_records(run, saved, records, settings) if resume
+               else [ckpt.ChainRecord(rng=g.bit_generator.state) for g in gens[:chains]])
+    try:
+        _run_blocks(_worker, model, starts, records, settings, run)
+    except ChainsInterrupted:
+        raise _interrupted(records, (run.sweeps, run.burn, run.thin, seed, prior_only), checkpoint, model, t0) from None
+    post = PlanePosterior.from_chains([r.result() for r in records], model=model, burn=run.burn, thin=run.thin,
                                       seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
     return stack_chains(post, model)
 
@@ -525,6 +598,55 @@ def _patch_digest(model) -> str:
     return h.hexdigest()
 
 
+def _patch_model(X, sensor, priors, init, run: _Run, *, k_range, mode_jump, junk_birth):
+    """``(model, chain starts)`` of :func:`sample_patches`: from the patch EM selection ``init`` (made
+    here when None), with the junk birth and the mode jump (from pilot runs) when asked for."""
+    if init is None:
+        prob = patch_select.make_problem(X, sensor, priors)
+        init = patch_select.select_k(prob, k_range, seed=run.seed)
+    prob = init.problem
+    model = pm.make_model(None, problem=prob, prior_only=run.prior_only, fits=list(init.fits.values()))
+    if junk_birth:
+        model = dataclasses.replace(model, tune=model.tune._replace(p_junk=pm.JUNK_BIRTH_P))
+    starts = patch_starts(init, run.chains)
+    if mode_jump:
+        # the pilots' generator is the child after the chains' (theirs are the same with the jump or without)
+        pilot_rng = chain_generators(run.seed, run.chains + 1)[run.chains]
+        fits = modes.pilot_fits(model, init, [c.shape[0] for c, _ in starts])
+        model = modes.with_jump(model, modes.jump_library(model, modes.run_pilots(model, fits, pilot_rng)))
+        if model.jump.k.shape[0] == 0:  # stacklevel: sample_patches' caller
+            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
+                          f"{modes.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=3)
+    return model, starts
+
+
+def _patch_settings(X, model, priors, run: _Run, *, mode_jump, junk_birth) -> dict:
+    """The settings a patch checkpoint records (and a resumed run must match)."""
+    settings = {"sampler": "samplers.rjmcmc/patch", "seed": ckpt.seed_key(run.seed), "chains": int(run.chains),
+                "sweeps": int(run.sweeps), "burn": int(run.burn), "thin": int(run.thin), "priors": priors.to_dict(),
+                "prior_only": bool(run.prior_only), "family": "patch", "n_points": int(X.shape[0]),
+                "data_sha256": ckpt.data_digest(X), "model_sha256": _patch_digest(model)}
+    settings.update(mode_jump=bool(mode_jump), junk_birth=bool(junk_birth))
+    return settings
+
+
+def _patch_interrupted(records, run: _Run, model, t0):
+    """The SamplingInterrupted of a Ctrl-C in :func:`sample_patches` (as :func:`_interrupted`; the
+    posterior of the sweeps every chain finished is not stacked)."""
+    done = [r.done for r in records]
+    m = min(done)
+    post = None
+    if m > run.burn:
+        post = PatchPosterior.from_chains([r.result(m, run.burn, run.thin) for r in records], model=model,
+                                          burn=run.burn, thin=run.thin, seed=run.seed,
+                                          seconds=time.perf_counter() - t0, prior_only=run.prior_only)
+    msg = f"interrupted: chains finished {', '.join(map(str, done))} of {run.sweeps} sweeps; "
+    msg += (f"kept in checkpoint {run.checkpoint} (continue with the same settings and resume)" if run.checkpoint
+            else "not kept in a file (no checkpoint was asked for)")
+    return SamplingInterrupted(msg, done=done, sweeps=run.sweeps, checkpoint=None if run.checkpoint is None else
+                               str(run.checkpoint), posterior=post)
+
+
 def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps: int = 2000, burn: int | None = None,
                    thin: int = 1, seed=0, init=None, processes: int | None = None, progress: bool | None = None,
                    prior_only: bool = False, checkpoint=None, checkpoint_every: int | None = None,
@@ -562,85 +684,21 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     t0 = time.perf_counter()
     X = _validate(points)
     priors = priors or PatchPriors()
-    if sweeps < 1 or chains < 1 or thin < 1:
-        raise InputError("sweeps, chains and thin must be >= 1")
-    burn = sweeps // 4 if burn is None else int(burn)
-    if not 0 <= burn < sweeps:
-        raise InputError(f"burn must be in [0, sweeps), got {burn}")
-    if checkpoint_every is not None and int(checkpoint_every) < 1:
-        raise InputError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    if resume and checkpoint is None:
-        raise InputError("resume needs a checkpoint file")
-    sweeps, thin = int(sweeps), int(thin)
-    if resume:
-        saved, records = ckpt.load(checkpoint, pm.ChainState)
-    elif checkpoint is not None:
-        ckpt.precheck(checkpoint, resume=False)
-    if init is None:
-        prob = patch_select.make_problem(X, sensor, priors)
-        init = patch_select.select_k(prob, k_range, seed=seed)
-    prob = init.problem
-    model = pm.make_model(None, problem=prob, prior_only=prior_only, fits=list(init.fits.values()))
-    if junk_birth:
-        model = dataclasses.replace(model, tune=model.tune._replace(p_junk=pm.JUNK_BIRTH_P))
-    starts = patch_starts(init, chains)
-    if mode_jump:
-        # the pilots' generator is the child after the chains' (theirs are the same with the jump or without)
-        pilot_rng = chain_generators(seed, chains + 1)[chains]
-        fits = modes.pilot_fits(model, init, [c.shape[0] for c, _ in starts])
-        model = modes.with_jump(model, modes.jump_library(model, modes.run_pilots(model, fits, pilot_rng)))
-        if model.jump.k.shape[0] == 0:
-            warnings.warn("mode_jump: no pilot run gave a mode (too few draws at one k, or k above "
-                          f"{modes.JUMP_KMAX}); sampling without the jump", RuntimeWarning, stacklevel=2)
-    settings = {"sampler": "samplers.rjmcmc/patch", "seed": ckpt.seed_key(seed), "chains": int(chains),
-                "sweeps": int(sweeps), "burn": int(burn), "thin": int(thin), "priors": priors.to_dict(),
-                "prior_only": bool(prior_only), "family": "patch", "n_points": int(X.shape[0]),
-                "data_sha256": ckpt.data_digest(X), "model_sha256": _patch_digest(model)}
-    settings.update(mode_jump=bool(mode_jump), junk_birth=bool(junk_birth))
-    if resume:
-        ckpt.check_settings(checkpoint, saved, settings)
-        most = max(r.done for r in records)
-        if most > sweeps:
-            raise InputError(f"checkpoint has {most} sweeps of a chain, more than the {sweeps} asked for "
-                             "(ask for at least as many)", checkpoint)
-        for r in records:
-            if not r.rebase_draws(int(saved["burn"]), int(saved["thin"]), burn, thin):
-                raise InputError(f"checkpoint does not match this run: its draws (burn {saved['burn']}, thin "
-                                 f"{saved['thin']}) do not hold those of burn {burn}, thin {thin}", checkpoint)
-    else:
-        records = [ckpt.ChainRecord(rng=g.bit_generator.state) for g in chain_generators(seed, chains)]
-    every = int(checkpoint_every) if checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
-    min_interval = 0.0 if checkpoint_every is not None else DEFAULT_CHECKPOINT_SECONDS
-    writer = _Checkpointer(checkpoint, settings, records, min_interval)
-    todo = [r.done < sweeps for r in records]
-    if any(todo):
-        nproc = default_processes(sum(todo)) if processes is None else max(1, int(processes))
-        threads = max(1, (os.cpu_count() or 1) // nproc)
-        task = {"model": model, "starts": starts, "sweeps": sweeps, "burn": burn, "thin": thin, "threads": threads,
-                "every": every, "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
-                                           for r in records]}
-        try:
-            run_chains(_patch_worker, task, seed=seed, chains=chains, processes=nproc, total_sweeps_per_chain=sweeps,
-                       progress=progress, desc="RJMCMC", rng_states=[r.rng for r in records],
-                       initial_sweeps=[r.done for r in records], on_message=writer.on_message,
-                       on_idle=writer.maybe_write)
-        except ChainsInterrupted:
-            writer.write()
-            done = [r.done for r in records]
-            m = min(done)
-            post = None
-            if m > burn:
-                post = PatchPosterior.from_chains([r.result(m, burn, thin) for r in records], model=model, burn=burn,
-                                                  thin=thin, seed=seed, seconds=time.perf_counter() - t0,
-                                                  prior_only=prior_only)
-            msg = f"interrupted: chains finished {', '.join(map(str, done))} of {sweeps} sweeps; "
-            msg += (f"kept in checkpoint {checkpoint} (continue with the same settings and resume)" if checkpoint
-                    else "not kept in a file (no checkpoint was asked for)")
-            raise SamplingInterrupted(msg, done=done, sweeps=sweeps, checkpoint=None if checkpoint is None else
-                                      str(checkpoint), posterior=post) from None
-    writer.write()
-    post = PatchPosterior.from_chains([r.result() for r in records], model=model, burn=burn, thin=thin, seed=seed,
-                                      seconds=time.perf_counter() - t0, prior_only=prior_only)
+    run = _run_args(family="patch", seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
+                    prior_only=prior_only, processes=processes, progress=progress, checkpoint=checkpoint,
+                    checkpoint_every=checkpoint_every, resume=resume)
+    saved, records = _open_checkpoint(run, pm.ChainState)
+    model, starts = _patch_model(X, sensor, priors, init, run, k_range=k_range, mode_jump=mode_jump,
+                                 junk_birth=junk_birth)
+    settings = _patch_settings(X, model, priors, run, mode_jump=mode_jump, junk_birth=junk_birth)
+    records = (_resumed_records(run, saved, records, settings) if resume
+               else [ckpt.ChainRecord(rng=g.bit_generator.state) for g in chain_generators(seed, chains)])
+    try:
+        _run_blocks(_patch_worker, model, starts, records, settings, run)
+    except ChainsInterrupted:
+        raise _patch_interrupted(records, run, model, t0) from None
+    post = PatchPosterior.from_chains([r.result() for r in records], model=model, burn=run.burn, thin=run.thin,
+                                      seed=seed, seconds=time.perf_counter() - t0, prior_only=prior_only)
     return stack_patch_chains(post, model)
 
 
