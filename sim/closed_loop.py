@@ -137,6 +137,193 @@ def _errors(pose, goal):
     return math.hypot(dx, dy), abs(wrap_angle(pose[2] - goal["yaw"]))
 
 
+@dataclass(frozen=True)
+class _Options:
+    """What :func:`run_closed_loop` was asked for, as each step of the loop uses it."""
+
+    method: str
+    chains: int
+    standoff: float
+    target: str
+    noise: OdometryNoise
+    stop_distance: float
+    stop_angle: float
+    use_previous: bool
+    progress: bool
+    fit_kwargs: dict
+    stage_distance: float
+    near_lateral: float
+    target_index: int | None
+
+
+class _Loop:
+    """The docking loop from scan to scan: the robot's true pose, what it carries by odometry (the
+    last scan's components and goal, the views of the face), the true goals and the steps' records."""
+
+    def __init__(self, world: Scene, config, name: str, rng: np.random.Generator, opts: _Options):
+        self.world, self.config, self.name, self.rng, self.o = world, config, name, rng, opts
+        self.pose = (0.0, 0.0, math.pi / 2)
+        self.goal_world = None
+        self.true_goals = []
+        self.previous = None
+        self.prev_goal = None
+        self.last_phase = None  # the phase of the last command executed
+        self.views = FaceViews(standoff=opts.standoff, odometry_turn=(opts.noise.turn_rel, opts.noise.turn_abs))
+        self.steps = []
+        self.docked_belief = False
+        self.stop_reason = None
+
+    def step(self, i: int) -> bool:
+        """Scan ``i``: scan, fit, plan and move; True when the robot believes it has docked."""
+        sc = lidar_scan(self.world, pose=self.pose, config=self.config,
+                        rng=np.random.default_rng(self.rng.integers(2**63)), standoff=self.o.standoff)
+        if i == 0:
+            self.true_goals = self._true_goals(sc)
+        fitted = self._fit(i, sc)
+        if fitted is None:
+            return False
+        res, n_points = fitted
+        d = res["dock"]
+        rec = {"scan": i + 1, "pose": list(self.pose), "n_points": n_points, "k": res["k"]["map"],
+               "found": bool(d["found"])}
+        self._judge(d, rec)
+        lost = not d["found"] or (self.o.use_previous and not d.get("preferred"))
+        lost_reason = d.get("reason") if not d["found"] else "the plan is for another face"
+        if self.last_phase in ("final", "correct") and lost:
+            # just made the final approach: the face it docked at is out of sight (or another face
+            # or object is the planner's pick); the odometry says the robot is at the goal: stay
+            rec["reason"] = lost_reason
+            self.steps.append(rec)
+            self.docked_belief = True
+            self.stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
+            return True
+        if lost and self.last_phase == "stage" and self.prev_goal is not None \
+                and self._final_by_odometry(rec, res, lost_reason):
+            return False
+        if not d["found"]:
+            rec["reason"] = d.get("reason")
+            self.steps.append(rec)
+            # the robot does not move: the last components and goal still hold in this frame
+            return False
+        return self._plan(i, d, rec, res)
+
+    def _true_goals(self, sc) -> list:
+        """Every vertical face of every box seen (only the target's with ``target_index``), with its
+        true goal, in the world frame."""
+        fk = self.o.fit_kwargs
+        W = (fk.get("target_size") or (None,))[0] if self.o.target_index is not None else None
+        tol_w = fk.get("target_tolerance") or TOLERANCE  # faces that fit W are fronts
+        return [pose_robot_to_world(goal_pose(f, self.o.standoff), self.pose)
+                for t_i, o in enumerate(sc.truth) if o["kind"] == "box"
+                and (self.o.target_index is None or t_i == self.o.target_index)
+                for f in dock_faces(o, W, tol_w)]
+
+    def _fit(self, i: int, sc):
+        """``(fit_scan's result, points fitted)`` of scan ``i``, or None when the scan was unusable
+        (recorded as a step with its error: the robot rescans)."""
+        o = self.o
+        try:
+            pre = preprocess(Scan(points=sc.points, source=f"{self.name}#scan{i}"),
+                             lattice_aware=o.fit_kwargs.get("family", "patch") == "patch")
+        except Exception as e:  # noqa: BLE001 - an unusable scan: record it and rescan
+            self.steps.append({"scan": i + 1, "pose": list(self.pose), "error": str(e)})
+            return None
+        pts = pre.points
+        res = fit_scan(pts, method=o.method, seed=int(self.rng.integers(2**31)), chains=o.chains,
+                       standoff=o.standoff, target=o.target, previous=self.previous if o.use_previous else None,
+                       progress=o.progress, prefer_goal=self.prev_goal if o.use_previous else None,
+                       preprocess_info=pre.diagnostics, **o.fit_kwargs)
+        return res, int(pts.shape[0])
+
+    def _judge(self, d: dict, rec: dict) -> None:
+        """The step's errors against the truth, into ``rec`` (the first plan picks the true goal)."""
+        if d["found"] and self.goal_world is None and self.true_goals:
+            # judge against the true goal of the face the robot chose to dock at
+            planned = pose_robot_to_world(d["goal"], self.pose)
+            self.goal_world = min(self.true_goals, key=lambda g: math.hypot(g["x"] - planned["x"],
+                                                                            g["y"] - planned["y"])
+                                  + 0.5 * abs(wrap_angle(g["yaw"] - planned["yaw"])))
+        if self.goal_world is not None:
+            rec["distance_error"], rec["heading_error"] = _errors(self.pose, self.goal_world)
+            if d["found"]:
+                rec["goal_error"] = _goal_error(d["goal"], self.pose, self.goal_world)
+
+    def _final_by_odometry(self, rec: dict, res: dict, lost_reason) -> bool:
+        """At the staging pose with the target lost: the final approach to the last goal, carried by
+        odometry and corrected by the walls both scans saw; False when that goal asks for no final
+        approach (the step then goes on as any other)."""
+        # at the staging pose the target is out of view (a low box passes under the lowest beam
+        # of a high sensor), and the planner finds nothing or only another box (shifted 6027:
+        # switching to it there left the robot 69 cm off): the goal the last scan gave,
+        # carried by odometry, still holds -- make the final approach to it
+        # -- corrected by the walls both scans saw (the odometry's error over the move)
+        reg = register_walls(self.previous, res["components"]) if self.o.use_previous else None
+        if reg is not None:
+            self.prev_goal = correct_goal(self.prev_goal, reg)
+            rec["registration"] = reg
+        ap = approach(self.prev_goal, stage_distance=self.o.stage_distance, near_lateral=self.o.near_lateral)
+        if ap["phase"] != "final":
+            return False
+        cmd = ap["command"]
+        rec.update(reason=lost_reason, command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
+        self.steps.append(rec)
+        self._move(cmd, "final", self.prev_goal, self.previous or [])
+        return True
+
+    def _plan(self, i: int, d: dict, rec: dict, res: dict) -> bool:
+        """The step of a plan: its goal (through the face views), the command, the move; True when
+        the correction is below the stop thresholds (the robot then stays)."""
+        o = self.o
+        if not d.get("preferred"):
+            self.views.reset()  # the first plan, or a plan for another face than the last one
+        width = (d.get("face") or {}).get("width")
+        goal, truncated = self.views.update(d["goal"], width, d.get("goal_sd"))
+        if truncated and self.goal_world is not None:
+            rec["used_goal_error"] = _goal_error(goal, self.pose, self.goal_world)
+        ap = approach(goal, stage_distance=o.stage_distance, near_lateral=o.near_lateral)
+        cmd = ap["command"]
+        rec.update(command=cmd, phase=ap["phase"], offset=ap["offset"], probability=d["probability"],
+                   preferred=bool(d.get("preferred")), face_width=width, truncated_view=truncated)
+        self.steps.append(rec)
+        if i > 0 and ap["phase"] == "correct" and abs(cmd["forward"]) < o.stop_distance \
+                and abs(cmd["turn"]) < o.stop_angle:
+            self.docked_belief = True
+            self.stop_reason = "the correction is below the stop thresholds"
+            return True
+        self._move(cmd, ap["phase"], goal, res["components"])
+        return False
+
+    def _move(self, cmd: dict, phase: str, goal, components) -> None:
+        """Execute ``cmd`` (with noise) and carry ``goal``, ``components`` and the face views by odometry."""
+        self.pose = execute(self.pose, cmd, self.rng, self.o.noise)
+        self.last_phase = phase
+        self.previous = move_components(components, cmd)
+        self.prev_goal = move_goal(goal, cmd)
+        self.views.carry(lambda g, c=cmd: move_goal(g, c), cmd)
+
+    def outcome(self, seed, max_scans: int, tol_distance: float, tol_angle: float) -> dict:
+        """:func:`run_closed_loop`'s result: the steps, and whether the robot docked, judged against the truth."""
+        name, goal_world, steps = self.name, self.goal_world, self.steps
+        out = {"scene": name, "seed": seed, "method": self.o.method, "scans": len(steps), "max_scans": max_scans,
+               "believes_docked": self.docked_belief, "stop_reason": self.stop_reason, "steps": steps,
+               "final_pose": list(self.pose),
+               "goal": goal_world, "tolerance": {"distance": tol_distance, "angle": tol_angle},
+               "stage_distance": self.o.stage_distance}
+        if goal_world is None:
+            last = next((r.get("reason") for r in reversed(steps) if r.get("reason")), None)
+            why = ("no box in the scene" if not self.true_goals else
+                   "no dock planned in any scan" + (f" (the planner, last: {last})" if last else ""))
+            out.update(docked=False, summary=f"closed loop on {name!r}: {why}, nothing docked at")
+            return out
+        de, he = _errors(self.pose, goal_world)
+        ok = de <= tol_distance and he <= tol_angle
+        out.update(docked=bool(ok), final_distance_error=de, final_heading_error=he)
+        out["summary"] = (f"closed loop on {name!r}: {'docked' if ok else 'NOT docked'} after {len(steps)} scan(s); "
+                          f"final error {de * 100:.1f} cm, {math.degrees(he):.1f} deg "
+                          f"(tolerance {tol_distance * 100:.0f} cm, {math.degrees(tol_angle):.0f} deg)")
+        return out
+
+
 def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scans=6, standoff=0.5,
                     target="box", noise: OdometryNoise = OdometryNoise(), tol_distance=GOAL_TOLERANCE[0],
                     tol_angle=GOAL_TOLERANCE[1], stop_distance=0.03, stop_angle=math.radians(1.5),
@@ -188,126 +375,13 @@ def run_closed_loop(scene="box-wall", *, seed=0, method="em", chains=4, max_scan
     near_lateral = NEAR_LATERAL if near_lateral is None else float(near_lateral)
     rng = np.random.default_rng(seed)
     world, scene_config = _scene(scene, seed)
-    config = config if config is not None else scene_config
-    name = world.name if isinstance(scene, Scene) else scene
-    pose = (0.0, 0.0, math.pi / 2)
-    goal_world = None
-    true_goals = []
-    previous = None
-    prev_goal = None
-    last_phase = None  # the phase of the last command executed
-    views = FaceViews(standoff=standoff, odometry_turn=(noise.turn_rel, noise.turn_abs))  # the face docked at
-    steps = []
-    docked_belief = False
-    stop_reason = None
-    fit_kwargs = dict(fit_kwargs or {})
+    opts = _Options(method=method, chains=chains, standoff=standoff, target=target, noise=noise,
+                    stop_distance=stop_distance, stop_angle=stop_angle, use_previous=use_previous, progress=progress,
+                    fit_kwargs=dict(fit_kwargs or {}), stage_distance=stage_distance, near_lateral=near_lateral,
+                    target_index=target_index)
+    loop = _Loop(world, config if config is not None else scene_config,
+                 world.name if isinstance(scene, Scene) else scene, rng, opts)
     for i in range(max_scans):
-        sc = lidar_scan(world, pose=pose, config=config, rng=np.random.default_rng(rng.integers(2**63)),
-                        standoff=standoff)
-        if i == 0:
-            # every vertical face of every box seen, with its true goal, in the world frame
-            W = (fit_kwargs.get("target_size") or (None,))[0] if target_index is not None else None
-            tol_w = fit_kwargs.get("target_tolerance") or TOLERANCE  # faces that fit W are fronts
-            true_goals = [pose_robot_to_world(goal_pose(f, standoff), pose)
-                          for t_i, o in enumerate(sc.truth) if o["kind"] == "box"
-                          and (target_index is None or t_i == target_index)
-                          for f in dock_faces(o, W, tol_w)]
-        try:
-            pre = preprocess(Scan(points=sc.points, source=f"{name}#scan{i}"),
-                             lattice_aware=fit_kwargs.get("family", "patch") == "patch")
-        except Exception as e:  # noqa: BLE001 - an unusable scan: record it and rescan
-            steps.append({"scan": i + 1, "pose": list(pose), "error": str(e)})
-            continue
-        pts = pre.points
-        res = fit_scan(pts, method=method, seed=int(rng.integers(2**31)), chains=chains, standoff=standoff,
-                       target=target, previous=previous if use_previous else None, progress=progress,
-                       prefer_goal=prev_goal if use_previous else None, preprocess_info=pre.diagnostics,
-                       **fit_kwargs)
-        d = res["dock"]
-        rec = {"scan": i + 1, "pose": list(pose), "n_points": int(pts.shape[0]), "k": res["k"]["map"],
-               "found": bool(d["found"])}
-        if d["found"] and goal_world is None and true_goals:
-            # judge against the true goal of the face the robot chose to dock at
-            planned = pose_robot_to_world(d["goal"], pose)
-            goal_world = min(true_goals, key=lambda g: math.hypot(g["x"] - planned["x"], g["y"] - planned["y"])
-                             + 0.5 * abs(wrap_angle(g["yaw"] - planned["yaw"])))
-        if goal_world is not None:
-            rec["distance_error"], rec["heading_error"] = _errors(pose, goal_world)
-            if d["found"]:
-                rec["goal_error"] = _goal_error(d["goal"], pose, goal_world)
-        lost = not d["found"] or (use_previous and not d.get("preferred"))
-        lost_reason = d.get("reason") if not d["found"] else "the plan is for another face"
-        if last_phase in ("final", "correct") and lost:
-            # just made the final approach: the face it docked at is out of sight (or another face
-            # or object is the planner's pick); the odometry says the robot is at the goal: stay
-            rec["reason"] = lost_reason
-            steps.append(rec)
-            docked_belief = True
-            stop_reason = f"after the final approach: {rec['reason']}; docked by odometry"
+        if loop.step(i):
             break
-        if lost and last_phase == "stage" and prev_goal is not None:
-            # at the staging pose the target is out of view (a low box passes under the lowest beam
-            # of a high sensor), and the planner finds nothing or only another box (shifted 6027:
-            # switching to it there left the robot 69 cm off): the goal the last scan gave,
-            # carried by odometry, still holds -- make the final approach to it
-            # -- corrected by the walls both scans saw (the odometry's error over the move)
-            reg = register_walls(previous, res["components"]) if use_previous else None
-            if reg is not None:
-                prev_goal = correct_goal(prev_goal, reg)
-                rec["registration"] = reg
-            ap = approach(prev_goal, stage_distance=stage_distance, near_lateral=near_lateral)
-            if ap["phase"] == "final":
-                cmd = ap["command"]
-                rec.update(reason=lost_reason, command=cmd, phase="final", by_odometry=True, offset=ap["offset"])
-                steps.append(rec)
-                pose = execute(pose, cmd, rng, noise)
-                last_phase = "final"
-                prev_goal = move_goal(prev_goal, cmd)
-                previous = move_components(previous or [], cmd)
-                views.carry(lambda g, c=cmd: move_goal(g, c), cmd)
-                continue
-        if not d["found"]:
-            rec["reason"] = d.get("reason")
-            steps.append(rec)
-            # the robot does not move: the last components and goal still hold in this frame
-            continue
-        if not d.get("preferred"):
-            views.reset()  # the first plan, or a plan for another face than the last one
-        width = (d.get("face") or {}).get("width")
-        goal, truncated = views.update(d["goal"], width, d.get("goal_sd"))
-        if truncated and goal_world is not None:
-            rec["used_goal_error"] = _goal_error(goal, pose, goal_world)
-        ap = approach(goal, stage_distance=stage_distance, near_lateral=near_lateral)
-        cmd = ap["command"]
-        off = ap["offset"]
-        rec.update(command=cmd, phase=ap["phase"], offset=off, probability=d["probability"],
-                   preferred=bool(d.get("preferred")), face_width=width, truncated_view=truncated)
-        steps.append(rec)
-        if i > 0 and ap["phase"] == "correct" and abs(cmd["forward"]) < stop_distance \
-                and abs(cmd["turn"]) < stop_angle:
-            docked_belief = True
-            stop_reason = "the correction is below the stop thresholds"
-            break
-        pose = execute(pose, cmd, rng, noise)
-        last_phase = ap["phase"]
-        previous = move_components(res["components"], cmd)
-        prev_goal = move_goal(goal, cmd)
-        views.carry(lambda g, c=cmd: move_goal(g, c), cmd)
-    out = {"scene": name, "seed": seed, "method": method, "scans": len(steps), "max_scans": max_scans,
-           "believes_docked": docked_belief, "stop_reason": stop_reason, "steps": steps,
-           "final_pose": list(pose),
-           "goal": goal_world, "tolerance": {"distance": tol_distance, "angle": tol_angle},
-           "stage_distance": stage_distance}
-    if goal_world is None:
-        last = next((r.get("reason") for r in reversed(steps) if r.get("reason")), None)
-        why = ("no box in the scene" if not true_goals else
-               "no dock planned in any scan" + (f" (the planner, last: {last})" if last else ""))
-        out.update(docked=False, summary=f"closed loop on {name!r}: {why}, nothing docked at")
-        return out
-    de, he = _errors(pose, goal_world)
-    ok = de <= tol_distance and he <= tol_angle
-    out.update(docked=bool(ok), final_distance_error=de, final_heading_error=he)
-    out["summary"] = (f"closed loop on {name!r}: {'docked' if ok else 'NOT docked'} after {len(steps)} scan(s); "
-                      f"final error {de * 100:.1f} cm, {math.degrees(he):.1f} deg "
-                      f"(tolerance {tol_distance * 100:.0f} cm, {math.degrees(tol_angle):.0f} deg)")
-    return out
+    return loop.outcome(seed, max_scans, tol_distance, tol_angle)
