@@ -70,13 +70,52 @@ def exp_neg_block(buf, ibuf, n):
 
 
 @njit
-def _estep_chunk(c, cloud, comps, junk, ref, stats, ll):
-    """One fixed block of CHUNK points of the fused E-step (see :func:`estep_stats`)."""
+def _block_log_dens(s0, m, cloud, comps, junk, buf, mx):
+    """Step 1 of a sub-block of :func:`_estep_chunk`: the log densities ``buf[j, :m]`` of the ``m``
+    points from ``s0`` (row 0 the junk) and their maximum over the components ``mx[:m]``."""
     jm, jinv = junk
     mu, cs, sn, inv_a, inv_b, logc, g1 = comps
     xs, ys, zs = cloud
-    n = xs.shape[0]
     k1 = logc.shape[0]
+    for i in range(m):
+        dx = xs[s0 + i] - jm[0]
+        dy = ys[s0 + i] - jm[1]
+        dz = zs[s0 + i] - jm[2]
+        v = logc[0] - 0.5 * (dx * dx * jinv[0] + dy * dy * jinv[1] + dz * dz * jinv[2])
+        buf[0, i] = v
+        mx[i] = v
+    for j in range(1, k1):
+        mxj = mu[j - 1, 0]
+        myj = mu[j - 1, 1]
+        mzj = mu[j - 1, 2]
+        c0 = cs[j - 1]
+        s1 = sn[j - 1]
+        ia = inv_a[j - 1]
+        ib = inv_b[j - 1]
+        gj = g1[j - 1]
+        lcj = logc[j]
+        for i in range(m):
+            ux = xs[s0 + i] - mxj
+            uy = ys[s0 + i] - myj
+            uz = zs[s0 + i] - mzj
+            un = c0 * uy - s1 * ux
+            v = lcj - 0.5 * ((ux * ux + uy * uy + gj * un * un) * ia + uz * uz * ib)
+            buf[j, i] = v
+            mx[i] = max(mx[i], v)
+
+
+@njit
+def _estep_chunk(c, cloud, comps, junk, ref, stats, ll):
+    """One fixed block of CHUNK points of the fused E-step (see :func:`estep_stats`), in sub-blocks of
+    SUB points: their log densities (:func:`_block_log_dens`), the responsibilities and the block's log
+    likelihood, the moments.
+
+    The normalisation and the moments stay in this kernel: with fast-math, a kernel of their own
+    changes the order LLVM sums them in, and so the last bits.
+    """
+    xs, ys, zs = cloud
+    n = xs.shape[0]
+    k1 = comps[5].shape[0]  # logc: the junk and the K components
     lo = c * 2048
     hi = min(n, lo + 2048)
     acc = np.zeros((k1, 8))
@@ -88,32 +127,7 @@ def _estep_chunk(c, cloud, comps, junk, ref, stats, ll):
     llc = 0.0
     for s0 in range(lo, hi, 128):
         m = min(128, hi - s0)
-        # junk
-        for i in range(m):
-            dx = xs[s0 + i] - jm[0]
-            dy = ys[s0 + i] - jm[1]
-            dz = zs[s0 + i] - jm[2]
-            v = logc[0] - 0.5 * (dx * dx * jinv[0] + dy * dy * jinv[1] + dz * dz * jinv[2])
-            buf[0, i] = v
-            mx[i] = v
-        for j in range(1, k1):
-            mxj = mu[j - 1, 0]
-            myj = mu[j - 1, 1]
-            mzj = mu[j - 1, 2]
-            c0 = cs[j - 1]
-            s1 = sn[j - 1]
-            ia = inv_a[j - 1]
-            ib = inv_b[j - 1]
-            gj = g1[j - 1]
-            lcj = logc[j]
-            for i in range(m):
-                ux = xs[s0 + i] - mxj
-                uy = ys[s0 + i] - myj
-                uz = zs[s0 + i] - mzj
-                un = c0 * uy - s1 * ux
-                v = lcj - 0.5 * ((ux * ux + uy * uy + gj * un * un) * ia + uz * uz * ib)
-                buf[j, i] = v
-                mx[i] = max(mx[i], v)
+        _block_log_dens(s0, m, cloud, comps, junk, buf, mx)
         for j in range(k1):
             for i in range(m):
                 flat[j * m + i] = buf[j, i] - mx[i]
