@@ -77,6 +77,94 @@ def _log_ig(x, shape, scale):
 
 
 @njit
+def _weights(stats_tot, w, alpha):
+    """The weights' update in place of ``w`` (index 0 the junk): the mode under Dirichlet(alpha), alpha >= 1."""
+    k1 = stats_tot.shape[0]
+    ntot = 0.0
+    for j in range(k1):
+        ntot += stats_tot[j, 0]
+    den = ntot + k1 * (alpha - 1.0)
+    for j in range(k1):
+        w[j] = (stats_tot[j, 0] + alpha - 1.0) / den
+
+
+@njit
+def _mean(j, st, r, params, g1, kappa):
+    """Component j's mean in place: the weighted mean of its statistics ``st`` (moments about ``r``),
+    backtracked towards the old mean while the visibility prior (``kappa > 0``) makes it lose."""
+    mu, theta, a, b, t, w = params
+    nj = st[0]
+    cx = r[0] + st[1] / nj
+    cy = r[1] + st[2] / nj
+    cz = r[2] + st[3] / nj
+    ox, oy, oz = mu[j, 0], mu[j, 1], mu[j, 2]
+    if kappa > 0.0:
+        c0 = math.cos(theta[j])
+        s0 = math.sin(theta[j])
+        ia = 1.0 / a[j]
+        ib = 1.0 / b[j]
+        # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
+        dx, dy, dz = ox - cx, oy - cy, oz - cz
+        dn = c0 * dy - s0 * dx
+        q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+            2.0 * (theta[j] - _vis_yaw(ox, oy))
+        )
+        step = 1.0
+        nx, ny, nz = cx, cy, cz
+        for _ in range(30):
+            nx = ox + step * (cx - ox)
+            ny = oy + step * (cy - oy)
+            nz = oz + step * (cz - oz)
+            dx, dy, dz = nx - cx, ny - cy, nz - cz
+            dn = c0 * dy - s0 * dx
+            q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                2.0 * (theta[j] - _vis_yaw(nx, ny))
+            )
+            if q_new >= q_old:
+                break
+            step *= 0.5
+        else:
+            nx, ny, nz = ox, oy, oz
+        mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
+    else:
+        mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
+
+
+@njit
+def _scatter(st, m, r):
+    """The centred (total) scatter ``(Sxx, Sxy, Syy, Szz)`` about the mean ``m`` from the statistics
+    ``st`` (moments about ``r``): S = sum h (u - d)(u - d)', d = m - r."""
+    nj = st[0]
+    ddx = m[0] - r[0]
+    ddy = m[1] - r[1]
+    ddz = m[2] - r[2]
+    sxx = st[4] - 2.0 * ddx * st[1] + nj * ddx * ddx
+    sxy = st[5] - ddx * st[2] - ddy * st[1] + nj * ddx * ddy
+    syy = st[6] - 2.0 * ddy * st[2] + nj * ddy * ddy
+    szz = st[7] - 2.0 * ddz * st[3] + nj * ddz * ddz
+    return max(sxx, 0.0), sxy, max(syy, 0.0), max(szz, 0.0)
+
+
+@njit
+def _yaw(j, scatter, params, g1, kappa):
+    """Component j's yaw in place: the maximiser of c [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)."""
+    mu, theta, a, b, t, w = params
+    sxx, sxy, syy = scatter
+    cc = g1 / (2.0 * a[j])
+    px = cc * 0.5 * (sxx - syy)
+    py = cc * sxy
+    if kappa > 0.0:
+        phi = _vis_yaw(mu[j, 0], mu[j, 1])
+        px += kappa * math.cos(2.0 * phi)
+        py += kappa * math.sin(2.0 * phi)
+    if px != 0.0 or py != 0.0:
+        th = 0.5 * math.atan2(py, px)
+        if th < 0.0:
+            th += math.pi
+        theta[j] = th
+
+
+@njit
 def mstep(stats_tot, ref, params, free, hyper):
     """Conditional M-steps in place of ``params = (mu, theta, a, b, t, w)`` (weights, means, yaw, a,
     [t,] b); see the package docstring.  ``hyper = (gamma, alpha, sa, a_bar, a_crit, sb, b_bar,
@@ -89,85 +177,23 @@ def mstep(stats_tot, ref, params, free, hyper):
     gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit, st_, t_bar, t_crit, kappa = hyper
     k = mu.shape[0]
     g1f = 1.0 / gamma - 1.0
-    ntot = 0.0
-    for j in range(k + 1):
-        ntot += stats_tot[j, 0]
-    # weights (index 0 = junk), Dirichlet(alpha) with alpha >= 1
-    den = ntot + (k + 1) * (alpha - 1.0)
-    for j in range(k + 1):
-        w[j] = (stats_tot[j, 0] + alpha - 1.0) / den
+    _weights(stats_tot, w, alpha)
     for j in range(k):
         st = stats_tot[j + 1]
         nj = st[0]
         if nj < 1e-10:
             continue  # no data: keep the component where it is
-        rx, ry, rz = ref[j + 1, 0], ref[j + 1, 1], ref[j + 1, 2]
         # (u.d^2 + g1 u.n^2) / a = u.d^2 / a + u.n^2 / t: the same forms serve both families
         g1 = a[j] / t[j] - 1.0 if free else g1f
-        # --- mean: weighted mean, backtracked if the visibility prior loses
-        cx = rx + st[1] / nj
-        cy = ry + st[2] / nj
-        cz = rz + st[3] / nj
-        ox, oy, oz = mu[j, 0], mu[j, 1], mu[j, 2]
-        if kappa > 0.0:
-            c0 = math.cos(theta[j])
-            s0 = math.sin(theta[j])
-            ia = 1.0 / a[j]
-            ib = 1.0 / b[j]
-            # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
-            dx, dy, dz = ox - cx, oy - cy, oz - cz
-            dn = c0 * dy - s0 * dx
-            q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
-                2.0 * (theta[j] - _vis_yaw(ox, oy))
-            )
-            step = 1.0
-            nx, ny, nz = cx, cy, cz
-            for _ in range(30):
-                nx = ox + step * (cx - ox)
-                ny = oy + step * (cy - oy)
-                nz = oz + step * (cz - oz)
-                dx, dy, dz = nx - cx, ny - cy, nz - cz
-                dn = c0 * dy - s0 * dx
-                q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
-                    2.0 * (theta[j] - _vis_yaw(nx, ny))
-                )
-                if q_new >= q_old:
-                    break
-                step *= 0.5
-            else:
-                nx, ny, nz = ox, oy, oz
-            mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
-        else:
-            mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
-        # centred (total) scatter about the new mean: S = sum h (u - d)(u - d)'
-        ddx = mu[j, 0] - rx
-        ddy = mu[j, 1] - ry
-        ddz = mu[j, 2] - rz
-        sxx = st[4] - 2.0 * ddx * st[1] + nj * ddx * ddx
-        sxy = st[5] - ddx * st[2] - ddy * st[1] + nj * ddx * ddy
-        syy = st[6] - 2.0 * ddy * st[2] + nj * ddy * ddy
-        szz = st[7] - 2.0 * ddz * st[3] + nj * ddz * ddz
-        sxx = max(sxx, 0.0)
-        syy = max(syy, 0.0)
-        szz = max(szz, 0.0)
-        # --- yaw: maximise c * [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)
-        cc = g1 / (2.0 * a[j])
-        px = cc * 0.5 * (sxx - syy)
-        py = cc * sxy
-        if kappa > 0.0:
-            phi = _vis_yaw(mu[j, 0], mu[j, 1])
-            px += kappa * math.cos(2.0 * phi)
-            py += kappa * math.sin(2.0 * phi)
-        if px != 0.0 or py != 0.0:
-            th = 0.5 * math.atan2(py, px)
-            if th < 0.0:
-                th += math.pi
-            theta[j] = th
+        _mean(j, st, ref[j + 1], params, g1, kappa)
+        sxx, sxy, syy, szz = _scatter(st, mu[j], ref[j + 1])
+        _yaw(j, (sxx, sxy, syy), params, g1, kappa)
         c0 = math.cos(theta[j])
         s0 = math.sin(theta[j])
         nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
         srho = sxx + syy + g1 * nsn
-        # --- sizes (inverse-gamma priors, truncated below)
+        # --- sizes (inverse-gamma priors, truncated below); in this kernel, as a kernel of their own
+        # changes fast-math's last bits
         if free:
             sdd = sxx * c0 * c0 + 2.0 * sxy * s0 * c0 + syy * s0 * s0
             a[j] = max(a_crit, (0.5 * max(sdd, 0.0) + sa * a_bar) / (0.5 * nj + sa + 1.0))
