@@ -93,6 +93,96 @@ def _previous_start(previous, priors):
             np.concatenate([[w0], np.full(k, (1 - w0) / k)]), tt)
 
 
+def _score(fit: EMResult, criterion: str, X) -> float:
+    """``fit``'s criterion on the points ``X``: ``"bic"`` or ``"fbic"`` (see :func:`select_k`)."""
+    return fit.bic() if criterion == "bic" else fit.fbic(X)
+
+
+def _k_values(X, k_range, priors: PlanePriors, criterion: str) -> list:
+    """The K that :func:`select_k` may try (at least 2 points per component), its arguments checked."""
+    if k_range is None:
+        k_range = range(1, int(priors.k_max) + 1)
+    k_range = [k for k in k_range if 2 * k <= X.shape[0]]
+    if not k_range:
+        raise InputError(f"{X.shape[0]} points are too few for any number of components")
+    if criterion not in ("bic", "fbic"):
+        raise InputError(f"unknown criterion {criterion!r} (known: fbic, bic)")
+    return k_range
+
+
+def _search_set(X, k_range, priors: PlanePriors, search_points, kw: dict):
+    """``(S, sub)``: the points the search over K runs on and whether they are a subsample of ``X``
+    (then the whole scan's junk goes into ``kw``)."""
+    n = X.shape[0]
+    sub = search_points is not None and n > 2 * search_points
+    if not sub:
+        return X, False
+    if search_points < 2 * max(k_range):
+        raise InputError(f"search_points = {search_points} is too few for K up to {max(k_range)}")
+    Xv = validate(X, 1)
+    kw["junk"] = junk_params(Xv, priors)
+    return Xv[_search_subsample(n, search_points)], True
+
+
+def _search(points, k_range, priors: PlanePriors, rng, *, criterion, n_init, patience, previous, thickness,
+            progress, search_points, kw) -> tuple[dict, dict]:
+    """``(fits, scores)`` of the search over K on ``S`` (``points = (X, S, sub)``, ``sub``: S a
+    subsample of X), each fit scored on all of ``X``; it stops after ``patience`` K without a better score
+    (past the K of ``previous``)."""
+    X, S, sub = points
+    fits, scores = {}, {}
+    it = k_range
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(k_range, desc="EM over K", leave=False)
+    # candidates for one K are ranked by the same criterion that compares K
+    rank = None if criterion == "bic" else (lambda r: -r.fbic(S))
+    prev = None
+    best_score, since_best = np.inf, 0
+    for k in it:
+        extra = split_starts(prev, S, max_children=6) if prev is not None and prev.k == k - 1 else []
+        if previous is not None and len(previous[0]) == k:
+            extra.append(_previous_start(previous, priors))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            f = fit_em(S, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, thickness=thickness,
+                       **kw)
+        prev = f
+        fits[k] = _on_points(f, X, search_points) if sub else f
+        scores[k] = _score(fits[k], criterion, X)
+        if scores[k] < best_score:
+            best_score, since_best = scores[k], 0
+        else:
+            since_best += 1
+            if (patience is not None and since_best >= patience
+                    and (previous is None or k >= len(previous[0]))):
+                break
+    return fits, scores
+
+
+def _refine_best(fits: dict, scores: dict, points, previous, priors: PlanePriors, *, criterion, refine_k,
+                 kw) -> list:
+    """The K refined on all of ``X`` after a search on the subsample ``S`` (``points = (X, S)``): the
+    ``refine_k`` best, smallest first, then any unrefined K that scores best; ``fits`` and ``scores``
+    are updated in place."""
+    X, S = points
+    refined = []
+    max_iter, tol, screen_iter = kw.get("max_iter", 300), kw.get("tol", 1e-6), kw.get("screen_iter", 60)
+    rank_all = None if criterion == "bic" else (lambda r: -r.fbic(X))
+    todo = sorted(scores, key=scores.get)[:max(1, refine_k)]
+    while todo:
+        for k in sorted(todo):  # K - 1 first: its cuts are starts for K
+            ex = [] if previous is None or len(previous[0]) != k else [_previous_start(previous, priors)]
+            fits[k] = _refine(fits[k], (X, S), fits[k - 1] if k - 1 in refined else None, ex,
+                              (max_iter, tol, screen_iter), rank_all)
+            scores[k] = _score(fits[k], criterion, X)
+            refined.append(k)
+        bk = min(scores, key=scores.get)
+        todo = [] if bk in refined else [bk]
+    return refined
+
+
 def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criterion: str = "fbic",
              n_init: int = 4, seed=0, progress=None, patience: int | None = 4, previous=None,
              search_points: int | None = SEARCH_POINTS, refine_k: int = REFINE_K, thickness: str = "fixed",
@@ -143,70 +233,14 @@ def select_k(points, k_range=None, priors: PlanePriors | None = None, *, criteri
     configure()
     priors = priors or PlanePriors()
     X = np.ascontiguousarray(points, dtype=np.float64)
-    if k_range is None:
-        k_range = range(1, int(priors.k_max) + 1)
-    k_range = [k for k in k_range if 2 * k <= X.shape[0]]
-    if not k_range:
-        raise InputError(f"{X.shape[0]} points are too few for any number of components")
-    if criterion not in ("bic", "fbic"):
-        raise InputError(f"unknown criterion {criterion!r} (known: fbic, bic)")
+    k_range = _k_values(X, k_range, priors, criterion)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    n = X.shape[0]
-    sub = search_points is not None and n > 2 * search_points
-    if sub:
-        if search_points < 2 * max(k_range):
-            raise InputError(f"search_points = {search_points} is too few for K up to {max(k_range)}")
-        Xv = validate(X, 1)
-        S = Xv[_search_subsample(n, search_points)]
-        kw["junk"] = junk_params(Xv, priors)
-    else:
-        S = X
-    fits, scores = {}, {}
-    it = k_range
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(k_range, desc="EM over K", leave=False)
-
-    def crit(f):
-        return f.bic() if criterion == "bic" else f.fbic(X)
-
-    # candidates for one K are ranked by the same criterion that compares K
-    rank = None if criterion == "bic" else (lambda r: -r.fbic(S))
-    prev = None
-    best_score, since_best = np.inf, 0
-    for k in it:
-        extra = split_starts(prev, S, max_children=6) if prev is not None and prev.k == k - 1 else []
-        if previous is not None and len(previous[0]) == k:
-            extra.append(_previous_start(previous, priors))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            f = fit_em(S, k, priors, n_init=n_init, seed=rng, extra_starts=extra, score=rank, thickness=thickness,
-                       **kw)
-        prev = f
-        fits[k] = _on_points(f, X, search_points) if sub else f
-        scores[k] = crit(fits[k])
-        if scores[k] < best_score:
-            best_score, since_best = scores[k], 0
-        else:
-            since_best += 1
-            if (patience is not None and since_best >= patience
-                    and (previous is None or k >= len(previous[0]))):
-                break
-    refined = []
-    if sub:
-        max_iter, tol, screen_iter = kw.get("max_iter", 300), kw.get("tol", 1e-6), kw.get("screen_iter", 60)
-        rank_all = None if criterion == "bic" else (lambda r: -r.fbic(X))
-        todo = sorted(scores, key=scores.get)[:max(1, refine_k)]
-        while todo:
-            for k in sorted(todo):  # K - 1 first: its cuts are starts for K
-                ex = [] if previous is None or len(previous[0]) != k else [_previous_start(previous, priors)]
-                fits[k] = _refine(fits[k], (X, S), fits[k - 1] if k - 1 in refined else None, ex,
-                                  (max_iter, tol, screen_iter), rank_all)
-                scores[k] = crit(fits[k])
-                refined.append(k)
-            bk = min(scores, key=scores.get)
-            todo = [] if bk in refined else [bk]
+    S, sub = _search_set(X, k_range, priors, search_points, kw)
+    fits, scores = _search((X, S, sub), k_range, priors, rng, criterion=criterion, n_init=n_init, patience=patience,
+                           previous=previous, thickness=thickness, progress=progress, search_points=search_points,
+                           kw=kw)
+    refined = (_refine_best(fits, scores, (X, S), previous, priors, criterion=criterion, refine_k=refine_k, kw=kw)
+               if sub else [])
     best_k = min(scores, key=scores.get)
     return EMSelection(fits=fits, scores=scores, criterion=criterion, best_k=best_k,
                        search_points=S.shape[0], refined=tuple(sorted(refined)))
