@@ -52,18 +52,16 @@ def ranges(phi, a, b):
 
 
 @njit
-def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
-    """Log-likelihood change of replacing component j's row by ``newrow``; the proposal goes to ``sc``.
+def _span(geo, l, grid, mid):
+    """Component l's window (:func:`_window`) relative to the bearing ``mid``: (start, end), start wrapped."""
+    wa, wb = _window(geo, l, grid)
+    ra = D.wrap(wa - mid)
+    return ra, ra + (wb - wa)
 
-    The components whose columns change (``sc.aff``): j and those it may occlude before or
-    after (:func:`may_occlude`).  On the *zone* -- bearings ``zone = (za_rel, zb_rel)`` relative to
-    j's current bearing, or j's old and new windows when ``za_rel`` is -10 (``fixed.ANY_ZONE``) --
-    their columns are recomputed; on the
-    rest of their windows their footprints do not change, so their columns scale by the change of
-    their normalisers.  Returns ``(dll, i0, i1, i2, i3)`` (the ranges of the points touched);
-    ``dll = -inf`` when the proposal explains some point with 0.
-    """
-    za_rel, zb_rel = zone
+
+@njit
+def _load_proposal(st, sc, j, newrow):
+    """The scratch's rows and normalisers set to the state's, with component j's row ``newrow``."""
     k = st.k[0]
     for a in range(k):
         for c in range(NCOL):
@@ -71,26 +69,13 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
         sc.norm[a] = st.norm[a]
     for c in range(NCOL):
         sc.comp[j, c] = newrow[c]
-    D.geometry(sc.comp, k, grid, sc.geo)
-    if likelihood == 0:
-        return 0.0, 0, 0, 0, 0
-    if sc.geo[j, Geo.VALID] == 0.0:
-        return _NEG_INF, 0, 0, 0, 0
-    kappa = st.glob[Glob.KAPPA]
-    mid = st.geo[j, Geo.BETA]
-    # j's windows (old and new) relative to its bearing: the default zone
-    wa, wb = _window(st.geo, j, grid)
-    ja = D.wrap(wa - mid)
-    jb = ja + (wb - wa)
-    wa, wb = _window(sc.geo, j, grid)
-    na = D.wrap(wa - mid)
-    ja = min(ja, na)
-    jb = max(jb, na + (wb - wa))
-    if za_rel == -10.0:
-        za_rel = ja
-        zb_rel = jb
-    lo = ja
-    hi = jb
+
+
+@njit
+def _mark_affected(grid, st, sc, j):
+    """``sc.aff``: j and the components it may occlude, before or after (their normaliser parts copied
+    into the scratch)."""
+    k = st.k[0]
     for l in range(k):  # noqa: E741
         if l == j:
             sc.aff[l] = True
@@ -103,33 +88,51 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
                 sc.P[l, b] = st.P[l, b]
                 for c in range(k):
                     sc.T[l, b, c] = st.T[l, b, c]
-    D.update_parts(sc.geo, k, j, kappa, grid, (sc.F, sc.P, sc.T), sc.norm, sc.aff)
-    for l in range(k):  # noqa: E741
+
+
+@njit
+def _affected_span(grid, st, sc, j, mid, own):
+    """``(ok, lo, hi)``: the bearings (relative to ``mid``) the affected components' old and new windows
+    cover, from j's (``own = (lo, hi)``); ``ok`` False when one of them is hidden (its normaliser 0)."""
+    lo, hi = own
+    for l in range(st.k[0]):  # noqa: E741
         if not sc.aff[l]:
             continue
         if sc.norm[l] <= 0.0:
-            return _NEG_INF, 0, 0, 0, 0
+            return False, lo, hi
         if l != j:
             for g in range(2):
                 geo = st.geo if g == 0 else sc.geo
-                wa, wb = _window(geo, l, grid)
-                ra = D.wrap(wa - mid)
+                ra, rb = _span(geo, l, grid, mid)
                 lo = min(lo, ra)
-                hi = max(hi, ra + (wb - wa))
-    for l in range(k, sc.aff.shape[0]):  # noqa: E741
-        sc.aff[l] = False
-    i0, i1, i2, i3 = ranges(pts.phi, mid + lo, mid + hi)
+                hi = max(hi, rb)
+    return True, lo, hi
+
+
+@njit
+def _zone_columns(pts, grid, st, sc, zone_idx):
+    """The affected components' columns recomputed on the zone's points (``zone_idx = (z0, z1, z2, z3)``)."""
+    k = st.k[0]
+    z0, z1, z2, z3 = zone_idx
     for l in range(k):  # noqa: E741
         sc.cols[l] = sc.aff[l]
     sc.cols[k] = False
-    w0 = st.glob[Glob.W0]
-    z0, z1, z2, z3 = ranges(pts.phi, mid + za_rel, mid + zb_rel)
     for rr in range(2):
         a = z0 if rr == 0 else z2
         b = z1 if rr == 0 else z3
         if b > a:
-            D.density_columns(pts, grid, (a, b), (sc.geo, k, sc.norm, kappa, w0), sc.cols, sc.dens,
-                              (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf))
+            D.density_columns(pts, grid, (a, b), (sc.geo, k, sc.norm, st.glob[Glob.KAPPA], st.glob[Glob.W0]),
+                              sc.cols, sc.dens, (sc.idx, sc.rho, sc.hp, sc.v, sc.lbuf))
+
+
+@njit
+def _rescored(st, sc, touched, zone_idx):
+    """The log-likelihood change on the ``touched`` points (ranges ``(i0, i1, i2, i3)``): off the zone the
+    affected columns scale with their normalisers; the proposal's row sums into ``sc.tot``.  -inf when a
+    point is explained with 0."""
+    k = st.k[0]
+    i0, i1, i2, i3 = touched
+    z0, z1, z2, z3 = zone_idx
     dll = 0.0
     for rr in range(2):
         a = i0 if rr == 0 else i2
@@ -144,8 +147,51 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
                 s += sc.dens[i, 1 + l] if sc.aff[l] else st.dens[i, 1 + l]
             sc.tot[i] = s
             if s <= 0.0:
-                return _NEG_INF, i0, i1, i2, i3
+                return _NEG_INF
             dll += math.log(s) - math.log(st.tot[i])
+    return dll
+
+
+@njit
+def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
+    """Log-likelihood change of replacing component j's row by ``newrow``; the proposal goes to ``sc``.
+
+    The components whose columns change (``sc.aff``): j and those it may occlude before or
+    after (:func:`may_occlude`).  On the *zone* -- bearings ``zone = (za_rel, zb_rel)`` relative to
+    j's current bearing, or j's old and new windows when ``za_rel`` is -10 (``fixed.ANY_ZONE``) --
+    their columns are recomputed; on the
+    rest of their windows their footprints do not change, so their columns scale by the change of
+    their normalisers.  Returns ``(dll, i0, i1, i2, i3)`` (the ranges of the points touched);
+    ``dll = -inf`` when the proposal explains some point with 0.
+    """
+    za_rel, zb_rel = zone
+    k = st.k[0]
+    _load_proposal(st, sc, j, newrow)
+    D.geometry(sc.comp, k, grid, sc.geo)
+    if likelihood == 0:
+        return 0.0, 0, 0, 0, 0
+    if sc.geo[j, Geo.VALID] == 0.0:
+        return _NEG_INF, 0, 0, 0, 0
+    mid = st.geo[j, Geo.BETA]
+    # j's windows (old and new) relative to its bearing: the default zone
+    ja, jb = _span(st.geo, j, grid, mid)
+    na, nb = _span(sc.geo, j, grid, mid)
+    ja = min(ja, na)
+    jb = max(jb, nb)
+    if za_rel == -10.0:
+        za_rel = ja
+        zb_rel = jb
+    _mark_affected(grid, st, sc, j)
+    D.update_parts(sc.geo, k, j, st.glob[Glob.KAPPA], grid, (sc.F, sc.P, sc.T), sc.norm, sc.aff)
+    ok, lo, hi = _affected_span(grid, st, sc, j, mid, (ja, jb))
+    if not ok:
+        return _NEG_INF, 0, 0, 0, 0
+    for l in range(k, sc.aff.shape[0]):  # noqa: E741
+        sc.aff[l] = False
+    i0, i1, i2, i3 = ranges(pts.phi, mid + lo, mid + hi)
+    zone_idx = ranges(pts.phi, mid + za_rel, mid + zb_rel)
+    _zone_columns(pts, grid, st, sc, zone_idx)
+    dll = _rescored(st, sc, (i0, i1, i2, i3), zone_idx)
     return dll, i0, i1, i2, i3
 
 
