@@ -328,6 +328,61 @@ def _gaussian_fits(X, k_range, seed, n_init):
     return sel.fits
 
 
+def _k_values(prob: PatchProblem, k_range, extra_start) -> list:
+    """The K :func:`select_k` tries, ascending: ``k_range`` (default ``1..k_max``, at most N / 10) within
+    ``1..k_max`` and N / 2, and ``extra_start``'s K."""
+    n = prob.points.shape[0]
+    if k_range is None:
+        k_range = range(1, max(1, min(int(prob.priors.k_max), n // 10)) + 1)
+    ks = sorted(int(k) for k in k_range if 1 <= int(k) <= prob.priors.k_max and 2 * int(k) <= n)
+    if extra_start is not None and extra_start[0].shape[0] not in ks and extra_start[0].shape[0] <= prob.priors.k_max:
+        ks = sorted(set(ks) | {int(extra_start[0].shape[0])})
+    if not ks:
+        raise InputError(f"no K to try: {n} points, k_max {prob.priors.k_max}")
+    return ks
+
+
+def _starts_at(k, prob: PatchProblem, gfits, fits, rng, n_random, extra_start) -> list:
+    """The starts at K, each ``(comp, glob, label, init_edges)``: the Gaussian EM's fit at K, ``n_random``
+    random ones, the fit at K - 1 with a patch on its junk, ``extra_start`` at its K."""
+    starts = []
+    if k in gfits:
+        comp, glob = gaussian_start(gfits[k], prob.points, prob.sensor, prob.priors)
+        starts.append((comp, glob, f"gaussian EM at K = {k}", False))
+    for _ in range(n_random):
+        starts.append((*_random_start(rng, prob, k, prob.priors), "random points", True))
+    if k - 1 in fits:
+        starts += [(c, g, lab, False) for c, g, lab in _grow_starts(fits[k - 1], prob)]
+    if extra_start is not None and extra_start[0].shape[0] == k:
+        starts.append((extra_start[0], extra_start[1], "the previous scan's patches", False))
+    return starts
+
+
+def _consider(k, starts, prob: PatchProblem, fits: dict, log: list, iters) -> None:
+    """Screen the starts for ``screen_iter`` iterations; iterate the best to convergence (``max_iter``,
+    ``iters = (screen_iter, max_iter)``); keep it in ``fits`` if best at k.  Each try is logged."""
+    if not starts:
+        return
+    screen_iter, max_iter = iters
+    screened = []
+    for comp, glob, label, init_edges in starts:
+        comp = _within_prior(comp, prob.prior)
+        f = fit_em(prob.pts, prob.grid, prob.prior, comp, glob, max_iter=screen_iter, init_edges=init_edges,
+                   start=label)
+        screened.append(f)
+        log.append({"k": k, "start": label, "screen_log_post": f.log_post})
+    f0 = max(screened, key=lambda f: f.log_post)
+    if k in fits and f0.log_post <= fits[k].log_post:
+        return
+    f = fit_em(prob.pts, prob.grid, prob.prior, f0.comp, f0.glob, max_iter=max_iter, init_edges=False,
+               start=f0.start)
+    f.n_iter += f0.n_iter
+    f.history = np.concatenate([f0.history[:-1], f.history])
+    log.append({"k": k, "start": f.start, "log_post": f.log_post, "bic": f.bic(), "iterations": f.n_iter})
+    if k not in fits or f.log_post > fits[k].log_post:
+        fits[k] = f
+
+
 def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_random: int = 0,
              max_iter: int = 40, screen_iter: int = 6, progress=None, extra_start=None) -> PatchSelection:
     """Patch MAP-EM over K; K by BIC.
@@ -352,55 +407,16 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
     PatchSelection
     """
     t0 = time.perf_counter()
-    n = prob.points.shape[0]
-    if k_range is None:
-        k_range = range(1, max(1, min(int(prob.priors.k_max), n // 10)) + 1)
-    ks = sorted(int(k) for k in k_range if 1 <= int(k) <= prob.priors.k_max and 2 * int(k) <= n)
-    if extra_start is not None and extra_start[0].shape[0] not in ks and extra_start[0].shape[0] <= prob.priors.k_max:
-        ks = sorted(set(ks) | {int(extra_start[0].shape[0])})
-    if not ks:
-        raise InputError(f"no K to try: {n} points, k_max {prob.priors.k_max}")
+    ks = _k_values(prob, k_range, extra_start)
     rng = np.random.default_rng(seed)
     gfits = _gaussian_fits(prob.points, ks, rng, n_init)
     fits: dict[int, PatchFit] = {}
     scores: dict[int, float] = {}
     log = []
-    best_k, best_s, since = None, math.inf, 0
-
-    def consider(k, starts):
-        """Screen the starts for ``screen_iter`` iterations; iterate the best to convergence; keep it if best at k."""
-        if not starts:
-            return
-        screened = []
-        for comp, glob, label, init_edges in starts:
-            comp = _within_prior(comp, prob.prior)
-            f = fit_em(prob.pts, prob.grid, prob.prior, comp, glob, max_iter=screen_iter, init_edges=init_edges,
-                       start=label)
-            screened.append(f)
-            log.append({"k": k, "start": label, "screen_log_post": f.log_post})
-        f0 = max(screened, key=lambda f: f.log_post)
-        if k in fits and f0.log_post <= fits[k].log_post:
-            return
-        f = fit_em(prob.pts, prob.grid, prob.prior, f0.comp, f0.glob, max_iter=max_iter, init_edges=False,
-                   start=f0.start)
-        f.n_iter += f0.n_iter
-        f.history = np.concatenate([f0.history[:-1], f.history])
-        log.append({"k": k, "start": f.start, "log_post": f.log_post, "bic": f.bic(), "iterations": f.n_iter})
-        if k not in fits or f.log_post > fits[k].log_post:
-            fits[k] = f
-
+    iters = (screen_iter, max_iter)
+    best_s, since = math.inf, 0
     for k in ks:
-        starts = []
-        if k in gfits:
-            comp, glob = gaussian_start(gfits[k], prob.points, prob.sensor, prob.priors)
-            starts.append((comp, glob, f"gaussian EM at K = {k}", False))
-        for _ in range(n_random):
-            starts.append((*_random_start(rng, prob, k, prob.priors), "random points", True))
-        if k - 1 in fits:
-            starts += [(c, g, lab, False) for c, g, lab in _grow_starts(fits[k - 1], prob)]
-        if extra_start is not None and extra_start[0].shape[0] == k:
-            starts.append((extra_start[0], extra_start[1], "the previous scan's patches", False))
-        consider(k, starts)
+        _consider(k, _starts_at(k, prob, gfits, fits, rng, n_random, extra_start), prob, fits, log, iters)
         if k not in fits:
             # no start reaches this K (the Gaussian search stopped below it and nothing at K - 1
             # grows): a closed loop's scan hit it at K = 7 (KeyError); a later K may still have the
@@ -410,7 +426,7 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
         s = fits[k].bic()
         scores[k] = s
         if s < best_s - 1e-9:
-            best_k, best_s, since = k, s, 0
+            best_s, since = s, 0
         else:
             since += 1
         if progress:
@@ -421,7 +437,7 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
     for k in sorted(fits, reverse=True):
         if k - 1 not in ks:
             continue
-        consider(k - 1, [(c, g, lab, False) for c, g, lab in _merge_starts(fits[k])])
+        _consider(k - 1, [(c, g, lab, False) for c, g, lab in _merge_starts(fits[k])], prob, fits, log, iters)
         if k - 1 in fits:
             scores[k - 1] = fits[k - 1].bic()
     best_k = min(scores, key=scores.get)
