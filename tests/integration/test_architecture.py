@@ -1,7 +1,8 @@
 """The shape of the code, checked: imports follow the layers that pyproject.toml's import-linter
 contracts state (docs/architecture.md says what each layer may import), ruff passes with the
 project's rules, and the size targets of issue #9 hold (no library module over 800 lines, no
-compiled kernel over 8 arguments)."""
+function over 80 lines, no compiled kernel over 8 arguments, no function over 8 positional
+parameters), and tests reach the library's internals only through ``tests/internals.py``."""
 
 import ast
 import shutil
@@ -73,6 +74,16 @@ def test_no_function_over_8_positional_parameters():
                 if n > 8:
                     many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
     assert not many, many
+
+
+def test_no_library_function_over_80_lines():
+    """Issue #9: a function a newcomer can read at once (from its def line to its end, docstring counted)."""
+    long = []
+    for p in _library_files():
+        for f in ast.walk(ast.parse(p.read_text())):
+            if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)) and f.end_lineno - f.lineno + 1 > 80:
+                long.append(f"{p.relative_to(ROOT)}:{f.name} ({f.end_lineno - f.lineno + 1})")
+    assert not long, long
 
 
 def test_tests_reach_private_library_names_only_through_the_internals_helper():
