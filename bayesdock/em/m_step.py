@@ -89,48 +89,6 @@ def _weights(stats_tot, w, alpha):
 
 
 @njit
-def _mean(j, st, r, params, g1, kappa):
-    """Component j's mean in place: the weighted mean of its statistics ``st`` (moments about ``r``),
-    backtracked towards the old mean while the visibility prior (``kappa > 0``) makes it lose."""
-    mu, theta, a, b, t, w = params
-    nj = st[0]
-    cx = r[0] + st[1] / nj
-    cy = r[1] + st[2] / nj
-    cz = r[2] + st[3] / nj
-    ox, oy, oz = mu[j, 0], mu[j, 1], mu[j, 2]
-    if kappa > 0.0:
-        c0 = math.cos(theta[j])
-        s0 = math.sin(theta[j])
-        ia = 1.0 / a[j]
-        ib = 1.0 / b[j]
-        # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
-        dx, dy, dz = ox - cx, oy - cy, oz - cz
-        dn = c0 * dy - s0 * dx
-        q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
-            2.0 * (theta[j] - _vis_yaw(ox, oy))
-        )
-        step = 1.0
-        nx, ny, nz = cx, cy, cz
-        for _ in range(30):
-            nx = ox + step * (cx - ox)
-            ny = oy + step * (cy - oy)
-            nz = oz + step * (cz - oz)
-            dx, dy, dz = nx - cx, ny - cy, nz - cz
-            dn = c0 * dy - s0 * dx
-            q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
-                2.0 * (theta[j] - _vis_yaw(nx, ny))
-            )
-            if q_new >= q_old:
-                break
-            step *= 0.5
-        else:
-            nx, ny, nz = ox, oy, oz
-        mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
-    else:
-        mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
-
-
-@njit
 def _scatter(st, m, r):
     """The centred (total) scatter ``(Sxx, Sxy, Syy, Szz)`` about the mean ``m`` from the statistics
     ``st`` (moments about ``r``): S = sum h (u - d)(u - d)', d = m - r."""
@@ -172,6 +130,9 @@ def mstep(stats_tot, ref, params, free, hyper):
 
     ``free``: t is a parameter with the IG(st_, st_ t_bar) prior truncated at
     ``t_crit`` (``docs/derivations.md`` §1b); otherwise t = gamma a.
+
+    The mean's and the sizes' updates stay in this kernel: in kernels of their own, the code
+    loaded from Numba's cache rounds differently from the code compiled in the process (fast-math).
     """
     mu, theta, a, b, t, w = params
     gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit, st_, t_bar, t_crit, kappa = hyper
@@ -183,17 +144,52 @@ def mstep(stats_tot, ref, params, free, hyper):
         nj = st[0]
         if nj < 1e-10:
             continue  # no data: keep the component where it is
+        rx, ry, rz = ref[j + 1, 0], ref[j + 1, 1], ref[j + 1, 2]
         # (u.d^2 + g1 u.n^2) / a = u.d^2 / a + u.n^2 / t: the same forms serve both families
         g1 = a[j] / t[j] - 1.0 if free else g1f
-        _mean(j, st, ref[j + 1], params, g1, kappa)
+        # --- mean: weighted mean, backtracked if the visibility prior loses
+        cx = rx + st[1] / nj
+        cy = ry + st[2] / nj
+        cz = rz + st[3] / nj
+        ox, oy, oz = mu[j, 0], mu[j, 1], mu[j, 2]
+        if kappa > 0.0:
+            c0 = math.cos(theta[j])
+            s0 = math.sin(theta[j])
+            ia = 1.0 / a[j]
+            ib = 1.0 / b[j]
+            # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
+            dx, dy, dz = ox - cx, oy - cy, oz - cz
+            dn = c0 * dy - s0 * dx
+            q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                2.0 * (theta[j] - _vis_yaw(ox, oy))
+            )
+            step = 1.0
+            nx, ny, nz = cx, cy, cz
+            for _ in range(30):
+                nx = ox + step * (cx - ox)
+                ny = oy + step * (cy - oy)
+                nz = oz + step * (cz - oz)
+                dx, dy, dz = nx - cx, ny - cy, nz - cz
+                dn = c0 * dy - s0 * dx
+                q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                    2.0 * (theta[j] - _vis_yaw(nx, ny))
+                )
+                if q_new >= q_old:
+                    break
+                step *= 0.5
+            else:
+                nx, ny, nz = ox, oy, oz
+            mu[j, 0], mu[j, 1], mu[j, 2] = nx, ny, nz
+        else:
+            mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
         sxx, sxy, syy, szz = _scatter(st, mu[j], ref[j + 1])
+        # --- yaw: maximise c * [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)
         _yaw(j, (sxx, sxy, syy), params, g1, kappa)
         c0 = math.cos(theta[j])
         s0 = math.sin(theta[j])
         nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
         srho = sxx + syy + g1 * nsn
-        # --- sizes (inverse-gamma priors, truncated below); in this kernel, as a kernel of their own
-        # changes fast-math's last bits
+        # --- sizes (inverse-gamma priors, truncated below)
         if free:
             sdd = sxx * c0 * c0 + 2.0 * sxy * s0 * c0 + syy * s0 * s0
             a[j] = max(a_crit, (0.5 * max(sdd, 0.0) + sa * a_bar) / (0.5 * nj + sa + 1.0))
