@@ -196,7 +196,7 @@ def _fit_file(a, scan_path, out, job: _Job, **rj):
     target = _target_of(a, file_target, job.target)
     scan = _load_points(scan_path, job.preprocess, family)
     if method == "rjmcmc":
-        from bayesdock._jit import cache_is_warm
+        from bayesdock.jit import cache_is_warm
 
         if family == "patch":
             from samplers.families.patch import sweep as kernels

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit, pjit, prange
+from bayesdock.jit import njit, pjit, prange
 
 LOG_2PI = math.log(2.0 * math.pi)
 

@@ -1,6 +1,6 @@
 """Runtime settings for the compiled kernels: one explicit call, nothing at import.
 
-Kept apart from :mod:`bayesdock._jit` so that the command line can call it without importing
+Kept apart from :mod:`bayesdock.jit` so that the command line can call it without importing
 Numba first.
 """
 

@@ -43,7 +43,7 @@ def case_seed(scene_seed: int, name: str) -> int:
 
 
 def _threads(n: int) -> None:
-    from bayesdock._jit import set_threads
+    from bayesdock.jit import set_threads
 
     set_threads(n)
 

@@ -53,9 +53,9 @@ def scene_like(n, rng):
 
 def time_ours(X, K, iters, threads, reps):
     from bayesdock import em
-    from bayesdock._jit import set_threads
     from bayesdock.em import fit as em_fit
     from bayesdock.em import workspace as em_workspace
+    from bayesdock.jit import set_threads
     from bayesdock.priors import PlanePriors
 
     set_threads(threads)

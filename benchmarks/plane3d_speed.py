@@ -60,9 +60,9 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (minimum kept)")
     args = ap.parse_args(argv)
 
-    from bayesdock._jit import set_threads
     from bayesdock.em import fit_em, junk_params
     from bayesdock.em.workspace import Workspace
+    from bayesdock.jit import set_threads
     from bayesdock.priors import PlanePriors
     from samplers.families import plane3d as P
 

@@ -74,9 +74,9 @@ import numba
 import numpy as np
 
 from bayesdock import __version__
-from bayesdock._jit import set_threads
 from bayesdock.em import ConvergenceWarning, EMResult, EMSelection, select_k
 from bayesdock.errors import InputError
+from bayesdock.jit import set_threads
 from bayesdock.priors import PatchPriors, PlanePriors
 from bayesdock.runtime import configure
 from samplers import checkpoint as ckpt

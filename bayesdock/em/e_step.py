@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit, pjit, prange
+from bayesdock.jit import njit, pjit, prange
 
 CHUNK = 2048  # points per parallel block (fixed: results independent of threads)
 

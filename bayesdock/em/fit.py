@@ -10,12 +10,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bayesdock._jit import set_threads
 from bayesdock.em.e_step import PARALLEL_MIN_CHUNKS
 from bayesdock.em.m_step import log_prior_const, log_prior_terms, mstep, mstep_hyper
 from bayesdock.em.result import ConvergenceWarning, EMResult
 from bayesdock.em.workspace import Workspace, junk_params
 from bayesdock.errors import InputError
+from bayesdock.jit import set_threads
 from bayesdock.plane import plane_from_scatter, plane_from_scatter_free, wrap_yaw
 from bayesdock.priors import PlanePriors
 from bayesdock.runtime import configure

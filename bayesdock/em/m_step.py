@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 from bayesdock.priors import PlanePriors
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesdock._jit import njit
 from bayesdock.errors import InputError
 from bayesdock.io.base import read_bytes
 from bayesdock.io.text import decode_text, parse_numeric
+from bayesdock.jit import njit
 
 # a PCD header longer than this is not a PCD header
 _MAX_PCD_HEADER = 1 << 20

@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 
 __all__ = ["log_permanent", "log_mean_exp", "match"]
 

@@ -201,7 +201,7 @@ def test_cache_is_warm_reads_numba_cache(tmp_path, monkeypatch):
     """The first-run compile notice: a cache index of the module newer than its source means warm."""
     import os
 
-    from internals import cache_is_warm
+    from bayesdock.jit import cache_is_warm
 
     src = tmp_path / "kern.py"
     src.write_text("x = 1\n")
@@ -222,7 +222,7 @@ def test_cache_is_warm_looks_beside_the_source_without_numba_cache_dir(tmp_path,
     """Without NUMBA_CACHE_DIR Numba caches in __pycache__ beside the source; the notice looks there."""
     import os
 
-    from internals import cache_is_warm
+    from bayesdock.jit import cache_is_warm
 
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     src = tmp_path / "kern.py"

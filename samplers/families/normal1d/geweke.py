@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 from samplers.families.normal1d.layout import ALPHA, DELTA, KAPPA, VAR_FLOOR, XI, Consts, G, H, Trace
 from samplers.families.normal1d.sweep import new_state, run_sweeps
 

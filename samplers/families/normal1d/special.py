@@ -8,7 +8,7 @@ import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 
 LOG2PI = math.log(2.0 * math.pi)
 

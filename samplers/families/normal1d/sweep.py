@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 from samplers.families.normal1d.layout import ALPHA, DELTA, KAPPA, VAR_FLOOR, XI, G, H, State, Work
 from samplers.families.normal1d.moves.allocation import gibbs_alloc
 from samplers.families.normal1d.moves.birthdeath import birth_death

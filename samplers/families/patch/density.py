@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from bayesdock.sensor import sensor_coordinates
 from samplers.families.patch.footprint import (
     LOG_2PI,

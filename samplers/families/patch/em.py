@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
 from bayesdock.errors import InputError
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch import density as dens_mod
 from samplers.families.patch.density import geometry, refresh
 from samplers.families.patch.em_search import Caches, Fit, Norms

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch import density as dens_mod
 from samplers.families.patch.density import geometry, wrap
 from samplers.families.patch.layout import NCOL, Geo, Glob

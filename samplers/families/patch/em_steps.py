@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch import density as dens_mod
 from samplers.families.patch.density import geometry, wrap
 from samplers.families.patch.em_search import (

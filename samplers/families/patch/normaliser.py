@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.footprint import TAIL, detection, soft_box, soft_box_overlap, wrap
 from samplers.families.patch.layout import Geo
 

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from scipy.special import i0e
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Glob, Prior
 
 __all__ = ["kernel_prior", "centre_heights", "log_prior_component", "log_prior_state", "log_prior_k", "region_box"]

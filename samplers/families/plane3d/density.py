@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
 from bayesdock.em import exp_neg_block
+from bayesdock.jit import njit_exact as njit
 from samplers.families.plane3d.layout import MX, MY, MZ, SUB, TH, A, B, Consts, T, W
 from samplers.families.plane3d.prior import log_norm
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
 from bayesdock.em import junk_params
+from bayesdock.jit import njit_exact as njit
 from bayesdock.priors import PlanePriors
 from samplers.families.plane3d.density import add_stats, pointwise_kernel
 from samplers.families.plane3d.layout import (

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from bayesdock.priors import PlanePriors
 from samplers.families.plane3d.layout import (
     MX,

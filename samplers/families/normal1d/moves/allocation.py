@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 from samplers.families.normal1d.layout import MOVE_ALLOC
 from samplers.families.normal1d.special import LOG2PI, exp_nonpos
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 
 
 @njit

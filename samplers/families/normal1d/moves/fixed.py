@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit
+from bayesdock.jit import njit
 from samplers.families.normal1d.layout import ALPHA, KAPPA, MOVE_MEANS, MOVE_VARIANCES, MOVE_WEIGHTS, VAR_FLOOR, XI
 
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.layout import Col, Geo, Glob, Move
 
 

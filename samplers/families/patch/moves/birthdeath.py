@@ -40,7 +40,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.layout import NCOL, Col, Glob, Move
 from samplers.families.patch.moves.common import (
     accept,

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch import density as D
 from samplers.families.patch.layout import NCOL, Col, Geo, Glob
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.density import TAIL, wrap
 from samplers.families.patch.layout import Col, Glob, Move
 from samplers.families.patch.moves.common import accept, commit_row, row_change, row_frame

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.layout import Glob, Move
 from samplers.families.patch.moves.common import accept, commit_full, full_change, load_scratch
 

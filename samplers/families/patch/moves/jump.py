@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.labelling import log_mean_exp, log_permanent
 from samplers.families.patch.layout import Col, Glob, Move
 from samplers.families.patch.layout import JumpCol as J

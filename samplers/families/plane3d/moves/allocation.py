@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
-from bayesdock._jit import pjit_exact as pjit
-from bayesdock._jit import prange
 from bayesdock.em import exp_neg_block
+from bayesdock.jit import njit_exact as njit
+from bayesdock.jit import pjit_exact as pjit
+from bayesdock.jit import prange
 from samplers.families.plane3d.density import add_stats, block_logdens, comp_consts
 from samplers.families.plane3d.layout import SUB
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.plane3d.layout import (
     M_BIRTH,
     M_DEATH,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.plane3d.layout import (
     M_A,
     M_B,

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.labelling import log_mean_exp, log_permanent
 from samplers.families.plane3d.density import mix_pass
 from samplers.families.plane3d.layout import (

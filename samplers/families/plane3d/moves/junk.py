@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.plane3d.density import add_stats, logf
 from samplers.families.plane3d.layout import (
     M_JBIRTH,

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from bayesdock._jit import njit_exact as njit
+from bayesdock.jit import njit_exact as njit
 from samplers.families.plane3d.layout import M_MERGESPLIT, NSTAT, NU, T_MSPROB, Chain
 from samplers.families.plane3d.moves.datadriven import draw_split_u
 from samplers.families.plane3d.moves.splitmerge import (
