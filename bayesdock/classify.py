@@ -511,7 +511,7 @@ def label_fit(fit: Fit, X, posterior=None, *, classifier: Classifier | None = No
         method = f"posterior model set ({len(models)} models)"
     if classifier is None and family_of(comps) == "patch":
         info = {"labels_from": method, "features": list(GEOMETRIC_FEATURES),
-                "model": "geometric: class likelihoods from physical extents (bayesdock/geometry.py)"}
+                "model": "geometric: class likelihoods from physical extents (bayesdock/recognition.py)"}
     else:
         info = {"labels_from": method, "features": list(FEATURES),
                 "model": "Gaussian-mixture class-conditionals, bayesdock/" + CLASSIFIER_FILES[family_of(comps)]}
