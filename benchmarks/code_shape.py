@@ -6,8 +6,8 @@ Over bayesdock, samplers, sim and reports: modules over 800 lines, compiled kern
 (``@njit``/``@pjit``/``@intrinsic``) over 8 arguments, functions over 8 positional parameters
 (``self``/``cls`` not counted), functions over 80 lines with and without their docstring.
 ``--root`` counts another checkout (an older commit's worktree, for a before/after); ``--list``
-names the functions over the limits. The first three are asserted by
-``tests/integration/test_architecture.py``.
+names the functions over the limits. ``tests/integration/test_architecture.py`` asserts the
+four limits with :func:`shape`.
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from benchmarks import code_shape
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -32,58 +36,35 @@ def test_ruff_passes_with_the_project_config():
 
 
 # --------------------------------------------------------------------------- the shape targets of issue #9
+# counted by benchmarks/code_shape.py (the same counter prints the before/after figures)
 
-LIBRARY = ("bayesdock", "samplers", "sim", "reports")
-#: decorators that make a compiled kernel
-KERNEL_DECORATORS = {"njit", "pjit", "intrinsic"}
-
-
-def _library_files():
-    for pkg in LIBRARY:
-        yield from sorted((ROOT / pkg).rglob("*.py"))
+LIBRARY = code_shape.PACKAGES
 
 
-def test_no_library_module_over_800_lines():
+@pytest.fixture(scope="module")
+def shape():
+    return code_shape.shape(ROOT)
+
+
+def test_no_library_module_over_800_lines(shape):
     """Issue #9's size target: a module a newcomer can read (docstrings and comments count)."""
-    long = {str(p.relative_to(ROOT)): n for p in _library_files() if (n := p.read_text().count("\n")) > 800}
-    assert not long, long
+    assert not shape["modules_over_800_lines"], shape["modules_over_800_lines"]
 
 
-def test_no_compiled_kernel_over_8_arguments():
+def test_no_compiled_kernel_over_8_arguments(shape):
     """Issue #9: kernels take a few named tuples (a family's layout) instead of their arrays one by one."""
-    many = []
-    for p in _library_files():
-        for f in ast.walk(ast.parse(p.read_text())):
-            if isinstance(f, ast.FunctionDef) and any(
-                    isinstance(d, ast.Name) and d.id in KERNEL_DECORATORS for d in f.decorator_list):
-                n = len(f.args.posonlyargs) + len(f.args.args) + len(f.args.kwonlyargs)
-                if n > 8:
-                    many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
-    assert not many, many
+    assert shape["kernels"] > 200  # the counter sees the kernels (a decorator renamed would hide them)
+    assert not shape["kernels_over_8_arguments"], shape["kernels_over_8_arguments"]
 
 
-def test_no_function_over_8_positional_parameters():
+def test_no_function_over_8_positional_parameters(shape):
     """Issue #9: related values travel grouped (a tuple, a small frozen value); options are keyword-only."""
-    many = []
-    for p in _library_files():
-        for f in ast.walk(ast.parse(p.read_text())):
-            if isinstance(f, ast.FunctionDef):
-                n = len(f.args.posonlyargs) + len(f.args.args)
-                if f.args.args and f.args.args[0].arg in ("self", "cls"):
-                    n -= 1
-                if n > 8:
-                    many.append(f"{p.relative_to(ROOT)}:{f.name} ({n})")
-    assert not many, many
+    assert not shape["functions_over_8_positional"], shape["functions_over_8_positional"]
 
 
-def test_no_library_function_over_80_lines():
+def test_no_library_function_over_80_lines(shape):
     """Issue #9: a function a newcomer can read at once (from its def line to its end, docstring counted)."""
-    long = []
-    for p in _library_files():
-        for f in ast.walk(ast.parse(p.read_text())):
-            if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)) and f.end_lineno - f.lineno + 1 > 80:
-                long.append(f"{p.relative_to(ROOT)}:{f.name} ({f.end_lineno - f.lineno + 1})")
-    assert not long, long
+    assert not shape["functions_over_80_lines"], shape["functions_over_80_lines"]
 
 
 def test_tests_reach_private_library_names_only_through_the_internals_helper():
