@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 TESTS = Path(__file__).resolve().parent
-for _d in (TESTS, TESTS / "unit", TESTS / "statistical", TESTS / "integration"):
+# the checkout's root too, so that a test imports ``benchmarks`` however pytest was started
+for _d in (TESTS.parent, TESTS, TESTS / "unit", TESTS / "statistical", TESTS / "integration"):
     if str(_d) not in sys.path:
         sys.path.insert(0, str(_d))
