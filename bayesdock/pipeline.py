@@ -125,35 +125,36 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
     return _fit_patch(X, o) if family == "patch" else _fit_gaussian(X, o)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class FitOptions:
-    """:func:`fit_scan`'s options, checked (``target`` a :class:`bayesdock.target.Target`)."""
+    """:func:`fit_scan`'s options, checked (``target`` a :class:`bayesdock.target.Target`); the
+    defaults are :func:`fit_scan`'s signature's, so every field is given."""
 
-    method: str = "rjmcmc"
-    seed: object = 0
-    chains: int = 4
-    sweeps: int | None = None
-    standoff: float = 0.5
-    target: object = "box"
-    priors: object = None
-    k_range: object = None
-    n_init: int = 10
-    progress: object = None
-    trace_path: object = None
-    preprocess_info: object = None
-    previous: object = None
-    feedback_rounds: int = 2
-    prefer_goal: object = None
-    checkpoint: object = None
-    checkpoint_every: object = None
-    resume: bool = False
-    thickness: str = "free"
-    em_thickness: str | None = None
-    collapsed: bool = False
-    mode_jump: bool = False
-    sensor: object = None
-    interpret: bool = True
-    junk_birth: bool = False
+    method: str
+    seed: object
+    chains: int
+    sweeps: int | None
+    standoff: float
+    target: object
+    priors: object
+    k_range: object
+    n_init: int
+    progress: object
+    trace_path: object
+    preprocess_info: object
+    previous: object
+    feedback_rounds: int
+    prefer_goal: object
+    checkpoint: object
+    checkpoint_every: object
+    resume: bool
+    thickness: str
+    em_thickness: str | None
+    collapsed: bool
+    mode_jump: bool
+    sensor: object
+    interpret: bool
+    junk_birth: bool
 
     def sampler_options(self) -> dict:
         """The sweeps and checkpoint options a sampler takes (those the caller set)."""
