@@ -65,10 +65,9 @@ from bayesdock.components import component_labels
 from bayesdock.files import atomic_write_text
 from bayesdock.priors import PlanePriors
 from bayesdock.recognition import GEOMETRIC_FEATURES, classify_geometric, previous_class_prior, with_class_prior
-from bayesdock.result import LABELS, fit_from_result, probs_dict
+from bayesdock.result import LABELS, fit_from_result, label_fields
 from bayesdock.sensor import DEFAULT_SENSOR
-from bayesdock.values import Fit, Labelling, has_free_thickness
-from bayesdock.values import family_of as _family_of
+from bayesdock.values import Fit, Labelling, family_of, has_free_thickness  # family_of: also this module's API
 
 __all__ = [
     "FEATURES",
@@ -431,12 +430,6 @@ def load_classifier(path=None, family: str = "gaussian") -> Classifier:
     return Classifier.from_dict(json.loads(Path(path).read_text()))
 
 
-def family_of(components) -> str:
-    """``"patch"`` when the components are sensor-space patches, else ``"gaussian"``
-    (:func:`bayesdock.values.family_of`)."""
-    return _family_of(components)
-
-
 # ----------------------------------------------------------------------------
 # labelling
 # ----------------------------------------------------------------------------
@@ -548,8 +541,7 @@ def label_result(res: dict, X, posterior=None, **options) -> dict:
     the pipeline passes values).  ``options``: :func:`label_fit`'s."""
     lab = label_fit(fit_from_result(res), X, posterior, **options)
     for c, p in zip(res.get("components") or [], lab.probs, strict=True):
-        c["label_probs"] = probs_dict(p)
-        c["label"] = LABELS[int(np.argmax(p))]
+        c.update(label_fields(p))
     res.setdefault("diagnostics", {})["classifier"] = dict(lab.classifier)
     return res
 

@@ -26,7 +26,7 @@ SCHEMA = "bayesdock.result/1"
 LABELS = ("wall", "box", "leg", "error")
 
 __all__ = ["SCHEMA", "LABELS", "new_result", "to_result", "fit_from_result", "labelling_from_result",
-           "interpretation_from_result", "write_json", "read_json", "to_jsonable"]
+           "label_fields", "write_json", "read_json", "to_jsonable"]
 
 
 def to_jsonable(obj):
@@ -80,6 +80,11 @@ def probs_dict(p) -> dict:
     return {c: float(v) for c, v in zip(LABELS, p, strict=True)}
 
 
+def label_fields(p) -> dict:
+    """A component's ``label_probs`` and ``label`` (the most probable class) from its class probabilities."""
+    return {"label_probs": probs_dict(p), "label": LABELS[int(np.argmax(p))]}
+
+
 def to_result(fit: Fit, labelling: Labelling | None = None, interpretation: Interpretation | None = None,
               plan: DockPlan | None = None) -> dict:
     """The ``bayesdock.result/1`` dictionary of a fit and of what the later stages made of it.
@@ -89,8 +94,7 @@ def to_result(fit: Fit, labelling: Labelling | None = None, interpretation: Inte
     comps = [c.as_dict() for c in fit.components]
     if labelling is not None:
         for c, p in zip(comps, labelling.probs, strict=True):
-            c["label_probs"] = probs_dict(p)
-            c["label"] = LABELS[int(np.argmax(p))]
+            c.update(label_fields(p))
     res = new_result(fit.method, fit.n_points, comps, fit.k_map, fit.k_posterior, fit.junk_weight,
                      fit.diagnostics)
     diag = res["diagnostics"]
@@ -132,11 +136,6 @@ def labelling_from_result(res: dict) -> Labelling:
         else:
             P[j, LABELS.index(c.get("label") or "error")] = 1.0
     return Labelling(P, (res.get("diagnostics") or {}).get("classifier") or {})
-
-
-def interpretation_from_result(res: dict) -> Interpretation:
-    """A result's objects and ``diagnostics.interpret``."""
-    return Interpretation(tuple(res.get("objects") or ()), (res.get("diagnostics") or {}).get("interpret") or {})
 
 
 def write_json(path, data) -> Path:

@@ -15,6 +15,7 @@ own typed fields are the next step (issue #9's note).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -72,6 +73,7 @@ class Component(Mapping):
         if self.extent is not None:
             view["extent"] = self.extent.as_dict()
         if self.sd is not None:
+            object.__setattr__(self, "sd", copy.deepcopy(dict(self.sd)))  # the value's own, not the caller's
             view["sd"] = self.sd
         object.__setattr__(self, "_view", view)
 
@@ -93,12 +95,8 @@ class Component(Mapping):
     __hash__ = None
 
     def as_dict(self) -> dict:
-        """The RESULT.json component (a new dictionary; nested lists copied)."""
-        out = dict(self._view)
-        out["mean"] = list(out["mean"])
-        if "extent" in out:
-            out["extent"] = self.extent.as_dict()
-        return out
+        """The RESULT.json component (a new dictionary, nested lists and ``sd`` copied)."""
+        return copy.deepcopy(self._view)
 
     @classmethod
     def from_mapping(cls, c: Mapping) -> Component:
@@ -189,10 +187,6 @@ class Labelling:
 
     def __post_init__(self):
         object.__setattr__(self, "probs", _frozen(self.probs).reshape(-1, 4))
-
-    def labels(self, names) -> tuple[str, ...]:
-        """Each component's most probable class, from ``names`` (the class names in column order)."""
-        return tuple(names[int(np.argmax(p))] for p in self.probs)
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,11 @@ def test_values_are_frozen():
     out["mean"][0] = 99.0
     out["extent"]["along"][0] = -99.0
     assert c["mean"][0] == 0.1 and c.extent.along[0] == -0.5  # a copy, not the value's own lists
+    sd = {"yaw": 0.01}
+    f = Component.from_mapping(dict(FIXED, sd=sd))
+    sd["yaw"] = 9.0
+    f.as_dict()["sd"]["yaw"] = 9.0
+    assert f.sd == {"yaw": 0.01} and f["sd"] == {"yaw": 0.01}  # neither the caller's nor a reader's change reaches it
     lab = Labelling(np.eye(4)[[0, 1]])
     with pytest.raises(ValueError):
         lab.probs[0, 0] = 0.5
