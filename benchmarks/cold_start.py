@@ -14,7 +14,6 @@ checkout under test.  Writes ``reports/cold_start.json`` (or ``--out``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -27,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bayesdock.files import atomic_write_text  # noqa: E402
+from bayesdock.result import write_json  # noqa: E402
 
 #: name -> the command's arguments after ``bayesdock`` (``{scan}``: a simulated box-wall scan,
 #: ``{out}``: a result file in the run's folder, ``{galaxy}``: R&G's galaxy data)
@@ -83,7 +82,7 @@ def main(argv=None) -> dict:
     report = {"benchmark": "cold_start", "root": str(root), "label": a.label, "python": platform.python_version(),
               "machine": platform.machine(), "cpus": os.cpu_count(), "rows": rows}
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, json.dumps(report, indent=1))
+    write_json(a.out, report)
     print(f"wrote {a.out}")
     return report
 
