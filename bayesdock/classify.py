@@ -62,6 +62,7 @@ from pathlib import Path
 import numpy as np
 
 from bayesdock.components import component_labels
+from bayesdock.em.m_step import mstep_hyper, summarise_fixed
 from bayesdock.files import atomic_write_text
 from bayesdock.priors import PlanePriors
 from bayesdock.recognition import GEOMETRIC_FEATURES, classify_geometric, previous_class_prior, with_class_prior
@@ -208,9 +209,10 @@ def em_equivalent(comp: dict, P: np.ndarray, priors=None) -> dict:
     yaw the visibility prior's mode.  A free-thickness component from the
     RJ sampler (one with a ``t``) describes the same points differently, so
     before its features are taken it is summarised as EM would: the
-    conditional M-step of ``bayesdock.em`` (yaw by the phasor with the
-    visibility prior, then a, repeated to a fixed point; b) on the points it is
-    most responsible for, about its mean.  The partition (which points, how
+    conditional M-steps of ``bayesdock.em`` (yaw by the phasor with the
+    visibility prior, then a, repeated to a fixed point; b:
+    :func:`bayesdock.em.m_step.summarise_fixed`) on the points it is most
+    responsible for, about its mean.  The partition (which points, how
     many components) is the sampler's; only the summary is EM's.
     """
     pr = priors or PlanePriors()
@@ -222,26 +224,9 @@ def em_equivalent(comp: dict, P: np.ndarray, priors=None) -> dict:
     u = P - mu
     sxx, sxy, syy, szz = (float(np.sum(u[:, 0] ** 2)), float(np.sum(u[:, 0] * u[:, 1])),
                           float(np.sum(u[:, 1] ** 2)), float(np.sum(u[:, 2] ** 2)))
-    g1 = 1.0 / pr.gamma - 1.0
-    kap = float(pr.kappa_vis)
-    phi = math.atan2(mu[1], mu[0]) + 0.5 * math.pi
-    a = max(pr.a_crit, float(comp["a"]))
-    th = float(comp["yaw"])
-    for _ in range(20):
-        cc = g1 / (2.0 * a)
-        px = cc * 0.5 * (sxx - syy) + kap * math.cos(2 * phi)
-        py = cc * sxy + kap * math.sin(2 * phi)
-        if px != 0.0 or py != 0.0:
-            th = (0.5 * math.atan2(py, px)) % math.pi
-        c0, s0 = math.cos(th), math.sin(th)
-        nsn = max(sxx * s0 * s0 - 2 * sxy * s0 * c0 + syy * c0 * c0, 0.0)
-        a_new = max(pr.a_crit, (0.5 * (sxx + syy + g1 * nsn) + pr.a_shape * pr.a_expected) / (n + pr.a_shape + 1.0))
-        if abs(a_new - a) <= 1e-9 * a:
-            a = a_new
-            break
-        a = a_new
-    b = max(pr.b_crit, (0.5 * szz + pr.b_shape * pr.b_expected) / (0.5 * n + pr.b_shape + 1.0))
-    return {**comp, "yaw": th, "a": a, "b": b}
+    th, a, b = summarise_fixed((sxx, sxy, syy, szz), float(n), (float(mu[0]), float(mu[1])),
+                               (float(comp["yaw"]), float(comp["a"])), mstep_hyper(pr))
+    return {**comp, "yaw": float(th), "a": float(a), "b": float(b)}
 
 
 def assign_points(points, components: list[dict], junk_weight: float = 0.05, diagnostics: dict | None = None):

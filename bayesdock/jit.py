@@ -40,6 +40,11 @@ cache (an MCMC chain amplifies a last-bit difference into a different chain)."""
 pjit_exact = numba.njit(cache=True, nogil=True, parallel=True)
 """Parallel kernel decorator without fast-math (see :data:`njit_exact`)."""
 
+njit_inline = numba.njit(inline="always", cache=True, nogil=True)
+"""Decorator of the small shared pieces of arithmetic (the plane density's quadratic form, an M-step
+update): Numba inlines them into the calling kernel before it compiles, so each caller keeps its own
+flags (fast-math in EM, exact in the samplers) and its bits are those of the code written in place."""
+
 prange = numba.prange
 
 

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from bayesdock.jit import njit, pjit, prange
+from bayesdock.jit import njit_inline, pjit, prange
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -57,6 +57,9 @@ __all__ = [
     "log_visibility_prior",
     "logpdf",
     "log_norm_const",
+    "log_norm_free",
+    "quad_form",
+    "thickness_factor",
 ]
 
 
@@ -155,43 +158,71 @@ def log_visibility_prior(theta, mu, kappa: float):
     )
 
 
-@njit
+# ----------------------------------------------------------------------------
+# the density: written here once; EM's kernels, the plane sampler, the emcee
+# cross-check and the classifier call these
+# ----------------------------------------------------------------------------
+
+
+@njit_inline
 def log_norm_const(a: float, b: float, gamma: float) -> float:
-    """``-0.5 * (3 log 2pi + log |Sigma|)`` for a plane component."""
-    return -0.5 * (3.0 * 1.8378770664093453 + math.log(gamma) + 2.0 * math.log(a) + math.log(b))
+    """``-0.5 * (3 log 2pi + log |Sigma|)`` for a component of the fixed family (t = gamma a)."""
+    return -0.5 * (3.0 * LOG_2PI + math.log(gamma) + 2.0 * math.log(a) + math.log(b))
 
 
-@njit
-def mahalanobis2(point, mean, shape):
-    """Squared Mahalanobis distance of ``point = (x, y, z)`` from ``mean = (mx, my, mz)`` under
-    ``shape = (c, s, inv_a, inv_b, g1)``: ``(c, s)`` = cos, sin of yaw, 1/a, 1/b, ``g1 = 1/gamma - 1``."""
-    x, y, z = point
-    mx, my, mz = mean
-    c, s, inv_a, inv_b, g1 = shape
-    ux = x - mx
-    uy = y - my
-    uz = z - mz
-    un = -s * ux + c * uy
+@njit_inline
+def log_norm_free(a: float, t: float, b: float) -> float:
+    """``-0.5 * (3 log 2pi + log |Sigma|)`` for a component with its own thickness t, |Sigma| = a t b."""
+    return -0.5 * (3.0 * LOG_2PI + math.log(a) + math.log(t) + math.log(b))
+
+
+@njit_inline
+def quad_form(ux: float, uy: float, uz: float, c: float, s: float, inv_a: float, inv_b: float,
+              g1: float) -> float:
+    r"""The squared Mahalanobis distance :math:`u^\top \Sigma^{-1} u` of ``u = x - mu``.
+
+    ``(c, s)`` are the cosine and sine of the yaw, ``inv_a = 1/a``, ``inv_b = 1/b`` and
+    ``g1 = a/t - 1`` (:func:`thickness_factor`): with :math:`u_d, u_n` the components along the plane
+    and across it,
+
+    .. math::  \frac{u_d^2}{a} + \frac{u_n^2}{t} + \frac{u_z^2}{b}
+               = \frac{|u_{xy}|^2 + (a/t - 1)\, u_n^2}{a} + \frac{u_z^2}{b},
+
+    the form that needs one projection.  Every kernel that evaluates a plane component calls this
+    one; it is inlined into each (:data:`bayesdock.jit.njit_inline`), so EM's fast-math kernels and the
+    samplers' exact ones each round it their own way.
+    """
+    un = c * uy - s * ux
     return (ux * ux + uy * uy + g1 * un * un) * inv_a + uz * uz * inv_b
 
 
+@njit_inline
+def thickness_factor(a: float, t: float) -> float:
+    """``g1 = a/t - 1`` of :func:`quad_form` (the fixed family: t = gamma a, ``g1 = 1/gamma - 1``)."""
+    return a / t - 1.0
+
+
+def mahalanobis2(point, mean, shape):
+    """:func:`quad_form` of ``point - mean`` with ``shape = (c, s, inv_a, inv_b, g1)``."""
+    x, y, z = point
+    mx, my, mz = mean
+    return quad_form(x - mx, y - my, z - mz, *shape)
+
+
 @pjit
-def _logpdf_kernel(X, mu, theta, a, b, gamma, out):
+def _logpdf_kernel(X, comps, out):
+    """``out[i, j]`` = log density of point i under component j; ``comps = (mu, cs, sn, inv_a, inv_b,
+    g1, logc)``, ``logc`` the log normalisers."""
+    mu, cs, sn, inv_a, inv_b, g1, logc = comps
     n = X.shape[0]
-    k = mu.shape[0]
-    g1 = 1.0 / gamma - 1.0
-    for j in range(k):
-        c = math.cos(theta[j])
-        s = math.sin(theta[j])
-        ia = 1.0 / a[j]
-        ib = 1.0 / b[j]
-        lc = log_norm_const(a[j], b[j], gamma)
+    for j in range(mu.shape[0]):
         mx, my, mz = mu[j, 0], mu[j, 1], mu[j, 2]
         for i in prange(n):
-            out[i, j] = lc - 0.5 * mahalanobis2((X[i, 0], X[i, 1], X[i, 2]), (mx, my, mz), (c, s, ia, ib, g1))
+            out[i, j] = logc[j] - 0.5 * quad_form(X[i, 0] - mx, X[i, 1] - my, X[i, 2] - mz, cs[j], sn[j],
+                                                  inv_a[j], inv_b[j], g1[j])
 
 
-def logpdf(X, mu, theta, a, b, gamma: float) -> np.ndarray:
+def logpdf(X, mu, theta, a, b, gamma: float | None = None, *, t=None) -> np.ndarray:
     """Log densities of points under plane components.
 
     Parameters
@@ -199,17 +230,31 @@ def logpdf(X, mu, theta, a, b, gamma: float) -> np.ndarray:
     X : ndarray of shape (N, 3)
     mu : ndarray of shape (K, 3)
     theta, a, b : ndarray of shape (K,)
-    gamma : float
+    gamma : float, optional
+        The fixed family's aspect ratio (t = gamma a).
+    t : ndarray of shape (K,), optional
+        Each component's own thickness (the free family); give this or ``gamma``.
 
     Returns
     -------
     ndarray of shape (N, K)
     """
-    X = np.ascontiguousarray(X, dtype=np.float64)
-    mu = np.ascontiguousarray(np.atleast_2d(mu), dtype=np.float64)
-    theta = np.ascontiguousarray(np.atleast_1d(theta), dtype=np.float64)
-    a = np.ascontiguousarray(np.atleast_1d(a), dtype=np.float64)
-    b = np.ascontiguousarray(np.atleast_1d(b), dtype=np.float64)
+    if (gamma is None) == (t is None):
+        raise ValueError("give either gamma (the fixed family) or t (each component's thickness)")
+    f64 = np.float64
+    X = np.ascontiguousarray(X, dtype=f64)
+    mu = np.ascontiguousarray(np.atleast_2d(mu), dtype=f64)
+    theta = np.atleast_1d(np.asarray(theta, dtype=f64))
+    a = np.atleast_1d(np.asarray(a, dtype=f64))
+    b = np.atleast_1d(np.asarray(b, dtype=f64))
+    if t is None:
+        g1 = np.full(a.shape, 1.0 / float(gamma) - 1.0)
+        logc = -0.5 * (3.0 * LOG_2PI + math.log(gamma) + 2.0 * np.log(a) + np.log(b))
+    else:
+        t = np.atleast_1d(np.asarray(t, dtype=f64))
+        g1 = a / t - 1.0
+        logc = -0.5 * (3.0 * LOG_2PI + np.log(a) + np.log(t) + np.log(b))
     out = np.empty((X.shape[0], mu.shape[0]))
-    _logpdf_kernel(X, mu, theta, a, b, float(gamma), out)
+    comps = (mu, np.cos(theta), np.sin(theta), 1.0 / a, 1.0 / b, np.ascontiguousarray(g1), np.ascontiguousarray(logc))
+    _logpdf_kernel(X, comps, out)
     return out

@@ -103,12 +103,7 @@ class _Target:
         L = np.empty((self.X.shape[0], k + 1))
         L[:, 0] = math.log(w[0]) + self.junk
         if self.free:
-            u = self.X[:, None, :] - mu[None, :, :]
-            c, s = np.cos(th), np.sin(th)
-            ud = c * u[..., 0] + s * u[..., 1]
-            un = c * u[..., 1] - s * u[..., 0]
-            L[:, 1:] = (np.log(w[1:]) - 0.5 * (3 * math.log(2 * math.pi) + np.log(a * t * b))
-                        - 0.5 * (ud ** 2 / a + un ** 2 / t + u[..., 2] ** 2 / b))
+            L[:, 1:] = np.log(w[1:]) + plane.logpdf(self.X, mu, th, a, b, t=t)
         else:
             L[:, 1:] = np.log(w[1:]) + plane.logpdf(self.X, mu, th, a, b, p.gamma)
         m = L.max(axis=1)

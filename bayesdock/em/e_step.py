@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from bayesdock.jit import njit, pjit, prange
+from bayesdock.plane import quad_form
 
 CHUNK = 2048  # points per parallel block (fixed: results independent of threads)
 
@@ -98,8 +99,7 @@ def _block_log_dens(s0, m, cloud, comps, junk, buf, mx):
             ux = xs[s0 + i] - mxj
             uy = ys[s0 + i] - myj
             uz = zs[s0 + i] - mzj
-            un = c0 * uy - s1 * ux
-            v = lcj - 0.5 * ((ux * ux + uy * uy + gj * un * un) * ia + uz * uz * ib)
+            v = lcj - 0.5 * quad_form(ux, uy, uz, c0, s1, ia, ib, gj)
             buf[j, i] = v
             mx[i] = max(mx[i], v)
 
@@ -232,8 +232,7 @@ def log_resp(cloud, comps, junk, out):
             ux = xs[i] - mu[j - 1, 0]
             uy = ys[i] - mu[j - 1, 1]
             uz = zs[i] - mu[j - 1, 2]
-            un = cs[j - 1] * uy - sn[j - 1] * ux
-            v = logc[j] - 0.5 * ((ux * ux + uy * uy + g1[j - 1] * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
+            v = logc[j] - 0.5 * quad_form(ux, uy, uz, cs[j - 1], sn[j - 1], inv_a[j - 1], inv_b[j - 1], g1[j - 1])
             out[i, j] = v
             m = max(m, v)
         s = 0.0
@@ -267,8 +266,7 @@ def _ft_chunk_moments(c, cloud, comps, junk, mom):
             ux = x - mu[j - 1, 0]
             uy = y - mu[j - 1, 1]
             uz = z - mu[j - 1, 2]
-            un = cs[j - 1] * uy - sn[j - 1] * ux
-            q = logc[j] - 0.5 * ((ux * ux + uy * uy + g1[j - 1] * un * un) * inv_a[j - 1] + uz * uz * inv_b[j - 1])
+            q = logc[j] - 0.5 * quad_form(ux, uy, uz, cs[j - 1], sn[j - 1], inv_a[j - 1], inv_b[j - 1], g1[j - 1])
             v[j] = q
             m = max(m, q)
         s = 0.0
@@ -293,7 +291,7 @@ def _ft_chunk_moments(c, cloud, comps, junk, mom):
 @njit
 def _ft_chunk_loglik(c, cloud, frame, junk, terms, ll):
     """Pass 2 of :func:`_free_thickness`: the free-thickness log likelihood of one block."""
-    lc_free, inv_ad, inv_t, inv_b = terms
+    lc_free, inv_ad, inv_b, g1 = terms
     mu, cs, sn = frame
     jm, jinv = junk
     xs, ys, zs = cloud
@@ -314,9 +312,7 @@ def _ft_chunk_loglik(c, cloud, frame, junk, terms, ll):
             ux = x - mu[j - 1, 0]
             uy = y - mu[j - 1, 1]
             uz = z - mu[j - 1, 2]
-            ud = cs[j - 1] * ux + sn[j - 1] * uy
-            un = cs[j - 1] * uy - sn[j - 1] * ux
-            q = lc_free[j] - 0.5 * (ud * ud * inv_ad[j - 1] + un * un * inv_t[j - 1] + uz * uz * inv_b[j - 1])
+            q = lc_free[j] - 0.5 * quad_form(ux, uy, uz, cs[j - 1], sn[j - 1], inv_ad[j - 1], inv_b[j - 1], g1[j - 1])
             v[j] = q
             m = max(m, q)
         s = 0.0

@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 
-from bayesdock.jit import njit
+from bayesdock.jit import njit, njit_inline
+from bayesdock.plane import log_norm_const, log_norm_free, quad_form, thickness_factor
 from bayesdock.priors import PlanePriors
 
 
@@ -26,19 +27,17 @@ def prep(params, free, gamma, jvar, out):
     logc[0] = math.log(w_all[0]) - 0.5 * (3.0 * l2pi + (math.log(jvar[0]) + math.log(jvar[1]) + math.log(jvar[2])))
     for d in range(3):
         jinv[d] = 1.0 / jvar[d]
-    lg = math.log(gamma)
     for j in range(k):
         cs[j] = math.cos(theta[j])
         sn[j] = math.sin(theta[j])
         inv_a[j] = 1.0 / a[j]
         inv_b[j] = 1.0 / b[j]
         if free:
-            g1[j] = a[j] / t[j] - 1.0
-            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + math.log(a[j]) + math.log(t[j])
-                                                          + math.log(b[j]))
+            g1[j] = thickness_factor(a[j], t[j])
+            logc[j + 1] = math.log(w_all[j + 1]) + log_norm_free(a[j], t[j], b[j])
         else:
             g1[j] = 1.0 / gamma - 1.0
-            logc[j + 1] = math.log(w_all[j + 1]) - 0.5 * (3.0 * l2pi + lg + 2.0 * math.log(a[j]) + math.log(b[j]))
+            logc[j + 1] = math.log(w_all[j + 1]) + log_norm_const(a[j], b[j], gamma)
         for d in range(3):
             ref[j + 1, d] = mu[j, d]
 
@@ -103,23 +102,70 @@ def _scatter(st, m, r):
     return max(sxx, 0.0), sxy, max(syy, 0.0), max(szz, 0.0)
 
 
-@njit
-def _yaw(j, scatter, params, g1, kappa):
-    """Component j's yaw in place: the maximiser of c [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)."""
-    mu, theta, a, b, t, w = params
+@njit_inline
+def yaw_update(scatter, mean_xy, a, g1, kappa, theta):
+    """The yaw's conditional M-step: the maximiser in [0, pi) of
+    c [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi(mean)), c = g1 / (2a), for the centred
+    scatter ``(Sxx, Sxy, Syy)``; ``theta`` (the current yaw) where that phasor is zero."""
     sxx, sxy, syy = scatter
-    cc = g1 / (2.0 * a[j])
+    cc = g1 / (2.0 * a)
     px = cc * 0.5 * (sxx - syy)
     py = cc * sxy
     if kappa > 0.0:
-        phi = _vis_yaw(mu[j, 0], mu[j, 1])
+        phi = _vis_yaw(mean_xy[0], mean_xy[1])
         px += kappa * math.cos(2.0 * phi)
         py += kappa * math.sin(2.0 * phi)
     if px != 0.0 or py != 0.0:
         th = 0.5 * math.atan2(py, px)
         if th < 0.0:
             th += math.pi
-        theta[j] = th
+        return th
+    return theta
+
+
+@njit_inline
+def fixed_a_update(scatter, theta, nj, g1, a_prior):
+    """a's conditional M-step in the fixed family (t = gamma a, ``g1 = 1/gamma - 1``) at yaw ``theta``:
+    ``(Sxx + Syy + g1 n'Sn) / 2`` against the IG(sa, sa a_bar) prior truncated at a_crit,
+    ``a_prior = (sa, a_bar, a_crit)``."""
+    sxx, sxy, syy = scatter
+    sa, a_bar, a_crit = a_prior
+    c0 = math.cos(theta)
+    s0 = math.sin(theta)
+    nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
+    srho = sxx + syy + g1 * nsn
+    return max(a_crit, (0.5 * srho + sa * a_bar) / (nj + sa + 1.0))
+
+
+@njit_inline
+def b_update(szz, nj, b_prior):
+    """b's conditional M-step: ``Szz / 2`` against the IG(sb, sb b_bar) prior truncated at b_crit,
+    ``b_prior = (sb, b_bar, b_crit)``."""
+    sb, b_bar, b_crit = b_prior
+    return max(b_crit, (0.5 * szz + sb * b_bar) / (0.5 * nj + sb + 1.0))
+
+
+@njit
+def summarise_fixed(scatter, nj, mean_xy, start, hyper):
+    """``(yaw, a, b)`` of the fixed family for points of centred scatter ``(Sxx, Sxy, Syy, Szz)`` about a
+    fixed mean: the yaw and a conditional M-steps repeated from ``start = (yaw, a)`` to a fixed point
+    (relative change of a below 1e-9, at most 20 rounds), then b.  ``hyper`` as :func:`mstep`'s.
+
+    What EM would make of those points with the mean held (``bayesdock.classify.em_equivalent``).
+    """
+    sxx, sxy, syy, szz = scatter
+    gamma, alpha, sa, a_bar, a_crit, sb, b_bar, b_crit, st_, t_bar, t_crit, kappa = hyper
+    g1 = 1.0 / gamma - 1.0
+    th, a = start
+    a = max(a_crit, a)
+    for _ in range(20):
+        th = yaw_update((sxx, sxy, syy), mean_xy, a, g1, kappa, th)
+        a_new = fixed_a_update((sxx, sxy, syy), th, nj, g1, (sa, a_bar, a_crit))
+        done = abs(a_new - a) <= 1e-9 * a
+        a = a_new
+        if done:
+            break
+    return th, a, b_update(szz, nj, (sb, b_bar, b_crit))
 
 
 @njit
@@ -146,7 +192,7 @@ def mstep(stats_tot, ref, params, free, hyper):
             continue  # no data: keep the component where it is
         rx, ry, rz = ref[j + 1, 0], ref[j + 1, 1], ref[j + 1, 2]
         # (u.d^2 + g1 u.n^2) / a = u.d^2 / a + u.n^2 / t: the same forms serve both families
-        g1 = a[j] / t[j] - 1.0 if free else g1f
+        g1 = thickness_factor(a[j], t[j]) if free else g1f
         # --- mean: weighted mean, backtracked if the visibility prior loses
         cx = rx + st[1] / nj
         cy = ry + st[2] / nj
@@ -158,9 +204,7 @@ def mstep(stats_tot, ref, params, free, hyper):
             ia = 1.0 / a[j]
             ib = 1.0 / b[j]
             # Q(mu) = -N/2 (mu - c)' Sigma^-1 (mu - c) + kappa cos 2(theta - phi(mu))
-            dx, dy, dz = ox - cx, oy - cy, oz - cz
-            dn = c0 * dy - s0 * dx
-            q_old = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+            q_old = -0.5 * nj * quad_form(ox - cx, oy - cy, oz - cz, c0, s0, ia, ib, g1) + kappa * math.cos(
                 2.0 * (theta[j] - _vis_yaw(ox, oy))
             )
             step = 1.0
@@ -169,9 +213,7 @@ def mstep(stats_tot, ref, params, free, hyper):
                 nx = ox + step * (cx - ox)
                 ny = oy + step * (cy - oy)
                 nz = oz + step * (cz - oz)
-                dx, dy, dz = nx - cx, ny - cy, nz - cz
-                dn = c0 * dy - s0 * dx
-                q_new = -0.5 * nj * ((dx * dx + dy * dy + g1 * dn * dn) * ia + dz * dz * ib) + kappa * math.cos(
+                q_new = -0.5 * nj * quad_form(nx - cx, ny - cy, nz - cz, c0, s0, ia, ib, g1) + kappa * math.cos(
                     2.0 * (theta[j] - _vis_yaw(nx, ny))
                 )
                 if q_new >= q_old:
@@ -184,19 +226,18 @@ def mstep(stats_tot, ref, params, free, hyper):
             mu[j, 0], mu[j, 1], mu[j, 2] = cx, cy, cz
         sxx, sxy, syy, szz = _scatter(st, mu[j], ref[j + 1])
         # --- yaw: maximise c * [(Sxx - Syy)/2 cos 2t + Sxy sin 2t] + kappa cos 2(t - phi)
-        _yaw(j, (sxx, sxy, syy), params, g1, kappa)
-        c0 = math.cos(theta[j])
-        s0 = math.sin(theta[j])
-        nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
-        srho = sxx + syy + g1 * nsn
+        theta[j] = yaw_update((sxx, sxy, syy), (mu[j, 0], mu[j, 1]), a[j], g1, kappa, theta[j])
         # --- sizes (inverse-gamma priors, truncated below)
         if free:
+            c0 = math.cos(theta[j])
+            s0 = math.sin(theta[j])
+            nsn = sxx * s0 * s0 - 2.0 * sxy * s0 * c0 + syy * c0 * c0
             sdd = sxx * c0 * c0 + 2.0 * sxy * s0 * c0 + syy * s0 * s0
             a[j] = max(a_crit, (0.5 * max(sdd, 0.0) + sa * a_bar) / (0.5 * nj + sa + 1.0))
             t[j] = max(t_crit, (0.5 * max(nsn, 0.0) + st_ * t_bar) / (0.5 * nj + st_ + 1.0))
         else:
-            a[j] = max(a_crit, (0.5 * srho + sa * a_bar) / (nj + sa + 1.0))
-        b[j] = max(b_crit, (0.5 * szz + sb * b_bar) / (0.5 * nj + sb + 1.0))
+            a[j] = fixed_a_update((sxx, sxy, syy), theta[j], nj, g1, (sa, a_bar, a_crit))
+        b[j] = b_update(szz, nj, (sb, b_bar, b_crit))
 
 
 def log_prior(mu, theta, a, b, w_all, priors: PlanePriors, t=None) -> float:

@@ -128,8 +128,8 @@ class EMResult:
         lc[1:] = (np.log(np.maximum(self.weights, 1e-300))
                   - 0.5 * (3 * math.log(2 * math.pi) + np.log(ad) + np.log(t) + np.log(self.b)))
         ll = np.empty(nchunks)
-        (ft_loglik_par if par else ft_loglik_serial)((xs, ys, zs), (mu, cs, sn), junk, (lc, 1.0 / ad, 1.0 / t, inv_b),
-                                                     ll)
+        (ft_loglik_par if par else ft_loglik_serial)((xs, ys, zs), (mu, cs, sn), junk,
+                                                     (lc, 1.0 / ad, inv_b, ad / t - 1.0), ll)
         return float(ll.sum())
 
     def fbic(self, points) -> float:

@@ -2,6 +2,7 @@
 
     python tests/golden/golden.py capture   # write tests/golden/*.json from the current code
     python tests/golden/golden.py check     # rerun every case and compare with the files
+    python tests/golden/golden.py near      # the same, but floats may differ by a relative 1e-9
 
 Each case is a command a user runs (``bayesdock simulate``, ``fit --method em``, ``fit --method
 rjmcmc`` with both families, ``rj1d``), run as a whole process with a fixed seed.  A result is
@@ -139,6 +140,41 @@ def check(only: set[str] | None = None) -> list[str]:
     return bad
 
 
+def _near(a, b, rtol: float, path: str, acc: dict) -> str | None:
+    """Where two results differ other than by floats within ``rtol`` of each other (None if nowhere);
+    ``acc`` collects the floats compared, those that differ and the largest relative difference."""
+    if isinstance(a, float) and isinstance(b, float):
+        acc["floats"] += 1
+        if a == b or (a != a and b != b):
+            return None
+        rel = abs(a - b) / max(abs(a), abs(b))
+        acc["differ"] += 1
+        if rel > acc["max_rel"]:
+            acc["max_rel"], acc["where"] = rel, path
+        return None if rel <= rtol else f"{path or '/'}: {a!r} against {b!r} (relative {rel:.2e})"
+    if isinstance(a, dict) and isinstance(b, dict) and a.keys() == b.keys():
+        return next((d for k in a if (d := _near(a[k], b[k], rtol, f"{path}/{k}", acc))), None)
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return next((d for i, (x, y) in enumerate(zip(a, b)) if (d := _near(x, y, rtol, f"{path}[{i}]", acc))),
+                    None)
+    return _diff(a, b, path)
+
+
+def near(only: set[str] | None = None, rtol: float = 1e-9) -> list[str]:
+    """Every case compared with its file, floats within ``rtol``: one line per case saying how many floats
+    differ and by how much at most, and ``FAIL`` where anything else differs (an integer, a string, a
+    length, a float by more than ``rtol``).  For a deliberate change of rounding: recapture only when
+    every case passes."""
+    lines = []
+    for case, got in run_all(only).items():
+        f = HERE / f"{case}.json"
+        acc = {"floats": 0, "differ": 0, "max_rel": 0.0, "where": ""}
+        d = _near(json.loads(f.read_text()), got, rtol, "", acc) if f.exists() else "no golden file"
+        lines.append(f"{case}: {'FAIL ' + d if d else 'ok'}; {acc['differ']} of {acc['floats']} floats differ, "
+                     f"at most by a relative {acc['max_rel']:.2e}{' at ' + acc['where'] if acc['where'] else ''}")
+    return lines
+
+
 def _environment() -> dict:
     """The library versions the bits depend on (written beside the files at capture)."""
     import numba
@@ -151,11 +187,15 @@ def _environment() -> dict:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("capture", "check"):
+    if not argv or argv[0] not in ("capture", "check", "near"):
         print(__doc__.strip().splitlines()[2], file=sys.stderr)
-        print("usage: golden.py capture|check [CASE ...]", file=sys.stderr)
+        print("usage: golden.py capture|check|near [CASE ...]", file=sys.stderr)
         return 2
     only = set(argv[1:]) or None
+    if argv[0] == "near":
+        lines = near(only)
+        print("\n".join(lines))
+        return 1 if any(": FAIL" in line for line in lines) else 0
     if argv[0] == "capture":
         for case, res in run_all(only).items():
             (HERE / f"{case}.json").write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")

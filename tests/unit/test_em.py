@@ -547,3 +547,49 @@ def test_free_thickness_select_k_and_bad_family():
     assert sel.best_k >= 2  # two walls at right angles are never one plane
     with pytest.raises(InputError, match="thickness"):
         em.fit_em(X, 2, thickness="thin")
+
+
+def _summary_by_hand(scatter, n, mu, start, pr):
+    """The fixed family's held-mean summary written out in plain Python (the classifier's own copy of
+    the M-step before it called ``summarise_fixed``)."""
+    sxx, sxy, syy, szz = scatter
+    g1 = 1.0 / pr.gamma - 1.0
+    phi = math.atan2(mu[1], mu[0]) + 0.5 * math.pi
+    th, a = start[0], max(pr.a_crit, start[1])
+    for _ in range(20):
+        cc = g1 / (2.0 * a)
+        px = cc * 0.5 * (sxx - syy) + pr.kappa_vis * math.cos(2 * phi)
+        py = cc * sxy + pr.kappa_vis * math.sin(2 * phi)
+        if px != 0.0 or py != 0.0:
+            th = (0.5 * math.atan2(py, px)) % math.pi
+        c0, s0 = math.cos(th), math.sin(th)
+        nsn = max(sxx * s0 * s0 - 2 * sxy * s0 * c0 + syy * c0 * c0, 0.0)
+        a_new = max(pr.a_crit, (0.5 * (sxx + syy + g1 * nsn) + pr.a_shape * pr.a_expected) / (n + pr.a_shape + 1.0))
+        done = abs(a_new - a) <= 1e-9 * a
+        a = a_new
+        if done:
+            break
+    return th, a, max(pr.b_crit, (0.5 * szz + pr.b_shape * pr.b_expected) / (0.5 * n + pr.b_shape + 1.0))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_summarise_fixed_is_the_m_step_to_its_fixed_point(seed):
+    """``m_step.summarise_fixed`` (what ``classify.em_equivalent`` calls) gives the hand-written
+    conditional M-steps' answer, and that answer is a fixed point of the M-step's own updates."""
+    rng = np.random.default_rng(seed)
+    pr = PlanePriors()
+    n = int(rng.integers(3, 400))
+    th0 = rng.uniform(0, math.pi)
+    c, s = math.cos(th0), math.sin(th0)
+    u = rng.normal(size=(n, 3)) * [rng.uniform(0.05, 0.6), 0.01, rng.uniform(0.05, 0.4)]
+    P = np.c_[c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1], u[:, 2]]
+    scatter = (float(P[:, 0] @ P[:, 0]), float(P[:, 0] @ P[:, 1]), float(P[:, 1] @ P[:, 1]), float(P[:, 2] @ P[:, 2]))
+    mu = (rng.uniform(-3, 3), rng.uniform(1, 5))
+    start = (rng.uniform(0, math.pi), rng.uniform(0.001, 0.5))
+    th, a, b = em_mstep.summarise_fixed(scatter, float(n), mu, start, em_mstep.mstep_hyper(pr))
+    ref = _summary_by_hand(scatter, float(n), mu, start, pr)
+    assert (th, a, b) == pytest.approx(ref, rel=1e-12, abs=1e-12)
+    g1 = 1.0 / pr.gamma - 1.0
+    th2 = em_mstep.yaw_update(scatter[:3], mu, a, g1, pr.kappa_vis, th)
+    a2 = em_mstep.fixed_a_update(scatter[:3], th2, float(n), g1, (pr.a_shape, pr.a_expected, pr.a_crit))
+    assert th2 == pytest.approx(th, abs=1e-6) and a2 == pytest.approx(a, rel=1e-7)

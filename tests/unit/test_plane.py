@@ -83,3 +83,48 @@ def test_plane_from_scatter_free_inverts_the_free_covariance():
         got = plane.plane_from_scatter_free(S[0, 0], S[0, 1], S[1, 1], b)
         assert got[0] == pytest.approx(th, abs=1e-9)
         assert got[1:] == pytest.approx((a, t, b), rel=1e-9, abs=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_logpdf_with_free_thickness_matches_scipy(seed):
+    """The one density (``quad_form``'s |u_xy|^2 + (a/t - 1) u_n^2 form) at each component's own t, thin
+    ones included (a/t up to 1e5, where the form's g1 is large)."""
+    rng = np.random.default_rng(100 + seed)
+    K = 5
+    mu = rng.normal(size=(K, 3))
+    theta = rng.uniform(0, math.pi, K)
+    a = rng.uniform(0.01, 1.0, K)
+    b = rng.uniform(0.01, 1.0, K)
+    t = a * 10.0 ** rng.uniform(-5, 0, K)
+    X = mu[rng.integers(0, K, 300)] + rng.normal(size=(300, 3)) * 0.3
+    got = plane.logpdf(X, mu, theta, a, b, t=t)
+    for j in range(K):
+        c, s = math.cos(theta[j]), math.sin(theta[j])
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        ref = multivariate_normal(mu[j], R @ np.diag([a[j], t[j], b[j]]) @ R.T).logpdf(X)
+        np.testing.assert_allclose(got[:, j], ref, rtol=1e-9, atol=1e-7)
+
+
+def test_logpdf_needs_exactly_one_of_gamma_and_t():
+    X = np.zeros((2, 3))
+    args = (np.zeros((1, 3)), [0.0], [1.0], [1.0])
+    with pytest.raises(ValueError, match="gamma"):
+        plane.logpdf(X, *args)
+    with pytest.raises(ValueError, match="gamma"):
+        plane.logpdf(X, *args, 0.1, t=[0.1])
+
+
+def test_the_samplers_point_density_is_the_one_density():
+    """plane3d's per-point ``logf`` (split/merge and junk moves) and its blocked passes give
+    ``plane.logpdf``'s values: one density, evaluated in three kernels."""
+    from samplers.families.plane3d import layout as L
+    from samplers.families.plane3d.density import logf
+
+    rng = np.random.default_rng(7)
+    row = np.zeros(L.NPAR)
+    row[[L.MX, L.MY, L.MZ]] = (1.0, 2.0, 0.3)
+    row[L.TH], row[L.A], row[L.T], row[L.B], row[L.W] = 0.7, 0.2, 1e-4, 0.05, 0.5
+    X = row[[L.MX, L.MY, L.MZ]] + rng.normal(size=(50, 3)) * 0.2
+    ref = plane.logpdf(X, row[None, [L.MX, L.MY, L.MZ]], [row[L.TH]], [row[L.A]], [row[L.B]], t=[row[L.T]])[:, 0]
+    got = np.array([logf(x, y, z, row) for x, y, z in X])
+    np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-10)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from bayesdock import plane
 from samplers.families.plane3d.kernel import new_scratch, run_kernel, sweep_kernel
 from samplers.families.plane3d.layout import (
     NINFO,
@@ -58,14 +59,8 @@ def log_posterior(model: PlaneModel, state: PlaneState) -> float:
     k = state.k
     lp = float(log_prior(k, state.par, state.hyp, model.pri, model.logpk))
     if model.n:
-        X = model.points()
         comp = state.par[1:k + 1]
-        u = X[:, None, :] - comp[None, :, 0:3]
-        c, s = np.cos(comp[:, TH]), np.sin(comp[:, TH])
-        ud = c * u[..., 0] + s * u[..., 1]
-        un = c * u[..., 1] - s * u[..., 0]
-        lf = (-0.5 * (3 * math.log(2 * math.pi) + np.log(comp[:, A]) + np.log(comp[:, T]) + np.log(comp[:, B]))
-              - 0.5 * (ud ** 2 / comp[:, A] + un ** 2 / comp[:, T] + u[..., 2] ** 2 / comp[:, B]))
+        lf = plane.logpdf(model.points(), comp[:, 0:3], comp[:, TH], comp[:, A], comp[:, B], t=comp[:, T])
         lf = lf + np.log(comp[:, W])
         lf = np.column_stack([model.lj + math.log(state.par[0, W]), lf])
         lp += float(np.sum(logsumexp(lf, axis=1)))

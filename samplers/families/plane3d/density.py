@@ -1,6 +1,7 @@
 """The plane family's density: a component's log density at a point, blocked over points and
 components (the allocation pass and the likelihood with the allocations summed out), and
-the per-component sufficient statistics."""
+the per-component sufficient statistics.  The density's arithmetic is :mod:`bayesdock.plane`'s
+(:func:`~bayesdock.plane.quad_form`, :func:`~bayesdock.plane.log_norm_free`), shared with EM."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import numpy as np
 
 from bayesdock.em import exp_neg_block
 from bayesdock.jit import njit_exact as njit
+from bayesdock.plane import log_norm_free, quad_form, thickness_factor
 from samplers.families.plane3d.layout import MX, MY, MZ, SUB, TH, A, B, Consts, T, W
-from samplers.families.plane3d.prior import log_norm
 
 
 @njit
@@ -28,15 +29,11 @@ def pointwise_kernel(data, par, out):
 
 @njit
 def logf(x, y, zz, p):
-    """Log density of a point under component row ``p`` (variances a along d, t along n, b along z)."""
-    c = math.cos(p[TH])
-    s = math.sin(p[TH])
-    ux = x - p[MX]
-    uy = y - p[MY]
-    uz = zz - p[MZ]
-    ud = c * ux + s * uy
-    un = c * uy - s * ux
-    return log_norm(p[A], p[T], p[B]) - 0.5 * (ud * ud / p[A] + un * un / p[T] + uz * uz / p[B])
+    """Log density of a point under component row ``p`` (variances a along d, t along n, b along z):
+    :func:`bayesdock.plane.quad_form` and :func:`bayesdock.plane.log_norm_free`."""
+    q = quad_form(x - p[MX], y - p[MY], zz - p[MZ], math.cos(p[TH]), math.sin(p[TH]), 1.0 / p[A], 1.0 / p[B],
+                  thickness_factor(p[A], p[T]))
+    return log_norm_free(p[A], p[T], p[B]) - 0.5 * q
 
 
 @njit
@@ -55,13 +52,14 @@ def add_stats(row, px, py, pz, sg):
 @njit
 def comp_consts(k, par):
     """Per-component constants of the density passes: means (k+1, 3), cos/sin of the yaw,
-    inverse variances and log(w) + log normaliser (row 0: the junk's log weight)."""
+    inverse variances, the thickness factor a/t - 1 of :func:`bayesdock.plane.quad_form` and log(w) + log
+    normaliser (row 0: the junk's log weight)."""
     k1 = k + 1
     mu = np.empty((k1, 3))
     cs = np.empty(k1)
     sn = np.empty(k1)
     ia = np.empty(k1)
-    it = np.empty(k1)
+    g1 = np.empty(k1)
     ib = np.empty(k1)
     logc = np.empty(k1)
     logc[0] = math.log(par[0, W])
@@ -72,10 +70,10 @@ def comp_consts(k, par):
         cs[j] = math.cos(par[j, TH])
         sn[j] = math.sin(par[j, TH])
         ia[j] = 1.0 / par[j, A]
-        it[j] = 1.0 / par[j, T]
         ib[j] = 1.0 / par[j, B]
-        logc[j] = math.log(par[j, W]) + log_norm(par[j, A], par[j, T], par[j, B])
-    return Consts(mu, cs, sn, ia, it, ib, logc)
+        g1[j] = thickness_factor(par[j, A], par[j, T])
+        logc[j] = math.log(par[j, W]) + log_norm_free(par[j, A], par[j, T], par[j, B])
+    return Consts(mu, cs, sn, ia, ib, g1, logc)
 
 
 @njit
@@ -84,7 +82,7 @@ def block_logdens(data, s0, m, cc, flat, mx, amax):
     points from ``s0`` (junk j = 0); the most probable component into ``amax[s0 + i]`` when
     ``amax`` is not empty.  ``cc`` are the components' constants (:func:`comp_consts`)."""
     xs, ys, zs, lj = data.xs, data.ys, data.zs, data.lj
-    mu, cs, sn, ia, it, ib, logc = cc
+    mu, cs, sn, ia, ib, g1, logc = cc
     k1 = logc.shape[0]
     track = amax.shape[0] > 0
     for i in range(m):
@@ -100,16 +98,14 @@ def block_logdens(data, s0, m, cc, flat, mx, amax):
         c0 = cs[j]
         s1 = sn[j]
         iaj = ia[j]
-        itj = it[j]
         ibj = ib[j]
+        g1j = g1[j]
         lcj = logc[j]
         for i in range(m):
             ux = xs[s0 + i] - mxj
             uy = ys[s0 + i] - myj
             uz = zs[s0 + i] - mzj
-            ud = c0 * ux + s1 * uy
-            un = c0 * uy - s1 * ux
-            v = lcj - 0.5 * (ud * ud * iaj + un * un * itj + uz * uz * ibj)
+            v = lcj - 0.5 * quad_form(ux, uy, uz, c0, s1, iaj, ibj, g1j)
             flat[j * m + i] = v
             if v > mx[i]:
                 mx[i] = v

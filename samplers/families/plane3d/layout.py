@@ -307,6 +307,6 @@ class Consts(NamedTuple):
     cs: np.ndarray  # cos(yaw)
     sn: np.ndarray  # sin(yaw)
     ia: np.ndarray  # 1 / a
-    it: np.ndarray  # 1 / t
     ib: np.ndarray  # 1 / b
+    g1: np.ndarray  # a / t - 1 (bayesdock.plane.thickness_factor)
     logc: np.ndarray  # log w + log normaliser (row 0: the junk's log weight)

@@ -70,12 +70,6 @@ def tie_thickness(p, pri):
 
 
 @njit
-def log_norm(a, t, b):
-    """Log normalising constant of N(0, diag(a, t, b))."""
-    return -0.5 * (3.0 * 1.8378770664093453 + math.log(a) + math.log(t) + math.log(b))
-
-
-@njit
 def in_box(mx, my, mz, box):
     """Whether the mean (mx, my, mz) is inside the means' box."""
     return (box[0, 0] <= mx <= box[1, 0]) and (box[0, 1] <= my <= box[1, 1]) and (box[0, 2] <= mz <= box[1, 2])
