@@ -31,6 +31,11 @@ The normaliser is a midpoint sum over azimuth with a step of ``w_phi / 1.5`` (th
 smooth on the scale ``w_phi``, so the sum's error is about :math:`e^{-2\pi^2 \cdot 1.5^2}`,
 nothing), with the elevation integral in closed form where no nearer component covers the
 column, and a sum over channels (lattice) or over an elevation grid otherwise.
+
+Its parts are :mod:`~samplers.families.patch.footprint` (the footprint, the detection and the
+field of view) and :mod:`~samplers.families.patch.normaliser`; only this module imports them.  The
+rest of the family, and the tests, reach their names through this one (``__all__``), so each
+name has one path.
 """
 
 from __future__ import annotations

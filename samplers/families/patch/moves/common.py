@@ -24,6 +24,11 @@ from samplers.families.patch.layout import NCOL, Col, Geo, Glob
 
 _NEG_INF = -np.inf
 
+#: ``row_change``'s zone when none is given: the changed component's old and new windows.  A
+#: relative bearing of -10 rad is no bearing (they lie in (-pi, pi]), so it cannot be a real zone.
+NO_ZONE_EDGE = -10.0
+ANY_ZONE = (NO_ZONE_EDGE, NO_ZONE_EDGE)
+
 
 @njit
 def accept(rng, log_ratio):
@@ -158,7 +163,7 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
 
     The components whose columns change (``sc.aff``): j and those it may occlude before or
     after (:func:`may_occlude`).  On the *zone* -- bearings ``zone = (za_rel, zb_rel)`` relative to
-    j's current bearing, or j's old and new windows when ``za_rel`` is -10 (``fixed.ANY_ZONE``) --
+    j's current bearing, or j's old and new windows when the zone is :data:`ANY_ZONE` --
     their columns are recomputed; on the
     rest of their windows their footprints do not change, so their columns scale by the change of
     their normalisers.  Returns ``(dll, i0, i1, i2, i3)`` (the ranges of the points touched);
@@ -178,7 +183,7 @@ def row_change(pts, grid, st, sc, j, newrow, likelihood, zone):
     na, nb = _span(sc.geo, j, grid, mid)
     ja = min(ja, na)
     jb = max(jb, nb)
-    if za_rel == -10.0:
+    if za_rel == NO_ZONE_EDGE:
         za_rel = ja
         zb_rel = jb
     _mark_affected(grid, st, sc, j)

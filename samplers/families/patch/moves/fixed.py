@@ -18,11 +18,8 @@ import math
 from bayesdock.jit import njit_exact as njit
 from samplers.families.patch.density import TAIL, wrap
 from samplers.families.patch.layout import Col, Glob, Move
-from samplers.families.patch.moves.common import accept, commit_row, row_change, row_frame
+from samplers.families.patch.moves.common import ANY_ZONE, accept, commit_row, row_change, row_frame
 from samplers.families.patch.prior import log_prior_component
-
-#: no zone given: the changed component's old and new windows (``row_change``)
-ANY_ZONE = (-10.0, -10.0)
 
 
 @njit
