@@ -9,7 +9,8 @@ new ArviZ needs changes here only.
 Two kinds of callers, two kinds of answer:
 
 * the samplers' :func:`rhat` and :func:`ess` give a float (``nan`` where undefined) and need
-  ArviZ (a dependency of the project);
+  ArviZ (a dependency of the project), as does :func:`psislw` (Pareto-smoothed importance
+  weights, for the leave-one-out densities of :mod:`samplers.stacking`);
 * the report's :func:`report_rhat`, :func:`report_ess` (the same diagnostics) and
   :func:`trace_arrays` are defensive: a missing ArviZ, another API or an undefined value give
   ``None``, and :func:`plot_trace` raises :class:`ArvizUnavailable`, so the page notes it instead
@@ -38,6 +39,7 @@ __all__ = [
     "from_netcdf",
     "rhat",
     "ess",
+    "psislw",
     "report_rhat",
     "report_ess",
     "trace_arrays",
@@ -193,6 +195,43 @@ def ess(x, method: str = "bulk") -> float:
         return float(x.size)
     kw = {"prob": (0.05, 0.95)} if method == "tail" and arviz_major() >= 1 else {}
     return _diagnostic("ess", x, method=method, **kw)
+
+
+def psislw(log_ratios, r_eff: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pareto-smoothed importance log weights and the Pareto shape estimate k-hat, by ArviZ.
+
+    Parameters
+    ----------
+    log_ratios : ndarray of shape (..., S)
+        Log importance ratios, the S draws on the last axis (for leave-one-out: minus the
+        pointwise log likelihood, one row per point).
+    r_eff : float
+        Relative efficiency of the draws (ESS / S); it only sets the length of the fitted
+        tail, ``ceil(min(S / 5, 3 sqrt(S / r_eff)))``.
+
+    Returns
+    -------
+    log_weights : ndarray of shape (..., S)
+        Smoothed log weights, normalised to sum to one along the last axis.
+    khat : ndarray of shape (...)
+        The fitted tail's shape; ``inf`` where the tail has 4 or fewer draws (no fit, and the
+        weights then are the raw ones).
+
+    Raises
+    ------
+    ArvizUnavailable
+        Without ArviZ, or with ArviZ 1.x, whose ``psislw`` has another signature and sign
+        convention that this layer does not call (yet).
+    """
+    if arviz_major() >= 1:
+        raise ArvizUnavailable("ArviZ >= 1 is not wired for psislw in bayesdock.traces")
+    az = _az()
+    x = np.asarray(log_ratios, dtype=np.float64)
+    # ArviZ 0.2x's psislw warns nothing of its own; NumPy warns where a tail is degenerate (its
+    # draws all equal to the cut-off): the fit then gives non-finite weights, which callers check
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        lw, khat = az.psislw(x, reff=float(r_eff))
+    return np.asarray(lw, dtype=np.float64), np.asarray(khat, dtype=np.float64)
 
 
 def _defensive(diagnostic, x, **kw) -> float | None:
