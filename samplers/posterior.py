@@ -599,6 +599,10 @@ class PlanePosterior:
         if self.chain_weighting:
             lines.append("chains weighted by stacking (" + str(self.chain_weighting.get("why", "")) + "): "
                          + "  ".join(f"{w:.3f}" for w in self.weights))
+            bad, thr = self.chain_weighting.get("pareto_k_bad"), self.chain_weighting.get("pareto_k_threshold")
+            if bad and thr is not None:
+                lines.append(f"  LOO points with Pareto k-hat > {thr:.2f} (estimate unreliable), per chain: "
+                             + "  ".join(str(b) for b in bad))
         acc = self.acceptance()
         lines.append("acceptance: " + "  ".join(f"{m} {acc[m]:.3f}" for m in
                                                 ("mean", "beta_a", "beta_b", "beta_t", "split", "merge", "birth",

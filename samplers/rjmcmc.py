@@ -481,7 +481,9 @@ def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = 
     weights of their LOO predictive densities (from up to
     :data:`samplers.stacking.STACK_DRAWS` kept draws each); otherwise, with one
     chain, or with the likelihood off, they keep equal weights.  Returns
-    ``post`` (weighted in place).
+    ``post`` (weighted in place); ``post.chain_weighting`` then holds each chain's LOO elpd and
+    the PSIS diagnostics of :func:`samplers.stacking.chain_stacking` (its largest Pareto k-hat and
+    its number of points whose LOO estimate is unreliable).
     """
     thr = stacking.STACK_RHAT if rhat_threshold is None else float(rhat_threshold)
     if post.chains < 2 or post.prior_only or model.n == 0 or post.par.shape[1] < 2:
@@ -489,10 +491,27 @@ def stack_chains(post: PlanePosterior, model, *, rhat_threshold: float | None = 
     rhat = float(post.rhat_log_lik)
     if not (rhat > thr):  # NaN (constant log likelihood) counts as agreeing
         return post
-    w, elpd, n_draws = chain_loo(post, model)
+    return _stacked(post, _plane_chain_ll(post, model), f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}")
+
+
+def _stack_draws(post) -> np.ndarray:
+    """Indices of the up to ``STACK_DRAWS`` kept draws (evenly spaced) each chain's LOO densities use."""
+    D = post.par.shape[1]
+    return np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
+
+
+def _plane_chain_ll(post: PlanePosterior, model) -> list[np.ndarray]:
+    """Each chain's pointwise log likelihood (S, N) at its :func:`_stack_draws`."""
+    sel = _stack_draws(post)
+    return [plane3d.pointwise_log_lik(model, post.par[c, sel]) for c in range(post.chains)]
+
+
+def _stacked(post, ll: list[np.ndarray], why: str):
+    """``post`` weighted by the stacking of the chains' pointwise log likelihoods ``ll``, with the diagnostics."""
+    w, elpd, info = stacking.chain_stacking(ll)
     post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
-                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
-                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": n_draws})
+                               "why": why, "loo_elpd": [float(e) for e in elpd],
+                               "draws_per_chain": int(ll[0].shape[0]), **info})
     return post
 
 
@@ -500,13 +519,12 @@ def chain_loo(post: PlanePosterior, model):
     """Each chain's stacking weight and LOO elpd, from up to ``STACK_DRAWS`` of its kept draws (evenly spaced).
 
     Returns ``(weights (C,), elpd (C,), draws used per chain)``; :func:`stack_chains` applies
-    the weights, this only computes them.
+    the weights (and records the LOO's Pareto k-hat, :func:`samplers.stacking.chain_stacking`),
+    this only computes them.
     """
-    D = post.par.shape[1]
-    sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
-    ll = [plane3d.pointwise_log_lik(model, post.par[c, sel]) for c in range(post.chains)]
+    ll = _plane_chain_ll(post, model)
     w, elpd = stacking.chain_weights(ll)
-    return w, elpd, int(sel.size)
+    return w, elpd, int(ll[0].shape[0])
 
 
 def _interrupted(records, run, checkpoint, model, t0):
@@ -710,14 +728,9 @@ def stack_patch_chains(post, model, *, rhat_threshold: float | None = None):
     rhat = float(post.rhat_log_lik)
     if not (rhat > thr):
         return post
-    D = post.par.shape[1]
-    sel = np.unique(np.linspace(0, D - 1, min(D, stacking.STACK_DRAWS)).astype(int))
+    sel = _stack_draws(post)
     ll = [pm.pointwise_log_lik(model, post.rows[c, sel], post.globs[c, sel]) for c in range(post.chains)]
-    w, elpd = stacking.chain_weights(ll)
-    post.set_chain_weights(w, {"method": "stacking of the chains' LOO predictive densities (samplers/stacking.py)",
-                               "why": f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}",
-                               "loo_elpd": [float(e) for e in elpd], "draws_per_chain": int(sel.size)})
-    return post
+    return _stacked(post, ll, f"chains disagree: R-hat(log lik) = {rhat:.3f} > {thr}")
 
 
 __all__ += ["sample_patches", "patch_starts", "stack_patch_chains"]

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 from scipy.stats import norm
 
+from bayesdock import traces
 from bayesdock.em import fit_em
 from bayesdock.priors import PlanePriors
 from samplers import stacking
@@ -30,6 +32,105 @@ def test_loo_matches_the_exact_leave_one_out_predictive():
     insample = np.log(np.mean(np.exp(ll), axis=0))
     assert np.sum(insample - got) > 0.5
 
+
+
+def _conjugate_normal(rng, n, S, *, outlier=0.0, m0=1.0, tau0=2.0, sigma=1.0):
+    """Normal mean, prior N(m0, tau0^2), known sd: exact posterior draws, their (S, n) log lik and the exact
+    p(y_i | y_-i) = N(m_-i, sigma^2 + v_-i) with the posterior N(m_-i, v_-i) of the other n - 1 points."""
+    y = rng.normal(0.3, sigma, n)
+    if outlier:
+        y[-1] = y[:-1].mean() + outlier * sigma
+    prec = 1 / tau0**2 + n / sigma**2
+    mu = rng.normal((m0 / tau0**2 + y.sum() / sigma**2) / prec, 1 / math.sqrt(prec), S)
+    ll = norm.logpdf(y[None, :], mu[:, None], sigma)
+    prec_i = 1 / tau0**2 + (n - 1) / sigma**2
+    m_i = (m0 / tau0**2 + (y.sum() - y) / sigma**2) / prec_i
+    return ll, norm.logpdf(y, m_i, math.sqrt(sigma**2 + 1 / prec_i))
+
+
+def test_psis_loo_matches_the_closed_form_of_a_conjugate_normal():
+    """PSIS with an informative prior: every point within Monte Carlo error of the exact LOO density,
+    k-hat reported per point and low (the ratios of a well-specified model have light tails)."""
+    rng = np.random.default_rng(10)
+    ll, want = _conjugate_normal(rng, 30, 20000)
+    lpd, khat = stacking.psis_loo(ll)
+    assert lpd.shape == khat.shape == (30,)
+    assert np.max(np.abs(lpd - want)) < 0.005
+    assert abs(lpd.sum() - want.sum()) < 0.02
+    assert np.all(khat < 0.5)
+    # the public entry gives the same, with the k-hat on request
+    np.testing.assert_array_equal(stacking.loo_log_density(ll), lpd)
+    got, k2 = stacking.loo_log_density(ll, return_khat=True)
+    np.testing.assert_array_equal(got, lpd)
+    np.testing.assert_array_equal(k2, khat)
+    # ArviZ's smoothed weights come normalised along the draws
+    lw, _ = traces.psislw(-ll.T)
+    np.testing.assert_allclose(np.exp(lw).sum(axis=1), 1.0, rtol=1e-12)
+
+
+def test_khat_flags_heavy_tailed_ratios_and_psis_beats_truncation_there():
+    """One point 15 sd out: its ratios 1/p(y_i | mu) are heavy-tailed (the LOO posterior is far in the
+    tail of the full one).  k-hat says so (> 0.7) and not for the others; over replicates PSIS is
+    nearer the exact LOO density of that point than truncated importance sampling."""
+    rng = np.random.default_rng(11)
+    ll, want = _conjugate_normal(rng, 20, 4000, outlier=15.0)
+    _, khat = stacking.psis_loo(ll)
+    assert khat[-1] > 0.7
+    assert np.max(khat[:-1]) < stacking.khat_threshold(4000)
+    err_p, err_t = [], []
+    for _ in range(40):
+        ll, want = _conjugate_normal(rng, 20, 4000, outlier=10.0)
+        err_p.append(stacking.psis_loo(ll)[0][-1] - want[-1])
+        err_t.append(stacking.tis_loo_log_density(ll)[-1] - want[-1])
+    rmse = lambda e: math.sqrt(np.mean(np.square(e)))  # noqa: E731
+    assert rmse(err_p) < 0.85 * rmse(err_t)
+    # the chain-level record counts the flagged points
+    ll, _ = _conjugate_normal(rng, 20, 100, outlier=15.0)
+    ll_ok, _ = _conjugate_normal(rng, 20, 100)
+    w, elpd, info = stacking.chain_stacking([ll_ok, ll])
+    assert info["loo"].startswith("PSIS") and info["pareto_k_threshold"] == pytest.approx(0.5)
+    assert info["pareto_k_max"][1] > 0.7 and info["pareto_k_bad"][1] >= 1
+    assert info["pareto_k_bad"][0] <= 2
+    np.testing.assert_array_equal(stacking.chain_weights([ll_ok, ll])[0], w)
+
+
+def test_psis_edge_cases_are_quiet_and_fall_back_to_truncation():
+    """Inputs where ArviZ fits no tail (too few draws, ratios all equal, a degenerate tail that NumPy warns
+    about) warn nothing: the point falls back to truncated importance sampling with k-hat inf (unreliable),
+    or, where all ratios are equal, to uniform weights (exact) with k-hat -inf."""
+    rng = np.random.default_rng(12)
+    few = rng.normal(size=(10, 3))  # S = 10: a tail of 2 draws
+    flat = np.zeros((100, 1))
+    tied = -np.r_[np.zeros(95), np.full(5, 1e-300)][:, None]  # ArviZ's fit of this tail gives NaN weights
+    normal = rng.normal(size=(100, 2))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lpd_few, k_few = stacking.psis_loo(few)
+        lpd, khat = stacking.psis_loo(np.hstack([flat, tied, normal]))
+    assert caught == []
+    assert np.all(np.isinf(k_few) & (k_few > 0))
+    np.testing.assert_allclose(lpd_few, stacking.tis_loo_log_density(few), rtol=1e-12)
+    assert np.all(np.isfinite(lpd))
+    assert khat[0] == -np.inf and lpd[0] == pytest.approx(0.0, abs=1e-12)
+    assert khat[1] == np.inf and lpd[1] == pytest.approx(stacking.tis_loo_log_density(tied)[0], rel=1e-12)
+    assert np.all(np.isfinite(khat[2:]))
+    _, _, info = stacking.chain_stacking([np.hstack([flat, tied, normal])])
+    assert info["pareto_k_bad"] == [1]
+
+
+def test_without_arviz_psis_stacking_falls_back_to_truncation(monkeypatch):
+    rng = np.random.default_rng(13)
+    lls = [rng.normal(size=(100, 20)), rng.normal(size=(100, 20)) - 0.1]
+
+    def unavailable(*a, **k):
+        raise traces.ArvizUnavailable("no ArviZ here")
+
+    monkeypatch.setattr(traces, "psislw", unavailable)
+    w, elpd, info = stacking.chain_stacking(lls)
+    assert info == {"loo": "truncated importance sampling (no ArviZ here)"}
+    lpd = np.stack([stacking.tis_loo_log_density(ll) for ll in lls])
+    np.testing.assert_array_equal(elpd, lpd.sum(axis=1))
+    np.testing.assert_array_equal(w, stacking.stacking_weights(lpd))
 
 def test_stacking_weights_satisfy_the_optimality_conditions():
     rng = np.random.default_rng(1)
@@ -120,6 +221,11 @@ def test_chains_in_different_modes_are_stacked_towards_the_better_one():
     info = post.chain_weighting
     assert info is not None and info["method"].startswith("stacking")
     assert info["loo_elpd"][1] > info["loo_elpd"][0] + 50
+    # the PSIS diagnostics, per chain, of the 100 draws each chain's LOO used
+    assert info["loo"].startswith("PSIS") and info["draws_per_chain"] == stacking.STACK_DRAWS
+    assert info["pareto_k_threshold"] == pytest.approx(stacking.khat_threshold(stacking.STACK_DRAWS))
+    assert len(info["pareto_k_max"]) == len(info["pareto_k_bad"]) == 2
+    assert all(isinstance(b, int) and 0 <= b <= X.shape[0] for b in info["pareto_k_bad"])
     assert post.weights[1] > 0.99
     assert post.k_occupied_posterior().get(2, 0.0) > 0.99
     assert post.best_model().k == 2
@@ -129,6 +235,7 @@ def test_chains_in_different_modes_are_stacked_towards_the_better_one():
     d = post.diagnostics()
     assert d["chain_weights"] == pytest.approx(post.weights.tolist())
     assert "chains weighted by stacking (chains disagree" in post.summary()
+    assert ("Pareto k-hat > 0.50" in post.summary()) == any(info["pareto_k_bad"])
     # with the threshold out of reach the chains stay pooled
     post.set_chain_weights(None)
     stack_chains(post, model, rhat_threshold=math.inf)
