@@ -379,7 +379,8 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
             "<p class='small'>The chains explore different modes (" + esc(str(cw.get("why", ""))) + "): p(k), "
             "the model set and the class and goal averages weight them by stacking their leave-one-out "
             "predictive densities (docs/rjmcmc_plane.md §13), chain weights " + esc(ws) + ". That is a "
-            "predictive combination of the modes found, not the exact posterior.</p>"
+            "predictive combination of the modes found, not the exact posterior."
+            + _pareto_note(cw) + "</p>"
         )
     if m.method == "em" or (rh is None and not arrays):
         note = (
@@ -393,6 +394,15 @@ def _diag_table(m: Model, arrays: dict[str, list[np.ndarray]]) -> str:
         + "".join(rows) + "</table>" + note
     )
 
+
+
+def _pareto_note(cw: dict) -> str:
+    """The sentence on the chains' PSIS k-hat (points whose LOO estimate is unreliable), or ''."""
+    bad, thr = cw.get("pareto_k_bad"), num(cw.get("pareto_k_threshold"))
+    if not isinstance(bad, list) or thr is None or not any(isinstance(b, int) and b > 0 for b in bad):
+        return ""
+    return (" The leave-one-out estimates of " + esc(", ".join(str(b) for b in bad)) + " points (per chain) have "
+            "Pareto k̂ above " + esc(_fmt(thr, 2)) + ": those are unreliable, and so may the weights be.")
 
 def _short(v, limit: int = 90) -> str:
     try:

@@ -167,6 +167,13 @@ def test_stacked_chains_are_said(tmp_path):
     assert_self_contained(text)
     assert "weight them by stacking" in text and "0.700, 0.300, 0.000, 0.000" in text
     assert "&lt;b&gt;" in text and "1.05 <b>" not in text
+    assert "Pareto" not in text  # no k-hat recorded, nothing said
+    res["diagnostics"]["chain_weighting"].update(pareto_k_max=[0.4, 0.9, None, 0.3], pareto_k_threshold=0.5,
+                                                 pareto_k_bad=[0, 3, 0, 0])
+    text = build_report(res, None, tmp_path / "stacked_khat.html").read_text(encoding="utf-8")
+    assert "estimates of 0, 3, 0, 0 points (per chain) have Pareto k̂ above 0.50" in text
+    res["diagnostics"]["chain_weighting"]["pareto_k_bad"] = [0, 0, 0, 0]
+    assert "Pareto" not in build_report(res, None, tmp_path / "stacked_ok.html").read_text(encoding="utf-8")
 
 
 def test_no_dock_target(tmp_path):
