@@ -83,33 +83,25 @@ def _build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fit", help="fit a scan and plan docking")
     f.add_argument("scan", metavar="SCAN")
-    f.add_argument("--method", choices=("em", "rjmcmc"), default="rjmcmc")
-    f.add_argument("--seed", type=_pos_int("--seed", 0), default=0)
-    f.add_argument("--chains", type=_pos_int("--chains"), default=4)
-    f.add_argument("--sweeps", type=_pos_int("--sweeps", 10), default=None)
-    f.add_argument("--standoff", type=_float("--standoff"), default=0.5)
-    f.add_argument("--target", default=None, choices=("box", "wall", "leg"), help="what to dock at (default box)")
-    f.add_argument("--target-size", default=None, metavar="W,D,H",
-                   help="the target box's front-face width, depth and height (m): only a box of those "
-                        "dimensions is docked at, in front of its W-wide face")
-    f.add_argument("--target-tolerance", type=_float("--target-tolerance"), default=None, metavar="M",
-                   help="tolerance on each target dimension (m, default 0.1)")
-    f.add_argument("--min-probability", type=_float("--min-probability"), default=None, metavar="P",
-                   help="least target probability at which a dock is planned (default 0.5)")
-    f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
+    _fit_options(f)
     f.add_argument("--trace", default=None, help="write the RJMCMC trace as NetCDF (.nc)")
-    f.add_argument("--family", choices=("patch", "gaussian"), default="patch",
-                   help="component family: patch, the sensor-space flat patch (default: k counts surfaces), "
-                        "or gaussian, the paper's plane-constrained Gaussian")
-    f.add_argument("--thickness", choices=("free", "fixed"), default=None,
-                   help="--family gaussian: free thickness or the paper's gamma*a (default: free)")
-    f.add_argument("--no-preprocess", action="store_true", help="use the points as they are")
     f.add_argument("--checkpoint", default=None, metavar="FILE",
                    help="rjmcmc: keep the chains in FILE as they run, at the end and on Ctrl-C")
     f.add_argument("--checkpoint-every", type=_pos_int("--checkpoint-every"), default=None, metavar="N",
                    help="rewrite the checkpoint after every N sweeps of a chain (default 200, at most every 30 s)")
     f.add_argument("--resume", action="store_true", help="continue the run kept in --checkpoint FILE")
     f.add_argument("--out", required=True, help="RESULT.json to write")
+
+    b = sub.add_parser("batch", help="fit many scans (or a ROS bag's frames): one RESULT.json each and a summary")
+    b.add_argument("scans", metavar="SCAN", nargs="*")
+    b.add_argument("--bag", default=None, help="a ROS bag: fit every PointCloud2 message of --topic")
+    b.add_argument("--topic", default=None, help="the bag's PointCloud2 topic (default: its only one)")
+    _fit_options(b)
+    b.add_argument("--workers", type=_pos_int("--workers"), default=None,
+                   help="local worker processes (default one per core; 1: in this process)")
+    b.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run the scans on this Dask scheduler (tcp://host:8786) instead")
+    b.add_argument("--out", required=True, help="folder for the results, summary.csv and summary.json")
 
     r = sub.add_parser("report", help="HTML report of a result")
     r.add_argument("result", metavar="RESULT.json")
@@ -127,6 +119,30 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _fit_options(f) -> None:
+    """The options of one fit, shared by ``fit`` and ``batch``."""
+    f.add_argument("--method", choices=("em", "rjmcmc"), default="rjmcmc")
+    f.add_argument("--seed", type=_pos_int("--seed", 0), default=0)
+    f.add_argument("--chains", type=_pos_int("--chains"), default=4)
+    f.add_argument("--sweeps", type=_pos_int("--sweeps", 10), default=None)
+    f.add_argument("--standoff", type=_float("--standoff"), default=0.5)
+    f.add_argument("--target", default=None, choices=("box", "wall", "leg"), help="what to dock at (default box)")
+    f.add_argument("--target-size", default=None, metavar="W,D,H",
+                   help="the target box's front-face width, depth and height (m): only a box of those "
+                        "dimensions is docked at, in front of its W-wide face")
+    f.add_argument("--target-tolerance", type=_float("--target-tolerance"), default=None, metavar="M",
+                   help="tolerance on each target dimension (m, default 0.1)")
+    f.add_argument("--min-probability", type=_float("--min-probability"), default=None, metavar="P",
+                   help="least target probability at which a dock is planned (default 0.5)")
+    f.add_argument("--priors", default=None, help="TOML file of prior hyperparameters")
+    f.add_argument("--family", choices=("patch", "gaussian"), default="patch",
+                   help="component family: patch, the sensor-space flat patch (default: k counts surfaces), "
+                        "or gaussian, the paper's plane-constrained Gaussian")
+    f.add_argument("--thickness", choices=("free", "fixed"), default=None,
+                   help="--family gaussian: free thickness or the paper's gamma*a (default: free)")
+    f.add_argument("--no-preprocess", action="store_true", help="use the points as they are")
+
+
 def _version():
     from bayesdock import __version__
 
@@ -135,14 +151,9 @@ def _version():
 
 def _load_points(path, preprocess=True, family="gaussian"):
     from bayesdock.io import load_scan
-    from bayesdock.preprocess import preprocess as prep
+    from bayesdock.preprocess import prepared_points
 
-    scan = load_scan(path)
-    if preprocess:
-        scan = prep(scan, lattice_aware=family == "patch")
-    if scan.points.shape[0] < 10:
-        raise InputError(f"only {scan.points.shape[0]} points left after preprocessing (need >= 10)", path)
-    return scan
+    return prepared_points(load_scan(path), preprocess=preprocess, family=family)
 
 
 def _cmd_simulate(a):
@@ -180,20 +191,10 @@ class _Job:
 def _fit_file(a, scan_path, out, job: _Job, **rj):
     """Read ``scan_path``, fit it as ``job`` says (``rj``: the RJMCMC and EM options), write ``out``."""
     from bayesdock.pipeline import fit_scan
-    from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, priors_from_toml, read_toml
     from bayesdock.result import write_json
-    from bayesdock.target import target_from_toml
 
-    method, family, priors_path = job.method, job.family, job.priors_path
-    priors = file_target = None
-    if priors_path:  # one file: the [priors] and the [target] tables
-        try:
-            doc = read_toml(priors_path)
-            priors = priors_from_toml(doc, PatchPriors if family == "patch" else PlanePriors, str(priors_path))
-        except PriorsError as e:
-            raise InputError(str(e)) from None
-        file_target = target_from_toml(doc, source=str(priors_path))
-    target = _target_of(a, file_target, job.target)
+    method, family = job.method, job.family
+    priors, target = _priors_and_target(a, job.priors_path, family, job.target)
     scan = _load_points(scan_path, job.preprocess, family)
     if method == "rjmcmc":
         from bayesdock.jit import cache_is_warm
@@ -214,6 +215,23 @@ def _fit_file(a, scan_path, out, job: _Job, **rj):
     return res, scan
 
 
+def _priors_and_target(a, priors_path, family, kind):
+    """The priors and the docking target: the priors file (its [priors] and [target] tables), then the
+    command line's target flags over it."""
+    from bayesdock.priors import PatchPriors, PlanePriors, PriorsError, priors_from_toml, read_toml
+    from bayesdock.target import target_from_toml
+
+    priors = file_target = None
+    if priors_path:
+        try:
+            doc = read_toml(priors_path)
+            priors = priors_from_toml(doc, PatchPriors if family == "patch" else PlanePriors, str(priors_path))
+        except PriorsError as e:
+            raise InputError(str(e)) from None
+        file_target = target_from_toml(doc, source=str(priors_path))
+    return priors, _target_of(a, file_target, kind)
+
+
 def _target_of(a, file_target, kind):
     """The docking target: the priors file's ``[target]`` table, then the command line's flags over it."""
     from bayesdock.target import Target, parse_size
@@ -224,9 +242,8 @@ def _target_of(a, file_target, kind):
                     tolerance=getattr(a, "target_tolerance", None), min_probability=getattr(a, "min_probability", None))
 
 
-def _cmd_fit(a):
-    out = _out_path(a.out, (".json",))
-    trace = _out_path(a.trace, (".nc",)) if a.trace else None
+def _check_fit_options(a):
+    """The checks of the options ``fit`` and ``batch`` share, before any scan is read."""
     if a.standoff <= 0:
         raise InputError(f"--standoff must be > 0, got {a.standoff}")
     if a.min_probability is not None and not 0.0 <= a.min_probability <= 1.0:
@@ -239,6 +256,14 @@ def _cmd_fit(a):
         parse_size(a.target_size)  # a bad size fails before the scan is read
         if a.target not in (None, "box"):
             raise InputError(f"--target-size is for --target box, not {a.target}")
+    if a.thickness is not None and a.family != "gaussian":
+        raise InputError("--thickness is an option of --family gaussian")
+
+
+def _cmd_fit(a):
+    out = _out_path(a.out, (".json",))
+    trace = _out_path(a.trace, (".nc",)) if a.trace else None
+    _check_fit_options(a)
     rj = {}
     if a.checkpoint or a.resume or a.checkpoint_every:
         from samplers.checkpoint import precheck
@@ -253,8 +278,6 @@ def _cmd_fit(a):
         precheck(a.checkpoint, a.resume, state_cls)
         rj = {"checkpoint": a.checkpoint, "checkpoint_every": a.checkpoint_every, "resume": a.resume}
     if a.thickness is not None:
-        if a.family != "gaussian":
-            raise InputError("--thickness is an option of --family gaussian")
         rj["thickness" if a.method == "rjmcmc" else "em_thickness"] = a.thickness
     interrupted = ()
     if a.method == "rjmcmc":
@@ -336,6 +359,30 @@ def _cmd_rj1d(a):
     return 0
 
 
+def _cmd_batch(a):
+    from bayesdock.batch import BatchSettings, frames_of, run_batch
+
+    if a.topic is not None and a.bag is None:
+        raise InputError("--topic chooses the topic of --bag BAG")
+    if a.workers is not None and a.dask:
+        raise InputError("--workers is for local processes; with --dask the cluster's workers run the scans")
+    _check_fit_options(a)
+    priors, target = _priors_and_target(a, a.priors, a.family, a.target)
+    extra = {}
+    if a.thickness is not None:
+        extra["thickness" if a.method == "rjmcmc" else "em_thickness"] = a.thickness
+    settings = BatchSettings(method=a.method, family=a.family, seed=a.seed, chains=a.chains, sweeps=a.sweeps,
+                             standoff=a.standoff, preprocess=not a.no_preprocess, priors=priors, target=target,
+                             extra=extra)
+    frames = frames_of(a.scans, bag=a.bag, topic=a.topic)
+    summary = run_batch(frames, settings, a.out, workers=a.workers, dask=a.dask)
+    print(summary.table())
+    print(f"bayesdock batch: {summary.fitted} fitted, {summary.kept} kept from an earlier run, {summary.bad} bad "
+          f"input(s), on {summary.executor} in {summary.seconds:.1f} s; results and summary.csv in {a.out}",
+          file=sys.stderr)
+    return 2 if summary.bad else 0
+
+
 def _cmd_demo(a):
     from bayesdock.result import write_json
     from sim import simulate
@@ -374,8 +421,8 @@ def _cmd_demo(a):
     return 0
 
 
-_COMMANDS = {"demo": _cmd_demo, "simulate": _cmd_simulate, "fit": _cmd_fit, "report": _cmd_report,
-             "rj1d": _cmd_rj1d}
+_COMMANDS = {"demo": _cmd_demo, "simulate": _cmd_simulate, "fit": _cmd_fit, "batch": _cmd_batch,
+             "report": _cmd_report, "rj1d": _cmd_rj1d}
 
 
 def main(argv=None) -> int:

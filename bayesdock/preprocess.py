@@ -689,3 +689,16 @@ def _thinned(pts, lattice, budget, removed, diag):
     diag["voxel_auto"] = auto
     diag["voxel_default"] = voxel is not None and voxel == DEFAULT_VOXEL and not auto
     return pts
+
+
+_preprocess = preprocess  # the function, under a name the flag of prepared_points does not hide
+
+
+def prepared_points(scan: Scan, *, preprocess: bool = True, family: str = "gaussian") -> Scan:
+    """A scan as ``fit`` fits it: :func:`preprocess` (keeping the channel lattice for the patch
+    family) unless ``preprocess`` is False, and at least 10 points left (InputError naming the file)."""
+    if preprocess:
+        scan = _preprocess(scan, lattice_aware=family == "patch")
+    if scan.points.shape[0] < 10:
+        raise InputError(f"only {scan.points.shape[0]} points left after preprocessing (need >= 10)", scan.source)
+    return scan
