@@ -12,8 +12,12 @@ size (``target.log_likelihood`` of the object, near a log Bayes factor of "the t
 ``dock.found`` is false with the reason.  A scene without an object of that kind, or with none
 that fits the size, gives ``found: false`` too, and the reason names the rule and why each box
 failed it; a wall is never docked at unless asked for.  Every object of the target's kind gets
-``target`` (``rule``, ``consistent``, ``why``, ``front_faces``), and ``dock`` says ``rule`` and
-``target_spec``.
+a verdict (a :class:`~bayesdock.values.TargetCheck`: ``rule``, ``consistent``, ``why``,
+``front_faces``; the plan's ``targets``, RESULT.json's ``target`` of the object), and ``dock``
+says ``rule`` and ``target_spec``.  The objects come as :class:`~bayesdock.values.SceneObject`
+values (or RESULT.json dictionaries, read as those) and the answer is a
+:class:`~bayesdock.values.DockPlan` (its entry a :class:`~bayesdock.values.Dock`); the planner
+changes none of the objects.
 
 Docking face (walls and boxes): among the faces that may be docked (with a target size: the
 faces whose width fits W, the box's front; without: every seen face) the one whose goal is
@@ -45,7 +49,10 @@ across the models (weighted) with the within-model (EM-style) sd.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -61,19 +68,19 @@ from bayesdock.motion import (
     slide_to_depth,
 )
 from bayesdock.plane import wrap_angle
-from bayesdock.result import empty_dock
+from bayesdock.result import fill_plan, objects_from_result
 from bayesdock.target import (
     BOX_SIDES,
     MIN_PROBABILITY,  # the default least target probability (re-exported)
     Target,
     size_consistency,
 )
-from bayesdock.values import DockPlan
+from bayesdock.values import Dock, DockFace, DockPlan, Face, FaceSD, Pose, SceneObject, TargetCheck, Tolerance
 
 __all__ = ["MIN_PROBABILITY", "wrap_angle", "command_to", "compose", "goal_from_face", "plan", "plan_dock",
            "plan_into_result", "approach", "goal_frame_offset", "slide_to_depth", "FaceViews", "STAGE_DISTANCE",
            "NEAR_LATERAL", "WIDTH_SLACK", "ODOMETRY_TURN", "FUSE_GATE", "GOAL_TOLERANCE", "p_goal_within",
-           "goal_axes_sd"]
+           "goal_axes_sd", "hidden_end_var", "anchored_face", "FaceOption"]
 
 
 
@@ -285,10 +292,10 @@ class FaceViews:
             self.full_goal = move(self.full_goal)
 
 
-def _squareness(face: dict) -> float:
+def _squareness(face: Face) -> float:
     """cos of the angle between the face's normal and the direction from its centre to the robot."""
-    c = np.asarray(face["center"][:2], dtype=float)
-    n = np.asarray(face["normal"][:2], dtype=float)
+    c = np.asarray(face.center[:2], dtype=float)
+    n = np.asarray(face.normal[:2], dtype=float)
     return float(n @ -c / max(np.linalg.norm(c), 1e-12) / max(np.linalg.norm(n), 1e-12))
 
 
@@ -330,14 +337,65 @@ def p_goal_within(s_along: float, s_across: float, s_yaw: float, tolerance=GOAL_
     return p_pos * p_yaw
 
 
-def _dock_face(faces: list[dict], standoff: float):
-    """``(face, goal, sd, p_within)``: the face likeliest to give a goal within
+@dataclass(frozen=True, eq=False)
+class FaceOption(Mapping):
+    """A face the planner may dock at (:class:`~bayesdock.values.Face`) with what it knows of the
+    face's whole width, for :func:`hidden_end_var`: the target's width W (``known_width``) and its
+    tolerance (``width_tolerance``), or a box's largest side (``max_width``); for a face seen in
+    part and extended to W from its seen end (:func:`anchored_face`), which end (``anchored``) and
+    the ``seen_width``.  Reads as the face's entry with those keys added (None: left out)."""
+
+    face: Face
+    known_width: float | None = None
+    max_width: float | None = None
+    width_tolerance: float | None = None
+    anchored: str | None = None
+    seen_width: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "face", Face.from_mapping(self.face))
+        view = dict(self.face)
+        view.update({k: getattr(self, k) for k in _OPTION_KEYS if getattr(self, k) is not None})
+        object.__setattr__(self, "_view", view)
+
+    def __getitem__(self, key):
+        return self._view[key]
+
+    def __iter__(self):
+        return iter(self._view)
+
+    def __len__(self):
+        return len(self._view)
+
+    __hash__ = None
+
+    @classmethod
+    def of(cls, face) -> FaceOption:
+        """An option of a :class:`FaceOption`, a :class:`~bayesdock.values.Face` or a face dictionary
+        (its option keys, where it has any, taken out of it)."""
+        if isinstance(face, cls):
+            return face
+        if isinstance(face, Face):
+            return cls(face)
+        opts = {k: face[k] for k in _OPTION_KEYS if face.get(k) is not None}
+        return cls(Face.from_mapping({k: v for k, v in face.items() if k not in _OPTION_KEYS}), **opts)
+
+
+_OPTION_KEYS = ("known_width", "max_width", "width_tolerance", "anchored", "seen_width")
+
+
+def _or0(v) -> float:
+    return 0.0 if v is None else float(v)
+
+
+def _dock_face(options: list[FaceOption], standoff: float):
+    """``(option, goal, sd, p_within)``: the face likeliest to give a goal within
     :data:`GOAL_TOLERANCE` (:func:`p_goal_within` of its :func:`goal_axes_sd`); among the faces
     within :data:`SAME_CHANCE` of the best, the one seen most squarely.  None without faces."""
     rows = []
-    for f in faces:
+    for f in options:
         goal, sd = goal_from_face(f, standoff)
-        rows.append((p_goal_within(*goal_axes_sd(f, standoff)), _squareness(f), f, goal, sd))
+        rows.append((p_goal_within(*goal_axes_sd(f, standoff)), _squareness(f.face), f, goal, sd))
     if not rows:
         return None
     best = max(r[0] for r in rows)
@@ -345,7 +403,7 @@ def _dock_face(faces: list[dict], standoff: float):
     return f, goal, sd, q
 
 
-def hidden_end_var(face: dict) -> float:
+def hidden_end_var(face) -> float:
     """The variance (m^2) a face's hidden ends add to its centre along the face.
 
     The goal stands in front of the middle of the part seen.  Where an end is hidden the face
@@ -356,74 +414,78 @@ def hidden_end_var(face: dict) -> float:
     uniform: tol^2 / 12).  Without a width, each hidden end of a box face may hide up to its largest side
     (``max_width``: :data:`bayesdock.target.BOX_SIDES`'s) less the seen width, uniformly, and the
     centre moves half of it: variance (L - w)^2 / 48 each (about the shift's mean, which the goal
-    does not take).  Faces without either key (a wall's) add nothing.
+    does not take).  Faces without either (a wall's) add nothing.  ``face``: a :class:`FaceOption`,
+    a :class:`~bayesdock.values.Face` or a face dictionary with those keys.
     """
-    if face.get("anchored"):  # W from the seen end: W itself is known to the tolerance
-        return float(face.get("width_tolerance") or 0.0) ** 2 / 12.0
-    st = face.get("end_status") or ()
-    hidden = sum(1 for v in st if v == "hidden")
+    opt = FaceOption.of(face)
+    if opt.anchored:  # W from the seen end: W itself is known to the tolerance
+        return _or0(opt.width_tolerance) ** 2 / 12.0
+    hidden = sum(1 for v in opt.face.end_status or () if v == "hidden")
     if not hidden:
         return 0.0
-    w = float(face.get("width", 0.0))
-    if face.get("known_width") is not None:
+    w = opt.face.width
+    if opt.known_width is not None:
         if hidden < 2:
             return 0.0
-        return max(float(face["known_width"]) - w, 0.0) ** 2 / 12.0
-    if face.get("max_width") is None:  # not a box face (a wall's extent says nothing here)
+        return max(float(opt.known_width) - w, 0.0) ** 2 / 12.0
+    if opt.max_width is None:  # not a box face (a wall's extent says nothing here)
         return 0.0
-    return hidden * max(float(face["max_width"]) - w, 0.0) ** 2 / 48.0
+    return hidden * max(float(opt.max_width) - w, 0.0) ** 2 / 48.0
 
 
-def goal_axes_sd(face: dict, standoff: float) -> tuple[float, float, float]:
-    """The goal's sds (m, m, rad) along the face, across it and in heading, for a face dict of
-    :mod:`bayesdock.interpret`: the line fit's delta-method sds (``sd_offset``, ``sd_yaw``, the
-    yaw's lateral share at the standoff), the ends' lattice columns (``sd_along``) and the hidden
-    ends (:func:`hidden_end_var`)."""
-    s_off = float(face.get("sd_offset", 0.0))
-    s_yaw = float(face.get("sd_yaw", 0.0))
-    s_al = math.sqrt(float(face.get("sd_along", 0.0)) ** 2 + hidden_end_var(face))
+def goal_axes_sd(face, standoff: float) -> tuple[float, float, float]:
+    """The goal's sds (m, m, rad) along the face, across it and in heading, for a face of
+    :mod:`bayesdock.interpret` (:func:`hidden_end_var`'s ``face``): the line fit's delta-method
+    sds (``sd_offset``, ``sd_yaw``, the yaw's lateral share at the standoff), the ends' lattice
+    columns (``sd_along``) and the hidden ends (:func:`hidden_end_var`)."""
+    opt = FaceOption.of(face)
+    s_off = _or0(opt.face.sd_offset)
+    s_yaw = _or0(opt.face.sd_yaw)
+    s_al = math.sqrt(_or0(opt.face.sd_along) ** 2 + hidden_end_var(opt))
     return math.hypot(s_al, standoff * s_yaw), s_off, s_yaw
 
 
-def goal_from_face(face: dict, standoff: float) -> tuple[dict, dict]:
-    """Goal pose and its sd (x, y, yaw) for a face dict of :mod:`bayesdock.interpret`
-    (:func:`goal_axes_sd` turned into the scan's frame)."""
-    c = np.asarray(face["center"][:2], dtype=float)
-    n = np.asarray(face["normal"][:2], dtype=float)
+def goal_from_face(face, standoff: float) -> tuple[dict, dict]:
+    """Goal pose and its sd (x, y, yaw) for a face of :mod:`bayesdock.interpret`
+    (:func:`hidden_end_var`'s ``face``; :func:`goal_axes_sd` turned into the scan's frame)."""
+    opt = FaceOption.of(face)
+    c = np.asarray(opt.face.center[:2], dtype=float)
+    n = np.asarray(opt.face.normal[:2], dtype=float)
     n = n / max(np.linalg.norm(n), 1e-12)
     g = c + standoff * n
     goal = {"x": float(g[0]), "y": float(g[1]), "yaw": wrap_angle(math.atan2(-n[1], -n[0]))}
-    s_lat, s_off, s_yaw = goal_axes_sd(face, standoff)
+    s_lat, s_off, s_yaw = goal_axes_sd(opt, standoff)
     d = np.array([n[1], -n[0]])
     cov = s_off**2 * np.outer(n, n) + s_lat**2 * np.outer(d, d)
     sd = {"x": float(math.sqrt(cov[0, 0])), "y": float(math.sqrt(cov[1, 1])), "yaw": s_yaw}
     return goal, sd
 
 
-def _leg_goal(obj: dict, standoff: float):
-    c = np.asarray(obj["center"][:2], dtype=float)
-    r = 0.5 * float((obj.get("extent") or [0.0])[0])
+def _leg_goal(obj: SceneObject, standoff: float):
+    c = np.asarray(obj.center[:2], dtype=float)
+    r = 0.5 * float((obj.extent or [0.0])[0])
     dist = float(np.linalg.norm(c))
     u = c / max(dist, 1e-12)
     g = c - (r + standoff) * u
     goal = {"x": float(g[0]), "y": float(g[1]), "yaw": wrap_angle(math.atan2(u[1], u[0]))}
-    n = max(int(obj.get("n_points", 1)), 1)
+    n = max(int(obj.n_points if obj.n_points is not None else 1), 1)
     s = 0.02 / math.sqrt(n)
     return goal, {"x": s, "y": s, "yaw": s / max(dist, 0.1)}
 
 
-def _goal_distance(g: dict, ref: dict) -> float:
-    """A pose distance: metres plus 0.5 m per radian of heading."""
+def _goal_distance(g, ref) -> float:
+    """A pose distance: metres plus 0.5 m per radian of heading (poses as ``{"x", "y", "yaw"}``)."""
     return math.hypot(g["x"] - ref["x"], g["y"] - ref["y"]) + 0.5 * abs(wrap_angle(g["yaw"] - ref["yaw"]))
 
 
 def _preferred(cands, prefer: dict, standoff: float, min_probability: float):
-    """The (object, face) whose goal is nearest to ``prefer`` (the last plan carried by odometry)."""
+    """The (object, face option) whose goal is nearest to ``prefer`` (the last plan carried by
+    odometry); ``cands``: ``[(index, object, its face options)]``."""
     best = None
-    for i, o in cands:
-        if o.get("probability", 0.0) < min_probability or o.get("kind") == "leg" or not o.get("faces"):
+    for i, o, options in cands:
+        if o.probability < min_probability or o.kind == "leg" or not options:
             continue
-        for f in o["faces"]:
+        for f in options:
             g, _ = goal_from_face(f, standoff)
             d = _goal_distance(g, prefer)
             if best is None or d < best[0]:
@@ -431,224 +493,227 @@ def _preferred(cands, prefer: dict, standoff: float, min_probability: float):
     return best if best is not None and best[0] < PREFER_RADIUS else None
 
 
-def _target_candidates(objects, target):
-    """``(candidates, rejected)``: objects of the target's kind consistent with its size, with their dock faces.
-
-    Every object of the target's kind gets ``target`` (the rule, whether it is consistent, why).
-    """
-    cands, rejected = [], []
+def _target_candidates(objects, target) -> tuple[list, list, list]:
+    """``(candidates, rejected, checks)``: ``(index, object, check)`` of the objects of the target's
+    kind consistent with its size, of the others of its kind, and every object's
+    :class:`~bayesdock.values.TargetCheck` (None for the objects of other kinds)."""
+    cands, rejected, checks = [], [], [None] * len(objects)
     for i, o in enumerate(objects):
-        if o.get("kind") != target.kind:
+        if o.kind != target.kind:
             continue
         if target.kind == "box":
             m = size_consistency(o, target)
         else:
-            m = {"consistent": True, "front_faces": list(range(len(o.get("faces") or []))), "why": f"any {target.kind}"}
-        o["target"] = {"rule": target.rule, "consistent": bool(m["consistent"]), "why": m["why"],
-                       "front_faces": m["front_faces"]}
-        if "log_likelihood" in m:
-            o["target"]["log_likelihood"] = float(m["log_likelihood"])
-        (cands if m["consistent"] else rejected).append((i, o))
-    return cands, rejected
+            m = TargetCheck(target.rule, True, f"any {target.kind}", tuple(range(len(o.faces or ()))))
+        checks[i] = m
+        (cands if m.consistent else rejected).append((i, o, m))
+    return cands, rejected, checks
 
 
-def _at_corner(face: dict, others) -> list[bool]:
+def _at_corner(face, others) -> list[bool]:
     """For each end of ``face`` (at ``center -/+ width/2`` along its yaw), whether another face of
     the box (``others``) ends within :data:`bayesdock.interpret.CORNER_GAP` of it: the end is the
     box's corner, where the two faces' lines meet, and so is seen whatever its beams did."""
-    c = np.asarray(face["center"][:2], dtype=float)
-    d = np.array([math.cos(float(face["yaw"])), math.sin(float(face["yaw"]))])
-    w = float(face.get("width", 0.0))
+    fv = Face.from_mapping(face)
+    c = np.asarray(fv.center[:2], dtype=float)
+    d = np.array([math.cos(fv.yaw), math.sin(fv.yaw)])
+    w = fv.width
     out = []
     for e in (c - 0.5 * w * d, c + 0.5 * w * d):
         hit = False
         for f in others:
             if f is face:
                 continue
-            fc = np.asarray(f["center"][:2], dtype=float)
-            fd = np.array([math.cos(float(f["yaw"])), math.sin(float(f["yaw"]))])
-            fh = 0.5 * float(f.get("width", 0.0))
+            f = Face.from_mapping(f)
+            fc = np.asarray(f.center[:2], dtype=float)
+            fd = np.array([math.cos(f.yaw), math.sin(f.yaw)])
+            fh = 0.5 * f.width
             hit |= bool(min(np.linalg.norm(e - (fc - fh * fd)), np.linalg.norm(e - (fc + fh * fd))) <= CORNER_GAP)
         out.append(hit)
     return out
 
 
-def _corner_ends_seen(face: dict, others) -> dict:
+def _corner_ends_seen(face, others):
     """``face`` with its ends at a corner with another face (:func:`_at_corner`) counted seen in
-    ``end_status`` (a copy where that changes anything)."""
-    st = face.get("end_status")
+    ``end_status`` (a new :class:`~bayesdock.values.Face` where that changes anything; else ``face``
+    as it came)."""
+    fv = Face.from_mapping(face)
+    st = fv.end_status
     if not st or "hidden" not in st:
         return face
     new = ["seen" if at else v for v, at in zip(st, _at_corner(face, others), strict=True)]
-    return face if new == list(st) else {**face, "end_status": new}
+    return face if new == list(st) else dataclasses.replace(fv, end_status=new)
 
 
-def anchored_face(face: dict, width: float, others=()) -> dict:
+def anchored_face(face, width: float, others=()):
     """A box face seen in part, extended to its known ``width`` from the end that was seen.
 
     With a target size the front's width W is known; where the seen face is narrower (one end
     lost to an occluder, to the field of view's edge or to grazing incidence: its
-    ``end_status``, :func:`bayesdock.interpret.face_ends_seen`) and exactly one end was seen
+    ``end_status``, :func:`bayesdock.faces.with_ends_seen`) and exactly one end was seen
     -- or meets another face of the box (``others``) at a corner: their ends within
     :data:`bayesdock.interpret.CORNER_GAP` -- the face's centre is put
     W/2 from that end, towards the lost one, so that the goal stands in front of the middle of
-    the whole face, not of its seen part.  Otherwise the face is returned as it is.  The copy
-    carries ``anchored`` (which end: ``"-"`` or ``"+"`` along the yaw) and ``seen_width``.
+    the whole face, not of its seen part: a :class:`FaceOption` that says which end it is
+    anchored at (``"-"`` or ``"+"`` along the yaw) and the ``seen_width``.  Otherwise the face is
+    returned as it came.
     """
-    w = float(face.get("width", 0.0))
-    if width - w <= max(float(face.get("cell_along", 0.0)), 0.02):
+    fv = Face.from_mapping(face)
+    w = fv.width
+    if width - w <= max(_or0(fv.cell_along), 0.02):
         return face
-    c = np.asarray(face["center"][:2], dtype=float)
-    d = np.array([math.cos(float(face["yaw"])), math.sin(float(face["yaw"]))])
+    c = np.asarray(fv.center[:2], dtype=float)
+    d = np.array([math.cos(fv.yaw), math.sin(fv.yaw)])
     ends = (c - 0.5 * w * d, c + 0.5 * w * d)
-    seen = [a or b for a, b in zip((s == "seen" for s in (face.get("end_status") or (None, None))),
+    seen = [a or b for a, b in zip((s == "seen" for s in (fv.end_status or (None, None))),
                                    _at_corner(face, others), strict=True)]
     if seen.count(True) != 1:
         return face
     k = seen.index(True)
     sgn = 1.0 if k == 0 else -1.0  # from the seen end towards the lost one
     mid = ends[k] + sgn * 0.5 * width * d
-    out = dict(face)
-    out["center"] = [float(mid[0]), float(mid[1]), float(face["center"][2])]
-    out["width"] = float(width)
-    out["seen_width"] = w
-    out["anchored"] = "-" if k == 0 else "+"
+    moved = dataclasses.replace(fv, center=(float(mid[0]), float(mid[1]), fv.center[2]), width=float(width))
+    return FaceOption(moved, anchored="-" if k == 0 else "+", seen_width=w)
+
+
+def _faces_for(obj: SceneObject, check: TargetCheck, target) -> list[FaceOption]:
+    """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces, ``check``'s
+    ``front_faces``, each extended to W from its seen end where it was seen in part:
+    :func:`anchored_face`), with the width they may have (``known_width`` W, or a box's largest
+    side ``max_width``) for :func:`hidden_end_var`."""
+    faces = obj.faces or ()
+    if target.size is None or target.kind != "box":
+        if obj.kind == "box":
+            return [FaceOption(_corner_ends_seen(f, faces), max_width=float(BOX_SIDES[1])) for f in faces]
+        return [FaceOption(f) for f in faces]
+    out = []
+    for k in check.front_faces:
+        if k < len(faces):
+            opt = FaceOption.of(anchored_face(faces[k], float(target.size[0]), faces))
+            out.append(dataclasses.replace(opt, known_width=float(target.size[0]),
+                                           width_tolerance=float(target.tolerance)))
     return out
 
 
-def _faces_for(obj: dict, target) -> list[dict]:
-    """The faces of ``obj`` the target may be docked at (with a size: its W-wide faces, each
-    extended to W from its seen end where it was seen in part: :func:`anchored_face`), with the
-    width they may have (``known_width`` W, or a box's largest side ``max_width``) for
-    :func:`hidden_end_var`."""
-    faces = obj.get("faces") or []
-    if target.size is None or target.kind != "box":
-        if obj.get("kind") == "box":
-            return [{**_corner_ends_seen(f, faces), "max_width": float(BOX_SIDES[1])} for f in faces]
-        return faces
-    idx = (obj.get("target") or {}).get("front_faces") or []
-    return [{**anchored_face(faces[k], float(target.size[0]), faces), "known_width": float(target.size[0]),
-             "width_tolerance": float(target.tolerance)} for k in idx if k < len(faces)]
+def plan(objects, *, standoff: float = 0.5, target="box", min_probability: float | None = None,
+         prefer: dict | None = None) -> dict:
+    """The ``dock`` entry (a dictionary) for a script's list of objects (RESULT.json ``objects``):
+    :func:`plan_dock` without a posterior.  Each object of the target's kind that is a dictionary
+    gets the planner's verdict on it (``target``) in place, as RESULT.json has it."""
+    objects = list(objects or [])
+    p = plan_dock(objects, None, standoff=standoff, target=target, min_probability=min_probability, prefer=prefer)
+    return fill_plan({"objects": objects}, p)["dock"]
 
 
-def plan(objects: list[dict], *, standoff: float = 0.5, target="box",
-         min_probability: float | None = None, prefer: dict | None = None) -> dict:
-    """The ``dock`` entry for a list of objects (RESULT.json ``objects``).
-
-    ``target``: a kind name or a :class:`bayesdock.target.Target` (with a size, only boxes
-    consistent with it are targets and the goal is in front of a W-wide face).
-    ``min_probability``: overrides the target's.  ``prefer`` — the previous scan's goal
-    carried into this frame by odometry — keeps the robot on the face it was already
-    approaching (a box shows other faces as the robot moves) when a face gives a goal within
-    :data:`PREFER_RADIUS` of it.
-    """
-    tg = Target.of(target)
-    if min_probability is not None:
-        tg = tg.with_(min_probability=float(min_probability))
+def _plan(objects: tuple[SceneObject, ...], tg: Target, standoff: float, prefer) -> tuple[Dock, list]:
+    """The dock entry in the representative model and the verdict on each object (see :func:`plan_dock`)."""
     kind = tg.kind
     pmin = tg.min_probability
-    cands, rejected = _target_candidates(objects, tg)
+    cands, rejected, checks = _target_candidates(objects, tg)
     spec = {"target": kind, "rule": tg.rule, "target_spec": tg.to_dict()}
 
     if prefer is not None and cands:
-        hit = _preferred([(i, {**o, "faces": _faces_for(o, tg)}) for i, o in cands], prefer, standoff, pmin)
+        hit = _preferred([(i, o, _faces_for(o, c, tg)) for i, o, c in cands], prefer, standoff, pmin)
         if hit is not None:
             _, i, obj, face = hit
             goal, sd = goal_from_face(face, standoff)
-            return _found((i, objects[i]), (face, goal, sd), standoff, spec, preferred=True)
+            return _found((i, objects[i]), (face, goal, sd), standoff, spec, preferred=True), checks
     if not cands:
-        return _no_candidate(objects, rejected, tg, spec)
+        return _no_candidate(objects, rejected, tg, spec), checks
     # the box likeliest to give a good dock: its probability of being a box times the chance of a
     # goal within the tolerance at its best face, and with a size times how well its seen sides and
     # height fit the size (size_consistency's log likelihood, near a Bayes factor against another box)
     # each candidate's best face, once: (face, goal, sd, p_within), or None (a leg, or a box whose
     # dockable face does not show)
-    best = {i: None if o.get("kind") == "leg" or not o.get("faces") else _dock_face(_faces_for(o, tg), standoff)
-            for i, o in cands}
+    best = {i: None if o.kind == "leg" or not o.faces else _dock_face(_faces_for(o, c, tg), standoff)
+            for i, o, c in cands}
 
     def chance(i):
         # the target seen without its front face stays the target (and is refused below): a box
         # that shows its front is not thereby likelier the target
         return 1.0 if best[i] is None else best[i][3]
 
-    i, obj = max(cands, key=lambda t: math.log(max(t[1].get("probability", 0.0), 1e-300))
-                 + (t[1].get("target") or {}).get("log_likelihood", 0.0) + math.log(max(chance(t[0]), 1e-300)))
-    p = float(obj.get("probability", 0.0))
+    i, obj, _ = max(cands, key=lambda t: math.log(max(t[1].probability, 1e-300))
+                    + (0.0 if t[2].log_likelihood is None else t[2].log_likelihood)
+                    + math.log(max(chance(t[0]), 1e-300)))
+    p = float(obj.probability)
     if p < pmin:
         which = f"the {kind} likeliest the target" if tg.size is not None else f"the {kind} likeliest a good dock"
-        d = empty_dock(f"weak evidence: {which} (object {i}) has probability {p:.3f} "
-                       f"< {pmin:g} (--min-probability)")
-        d.update(spec, probability=p, candidate=i)
-        return d
-    if obj.get("kind") == "leg" or not obj.get("faces"):
+        return Dock(reason=f"weak evidence: {which} (object {i}) has probability {p:.3f} "
+                           f"< {pmin:g} (--min-probability)", **spec, probability=p, candidate=i), checks
+    if obj.kind == "leg" or not obj.faces:
         goal, sd = _leg_goal(obj, standoff)
         face = None
     else:
         if best[i] is None:
-            d = empty_dock(f"the target box (object {i}) is seen, but not its {tg.size[0]:g} m wide front face")
-            d.update(spec, probability=p, candidate=i)
-            return d
+            return Dock(reason=f"the target box (object {i}) is seen, but not its {tg.size[0]:g} m wide front face",
+                        **spec, probability=p, candidate=i), checks
         face, goal, sd, _ = best[i]
-    return _found((i, obj), (face, goal, sd), standoff, spec)
+    return _found((i, obj), (face, goal, sd), standoff, spec), checks
 
 
-def _found(target, dock, standoff: float, spec: dict, **extra) -> dict:
-    """The ``dock`` entry of a found target: ``target`` (index, object), ``dock`` (face or None for a
-    leg, goal, goal sd); ``spec`` the target's rule, ``extra`` more keys (``preferred``)."""
+def _found(target, dock, standoff: float, spec: dict, preferred: bool | None = None) -> Dock:
+    """The ``dock`` entry of a found target: ``target`` (index, object), ``dock`` (face option or None
+    for a leg, goal, goal sd); ``spec`` the target's rule, ``preferred`` where the face was kept
+    for the last plan's goal."""
     (i, obj), (face, goal, sd) = target, dock
+    docked = None
     if face is not None:
         s_al, s_ac, s_y = goal_axes_sd(face, standoff)
+        f = face.face
+        docked = DockFace(center=f.center, normal=f.normal, yaw=f.yaw, width=f.width, anchored=face.anchored,
+                          seen_width=face.seen_width)
     else:  # a leg: the goal's sd is the same every way
         s_al, s_ac, s_y = sd["x"], sd["y"], sd["yaw"]
-    out = {"found": True, "object": i, "probability": float(obj.get("probability", 0.0)), "goal": goal,
-           "goal_sd": sd, "command": command_to(goal), "reason": None, "standoff": float(standoff), **spec,
-           "goal_sd_face": {"along": float(s_al), "across": float(s_ac)},
-           "p_goal_within": p_goal_within(s_al, s_ac, s_y), "goal_tolerance": dict(_TOLERANCE_OUT), **extra}
-    if face is not None:
-        out["face"] = {"center": face["center"], "normal": face["normal"], "yaw": face["yaw"],
-                       "width": face.get("width")}
-        if "anchored" in face:
-            out["face"].update(anchored=face["anchored"], seen_width=face["seen_width"])
-    return out
+    return Dock(found=True, object=i, probability=float(obj.probability), goal=goal, goal_sd=sd,
+                command=command_to(goal), reason=None, standoff=float(standoff), **spec,
+                goal_sd_face=FaceSD(float(s_al), float(s_ac)), p_goal_within=p_goal_within(s_al, s_ac, s_y),
+                goal_tolerance=Tolerance(**_TOLERANCE_OUT), preferred=preferred, face=docked)
 
 
-def _no_candidate(objects, rejected, tg, spec: dict) -> dict:
+def _no_candidate(objects, rejected, tg, spec: dict) -> Dock:
     """The refusal when no object is a target: none of the kind, or none consistent with its size."""
     kind = tg.kind
-    kinds = sorted({o.get("kind") for o in objects})
+    kinds = sorted({o.kind for o in objects})
     if rejected:
-        why = "; ".join(f"object {i}: {o['target']['why']}" for i, o in rejected)
-        d = empty_dock(f"no {kind} consistent with the target ({tg.rule}): {why}")
-    else:
-        d = empty_dock(f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})")
-    d.update(spec)
-    return d
+        why = "; ".join(f"object {i}: {m.why}" for i, _, m in rejected)
+        return Dock(reason=f"no {kind} consistent with the target ({tg.rule}): {why}", **spec)
+    return Dock(reason=f"no {kind} in the scene (objects found: {', '.join(kinds) if kinds else 'none'})", **spec)
 
 
 def plan_dock(objects, posterior=None, *, standoff: float = 0.5, target="box", min_probability: float | None = None,
               prefer: dict | None = None) -> DockPlan:
-    """The dock plan for a scene's objects (RESULT.json ``objects``; an
-    :class:`~bayesdock.values.Interpretation`'s): a new :class:`~bayesdock.values.DockPlan`.
+    """The dock plan for a scene's objects (an :class:`~bayesdock.values.Interpretation`'s
+    :class:`~bayesdock.values.SceneObject` values, or RESULT.json ``objects`` dictionaries): a new
+    :class:`~bayesdock.values.DockPlan`, its verdict on each object in ``targets``.
 
-    :func:`plan` in the representative model; with a ``posterior``, the goal's standard deviations
-    add the spread of the goal over the models of its model set (:func:`_posterior_goals`).
+    ``target``: a kind name or a :class:`bayesdock.target.Target` (with a size, only boxes
+    consistent with it are targets and the goal is in front of a W-wide face).
+    ``min_probability``: overrides the target's.  ``prefer`` — the previous scan's goal
+    carried into this frame by odometry — keeps the robot on the face it was already
+    approaching (a box shows other faces as the robot moves) when a face gives a goal within
+    :data:`PREFER_RADIUS` of it.  With a ``posterior``, the goal's standard deviations add the
+    spread of the goal over the models of its model set (:func:`_posterior_goals`).
     """
-    objects = list(objects or [])
-    dock = plan(objects, standoff=standoff, target=target, min_probability=min_probability, prefer=prefer)
+    objects = tuple(SceneObject.from_mapping(o) for o in objects or ())
+    tg = Target.of(target)
+    if min_probability is not None:
+        tg = tg.with_(min_probability=float(min_probability))
+    dock, checks = _plan(objects, tg, standoff, prefer)
     method = ("EM: delta method on the dock face's line fit (residual sd across the face -> yaw and offset), "
               "the face's ends each within one azimuth column -> centre along the face, and a hidden end's "
               "unseen part (dock.hidden_end_var); no parameter uncertainty of the mixture itself")
-    goals = _posterior_goals(objects, dock, posterior, standoff) if dock["found"] else []
+    goals = _posterior_goals(objects, dock, posterior, standoff) if dock.found else []
     if goals:
-        _with_model_spread(dock, goals)
+        dock = _with_model_spread(dock, goals)
         method = (f"posterior: spread of the goal over {len(goals)} models of the model set (weighted) "
                   "combined with the within-model delta-method sd")
-    return DockPlan(dock, method if dock["found"] else None)
+    return DockPlan(dock, method if dock.found else None, tuple(checks))
 
 
-def _with_model_spread(dock: dict, goals) -> None:
-    """``dock``'s goal sds (and the chance of arriving within tolerance) with the spread of the goal
-    over the models (``goals``: ``[(weight, goal)]``) added to the within-model sds (the plan being built)."""
+def _with_model_spread(dock: Dock, goals) -> Dock:
+    """``dock`` with its goal sds (and the chance of arriving within tolerance) widened by the spread
+    of the goal over the models (``goals``: ``[(weight, goal)]``) added to the within-model sds."""
     w = np.array([g[0] for g in goals])
     w = w / w.sum()
     xs = np.array([g[1]["x"] for g in goals])
@@ -657,34 +722,30 @@ def _with_model_spread(dock: dict, goals) -> None:
     mx, my = float(w @ xs), float(w @ ys)
     mh = math.atan2(float(w @ np.sin(hs)), float(w @ np.cos(hs)))
     dh = np.array([wrap_angle(h - mh) for h in hs])
-    within = dock["goal_sd"]
-    dock["goal_sd"] = {"x": math.sqrt(float(w @ (xs - mx) ** 2) + within["x"] ** 2),
-                       "y": math.sqrt(float(w @ (ys - my) ** 2) + within["y"] ** 2),
-                       "yaw": math.sqrt(float(w @ dh**2) + within["yaw"] ** 2)}
-    if dock.get("p_goal_within") is not None:
-        # the models' spread along and across the goal's heading, added to the within-model sds
-        u = np.array([math.cos(mh), math.sin(mh)])  # across the face (the goal faces it)
-        e_ac = (xs - mx) * u[0] + (ys - my) * u[1]
-        e_al = -(xs - mx) * u[1] + (ys - my) * u[0]
-        s_al, s_ac = dock["goal_sd_face"]["along"], dock["goal_sd_face"]["across"]
-        s_al, s_ac = math.sqrt(float(w @ e_al**2) + s_al**2), math.sqrt(float(w @ e_ac**2) + s_ac**2)
-        dock["goal_sd_face"] = {"along": s_al, "across": s_ac}
-        dock["p_goal_within"] = p_goal_within(s_al, s_ac, dock["goal_sd"]["yaw"])
+    within = dock.goal_sd
+    sd = Pose(x=math.sqrt(float(w @ (xs - mx) ** 2) + within.x ** 2),
+              y=math.sqrt(float(w @ (ys - my) ** 2) + within.y ** 2),
+              yaw=math.sqrt(float(w @ dh**2) + within.yaw ** 2))
+    if dock.p_goal_within is None:
+        return dataclasses.replace(dock, goal_sd=sd)
+    # the models' spread along and across the goal's heading, added to the within-model sds
+    u = np.array([math.cos(mh), math.sin(mh)])  # across the face (the goal faces it)
+    e_ac = (xs - mx) * u[0] + (ys - my) * u[1]
+    e_al = -(xs - mx) * u[1] + (ys - my) * u[0]
+    s_al, s_ac = dock.goal_sd_face.along, dock.goal_sd_face.across
+    s_al, s_ac = math.sqrt(float(w @ e_al**2) + s_al**2), math.sqrt(float(w @ e_ac**2) + s_ac**2)
+    return dataclasses.replace(dock, goal_sd=sd, goal_sd_face=FaceSD(s_al, s_ac),
+                               p_goal_within=p_goal_within(s_al, s_ac, sd.yaw))
 
 
 def plan_into_result(res: dict, posterior=None, **options) -> dict:
-    """:func:`plan_dock` for a RESULT.json dictionary: fills ``res["dock"]`` (and, for a found target,
-    ``diagnostics.goal_sd_method``) in place from ``res["objects"]`` (for scripts that hold a result
-    file; the pipeline passes values).  ``options``: :func:`plan_dock`'s."""
-    p = plan_dock(res.get("objects") or [], posterior, **options)
-    diag = res.setdefault("diagnostics", {})
-    res["dock"] = dict(p.dock)
-    if p.goal_sd_method is not None:
-        diag["goal_sd_method"] = p.goal_sd_method
-    return res
+    """:func:`plan_dock` for a RESULT.json dictionary: fills ``res["dock"]``, for a found target
+    ``diagnostics.goal_sd_method``, and each object's ``target`` in place from ``res["objects"]``
+    (for scripts that hold a result file; the pipeline passes values).  ``options``: :func:`plan_dock`'s."""
+    return fill_plan(res, plan_dock(objects_from_result(res), posterior, **options))
 
 
-def _posterior_goals(objects, dock, posterior, standoff):
+def _posterior_goals(objects, dock: Dock, posterior, standoff):
     """``[(weight, goal)]``: the target's goal in every model of the model set that has it.
 
     Uses the faces that :func:`bayesdock.interpret.find_objects` matched in every model
@@ -693,13 +754,12 @@ def _posterior_goals(objects, dock, posterior, standoff):
     """
     if posterior is None:
         return []
-    obj = objects[dock["object"]]
-    ref = dock["goal"]
+    obj = objects[dock.object]
+    ref = dock.goal
     out = []
-    for mf in obj.get("model_faces") or []:
-        faces = mf.get("faces") or []
-        if not faces:
+    for mf in obj.model_faces or ():
+        if not mf.faces:
             continue
-        goals = [goal_from_face(f, standoff)[0] for f in faces]
-        out.append((float(mf["weight"]), min(goals, key=lambda g: _goal_distance(g, ref))))
+        goals = [goal_from_face(f, standoff)[0] for f in mf.faces]
+        out.append((float(mf.weight), min(goals, key=lambda g: _goal_distance(g, ref))))
     return out

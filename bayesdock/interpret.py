@@ -45,13 +45,13 @@ match's probability (same kind, centre within ``MATCH_DIST``, yaw within
 ``MATCH_DEG``; 0 where a model has no match); the matched faces are kept in
 ``model_faces`` (``[{"weight", "faces"}]``) for the planner's ``goal_sd``.
 
-Objects (RESULT.json ``objects``): ``kind``, ``center`` (mean of its points; a leg's, of its
-points within ``LEG_JOIN`` of their median),
+Objects (:class:`bayesdock.values.SceneObject`, RESULT.json ``objects``): ``kind``, ``center``
+(mean of its points; a leg's, of its points within ``LEG_JOIN`` of their median),
 ``yaw`` (in [0, pi); null for legs; a box's is its largest face's),
 ``probability``, ``components``; extras ``n_points``, ``extent`` (wall
 ``[length, height]``; box ``[face widths..., height]``; leg
-``[diameter, height]``) and, for walls and boxes, ``faces``: per face
-``center`` (the middle of its visible extent), ``yaw``, ``normal`` (toward the
+``[diameter, height]``) and, for walls and boxes, ``faces`` (:class:`bayesdock.values.Face`,
+made by :mod:`bayesdock.faces`): per face ``center`` (the middle of its visible extent), ``yaw``, ``normal`` (toward the
 robot), ``width``, ``height``, ``n_points``, ``components`` and the line-fit
 scatter used by the docking planner's ``goal_sd`` (``sd_offset``,
 ``sd_yaw``, ``sd_along``; for patch faces ``sd_along`` is at least the
@@ -61,19 +61,22 @@ centre's error from its two ends, each uniform over an azimuth column along the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from bayesdock.classify import assign_points, classify_components, model_set
-from bayesdock.geometry import UnionFind, azimuth_order, best_cut, extent_sd, polar, sensor_view
+from bayesdock.faces import face_ends_seen, face_of, with_ends_seen
+from bayesdock.geometry import UnionFind, azimuth_order, best_cut, polar, sensor_view
 from bayesdock.plane import wrap_angle, wrap_yaw, yaw_difference
-from bayesdock.recognition import geometries, segment_end_status
-from bayesdock.result import LABELS, fit_from_result, labelling_from_result
+from bayesdock.recognition import geometries
+from bayesdock.result import LABELS, fill_objects, fit_from_result, labelling_from_result
 from bayesdock.target import BOX_SIDES
-from bayesdock.values import Fit, Interpretation, Labelling, family_of_component, is_patch
+from bayesdock.values import Fit, Interpretation, Labelling, ModelFaces, SceneObject, family_of_component, is_patch
 
-__all__ = ["find_objects", "scene_objects", "objects_into_result", "fit_piece", "match_objects", "component_geometries"]
+__all__ = ["find_objects", "scene_objects", "objects_into_result", "fit_piece", "match_objects", "component_geometries",
+           "face_ends_seen"]
 
 COLLINEAR_DEG = 6.0
 COLLINEAR_OFFSET = 0.08
@@ -296,25 +299,6 @@ def _noisy_or(ps):
     return 1.0 - q
 
 
-def _line_sd(p):
-    """Delta-method sds of a fitted line: offset, yaw, centre along the line."""
-    n = max(p["n_points"], 2)
-    sd_r = max(p["sd_r"], 0.005)
-    sd_off = sd_r / math.sqrt(n)
-    sd_yaw = sd_r / math.sqrt(max(p["sum_t2"], 1e-6))
-    sd_along = max(p["spacing"], 0.005) / math.sqrt(6.0)  # two ends, each uniform over one spacing
-    return sd_off, sd_yaw, sd_along
-
-
-def _face_dict(p, comps):
-    sd_off, sd_yaw, sd_along = _line_sd(p)
-    return {"center": [float(v) for v in p["center"]], "yaw": p["yaw"],
-            "normal": [float(p["n"][0]), float(p["n"][1]), 0.0], "width": float(p["width"]),
-            "kept_ends": [[float(v) for v in e] for e in p["kept"]] if "kept" in p else None,
-            "height": float(p["z_hi"] - p["z_lo"]), "n_points": p["n_points"], "components": sorted(comps),
-            "sd_offset": sd_off, "sd_yaw": sd_yaw, "sd_along": sd_along}
-
-
 # ----------------------------------------------------------------------------
 # objects
 # ----------------------------------------------------------------------------
@@ -334,13 +318,16 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
         Most responsible component per point (-1 junk).
     geoms : list of dict, optional
         Per component :func:`bayesdock.geometry.component_geometry`: faces then take their
-        height from the components' edges and say whether their top was seen (``top_seen``).
+        height from the components' edges and say whether their top was seen (``top_seen``;
+        :func:`bayesdock.faces.with_edges`).
     max_box_face : float
         The widest run that may be a box face (m).
 
     Returns
     -------
     (objects, info)
+        The objects (:class:`~bayesdock.values.SceneObject`, walls then boxes then legs, each kind
+        most probable first) and what was left out (``errors``, ``dropped``).
     """
     X = np.asarray(X, dtype=float)
     K = len(components)
@@ -353,18 +340,11 @@ def scene_objects(X, components: list[dict], probs: np.ndarray, labels: np.ndarr
     # 1. collinear runs; 2. boxes: runs meeting at a corner
     runs = _collinear_runs(X, pieces, lab_of)
     run_kind, run_piece = _run_kinds(runs, pieces, pts, probs, max_box_face)
-    objects = _wall_objects(runs, run_kind, run_piece, pts, probs)
-    objects += _box_objects(runs, run_kind, run_piece, pts, probs)
+    objects = _wall_objects(runs, run_kind, run_piece, (pts, probs), geoms)
+    objects += _box_objects(runs, run_kind, run_piece, (pts, probs), geoms)
     # 3. legs
     objects += _leg_objects(pts, probs, lab_of)
-    if geoms is not None:
-        for o in objects:
-            for f in o.get("faces") or []:
-                _face_edges(f, [geoms[j] for j in f["components"]], ends=o["kind"] == "box" and len(o["faces"]) == 1)
-                f.pop("kept_ends", None)  # a working value of the line fit, not a result
-            if o["kind"] == "box" and o.get("faces"):
-                o["extent"] = [f["width"] for f in o["faces"]] + [max(f["height"] for f in o["faces"])]
-    objects.sort(key=lambda o: (("wall", "box", "leg").index(o["kind"]), -o["probability"]))
+    objects.sort(key=lambda o: (("wall", "box", "leg").index(o.kind), -o.probability))
     return objects, info
 
 
@@ -430,8 +410,10 @@ def _run_kinds(runs, pieces, pts, probs, max_box_face):
     return run_kind, run_piece
 
 
-def _wall_objects(runs, run_kind, run_piece, pts, probs) -> list:
-    """One wall object per wall run."""
+def _wall_objects(runs, run_kind, run_piece, data, geoms) -> list[SceneObject]:
+    """One wall object per wall run (``data``: each component's points and the class probabilities;
+    ``geoms``: the components' geometry or None, :func:`bayesdock.faces.face_of`)."""
+    pts, probs = data
     iw = LABELS.index("wall")
     objects = []
     for r in run_kind:
@@ -440,16 +422,17 @@ def _wall_objects(runs, run_kind, run_piece, pts, probs) -> list:
         run = runs[r]
         p = run_piece[r]
         P = np.vstack([pts[j] for j in run])
-        objects.append({"kind": "wall", "center": [float(v) for v in P.mean(axis=0)], "yaw": p["yaw"],
-                        "probability": _noisy_or(probs[j, iw] for j in run), "components": sorted(run),
-                        "n_points": int(P.shape[0]), "extent": [float(p["width"]), float(p["z_hi"] - p["z_lo"])],
-                        "faces": [_face_dict(p, run)]})
+        objects.append(SceneObject(kind="wall", center=P.mean(axis=0), yaw=p["yaw"],
+                                   probability=_noisy_or(probs[j, iw] for j in run), components=sorted(run),
+                                   n_points=int(P.shape[0]), extent=(p["width"], p["z_hi"] - p["z_lo"]),
+                                   faces=(face_of(p, run, geoms),)))
     return objects
 
 
-def _box_objects(runs, run_kind, run_piece, pts, probs) -> list:
+def _box_objects(runs, run_kind, run_piece, data, geoms) -> list[SceneObject]:
     """Box runs meeting at corners joined into boxes; a box seen as one patch over a corner gets its
-    two faces; two faces are refitted at a right angle."""
+    two faces; two faces are refitted at a right angle.  ``data``, ``geoms``: :func:`_wall_objects`'."""
+    pts, probs = data
     ib = LABELS.index("box")
     box_runs = [r for r in run_kind if run_kind[r] == "box"]
     ufb = UnionFind(len(runs))
@@ -470,15 +453,15 @@ def _box_objects(runs, run_kind, run_piece, pts, probs) -> list:
         if len(faces) == 2 and min(f[0]["n_points"] for f in faces) >= 10:
             faces = _perpendicular_refit(faces, face_pts or [np.vstack([pts[j] for j in runs[r]]) for r in grp])
         faces.sort(key=lambda f: -f[0]["n_points"])
-        fd = [_face_dict(f, c) for f, c in faces]
-        objects.append({"kind": "box", "center": [float(v) for v in P.mean(axis=0)], "yaw": fd[0]["yaw"],
-                        "probability": _noisy_or(probs[j, ib] for j in comps_all), "components": comps_all,
-                        "n_points": int(P.shape[0]),
-                        "extent": [f["width"] for f in fd] + [max(f["height"] for f in fd)], "faces": fd})
+        fd = [face_of(f, c, geoms, ends=len(faces) == 1) for f, c in faces]
+        objects.append(SceneObject(kind="box", center=P.mean(axis=0), yaw=fd[0].yaw,
+                                   probability=_noisy_or(probs[j, ib] for j in comps_all), components=comps_all,
+                                   n_points=int(P.shape[0]),
+                                   extent=[f.width for f in fd] + [max(f.height for f in fd)], faces=fd))
     return objects
 
 
-def _leg_objects(pts, probs, lab_of) -> list:
+def _leg_objects(pts, probs, lab_of) -> list[SceneObject]:
     """Step 3: leg components within LEG_JOIN of each other joined; each leg centred where most of
     its returns are."""
     il = LABELS.index("leg")
@@ -502,106 +485,11 @@ def _leg_objects(pts, probs, lab_of) -> list:
             own = np.ones(len(P), bool)
         c_xy = xy[own].mean(axis=0)
         dia = float(2.0 * np.max(np.linalg.norm(xy[own] - c_xy, axis=1))) if own.sum() > 1 else 0.0
-        centre = [float(c_xy[0]), float(c_xy[1]), float(P[own, 2].mean())]
-        objects.append({"kind": "leg", "center": centre, "yaw": None,
-                        "probability": _noisy_or(probs[j, il] for j in grp), "components": sorted(grp),
-                        "n_points": int(P.shape[0]), "extent": [dia, float(np.ptp(P[own, 2]))]})
+        centre = (float(c_xy[0]), float(c_xy[1]), float(P[own, 2].mean()))
+        objects.append(SceneObject(kind="leg", center=centre, yaw=None,
+                                   probability=_noisy_or(probs[j, il] for j in grp), components=sorted(grp),
+                                   n_points=int(P.shape[0]), extent=(dia, float(np.ptp(P[own, 2])))))
     return objects
-
-
-#: a patch whose returns scatter less than this across it (m) holds one surface: its edges may widen a face
-CLEAN_PATCH_SD = 0.03
-
-
-def _face_edges(face: dict, gs: list[dict], ends: bool = False):
-    """A face's height and top from its components' edges (the points' spread undercounts sparse rings).
-
-    ``ends``: its ends along the face too (a box seen on one face): the patches' edges, cut back to
-    the face's outermost inliers, bridge a gap that something in front shadows, where the run of
-    returns stops; they only ever widen the face, and only patches of one surface (returns within
-    :data:`CLEAN_PATCH_SD` of the plane) do.
-    """
-    gs = [g for g in gs if g]
-    if not gs:
-        return
-    if ends and all("ends" in g and g["thickness"] <= CLEAN_PATCH_SD for g in gs) and face.get("kept_ends"):
-        c = np.asarray(face["center"][:2], float)
-        d = np.array([math.cos(face["yaw"]), math.sin(face["yaw"])])
-        t = [float((np.asarray(e, float) - c) @ d) for g in gs for e in g["ends"]]
-        k = sorted(float((np.asarray(e, float) - c) @ d) for e in face["kept_ends"])
-        cell = max(g["cell_az"] for g in gs)
-        # no further than the face's own outermost inliers (plus half a cell): a patch that took in
-        # returns of something behind it does not widen the face
-        t_lo, t_hi = max(min(t), k[0] - 0.5 * cell), min(max(t), k[1] + 0.5 * cell)
-        if t_hi - t_lo > face["width"]:
-            mid = c + 0.5 * (t_lo + t_hi) * d
-            face["center"] = [float(mid[0]), float(mid[1]), float(face["center"][2])]
-            face["width"] = float(t_hi - t_lo)
-    lo = min(g["z_bottom"] for g in gs)
-    hi = max(g["z_top"] for g in gs)
-    face["height"] = float(max(face.get("height", 0.0), hi - lo))
-    face["z_bottom"], face["z_top"] = float(lo), float(hi)
-    top = max(gs, key=lambda g: g["z_top"])
-    face["top_seen"] = bool(top["top_seen"])
-    face["bottom_seen"] = not any(g["bottom_cut"] for g in gs)
-    # an edge is known to about one lattice cell; a box stands on the floor, so a seen top gives its height
-    face["cell_along"], face["cell_up"] = float(top["cell_az"]), float(top["cell_el"])
-    # each end lies somewhere in the azimuth column past its last return, uniformly, and the range
-    # noise moves its last return along the face too: the seen extent's error of
-    # :func:`bayesdock.geometry.extent_sd`, sqrt(col^2 / 6 + EDGE_NOISE_M^2) for the two ends,
-    # so each end's variance is col^2 / 12 + EDGE_NOISE_M^2 / 2 and the centre's, half their mean,
-    # col^2 / 24 + EDGE_NOISE_M^2 / 4 (col: one azimuth cell along the face, stretched by the
-    # incidence).  The line fit's spacing, read across interleaved rings, says nothing of the ends
-    # (dev 6000-6029: errors along the face 2-5 times that sd).  Without the range noise term,
-    # faces near the sensor, many columns wide, had their centre known to 3 mm and erred by 1 cm
-    # (decoy 6230-6259: 4 of 22 docks beyond 2 sd; benchmarks/domain_shift.py's "goal within 2 sd")
-    c = np.asarray(face["center"][:2], float)
-    r = float(np.linalg.norm(c))
-    if r > 1e-6:
-        cos_inc = abs(float(np.asarray(face["normal"][:2], float) @ (-c / r)))
-        col = face["cell_along"] / max(cos_inc, 0.2)
-        face["column_spacing"] = float(col)
-        face["sd_along"] = float(max(face.get("sd_along", 0.0), 0.5 * extent_sd(col)))
-    if top["floor_z"] is not None:
-        face["height_above_floor"] = float(hi - top["floor_z"])
-    # where the edges can lie between the rings that hit the face and the next ones out (None:
-    # unbounded, past the field of view or behind an occluder; :func:`bayesdock.geometry.edge_intervals`);
-    # a floor found in the scan is where the bottom stands
-    ti = [g["top_interval"] for g in gs if "top_interval" in g]
-    bi = [g["bottom_interval"] for g in gs if "bottom_interval" in g]
-    if ti and bi:
-        t = max(ti, key=lambda v: v[0])
-        b = min(bi, key=lambda v: v[1])
-        f = top.get("floor_interval")
-        if f is not None and max(b[0], f[0]) <= min(b[1], f[1]):  # a box stands on the floor
-            b = [max(b[0], f[0]), min(b[1], f[1])]
-        face["top_interval"] = [float(t[0]), float(t[1]) if math.isfinite(t[1]) else None]
-        face["bottom_interval"] = [float(b[0]) if math.isfinite(b[0]) else None, float(b[1])]
-
-
-def face_ends_seen(face: dict, X, view: dict) -> bool:
-    """Whether both ends of a face were seen (:func:`bayesdock.recognition.end_status` is not ``hidden``).
-
-    An end is hidden where something nearer may hide more of the face (returns nearer than the
-    face just past the end, or an empty stretch of beams ending at nearer returns), where it is
-    at the field of view's edge or in its edge rings, or where the beams graze the face there;
-    :func:`bayesdock.recognition.end_status` has the thresholds.  ``view``:
-    :func:`bayesdock.geometry.sensor_view`; ``X``: the scan's points or their
-    :class:`bayesdock.geometry.Polar`.  Sets ``face["width_complete"]`` and
-    ``face["end_status"]`` (``"seen"`` or ``"hidden"`` for the ends at ``center -/+ width/2``
-    along the face's yaw).
-    """
-    c = np.asarray(face["center"][:2], float)
-    yaw = float(face["yaw"])
-    d = np.array([math.cos(yaw), math.sin(yaw)])
-    half = 0.5 * float(face["width"])
-    z_lo = face.get("z_bottom", face["center"][2] - 0.5 * face.get("height", 0.0))
-    z_hi = face.get("z_top", face["center"][2] + 0.5 * face.get("height", 0.0))
-    st = segment_end_status(c - half * d, c + half * d, z_lo, z_hi, polar(X), view)
-    ok = all(s != "hidden" for s in st)
-    face["end_status"] = st
-    face["width_complete"] = bool(ok)
-    return ok
 
 
 #: a patch's returns are two faces meeting at a corner where two lines fit them with a residual sd
@@ -686,21 +574,24 @@ def _perpendicular_refit(faces, Ps):
     return [(ga, ca), (gb, cb)]
 
 
-def match_objects(objs_ref: list[dict], objs: list[dict]) -> list[int | None]:
-    """For each reference object, the index of its best match in ``objs`` (same kind, near, similar yaw)."""
+def match_objects(objs_ref, objs) -> list[int | None]:
+    """For each reference object, the index of its best match in ``objs`` (same kind, near, similar
+    yaw); objects as :class:`~bayesdock.values.SceneObject` values or RESULT.json dictionaries."""
+    objs_ref = [SceneObject.from_mapping(o) for o in objs_ref]
+    objs = [SceneObject.from_mapping(q) for q in objs]
     out = []
     for o in objs_ref:
         best, best_d = None, math.inf
         for i, q in enumerate(objs):
-            if q["kind"] != o["kind"]:
+            if q.kind != o.kind:
                 continue
-            dxy = float(np.hypot(o["center"][0] - q["center"][0], o["center"][1] - q["center"][1]))
+            dxy = float(np.hypot(o.center[0] - q.center[0], o.center[1] - q.center[1]))
             if dxy > MATCH_DIST:
                 continue
-            if o["yaw"] is not None and q["yaw"] is not None:
+            if o.yaw is not None and q.yaw is not None:
                 tol = math.radians(MATCH_DEG)
-                dy = yaw_difference(o["yaw"], q["yaw"])
-                if o["kind"] == "box":
+                dy = yaw_difference(o.yaw, q.yaw)
+                if o.kind == "box":
                     dy = min(dy, abs(math.pi / 2 - dy))
                 if dy > tol:
                     continue
@@ -742,25 +633,23 @@ def find_objects(fit: Fit, labelling: Labelling, X, posterior=None, *, box_sides
     objs, info = scene_objects(X, comps, np.array(labelling.probs), lab, gv, max_box_face)
     if gv:
         view = sensor_view(diag)
-        for o in objs:
-            if o["kind"] == "box":
-                for f in o["faces"]:
-                    face_ends_seen(f, pol, view)
+        objs = [dataclasses.replace(o, faces=tuple(with_ends_seen(f, pol, view) for f in o.faces))
+                if o.kind == "box" else o for o in objs]
     models = model_set(posterior)
     if models and objs:
-        _model_set_probabilities(objs, X, models, pol,
-                                 {"diagnostics": diag, "box_sides": box_sides, "previous": previous,
-                                  "box_target": box_target})
+        objs = _model_set_probabilities(objs, X, models, pol,
+                                        {"diagnostics": diag, "box_sides": box_sides, "previous": previous,
+                                         "box_target": box_target})
         info["probability_from"] = f"posterior model set ({len(models)} models)"
     else:
         info["probability_from"] = "EM fit: noisy-or of the components' class probabilities"
     return Interpretation(tuple(objs), info)
 
 
-def _model_set_probabilities(objs, X, models, pol, opts):
-    """Each object's probability over the model set (the weight of the models that have a matching
-    object, times its probability there; the MAP model's kept as ``probability_map_model``) and the
-    matching objects' faces per model (``model_faces``), set on the objects being built."""
+def _model_set_probabilities(objs, X, models, pol, opts) -> list[SceneObject]:
+    """The objects with their probability over the model set (the weight of the models that have a
+    matching object, times its probability there; the MAP model's kept as ``probability_map_model``)
+    and the matching objects' faces per model (``model_faces``)."""
     diag, box_sides = opts["diagnostics"], opts["box_sides"]
     max_box_face = box_sides[1] + FACE_SLACK
     acc = np.zeros(len(objs))
@@ -772,14 +661,11 @@ def _model_set_probabilities(objs, X, models, pol, opts):
         om, _ = scene_objects(X, mcomps, Pm, labm, gm, max_box_face)
         for i, k in enumerate(match_objects(objs, om)):
             if k is not None:
-                acc[i] += w * om[k]["probability"]
-                if om[k].get("faces"):
-                    model_faces[i].append({"weight": float(w), "faces": om[k]["faces"]})
-    for o, p, mf in zip(objs, acc, model_faces, strict=True):
-        o["probability_map_model"] = o["probability"]
-        o["probability"] = float(p)
-        if mf:
-            o["model_faces"] = mf
+                acc[i] += w * om[k].probability
+                if om[k].faces:
+                    model_faces[i].append(ModelFaces(weight=float(w), faces=om[k].faces))
+    return [dataclasses.replace(o, probability=float(p), probability_map_model=o.probability,
+                                model_faces=tuple(mf) or None) for o, p, mf in zip(objs, acc, model_faces, strict=True)]
 
 
 def objects_into_result(res: dict, X, posterior=None, **options) -> dict:
@@ -787,6 +673,4 @@ def objects_into_result(res: dict, X, posterior=None, **options) -> dict:
     ``diagnostics.interpret`` in place from the components and their ``label_probs`` (for scripts
     that hold a result file; the pipeline passes values).  ``options``: :func:`find_objects`'."""
     found = find_objects(fit_from_result(res), labelling_from_result(res), X, posterior, **options)
-    res["objects"] = list(found.objects)
-    res.setdefault("diagnostics", {})["interpret"] = dict(found.info)
-    return res
+    return fill_objects(res, found)

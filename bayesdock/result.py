@@ -3,30 +3,34 @@ that turns the stages' values (:mod:`bayesdock.values`) into the dictionary and 
 
 :func:`to_result` assembles a result from a :class:`~bayesdock.values.Fit` and what the later
 stages returned (:class:`~bayesdock.values.Labelling`, :class:`~bayesdock.values.Interpretation`,
-:class:`~bayesdock.values.DockPlan`); :func:`fit_from_result` and :func:`labelling_from_result` read a
-result back into values.  Every key of the contract is filled, so a stage that has not run yet
-still leaves a valid file (``dock.found`` false with a reason); :func:`write_json` writes
-atomically, so a crash never leaves half a file.  :func:`new_result` is the older dictionary
-builder (components as dictionaries, kept as they come).
+:class:`~bayesdock.values.DockPlan`); :func:`fit_from_result`, :func:`labelling_from_result`,
+:func:`objects_from_result` and :func:`plan_from_result` read a result back into values, and
+:func:`fill_objects`, :func:`fill_plan` write a stage's value into a result a script holds (in
+place).  Every key of the contract is filled, so a stage that has not run yet still leaves a
+valid file (``dock.found`` false with a reason); :func:`write_json` writes atomically, so a crash
+never leaves half a file.  :func:`new_result` is the older dictionary builder (components as
+dictionaries, kept as they come).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import MutableMapping
 from pathlib import Path
 
 import numpy as np
 
 from bayesdock.errors import InputError
 from bayesdock.files import atomic_write_text
-from bayesdock.values import Component, DockPlan, Fit, Interpretation, Labelling
+from bayesdock.values import Component, Dock, DockPlan, Fit, Interpretation, Labelling, SceneObject
 
 SCHEMA = "bayesdock.result/1"
 LABELS = ("wall", "box", "leg", "error")
 
 __all__ = ["SCHEMA", "LABELS", "new_result", "to_result", "fit_from_result", "labelling_from_result",
-           "label_fields", "write_json", "read_json", "to_jsonable"]
+           "objects_from_result", "plan_from_result", "fill_objects", "fill_plan", "label_fields", "empty_dock",
+           "write_json", "read_json", "to_jsonable"]
 
 
 def to_jsonable(obj):
@@ -49,8 +53,7 @@ def to_jsonable(obj):
 
 def empty_dock(reason: str = "docking not planned") -> dict:
     """A ``dock`` entry that says no target was found, and why."""
-    return {"found": False, "object": None, "probability": 0.0, "goal": None, "goal_sd": None,
-            "command": None, "reason": reason}
+    return Dock(found=False, reason=reason).as_dict()
 
 
 def new_result(method: str, n_points: int, components: list[dict], k_map: int, k_posterior: dict,
@@ -97,16 +100,39 @@ def to_result(fit: Fit, labelling: Labelling | None = None, interpretation: Inte
             c.update(label_fields(p))
     res = new_result(fit.method, fit.n_points, comps, fit.k_map, fit.k_posterior, fit.junk_weight,
                      fit.diagnostics)
-    diag = res["diagnostics"]
     if labelling is not None:
-        diag["classifier"] = dict(labelling.classifier)
+        res["diagnostics"]["classifier"] = dict(labelling.classifier)
     if interpretation is not None:
-        res["objects"] = list(interpretation.objects)
-        diag["interpret"] = dict(interpretation.info)
+        fill_objects(res, interpretation)
     if plan is not None:
-        res["dock"] = dict(plan.dock)
-        if plan.goal_sd_method is not None:
-            diag["goal_sd_method"] = plan.goal_sd_method
+        fill_plan(res, plan)
+    return res
+
+
+def fill_objects(res: dict, interpretation: Interpretation) -> dict:
+    """``res["objects"]`` and ``diagnostics.interpret`` from an interpretation (in place; returns ``res``)."""
+    res["objects"] = [o.as_dict() for o in interpretation.objects]
+    res.setdefault("diagnostics", {})["interpret"] = dict(interpretation.info)
+    return res
+
+
+def fill_plan(res: dict, plan: DockPlan) -> dict:
+    """``res["dock"]``, for a found target ``diagnostics.goal_sd_method``, and each object's
+    ``target`` (the plan's verdict on it, :attr:`~bayesdock.values.DockPlan.targets`) from a plan
+    (in place; returns ``res``).  The objects are the ones planned from: ``res["objects"]``, where it
+    holds any, must be as many as the plan's verdicts; an object that is not a dictionary (a
+    frozen value) keeps what it holds."""
+    objects = res.get("objects") or []
+    if objects and plan.targets:
+        if len(objects) != len(plan.targets):
+            raise ValueError(f"a plan of {len(plan.targets)} objects for a result of {len(objects)}")
+        for o, t in zip(objects, plan.targets, strict=True):
+            if t is not None and isinstance(o, MutableMapping):
+                o["target"] = t.as_dict()
+    diag = res.setdefault("diagnostics", {})
+    res["dock"] = plan.dock.as_dict()
+    if plan.goal_sd_method is not None:
+        diag["goal_sd_method"] = plan.goal_sd_method
     return res
 
 
@@ -136,6 +162,21 @@ def labelling_from_result(res: dict) -> Labelling:
         else:
             P[j, LABELS.index(c.get("label") or "error")] = 1.0
     return Labelling(P, (res.get("diagnostics") or {}).get("classifier") or {})
+
+
+def objects_from_result(res: dict) -> tuple[SceneObject, ...]:
+    """The objects a result holds, as :class:`~bayesdock.values.SceneObject` values (their ``target``
+    verdicts kept)."""
+    return tuple(SceneObject.from_mapping(o) for o in res.get("objects") or [])
+
+
+def plan_from_result(res: dict) -> DockPlan:
+    """The :class:`~bayesdock.values.DockPlan` a result holds: its ``dock`` entry (a result without
+    one: :func:`empty_dock`'s), ``diagnostics.goal_sd_method`` where the dock was found, and each
+    object's ``target`` verdict."""
+    dock = Dock.from_mapping(res.get("dock") or empty_dock())
+    method = (res.get("diagnostics") or {}).get("goal_sd_method") if dock.found else None
+    return DockPlan(dock, method, tuple(o.get("target") for o in res.get("objects") or []))
 
 
 def write_json(path, data) -> Path:

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field, replace
 
 from bayesdock.errors import InputError
 from bayesdock.priors import PriorsError, read_toml
+from bayesdock.values import SceneObject, TargetCheck
 
 __all__ = ["Target", "MIN_PROBABILITY", "TOLERANCE", "BOX_SIDES", "parse_size", "size_consistency",
            "target_from_toml", "load_target"]
@@ -178,7 +179,12 @@ def _fits(seen: float, true: float, complete: bool, tol: float) -> bool:
     return seen <= true + tol and (not complete or abs(seen - true) <= tol)
 
 
-def height_interval(obj: dict):
+def _or(v, default):
+    """A face's optional field, or ``default`` where it is not known."""
+    return default if v is None else v
+
+
+def height_interval(obj):
     """``(lo, hi)``: where a box object's height can lie (m; ``hi`` None where the top or the
     bottom is unbounded).
 
@@ -188,27 +194,29 @@ def height_interval(obj: dict):
     way round (:func:`bayesdock.geometry.edge_intervals`; the bottom is the floor where the scan
     shows one).  Faces without edge intervals (not read off a scan's lattice: the Gaussian family)
     give the seen height within half a ring where a top was seen (above the floor where one is
-    known), else the seen height as a lower bound.
+    known), else the seen height as a lower bound.  ``obj``: a
+    :class:`~bayesdock.values.SceneObject` or a RESULT.json object.
     """
-    faces = [f for f in obj.get("faces") or [] if f.get("top_interval") and f.get("bottom_interval")]
+    obj = SceneObject.from_mapping(obj)
+    faces = [f for f in obj.faces or () if f.top_interval and f.bottom_interval]
     if not faces:
-        faces = obj.get("faces") or []
-        ext = obj.get("extent") or []
-        seen_top = [f for f in faces if f.get("top_seen") and f.get("height_above_floor") is not None]
+        faces = obj.faces or ()
+        ext = obj.extent or ()
+        seen_top = [f for f in faces if f.top_seen and f.height_above_floor is not None]
         if seen_top:
-            f = max(seen_top, key=lambda f: f["height_above_floor"])
-            h, half = float(f["height_above_floor"]), 0.5 * float(f.get("cell_up", 0.0))
+            f = max(seen_top, key=lambda f: f.height_above_floor)
+            h, half = float(f.height_above_floor), 0.5 * float(_or(f.cell_up, 0.0))
             return h - half, h + half
-        h = max((float(f.get("height", 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
-        half = 0.5 * max((float(f.get("cell_up", 0.0)) for f in faces), default=0.0)
-        if any(bool(f.get("top_seen", False)) for f in faces):
+        h = max((float(_or(f.height, 0.0)) for f in faces), default=float(ext[-1]) if ext else 0.0)
+        half = 0.5 * max((float(_or(f.cell_up, 0.0)) for f in faces), default=0.0)
+        if any(bool(_or(f.top_seen, False)) for f in faces):
             return h - half, h + half
         return h - half, None
     inf = math.inf
-    t_lo = max(float(f["top_interval"][0]) for f in faces)
-    t_hi = min(inf if f["top_interval"][1] is None else float(f["top_interval"][1]) for f in faces)
-    b_hi = min(float(f["bottom_interval"][1]) for f in faces)
-    b_lo = max(-inf if f["bottom_interval"][0] is None else float(f["bottom_interval"][0]) for f in faces)
+    t_lo = max(float(f.top_interval[0]) for f in faces)
+    t_hi = min(inf if f.top_interval[1] is None else float(f.top_interval[1]) for f in faces)
+    b_hi = min(float(f.bottom_interval[1]) for f in faces)
+    b_lo = max(-inf if f.bottom_interval[0] is None else float(f.bottom_interval[0]) for f in faces)
     t_hi, b_lo = max(t_hi, t_lo), min(b_lo, b_hi)
     lo, hi = t_lo - b_hi, t_hi - b_lo
     return float(lo), (float(hi) if math.isfinite(hi) else None)
@@ -229,27 +237,29 @@ def _height_log_likelihood(hv, H: float, sd: float) -> float:
     return math.log(max(Phi((hi - H) / sd) - Phi((lo - H) / sd), 1e-300)) - math.log(w)
 
 
-def size_consistency(obj: dict, target: Target) -> dict:
+def size_consistency(obj, target: Target) -> TargetCheck:
     """Whether box object ``obj`` can be the target of size ``target.size``; which face is its front.
 
-    Returns ``{"consistent": bool, "front_faces": [face indices whose width fits W], "why": str}``.
-    Without a size every box is consistent and every face may be docked.
+    ``obj``: a :class:`~bayesdock.values.SceneObject` or a RESULT.json object.  Returns the
+    :class:`~bayesdock.values.TargetCheck` (``consistent``, ``front_faces``: the indices of the faces
+    whose width fits W, ``why``; with a size and consistent, ``log_likelihood``).  Without a size
+    every box is consistent and every face may be docked.
     """
-    faces = obj.get("faces") or []
+    obj = SceneObject.from_mapping(obj)
+    faces = obj.faces or ()
     if target.size is None:
-        return {"consistent": True, "front_faces": list(range(len(faces))), "why": "no target size: any box"}
+        return TargetCheck(target.rule, True, "no target size: any box", tuple(range(len(faces))))
     W, D, H = target.size
     tol = target.tolerance
     if not faces:
-        return {"consistent": False, "front_faces": [], "why": "no vertical face seen"}
+        return TargetCheck(target.rule, False, "no vertical face seen")
     hv = height_interval(obj)
     h_lo, h_hi = hv
     if H < h_lo - tol or (h_hi is not None and H > h_hi + tol):
         seen = f"{h_lo:.2f}-{h_hi:.2f} m" if h_hi is not None else f"at least {h_lo:.2f} m"
-        return {"consistent": False, "front_faces": [],
-                "why": f"height {seen} (between the rings that hit it and the next ones) against the "
-                       f"target's {H:g} m (+-{tol:g})"}
-    widths = [(float(f.get("width", 0.0)), bool(f.get("width_complete", False)), tol + float(f.get("cell_along", 0.0)))
+        return TargetCheck(target.rule, False, f"height {seen} (between the rings that hit it and the next ones) "
+                                               f"against the target's {H:g} m (+-{tol:g})")
+    widths = [(float(f.width), bool(_or(f.width_complete, False)), tol + float(_or(f.cell_along, 0.0)))
               for f in faces]
     # the faces, in order, must take W and D alternately (adjacent faces of a box are W and D)
     ok_w = [_fits(w, W, c, t) for w, c, t in widths]
@@ -257,15 +267,14 @@ def size_consistency(obj: dict, target: Target) -> dict:
     if len(faces) == 1:
         if not (ok_w[0] or ok_d[0]):
             w, c, _ = widths[0]
-            return {"consistent": False, "front_faces": [],
-                    "why": f"face width {w:.2f} m {'seen whole' if c else 'at least'} fits neither W {W:g} "
-                           f"nor D {D:g} m (+-{tol:g})"}
+            return TargetCheck(target.rule, False, f"face width {w:.2f} m {'seen whole' if c else 'at least'} "
+                                                   f"fits neither W {W:g} nor D {D:g} m (+-{tol:g})")
     assign_a = all(ok_w[i] if i % 2 == 0 else ok_d[i] for i in range(len(faces)))
     assign_b = all(ok_d[i] if i % 2 == 0 else ok_w[i] for i in range(len(faces)))
     if not (assign_a or assign_b):
         desc = ", ".join(f"{w:.2f}{'' if c else '+'}" for w, c, _ in widths)
-        return {"consistent": False, "front_faces": [],
-                "why": f"face widths {desc} m do not fit W {W:g} and D {D:g} m (+-{tol:g}; + = at least)"}
+        return TargetCheck(target.rule, False,
+                           f"face widths {desc} m do not fit W {W:g} and D {D:g} m (+-{tol:g}; + = at least)")
     def loglik(w_first):
         """log p(seen widths | the faces take W, D alternately, W first or not): a face is seen
         whole (its width ~ N(side, sd)) with probability 0.9 where both its ends were seen, 0.5
@@ -302,8 +311,8 @@ def size_consistency(obj: dict, target: Target) -> dict:
     # a log Bayes factor of "the target" against "another box" (the planner ranks boxes by it)
     log_lik = float(logpost(w_first) + _height_log_likelihood(hv, H, max(0.5 * tol, 0.01)))
     if len(faces) == 1:
-        return {"consistent": True, "front_faces": front, "log_likelihood": log_lik,
-                "why": "one face seen; " + ("its width fits W" if front else
-                                            ("it fits D better than W" if ok_w[0] else "it fits D only")
-                                            + ": the front is not seen")}
-    return {"consistent": True, "front_faces": front, "why": "faces fit W and D", "log_likelihood": log_lik}
+        why = "one face seen; " + ("its width fits W" if front else
+                                   ("it fits D better than W" if ok_w[0] else "it fits D only")
+                                   + ": the front is not seen")
+        return TargetCheck(target.rule, True, why, front, log_lik)
+    return TargetCheck(target.rule, True, "faces fit W and D", front, log_lik)

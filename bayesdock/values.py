@@ -426,11 +426,14 @@ class SceneObject(_Entry):
 
 @dataclass(frozen=True)
 class Interpretation:
-    """The scene's objects (RESULT.json ``objects``, in order) and how they were found
-    (``diagnostics.interpret``)."""
+    """The scene's objects (RESULT.json ``objects``, in order; :class:`SceneObject` values, made from
+    mappings where given those) and how they were found (``diagnostics.interpret``)."""
 
-    objects: tuple = ()
+    objects: tuple[SceneObject, ...] = ()
     info: Mapping = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "objects", tuple(SceneObject.from_mapping(o) for o in self.objects))
 
 
 @dataclass(frozen=True, eq=False)
@@ -549,13 +552,22 @@ class Dock(_Entry):
 
 @dataclass(frozen=True)
 class DockPlan:
-    """The planner's answer: RESULT.json's ``dock`` entry and, for a found target, how its goal's
-    standard deviations were made (``diagnostics.goal_sd_method``)."""
+    """The planner's answer: RESULT.json's ``dock`` entry (a :class:`Dock`, made from a mapping where
+    given one), for a found target how its goal's standard deviations were made
+    (``diagnostics.goal_sd_method``), and the verdict on each object planned from (``targets``, in
+    the objects' order: a :class:`TargetCheck` for each object of the target's kind, else None;
+    RESULT.json writes it as the object's ``target``)."""
 
-    dock: Mapping
+    dock: Dock
     goal_sd_method: str | None = None
+    targets: tuple[TargetCheck | None, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "dock", Dock.from_mapping(self.dock))
+        object.__setattr__(self, "targets", tuple(None if t is None else TargetCheck.from_mapping(t)
+                                                  for t in self.targets))
 
     @property
     def found(self) -> bool:
         """Whether a target was found (``dock.found``)."""
-        return bool(self.dock.get("found"))
+        return self.dock.found
