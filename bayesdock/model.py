@@ -39,7 +39,8 @@ class SamplerSettings:
     sweeps: int = 2000
     burn: int | None = None  #: default: a quarter of the sweeps
     thin: int = 1
-    processes: int | None = None  #: default: one per core
+    threads: int | None = None  #: chains in threads of this process, this many at once (default: one per core)
+    processes: int | None = None  #: instead of threads, spawned worker processes (a script needs the main guard)
     n_init: int = 4  #: EM random starts per K for the initial fits
 
 
@@ -113,5 +114,5 @@ class PlaneMixtureModel:
         if init is None and not prior_only:
             init = self.fit_em(X, seed=seed, progress=progress)
         return sample_planes(X, self.priors, chains=chains or s.chains, sweeps=sweeps or s.sweeps, burn=s.burn,
-                             thin=s.thin, seed=seed, init=init, processes=s.processes, progress=progress,
-                             prior_only=prior_only, thickness=self.thickness)
+                             thin=s.thin, seed=seed, init=init, threads=s.threads, processes=s.processes,
+                             progress=progress, prior_only=prior_only, thickness=self.thickness)

@@ -84,12 +84,12 @@ def _rj_call(fn):
     """Run ``fn`` with RJMCMC chains in this process (one case per core already)."""
     import samplers.rjmcmc as rj
 
-    old = rj.default_processes
-    rj.default_processes = lambda chains: 1
+    old = rj.default_workers
+    rj.default_workers = lambda chains: 1
     try:
         return fn()
     finally:
-        rj.default_processes = old
+        rj.default_workers = old
 
 
 def _fit_from_result(points, res):

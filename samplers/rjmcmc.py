@@ -3,8 +3,9 @@ r"""Reversible-jump MCMC over plane mixtures (Richardson & Green 1997 for the pl
 :func:`sample_planes` is the public entry point: it starts every chain from a
 MAP-EM fit (different K around the BIC choice, allocations drawn from the
 fit's responsibilities), runs the compiled sweeps of
-:mod:`samplers.families.plane3d` in parallel processes (one child generator
-per chain, so the result depends only on the seed) and returns a
+:mod:`samplers.families.plane3d` in parallel threads of this process (one child generator
+per chain, so the result depends only on the seed, not on the threads or processes:
+:mod:`samplers.chains`) and returns a
 :class:`~samplers.posterior.PlanePosterior`.
 
 Each sweep is (e) split/merge, (f) birth/death, (h) junk birth/death, (g)
@@ -81,7 +82,7 @@ from bayesdock.priors import PatchPriors, PlanePriors
 from bayesdock.runtime import configure
 from samplers import checkpoint as ckpt
 from samplers import stacking
-from samplers.chains import ChainsInterrupted, chain_generators, default_processes, run_chains
+from samplers.chains import ChainsInterrupted, chain_generators, chain_workers, default_workers, run_chains
 from samplers.families import plane3d
 from samplers.families.patch import model as pm
 from samplers.families.patch import modes
@@ -275,6 +276,7 @@ class _Run:
     burn: int
     thin: int
     prior_only: bool
+    threads: int | None
     processes: int | None
     progress: bool | None
     checkpoint: object
@@ -283,7 +285,7 @@ class _Run:
 
 
 def _run_args(*, family, seed, chains, sweeps, burn, thin, prior_only, processes, progress, checkpoint,
-              checkpoint_every, resume, thickness=None) -> _Run:
+              checkpoint_every, resume, thickness=None, threads=None) -> _Run:
     """The run's arguments, checked in turn (``InputError`` on the first that is wrong; the plane
     ``family``'s ``thickness`` too); ``burn`` by default ``sweeps // 4``."""
     if sweeps < 1 or chains < 1 or thin < 1:
@@ -297,9 +299,11 @@ def _run_args(*, family, seed, chains, sweeps, burn, thin, prior_only, processes
         raise InputError(f"thickness must be one of {', '.join(plane3d.THICKNESS)}, got {thickness!r}")
     if resume and checkpoint is None:
         raise InputError("resume needs a checkpoint file")
+    if threads is not None and processes is not None:
+        raise InputError("give threads or processes, not both")
     return _Run(seed=seed, chains=chains, sweeps=int(sweeps), burn=burn, thin=int(thin), prior_only=prior_only,
-                processes=processes, progress=progress, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
-                resume=resume)
+                threads=threads, processes=processes, progress=progress, checkpoint=checkpoint,
+                checkpoint_every=checkpoint_every, resume=resume)
 
 
 def _open_checkpoint(run: _Run, state_type):
@@ -327,8 +331,21 @@ def _resumed_records(run: _Run, saved, records, settings):
     return records
 
 
+def _chain_backend(n_chains: int, run: _Run) -> tuple[str, int]:
+    """Where the ``n_chains`` unfinished chains run, ``(backend, workers)``
+    (:func:`samplers.chains.chain_workers`; by default one thread per core, :func:`default_workers`)."""
+    if run.threads is None and run.processes is None:
+        return chain_workers(n_chains, threads=default_workers(n_chains))
+    return chain_workers(n_chains, threads=run.threads, processes=run.processes)
+
+
+def _backend_args(backend: str, workers: int) -> dict:
+    """:func:`run_chains`' arguments for the choice of :func:`_chain_backend` (it was made once)."""
+    return {"processes": workers} if backend == "processes" else {"threads": workers if backend == "threads" else 1}
+
+
 def _run_blocks(worker, model, starts, records, settings, run: _Run) -> None:
-    """The unfinished chains run (``worker`` in :func:`run_chains`' processes, in blocks of
+    """The unfinished chains run (``worker`` in :func:`run_chains`' threads or processes, in blocks of
     ``checkpoint_every`` sweeps, into ``records``), then the checkpoint file is written; on Ctrl-C it
     is written and :class:`ChainsInterrupted` raised again."""
     every = int(run.checkpoint_every) if run.checkpoint_every is not None else DEFAULT_CHECKPOINT_EVERY
@@ -336,14 +353,15 @@ def _run_blocks(worker, model, starts, records, settings, run: _Run) -> None:
     writer = _Checkpointer(run.checkpoint, settings, records, min_interval)
     todo = [r.done < run.sweeps for r in records]
     if any(todo):
-        nproc = default_processes(sum(todo)) if run.processes is None else max(1, int(run.processes))
-        threads = max(1, (os.cpu_count() or 1) // nproc)
+        backend, nw = _chain_backend(sum(todo), run)
+        # the cores shared out: each chain's parallel kernels get cores / concurrent chains threads
+        threads = max(1, (os.cpu_count() or 1) // nw)
         task = {"model": model, "starts": starts, "sweeps": run.sweeps, "burn": run.burn, "thin": run.thin,
                 "threads": threads, "every": every,
                 "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
                            for r in records]}
         try:
-            run_chains(worker, task, seed=run.seed, chains=run.chains, processes=nproc,
+            run_chains(worker, task, seed=run.seed, chains=run.chains, **_backend_args(backend, nw),
                        total_sweeps_per_chain=run.sweeps, progress=run.progress, desc="RJMCMC",
                        rng_states=[r.rng for r in records], initial_sweeps=[r.done for r in records],
                        on_message=writer.on_message, on_idle=writer.maybe_write)
@@ -374,8 +392,8 @@ def _plane_model(X, priors, init, run: _Run, *, box, thickness, collapsed, mode_
 
 
 def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4, sweeps: int = 2000,
-                  burn: int | None = None, thin: int = 1, seed=0, init=None, processes: int | None = None,
-                  progress: bool | None = None, prior_only: bool = False, box=None,
+                  burn: int | None = None, thin: int = 1, seed=0, init=None, threads: int | None = None,
+                  processes: int | None = None, progress: bool | None = None, prior_only: bool = False, box=None,
                   thickness: str = "free", checkpoint=None, checkpoint_every: int | None = None,
                   resume: bool = False, collapsed: bool = False, mode_jump: bool = False) -> PlanePosterior:
     """Sample the posterior of the plane mixture with an unknown number of components.
@@ -399,8 +417,9 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
         The run's seed: EM restarts and chain c's generator (``default_rng(seed).spawn(chains)[c]``) derive from it.
     init : EMSelection or list of EMResult, optional
         EM fits to start from (default: :func:`em_starts`).
-    processes : int, optional
-        Worker processes (default one per core, at most ``chains``).
+    threads, processes : int, optional
+        Chains in threads of this process, one per core by default (``threads=1``: one after another), or
+        in ``processes`` spawned processes (scripts then need the main guard); the same result each way.
     progress : bool, optional
         Progress bar (default: when stderr is a terminal).
     prior_only : bool
@@ -436,7 +455,7 @@ def sample_planes(points, priors: PlanePriors | None = None, *, chains: int = 4,
     priors = priors or PlanePriors()
     run = _run_args(family="plane", seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
                     prior_only=prior_only, processes=processes, progress=progress, checkpoint=checkpoint,
-                    checkpoint_every=checkpoint_every, resume=resume, thickness=thickness)
+                    checkpoint_every=checkpoint_every, resume=resume, thickness=thickness, threads=threads)
     saved, records = _open_checkpoint(run, plane3d.PlaneState)  # before EM: a wrong or damaged file fails at once
     model, starts, gens = _plane_model(X, priors, init, run, box=box, thickness=thickness, collapsed=collapsed,
                                        mode_jump=mode_jump)
@@ -666,9 +685,10 @@ def _patch_interrupted(records, run: _Run, model, t0):
 
 
 def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps: int = 2000, burn: int | None = None,
-                   thin: int = 1, seed=0, init=None, processes: int | None = None, progress: bool | None = None,
-                   prior_only: bool = False, checkpoint=None, checkpoint_every: int | None = None,
-                   resume: bool = False, k_range=None, mode_jump: bool = False, junk_birth: bool = False):
+                   thin: int = 1, seed=0, init=None, threads: int | None = None, processes: int | None = None,
+                   progress: bool | None = None, prior_only: bool = False, checkpoint=None,
+                   checkpoint_every: int | None = None, resume: bool = False, k_range=None, mode_jump: bool = False,
+                   junk_birth: bool = False):
     """Sample the posterior of the sensor-space patch mixture with an unknown number of components.
 
     Parameters
@@ -678,7 +698,7 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     priors : bayesdock.priors.PatchPriors, optional
     sensor : bayesdock.sensor.Sensor, optional
         The scan's sensor (default: estimated from ``points``; better from the raw scan).
-    chains, sweeps, burn, thin, seed, processes, progress, prior_only, checkpoint, checkpoint_every, resume
+    chains, sweeps, burn, thin, seed, threads, processes, progress, prior_only, checkpoint, checkpoint_every, resume
         As :func:`sample_planes`.
     init : samplers.families.patch.select.PatchSelection, optional
         The patch EM fits to start from (default: :func:`samplers.families.patch.select.select_k`).
@@ -704,7 +724,7 @@ def sample_patches(points, priors=None, *, sensor=None, chains: int = 4, sweeps:
     priors = priors or PatchPriors()
     run = _run_args(family="patch", seed=seed, chains=chains, sweeps=sweeps, burn=burn, thin=thin,
                     prior_only=prior_only, processes=processes, progress=progress, checkpoint=checkpoint,
-                    checkpoint_every=checkpoint_every, resume=resume)
+                    checkpoint_every=checkpoint_every, resume=resume, threads=threads)
     saved, records = _open_checkpoint(run, pm.ChainState)
     model, starts = _patch_model(X, sensor, priors, init, run, k_range=k_range, mode_jump=mode_jump,
                                  junk_birth=junk_birth)
