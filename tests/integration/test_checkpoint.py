@@ -175,8 +175,9 @@ def test_resume_refuses_mismatches(tmp_path, starts):
 # ----------------------------------------------------------------------------- Ctrl-C in process
 
 
-@pytest.mark.parametrize("processes", [1, 2])
-def test_sigint_keeps_what_was_sampled(tmp_path, monkeypatch, starts, processes):
+@pytest.mark.parametrize("backend", [dict(processes=1), dict(processes=2), dict(processes=None, threads=2)],
+                         ids=["serial", "processes", "threads"])
+def test_sigint_keeps_what_was_sampled(tmp_path, monkeypatch, starts, backend):
     ref = _run(init=starts, sweeps=3000)
     orig = rjmcmc._Checkpointer.on_message
     hit = []
@@ -190,7 +191,7 @@ def test_sigint_keeps_what_was_sampled(tmp_path, monkeypatch, starts, processes)
     monkeypatch.setattr(rjmcmc._Checkpointer, "on_message", on_message)
     f = tmp_path / "ck.npz"
     with pytest.raises(SamplingInterrupted) as e:
-        _run(init=starts, sweeps=3000, checkpoint=f, checkpoint_every=100, processes=processes)
+        _run(init=starts, sweeps=3000, checkpoint=f, checkpoint_every=100, **backend)
     monkeypatch.undo()
     err = e.value
     assert isinstance(err, KeyboardInterrupt)
