@@ -216,10 +216,12 @@ def _write_summary(out_dir: Path, summary: BatchSummary, settings: BatchSettings
 
 
 def _init_worker(threads: int) -> None:
-    """A local worker's start: its share of the cores for Numba, and the runtime settings."""
+    """A local worker's start: the runtime settings and its share of the cores, for Numba's threads and
+    for the chains' threads (:func:`bayesdock.runtime.cores`)."""
     from bayesdock.jit import set_threads
-    from bayesdock.runtime import configure
+    from bayesdock.runtime import CORES_VARIABLE, configure
 
+    os.environ[CORES_VARIABLE] = str(threads)
     configure()
     set_threads(threads)
 

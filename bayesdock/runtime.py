@@ -8,7 +8,21 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["configure"]
+__all__ = ["configure", "cores", "CORES_VARIABLE"]
+
+#: the environment variable that gives a process its share of the machine's cores
+CORES_VARIABLE = "BAYESDOCK_CORES"
+
+
+def cores() -> int:
+    """The cores this process may use: ``$BAYESDOCK_CORES`` when set to a positive integer (a batch
+    worker's share of the machine, set by :mod:`bayesdock.batch`), else all of them.  The chains' threads
+    and their kernels' threads are shared out from this (:func:`samplers.chains.default_workers`)."""
+    try:
+        n = int(os.environ.get(CORES_VARIABLE, "0"))
+    except ValueError:
+        n = 0
+    return n if n > 0 else (os.cpu_count() or 1)
 
 
 def configure(*, omp_wait_policy: str | None = "PASSIVE") -> None:

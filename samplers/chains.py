@@ -73,6 +73,8 @@ from typing import Any, Callable
 import numba
 import numpy as np
 
+from bayesdock.runtime import cores
+
 __all__ = ["run_chains", "chain_generators", "chain_workers", "default_workers", "default_processes",
            "layer_is_thread_safe", "ChainsInterrupted", "BACKENDS"]
 
@@ -96,8 +98,9 @@ class _Stop(Exception):
 
 
 def default_workers(chains: int) -> int:
-    """One worker (thread or process) per core, at most one per chain."""
-    return max(1, min(chains, os.cpu_count() or 1))
+    """One worker (thread or process) per core this process may use (:func:`bayesdock.runtime.cores`),
+    at most one per chain."""
+    return max(1, min(chains, cores()))
 
 
 #: the name this function had when the chains ran only in processes

@@ -67,7 +67,6 @@ mode_jump : bool
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 import warnings
 
@@ -79,7 +78,7 @@ from bayesdock.em import ConvergenceWarning, EMResult, EMSelection, select_k
 from bayesdock.errors import InputError
 from bayesdock.jit import set_threads
 from bayesdock.priors import PatchPriors, PlanePriors
-from bayesdock.runtime import configure
+from bayesdock.runtime import configure, cores
 from samplers import checkpoint as ckpt
 from samplers import stacking
 from samplers.chains import ChainsInterrupted, chain_generators, chain_workers, default_workers, run_chains
@@ -355,7 +354,7 @@ def _run_blocks(worker, model, starts, records, settings, run: _Run) -> None:
     if any(todo):
         backend, nw = _chain_backend(sum(todo), run)
         # the cores shared out: each chain's parallel kernels get cores / concurrent chains threads
-        threads = max(1, (os.cpu_count() or 1) // nw)
+        threads = max(1, cores() // nw)
         task = {"model": model, "starts": starts, "sweeps": run.sweeps, "burn": run.burn, "thin": run.thin,
                 "threads": threads, "every": every,
                 "resume": [{"done": r.done, "state": r.state, "start_k": r.start_k} if r.done else None
