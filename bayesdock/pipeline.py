@@ -392,8 +392,11 @@ def interpret_result(res: dict, points, posterior=None, *, standoff: float = 0.5
     In place; returns ``res``.  The arguments are :func:`fit_scan`'s; ``classifier`` a learned
     :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
     """
-    return _interpret(res, points, posterior, Request(standoff, target, prefer_goal, previous),
-                      target_size=target_size, classifier=classifier)
+    new = _interpret(fit_from_result(res), points, posterior, Request(standoff, target, prefer_goal, previous),
+                     target_size=target_size, classifier=classifier)
+    res.clear()
+    res.update(new)
+    return res
 
 
 @dataclasses.dataclass(frozen=True)
@@ -410,22 +413,14 @@ class Request:
 
 def _interpret(fit, X, posterior, req: Request, target_size=None, classifier=None) -> dict:
     """Classifier, objects and dock planner on a :class:`~bayesdock.values.Fit`, as ``req`` asks: the
-    result dictionary (:func:`bayesdock.result.to_result`), new.
-
-    A result dictionary in place of ``fit`` is interpreted in place and returned (the form of
-    :func:`interpret_result` and of scripts that hold a result).
+    result dictionary (:func:`bayesdock.result.to_result`), new (:func:`interpret_result` is the
+    in-place form, for a result dictionary).
     ``req.target``: a kind or a :class:`bayesdock.target.Target`; ``target_size`` (W, D, H) sets its size.
     A target box larger than the recognition's box sides widens the box class to it.  ``classifier``:
     a learned :class:`bayesdock.classify.Classifier` instead of the patch family's geometric labels.
     ``req.previous``: the last scan's components carried into this frame: their class probabilities are
     the priors of the components they match (priors from previous scans).
     """
-    if isinstance(fit, dict):
-        res = fit
-        new = _interpret(fit_from_result(res), X, posterior, req, target_size, classifier)
-        res.clear()
-        res.update(new)
-        return res
     tg = Target.of(req.target)
     if target_size is not None:
         tg = tg.with_(size=target_size)

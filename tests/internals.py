@@ -8,7 +8,7 @@ changes it here and sees at once which tests depend on it.  Each is re-exported 
 
 from bayesdock.dock import _corner_ends_seen  # a box face's ends as the planner reads them
 from bayesdock.feedback import _piece  # one side of the feedback's cut as a patch
-from bayesdock.pipeline import _feedback, _interpret  # the Gaussian EM's feedback round; the stages after a fit
+from bayesdock.pipeline import _feedback  # the Gaussian EM's feedback round
 from bayesdock.recognition import (  # terms of the geometric class likelihoods
     _part_of_log_uniform,
     _part_of_uniform,
@@ -23,6 +23,6 @@ from reports.benchmarks_page import _domain_table  # the benchmark page's domain
 from samplers.families.patch.moves.birthdeath import _junk_draw  # the junk birth's proposal draw
 from sim.closed_loop import _scene  # the closed loop's scene builder
 
-__all__ = ["_corner_ends_seen", "_piece", "_feedback", "_interpret", "_part_of_log_uniform",
+__all__ = ["_corner_ends_seen", "_piece", "_feedback", "_part_of_log_uniform",
            "_part_of_uniform", "_share_ratio", "_through_ratio", "_height_log_likelihood", "_dict_get", "report_plots",
            "report_model", "_domain_table", "_junk_draw", "_scene"]

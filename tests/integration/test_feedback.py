@@ -1,10 +1,10 @@
 """The paper's feedback loop: an ``error`` component makes EM re-run, and the Figure-3 case is separated."""
 
 import numpy as np
-from internals import _feedback, _interpret  # tests/internals.py
+from internals import _feedback  # tests/internals.py
 
 from bayesdock.em import fit_em
-from bayesdock.pipeline import Request
+from bayesdock.pipeline import Request, interpret_result
 from bayesdock.priors import PlanePriors
 from bayesdock.result import new_result
 from sim import simulate
@@ -21,7 +21,7 @@ def _bad_fit():
 
 def _result(X, f):
     res = new_result("em", X.shape[0], f.components(), f.k, {f.k: 1.0}, f.junk_weight, {"gamma": f.gamma})
-    _interpret(res, X, None, Request(0.5, "box"))
+    interpret_result(res, X, standoff=0.5, target="box")
     return res
 
 
