@@ -233,7 +233,7 @@ def _columns_and_likelihood(pts, grid, kg, caches, work):
     kappa = glob[Glob.KAPPA]
     for j in range(k + 1):
         cols[j] = True
-    density_columns(pts, grid, (0, pts.phi.shape[0]), (geo, k, norm, kappa, glob[Glob.W0]), cols, dens,
+    density_columns(pts, grid, (np.int64(0), pts.phi.shape[0]), (geo, k, norm, kappa, glob[Glob.W0]), cols, dens,
                     (idx, rho, hp, v, lbuf))
     for i in range(dens.shape[0]):
         for j in range(k + 1, dens.shape[1]):

@@ -117,6 +117,12 @@ def _nearer(geo, l, phi, rho, grid):
     return rl
 
 
+#: which integrand :func:`_s` is (the ``mode`` of ``who = (mode, j, l, l2)``).  Each is a plain
+#: int64 at run time, never an integer literal: Numba compiles a function once per literal value,
+#: so literal modes compiled the whole quadrature chain three times (nine for ``_fine``).
+_MODE_FREE, _MODE_PAIR, _MODE_TRIPLE = 0, 1, 2
+
+
 @njit
 def _s(mode, geo, j, l, l2, d, kappa, grid):
     """The smooth factor of the azimuth integrand at d = phi - beta_j.
@@ -274,20 +280,20 @@ def _integrate(who, geo, boxes, kappa, grid):
             nright += 1
             rmax = max(rmax, bhi[b])
     if B - A < 2.0 * span:  # narrow: fine nodes over the whole support
-        return _fine(who, geo, (lmin - TAIL * w, rmax + TAIL * w), boxes, kappa, grid, 0)
+        return _fine(who, geo, (lmin - TAIL * w, rmax + TAIL * w), boxes, kappa, grid, np.int64(0))
     tot = 0.0
     if nleft == 1:
         g0 = A
         tot += _edge_term(who, geo, A, kappa, grid, -1.0)
     else:
         g0 = A + TAIL * w
-        tot += _fine(who, geo, (lmin - TAIL * w, g0), boxes, kappa, grid, 1)
+        tot += _fine(who, geo, (lmin - TAIL * w, g0), boxes, kappa, grid, np.int64(1))
     if nright == 1:
         g1 = B
         tot += _edge_term(who, geo, B, kappa, grid, 1.0)
     else:
         g1 = B - TAIL * w
-        tot += _fine(who, geo, (g1, rmax + TAIL * w), boxes, kappa, grid, -1)
+        tot += _fine(who, geo, (g1, rmax + TAIL * w), boxes, kappa, grid, np.int64(-1))
     return tot + _gauss(who, geo, g0, g1, kappa, grid)
 
 
@@ -363,7 +369,7 @@ def _free(geo, j, kappa, grid):
     blo = np.empty(4)
     bhi = np.empty(4)
     nb = _own_boxes(geo, j, grid, blo, bhi)
-    return _integrate((0, j, j, j), geo, (nb, blo, bhi), kappa, grid)
+    return _integrate((np.int64(_MODE_FREE), j, j, j), geo, (nb, blo, bhi), kappa, grid)
 
 
 @njit
@@ -377,7 +383,7 @@ def _pair(geo, j, l, kappa, grid):
     off = wrap(geo[l, Geo.BETA] - geo[j, Geo.BETA])
     blo[nb] = geo[l, Geo.LO] + off
     bhi[nb] = geo[l, Geo.HI] + off
-    return _integrate((1, j, l, l), geo, (nb + 1, blo, bhi), kappa, grid)
+    return _integrate((np.int64(_MODE_PAIR), j, l, l), geo, (nb + 1, blo, bhi), kappa, grid)
 
 
 @njit
@@ -396,7 +402,7 @@ def _triple(geo, j, l, l2, kappa, grid):
     off2 = wrap(geo[l2, Geo.BETA] - geo[j, Geo.BETA])
     blo[nb + 1] = geo[l2, Geo.LO] + off2
     bhi[nb + 1] = geo[l2, Geo.HI] + off2
-    return _integrate((2, j, l, l2), geo, (nb + 2, blo, bhi), kappa, grid)
+    return _integrate((np.int64(_MODE_TRIPLE), j, l, l2), geo, (nb + 2, blo, bhi), kappa, grid)
 
 
 #: a component whose visible footprint is below this share of its free one is hidden: N_j = 0.

@@ -207,7 +207,7 @@ def _junk_draw(rng, bt, pr, tune, pts, dens, tot, x):
         tot_share += _junk_share(i, pr, dens, tot)
     u = rng.random() * tot_share
     i = 0
-    c = _junk_share(0, pr, dens, tot)
+    c = _junk_share(np.int64(0), pr, dens, tot)  # int64, not a literal: one compiled version
     while c < u and i < n - 1:
         i += 1
         c += _junk_share(i, pr, dens, tot)

@@ -85,7 +85,7 @@ def alloc_pass(rng, data, st, sc):
         stats[:, :] = 0.0
         return 0.0
     if nch == 1:  # no thread launch for small data
-        _alloc_chunk(0, data, U, cc, z, cstats, cll)
+        _alloc_chunk(np.int64(0), data, U, cc, z, cstats, cll)
     else:
         _alloc_kernel(data, U, cc, z, cstats, cll)
     stats[:, :] = 0.0

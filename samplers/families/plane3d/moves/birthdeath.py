@@ -97,7 +97,7 @@ def birth_death(rng, prior, st, n_points, counts, info):
         info[1] = 0.0
         info[2] = np.nan
         return
-    k0 = 0
+    k0 = np.int64(0)  # not a literal: _bd_log_ratio is compiled once
     for j in range(1, k + 1):
         if stats[j, 0] == 0.0:
             k0 += 1

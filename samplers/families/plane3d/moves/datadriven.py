@@ -263,7 +263,7 @@ def points_of(z, j, idx):
 @njit
 def cdd_fill(data, pts, p, pri, tune, dd, vert):
     """The collapsed moves' data-driven target: map ``vert``, ``DD_EM_ITERS`` EM refinements."""
-    dd_fill(data, pts, p, pri, tune, dd, vert, DD_EM_ITERS)
+    dd_fill(data, pts, p, pri, tune, dd, vert, np.int64(DD_EM_ITERS))
 
 
 @njit
@@ -284,5 +284,5 @@ def draw_split_u(rng, data, pri, tune, cfg, j, sc, dd):
     in ``sc.idx``.
     """
     m = points_of(cfg.z, j, sc.idx)
-    dd_fill(data, sc.idx[:m], cfg.par[j], pri, tune, dd)
+    dd_fill(data, sc.idx[:m], cfg.par[j], pri, tune, dd, np.int64(0), np.int64(0))
     draw_dd_or_blind(rng, tune, dd, sc.u)

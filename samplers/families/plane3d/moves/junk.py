@@ -131,7 +131,7 @@ def jbirth_core(data, prior, prop, cfg, row, wstar, sc):
     z, k, par, hyp = cfg.z, cfg.kk[0], cfg.par, cfg.hyp
     pri, box = prior.pri, prior.box
     ualloc, idx, side = sc.ualloc, sc.idx, sc.side
-    m = points_of(z, 0, idx)
+    m = points_of(z, np.int64(0), idx)
     if (not (0.0 < wstar < 1.0) or not (row[A] >= pri[P_ACRIT] and row[B] >= pri[P_BCRIT])
             or not in_box(row[MX], row[MY], row[MZ], box)):
         return -np.inf, m

@@ -177,19 +177,19 @@ def merge_map_any(c1, c2, pri, tune, p, u, vert):
 @njit
 def split_logjac(p, u, pri, tune):
     """log |J| of the horizontal split map (docs/rjmcmc_plane.md §3, §10)."""
-    return split_logjac_any(p, u, pri, tune, 0)
+    return split_logjac_any(p, u, pri, tune, np.int64(0))
 
 
 @njit
 def split_map(p, u, pri, tune, c1, c2):
     """The horizontal split map (§3); see :func:`split_map_any`."""
-    return split_map_any(p, u, pri, tune, c1, c2, 0)
+    return split_map_any(p, u, pri, tune, c1, c2, np.int64(0))
 
 
 @njit
 def merge_map(c1, c2, pri, tune, p, u):
     """Inverse of :func:`split_map` for an ordered pair; see :func:`merge_map_any`."""
-    return merge_map_any(c1, c2, pri, tune, p, u, 0)
+    return merge_map_any(c1, c2, pri, tune, p, u, np.int64(0))
 
 
 @njit

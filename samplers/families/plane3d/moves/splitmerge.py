@@ -153,7 +153,7 @@ def split_core(data, prior, tune, cfg, j, dd, sc):
     logjac = split_logjac(p, u, pri, tune)
     lq = pair_logq(k + 1, newpar, j, k + 1, tune)
     if dd[0] < 0.0:
-        dd_fill(data, idx[:m], p, pri, tune, dd)
+        dd_fill(data, idx[:m], p, pri, tune, dd, np.int64(0), np.int64(0))
     lqu = log_q_mix(u, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
     lr = sm_log_ratio(prior, tune, hyp, k, p, c1, c2, (lqu, logjac, llr, lpa, newstats[j, 0], newstats[k + 1, 0], lq))
     return lr, m
@@ -230,7 +230,7 @@ def merge_core(data, prior, tune, cfg, i, l, newpar, pu):
     logjac = split_logjac(p, pu, pri, tune)
     lq = pair_logq(k, par, i, l, tune)
     dd = np.empty(2 * NU + 1)
-    dd_fill(data, pts[:m], p, pri, tune, dd)
+    dd_fill(data, pts[:m], p, pri, tune, dd, np.int64(0), np.int64(0))
     lqu = log_q_mix(pu, pri, tune, dd[0] > 0.0, dd[1:1 + NU], dd[1 + NU:])
     terms = (lqu, logjac, llr, lpa, stats[first, 0], stats[second, 0], lq)
     lr = sm_log_ratio(prior, tune, hyp, k - 1, p, c1, c2, terms)
