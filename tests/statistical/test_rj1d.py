@@ -529,3 +529,59 @@ def test_prior_recovery_single_component_cap(small_data):
     res = nd.sample(small_data, 500, 100, seed=1, priors=pr, processes=1, progress=False)
     assert res.k_posterior == {1: 1.0}
     assert np.all(res.move == -1)
+
+
+# --------------------------------------------------------------------------- diagnostics without ArviZ
+
+
+def _diagnostic_cases(galaxy_run):
+    """Traces like the ones rj1d diagnoses (k, the indicators of k, several chains) and others."""
+    rng = np.random.default_rng(11)
+    k = galaxy_run.k[:, galaxy_run.burn:]
+    cases = [k] + [(k == j).astype(float) for j in range(2, 16)]
+    for _ in range(30):
+        chains, draws = int(rng.integers(1, 7)), int(rng.integers(4, 4000))
+        kind = int(rng.integers(3))
+        if kind == 0:
+            x = np.cumsum(rng.integers(-1, 2, (chains, draws)), axis=1)
+        elif kind == 1:
+            x = (rng.random((chains, draws)) < rng.random()).astype(float)
+        else:
+            x = np.cumsum(rng.standard_normal((chains, draws)), axis=1)
+        cases.append(x)
+    cases += [np.ones((2, 50)), np.arange(3.0)[None, :], np.r_[np.zeros(99), 1.0][None, :]]
+    return cases
+
+
+def test_diagnostics_equal_arviz_to_the_last_bit(galaxy_run):
+    """The NumPy R-hat and bulk ESS that rj1d reports give ArviZ's floats exactly."""
+    from bayesdock import traces
+    from samplers.families.normal1d import diagnostics as dg
+
+    for x in _diagnostic_cases(galaxy_run):
+        two = x if x.shape[0] > 1 else np.stack([x[0, :x.shape[1] // 2], x[0, x.shape[1] // 2:2 * (x.shape[1] // 2)]])
+        for ours, theirs, arr in ((dg.ess, traces.ess, x), (dg.rhat, traces.rhat, two)):
+            a, b = ours(arr), theirs(arr)
+            assert (a == b) or (math.isnan(a) and math.isnan(b)), (ours.__name__, arr.shape, a, b)
+
+
+def test_next_fast_len_is_scipys():
+    from scipy.fftpack import next_fast_len
+
+    from samplers.families.normal1d.diagnostics import next_fast_len as ours
+
+    targets = list(range(1, 3000)) + [int(t) for t in np.random.default_rng(2).integers(3000, 10**7, 500)]
+    assert [ours(t) for t in targets] == [next_fast_len(t) for t in targets]
+
+
+def test_result_diagnostics_are_arviz_ones(galaxy_run):
+    """sample()'s rhat_k, ess_k and Monte Carlo errors are what bayesdock.traces (ArviZ) gives."""
+    from bayesdock import traces
+    from samplers.families.normal1d.result import rhat_of_k
+
+    kp = galaxy_run.k[:, galaxy_run.burn:].astype(np.int64)
+    assert galaxy_run.ess_k == traces.ess(kp)
+    assert galaxy_run.rhat_k == rhat_of_k(kp, traces.rhat)
+    for j, p in galaxy_run.k_posterior.items():
+        if 0.0 < p < 1.0:
+            assert galaxy_run.mcse[j] == float(np.sqrt(p * (1 - p) / traces.ess((kp == j).astype(float))))

@@ -7,9 +7,9 @@ import time
 import numpy as np
 
 from bayesdock.errors import InputError
-from bayesdock.traces import ess, rhat
 from samplers.chains import run_chains
 from samplers.families.normal1d.data import check_data
+from samplers.families.normal1d.diagnostics import ess, rhat
 from samplers.families.normal1d.layout import MOVE_BIRTH, MOVE_DEATH, MOVE_MERGE, MOVE_SPLIT, Consts, Trace
 from samplers.families.normal1d.priors import Normal1dPriors
 from samplers.families.normal1d.result import Rj1dResult, rhat_of_k

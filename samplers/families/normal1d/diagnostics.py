@@ -1,0 +1,194 @@
+"""R-hat and bulk ESS of the sampler's traces without ArviZ: ArviZ 0.2x's diagnostics, step for step.
+
+``bayesdock rj1d`` reports ``rhat_k``, ``ess_k`` and a Monte Carlo error per p(k) entry (from the
+ESS of the indicator of each ``k``).  Through :mod:`bayesdock.traces` these cost an ArviZ import
+(with xarray, pandas, SciPy's statistics and matplotlib: seconds) and ArviZ's per-lag Python loop;
+a 200,000-sweep run then spent more time on its diagnostics than on its sweeps.  These functions
+compute the same numbers with NumPy alone: the rank-normalised split R-hat (``arviz.rhat``,
+``method="rank"``) and the bulk ESS (``arviz.ess``, ``method="bulk"``) of Vehtari et al. (2021),
+as ArviZ 0.2x writes them (``arviz.stats.diagnostics._rhat_rank``, ``_ess_bulk``), operation for
+operation, so that the floats agree to the last bit: the same split of the chains, average ranks,
+Blom's offset, the normal quantile (``scipy.special.ndtri``, which ``scipy.stats.norm.ppf``
+calls), the FFT autocovariance padded to the same 5-smooth length, the variances summed in the
+order of ArviZ's compiled ``stats_variance_1d``, and Geyer's initial positive and monotone
+sequences.  Only the bookkeeping is vectorised where that keeps every rounding (the per-lag means
+over chains; the quantile computed once per distinct rank).  ``tests/statistical/test_rj1d.py``
+checks the equality against ArviZ on random traces.
+
+The edge cases are :func:`bayesdock.traces.rhat`'s and :func:`~bayesdock.traces.ess`'s: fewer
+than 4 draws give ``nan``; a constant trace gives R-hat 1 and an ESS of its number of draws.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import ndtri
+
+__all__ = ["rhat", "ess", "next_fast_len"]
+
+#: Blom's offset of the rank normalisation (ArviZ's ``_backtransform_ranks``)
+_BLOM = 3 / 8
+
+
+def next_fast_len(target: int) -> int:
+    """The least 5-smooth number (2^a 3^b 5^c) ``>= target``: ``scipy.fftpack.next_fast_len``,
+    the padded length of ArviZ's FFT autocovariance."""
+    target = int(target)
+    if target <= 6:
+        return max(target, 1)
+    best = 1 << (target - 1).bit_length()  # a power of 2 is always a candidate
+    p5 = 1
+    while p5 < target:
+        p35 = p5
+        while p35 < target:
+            p2 = 1 << (-(-target // p35) - 1).bit_length()  # the least power of 2 reaching target
+            best = min(best, p2 * p35)
+            p35 *= 3
+        best = min(best, p35)
+        p5 *= 5
+    return min(best, p5)
+
+
+def _as_2d(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2:
+        raise ValueError(f"expected (chains, draws), got shape {x.shape}")
+    return x
+
+
+def rhat(x) -> float:
+    """Rank-normalised split R-hat of a (chains, draws) array (at least 2 chains); 1 for a constant
+    array, nan if undefined.  Equal to ``bayesdock.traces.rhat`` (ArviZ 0.2x) to the last bit."""
+    x = _as_2d(x)
+    constant = bool(np.all(x == x.flat[0]))
+    if x.shape[1] < 4 or constant:
+        return 1.0 if constant else float("nan")
+    if x.shape[0] < 2 or np.isnan(x).any():
+        return float("nan")
+    split = _split_chains(x)
+    bulk = _rhat_plain(_z_scale(split))
+    tail = _rhat_plain(_z_scale(abs(split - np.median(split))))
+    return float(max(bulk, tail))
+
+
+def ess(x) -> float:
+    """Bulk effective sample size of a (chains, draws) array; the number of values for a constant
+    array, nan with fewer than 4 draws.  Equal to ``bayesdock.traces.ess`` (ArviZ 0.2x) to the last
+    bit."""
+    x = _as_2d(x)
+    if x.shape[1] < 4:
+        return float("nan")
+    if np.all(x == x.flat[0]):
+        return float(x.size)
+    if np.isnan(x).any():
+        return float("nan")
+    return float(_ess_plain(_z_scale(_split_chains(x))))
+
+
+def _split_chains(x: np.ndarray) -> np.ndarray:
+    half = x.shape[1] // 2
+    return np.vstack((x[:, :half], x[:, -half:]))
+
+
+def _average_ranks(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values' average ranks (1-based, ties averaged: ``scipy.stats.rankdata``'s
+    ``"average"``) and each value's index among them."""
+    uniq, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    upto = np.concatenate(([0], np.cumsum(counts)))
+    # the same halves of integers as rankdata's 0.5 * (count[dense] + count[dense - 1] + 1): exact
+    return 0.5 * (upto[1:] + upto[:-1] + 1), inverse.ravel()
+
+
+def _z_scale(x: np.ndarray) -> np.ndarray:
+    """ArviZ's ``_z_scale``: normal scores of the pooled average ranks, Blom's offset."""
+    ranks, inverse = _average_ranks(x.ravel())
+    q = (ranks - _BLOM) / (x.size - 2 * _BLOM + 1)
+    return ndtri(q)[inverse].reshape(x.shape)
+
+
+def _var_ddof1(v: np.ndarray) -> float:
+    """ArviZ's compiled ``stats_variance_1d(v, ddof=1)``: the sums of ``v`` and ``v**2`` taken in
+    order (a cumulative sum adds in order, unlike ``np.sum``), then ``E[v^2] - E[v]^2``."""
+    n = v.shape[0]
+    s = float(np.cumsum(v)[-1])
+    s2 = float(np.cumsum(v * v)[-1])
+    m = s / n
+    return (s2 / n - m * m) * (n / (n - 1))
+
+
+def _rhat_plain(z: np.ndarray) -> float:
+    """ArviZ's ``_rhat`` of a (chains, draws) array."""
+    n = z.shape[1]
+    chain_mean = np.mean(z, axis=1)
+    chain_var = np.array([_var_ddof1(row) for row in z])
+    between = n * _var_ddof1(chain_mean)
+    within = np.mean(chain_var)
+    return float(np.sqrt((between / within + n - 1) / n))
+
+
+def _autocov(z: np.ndarray) -> np.ndarray:
+    """ArviZ's ``autocov`` along the draws."""
+    n = z.shape[1]
+    m = next_fast_len(2 * n)
+    z = z - z.mean(1, keepdims=True)
+    f = np.fft.rfft(z, n=m, axis=1)
+    f *= np.conjugate(f)
+    cov = np.fft.irfft(f, n=m, axis=1)[:, :n]
+    cov /= n
+    return cov
+
+
+def _ess_plain(z: np.ndarray) -> float:
+    """ArviZ's ``_ess`` of a (chains, draws) array."""
+    if (np.max(z) - np.min(z)) < np.finfo(float).resolution:
+        return float(z.size)
+    n_chain, n_draw = z.shape
+    acov = _autocov(z)
+    # np.mean(acov[:, t]) for every lag t at once: a row-wise mean of the transposed, contiguous
+    # array reduces each lag's chains in the same (pairwise) order as the 1-D mean ArviZ takes
+    lag_mean = np.ascontiguousarray(acov.T).mean(axis=1).tolist()
+    chain_mean = z.mean(axis=1)
+    mean_var = lag_mean[0] * n_draw / (n_draw - 1.0)
+    var_plus = mean_var * (n_draw - 1.0) / n_draw
+    if n_chain > 1:
+        var_plus += _var_ddof1(chain_mean)
+    rho = _geyer(lag_mean, mean_var, var_plus, n_draw)
+    total = n_chain * n_draw
+    max_t = rho[1]
+    rho = rho[0]
+    tau_hat = -1.0 + 2.0 * np.sum(rho[: max_t + 1]) + np.sum(rho[max_t + 1: max_t + 2])
+    tau_hat = max(tau_hat, 1 / np.log10(total))
+    if np.isnan(rho).any():
+        return float("nan")
+    return float(total / tau_hat)
+
+
+def _geyer(lag_mean: list, mean_var: float, var_plus: float, n_draw: int) -> tuple[np.ndarray, int]:
+    """The autocorrelations truncated by Geyer's initial positive sequence and made monotone
+    (ArviZ's loops, on Python floats: the same IEEE operations), and the last lag kept."""
+    rho_t = np.zeros(n_draw)
+    rho_even = 1.0
+    rho_t[0] = rho_even
+    rho_odd = 1.0 - (mean_var - lag_mean[1]) / var_plus
+    rho_t[1] = rho_odd
+    t = 1
+    while t < (n_draw - 3) and (rho_even + rho_odd) > 0.0:
+        rho_even = 1.0 - (mean_var - lag_mean[t + 1]) / var_plus
+        rho_odd = 1.0 - (mean_var - lag_mean[t + 2]) / var_plus
+        if (rho_even + rho_odd) >= 0:
+            rho_t[t + 1] = rho_even
+            rho_t[t + 2] = rho_odd
+        t += 2
+    max_t = t - 2
+    if rho_even > 0:
+        rho_t[max_t + 1] = rho_even
+    r = rho_t.tolist()
+    t = 1
+    while t <= max_t - 2:
+        if (r[t + 1] + r[t + 2]) > (r[t - 1] + r[t]):
+            r[t + 1] = (r[t - 1] + r[t]) / 2.0
+            r[t + 2] = r[t + 1]
+        t += 2
+    return np.array(r), max_t
