@@ -94,8 +94,21 @@ def _split_chains(x: np.ndarray) -> np.ndarray:
 
 def _average_ranks(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct values' average ranks (1-based, ties averaged: ``scipy.stats.rankdata``'s
-    ``"average"``) and each value's index among them."""
-    uniq, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    ``"average"``) and each value's index among them.
+
+    Integer-valued traces (k, its indicators, their folds: halves of integers) are counted with
+    ``bincount`` instead of sorted; the ranks are the same halves of integers either way (exact).
+    """
+    twice = flat * 2.0
+    lo, hi = float(twice.min()), float(twice.max())
+    if hi - lo <= 4 * flat.size + 64 and np.array_equal(twice, np.round(twice)):
+        idx = (twice - lo).astype(np.int64)
+        counts = np.bincount(idx)
+        present = np.flatnonzero(counts)
+        where = np.cumsum(counts > 0) - 1  # each bin's index among the present values
+        counts, inverse = counts[present], where[idx]
+    else:
+        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
     upto = np.concatenate(([0], np.cumsum(counts)))
     # the same halves of integers as rankdata's 0.5 * (count[dense] + count[dense - 1] + 1): exact
     return 0.5 * (upto[1:] + upto[:-1] + 1), inverse.ravel()
@@ -148,47 +161,47 @@ def _ess_plain(z: np.ndarray) -> float:
     acov = _autocov(z)
     # np.mean(acov[:, t]) for every lag t at once: a row-wise mean of the transposed, contiguous
     # array reduces each lag's chains in the same (pairwise) order as the 1-D mean ArviZ takes
-    lag_mean = np.ascontiguousarray(acov.T).mean(axis=1).tolist()
+    lag_mean = np.ascontiguousarray(acov.T).mean(axis=1)
     chain_mean = z.mean(axis=1)
-    mean_var = lag_mean[0] * n_draw / (n_draw - 1.0)
+    mean_var = float(lag_mean[0]) * n_draw / (n_draw - 1.0)
     var_plus = mean_var * (n_draw - 1.0) / n_draw
     if n_chain > 1:
         var_plus += _var_ddof1(chain_mean)
-    rho = _geyer(lag_mean, mean_var, var_plus, n_draw)
+    rho, max_t = _geyer(lag_mean, mean_var, var_plus, n_draw)
     total = n_chain * n_draw
-    max_t = rho[1]
-    rho = rho[0]
-    tau_hat = -1.0 + 2.0 * np.sum(rho[: max_t + 1]) + np.sum(rho[max_t + 1: max_t + 2])
+    # ArviZ sums slices of an n_draw-long array that is 0 beyond the lags kept: the same values
+    tau_hat = -1.0 + 2.0 * np.sum(np.array(rho[: max_t + 1])) + np.sum(np.array(rho[max_t + 1: max_t + 2]))
     tau_hat = max(tau_hat, 1 / np.log10(total))
-    if np.isnan(rho).any():
+    if any(r != r for r in rho):
         return float("nan")
     return float(total / tau_hat)
 
 
-def _geyer(lag_mean: list, mean_var: float, var_plus: float, n_draw: int) -> tuple[np.ndarray, int]:
-    """The autocorrelations truncated by Geyer's initial positive sequence and made monotone
-    (ArviZ's loops, on Python floats: the same IEEE operations), and the last lag kept."""
-    rho_t = np.zeros(n_draw)
+def _geyer(lag_mean: np.ndarray, mean_var: float, var_plus: float, n_draw: int) -> tuple[list, int]:
+    """The autocorrelations (up to the last lag kept, as Python floats: ArviZ's IEEE operations in
+    ArviZ's order) truncated by Geyer's initial positive sequence and made monotone, and that lag.
+
+    ``lag_mean`` is read in growing prefixes: the sequence usually stops after a few hundred lags.
+    """
+    g = lag_mean[:256].tolist()
     rho_even = 1.0
-    rho_t[0] = rho_even
-    rho_odd = 1.0 - (mean_var - lag_mean[1]) / var_plus
-    rho_t[1] = rho_odd
+    rho_odd = 1.0 - (mean_var - g[1]) / var_plus
+    r = [rho_even, rho_odd]  # r[t] is ArviZ's rho_hat_t[t]; always len(r) == t + 1 below
     t = 1
     while t < (n_draw - 3) and (rho_even + rho_odd) > 0.0:
-        rho_even = 1.0 - (mean_var - lag_mean[t + 1]) / var_plus
-        rho_odd = 1.0 - (mean_var - lag_mean[t + 2]) / var_plus
-        if (rho_even + rho_odd) >= 0:
-            rho_t[t + 1] = rho_even
-            rho_t[t + 2] = rho_odd
+        if t + 2 >= len(g):
+            g = lag_mean[: 4 * len(g)].tolist()
+        rho_even = 1.0 - (mean_var - g[t + 1]) / var_plus
+        rho_odd = 1.0 - (mean_var - g[t + 2]) / var_plus
+        r += [rho_even, rho_odd] if (rho_even + rho_odd) >= 0 else [0.0, 0.0]
         t += 2
     max_t = t - 2
     if rho_even > 0:
-        rho_t[max_t + 1] = rho_even
-    r = rho_t.tolist()
+        r[max_t + 1] = rho_even
     t = 1
     while t <= max_t - 2:
         if (r[t + 1] + r[t + 2]) > (r[t - 1] + r[t]):
             r[t + 1] = (r[t - 1] + r[t]) / 2.0
             r[t + 2] = r[t + 1]
         t += 2
-    return np.array(r), max_t
+    return r, max_t
