@@ -329,3 +329,48 @@ def test_surface_count_summary_counts_convergence_and_the_between_k_acceptance()
     acc = dict(s["between_k_acceptance"])
     assert math.isnan(acc.pop("jump"))  # the mode jump never ran (off by default): NaN, not 0
     assert acc == pytest.approx({"split": 0.005, "merge": 0.0, "birth": 0.001, "death": 0.002})
+
+
+def _fake_nmix(tmp_path):
+    """A stand-in for Green's Nmix: checks its arguments, reads <stem>.dat, writes <stem>/1.k."""
+    exe = tmp_path / "Nmix"
+    exe.write_text(f"""#!{sys.executable}
+import sys
+from pathlib import Path
+n, nb, stem = sys.argv[1:]
+assert n.startswith("-n") and nb == "-nb0" and Path(stem + ".dat").is_file() and Path(stem).is_dir()
+p = [0.0, 0.2, 0.5, 0.3] + [0.0] * 26
+Path(stem, "1.k").write_text(" ".join(f"{{v:.6f}}" for v in p) + "\\n")
+""")
+    exe.chmod(0o755)
+    return exe
+
+
+@pytest.mark.parametrize("with_nmix", [False, True])
+def test_rj1d_speed_quick_times_the_whole_command(tmp_path, monkeypatch, capsys, with_nmix):
+    from benchmarks import rj1d_speed
+
+    if with_nmix:
+        monkeypatch.setenv("NMIX", str(_fake_nmix(tmp_path)))
+    else:
+        monkeypatch.delenv("NMIX", raising=False)
+    out = tmp_path / "rj1d_speed.json"
+    data, repeats = (["galaxy"], 2) if with_nmix else (["galaxy", "enzyme"], 1)
+    doc = rj1d_speed.main(["--sweeps", "300", "--repeats", str(repeats), "--data", *data, "--out", str(out)])
+    text = capsys.readouterr().out
+    assert json.loads(out.read_text())["schema"] == "bayesdock.bench.rj1d_speed/2"
+    assert doc["nmix_measured"] is with_nmix and [r["data"] for r in doc["rows"]] == data
+    for r in doc["rows"]:
+        assert len(r["ours_wall"]["all"]) == len(r["kernel"]["all"]) == len(r["startup"]["all"]) == repeats
+        assert r["ours_wall"]["min"] > r["kernel"]["min"] > 0 and r["startup"]["min"] > 0
+        assert r["ratio_wall_median"] == pytest.approx(r["ours_wall"]["median"] / r["nmix_wall"]["median"])
+        assert sum(r["k_posterior"].values()) == pytest.approx(1.0)
+        assert len(r["nmix_wall"]["all"]) == (repeats if with_nmix else 0)
+        assert ("tv_nmix" in r) is with_nmix
+    assert "tv_table1" in doc["rows"][0]
+    if with_nmix:
+        assert "measured in this run" in text and "NOT MEASURED" not in text
+        assert doc["rows"][0]["nmix_k_posterior"] == {2: 0.2, 3: 0.5, 4: 0.3}
+    else:
+        assert "NOT MEASURED IN THIS RUN" in text
+        assert doc["rows"][1]["nmix_wall"]["median"] == pytest.approx(2.7 * 300 / 200_000)
