@@ -7,7 +7,9 @@ the file and the problem, no traceback, no output written); 1 anything else.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import gc
 import math
 import os
 import sys
@@ -340,18 +342,36 @@ def _write_report(res, points, out, trace_path=None):
     build_report(res, points, out, trace=trace, responsibilities_labels=labels)
 
 
-def _cmd_rj1d(a):
-    from bayesdock.result import write_json
-    from samplers.families.normal1d import read_data, sample
+@contextlib.contextmanager
+def _without_cyclic_gc():
+    """No cyclic garbage collection inside (the previous state after).
 
-    out = _out_path(a.out, (".json",))
-    y = read_data(a.data)
-    burn = a.burn if a.burn is not None else a.sweeps // 10
-    if burn >= a.sweeps:
-        raise InputError(f"--burn ({burn}) must be smaller than --sweeps ({a.sweeps})")
-    res = sample(y, sweeps=a.sweeps, burn=burn, seed=a.seed, chains=a.chains, progress=sys.stderr.isatty())
-    d = res.to_json_dict()
-    write_json(out, d)
+    The start-up of a compiled command (NumPy, Numba, its target, the kernels' cache) makes a few
+    hundred thousand objects that live until the process ends; the collector would walk them a few
+    hundred times for nothing (0.1-0.2 s of an ``rj1d`` whose sweeps take 1-2 s).
+    """
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if collecting:
+            gc.enable()
+
+
+def _cmd_rj1d(a):
+    with _without_cyclic_gc():  # nothing here makes reference cycles to collect
+        from bayesdock.result import write_json
+        from samplers.families.normal1d import read_data, sample
+
+        out = _out_path(a.out, (".json",))
+        y = read_data(a.data)
+        burn = a.burn if a.burn is not None else a.sweeps // 10
+        if burn >= a.sweeps:
+            raise InputError(f"--burn ({burn}) must be smaller than --sweeps ({a.sweeps})")
+        res = sample(y, sweeps=a.sweeps, burn=burn, seed=a.seed, chains=a.chains, progress=sys.stderr.isatty())
+        d = res.to_json_dict()
+        write_json(out, d)
     kp = d["k_posterior"]
     top = sorted(kp.items(), key=lambda kv: -kv[1])[:3]
     print(f"wrote {out}: n = {d['n']}, p(k|y) mode k = {top[0][0]} ({top[0][1]:.3f}); "
@@ -441,6 +461,9 @@ def main(argv=None) -> int:
             rc = _COMMANDS[a.cmd](a)
         for w in caught:
             print(f"bayesdock: warning: {w.message}", file=sys.stderr)
+        if argv is None and a.cmd == "rj1d":
+            # the process ends now: no final collection over everything Numba made (0.2-0.5 s)
+            gc.freeze()
         return rc
     except InputError as e:
         print(f"bayesdock: error: {e}", file=sys.stderr)
