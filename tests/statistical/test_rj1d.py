@@ -565,6 +565,17 @@ def test_diagnostics_equal_arviz_to_the_last_bit(galaxy_run):
             assert (a == b) or (math.isnan(a) and math.isnan(b)), (ours.__name__, arr.shape, a, b)
 
 
+def test_indicator_ess_equals_arviz_on_each_indicator(galaxy_run):
+    from bayesdock import traces
+    from samplers.families.normal1d.diagnostics import ess, indicator_ess
+
+    k = galaxy_run.k[:, galaxy_run.burn:]
+    for x in (k, np.vstack([k[:, :70_001], k[:, 90_000:160_001]])):  # one chain; two of odd length
+        got = indicator_ess(x, range(1, 18))
+        for j, e in got.items():
+            assert e == traces.ess((x == j).astype(float)) == ess(x == j), j
+
+
 def test_next_fast_len_is_scipys():
     from scipy.fftpack import next_fast_len
 

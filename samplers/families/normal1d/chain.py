@@ -9,7 +9,7 @@ import numpy as np
 from bayesdock.errors import InputError
 from samplers.chains import run_chains
 from samplers.families.normal1d.data import check_data
-from samplers.families.normal1d.diagnostics import ess, rhat
+from samplers.families.normal1d.diagnostics import ess, indicator_ess, rhat
 from samplers.families.normal1d.layout import MOVE_BIRTH, MOVE_DEATH, MOVE_MERGE, MOVE_SPLIT, Consts, Trace
 from samplers.families.normal1d.priors import Normal1dPriors
 from samplers.families.normal1d.result import Rj1dResult, rhat_of_k
@@ -159,10 +159,11 @@ def _k_posterior(kp, k_max):
     total = kp.size
     kmax_seen = int(kp.max())
     k_post = {j: counts[j] / total for j in range(1, kmax_seen + 1)}
+    ess_of = indicator_ess(kp, [j for j, p in k_post.items() if 0.0 < p < 1.0])
     mcse = {}
     for j, p in k_post.items():
         if 0.0 < p < 1.0:
-            e = ess((kp == j).astype(float))
+            e = ess_of[j]
             mcse[j] = float(np.sqrt(p * (1 - p) / e)) if e > 0 else float("nan")
         else:
             mcse[j] = 0.0

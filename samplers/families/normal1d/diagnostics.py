@@ -12,8 +12,11 @@ Blom's offset, the normal quantile (``scipy.special.ndtri``, which ``scipy.stats
 calls), the FFT autocovariance padded to the same 5-smooth length, the variances summed in the
 order of ArviZ's compiled ``stats_variance_1d``, and Geyer's initial positive and monotone
 sequences.  Only the bookkeeping is vectorised where that keeps every rounding (the per-lag means
-over chains; the quantile computed once per distinct rank).  ``tests/statistical/test_rj1d.py``
-checks the equality against ArviZ on random traces.
+over chains; the quantile computed once per distinct rank; integer traces ranked by counting) and
+the buffers of the FFT are reused from one trace to the next (:func:`indicator_ess`: a fresh
+array per step made the kernel page-fault ~80,000 times for the Monte Carlo errors of a
+200,000-sweep run).  ``tests/statistical/test_rj1d.py`` checks the equality against ArviZ on
+random traces.
 
 The edge cases are :func:`bayesdock.traces.rhat`'s and :func:`~bayesdock.traces.ess`'s: fewer
 than 4 draws give ``nan``; a constant trace gives R-hat 1 and an ESS of its number of draws.
@@ -24,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtri
 
-__all__ = ["rhat", "ess", "next_fast_len"]
+__all__ = ["rhat", "ess", "indicator_ess", "next_fast_len"]
 
 #: Blom's offset of the rank normalisation (ArviZ's ``_backtransform_ranks``)
 _BLOM = 3 / 8
@@ -50,12 +53,20 @@ def next_fast_len(target: int) -> int:
 
 
 def _as_2d(x) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
+    x = np.asarray(x)
     if x.ndim == 1:
         x = x[None, :]
     if x.ndim != 2:
         raise ValueError(f"expected (chains, draws), got shape {x.shape}")
+    if x.dtype.kind not in "biu":
+        x = x.astype(float, copy=False)
+    elif x.size and int(x.max()) - int(x.min()) > 4 * x.size + 64:
+        x = x.astype(float)  # integers too spread out to count: ranked by sorting, as floats
     return x
+
+
+def _undefined(x: np.ndarray) -> bool:
+    return x.dtype.kind == "f" and bool(np.isnan(x).any())
 
 
 def rhat(x) -> float:
@@ -65,11 +76,16 @@ def rhat(x) -> float:
     constant = bool(np.all(x == x.flat[0]))
     if x.shape[1] < 4 or constant:
         return 1.0 if constant else float("nan")
-    if x.shape[0] < 2 or np.isnan(x).any():
+    if x.shape[0] < 2 or _undefined(x):
         return float("nan")
     split = _split_chains(x)
-    bulk = _rhat_plain(_z_scale(split))
-    tail = _rhat_plain(_z_scale(abs(split - np.median(split))))
+    if split.dtype.kind == "f":
+        bulk = _rhat_plain(_z_scale(split))
+        tail = _rhat_plain(_z_scale(abs(split - np.median(split))))
+    else:  # the fold |v - median| ranked as |2 v - 2 median|, integers (the median is one or a half)
+        split = split.astype(np.int64)
+        bulk = _rhat_plain(_z_scale(split))
+        tail = _rhat_plain(_z_scale(np.abs(2 * split - round(2 * float(np.median(split))))))
     return float(max(bulk, tail))
 
 
@@ -82,9 +98,42 @@ def ess(x) -> float:
         return float("nan")
     if np.all(x == x.flat[0]):
         return float(x.size)
-    if np.isnan(x).any():
+    if _undefined(x):
         return float("nan")
-    return float(_ess_plain(_z_scale(_split_chains(x))))
+    return _ess_plain(_z_scale(_split_chains(x)), _Work(2 * x.shape[0], x.shape[1] // 2))
+
+
+def indicator_ess(x, values) -> dict:
+    """``{v: ess(x == v)}`` for each of ``values`` (a (chains, draws) integer trace such as k), with
+    one set of buffers for them all.  Each entry equals ``ess((x == v).astype(float))``."""
+    x = _as_2d(x)
+    out = {}
+    if x.shape[1] < 4:
+        return {v: float("nan") for v in values}
+    work = _Work(2 * x.shape[0], x.shape[1] // 2)
+    ind = np.empty(x.shape, dtype=bool)
+    for v in values:
+        np.equal(x, v, out=ind)
+        if not ind.any() or ind.all():
+            out[v] = float(x.size)
+        else:
+            out[v] = _ess_plain(_z_scale(_split_chains(ind), work.z), work)
+    return out
+
+
+class _Work:
+    """The arrays of one ESS of ``rows`` split chains of ``n`` draws, reused by the next."""
+
+    def __init__(self, rows: int, n: int):
+        m = next_fast_len(2 * n)
+        self.n, self.m = n, m
+        self.z = np.empty((rows, n))
+        self.centred = np.empty((rows, n))
+        self.spectrum = np.empty((rows, m // 2 + 1), dtype=complex)
+        self.conj = np.empty((rows, m // 2 + 1), dtype=complex)
+        self.cov = np.empty((rows, m))
+        self.by_lag = np.empty((n, rows))
+        self.lag_mean = np.empty(n)
 
 
 def _split_chains(x: np.ndarray) -> np.ndarray:
@@ -92,33 +141,37 @@ def _split_chains(x: np.ndarray) -> np.ndarray:
     return np.vstack((x[:, :half], x[:, -half:]))
 
 
-def _average_ranks(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _average_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The distinct values' average ranks (1-based, ties averaged: ``scipy.stats.rankdata``'s
-    ``"average"``) and each value's index among them.
+    ``"average"``), each value's index among them and the index array's shape's values.
 
-    Integer-valued traces (k, its indicators, their folds: halves of integers) are counted with
-    ``bincount`` instead of sorted; the ranks are the same halves of integers either way (exact).
+    Integers (k, its indicators, their folds) are counted with ``bincount`` instead of sorted; the
+    ranks are the same halves of integers either way (exact).
     """
-    twice = flat * 2.0
-    lo, hi = float(twice.min()), float(twice.max())
-    if hi - lo <= 4 * flat.size + 64 and np.array_equal(twice, np.round(twice)):
-        idx = (twice - lo).astype(np.int64)
-        counts = np.bincount(idx)
-        present = np.flatnonzero(counts)
-        where = np.cumsum(counts > 0) - 1  # each bin's index among the present values
-        counts, inverse = counts[present], where[idx]
+    if values.dtype.kind == "f":
+        _, inverse, counts = np.unique(values.ravel(), return_inverse=True, return_counts=True)
+        codes = inverse.reshape(values.shape)
+        present = None
     else:
-        _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        lo = int(values.min())
+        codes = values.view(np.uint8) if values.dtype == bool else (values - lo if lo else values)
+        counts = np.bincount(codes.ravel())
+        present = counts > 0
+        counts = counts[present]
     upto = np.concatenate(([0], np.cumsum(counts)))
     # the same halves of integers as rankdata's 0.5 * (count[dense] + count[dense - 1] + 1): exact
-    return 0.5 * (upto[1:] + upto[:-1] + 1), inverse.ravel()
+    return 0.5 * (upto[1:] + upto[:-1] + 1), codes, present
 
 
-def _z_scale(x: np.ndarray) -> np.ndarray:
-    """ArviZ's ``_z_scale``: normal scores of the pooled average ranks, Blom's offset."""
-    ranks, inverse = _average_ranks(x.ravel())
-    q = (ranks - _BLOM) / (x.size - 2 * _BLOM + 1)
-    return ndtri(q)[inverse].reshape(x.shape)
+def _z_scale(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """ArviZ's ``_z_scale``: normal scores of the pooled average ranks, Blom's offset (into ``out``)."""
+    ranks, codes, present = _average_ranks(x)
+    scores = ndtri((ranks - _BLOM) / (x.size - 2 * _BLOM + 1))
+    if present is not None:  # a score for every integer from the least value up
+        table = np.zeros(present.size)
+        table[present] = scores
+        scores = table
+    return np.take(scores, codes, out=out, mode="clip")  # "clip": no buffer (the codes are valid)
 
 
 def _var_ddof1(v: np.ndarray) -> float:
@@ -141,27 +194,28 @@ def _rhat_plain(z: np.ndarray) -> float:
     return float(np.sqrt((between / within + n - 1) / n))
 
 
-def _autocov(z: np.ndarray) -> np.ndarray:
-    """ArviZ's ``autocov`` along the draws."""
-    n = z.shape[1]
-    m = next_fast_len(2 * n)
-    z = z - z.mean(1, keepdims=True)
-    f = np.fft.rfft(z, n=m, axis=1)
-    f *= np.conjugate(f)
-    cov = np.fft.irfft(f, n=m, axis=1)[:, :n]
+def _autocov(z: np.ndarray, w: _Work) -> np.ndarray:
+    """ArviZ's ``autocov`` along the draws (in ``w``'s arrays)."""
+    n, m = w.n, w.m
+    np.subtract(z, z.mean(1, keepdims=True), out=w.centred)
+    np.fft.rfft(w.centred, n=m, axis=1, out=w.spectrum)
+    np.multiply(w.spectrum, np.conjugate(w.spectrum, out=w.conj), out=w.spectrum)
+    np.fft.irfft(w.spectrum, n=m, axis=1, out=w.cov)
+    cov = w.cov[:, :n]
     cov /= n
     return cov
 
 
-def _ess_plain(z: np.ndarray) -> float:
+def _ess_plain(z: np.ndarray, w: _Work) -> float:
     """ArviZ's ``_ess`` of a (chains, draws) array."""
     if (np.max(z) - np.min(z)) < np.finfo(float).resolution:
         return float(z.size)
     n_chain, n_draw = z.shape
-    acov = _autocov(z)
+    acov = _autocov(z, w)
     # np.mean(acov[:, t]) for every lag t at once: a row-wise mean of the transposed, contiguous
     # array reduces each lag's chains in the same (pairwise) order as the 1-D mean ArviZ takes
-    lag_mean = np.ascontiguousarray(acov.T).mean(axis=1)
+    np.copyto(w.by_lag, acov.T)
+    lag_mean = np.mean(w.by_lag, axis=1, out=w.lag_mean)
     chain_mean = z.mean(axis=1)
     mean_var = float(lag_mean[0]) * n_draw / (n_draw - 1.0)
     var_plus = mean_var * (n_draw - 1.0) / n_draw
