@@ -131,8 +131,8 @@ def sample(y, sweeps, burn, seed, chains=1, priors=None, progress=None, *,
     outs = run_chains(_worker, task, seed=seed, chains=chains, processes=processes,
                       total_sweeps_per_chain=sweeps, progress=progress, desc="rj1d")
 
-    def stack(key):
-        return np.stack([o[key] for o in outs])
+    def stack(key):  # (chains, sweeps, ...); one chain's trace as it is, without a copy
+        return outs[0][key][None] if len(outs) == 1 else np.stack([o[key] for o in outs])
 
     k = stack("k")
     move, accd = stack("move"), stack("accepted")
