@@ -361,6 +361,7 @@ def _without_cyclic_gc():
 
 def _cmd_rj1d(a):
     with _without_cyclic_gc():  # nothing here makes reference cycles to collect
+        from bayesdock.jit import deferred_blas_probe
         from bayesdock.result import write_json
         from samplers.families.normal1d import read_data, sample
 
@@ -369,7 +370,9 @@ def _cmd_rj1d(a):
         burn = a.burn if a.burn is not None else a.sweeps // 10
         if burn >= a.sweeps:
             raise InputError(f"--burn ({burn}) must be smaller than --sweeps ({a.sweeps})")
-        res = sample(y, sweeps=a.sweeps, burn=burn, seed=a.seed, chains=a.chains, progress=sys.stderr.isatty())
+        with deferred_blas_probe():  # rj1d's kernels use no BLAS: Numba starts 0.15-0.3 s sooner
+            res = sample(y, sweeps=a.sweeps, burn=burn, seed=a.seed, chains=a.chains,
+                         progress=sys.stderr.isatty())
         d = res.to_json_dict()
         write_json(out, d)
     kp = d["k_posterior"]

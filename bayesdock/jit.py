@@ -18,7 +18,10 @@ are an explicit call that the command line and the API entry points make.
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import os
+import sys
 from pathlib import Path
 
 import numba
@@ -86,3 +89,40 @@ def set_threads(n: int | None) -> None:
     """Set the number of Numba threads (``None`` keeps the default)."""
     if n is not None:
         numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+
+
+@contextlib.contextmanager
+def deferred_blas_probe():
+    """Numba's first start in this process, inside the block, without its SciPy BLAS probe.
+
+    Numba's first compile or cache load in a process imports its NumPy support, and
+    ``numba.np.arraymath`` asks at import whether SciPy's BLAS is there by importing
+    ``scipy.linalg`` (most of SciPy's shared code: 0.15-0.3 s, a sixth of ``bayesdock rj1d``'s
+    start-up).  The answer (``_HAVE_BLAS``) only chooses how its compiled ``np.convolve`` and
+    ``np.correlate`` take inner products.  Inside the block the probe answers "no" at once; after
+    it the answer is set to whether SciPy is installed, which is what the probe finds when SciPy
+    imports, so nothing compiled afterwards differs.  Compiled ``np.dot`` and ``np.linalg``
+    import SciPy's BLAS themselves when a kernel first needs them, as always.  Where Numba has
+    started already, or its modules are not as expected, the block changes nothing.
+    """
+    if "numba.np.arraymath" in sys.modules:
+        yield
+        return
+    from numba.np import linalg as nplinalg
+
+    probe = getattr(nplinalg, "ensure_blas", None)
+
+    def answer_no():
+        raise ImportError("SciPy's BLAS probe deferred (bayesdock.jit.deferred_blas_probe)")
+
+    if probe is not None:
+        nplinalg.ensure_blas = answer_no
+    try:
+        yield
+    finally:
+        if probe is not None:
+            nplinalg.ensure_blas = probe
+            arraymath = sys.modules.get("numba.np.arraymath")
+            if arraymath is not None and getattr(arraymath, "ensure_blas", None) is answer_no:
+                arraymath.ensure_blas = probe
+                arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
