@@ -157,6 +157,37 @@ def test_rj1d_command(tmp_path, capsys):
     assert set(d["acceptance"]) == {"split", "merge", "birth", "death"}
 
 
+_RJ1D_IMPORTS = r"""
+import json, sys, threading
+from bayesdock.cli import main
+rc = main(["rj1d", sys.argv[1], "--sweeps", sys.argv[2], "--burn", "0", "--out", sys.argv[3]])
+for t in threading.enumerate():
+    if t is not threading.main_thread():
+        t.join()
+import numba.np.arraymath as arraymath
+print(json.dumps({"rc": rc, "modules": sorted(sys.modules), "have_blas": arraymath._HAVE_BLAS}))
+"""
+
+
+@pytest.mark.parametrize("sweeps", [1, 400])
+def test_rj1d_command_imports_only_what_it_uses(tmp_path, sweeps):
+    """rj1d's start-up: no ArviZ, xarray, pandas, matplotlib, SciPy's statistics or linear algebra (Numba's BLAS
+    probe deferred, its answer still SciPy's), and SciPy's special functions only when the diagnostics need them."""
+    from pathlib import Path
+
+    data = Path(__file__).parents[1] / "data" / "rg1997" / "galaxy.dat"
+    r = subprocess.run([sys.executable, "-c", _RJ1D_IMPORTS, str(data), str(sweeps), str(tmp_path / "g.json")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout.splitlines()[-1])
+    mods = set(d["modules"])
+    assert d["rc"] == 0 and d["have_blas"] is True
+    assert not {"arviz", "xarray", "pandas", "matplotlib", "scipy.stats", "scipy.linalg", "tqdm"} & mods
+    assert ("scipy.special" in mods) is (sweeps > 1)
+    assert not {m for m in mods if m.startswith(("samplers.families.patch", "samplers.families.plane3d",
+                                                 "bayesdock.pipeline", "bayesdock.em"))}
+
+
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "bayesdock.cli", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and "bayesdock" in r.stdout

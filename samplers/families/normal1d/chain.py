@@ -9,7 +9,7 @@ import numpy as np
 from bayesdock.errors import InputError
 from samplers.chains import run_chains
 from samplers.families.normal1d.data import check_data
-from samplers.families.normal1d.diagnostics import ess, indicator_ess, rhat
+from samplers.families.normal1d.diagnostics import ess, indicator_ess, prefetch_scipy, rhat
 from samplers.families.normal1d.layout import MOVE_BIRTH, MOVE_DEATH, MOVE_MERGE, MOVE_SPLIT, Consts, Trace
 from samplers.families.normal1d.priors import Normal1dPriors
 from samplers.families.normal1d.result import Rj1dResult, rhat_of_k
@@ -128,6 +128,8 @@ def sample(y, sweeps, burn, seed, chains=1, priors=None, progress=None, *,
         raise InputError(f"chains must be >= 1, got {chains}")
     priors = (Normal1dPriors.from_data(y) if priors is None else priors).validate()
     task = dict(y=y, sweeps=sweeps, priors=priors, prior_only=bool(prior_only), flags=int(flags))
+    if sweeps - burn >= 4:  # the diagnostics will rank-normalise: their SciPy imports meanwhile
+        prefetch_scipy()
     outs = run_chains(_worker, task, seed=seed, chains=chains, processes=processes,
                       total_sweeps_per_chain=sweeps, progress=progress, desc="rj1d")
 

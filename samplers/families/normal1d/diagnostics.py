@@ -9,14 +9,14 @@ compute the same numbers with NumPy alone: the rank-normalised split R-hat (``ar
 as ArviZ 0.2x writes them (``arviz.stats.diagnostics._rhat_rank``, ``_ess_bulk``), operation for
 operation, so that the floats agree to the last bit: the same split of the chains, average ranks,
 Blom's offset, the normal quantile (``scipy.special.ndtri``, which ``scipy.stats.norm.ppf``
-calls), the FFT autocovariance padded to the same 5-smooth length, the variances summed in the
-order of ArviZ's compiled ``stats_variance_1d``, and Geyer's initial positive and monotone
-sequences.  Only the bookkeeping is vectorised where that keeps every rounding (the per-lag means
-over chains; the quantile computed once per distinct rank; integer traces ranked by counting) and
-the buffers of the FFT are reused from one trace to the next (:func:`indicator_ess`: a fresh
-array per step made the kernel page-fault ~80,000 times for the Monte Carlo errors of a
-200,000-sweep run).  ``tests/statistical/test_rj1d.py`` checks the equality against ArviZ on
-random traces.
+calls; imported when first needed, see :func:`prefetch_scipy`), the FFT autocovariance padded to
+the same 5-smooth length, the variances summed in the order of ArviZ's compiled
+``stats_variance_1d``, and Geyer's initial positive and monotone sequences.  Only the bookkeeping
+is vectorised where that keeps every rounding (the per-lag means over chains; the quantile
+computed once per distinct rank; integer traces ranked by counting) and the FFT's arrays are
+reused from one trace to the next (:func:`indicator_ess`: fresh arrays for every step cost
+~80,000 page faults for the Monte Carlo errors of a 200,000-sweep run).
+``tests/statistical/test_rj1d.py`` checks the equality against ArviZ on random traces.
 
 The edge cases are :func:`bayesdock.traces.rhat`'s and :func:`~bayesdock.traces.ess`'s: fewer
 than 4 draws give ``nan``; a constant trace gives R-hat 1 and an ESS of its number of draws.
@@ -24,13 +24,44 @@ than 4 draws give ``nan``; a constant trace gives R-hat 1 and an ESS of its numb
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.special import ndtri
+import sys
+import threading
 
-__all__ = ["rhat", "ess", "indicator_ess", "next_fast_len"]
+import numpy as np
+
+__all__ = ["rhat", "ess", "indicator_ess", "next_fast_len", "prefetch_scipy"]
 
 #: Blom's offset of the rank normalisation (ArviZ's ``_backtransform_ranks``)
 _BLOM = 3 / 8
+
+
+def prefetch_scipy() -> None:
+    """Start importing ``scipy.special`` (the normal quantile) on a background thread, unless it is
+    imported already.
+
+    It is the only part of SciPy the diagnostics need, 0.1-0.2 s to import, and imported where it
+    is first used (:func:`_ndtri`), so a run too short to diagnose never imports it.
+    :func:`~samplers.families.normal1d.sample` calls this before its sweeps, which release the GIL:
+    on a machine with a second core free the import is done by the time the diagnostics start
+    (which wait for it if not).
+    """
+    if "scipy.special" not in sys.modules:
+        threading.Thread(target=_import_quietly, args=("scipy.special",), name="import scipy.special",
+                         daemon=True).start()
+
+
+def _import_quietly(name: str) -> None:
+    try:
+        __import__(name)
+    except Exception:  # noqa: BLE001 - the caller's own import raises it, with its traceback
+        pass
+
+
+def _ndtri(q: np.ndarray) -> np.ndarray:
+    """``scipy.special.ndtri`` (what ``scipy.stats.norm.ppf`` computes), SciPy imported on first use."""
+    from scipy.special import ndtri
+
+    return ndtri(q)
 
 
 def next_fast_len(target: int) -> int:
@@ -166,7 +197,7 @@ def _average_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 def _z_scale(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """ArviZ's ``_z_scale``: normal scores of the pooled average ranks, Blom's offset (into ``out``)."""
     ranks, codes, present = _average_ranks(x)
-    scores = ndtri((ranks - _BLOM) / (x.size - 2 * _BLOM + 1))
+    scores = _ndtri((ranks - _BLOM) / (x.size - 2 * _BLOM + 1))
     if present is not None:  # a score for every integer from the least value up
         table = np.zeros(present.size)
         table[present] = scores
