@@ -196,6 +196,14 @@ def _average_ranks(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def _z_scale(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """ArviZ's ``_z_scale``: normal scores of the pooled average ranks, Blom's offset (into ``out``)."""
+    if x.dtype == bool:  # an indicator: two scores, each value one of them (no arithmetic on it)
+        ones = int(np.count_nonzero(x))
+        upto = np.array([0, x.size - ones, x.size])
+        scores = _ndtri((0.5 * (upto[1:] + upto[:-1] + 1) - _BLOM) / (x.size - 2 * _BLOM + 1))
+        out = np.empty(x.shape) if out is None else out
+        out.fill(scores[0])
+        np.copyto(out, scores[1], where=x)
+        return out
     ranks, codes, present = _average_ranks(x)
     scores = _ndtri((ranks - _BLOM) / (x.size - 2 * _BLOM + 1))
     if present is not None:  # a score for every integer from the least value up
@@ -243,12 +251,9 @@ def _ess_plain(z: np.ndarray, w: _Work) -> float:
         return float(z.size)
     n_chain, n_draw = z.shape
     acov = _autocov(z, w)
-    # np.mean(acov[:, t]) for every lag t at once: a row-wise mean of the transposed, contiguous
-    # array reduces each lag's chains in the same (pairwise) order as the 1-D mean ArviZ takes
-    np.copyto(w.by_lag, acov.T)
-    lag_mean = np.mean(w.by_lag, axis=1, out=w.lag_mean)
+    lag_mean = _LagMeans(acov, w)
     chain_mean = z.mean(axis=1)
-    mean_var = float(lag_mean[0]) * n_draw / (n_draw - 1.0)
+    mean_var = lag_mean.upto(1)[0] * n_draw / (n_draw - 1.0)
     var_plus = mean_var * (n_draw - 1.0) / n_draw
     if n_chain > 1:
         var_plus += _var_ddof1(chain_mean)
@@ -262,20 +267,36 @@ def _ess_plain(z: np.ndarray, w: _Work) -> float:
     return float(total / tau_hat)
 
 
-def _geyer(lag_mean: np.ndarray, mean_var: float, var_plus: float, n_draw: int) -> tuple[list, int]:
-    """The autocorrelations (up to the last lag kept, as Python floats: ArviZ's IEEE operations in
-    ArviZ's order) truncated by Geyer's initial positive sequence and made monotone, and that lag.
+class _LagMeans:
+    """``np.mean(acov[:, t])`` for the lags ``t`` asked for, computed in growing prefixes (Geyer's
+    sequence usually stops after a few hundred lags): a row-wise mean of the transposed, contiguous
+    array reduces each lag's chains in the same (pairwise) order as the 1-D mean ArviZ takes."""
 
-    ``lag_mean`` is read in growing prefixes: the sequence usually stops after a few hundred lags.
-    """
-    g = lag_mean[:256].tolist()
+    def __init__(self, acov: np.ndarray, w: _Work):
+        self.acov, self.w, self.done = acov, w, 0
+
+    def upto(self, lags: int) -> list:
+        """The means of lags ``0..lags-1`` (at least; as many as there are), as Python floats."""
+        lags = min(max(lags, 1), self.acov.shape[1])
+        if lags > self.done:
+            a, b = self.done, max(lags, min(2 * self.done, self.acov.shape[1]))
+            np.copyto(self.w.by_lag[a:b], self.acov[:, a:b].T)
+            np.mean(self.w.by_lag[a:b], axis=1, out=self.w.lag_mean[a:b])
+            self.done = b
+        return self.w.lag_mean[:self.done].tolist()
+
+
+def _geyer(lag_mean: _LagMeans, mean_var: float, var_plus: float, n_draw: int) -> tuple[list, int]:
+    """The autocorrelations (up to the last lag kept, as Python floats: ArviZ's IEEE operations in
+    ArviZ's order) truncated by Geyer's initial positive sequence and made monotone, and that lag."""
+    g = lag_mean.upto(256)
     rho_even = 1.0
     rho_odd = 1.0 - (mean_var - g[1]) / var_plus
     r = [rho_even, rho_odd]  # r[t] is ArviZ's rho_hat_t[t]; always len(r) == t + 1 below
     t = 1
     while t < (n_draw - 3) and (rho_even + rho_odd) > 0.0:
         if t + 2 >= len(g):
-            g = lag_mean[: 4 * len(g)].tolist()
+            g = lag_mean.upto(4 * len(g))
         rho_even = 1.0 - (mean_var - g[t + 1]) / var_plus
         rho_odd = 1.0 - (mean_var - g[t + 2]) / var_plus
         r += [rho_even, rho_odd] if (rho_even + rho_odd) >= 0 else [0.0, 0.0]
