@@ -572,6 +572,7 @@ def test_indicator_ess_equals_arviz_on_each_indicator(galaxy_run):
     k = galaxy_run.k[:, galaxy_run.burn:]
     for x in (k, np.vstack([k[:, :70_001], k[:, 90_000:160_001]])):  # one chain; two of odd length
         got = indicator_ess(x, range(1, 18))
+        assert got == indicator_ess(x, range(1, 18), threads=1) == indicator_ess(x, range(1, 18), threads=3)
         for j, e in got.items():
             assert e == traces.ess((x == j).astype(float)) == ess(x == j), j
 

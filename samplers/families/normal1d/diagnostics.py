@@ -24,6 +24,7 @@ than 4 draws give ``nan``; a constant trace gives R-hat 1 and an ESS of its numb
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
@@ -134,22 +135,47 @@ def ess(x) -> float:
     return _ess_plain(_z_scale(_split_chains(x)), _Work(2 * x.shape[0], x.shape[1] // 2))
 
 
-def indicator_ess(x, values) -> dict:
-    """``{v: ess(x == v)}`` for each of ``values`` (a (chains, draws) integer trace such as k), with
-    one set of buffers for them all.  Each entry equals ``ess((x == v).astype(float))``."""
+def indicator_ess(x, values, threads: int | None = None) -> dict:
+    """``{v: ess(x == v)}`` for each of ``values`` (a (chains, draws) integer trace such as k).
+
+    Each entry equals ``ess((x == v).astype(float))``, whatever ``threads``.  The indicators are
+    shared out among ``threads`` threads (default: 2 where there are 2 cores), each with one set of
+    buffers for all its indicators; NumPy's FFT, most of the time, releases the GIL.
+    """
     x = _as_2d(x)
-    out = {}
+    values = list(values)
     if x.shape[1] < 4:
         return {v: float("nan") for v in values}
-    work = _Work(2 * x.shape[0], x.shape[1] // 2)
-    ind = np.empty(x.shape, dtype=bool)
-    for v in values:
-        np.equal(x, v, out=ind)
-        if not ind.any() or ind.all():
-            out[v] = float(x.size)
-        else:
-            out[v] = _ess_plain(_z_scale(_split_chains(ind), work.z), work)
-    return out
+    if threads is None:
+        threads = min(2, os.cpu_count() or 1)
+    threads = max(1, min(int(threads), len(values)))
+    out, failed = {}, []
+
+    def run(part):
+        try:
+            work = _Work(2 * x.shape[0], x.shape[1] // 2)
+            ind = np.empty(x.shape, dtype=bool)
+            for v in part:
+                np.equal(x, v, out=ind)
+                if not ind.any() or ind.all():
+                    out[v] = float(x.size)
+                else:
+                    out[v] = _ess_plain(_z_scale(_split_chains(ind), work.z), work)
+        except BaseException as exc:  # noqa: BLE001 - raised again in the calling thread
+            failed.append(exc)
+
+    if threads == 1:
+        run(values)
+    else:
+        pool = [threading.Thread(target=run, args=(values[i::threads],), name=f"indicator ESS {i}")
+                for i in range(threads)]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
+    if failed:
+        raise failed[0]
+    return {v: out[v] for v in values}
 
 
 class _Work:
