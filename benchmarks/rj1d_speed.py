@@ -206,9 +206,13 @@ def main(argv=None) -> dict:
     nmix = os.environ.get("NMIX") or None
     if nmix and not (Path(nmix).is_file() and os.access(nmix, os.X_OK)):
         raise SystemExit(f"NMIX={nmix} is not an executable file")
+    load_before = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     m = measure(args.data, sweeps, repeats, nmix, args.seed)
     rows = summarise(m, args.data, sweeps, bool(nmix))
     report(rows, sweeps, repeats, bool(nmix))
+    if load_before:
+        print(f"load average (1, 5, 15 min) before the run: {', '.join(f'{v:.2f}' for v in load_before)} "
+              f"on {os.cpu_count()} cores")
     doc = dict(schema="bayesdock.bench.rj1d_speed/2", sweeps=sweeps, repeats=repeats, rows=rows,
                command="python -m bayesdock.cli rj1d DATA --sweeps N --burn 0 --seed S --out OUT",
                nmix_command="Nmix -nN -nb0 STEM" if nmix else None, nmix_measured=bool(nmix),
@@ -216,7 +220,7 @@ def main(argv=None) -> dict:
                                                 "issue, not measured in this run: galaxy 1.2 s, enzyme 2.7 s, "
                                                 "acidity 1.9 s",
                machine=dict(python=platform.python_version(), processor=platform.processor(),
-                            machine=platform.machine(), cpus=os.cpu_count(),
+                            machine=platform.machine(), cpus=os.cpu_count(), load_average_before=load_before,
                             load_average=list(os.getloadavg()) if hasattr(os, "getloadavg") else None))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))
