@@ -165,7 +165,13 @@ for t in threading.enumerate():
     if t is not threading.main_thread():
         t.join()
 import numba.np.arraymath as arraymath
-print(json.dumps({"rc": rc, "modules": sorted(sys.modules), "have_blas": arraymath._HAVE_BLAS}))
+mods, have_blas = sorted(sys.modules), arraymath._HAVE_BLAS
+dot = None
+if sys.argv[2] != "1":  # after the command, a kernel that needs SciPy's BLAS still compiles and runs
+    import numba
+    import numpy as np
+    dot = float(numba.njit(lambda a, b: np.dot(a, b))(np.arange(3.0), np.ones(3)))
+print(json.dumps({"rc": rc, "modules": mods, "have_blas": have_blas, "dot": dot}))
 """
 
 
@@ -184,6 +190,7 @@ def test_rj1d_command_imports_only_what_it_uses(tmp_path, sweeps):
     assert d["rc"] == 0 and d["have_blas"] is True
     assert not {"arviz", "xarray", "pandas", "matplotlib", "scipy.stats", "scipy.linalg", "tqdm"} & mods
     assert ("scipy.special" in mods) is (sweeps > 1)
+    assert d["dot"] == (None if sweeps == 1 else 3.0)
     assert not {m for m in mods if m.startswith(("samplers.families.patch", "samplers.families.plane3d",
                                                  "bayesdock.pipeline", "bayesdock.em"))}
 
