@@ -20,6 +20,9 @@ must exist; ``enz`` and ``lnacid`` for the other two).  Without it the ratios ar
 issue's quoted Nmix figures for 200,000 sweeps (galaxy 1.2 s, enzyme 2.7 s, acidity 1.9 s), scaled
 to N and labelled as not measured in this run.
 
+Each process's CPU time (user + system) is recorded beside its wall time: on a shared machine a
+process that waits for a core stretches its wall time much more than its CPU time.
+
 It prints min and median over the repeats, the ratios (ours / Nmix: below 1 is faster than Nmix),
 p(k) of the kernel runs (burn-in N/10) against R&G's Table 1 (galaxy) and against Nmix's own p(k)
 when Nmix ran, and writes ``reports/rj1d_speed.json``.
@@ -37,6 +40,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -59,6 +63,10 @@ NMIX_STEMS = {"galaxy": "galx", "enzyme": "enz", "acidity_log": "lnacid"}
 #: seconds of wall time for 200,000 sweeps with Green's Fortran Nmix (quoted in the issue; not measured here)
 NMIX_SECONDS_200K = {"galaxy": 1.2, "enzyme": 2.7, "acidity_log": 1.9}
 
+#: user + system CPU seconds of each process that _wall ran, in order (a shared machine stretches the
+#: wall time of a process that waits for a core; its CPU time much less)
+CPU_SECONDS: list = []
+
 #: R&G (1997) Table 1, galaxy data
 TABLE1_GALAXY = {3: .061, 4: .128, 5: .182, 6: .199, 7: .160, 8: .109, 9: .071,
                  10: .040, 11: .023, 12: .013, 13: .006, 14: .003}
@@ -80,11 +88,14 @@ def _wall(cmd, cwd, write_bytecode=False) -> float:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     if write_bytecode:
         env.pop("PYTHONDONTWRITEBYTECODE", None)
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     t = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({proc.returncode}): {proc.stderr[-1000:]}")
+    CPU_SECONDS.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
     return t
 
 
@@ -110,7 +121,7 @@ def kernel_run(name: str, sweeps: int, seed: int) -> tuple[float, dict]:
 
 def measure(names, sweeps: int, repeats: int, nmix: str | None, seed: int) -> dict:
     """Every timing, repeats interleaved (ours, then Nmix, per data set, per repeat)."""
-    t = {n: {"ours": [], "startup": [], "kernel": [], "nmix": []} for n in names}
+    t = {n: {"ours": [], "startup": [], "kernel": [], "nmix": [], "ours_cpu": [], "nmix_cpu": []} for n in names}
     pk, nmix_pk = {}, {}
     y0 = nd.read_data(DATA / "galaxy.dat")
     nd.run_chain(np.random.default_rng(0), y0, 10, nd.Normal1dPriors.from_data(y0))  # load the kernels
@@ -122,12 +133,14 @@ def measure(names, sweeps: int, repeats: int, nmix: str | None, seed: int) -> di
             for name in names:
                 data = DATA / f"{name}.dat"
                 t[name]["ours"].append(_wall(ours_command(data, sweeps, tmp / "r.json", seed), ROOT))
+                t[name]["ours_cpu"].append(CPU_SECONDS[-1])
                 if nmix:
                     stem = NMIX_STEMS[name]
                     run = tmp / f"nmix{r}"
                     (run / stem).mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(data, run / f"{stem}.dat")
                     t[name]["nmix"].append(_wall([nmix, f"-n{sweeps}", "-nb0", stem], run))
+                    t[name]["nmix_cpu"].append(CPU_SECONDS[-1])
                     nmix_pk[name] = nmix_k_posterior(run / stem)
                 t[name]["startup"].append(_wall(ours_command(data, 1, tmp / "s.json", seed), ROOT))
                 s, pk[name] = kernel_run(name, sweeps, seed + r)
@@ -157,6 +170,7 @@ def summarise(m: dict, names, sweeps: int, nmix_measured: bool) -> list:
                    ratio_wall_min=ours["min"] / nm["min"], ratio_wall_median=ours["median"] / nm["median"],
                    ratio_kernel_min=kern["min"] / nm["min"], ratio_kernel_median=kern["median"] / nm["median"],
                    sweeps_per_s=sweeps / kern["min"], speed_vs_nmix=nm["median"] / ours["median"],
+                   ours_cpu=_stats(tt["ours_cpu"]), nmix_cpu=_stats(tt["nmix_cpu"]),
                    k_posterior=pk, mean_k=sum(k * p for k, p in pk.items()))
         if name == "galaxy":
             row["tv_table1"] = tv(pk, TABLE1_GALAXY)
@@ -181,7 +195,9 @@ def report(rows, sweeps: int, repeats: int, nmix_measured: bool) -> None:
               f"{r['ratio_kernel_min']:>6.2f}/{r['ratio_kernel_median']:.2f}{mm(r['startup']):>14}"
               f"{r['rest_median']:>7.2f}")
     if nmix_measured:
-        print("Nmix: measured in this run, back to back with ours")
+        print("Nmix: measured in this run, back to back with ours; CPU seconds (user + system, min / median): "
+              + "; ".join(f"{r['data']} Nmix {r['nmix_cpu']['min']:.2f}/{r['nmix_cpu']['median']:.2f}, ours "
+                          f"{r['ours_cpu']['min']:.2f}/{r['ours_cpu']['median']:.2f}" for r in rows))
     else:
         print("Nmix: NOT MEASURED IN THIS RUN - the issue's quoted figures (galaxy 1.2 s, enzyme 2.7 s, "
               "acidity 1.9 s for 200,000 sweeps), scaled to the sweeps; set NMIX=/path/to/Nmix to measure")
