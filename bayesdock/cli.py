@@ -356,6 +356,10 @@ def _without_cyclic_gc():
         yield
     finally:
         if collecting:
+            # what was made inside goes to the oldest generation: enabling the collector would
+            # otherwise start a collection over all of it at the next allocation
+            gc.freeze()
+            gc.unfreeze()
             gc.enable()
 
 
