@@ -275,3 +275,15 @@ def test_planning_leaves_the_objects_alone(em_fits):
     assert dock.plan(dicts, target="box") == res["dock"] and dicts == res["objects"]  # the script form fills in place
     with pytest.raises(ValueError, match="a plan of"):
         fill_plan({"objects": dicts[:1]}, p)
+
+
+def test_fit_options_are_fit_scans_keywords():
+    """``pipeline.FitOptions`` is ``fit_scan``'s signature, checked: every keyword but those folded into
+    another field (the family picks the path; the target's size and least probability go into
+    ``target``) is a field, and nothing else is."""
+    import inspect
+
+    from bayesdock.pipeline import FitOptions, fit_scan
+
+    params = set(inspect.signature(fit_scan).parameters) - {"points", "family", "target_size", "min_probability"}
+    assert {f.name for f in dataclasses.fields(FitOptions)} == params
