@@ -370,7 +370,7 @@ def _consider(k, starts, prob: PatchProblem, fits: dict, log: list, iters) -> No
         f = fit_em(prob.pts, prob.grid, prob.prior, comp, glob, max_iter=screen_iter, init_edges=init_edges,
                    start=label)
         screened.append(f)
-        log.append({"k": k, "start": label, "screen_log_post": f.log_post})
+        log.append({"k": k, "start": label, "screen_log_post": f.log_post, "screen_iterations": f.n_iter})
     f0 = max(screened, key=lambda f: f.log_post)
     if k in fits and f0.log_post <= fits[k].log_post:
         return
@@ -378,7 +378,8 @@ def _consider(k, starts, prob: PatchProblem, fits: dict, log: list, iters) -> No
                start=f0.start)
     f.n_iter += f0.n_iter
     f.history = np.concatenate([f0.history[:-1], f.history])
-    log.append({"k": k, "start": f.start, "log_post": f.log_post, "bic": f.bic(), "iterations": f.n_iter})
+    log.append({"k": k, "start": f.start, "log_post": f.log_post, "bic": f.bic(), "iterations": f.n_iter,
+                "screen_of_best": f0.n_iter})
     if k not in fits or f.log_post > fits[k].log_post:
         fits[k] = f
 
@@ -412,7 +413,8 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
     gfits = _gaussian_fits(prob.points, ks, rng, n_init)
     fits: dict[int, PatchFit] = {}
     scores: dict[int, float] = {}
-    log = []
+    log = [{"k": k, "gaussian_starts": int(g.n_init), "gaussian_iterations": int(g.n_iter)}
+           for k, g in sorted(gfits.items())]
     iters = (screen_iter, max_iter)
     best_s, since = math.inf, 0
     for k in ks:
@@ -443,6 +445,95 @@ def select_k(prob: PatchProblem, k_range=None, *, n_init: int = 4, seed=0, n_ran
     best_k = min(scores, key=scores.get)
     return PatchSelection(fits=fits, best_k=int(best_k), scores=scores, problem=prob,
                           seconds=time.perf_counter() - t0, log=log)
+
+
+def start_from_components(components, priors) -> tuple[np.ndarray, np.ndarray]:
+    """An EM start ``(comp, glob)`` from RESULT.json patch components (the last scan's, moved into this
+    frame: :func:`select_near`'s start): their rows and weights, the prior's initial junk weight, kappa 0.5."""
+    comp = rows_from_components(components)
+    comp[:, Col.W] = np.maximum(comp[:, Col.W], 1e-3)
+    glob = np.zeros(NGLOB)
+    glob[Glob.W0] = priors.junk_weight_init
+    glob[Glob.KAPPA] = 0.5
+    glob[Glob.BETA_T] = priors.t_expected * priors.t_shape
+    tot = comp[:, Col.W].sum() + glob[Glob.W0]
+    comp[:, Col.W] /= tot
+    glob[Glob.W0] /= tot
+    return comp, glob
+
+
+def _drop_starts(fit: PatchFit):
+    """A start with K - 1 components: ``fit`` without its lightest patch (a surface gone out of view)."""
+    if fit.k < 2:
+        return []
+    j = int(np.argmin(fit.comp[:, Col.W]))
+    comp = np.delete(np.array(fit.comp), j, axis=0)
+    glob = np.array(fit.glob)
+    glob[Glob.W0] += float(fit.comp[j, Col.W])
+    return [(comp, glob, f"fit at K = {fit.k} without patch {j}")]
+
+
+def _walk(k0, step, prob: PatchProblem, state, iters, ks) -> None:
+    """From K0 one K at a time by ``step`` (+1: grow starts; -1: merge and drop starts of the fit one K
+    back) while BIC improves on the best so far (``state = (fits, scores, log)``, updated in place)."""
+    fits, scores, log = state
+    k = k0 + step
+    while k in ks and k - step in fits:
+        back = fits[k - step]
+        starts = (_grow_starts(back, prob) if step > 0
+                  else _merge_starts(back) + _drop_starts(back))
+        _consider(k, [(c, g, lab, False) for c, g, lab in starts], prob, fits, log, iters)
+        if k not in fits:
+            return
+        scores[k] = fits[k].bic()
+        if scores[k] >= min(v for kk, v in scores.items() if kk != k) - 1e-9:
+            return
+        k += step
+
+
+def select_near(prob: PatchProblem, start, k_range=None, *, max_iter: int = 40, screen_iter: int = 6,
+                progress=None) -> PatchSelection:
+    """Patch MAP-EM over K near a start's K: the warm start of a docking loop's next scan.
+
+    ``start`` ``(comp, glob)``: the last scan's patches carried into this frame (priors from
+    previous scans, paper §3).  EM runs from it at its K (K0, within ``k_range``'s default of
+    :func:`select_k`); then K grows by one while BIC improves (each time from the fit one K below
+    with a patch on the densest cluster of its junk, as :func:`select_k`'s grow starts), and
+    shrinks by one while BIC improves (from the fit one K above with its most mergeable pair
+    merged, or without its lightest patch: a surface gone out of view).  No Gaussian EM, no
+    random start and no search from K = 1: two or three K, about a third of :func:`select_k`'s
+    EM iterations on a docking loop's second scan (``benchmarks/latency.py``).  Deterministic
+    (no generator).  The log records every start and its iterations, as :func:`select_k`'s.
+    """
+    t0 = time.perf_counter()
+    ks = _k_values(prob, k_range, start)
+    k0 = int(start[0].shape[0])
+    if k0 not in ks:
+        raise InputError(f"the start's K = {k0} is not among the K to try ({ks[0]}..{ks[-1]})")
+    fits: dict[int, PatchFit] = {}
+    scores: dict[int, float] = {}
+    log: list = []
+    iters = (screen_iter, max_iter)
+    _consider(k0, [(start[0], start[1], "the previous scan's patches", False)], prob, fits, log, iters)
+    scores[k0] = fits[k0].bic()
+    for step in (1, -1):
+        _walk(k0, step, prob, (fits, scores, log), iters, ks)
+    if progress:
+        for k in sorted(scores):
+            progress(k, scores[k])
+    best_k = min(scores, key=scores.get)
+    return PatchSelection(fits=fits, best_k=int(best_k), scores=scores, problem=prob,
+                          seconds=time.perf_counter() - t0, log=log)
+
+
+def em_work(selection: PatchSelection) -> dict:
+    """What a selection's EM cost, counted from its log: the K tried, the starts screened and the patch-EM
+    iterations (screens and the runs to convergence)."""
+    log = selection.log
+    return {"k_tried": sorted(selection.scores), "starts": sum(1 for e in log if "screen_log_post" in e),
+            "gaussian_starts": int(sum(e.get("gaussian_starts", 0) for e in log)),
+            "iterations": int(sum(e.get("screen_iterations", 0) for e in log)
+                              + sum(e["iterations"] - e.get("screen_of_best", 0) for e in log if "iterations" in e))}
 
 
 def component_dicts(comp, k=None, sd=None) -> list[dict]:
@@ -502,4 +593,5 @@ def component_labels(points, components, junk_weight: float, *, kappa: float = 0
     return np.argmax(R, axis=1) - 1
 
 
-__all__ += ["rows_from_components", "component_labels", "responsibilities", "gaussian_start"]
+__all__ += ["rows_from_components", "component_labels", "responsibilities", "gaussian_start", "select_near",
+            "em_work", "start_from_components"]
