@@ -8,6 +8,7 @@ at the top of the import graph (nothing below imports it).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import time
 
@@ -25,7 +26,7 @@ from bayesdock.sensor import scan_sensor
 from bayesdock.target import Target
 from bayesdock.values import Fit, family_of_component, has_free_thickness
 from samplers.families.patch import select as patch_select
-from samplers.families.patch.layout import NGLOB, Col, Glob
+from samplers.families.patch.layout import Glob
 from samplers.rjmcmc import sample_patches, sample_planes
 
 __all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
@@ -87,9 +88,9 @@ def fit_scan(points, *, method: str = "rjmcmc", seed=0, chains: int = 4, sweeps:
         the EM fits the chains start from (``diagnostics.feedback`` logs the
         tries either way).
     previous : list of dict, optional
-        The previous scan's components (mean, yaw, a, b) moved into this
-        frame by odometry: a start for EM (priors from the last scan); used
-        by the closed loop.
+        The last scan's components moved into this frame by odometry (the closed loop's): a warm
+        start, EM near their K, a shorter burn-in (:func:`_patch_selection`, :func:`_gaussian_previous`,
+        :func:`_warm_sampler_options`; ``diagnostics.em.warm_start`` records it).
     checkpoint, checkpoint_every, resume, thickness, collapsed, mode_jump
         RJMCMC only: passed to :func:`samplers.rjmcmc.sample_planes`.
     em_thickness : {"fixed", "free"}, optional
@@ -184,13 +185,37 @@ def _from_posterior(posterior, diag: dict, trace_path):
     return best.components(), k_map, k_post, best.junk_weight
 
 
+#: the warm start's (``fit_scan(previous=...)``) random EM starts per K in the Gaussian family
+#: (a cold search runs ``n_init``, 10 by default)
+WARM_N_INIT = 2
+#: the warm start's RJMCMC burn-in, as a share of the default's (the kept draws stay as many: the
+#: chains run that many sweeps fewer)
+WARM_BURN_SHARE = 0.4
+
+
 def _gaussian_previous(previous, kr):
     """The previous scan's Gaussian components as an EM start ``(mu, theta, a, b, t or None)`` and the
-    range of K widened to their count (priors from previous scans, paper §3)."""
+    range of K of the warm search (priors from previous scans, paper §3): from one below their
+    count up (:func:`bayesdock.em.select_k` then stops one K past its best, and past their count)."""
     prev = (np.array([c["mean"] for c in previous], float), np.array([c["yaw"] for c in previous], float),
             np.array([c["a"] for c in previous], float), np.array([c["b"] for c in previous], float),
             np.array([c["t"] for c in previous], float) if all(has_free_thickness(c) for c in previous) else None)
-    return prev, range(min(kr), max(max(kr), len(previous)) + 1)
+    k0 = len(previous)
+    return prev, range(max(min(kr), k0 - 1), max(max(kr), k0) + 1)
+
+
+def _warm_sampler_options(o: FitOptions) -> dict:
+    """:meth:`FitOptions.sampler_options`, and with a warm start (``previous``) the burn-in cut to
+    :data:`WARM_BURN_SHARE` of the default's, the sweeps cut by as many (the chains start from the EM
+    fits of the last scan's model carried into this frame, :func:`patch_select.select_near`)."""
+    kw = o.sampler_options()
+    if not o.previous or o.checkpoint is not None or o.resume:
+        return kw
+    sweeps = int(kw.get("sweeps", inspect.signature(sample_patches).parameters["sweeps"].default))
+    burn = sweeps // 4  # the samplers' default
+    warm = int(burn * WARM_BURN_SHARE)
+    kw.update(sweeps=sweeps - (burn - warm), burn=warm)
+    return kw
 
 
 def _fit_gaussian(X, o: FitOptions) -> dict:
@@ -205,20 +230,23 @@ def _fit_gaussian(X, o: FitOptions) -> dict:
         diag["preprocess"] = o.preprocess_info
     kr = o.k_range or range(1, int(priors.k_max) + 1)
     t = time.perf_counter()
-    prev = None
+    prev, search = None, {"n_init": o.n_init}
     if o.previous:
         prev, kr = _gaussian_previous(o.previous, kr)
         diag["previous_components"] = len(o.previous)
+        search = {"n_init": min(o.n_init, WARM_N_INIT), "patience": 1}
     em_thickness = o.em_thickness
     if em_thickness is None:
         em_thickness = EM_THICKNESS if o.method == "em" else RJ_START_THICKNESS
     if em_thickness not in ("fixed", "free"):
         raise InputError(f"unknown thickness {em_thickness!r} (use fixed or free)")
-    sel = select_k(X, kr, priors, n_init=o.n_init, seed=rng, progress=o.progress, previous=prev,
-                   thickness=em_thickness)
+    sel = select_k(X, kr, priors, seed=rng, progress=o.progress, previous=prev, thickness=em_thickness, **search)
     timings["em_seconds"] = time.perf_counter() - t
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "n_init": o.n_init, "thickness": em_thickness}
+    if prev is not None:
+        diag["em"]["warm_start"] = {"from_k": len(o.previous), "k_tried": sorted(sel.scores), **search,
+                                    "starts": int(sum(f.n_init for f in sel.fits.values()))}
     posterior = None
     if o.method == "em":
         fit = sel.best
@@ -229,7 +257,7 @@ def _fit_gaussian(X, o: FitOptions) -> dict:
         t = time.perf_counter()
         posterior = sample_planes(X, priors, chains=o.chains, seed=rng.integers(2**63), init=sel,
                                   progress=o.progress, thickness=o.thickness, collapsed=o.collapsed,
-                                  mode_jump=o.mode_jump, **o.sampler_options())
+                                  mode_jump=o.mode_jump, **_warm_sampler_options(o))
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         diag["thickness"] = o.thickness
         comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
@@ -250,16 +278,7 @@ def _previous_patch_starts(previous, prob):
     """The previous scan's patches moved into this frame (priors from previous scans, paper §3): a start."""
     if not previous or not all(family_of_component(c) == "patch" for c in previous):
         return None
-    comp = patch_select.rows_from_components(previous)
-    comp[:, Col.W] = np.maximum(comp[:, Col.W], 1e-3)
-    glob = np.zeros(NGLOB)
-    glob[Glob.W0] = prob.priors.junk_weight_init
-    glob[Glob.KAPPA] = 0.5
-    glob[Glob.BETA_T] = prob.priors.t_expected * prob.priors.t_shape
-    tot = comp[:, Col.W].sum() + glob[Glob.W0]
-    comp[:, Col.W] /= tot
-    glob[Glob.W0] /= tot
-    return comp, glob
+    return patch_select.start_from_components(previous, prob.priors)
 
 
 def _patch_priors(priors) -> PatchPriors:
@@ -286,10 +305,7 @@ def _fit_patch(X, o: FitOptions) -> dict:
     if o.preprocess_info:
         diag["preprocess"] = o.preprocess_info
     t = time.perf_counter()
-    prev = _previous_patch_starts(o.previous, prob)
-    if prev is not None:
-        diag["previous_components"] = len(o.previous)
-    sel = patch_select.select_k(prob, o.k_range, seed=rng, extra_start=prev)
+    sel = _patch_selection(prob, o, rng, diag)
     timings["em_seconds"] = time.perf_counter() - t
     req = Request(o.standoff, o.target, o.prefer_goal, o.previous)
     if o.method != "em" and o.interpret and o.feedback_rounds:
@@ -297,6 +313,8 @@ def _fit_patch(X, o: FitOptions) -> dict:
     # the selection the result (EM) or the chains (RJMCMC) start from
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}
+    if "previous_components" in diag:
+        diag["em"]["warm_start"] = {"from_k": diag["previous_components"], **patch_select.em_work(sel)}
     posterior = None
     if o.method == "em":
         fit = sel.best
@@ -306,7 +324,7 @@ def _fit_patch(X, o: FitOptions) -> dict:
         t = time.perf_counter()
         posterior = sample_patches(X, priors, sensor=prob.sensor, chains=o.chains, seed=rng.integers(2**63),
                                    init=sel, progress=o.progress, mode_jump=o.mode_jump, junk_birth=o.junk_birth,
-                                   **o.sampler_options())
+                                   **_warm_sampler_options(o))
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
     diag["seconds"] = time.perf_counter() - t0
@@ -322,6 +340,20 @@ def _fit_patch(X, o: FitOptions) -> dict:
         res["diagnostics"].setdefault("timings", {})["feedback_seconds"] = time.perf_counter() - t
     res["diagnostics"]["seconds"] = time.perf_counter() - t0
     return res
+
+
+def _patch_selection(prob, o: FitOptions, rng, diag: dict):
+    """The patch EM fits over K: :func:`patch_select.select_k`, or with the last scan's patches
+    (``o.previous``, moved into this frame) the warm search near their K
+    (:func:`patch_select.select_near`); ``diag["previous_components"]`` says when it was."""
+    prev = _previous_patch_starts(o.previous, prob)
+    if prev is None:
+        return patch_select.select_k(prob, o.k_range, seed=rng)
+    diag["previous_components"] = len(o.previous)
+    try:
+        return patch_select.select_near(prob, prev, o.k_range)
+    except InputError:  # their K is not among those to try (k_range, too few points): the cold search
+        return patch_select.select_k(prob, o.k_range, seed=rng, extra_start=prev)
 
 
 def _with_feedback_start(sel, X, prob, priors, diag, rounds, req, timings):
