@@ -374,3 +374,23 @@ def test_rj1d_speed_quick_times_the_whole_command(tmp_path, monkeypatch, capsys,
     else:
         assert "NOT MEASURED IN THIS RUN" in text
         assert doc["rows"][1]["nmix_wall"]["median"] == pytest.approx(2.7 * 300 / 200_000)
+
+
+def test_latency_quick_times_every_stage_and_the_loops_warm_start(tmp_path):
+    """benchmarks/latency.py --quick: a 1k-point scan's stages and their shares, and a docking loop's
+    second scan fitted with and without previous (counts asserted, not times)."""
+    from benchmarks import latency
+
+    out = tmp_path / "latency.json"
+    rep = latency.main(["--quick", "--out", str(out)])
+    assert json.loads(out.read_text())["benchmark"] == "latency"
+    (case,) = rep["cases"]
+    assert (case["size"], case["method"], case["family"]) == ("1k", "em", "patch")
+    assert 800 <= min(case["points"]) <= max(case["points"]) <= 1300
+    assert sum(case["share"].values()) == pytest.approx(1.0)
+    assert case["stages"]["em"]["median"] > 0 and case["stages"]["rjmcmc"]["median"] == 0
+    (pair,) = rep["loops"][0]["pairs"]
+    warm, cold = pair["second_with_previous"], pair["second_without_previous"]
+    assert warm["warm_start"]["from_k"] == pair["first"]["k"] and cold["warm_start"] is None
+    assert len(warm["k_tried"]) < len(cold["k_tried"]) and warm["dock_found"] == cold["dock_found"]
+    assert pair["ratio_to_second_cold"] > 0
