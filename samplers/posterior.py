@@ -576,7 +576,8 @@ class PlanePosterior:
         D = component_distance(np.nan_to_num(flat, nan=1e6), ref).reshape(par.shape[0], par.shape[1], -1)
         D[np.isnan(par[:, :, 0]) | ~(np.nan_to_num(par[:, :, N_ALLOC], nan=0.0) > 0)] = np.inf
         dw = self._cell_weights(self.par.shape[1]).ravel()
-        return (dw @ (np.min(D, axis=1) < MATCH_THRESHOLD)) / dw.sum()
+        # a weighted share: the dot product and the sum round apart, so clip to [0, 1]
+        return np.clip((dw @ (np.min(D, axis=1) < MATCH_THRESHOLD)) / dw.sum(), 0.0, 1.0)
 
     def best_model(self) -> PosteriorModel:
         """The most probable model of :meth:`model_set`."""
