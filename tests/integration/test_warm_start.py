@@ -93,3 +93,18 @@ def test_rjmcmc_with_previous_burns_in_less_and_keeps_as_many_draws(patch_loop):
     burn = int(20 * WARM_BURN_SHARE)
     assert d["burn"] == burn and d["sweeps"] == 80 - (20 - burn)
     assert "warm_start" in d["em"]
+
+
+def test_the_warm_search_drops_the_last_scans_patches_that_went_out_of_view(patch_loop):
+    """Patches carried from the last scan to where this scan has no returns (behind the sensor) hold
+    nothing after EM: the warm search drops them at once and finds the cold search's K."""
+    pre2, first, _, _ = patch_loop
+    prob = patch_select.make_problem(pre2.points, Sensor.from_dict(pre2.diagnostics["sensor"]))
+    cmd = approach(first["dock"]["goal"])["command"]
+    moved = move_components(first["components"], cmd)
+    behind = [dict(moved[0], mean=[x, -3.0, 0.0], yaw=0.0) for x in (-2.0, 0.0, 2.0)]
+    near = patch_select.select_near(prob, patch_select.start_from_components(moved + behind, prob.priors))
+    k = len(moved)
+    assert near.best_k == k and k + 3 in near.scores and sorted(near.scores)[-1] == k + 3
+    assert any("empty patches" in str(e.get("start")) for e in near.log)
+    assert patch_select.em_work(near)["starts"] <= 5

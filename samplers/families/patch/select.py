@@ -473,6 +473,22 @@ def _drop_starts(fit: PatchFit):
     return [(comp, glob, f"fit at K = {fit.k} without patch {j}")]
 
 
+#: :func:`select_near` drops at once the patches that hold less than this many returns after EM
+#: from the last scan's patches (surfaces gone out of view as the robot moved)
+PRUNE_POINTS = 1.0
+
+
+def _pruned_start(fit: PatchFit, n: int):
+    """``fit`` without its patches that hold fewer than :data:`PRUNE_POINTS` returns (their weight
+    to the junk), or None when there are none or none would be left."""
+    dead = fit.comp[:, Col.W] * n < PRUNE_POINTS
+    if not dead.any() or dead.all():
+        return None
+    glob = np.array(fit.glob)
+    glob[Glob.W0] += float(fit.comp[dead, Col.W].sum())
+    return np.array(fit.comp[~dead]), glob, f"fit at K = {fit.k} without its {int(dead.sum())} empty patches"
+
+
 def _walk(k0, step, prob: PatchProblem, state, iters, ks) -> None:
     """From K0 one K at a time by ``step`` (+1: grow starts; -1: merge and drop starts of the fit one K
     back) while BIC improves on the best so far (``state = (fits, scores, log)``, updated in place)."""
@@ -497,10 +513,11 @@ def select_near(prob: PatchProblem, start, k_range=None, *, max_iter: int = 40, 
 
     ``start`` ``(comp, glob)``: the last scan's patches carried into this frame (priors from
     previous scans, paper §3).  EM runs from it at its K (K0, within ``k_range``'s default of
-    :func:`select_k`); then K grows by one while BIC improves (each time from the fit one K below
-    with a patch on the densest cluster of its junk, as :func:`select_k`'s grow starts), and
-    shrinks by one while BIC improves (from the fit one K above with its most mergeable pair
-    merged, or without its lightest patch: a surface gone out of view).  No Gaussian EM, no
+    :func:`select_k`), and again without the patches that hold less than :data:`PRUNE_POINTS`
+    returns then (surfaces gone out of view); from the better by BIC, K grows by one while BIC
+    improves (each time from the fit one K below with a patch on the densest cluster of its junk,
+    as :func:`select_k`'s grow starts), and shrinks by one while BIC improves (from the fit one K
+    above with its most mergeable pair merged, or without its lightest patch).  No Gaussian EM, no
     random start and no search from K = 1: two or three K, about a third of :func:`select_k`'s
     EM iterations on a docking loop's second scan (``benchmarks/latency.py``).  Deterministic
     (no generator).  The log records every start and its iterations, as :func:`select_k`'s.
@@ -516,8 +533,14 @@ def select_near(prob: PatchProblem, start, k_range=None, *, max_iter: int = 40, 
     iters = (screen_iter, max_iter)
     _consider(k0, [(start[0], start[1], "the previous scan's patches", False)], prob, fits, log, iters)
     scores[k0] = fits[k0].bic()
+    pruned = _pruned_start(fits[k0], prob.points.shape[0])
+    if pruned is not None and pruned[0].shape[0] in ks:
+        kp = int(pruned[0].shape[0])
+        _consider(kp, [(*pruned, False)], prob, fits, log, iters)
+        scores[kp] = fits[kp].bic()
+    kb = min(scores, key=scores.get)
     for step in (1, -1):
-        _walk(k0, step, prob, (fits, scores, log), iters, ks)
+        _walk(kb, step, prob, (fits, scores, log), iters, ks)
     if progress:
         for k in sorted(scores):
             progress(k, scores[k])
