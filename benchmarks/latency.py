@@ -264,13 +264,15 @@ def _args(argv):
     ap.add_argument("--rj-reps", type=int, default=3, help="scans (seeds) per RJMCMC case")
     ap.add_argument("--rj-15k", action="store_true", help="also RJMCMC on 15k points (minutes a fit)")
     ap.add_argument("--loops", type=int, default=5, help="docking-loop pairs per method and family (1k points)")
-    ap.add_argument("--closed-loop", type=int, default=0,
+    ap.add_argument("--loop-sizes", default="1k,15k", help="scan sizes of the EM loops (RJMCMC's: 1k)")
+    ap.add_argument("--closed-loop", type=int, default=10,
                     help="full closed loops per family (EM), with and without previous")
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "latency.json")
     a = ap.parse_args(argv)
     if a.quick:
         a.sizes, a.methods, a.families, a.reps, a.rj_reps, a.loops, a.closed_loop = "1k", "em", "patch", 1, 1, 1, 0
+        a.loop_sizes = "1k"
     return a
 
 
@@ -286,9 +288,10 @@ def main(argv=None) -> dict:
         _print_case(rows[-1])
     loops = []
     for method, family in sorted({(m, f) for _, m, f in cases}):
-        if a.loops > 0:
+        # RJMCMC's loops at 1k points only
+        for size in (["1k"] if method == "rjmcmc" else a.loop_sizes.split(",")) if a.loops > 0 else []:
             n = max(1, min(a.loops, a.rj_reps)) if method == "rjmcmc" else a.loops
-            loops.append(run_loops("1k", method, family, range(a.seed, a.seed + n)))
+            loops.append(run_loops(size, method, family, range(a.seed, a.seed + n)))
             _print_loops(loops[-1])
     closed = []
     for family in a.families.split(","):
