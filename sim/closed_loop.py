@@ -3,7 +3,8 @@
 The robot starts at the world pose (0, 0, pi/2) (its frame is then the world
 frame).  Each step it scans from its true pose, fits the scan with the last
 scan's components carried into the new frame by *odometry* (the commanded
-motion, which is what the robot knows) as an extra EM start, plans (keeping
+motion, which is what the robot knows) as the fit's warm start (``fit_scan``'s
+``previous``: EM near their K; ``use_previous=False`` fits every scan cold), plans (keeping
 to the face it was approaching: the last goal, carried the same way, is the
 planner's preference), turns the goal into a staged command
 (:func:`bayesdock.dock.approach`: a staging pose first, then the final straight
