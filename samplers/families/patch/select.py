@@ -518,9 +518,9 @@ def select_near(prob: PatchProblem, start, k_range=None, *, max_iter: int = 40, 
     improves (each time from the fit one K below with a patch on the densest cluster of its junk,
     as :func:`select_k`'s grow starts), and shrinks by one while BIC improves (from the fit one K
     above with its most mergeable pair merged, or without its lightest patch).  No Gaussian EM, no
-    random start and no search from K = 1: two or three K, about a third of :func:`select_k`'s
-    EM iterations on a docking loop's second scan (``benchmarks/latency.py``).  Deterministic
-    (no generator).  The log records every start and its iterations, as :func:`select_k`'s.
+    random start and no search from K = 1: on the docking loops of ``benchmarks/latency.py``, two to
+    four K and two to four starts.  Deterministic (no generator).  The log records every start
+    and its iterations, as :func:`select_k`'s (:func:`em_work` counts them).
     """
     t0 = time.perf_counter()
     ks = _k_values(prob, k_range, start)
