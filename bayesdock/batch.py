@@ -12,7 +12,8 @@ goes to ``OUT/<name>.json``; ``OUT/summary.csv`` and ``OUT/summary.json`` hold o
   (``diagnostics.batch.settings``) and reads as a result is skipped; an output made with other
   settings is an error, so a rerun never mixes two settings in one folder.
 * **Where the work runs.**  Local worker processes by default (one per core, at most one per
-  input; each with its share of the cores for Numba's threads), in this process with
+  input; each with twice its share of the cores for Numba's threads, :func:`worker_threads`; the
+  largest scans start first, :func:`largest_first`), in this process with
   ``workers=1``, or on a Dask cluster (``dask="tcp://host:8786"``: the optional ``dask`` extra).
   Every input is fitted with the batch's seed, whatever worker takes it, so all three give the
   same results.
@@ -43,7 +44,8 @@ from bayesdock.preprocess import prepared_points
 from bayesdock.result import read_json, to_jsonable, write_json
 from bayesdock.target import Target
 
-__all__ = ["Frame", "BatchSettings", "BatchSummary", "frames_of", "fit_frame", "run_batch", "SUMMARY_COLUMNS"]
+__all__ = ["Frame", "BatchSettings", "BatchSummary", "frames_of", "fit_frame", "largest_first", "run_batch",
+           "worker_threads", "SUMMARY_COLUMNS"]
 
 #: the columns of ``summary.csv`` (and the keys of each row of ``summary.json``)
 SUMMARY_COLUMNS = ("name", "source", "topic", "index", "status", "points", "k", "objects", "dock", "probability",
@@ -216,7 +218,7 @@ def _write_summary(out_dir: Path, summary: BatchSummary, settings: BatchSettings
 
 
 def _init_worker(threads: int) -> None:
-    """A local worker's start: the runtime settings and its share of the cores, for Numba's threads and
+    """A local worker's start: the runtime settings and its threads (:func:`worker_threads`), for Numba's and
     for the chains' threads (:func:`bayesdock.runtime.cores`)."""
     from bayesdock.jit import set_threads
     from bayesdock.runtime import CORES_VARIABLE, configure
@@ -226,16 +228,46 @@ def _init_worker(threads: int) -> None:
     set_threads(threads)
 
 
+def largest_first(todo) -> list:
+    """The inputs in the order a pool should start them: the largest scan file first, so that the
+    longest fits do not come last and leave the other workers idle (longest-processing-time first,
+    with the file's size as the fit's expected cost; a bag's frames keep their order).  The stable
+    sort keeps equal sizes in the given order; the outputs and the summary do not depend on it."""
+    def size(fr: Frame) -> int:
+        if fr.topic is not None:
+            return 0
+        try:
+            return os.path.getsize(fr.source)
+        except OSError:
+            return 0
+    return sorted(todo, key=size, reverse=True)
+
+
+def worker_threads(cores: int, workers: int) -> int:
+    """Numba's threads (and the chains' threads) of each of ``workers`` local processes on ``cores``:
+    twice its share of the cores, at most all of them.
+
+    While every worker is busy the machine runs two threads a core, which costs little under the
+    passive OpenMP wait policy (:func:`bayesdock.runtime.configure`); when the last, longest fits
+    run alone, each still has the cores the idle workers left.  Measured with
+    ``benchmarks/batch_speed.py`` (8 scans, EM, 2 cores, quiet machine): one thread a worker gave
+    0.62-0.65 x the serial time, two gave 0.50 x.  Results do not depend on it (EM and the chains
+    are bit-identical for any thread count).
+    """
+    cores, workers = max(1, int(cores)), max(1, int(workers))
+    return max(1, min(cores, 2 * (cores // workers)))
+
+
 def _local_results(todo, settings, workers: int):
     """``(frame, outcome)`` as the fits finish, on ``workers`` spawned processes (or here with 1)."""
     if workers <= 1 or len(todo) <= 1:
         for fr in todo:
             yield fr, fit_frame(fr, settings)
         return
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = worker_threads(os.cpu_count() or 1, workers)
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
                              initargs=(threads,)) as pool:
-        pending = {pool.submit(fit_frame, fr, settings): fr for fr in todo}
+        pending = {pool.submit(fit_frame, fr, settings): fr for fr in largest_first(todo)}
         while pending:
             done, _ = wait_futures(pending, return_when=FIRST_COMPLETED)
             for f in done:
@@ -253,8 +285,10 @@ def _dask_results(todo, settings, address: str):
     except (OSError, TimeoutError, ValueError) as e:
         raise InputError(f"cannot reach the Dask scheduler at {address} ({e})") from None
     with client:
-        futures = {client.submit(fit_frame, fr, settings, key=f"bayesdock-{fr.name}-{i}", pure=False): fr
-                   for i, fr in enumerate(todo)}
+        order = largest_first(todo)
+        futures = {client.submit(fit_frame, fr, settings, key=f"bayesdock-{fr.name}-{i}", pure=False,
+                                 priority=len(order) - i): fr
+                   for i, fr in enumerate(order)}
         for f in as_completed(futures):
             yield futures[f], f.result()
 

@@ -89,15 +89,21 @@ def main(argv=None) -> int:
         if a.dask:
             runs[f"dask, {a.workers} workers"] = _dask_run(scans, fit_args, tmp / "dask", a.workers)
             same["dask"] = _results(tmp / "dask") == _results(tmp / "serial")
+        # each run's fits' own seconds, summed and the longest: the work the workers shared out
+        folders = {"serial": "serial", f"{a.workers} local workers": "local", f"dask, {a.workers} workers": "dask"}
+        fits = {name: [r["seconds"] for r in json.loads((tmp / folders[name] / "summary.json").read_text())["rows"]]
+                for name in runs}
     serial = runs["serial"]
     print(f"{a.scans} scans, --method {a.method}, {os.cpu_count()} cores")
     for name, sec in runs.items():
-        print(f"  {name:<22} {sec:7.1f} s   {sec / serial:5.2f} x serial")
+        print(f"  {name:<22} {sec:7.1f} s   {sec / serial:5.2f} x serial   "
+              f"(fits {sum(fits[name]):.1f} s summed, longest {max(fits[name]):.1f} s)")
     print("  results identical to the serial run's: "
           + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in same.items()))
     write_json(a.out, {"benchmark": "batch_speed", "scans": a.scans, "method": a.method, "workers": a.workers,
                        "cpu_count": os.cpu_count(), "machine": platform.platform(), "seconds": runs,
-                       "ratio_to_serial": {k: v / serial for k, v in runs.items()}, "identical": same})
+                       "ratio_to_serial": {k: v / serial for k, v in runs.items()}, "fit_seconds": fits,
+                       "identical": same})
     return 0 if all(same.values()) else 1
 
 

@@ -119,3 +119,19 @@ def test_batch_argument_errors_are_one_line_with_status_2(scans, tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and says in err
     assert not (tmp_path / "out" / "summary.csv").exists()
+
+
+def test_a_pool_starts_the_largest_scans_first_and_gives_each_worker_twice_its_share_of_cores(tmp_path):
+    from bayesdock.batch import Frame, largest_first, worker_threads
+
+    sizes = {"a": 10, "b": 300, "c": 10, "d": 50}
+    frames = []
+    for name, n in sizes.items():
+        (tmp_path / name).write_bytes(b"x" * n)
+        frames.append(Frame(str(tmp_path / name), name=name))
+    bag = [Frame(str(tmp_path / "a"), "/t", i, f"bag-{i}") for i in range(2)]
+    missing = Frame(str(tmp_path / "gone"), name="gone")
+    order = [f.name for f in largest_first(frames + bag + [missing])]
+    # by size, equal sizes (and a bag's frames, and a file that is gone) in their given order
+    assert order == ["b", "d", "a", "c", "bag-0", "bag-1", "gone"]
+    assert [worker_threads(c, w) for c, w in ((2, 2), (2, 1), (16, 4), (16, 16), (2, 4), (1, 1))] == [2, 2, 8, 2, 1, 1]
