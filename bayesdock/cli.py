@@ -198,17 +198,6 @@ def _fit_file(a, scan_path, out, job: _Job, **rj):
     method, family = job.method, job.family
     priors, target = _priors_and_target(a, job.priors_path, family, job.target)
     scan = _load_points(scan_path, job.preprocess, family)
-    if method == "rjmcmc":
-        from bayesdock.jit import cache_is_warm
-
-        if family == "patch":
-            from samplers.families.patch import sweep as kernels
-        else:
-            from samplers.families.plane3d import kernel as kernels
-
-        if not cache_is_warm(kernels.__file__):
-            print("bayesdock: first RJMCMC run with this code on this machine: the sampler is compiled "
-                  "first (1-2 minutes, once; later runs load it from the cache)", file=sys.stderr)
     res = fit_scan(scan.points, method=method, seed=job.seed, chains=job.chains, sweeps=job.sweeps, priors=priors,
                    standoff=job.standoff, target=target, trace_path=job.trace, progress=sys.stderr.isatty(),
                    preprocess_info=scan.diagnostics or None, family=family, **rj)
@@ -448,6 +437,8 @@ def _cmd_demo(a):
     return 0
 
 
+#: the commands that run compiled kernels (a cold Numba cache compiles them first)
+_COMPILING = ("demo", "simulate", "fit", "batch", "rj1d")
 _COMMANDS = {"demo": _cmd_demo, "simulate": _cmd_simulate, "fit": _cmd_fit, "batch": _cmd_batch,
              "report": _cmd_report, "rj1d": _cmd_rj1d}
 
@@ -465,10 +456,16 @@ def main(argv=None) -> int:
             warnings.simplefilter("always")
             warnings.filterwarnings("ignore", category=FutureWarning)
             warnings.filterwarnings("ignore", category=DeprecationWarning)
-            rc = _COMMANDS[a.cmd](a)
+            if a.cmd in _COMPILING:
+                from bayesdock.jit import compile_progress
+
+                with compile_progress():  # says so when kernels compile (a cold cache), nothing otherwise
+                    rc = _COMMANDS[a.cmd](a)
+            else:
+                rc = _COMMANDS[a.cmd](a)
         for w in caught:
             print(f"bayesdock: warning: {w.message}", file=sys.stderr)
-        if argv is None and a.cmd == "rj1d":
+        if argv is None:
             # the process ends now: no final collection over everything Numba made (0.2-0.5 s)
             gc.freeze()
         return rc

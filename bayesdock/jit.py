@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import os
 import sys
-from pathlib import Path
+import threading
+import time
 
 import numba
+import numba.core.event
 
 #: fast-math flags that keep IEEE inf/nan semantics
 FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
@@ -49,40 +50,6 @@ update): Numba inlines them into the calling kernel before it compiles, so each 
 flags (fast-math in EM, exact in the samplers) and its bits are those of the code written in place."""
 
 prange = numba.prange
-
-
-def _cache_places(src: Path) -> list[tuple[Path, str]]:
-    """Where Numba may keep ``src``'s cache index: (folder, glob pattern) pairs, as its locators try them.
-
-    ``$NUMBA_CACHE_DIR`` when set; else ``__pycache__`` beside the source, and the per-user cache
-    folder that Numba falls back to where the source's folder is read-only (an installed package).
-    """
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    if root:
-        return [(Path(root), f"*/{src.stem}.*.nbi")]
-    from numba.core.caching import UserWideCacheLocator
-    from numba.misc.appdirs import AppDirs
-
-    user = Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
-    return [(src.parent / "__pycache__", f"{src.stem}.*.nbi"),
-            (user / UserWideCacheLocator.get_suitable_cache_subpath(str(src)), f"{src.stem}.*.nbi")]
-
-
-def cache_is_warm(source) -> bool:
-    """Whether Numba's disk cache holds code compiled from ``source`` (a module's file) as it is now.
-
-    A heuristic for telling a user that the first run will compile: some cache index of the module
-    exists and is newer than the source file (Numba recompiles when the source changed).  It looks
-    where Numba caches (:func:`_cache_places`).  False when unsure.
-    """
-    src = Path(source)
-    if not src.exists():
-        return False
-    try:
-        stamp = src.stat().st_mtime
-        return any(p.stat().st_mtime >= stamp for where, pattern in _cache_places(src) for p in where.glob(pattern))
-    except (OSError, ImportError, AttributeError):
-        return False
 
 
 def set_threads(n: int | None) -> None:
@@ -126,3 +93,83 @@ def deferred_blas_probe():
             if arraymath is not None and getattr(arraymath, "ensure_blas", None) is answer_no:
                 arraymath.ensure_blas = probe
                 arraymath._HAVE_BLAS = importlib.util.find_spec("scipy") is not None
+
+
+#: the packages whose kernels :func:`compile_progress` counts (others' compiles, e.g. ArviZ's, are not ours)
+OWN_PACKAGES = ("bayesdock", "samplers", "sim")
+
+
+class _CompileWatch(numba.core.event.Listener):
+    """Counts this project's compiles (Numba's ``numba:compile`` events fire only on a cache miss)
+    and reports them through ``say``: one line when the first starts, one every ``every`` seconds
+    while they go on."""
+
+    def __init__(self, say, every: float, first: str):
+        self.say, self.every, self.first = say, float(every), first
+        self.lock = threading.Lock()
+        self.done = 0
+        self.depth = 0
+        self.busy = 0.0  # seconds inside outermost compiles
+        self.started = self.last = None
+        self.outer = None
+
+    @staticmethod
+    def _ours(event) -> bool:
+        fn = getattr((event.data or {}).get("dispatcher"), "py_func", None)
+        return (getattr(fn, "__module__", "") or "").split(".")[0] in OWN_PACKAGES
+
+    def on_start(self, event):
+        if not self._ours(event):
+            return
+        with self.lock:
+            now = time.perf_counter()
+            if self.started is None:
+                self.started = self.last = now
+                if self.first:
+                    self.say(self.first)
+            if self.depth == 0:
+                self.outer = now
+            self.depth += 1
+
+    def on_end(self, event):
+        if not self._ours(event):
+            return
+        with self.lock:
+            now = time.perf_counter()
+            self.done += 1
+            self.depth = max(0, self.depth - 1)
+            if self.depth == 0 and self.outer is not None:
+                self.busy += now - self.outer
+            if self.every > 0 and now - self.last >= self.every:
+                self.last = now
+                self.say(f"bayesdock: still compiling: {self.done} kernels so far, {_minutes(now - self.started)}")
+
+
+def _minutes(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m} min {s} s" if m else f"{s} s"
+
+
+@contextlib.contextmanager
+def compile_progress(say=None, *, every: float = 20.0, first: str | None = None, summary_after: float = 10.0):
+    """Inside the block, tell the user about Numba compiling this project's kernels.
+
+    Nothing is said when every kernel loads from the cache (Numba compiles, and fires its
+    ``numba:compile`` event, only on a miss).  Otherwise ``say(line)`` (default: a line on
+    stderr) gets ``first`` when the first kernel starts compiling (default: that it compiles
+    once, for this machine), a line every ``every`` seconds while compiles go on (how many
+    kernels, how long), and at the end of the block, if the compiles took ``summary_after``
+    seconds or more, how many kernels and how long.  Yields the watch (``done``: kernels
+    compiled, ``busy``: seconds spent compiling).  Safe with chains in threads.
+    """
+    if say is None:
+        def say(line):
+            print(line, file=sys.stderr, flush=True)
+    if first is None:
+        first = ("bayesdock: compiling the kernels for this machine (once: later runs load them from Numba's cache"
+                 + (f"; a line every {every:g} s while it goes on)" if every > 0 else ")"))
+    watch = _CompileWatch(say, every, first)
+    with numba.core.event.install_listener("numba:compile", watch):
+        yield watch
+    if watch.done and watch.busy >= summary_after:
+        say(f"bayesdock: compiled {watch.done} kernels in {_minutes(watch.busy)}; they are cached for the next run")

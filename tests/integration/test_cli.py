@@ -235,44 +235,6 @@ def test_fit_em_thickness_family(scan_file, tmp_path, capsys, thickness):
         assert not any("t" in c for c in comps)
 
 
-def test_cache_is_warm_reads_numba_cache(tmp_path, monkeypatch):
-    """The first-run compile notice: a cache index of the module newer than its source means warm."""
-    import os
-
-    from bayesdock.jit import cache_is_warm
-
-    src = tmp_path / "kern.py"
-    src.write_text("x = 1\n")
-    cache = tmp_path / "cache"
-    (cache / "pkg_abc").mkdir(parents=True)
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
-    assert not cache_is_warm(src)  # nothing cached
-    idx = cache / "pkg_abc" / "kern.f-3.py311.nbi"
-    idx.write_bytes(b"")
-    os.utime(src, (1_000_000, 1_000_000))
-    assert cache_is_warm(src)
-    os.utime(src, (idx.stat().st_mtime + 10, idx.stat().st_mtime + 10))  # source edited since
-    assert not cache_is_warm(src)
-    assert not cache_is_warm(tmp_path / "missing.py")
-
-
-def test_cache_is_warm_looks_beside_the_source_without_numba_cache_dir(tmp_path, monkeypatch):
-    """Without NUMBA_CACHE_DIR Numba caches in __pycache__ beside the source; the notice looks there."""
-    import os
-
-    from bayesdock.jit import cache_is_warm
-
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
-    src = tmp_path / "kern.py"
-    src.write_text("x = 1\n")
-    assert not cache_is_warm(src)
-    (tmp_path / "__pycache__").mkdir()
-    idx = tmp_path / "__pycache__" / "kern.f-3.py311.nbi"
-    idx.write_bytes(b"")
-    os.utime(src, (1_000_000, 1_000_000))
-    assert cache_is_warm(src)
-
-
 def test_import_sets_no_environment():
     """Importing the library writes nothing into the environment; configure() is the explicit call,
     and it keeps a value the user set."""
