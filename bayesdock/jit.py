@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import os
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numba
 import numba.core.event
@@ -50,6 +52,41 @@ update): Numba inlines them into the calling kernel before it compiles, so each 
 flags (fast-math in EM, exact in the samplers) and its bits are those of the code written in place."""
 
 prange = numba.prange
+
+
+def _cache_places(src: Path) -> list[tuple[Path, str]]:
+    """Where Numba may keep ``src``'s cache index: (folder, glob pattern) pairs, as its locators try them.
+
+    ``$NUMBA_CACHE_DIR`` when set; else ``__pycache__`` beside the source, and the per-user cache
+    folder that Numba falls back to where the source's folder is read-only (an installed package).
+    """
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if root:
+        return [(Path(root), f"*/{src.stem}.*.nbi")]
+    from numba.core.caching import UserWideCacheLocator
+    from numba.misc.appdirs import AppDirs
+
+    user = Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
+    return [(src.parent / "__pycache__", f"{src.stem}.*.nbi"),
+            (user / UserWideCacheLocator.get_suitable_cache_subpath(str(src)), f"{src.stem}.*.nbi")]
+
+
+def cache_is_warm(source) -> bool:
+    """Whether Numba's disk cache holds code compiled from ``source`` (a module's file) as it is now.
+
+    A heuristic for deciding whether to compile ahead in the background (``samplers.warmup``): some
+    cache index of the module exists and is newer than the source file (Numba recompiles when the
+    source changed).  It looks
+    where Numba caches (:func:`_cache_places`).  False when unsure.
+    """
+    src = Path(source)
+    if not src.exists():
+        return False
+    try:
+        stamp = src.stat().st_mtime
+        return any(p.stat().st_mtime >= stamp for where, pattern in _cache_places(src) for p in where.glob(pattern))
+    except (OSError, ImportError, AttributeError):
+        return False
 
 
 def set_threads(n: int | None) -> None:

@@ -7,9 +7,11 @@ at the top of the import graph (nothing below imports it).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import math
+import sys
 import time
 
 import numpy as np
@@ -28,6 +30,7 @@ from bayesdock.values import Fit, family_of_component, has_free_thickness
 from samplers.families.patch import select as patch_select
 from samplers.families.patch.layout import Glob
 from samplers.rjmcmc import sample_patches, sample_planes
+from samplers.warmup import compile_ahead
 
 __all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
 
@@ -290,6 +293,10 @@ def _patch_priors(priors) -> PatchPriors:
     return priors
 
 
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def _fit_patch(X, o: FitOptions) -> dict:
     """:func:`fit_scan` for the sensor-space patch family (EM re-runs after clustering errors:
     :func:`bayesdock.feedback.refit_after_errors`)."""
@@ -304,12 +311,17 @@ def _fit_patch(X, o: FitOptions) -> dict:
             "measure": prob.sensor.measure}
     if o.preprocess_info:
         diag["preprocess"] = o.preprocess_info
-    t = time.perf_counter()
-    sel = _patch_selection(prob, o, rng, diag)
-    timings["em_seconds"] = time.perf_counter() - t
+    # on a cold cache the sampler compiles in the background while EM compiles here (samplers.warmup)
+    ahead = compile_ahead("patch") if o.method == "rjmcmc" else None
     req = Request(o.standoff, o.target, o.prefer_goal, o.previous)
-    if o.method != "em" and o.interpret and o.feedback_rounds:
-        sel = _with_feedback_start(sel, X, prob, priors, diag, o.feedback_rounds, req, timings)
+    with ahead or contextlib.nullcontext():
+        t = time.perf_counter()
+        sel = _patch_selection(prob, o, rng, diag)
+        timings["em_seconds"] = time.perf_counter() - t
+        if o.method != "em" and o.interpret and o.feedback_rounds:
+            sel = _with_feedback_start(sel, X, prob, priors, diag, o.feedback_rounds, req, timings)
+        if ahead is not None:
+            timings["compile_ahead_wait_seconds"] = ahead.wait(say=_say if o.progress else None)
     # the selection the result (EM) or the chains (RJMCMC) start from
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}

@@ -35,21 +35,26 @@ COMMANDS = {
     "fit rjmcmc (patch)": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2", "--sweeps", "200", "--out", "{out}"],
     "fit rjmcmc (gaussian)": ["fit", "{scan}", "--method", "rjmcmc", "--family", "gaussian", "--chains", "2",
                               "--sweeps", "200", "--out", "{out}"],
+    "fit rjmcmc (patch), no compile ahead": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2", "--sweeps", "200",
+                                             "--out", "{out}"],
     "rj1d": ["rj1d", "{galaxy}", "--sweeps", "20000", "--out", "{out}"],
 }
+#: name -> environment the command runs with (the sampler compiled in the foreground only: samplers.warmup)
+COMMAND_ENV = {"fit rjmcmc (patch), no compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
 
 
 _MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def _run(root: Path, args: list[str], cache: Path) -> float:
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(root))
+def _run(root: Path, args: list[str], cache: Path, env=None) -> tuple[float, list[str]]:
+    """Wall seconds of the command, and the lines it wrote about compiling (``bayesdock.jit.compile_progress``)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(root), **(env or {}))
     t = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _MAIN, *args], cwd=root, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed ({done.returncode}): {done.stderr[-2000:]}")
-    return seconds
+    return seconds, [line for line in done.stderr.splitlines() if "compil" in line]
 
 
 def main(argv=None) -> dict:
@@ -75,10 +80,13 @@ def main(argv=None) -> dict:
             cache = tmp / f"cache-{i}"
             cache.mkdir()
             args = [x.format(scan=scan, out=tmp / f"out-{i}.json", galaxy=galaxy) for x in COMMANDS[name]]
-            cold = _run(root, args, cache)
-            warm = _run(root, args, cache)
-            rows.append({"command": name, "cold_seconds": cold, "warm_seconds": warm, "compile_seconds": cold - warm})
-            print(f"{name:24s} cold {cold:7.1f} s  warm {warm:6.1f} s  compile {cold - warm:7.1f} s", flush=True)
+            cold, said = _run(root, args, cache, COMMAND_ENV.get(name))
+            warm, said_warm = _run(root, args, cache, COMMAND_ENV.get(name))
+            rows.append({"command": name, "cold_seconds": cold, "warm_seconds": warm, "compile_seconds": cold - warm,
+                         "compile_lines_cold": said, "compile_lines_warm": said_warm})
+            print(f"{name:38s} cold {cold:7.1f} s  warm {warm:6.1f} s  compile {cold - warm:7.1f} s", flush=True)
+            for line in said[-1:]:
+                print(f"    {line}", flush=True)
     report = {"benchmark": "cold_start", "root": str(root), "label": a.label, "python": platform.python_version(),
               "machine": platform.machine(), "cpus": os.cpu_count(), "rows": rows}
     a.out.parent.mkdir(parents=True, exist_ok=True)

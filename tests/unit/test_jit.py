@@ -6,7 +6,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from bayesdock.jit import compile_progress
+from bayesdock.jit import cache_is_warm, compile_progress
 
 
 def _fresh_kernel(module: str):
@@ -48,3 +48,37 @@ def test_long_compiles_get_a_line_every_so_often_and_a_summary_only_when_long():
     # the first line, then one each time a compile ends (every ~0 s), no summary (not long enough)
     assert said[0].startswith("bayesdock: compiling") and len(said) == 4
     assert all("still compiling" in line for line in said[1:]) and "3 kernels so far" in said[-1]
+
+
+def test_cache_is_warm_reads_numba_cache(tmp_path, monkeypatch):
+    """Whether to compile ahead: a cache index of the module newer than its source means warm."""
+    import os
+
+    src = tmp_path / "kern.py"
+    src.write_text("x = 1\n")
+    cache = tmp_path / "cache"
+    (cache / "pkg_abc").mkdir(parents=True)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    assert not cache_is_warm(src)  # nothing cached
+    idx = cache / "pkg_abc" / "kern.f-3.py311.nbi"
+    idx.write_bytes(b"")
+    os.utime(src, (1_000_000, 1_000_000))
+    assert cache_is_warm(src)
+    os.utime(src, (idx.stat().st_mtime + 10, idx.stat().st_mtime + 10))  # source edited since
+    assert not cache_is_warm(src)
+    assert not cache_is_warm(tmp_path / "missing.py")
+
+
+def test_cache_is_warm_looks_beside_the_source_without_numba_cache_dir(tmp_path, monkeypatch):
+    """Without NUMBA_CACHE_DIR Numba caches in __pycache__ beside the source; cache_is_warm looks there."""
+    import os
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    src = tmp_path / "kern.py"
+    src.write_text("x = 1\n")
+    assert not cache_is_warm(src)
+    (tmp_path / "__pycache__").mkdir()
+    idx = tmp_path / "__pycache__" / "kern.f-3.py311.nbi"
+    idx.write_bytes(b"")
+    os.utime(src, (1_000_000, 1_000_000))
+    assert cache_is_warm(src)
