@@ -35,12 +35,12 @@ COMMANDS = {
     "fit rjmcmc (patch)": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2", "--sweeps", "200", "--out", "{out}"],
     "fit rjmcmc (gaussian)": ["fit", "{scan}", "--method", "rjmcmc", "--family", "gaussian", "--chains", "2",
                               "--sweeps", "200", "--out", "{out}"],
-    "fit rjmcmc (patch), no compile ahead": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2", "--sweeps", "200",
-                                             "--out", "{out}"],
+    "fit rjmcmc (patch) without compile ahead": ["fit", "{scan}", "--method", "rjmcmc", "--chains", "2",
+                                                 "--sweeps", "200", "--out", "{out}"],
     "rj1d": ["rj1d", "{galaxy}", "--sweeps", "20000", "--out", "{out}"],
 }
 #: name -> environment the command runs with (the sampler compiled in the foreground only: samplers.warmup)
-COMMAND_ENV = {"fit rjmcmc (patch), no compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
+COMMAND_ENV = {"fit rjmcmc (patch) without compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
 
 
 _MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:]))"
