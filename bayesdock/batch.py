@@ -43,6 +43,7 @@ from bayesdock.pipeline import fit_scan
 from bayesdock.preprocess import prepared_points
 from bayesdock.result import read_json, to_jsonable, write_json
 from bayesdock.target import Target
+from samplers.warmup import AHEAD_VARIABLE
 
 __all__ = ["Frame", "BatchSettings", "BatchSummary", "frames_of", "fit_frame", "largest_first", "run_batch",
            "worker_threads", "SUMMARY_COLUMNS"]
@@ -224,6 +225,8 @@ def _init_worker(threads: int) -> None:
     from bayesdock.runtime import CORES_VARIABLE, configure
 
     os.environ[CORES_VARIABLE] = str(threads)
+    # the workers compile side by side already: no background compile each (samplers.warmup)
+    os.environ[AHEAD_VARIABLE] = "0"
     configure()
     set_threads(threads)
 
@@ -231,8 +234,9 @@ def _init_worker(threads: int) -> None:
 def largest_first(todo) -> list:
     """The inputs in the order a pool should start them: the largest scan file first, so that the
     longest fits do not come last and leave the other workers idle (longest-processing-time first,
-    with the file's size as the fit's expected cost; a bag's frames keep their order).  The stable
-    sort keeps equal sizes in the given order; the outputs and the summary do not depend on it."""
+    with the file's size as the fit's expected cost).  A bag's frames (one file, no size each) and
+    files that cannot be read come after the files, in their given order; the stable sort keeps
+    equal sizes in the given order.  The outputs and the summary do not depend on it."""
     def size(fr: Frame) -> int:
         if fr.topic is not None:
             return 0
@@ -249,7 +253,7 @@ def worker_threads(cores: int, workers: int) -> int:
 
     While every worker is busy the machine runs two threads a core, which costs little under the
     passive OpenMP wait policy (:func:`bayesdock.runtime.configure`); when the last, longest fits
-    run alone, each still has the cores the idle workers left.  Measured with
+    run with the other workers idle, each has twice its share (on 2 cores: both).  Measured with
     ``benchmarks/batch_speed.py`` (8 scans, EM, 2 cores, quiet machine): one thread a worker gave
     0.62-0.65 x the serial time, two gave 0.50 x.  Results do not depend on it (EM and the chains
     are bit-identical for any thread count).

@@ -438,7 +438,7 @@ def _cmd_demo(a):
 
 
 #: the commands that run compiled kernels (a cold Numba cache compiles them first)
-_COMPILING = ("demo", "simulate", "fit", "batch", "rj1d")
+_COMPILING = ("demo", "simulate", "fit", "batch", "report", "rj1d")
 _COMMANDS = {"demo": _cmd_demo, "simulate": _cmd_simulate, "fit": _cmd_fit, "batch": _cmd_batch,
              "report": _cmd_report, "rj1d": _cmd_rj1d}
 
@@ -459,8 +459,12 @@ def main(argv=None) -> int:
             if a.cmd in _COMPILING:
                 from bayesdock.jit import compile_progress
 
-                with compile_progress():  # says so when kernels compile (a cold cache), nothing otherwise
+                # says so when kernels compile (a cold cache), nothing otherwise; the summary only
+                # after a success, so that an error or an interruption stays the last line
+                with compile_progress(summary_after=None) as watch:
                     rc = _COMMANDS[a.cmd](a)
+                if rc == 0:
+                    watch.summary()
             else:
                 rc = _COMMANDS[a.cmd](a)
         for w in caught:

@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
-import os
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numba
 import numba.core.event
@@ -54,39 +52,30 @@ flags (fast-math in EM, exact in the samplers) and its bits are those of the cod
 prange = numba.prange
 
 
-def _cache_places(src: Path) -> list[tuple[Path, str]]:
-    """Where Numba may keep ``src``'s cache index: (folder, glob pattern) pairs, as its locators try them.
+def is_cached(dispatcher) -> bool:
+    """Whether the compiled kernel ``dispatcher`` would run without compiling: it has code in this
+    process already, or Numba's disk cache holds a fresh entry for it.
 
-    ``$NUMBA_CACHE_DIR`` when set; else ``__pycache__`` beside the source, and the per-user cache
-    folder that Numba falls back to where the source's folder is read-only (an installed package).
+    The disk check is Numba's own reader of the kernel's cache index (``FunctionCache``), so it
+    looks where Numba caches (``$NUMBA_CACHE_DIR``, ``__pycache__`` beside the source, the
+    per-user folder) and accepts an entry only when Numba would (the source's stamp and Numba's
+    version match).  It reaches Numba's private ``_cache._cache_file``; False when unsure (no disk
+    cache, or a Numba whose internals differ).
     """
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    if root:
-        return [(Path(root), f"*/{src.stem}.*.nbi")]
-    from numba.core.caching import UserWideCacheLocator
-    from numba.misc.appdirs import AppDirs
-
-    user = Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
-    return [(src.parent / "__pycache__", f"{src.stem}.*.nbi"),
-            (user / UserWideCacheLocator.get_suitable_cache_subpath(str(src)), f"{src.stem}.*.nbi")]
-
-
-def cache_is_warm(source) -> bool:
-    """Whether Numba's disk cache holds code compiled from ``source`` (a module's file) as it is now.
-
-    A heuristic for deciding whether to compile ahead in the background (``samplers.warmup``): some
-    cache index of the module exists and is newer than the source file (Numba recompiles when the
-    source changed).  It looks
-    where Numba caches (:func:`_cache_places`).  False when unsure.
-    """
-    src = Path(source)
-    if not src.exists():
-        return False
     try:
-        stamp = src.stat().st_mtime
-        return any(p.stat().st_mtime >= stamp for where, pattern in _cache_places(src) for p in where.glob(pattern))
-    except (OSError, ImportError, AttributeError):
+        if dispatcher.overloads:
+            return True
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - a heuristic: unsure means "not cached"
         return False
+
+
+def caches_to_disk(dispatcher) -> bool:
+    """Whether Numba saves ``dispatcher``'s compiled code to a disk cache (``cache=True`` and a
+    writable cache folder found, JIT not disabled)."""
+    from numba.core.caching import FunctionCache
+
+    return not numba.config.DISABLE_JIT and isinstance(getattr(dispatcher, "_cache", None), FunctionCache)
 
 
 def set_threads(n: int | None) -> None:
@@ -138,22 +127,39 @@ OWN_PACKAGES = ("bayesdock", "samplers", "sim")
 
 class _CompileWatch(numba.core.event.Listener):
     """Counts this project's compiles (Numba's ``numba:compile`` events fire only on a cache miss)
-    and reports them through ``say``: one line when the first starts, one every ``every`` seconds
-    while they go on."""
+    and reports them through ``say``: ``first`` once compiling has gone on for ``after`` seconds,
+    then a line at the end of a compile every ``every`` seconds.
 
-    def __init__(self, say, every: float, first: str):
-        self.say, self.every, self.first = say, float(every), first
+    Numba calls it inside its compiler lock, from whichever thread compiles (chains in threads
+    included), so compiles never interleave; nothing it does may raise into a compile, so a
+    failing ``say`` (a closed stderr) is ignored."""
+
+    def __init__(self, say, every: float, first: str, after: float):
+        self.say, self.every, self.first, self.after = say, float(every), first, float(after)
         self.lock = threading.Lock()
         self.done = 0
         self.depth = 0
         self.busy = 0.0  # seconds inside outermost compiles
-        self.started = self.last = None
-        self.outer = None
+        self.started = self.last = self.outer = None
+        self.announced = False
 
     @staticmethod
     def _ours(event) -> bool:
         fn = getattr((event.data or {}).get("dispatcher"), "py_func", None)
         return (getattr(fn, "__module__", "") or "").split(".")[0] in OWN_PACKAGES
+
+    def _tell(self, line: str) -> None:
+        try:
+            self.say(line)
+        except Exception:  # noqa: BLE001 - never break a compile over a progress line
+            pass
+
+    def _maybe_announce(self, now: float) -> None:
+        if not self.announced and now - self.started >= self.after:
+            self.announced = True
+            self.last = now
+            if self.first:
+                self._tell(self.first)
 
     def on_start(self, event):
         if not self._ours(event):
@@ -162,14 +168,13 @@ class _CompileWatch(numba.core.event.Listener):
             now = time.perf_counter()
             if self.started is None:
                 self.started = self.last = now
-                if self.first:
-                    self.say(self.first)
             if self.depth == 0:
                 self.outer = now
             self.depth += 1
+            self._maybe_announce(now)
 
     def on_end(self, event):
-        if not self._ours(event):
+        if not self._ours(event) or self.started is None:
             return
         with self.lock:
             now = time.perf_counter()
@@ -177,9 +182,16 @@ class _CompileWatch(numba.core.event.Listener):
             self.depth = max(0, self.depth - 1)
             if self.depth == 0 and self.outer is not None:
                 self.busy += now - self.outer
-            if self.every > 0 and now - self.last >= self.every:
+            self._maybe_announce(now)
+            if self.announced and self.every > 0 and now - self.last >= self.every:
                 self.last = now
-                self.say(f"bayesdock: still compiling: {self.done} kernels so far, {_minutes(now - self.started)}")
+                self._tell(f"bayesdock: still compiling: {self.done} kernels so far, {_minutes(now - self.started)}")
+
+    def summary(self, at_least: float = 10.0) -> None:
+        """Say how many kernels compiled and for how long, if it took ``at_least`` seconds."""
+        if self.done and self.busy >= at_least:
+            self._tell(f"bayesdock: compiled {self.done} kernels in {_minutes(self.busy)}; "
+                       "they are cached for the next run")
 
 
 def _minutes(seconds: float) -> str:
@@ -188,25 +200,27 @@ def _minutes(seconds: float) -> str:
 
 
 @contextlib.contextmanager
-def compile_progress(say=None, *, every: float = 20.0, first: str | None = None, summary_after: float = 10.0):
+def compile_progress(say=None, *, every: float = 20.0, after: float = 2.0, first: str | None = None,
+                     summary_after: float | None = 10.0):
     """Inside the block, tell the user about Numba compiling this project's kernels.
 
     Nothing is said when every kernel loads from the cache (Numba compiles, and fires its
-    ``numba:compile`` event, only on a miss).  Otherwise ``say(line)`` (default: a line on
-    stderr) gets ``first`` when the first kernel starts compiling (default: that it compiles
-    once, for this machine), a line every ``every`` seconds while compiles go on (how many
-    kernels, how long), and at the end of the block, if the compiles took ``summary_after``
-    seconds or more, how many kernels and how long.  Yields the watch (``done``: kernels
-    compiled, ``busy``: seconds spent compiling).  Safe with chains in threads.
+    ``numba:compile`` event, only on a miss), nor for compiles shorter than ``after`` seconds.
+    Otherwise ``say(line)`` (default: a line on stderr) gets ``first`` (default: that it compiles
+    once, for this machine) when compiling has gone on for ``after`` seconds, then, at the end of a
+    compile, a line every ``every`` seconds (how many kernels, how long since the first started),
+    and when the block ends normally, if the compiles took ``summary_after`` seconds or more, how
+    many kernels and how long (``summary_after=None``: no summary; call ``watch.summary()``
+    yourself).  Yields the watch (``done``: kernels compiled, ``busy``: seconds compiling).
     """
     if say is None:
         def say(line):
             print(line, file=sys.stderr, flush=True)
     if first is None:
         first = ("bayesdock: compiling the kernels for this machine (once: later runs load them from Numba's cache"
-                 + (f"; a line every {every:g} s while it goes on)" if every > 0 else ")"))
-    watch = _CompileWatch(say, every, first)
+                 + (f"; a line every {every:g} s or so while it goes on)" if every > 0 else ")"))
+    watch = _CompileWatch(say, every, first, after)
     with numba.core.event.install_listener("numba:compile", watch):
         yield watch
-    if watch.done and watch.busy >= summary_after:
-        say(f"bayesdock: compiled {watch.done} kernels in {_minutes(watch.busy)}; they are cached for the next run")
+    if summary_after is not None:
+        watch.summary(summary_after)

@@ -321,7 +321,8 @@ def _fit_patch(X, o: FitOptions) -> dict:
         if o.method != "em" and o.interpret and o.feedback_rounds:
             sel = _with_feedback_start(sel, X, prob, priors, diag, o.feedback_rounds, req, timings)
         if ahead is not None:
-            timings["compile_ahead_wait_seconds"] = ahead.wait(say=_say if o.progress else None)
+            ahead.wait(say=_say if o.progress else None)
+            timings["compile_ahead"] = ahead.info()
     # the selection the result (EM) or the chains (RJMCMC) start from
     diag["em"] = {"criterion": sel.criterion, "scores": {str(k): v for k, v in sel.scores.items()},
                   "best_k": sel.best_k, "family": "patch"}

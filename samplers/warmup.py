@@ -7,22 +7,30 @@ start.  :func:`compile_ahead` starts ``python -m samplers.warmup patch``, which 
 for a few sweeps on a small synthetic scan that needs no EM (two patches written down, not
 fitted: :func:`synthetic_problem`), so its kernels compile on the second core and land in the
 cache; the fit waits for it (:meth:`Ahead.wait`) before its own chains start, and then loads
-them from the cache.  The kernels take plain arrays, int64 and float64 (one typing each), so
-the synthetic scan's typings are the real scan's; anything it did not reach compiles in the
-foreground as before.
+them from the cache.  The kernels take arrays, int64 and float64, typed by their types and not
+their values, so the synthetic scan's typings are the real scan's (a few kernels have two or
+three typings, each from its own call site); anything it did not reach compiles in the
+foreground as before (the slow test in ``tests/integration/test_warmup.py`` checks that nothing
+is left for a fit's chains).
 
-It only starts where the sampler's cache looks cold (:func:`bayesdock.jit.cache_is_warm`), and
-never when ``$BAYESDOCK_COMPILE_AHEAD`` is ``0`` (the background process itself runs with it
-set).  Results do not depend on it: the cached code is the code the foreground would compile.
-Measured with ``python benchmarks/cold_start.py``.
+It starts only where the sampler's top kernel is not cached (:func:`bayesdock.jit.is_cached`,
+Numba's own index reader), on two cores or more, and never when ``$BAYESDOCK_COMPILE_AHEAD`` is
+``0`` (the background process runs with it set, and so do ``bayesdock batch``'s workers).  The
+two processes compile some kernels (the density's) at the same time; Numba's cache writes each
+file by an atomic rename, and both write the same code under the same key.  Stopping the child
+is a SIGTERM it acts on between compiles, never inside a cache write; it stops the same way
+when the fit that started it is gone.  Results do not depend on it: the cached code is the code the foreground would
+compile.  Measured with ``python benchmarks/cold_start.py``.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +38,8 @@ import numpy as np
 
 #: set to "0" to never compile ahead
 AHEAD_VARIABLE = "BAYESDOCK_COMPILE_AHEAD"
+#: the process id of the fit that started the background process (it stops when that one is gone)
+_PARENT_VARIABLE = "BAYESDOCK_COMPILE_AHEAD_PARENT"
 #: at most this long a fit waits for the background compile (then it compiles what is left itself)
 WAIT_LIMIT_S = 600.0
 
@@ -89,60 +99,131 @@ def run_patch_sampler(sweeps: int = 40, chains: int = 2):
 
 
 class Ahead:
-    """A background compile started by :func:`compile_ahead`."""
+    """A background compile started by :func:`compile_ahead` (use it as a context manager: on the way
+    out it stops the process if it still runs)."""
 
-    def __init__(self, proc: subprocess.Popen):
+    def __init__(self, proc: subprocess.Popen, log):
         self.proc = proc
+        self.log = log  # the process's stderr (a temporary file)
         self.started = time.perf_counter()
         self.waited = 0.0
 
-    def wait(self, limit: float = WAIT_LIMIT_S, say=None) -> float:
+    def wait(self, limit: float = WAIT_LIMIT_S, say=None, every: float = 20.0) -> float:
         """Wait for it to finish (at most ``limit`` seconds, then stop it); the seconds waited.
-        ``say(line)`` gets one line if there is a wait of more than a second."""
+        ``say(line)`` gets a line when the wait begins with it still running, and one every
+        ``every`` seconds while it goes on."""
         t = time.perf_counter()
+        end = t + max(0.0, limit)
         if self.proc.poll() is None and say is not None:
-            say("bayesdock: waiting for the sampler's kernels, compiling in the background")
-        try:
-            self.proc.wait(timeout=max(0.0, limit))
-        except subprocess.TimeoutExpired:
-            self.stop()
+            say("bayesdock: waiting for the sampler's kernels, compiling in a background process")
+        while self.proc.poll() is None:
+            left = end - time.perf_counter()
+            if left <= 0:
+                self.stop()
+                break
+            try:
+                self.proc.wait(timeout=min(left, every))
+            except subprocess.TimeoutExpired:
+                if say is not None:
+                    say(f"bayesdock: still waiting for the sampler's kernels ({time.perf_counter() - t:.0f} s)")
         self.waited = time.perf_counter() - t
         return self.waited
 
-    def stop(self) -> None:
-        """Stop it if it still runs (the kernels it saved stay in the cache)."""
+    def stop(self, grace: float = 5.0) -> None:
+        """Stop it if it still runs: SIGTERM, which it acts on between two compiles (never inside
+        Numba's write of a cache entry), then SIGKILL after ``grace`` seconds."""
         if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def info(self) -> dict:
+        """What it did, for a fit's ``diagnostics.timings``: its exit status, the seconds waited for
+        it, and the end of its stderr when it failed."""
+        out = {"returncode": self.proc.poll(), "waited_seconds": self.waited,
+               "ran_seconds": time.perf_counter() - self.started}
+        if out["returncode"] not in (0, None):
+            try:
+                self.log.seek(0)
+                out["stderr_tail"] = self.log.read()[-2000:].decode("utf-8", "replace")
+            except (OSError, ValueError):
+                pass
+        return out
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.stop()
+        try:
+            self.log.close()
+        except OSError:
+            pass
         return False
 
 
 def compile_ahead(family: str = "patch") -> Ahead | None:
-    """Start compiling ``family``'s sampler in a background process, where its cache looks cold;
-    None where it looks warm, for the Gaussian family (not done), or when ``$BAYESDOCK_COMPILE_AHEAD``
-    is ``0``.  Use the result as a context manager (it stops the process on the way out)."""
-    if family != "patch" or os.environ.get(AHEAD_VARIABLE, "1").strip() == "0":
+    """Start compiling ``family``'s sampler in a background process where it is not compiled yet;
+    None where its top kernel is cached already (:func:`bayesdock.jit.is_cached`), where Numba
+    keeps no disk cache, on one core, for the Gaussian family (not done), when
+    ``$BAYESDOCK_COMPILE_AHEAD`` is ``0``, or when no process can be started."""
+    if family != "patch" or os.environ.get(AHEAD_VARIABLE, "1").strip() == "0" or not sys.executable:
         return None
-    from bayesdock.jit import cache_is_warm
+    from bayesdock.jit import caches_to_disk, is_cached
+    from bayesdock.runtime import cores
     from samplers.families.patch import sweep
 
-    if cache_is_warm(sweep.__file__):
+    if cores() < 2 or not caches_to_disk(sweep.run_block) or is_cached(sweep.run_block):
         return None
     root = str(Path(__file__).resolve().parents[1])
-    env = {**os.environ, AHEAD_VARIABLE: "0", "NUMBA_NUM_THREADS": "1",
-           "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}
+    path = [root] + [os.path.abspath(p) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env = {**os.environ, AHEAD_VARIABLE: "0", "NUMBA_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join(path),
+           _PARENT_VARIABLE: str(os.getpid())}
+    if env.get("NUMBA_CACHE_DIR"):
+        env["NUMBA_CACHE_DIR"] = os.path.abspath(env["NUMBA_CACHE_DIR"])  # the same folder from any cwd
+    log = tempfile.TemporaryFile()
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "samplers.warmup", family], env=env, cwd=root,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    except OSError:
+        proc = subprocess.Popen([sys.executable, "-m", "samplers.warmup", family], env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=log)
+    except (OSError, ValueError, TypeError):
+        log.close()
         return None
-    return Ahead(proc)
+    return Ahead(proc, log)
+
+
+def _stop_between_compiles() -> None:
+    """In the child: Ctrl-C is the parent's to handle; SIGTERM, or the parent's end (a fit killed
+    outright), ends the process at the next compile's start (never inside Numba's write of a cache
+    entry, which a signal could split)."""
+    import threading
+
+    import numba.core.event as ev
+
+    asked = []
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, frame: asked.append(signum))
+    parent = os.environ.get(_PARENT_VARIABLE, "")
+
+    def watch_parent():
+        while not asked:
+            if parent and str(os.getppid()) != parent:
+                asked.append("parent gone")
+            time.sleep(1.0)
+
+    threading.Thread(target=watch_parent, daemon=True).start()
+
+    class _Exit(ev.Listener):
+        def on_start(self, event):
+            if asked:
+                os._exit(128 + signal.SIGTERM)
+
+        def on_end(self, event):
+            pass
+
+    ev.register("numba:compile", _Exit())
 
 
 def main(argv=None) -> int:
@@ -153,6 +234,7 @@ def main(argv=None) -> int:
         return 2
     from bayesdock.runtime import configure
 
+    _stop_between_compiles()
     configure()
     post = run_patch_sampler()
     return 0 if math.isfinite(float(np.nanmax(post.log_lik))) else 1

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,29 +21,65 @@ from samplers import warmup
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_compile_ahead_starts_only_where_the_sampler_looks_cold_and_not_when_turned_off(monkeypatch):
-    monkeypatch.setattr(bayesdock.jit, "cache_is_warm", lambda source: True)
+@pytest.fixture(autouse=True)
+def _ahead_allowed(monkeypatch):
+    monkeypatch.delenv(warmup.AHEAD_VARIABLE, raising=False)
+    monkeypatch.setenv("BAYESDOCK_CORES", "2")
+
+
+def test_compile_ahead_starts_only_where_the_sampler_is_not_cached_and_not_when_turned_off(monkeypatch):
+    monkeypatch.setattr(bayesdock.jit, "is_cached", lambda dispatcher: True)
     assert warmup.compile_ahead("patch") is None
-    monkeypatch.setattr(bayesdock.jit, "cache_is_warm", lambda source: False)
+    monkeypatch.setattr(bayesdock.jit, "is_cached", lambda dispatcher: False)
     monkeypatch.setenv(warmup.AHEAD_VARIABLE, "0")
     assert warmup.compile_ahead("patch") is None
     monkeypatch.delenv(warmup.AHEAD_VARIABLE)
+    monkeypatch.setenv("BAYESDOCK_CORES", "1")
+    assert warmup.compile_ahead("patch") is None  # one core: nothing to gain
+    monkeypatch.setenv("BAYESDOCK_CORES", "2")
     assert warmup.compile_ahead("gaussian") is None  # not done for the Gaussian family
     with warmup.compile_ahead("patch") as ahead:
         said = []
-        ahead.wait(say=said.append)
+        ahead.wait(say=said.append, every=0.5)
     assert ahead.proc.returncode == 0  # it ran the sampler on its synthetic scan
-    assert len(said) <= 1
+    info = ahead.info()
+    assert info["returncode"] == 0 and "stderr_tail" not in info and info["waited_seconds"] >= 0
+    # while it ran: one line when the wait began, then one about every half second
+    assert not said or ("waiting for the sampler" in said[0] and all("still waiting" in x for x in said[1:]))
 
 
-def test_a_stopped_background_compile_leaves_nothing_running(monkeypatch):
-    monkeypatch.setattr(bayesdock.jit, "cache_is_warm", lambda source: False)
+def test_stopping_the_background_compile_is_a_sigterm_it_obeys(monkeypatch):
+    monkeypatch.setattr(bayesdock.jit, "is_cached", lambda dispatcher: False)
     with warmup.compile_ahead("patch") as ahead:
-        pass
-    assert ahead.proc.poll() is not None
+        time.sleep(1.0)
+    # it exited on SIGTERM (its own exit status, at the next compile, or the signal) and nothing runs
+    assert ahead.proc.returncode in (128 + signal.SIGTERM, -signal.SIGTERM)
     with warmup.compile_ahead("patch") as ahead:
         ahead.wait(limit=0.0)  # past its limit at once: stopped
-    assert ahead.proc.returncode != 0
+    assert ahead.proc.returncode in (128 + signal.SIGTERM, -signal.SIGTERM)
+
+
+def test_the_child_stops_when_the_fit_that_started_it_is_gone(tmp_path):
+    """A fit killed outright (SIGKILL) leaves no compile running behind it."""
+    code = ("import os, sys, time; import bayesdock.jit, samplers.warmup as w; "
+            "bayesdock.jit.is_cached = lambda d: False; a = w.compile_ahead('patch'); "
+            "print(a.proc.pid, flush=True); time.sleep(60)")
+    env = {**os.environ, "BAYESDOCK_CORES": "2", "PYTHONPATH": str(ROOT)}
+    env.pop(warmup.AHEAD_VARIABLE, None)
+    parent = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+    with parent.stdout:
+        child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    for _ in range(150):  # it notices within a second, and exits at its next compile or run's end
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the background compile outlived its parent by 30 s")
 
 
 def test_the_synthetic_scan_holds_its_two_surfaces_and_the_chains_keep_them():
@@ -54,28 +92,34 @@ def test_the_synthetic_scan_holds_its_two_surfaces_and_the_chains_keep_them():
     assert np.isfinite(post.log_post).all() and np.mean(post.k == 2) > 0.9
 
 
-def test_a_patch_rjmcmc_fit_waits_for_the_background_compile(monkeypatch):
+def test_a_patch_rjmcmc_fit_waits_for_the_background_compile_before_its_chains(monkeypatch):
+    import bayesdock.pipeline as pipeline
     from sim import simulate
 
-    monkeypatch.setattr(bayesdock.jit, "cache_is_warm", lambda source: False)
+    monkeypatch.setattr(bayesdock.jit, "is_cached", lambda dispatcher: False)
+    started, sample = [], pipeline.sample_patches
+
+    def compile_ahead(family):
+        started.append(warmup.compile_ahead(family))
+        return started[-1]
+
+    def sample_patches(*args, **kw):
+        assert started and started[0].proc.poll() == 0  # finished, and finished well, before the chains
+        return sample(*args, **kw)
+
+    monkeypatch.setattr(pipeline, "compile_ahead", compile_ahead)
+    monkeypatch.setattr(pipeline, "sample_patches", sample_patches)
     res = fit_scan(simulate("box-wall", seed=0).points, method="rjmcmc", chains=1, sweeps=30, seed=0, progress=False)
-    assert "compile_ahead_wait_seconds" in res["diagnostics"]["timings"]
+    assert res["diagnostics"]["timings"]["compile_ahead"]["returncode"] == 0
     em = fit_scan(simulate("box-wall", seed=0).points, method="em", seed=0, progress=False)
-    assert "compile_ahead_wait_seconds" not in em["diagnostics"]["timings"]
+    assert "compile_ahead" not in em["diagnostics"]["timings"] and len(started) == 1
 
 
 _AFTER = """
-import json, sys
+import json
 import numba.core.event as ev
-from bayesdock.priors import PatchPriors
-from bayesdock.sensor import scan_sensor
-from samplers.families.patch import select as patch_select
-from samplers.rjmcmc import sample_patches
+import bayesdock.pipeline as pipeline
 from sim import simulate
-
-X = simulate("box-wall", seed=3).points
-prob = patch_select.make_problem(X, scan_sensor(X), PatchPriors())
-sel = patch_select.select_k(prob, range(1, 4), seed=0)
 
 class Count(ev.Listener):
     names = []
@@ -85,18 +129,30 @@ class Count(ev.Listener):
         if f.__module__.split(".")[0] in ("bayesdock", "samplers"):
             self.names.append(f.__module__ + "." + f.__qualname__)
 
-with ev.install_listener("numba:compile", Count()):
-    sample_patches(X, PatchPriors(), sensor=prob.sensor, chains=2, sweeps=60, init=sel, progress=False)
+sample = pipeline.sample_patches
+def counted(*args, **kw):
+    with ev.install_listener("numba:compile", Count()):
+        return sample(*args, **kw)
+pipeline.sample_patches = counted
+pipeline.fit_scan(simulate("box-wall", seed=3).points, method="rjmcmc", chains=2, sweeps=60, seed=1, progress=False)
 print(json.dumps(Count.names))
 """
 
 
 @pytest.mark.slow
 def test_after_the_background_compile_the_sampler_compiles_nothing(tmp_path):
-    """On an empty cache: ``python -m samplers.warmup patch``, then another scan's EM and chains in a new
-    process; the chains' kernels all load from the cache (the typings are the same)."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT),
-           warmup.AHEAD_VARIABLE: "0"}
-    subprocess.run([sys.executable, "-m", "samplers.warmup", "patch"], env=env, cwd=ROOT, check=True)
-    out = subprocess.run([sys.executable, "-c", _AFTER], env=env, cwd=ROOT, check=True, capture_output=True, text=True)
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    """On an empty cache: ``python -m samplers.warmup patch``, then a fit of another scan (EM, its
+    re-runs, the chains as the pipeline calls them) in a new process: the chains compile none of
+    this project's kernels.  The control, on another empty cache without the warm-up, compiles them."""
+    def env(cache):
+        return {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / cache), "PYTHONPATH": str(ROOT),
+                warmup.AHEAD_VARIABLE: "0"}
+
+    def chains_compiled(cache):
+        out = subprocess.run([sys.executable, "-c", _AFTER], env=env(cache), cwd=ROOT, check=True,
+                             capture_output=True, text=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    assert len(chains_compiled("control")) > 20  # the sampler's kernels, compiled by the chains
+    subprocess.run([sys.executable, "-m", "samplers.warmup", "patch"], env=env("warmed"), cwd=ROOT, check=True)
+    assert chains_compiled("warmed") == []
