@@ -40,7 +40,8 @@ COMMANDS = {
     "rj1d": ["rj1d", "{galaxy}", "--sweeps", "20000", "--out", "{out}"],
 }
 #: name -> environment the command runs with (the sampler compiled in the foreground only: samplers.warmup)
-COMMAND_ENV = {"fit rjmcmc (patch) without compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
+COMMAND_ENV = {"fit rjmcmc (patch)": {"BAYESDOCK_COMPILE_AHEAD": "1"},
+               "fit rjmcmc (patch) without compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
 
 
 _MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -48,7 +49,7 @@ _MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:])
 
 def _run(root: Path, args: list[str], cache: Path, env=None) -> tuple[float, list[str]]:
     """Wall seconds of the command, and the lines it wrote about compiling (``bayesdock.jit.compile_progress``)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(root), **(env or {}))
+    env = {**os.environ, **(env or {}), "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(root)}
     t = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _MAIN, *args], cwd=root, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t
