@@ -456,7 +456,7 @@ def main(argv=None) -> int:
             warnings.simplefilter("always")
             warnings.filterwarnings("ignore", category=FutureWarning)
             warnings.filterwarnings("ignore", category=DeprecationWarning)
-            if a.cmd in _COMPILING:
+            if a.cmd in _COMPILING and (a.cmd != "report" or a.scan):  # a report compiles only with --scan
                 from bayesdock.jit import compile_progress
 
                 # says so when kernels compile (a cold cache), nothing otherwise; the summary only
