@@ -140,9 +140,9 @@ def _golden_edge(j, which, bracket, fit, caches, cb, edge):
     else:
         A = np.zeros(k, np.bool_)
         if which < 2:  # an end moves: the footprint changes only about it
-            zone, q_old = begin_search(j, fit, ws_geo, A, cb, (za, zb, 0, 0.0, 0.0, 0))
+            zone, q_old = begin_search(j, fit, ws_geo, A, cb, (za, zb, np.int64(0), 0.0, 0.0, np.int64(0)))
         else:  # the bottom or top moves: only about its height
-            zone, q_old = begin_search(j, fit, ws_geo, A, cb, (za, zb, 1, a, b, 0))
+            zone, q_old = begin_search(j, fit, ws_geo, A, cb, (za, zb, np.int64(1), a, b, np.int64(0)))
     # candidates: a step of one cell either way, the parabola through them and the current
     # position (Q change 0), and the outermost point's position; a, b bound them all
     x0 = xc
@@ -323,7 +323,7 @@ def _update_plane(j, fit, caches, cb, row0, window):
     zb = wb + 0.05
     A = np.zeros(k, np.bool_)
     save_row(comp, j, geo, geo_old, norm, norm_old, row0)
-    zone, q0 = begin_search(j, fit, geo, A, cb, (za, zb, 0, 0.0, 0.0, 1))
+    zone, q0 = begin_search(j, fit, geo, A, cb, (za, zb, np.int64(0), 0.0, 0.0, np.int64(1)))
     # the weighted least-squares line as a candidate
     th = _wls_yaw(j, pts, R)
     if th >= 0.0:
@@ -394,10 +394,10 @@ def _update_edges(j, fit, caches, cb, row0, window):
     A = np.zeros(k, np.bool_)
     for which in range(4):
         affected_set(j, geo, k, grid, A)
-        fast = True
+        fast = np.bool_(True)  # a typed bool, not a literal: _golden_edge gets one typing, not two
         for l in range(k):  # noqa: E741
             if l != j and A[l]:
-                fast = False
+                fast = np.bool_(False)
         if fast:
             for s in range(nsel):
                 phi = pts.phi[sel[s]]
