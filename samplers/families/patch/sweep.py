@@ -141,7 +141,7 @@ def run_block(rng, prob, prop, st, sc, span, out, counts):
     """
     it0, nb, burn, thin = span
     stats, par, rows, globs = out
-    d = 0
+    d = np.int64(0)  # not a literal: _record gets one typing, not a Literal[int](0) one besides
     for s in range(nb):
         it = it0 + s
         if it % REFRESH == 0:
