@@ -8,9 +8,9 @@ for a few sweeps on a small synthetic scan that needs no EM (two patches written
 fitted: :func:`synthetic_problem`), so its kernels compile on the second core and land in the
 cache; the fit waits for it (:meth:`Ahead.wait`) before its own chains start, and then loads
 them from the cache.  The kernels take arrays, int64 and float64, typed by their types and not
-their values, so the synthetic scan's typings are the real scan's (a few kernels have two or
-three typings, each from its own call site); anything it did not reach compiles in the
-foreground as before (the slow test in ``tests/integration/test_warmup.py`` checks that nothing
+their values (no kernel of the patch EM or RJ path has more than one typing: counted on an empty
+cache with a ``numba:compile`` listener), so the synthetic scan's typings are the real scan's;
+anything it did not reach compiles in the foreground as before (the slow test in ``tests/integration/test_warmup.py`` checks that nothing
 is left for a fit's chains).
 
 It starts only where the sampler's top kernel is not cached (:func:`bayesdock.jit.is_cached`,
