@@ -10,8 +10,8 @@ cache; the fit waits for it (:meth:`Ahead.wait`) before its own chains start, an
 them from the cache.  The kernels take arrays, int64 and float64, typed by their types and not
 their values (no kernel of the patch EM or RJ path has more than one typing: counted on an empty
 cache with a ``numba:compile`` listener), so the synthetic scan's typings are the real scan's;
-anything it did not reach compiles in the foreground as before (the slow test in ``tests/integration/test_warmup.py`` checks that nothing
-is left for a fit's chains).
+anything it did not reach compiles in the foreground as before (the slow test in
+``tests/integration/test_warmup.py`` checks that nothing is left for a fit's chains).
 
 It starts only where the sampler's top kernel is not cached (:func:`bayesdock.jit.is_cached`,
 Numba's own index reader), on two cores or more, and never when ``$BAYESDOCK_COMPILE_AHEAD`` is
@@ -196,8 +196,8 @@ def compile_ahead(family: str = "patch") -> Ahead | None:
 
 def _stop_between_compiles() -> None:
     """In the child: Ctrl-C is the parent's to handle; SIGTERM, or the parent's end (a fit killed
-    outright), ends the process at the next compile's start (never inside Numba's write of a cache
-    entry, which a signal could split)."""
+    outright), ends the process at the next compile's start or, within 0.2 s, between compiles
+    (never inside Numba's write of a cache entry, which a signal could split)."""
     import threading
 
     import numba.core.event as ev
@@ -208,10 +208,17 @@ def _stop_between_compiles() -> None:
     parent = os.environ.get(_PARENT_VARIABLE, "")
 
     def watch_parent():
-        while not asked:
+        # also ends the process when it is not compiling (no compile starts to act on): under
+        # Numba's compiler lock, which its compiles and cache writes hold, never inside one
+        from numba.core.compiler_lock import global_compiler_lock
+
+        while True:
             if parent and str(os.getppid()) != parent:
                 asked.append("parent gone")
-            time.sleep(1.0)
+            if asked:
+                with global_compiler_lock:
+                    os._exit(128 + signal.SIGTERM)
+            time.sleep(0.2)
 
     threading.Thread(target=watch_parent, daemon=True).start()
 
