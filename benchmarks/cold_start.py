@@ -8,12 +8,16 @@ the checkout first on ``PYTHONPATH``), once with ``NUMBA_CACHE_DIR`` pointing at
 compiled) and once more with the same folder (every kernel is loaded). The difference is the
 compile time a first-time user waits for. The commands share nothing: each gets its own cache
 folder, so a kernel two commands use is compiled in both. Scans are simulated first, by the
-checkout under test.  Writes ``reports/cold_start.json`` (or ``--out``).
+checkout under test.  Each cold run also counts the typings this project's kernels compiled in
+the command's process (a ``numba:compile`` listener; a background compile's, ``samplers.warmup``,
+are not counted) and names the kernels typed more than once.  Writes
+``reports/cold_start.json`` (or ``--out``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import subprocess
@@ -44,18 +48,40 @@ COMMAND_ENV = {"fit rjmcmc (patch)": {"BAYESDOCK_COMPILE_AHEAD": "1"},
                "fit rjmcmc (patch) without compile ahead": {"BAYESDOCK_COMPILE_AHEAD": "0"}}
 
 
-_MAIN = "import sys; from bayesdock.cli import main; sys.exit(main(sys.argv[1:]))"
+#: the command line, with a ``numba:compile`` listener that counts this project's typings per function
+#: (Numba fires the event once per typing compiled, only on a cache miss) into ``$COLD_START_TYPINGS``
+_MAIN = """
+import collections, json, os, sys
+import numba.core.event as ev
+typings = collections.Counter()
+class Count(ev.Listener):
+    def on_start(self, e):
+        pass
+    def on_end(self, e):
+        f = e.data["dispatcher"].py_func
+        if f.__module__.split(".")[0] in ("bayesdock", "samplers", "sim"):
+            typings[f.__module__ + "." + f.__qualname__] += 1
+from bayesdock.cli import main
+with ev.install_listener("numba:compile", Count()):
+    rc = main(sys.argv[1:])
+with open(os.environ["COLD_START_TYPINGS"], "w") as f:
+    json.dump(typings, f)
+sys.exit(rc)
+"""
 
 
-def _run(root: Path, args: list[str], cache: Path, env=None) -> tuple[float, list[str]]:
-    """Wall seconds of the command, and the lines it wrote about compiling (``bayesdock.jit.compile_progress``)."""
-    env = {**os.environ, **(env or {}), "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(root)}
+def _run(root: Path, args: list[str], cache: Path, env=None) -> tuple[float, list[str], dict]:
+    """Wall seconds of the command, the lines it wrote about compiling (``bayesdock.jit.compile_progress``)
+    and the typings it compiled per function (this process's, not a background compile's)."""
+    counts = cache.with_name(cache.name + "-typings.json")
+    env = {**os.environ, **(env or {}), "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(root),
+           "COLD_START_TYPINGS": str(counts)}
     t = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _MAIN, *args], cwd=root, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} failed ({done.returncode}): {done.stderr[-2000:]}")
-    return seconds, [line for line in done.stderr.splitlines() if "compil" in line]
+    return seconds, [line for line in done.stderr.splitlines() if "compil" in line], json.loads(counts.read_text())
 
 
 def main(argv=None) -> dict:
@@ -81,17 +107,21 @@ def main(argv=None) -> dict:
             cache = tmp / f"cache-{i}"
             cache.mkdir()
             args = [x.format(scan=scan, out=tmp / f"out-{i}.json", galaxy=galaxy) for x in COMMANDS[name]]
-            cold, said = _run(root, args, cache, COMMAND_ENV.get(name))
-            warm, said_warm = _run(root, args, cache, COMMAND_ENV.get(name))
+            cold, said, typed = _run(root, args, cache, COMMAND_ENV.get(name))
+            warm, said_warm, _ = _run(root, args, cache, COMMAND_ENV.get(name))
+            several = {f: n for f, n in sorted(typed.items()) if n > 1}
             rows.append({"command": name, "cold_seconds": cold, "warm_seconds": warm, "compile_seconds": cold - warm,
-                         "compile_lines_cold": said, "compile_lines_warm": said_warm})
-            print(f"{name:38s} cold {cold:7.1f} s  warm {warm:6.1f} s  compile {cold - warm:7.1f} s", flush=True)
+                         "compile_lines_cold": said, "compile_lines_warm": said_warm,
+                         "typings": sum(typed.values()), "kernels_typed": len(typed), "typed_more_than_once": several})
+            print(f"{name:38s} cold {cold:7.1f} s  warm {warm:6.1f} s  compile {cold - warm:7.1f} s  "
+                  f"({sum(typed.values())} typings of {len(typed)} kernels here)", flush=True)
             for line in said[-1:]:
                 print(f"    {line}", flush=True)
+            for f, n in several.items():
+                print(f"    typed {n} times: {f}", flush=True)
     report = {"benchmark": "cold_start", "root": str(root), "label": a.label, "python": platform.python_version(),
               "machine": platform.machine(), "cpus": os.cpu_count(), "rows": rows}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(a.out, report)
+    write_json(a.out, report)  # makes the folder
     print(f"wrote {a.out}")
     return report
 

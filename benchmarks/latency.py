@@ -307,8 +307,7 @@ def main(argv=None) -> dict:
               "sizes": {k: v.to_dict() for k, v in SIZES.items()},
               "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "load_average": list(os.getloadavg()), "note": "2 cores shared with other work"}}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(a.out, report)
+    write_json(a.out, report)  # makes the folder
     print(f"wrote {a.out}")
     return report
 
