@@ -29,7 +29,7 @@ from bayesdock.target import Target
 from bayesdock.values import Fit, family_of_component, has_free_thickness
 from samplers.families.patch import select as patch_select
 from samplers.families.patch.layout import Glob
-from samplers.rjmcmc import sample_patches, sample_planes
+from samplers.rjmcmc import default_burn, sample_patches, sample_planes
 from samplers.warmup import compile_ahead
 
 __all__ = ["fit_scan", "component_labels", "EM_THICKNESS", "FAMILIES", "DEFAULT_FAMILY"]
@@ -207,15 +207,16 @@ def _gaussian_previous(previous, kr):
     return prev, range(max(min(kr), k0 - 1), max(max(kr), k0) + 1)
 
 
-def _warm_sampler_options(o: FitOptions) -> dict:
-    """:meth:`FitOptions.sampler_options`, and with a warm start (``previous``) the burn-in cut to
-    :data:`WARM_BURN_SHARE` of the default's, the sweeps cut by as many (the chains start from the EM
-    fits of the last scan's model carried into this frame, :func:`patch_select.select_near`)."""
+def _warm_sampler_options(o: FitOptions, sampler) -> dict:
+    """:meth:`FitOptions.sampler_options` for ``sampler`` (``sample_patches`` or ``sample_planes``), and
+    with a warm start (``previous``) the burn-in cut to :data:`WARM_BURN_SHARE` of the default's, the
+    sweeps cut by as many (the chains start from the EM fits of the last scan's model carried into
+    this frame, :func:`patch_select.select_near`)."""
     kw = o.sampler_options()
     if not o.previous or o.checkpoint is not None or o.resume:
         return kw
-    sweeps = int(kw.get("sweeps", inspect.signature(sample_patches).parameters["sweeps"].default))
-    burn = sweeps // 4  # the samplers' default
+    sweeps = int(kw.get("sweeps", inspect.signature(sampler).parameters["sweeps"].default))
+    burn = default_burn(sweeps)
     warm = int(burn * WARM_BURN_SHARE)
     kw.update(sweeps=sweeps - (burn - warm), burn=warm)
     return kw
@@ -260,7 +261,7 @@ def _fit_gaussian(X, o: FitOptions) -> dict:
         t = time.perf_counter()
         posterior = sample_planes(X, priors, chains=o.chains, seed=rng.integers(2**63), init=sel,
                                   progress=o.progress, thickness=o.thickness, collapsed=o.collapsed,
-                                  mode_jump=o.mode_jump, **_warm_sampler_options(o))
+                                  mode_jump=o.mode_jump, **_warm_sampler_options(o, sample_planes))
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         diag["thickness"] = o.thickness
         comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
@@ -337,7 +338,7 @@ def _fit_patch(X, o: FitOptions) -> dict:
         t = time.perf_counter()
         posterior = sample_patches(X, priors, sensor=prob.sensor, chains=o.chains, seed=rng.integers(2**63),
                                    init=sel, progress=o.progress, mode_jump=o.mode_jump, junk_birth=o.junk_birth,
-                                   **_warm_sampler_options(o))
+                                   **_warm_sampler_options(o, sample_patches))
         timings["rjmcmc_seconds"] = time.perf_counter() - t
         comps, k_map, k_post, junk = _from_posterior(posterior, diag, o.trace_path)
     diag["seconds"] = time.perf_counter() - t0

@@ -283,13 +283,18 @@ class _Run:
     resume: bool
 
 
+def default_burn(sweeps: int) -> int:
+    """The burn-in of a run that names none: a quarter of the sweeps."""
+    return int(sweeps) // 4
+
+
 def _run_args(*, family, seed, chains, sweeps, burn, thin, prior_only, processes, progress, checkpoint,
               checkpoint_every, resume, thickness=None, threads=None) -> _Run:
     """The run's arguments, checked in turn (``InputError`` on the first that is wrong; the plane
     ``family``'s ``thickness`` too); ``burn`` by default ``sweeps // 4``."""
     if sweeps < 1 or chains < 1 or thin < 1:
         raise InputError("sweeps, chains and thin must be >= 1")
-    burn = sweeps // 4 if burn is None else int(burn)
+    burn = default_burn(sweeps) if burn is None else int(burn)
     if not 0 <= burn < sweeps:
         raise InputError(f"burn must be in [0, sweeps), got {burn}")
     if checkpoint_every is not None and int(checkpoint_every) < 1:
