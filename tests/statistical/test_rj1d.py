@@ -277,18 +277,75 @@ def _check_state(st, c, n):
     assert np.array_equal(np.bincount(z, minlength=k), st["NJ"][c, :k])
 
 
+def _pair_alloc_terms(y, first, second, merged, in_second):
+    """(log P_alloc, log likelihood ratio) of the points ``y`` of a split pair, ``in_second`` where
+    each went, from SciPy's densities: the split's allocation proposal, written out again."""
+    (w1, m1, v1), (w2, m2, v2), (m0, v0) = first, second, merged
+    q1 = np.log(w1) + stats.norm(m1, np.sqrt(v1)).logpdf(y)
+    q2 = np.log(w2) + stats.norm(m2, np.sqrt(v2)).logpdf(y)
+    lse = np.logaddexp(q1, q2)
+    lp = np.where(in_second, q2 - lse, q1 - lse).sum()
+    new = np.where(in_second, stats.norm(m2, np.sqrt(v2)).logpdf(y), stats.norm(m1, np.sqrt(v1)).logpdf(y))
+    return lp, (new - stats.norm(m0, np.sqrt(v0)).logpdf(y)).sum()
+
+
+def test_split_and_merge_ratios_from_the_allocations_they_made(galaxy):
+    """An accepted split's or merge's log A is R&G's ratio at the allocations it made, their
+    probability and likelihood ratio computed here from SciPy's densities (the move's branch-free
+    passes over the pair's points checked against the formula)."""
+    pr = nd.Normal1dPriors.from_data(galaxy, k_max=8)
+    P = pr.as_array()
+    rng = np.random.default_rng(11)
+    wk = new_state(galaxy.size, pr.k_max)[1]
+    checked = {nd.MOVE_SPLIT: 0, nd.MOVE_MERGE: 0}
+    for _ in range(3000):
+        k = int(rng.integers(1, 8))
+        st = _random_state(rng, galaxy, pr, k)
+        beta = float(rng.uniform(0.5, 3.0))
+        c, mid, acc, la = split_merge(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), beta, State(**st), wk)
+        if not acc:
+            continue
+        w0, mu0, v0, z0 = st["W"][0, :k], st["MU"][0, :k], st["V"][0, :k], st["Z"][0]
+        z1 = st["Z"][1]
+        ww, mm, vv = st["W"][1], st["MU"][1], st["V"][1]
+        if mid == nd.MOVE_SPLIT:           # k -> k + 1: component j became j, j + 1
+            j = int(np.flatnonzero(np.r_[mm[:k] != mu0, True])[0])
+            parent, ks = (w0[j], mu0[j], v0[j]), k
+            pair = ((ww[j], mm[j], vv[j]), (ww[j + 1], mm[j + 1], vv[j + 1]))
+            pts = z0 == j
+            in_second = z1[pts] == j + 1
+            assert np.all((z1[pts] == j) | in_second)
+        else:                              # k -> k - 1: components j, j + 1 became j
+            j = int(np.flatnonzero(np.r_[mm[:k - 1] != mu0[:k - 1], True])[0])
+            parent, ks = (ww[j], mm[j], vv[j]), k - 1
+            pair = ((w0[j], mu0[j], v0[j]), (w0[j + 1], mu0[j + 1], v0[j + 1]))
+            pts = (z0 == j) | (z0 == j + 1)
+            in_second = z0[pts] == j + 1
+            assert np.all(z1[pts] == j)
+        (a1, b1, c1), (a2, b2, c2) = pair
+        lpa, llr = _pair_alloc_terms(galaxy[pts], pair[0], pair[1], parent[1:], in_second)
+        u = nd.merge_transform(a1, a2, b1, b2, c1, c2)[3:]
+        l2 = int(in_second.sum())
+        expected = nd.split_log_ratio(ks, parent, u, (int(pts.sum()) - l2, l2, llr, lpa), beta, pr)
+        got = la if mid == nd.MOVE_SPLIT else -la
+        assert got == pytest.approx(expected, rel=1e-9, abs=1e-8)
+        checked[mid] += 1
+    assert min(checked.values()) >= 20, checked
+
+
 def test_moves_leave_state_untouched_when_rejected_and_valid_when_accepted(galaxy):
     pr = nd.Normal1dPriors.from_data(galaxy, k_max=8)
     P = pr.as_array()
     rng = np.random.default_rng(3)
     seen = {}
+    wk = new_state(galaxy.size, pr.k_max)[1]
     for trial in range(600):
         k = int(rng.integers(1, 9))
         st = _random_state(rng, galaxy, pr, k)
         before = {key: st[key][0].copy() for key in ("W", "MU", "V", "Z", "NJ")}
         kb = int(st["K"][0])
         if trial % 2:
-            c, mid, acc, la = split_merge(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), 1.0, State(**st))
+            c, mid, acc, la = split_merge(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), 1.0, State(**st), wk)
         else:
             c, mid, acc, la = birth_death(rng, 0, Consts(galaxy, P, pr.k_max, 1.0, 0), 1.0, State(**st))
         seen[(mid, acc)] = seen.get((mid, acc), 0) + 1

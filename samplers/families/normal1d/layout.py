@@ -82,10 +82,13 @@ class State(NamedTuple):
 
 
 class Work(NamedTuple):
-    """Scratch of the fixed-k moves."""
+    """Scratch of the moves."""
 
-    work: np.ndarray  # (4, max(kmax, n))
-    Q: np.ndarray  # (kmax, n) the allocation step's component-major probabilities
+    work: np.ndarray  # (5, max(kmax, n8)), n8 = n rounded up to a multiple of 8 (special.padded)
+    Q: np.ndarray  # (kmax, n8) the allocation step's component-major probabilities
+    pair: np.ndarray  # (5, n8) split/merge: the pair's points' y, t, exp(-|t|) and two log-likelihood ratios
+    second: np.ndarray  # (n,) int64 split/merge: 1 where a pair's point is in the second component
+    acc: np.ndarray  # (4, kmax) the means' and variances' sums per component, in four interleaved rows
 
 
 class Trace(NamedTuple):

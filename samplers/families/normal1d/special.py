@@ -1,4 +1,4 @@
-"""Numerics the kernels share: log B(a, b), a branch-free exp for x <= 0, constants."""
+"""Numerics the kernels share: log B(a, b), a branch-free exp for x <= 0, padded lengths, constants."""
 
 from __future__ import annotations
 
@@ -14,6 +14,13 @@ LOG2PI = math.log(2.0 * math.pi)
 
 
 LOG6 = math.log(6.0)
+
+
+@njit
+def padded(n):
+    """``n`` rounded up to a multiple of 8: the length of the vectorised passes over points, so
+    that no scalar remainder is left (8 doubles fill an AVX-512 register)."""
+    return (n + 7) // 8 * 8
 
 
 @njit

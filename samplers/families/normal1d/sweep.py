@@ -13,6 +13,7 @@ from samplers.families.normal1d.moves.allocation import gibbs_alloc
 from samplers.families.normal1d.moves.birthdeath import birth_death
 from samplers.families.normal1d.moves.fixed import gibbs_beta, gibbs_means, gibbs_variances, gibbs_weights
 from samplers.families.normal1d.moves.splitmerge import split_merge
+from samplers.families.normal1d.special import padded
 
 
 @njit
@@ -29,13 +30,13 @@ def run_sweeps(rng, cst, st, wk, cur, beta, span, tr):
     for t in range(n_sweeps):
         r = offset + t
         gibbs_weights(rng, cur, st, delta)                                          # (a)
-        _, acc_mu, _ = gibbs_means(rng, cur, cst, st, wk.work)
-        _, _, sp = gibbs_variances(rng, cur, cst, st, beta, wk.work)                 # (b)
+        _, acc_mu, _ = gibbs_means(rng, cur, cst, st, wk)
+        _, _, sp = gibbs_variances(rng, cur, cst, st, beta, wk)                      # (b)
         _, _, ll = gibbs_alloc(rng, cur, cst, st, wk)                                # (c)
         beta = gibbs_beta(rng, K[cur], sp, alpha, g, h)                             # (d)
         tr.accepted[r, 0] = acc_mu
         if kmax > 1:
-            cur, mv, acc, la = split_merge(rng, cur, cst, beta, st)                  # (e)
+            cur, mv, acc, la = split_merge(rng, cur, cst, beta, st, wk)              # (e)
             tr.move[r, 0] = mv
             tr.accepted[r, 1] = acc
             tr.log_ratio[r, 0] = la
@@ -99,4 +100,6 @@ def new_state(n, kmax) -> tuple[State, Work]:
     st = State(W=np.zeros((2, kmax)), MU=np.zeros((2, kmax)), V=np.ones((2, kmax)),
                Z=np.zeros((2, n), dtype=np.int64), NJ=np.zeros((2, kmax), dtype=np.int64),
                K=np.ones(2, dtype=np.int64))
-    return st, Work(work=np.zeros((4, max(kmax, n))), Q=np.zeros((kmax, n)))
+    n8 = padded(n)
+    return st, Work(work=np.zeros((5, max(kmax, n8))), Q=np.zeros((kmax, n8)), pair=np.zeros((5, n8)),
+                    second=np.zeros(n, dtype=np.int64), acc=np.zeros((4, kmax)))

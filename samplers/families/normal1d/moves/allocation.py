@@ -8,7 +8,7 @@ import numpy as np
 
 from bayesdock.jit import njit
 from samplers.families.normal1d.layout import MOVE_ALLOC
-from samplers.families.normal1d.special import LOG2PI, exp_nonpos
+from samplers.families.normal1d.special import LOG2PI, exp_nonpos, padded
 
 
 @njit
@@ -17,73 +17,84 @@ def gibbs_alloc(rng, c, cst, st, wk):
 
     The log-likelihood at the current (w, mu, sigma) comes from the same
     normalisers, so it is free.  Laid out component-major in ``Q`` (k_max, n) so
-    that the loops over points vectorise (with :func:`exp_nonpos`).
+    that the loops over points vectorise (with :func:`exp_nonpos`), over a multiple of 8 points
+    (:func:`~samplers.families.normal1d.special.padded`): a loop's scalar remainder costs as much
+    as several vectors.
     """
     y, lik = cst.y, cst.lik
     W, MU, V, Z, NJ, K = st
-    work, Q = wk
+    work, Q = wk.work, wk.Q
     k = K[c]
     n = y.shape[0]
+    n8 = padded(n)          # the passes run over whole vectors (the padding repeats the last point)
     a = work[0]
     b = work[1]
+    yp = work[2]
+    mx = work[3]
+    tot = work[4]
     mu = MU[c]
     w = W[c]
     v = V[c]
     z = Z[c]
     nj = NJ[c]
-    mx = work[3]
     for j in range(k):
         a[j] = math.log(w[j]) - 0.5 * math.log(v[j])
         b[j] = 0.5 / v[j]
         nj[j] = 0
-    for i in range(n):
+    for i in range(n8):
+        yp[i] = y[min(i, n - 1)]
         mx[i] = -np.inf
     for j in range(k):
         aj = a[j]
         bj = b[j]
         mj = mu[j]
         qj = Q[j]
-        for i in range(n):
-            d = y[i] - mj
+        for i in range(n8):
+            d = yp[i] - mj
             q = aj - bj * d * d
             qj[i] = q
             mx[i] = max(mx[i], q)
-    for j in range(k):
-        qj = Q[j]
-        for i in range(n):
-            qj[i] = exp_nonpos(qj[i] - mx[i])
+    q0 = Q[0]
+    for i in range(n8):
+        e = exp_nonpos(q0[i] - mx[i])
+        q0[i] = e
+        tot[i] = e
     for j in range(1, k):
         qj = Q[j]
-        qp = Q[j - 1]
-        for i in range(n):
-            qj[i] += qp[i]               # cumulative over components
+        for i in range(n8):
+            e = exp_nonpos(qj[i] - mx[i])
+            qj[i] = e
+            tot[i] += e
     # The log-likelihood is summed inside the (never vectorised) sampling loop so
-    # that its summation order is fixed.  Every Q[k-1, i] lies in [1, k], so
+    # that its summation order is fixed.  Every tot[i] lies in [1, k], so
     # products of 128 of them stay far below overflow: one log per 128 points.
     ll = 0.0
     pr = 1.0
-    ql = Q[k - 1]
-    cum = work[2]
+    cum = work[1]                        # b is no longer needed
     s = 0.0
     if lik == 0.0:                       # prior only: P(z_i = j) = w_j
         for j in range(k):
             s += w[j]
             cum[j] = s
     for i in range(n):
+        # jj = the number of cumulative probabilities <= u below the last (they increase in jj,
+        # so it is the first index whose one exceeds u), counted without a data-dependent branch;
+        # the cumulative sums are tot[i]'s partial sums, added in the same order
+        jj = 0
         if lik == 0.0:
             u = rng.random() * s
-            jj = 0
-            while jj < k - 1 and cum[jj] <= u:
-                jj += 1
+            for j in range(k - 1):
+                jj += cum[j] <= u
         else:
-            u = rng.random() * ql[i]
-            jj = 0
-            while jj < k - 1 and Q[jj, i] <= u:
-                jj += 1
+            u = rng.random() * tot[i]
+            cq = 0.0
+            for j in range(k - 1):
+                cq += Q[j, i]
+                jj += cq <= u
         z[i] = jj
         nj[jj] += 1
         ll += mx[i]
-        pr *= ql[i]
+        pr *= tot[i]
         if (i & 127) == 127:
             ll += math.log(pr)
             pr = 1.0

@@ -11,6 +11,25 @@ from samplers.families.normal1d.layout import ALPHA, KAPPA, MOVE_MEANS, MOVE_VAR
 
 
 @njit
+def _by_component(y, z, k, mu, squares, out, acc):
+    """``out[j]`` = the sum over the points with ``z[i] = j`` (j < k) of ``y[i]``, or of ``(y[i] -
+    mu[j])^2`` when ``squares``.  Summed into four interleaved rows of ``acc`` (point i into row
+    i % 4), then the rows added: a single sum would chain each point's add to the last one's
+    through memory, several cycles a point."""
+    for r in range(4):
+        for j in range(k):
+            acc[r, j] = 0.0
+    n = y.shape[0]
+    for i in range(n):
+        x = y[i]
+        if squares:
+            x = (x - mu[z[i]]) ** 2
+        acc[i & 3, z[i]] += x
+    for j in range(k):
+        out[j] = (acc[0, j] + acc[1, j]) + (acc[2, j] + acc[3, j])
+
+
+@njit
 def gibbs_weights(rng, c, st, delta):
     """(a) w ~ Dirichlet(delta + n_1, ..., delta + n_k) into buffer ``c``."""
     W, NJ, K = st.W, st.NJ, st.K
@@ -27,18 +46,14 @@ def gibbs_weights(rng, c, st, delta):
 
 
 @njit
-def gibbs_means(rng, c, cst, st, work):
+def gibbs_means(rng, c, cst, st, wk):
     """(b) Draw all means from their unrestricted conditionals; keep iff still ordered."""
     y, lik, xi, kappa = cst.y, cst.lik, cst.P[XI], cst.P[KAPPA]
     MU, V, Z, NJ, K = st.MU, st.V, st.Z, st.NJ, st.K
     k = K[c]
-    n = y.shape[0]
-    sums = work[0]
-    prop = work[1]
-    for j in range(k):
-        sums[j] = 0.0
-    for i in range(n):
-        sums[Z[c, i]] += y[i]
+    sums = wk.work[0]
+    prop = wk.work[1]
+    _by_component(y, Z[c], k, MU[c], False, sums, wk.acc)
     for j in range(k):
         ip = lik / V[c, j]
         prec = ip * NJ[c, j] + kappa
@@ -57,20 +72,14 @@ def gibbs_means(rng, c, cst, st, work):
 
 
 @njit
-def gibbs_variances(rng, c, cst, st, beta, work):
+def gibbs_variances(rng, c, cst, st, beta, wk):
     """(b) Variances from their conditionals; a draw below the floor ``v_min`` (outside the
     support) is rejected and the old value kept.  Returns (move id, True, sum of the precisions)."""
     y, lik, alpha, vmin = cst.y, cst.lik, cst.P[ALPHA], cst.P[VAR_FLOOR]
     MU, V, Z, NJ, K = st.MU, st.V, st.Z, st.NJ, st.K
     k = K[c]
-    n = y.shape[0]
-    ss = work[0]
-    for j in range(k):
-        ss[j] = 0.0
-    for i in range(n):
-        j = Z[c, i]
-        d = y[i] - MU[c, j]
-        ss[j] += d * d
+    ss = wk.work[0]
+    _by_component(y, Z[c], k, MU[c], True, ss, wk.acc)
     sp = 0.0                             # sum of precisions, for the beta step; summed
     for j in range(k):                   # here, in a loop with draws, in a fixed order
         v = (beta + lik * 0.5 * ss[j]) / rng.standard_gamma(alpha + lik * 0.5 * NJ[c, j])

@@ -18,7 +18,7 @@ from samplers.families.normal1d.layout import (
     XI,
 )
 from samplers.families.normal1d.moves.common import birth_prob
-from samplers.families.normal1d.special import LOG6, log_beta_fn
+from samplers.families.normal1d.special import LOG6, exp_nonpos, log_beta_fn, padded
 
 
 @njit
@@ -61,31 +61,58 @@ def log_split_ratio(cst, k, parent, child1, child2, u, alloc, beta):
 
 
 @njit
-def _pair_terms(yi, first, second, merged, lik):
-    """For one point of a split/merged pair: log P(z = first | pair), the log of
-    the log-probability difference, and the two log-likelihood ratios.
+def _pair_pass(m, pair, lik, wk):
+    """The terms of the ``m`` points of a split or merged pair, over their values ``wk.pair[0, :m]``
+    (one pass without branches, so that it vectorises).
 
-    ``first``, ``second`` = (log w, mu, h, lv) of the pair, ``merged`` = (mu, h, lv) of the merged
-    component, with ``h = 1/(2 sigma^2)``, ``lv = log(sigma^2)/2``.  Returns
-    ``(t, lp1, lr1, lr2)``: ``t = q2 - q1`` with ``q = log w + lik * log N``,
-    ``lp1 = log P(first) = -softplus(t)``, ``lr1/lr2`` = log N(y | new) - log N(y | merged).
+    ``pair`` = (log w1, mu1, h1, lv1, log w2, mu2, h2, lv2, mu0, h0, lv0): the two components and
+    the merged one, with ``h = 1/(2 sigma^2)`` and ``lv = log(sigma^2)/2``.  With ``q = log w + lik *
+    log N(y)`` and ``t = q2 - q1``, a point joins the first component with probability
+    ``P1 = 1 / (1 + e^t)``.  Writes ``t`` to ``pair[1]``, ``e = exp(-|t|)`` to ``pair[2]`` and the
+    log-likelihood ratios ``log N(y | new) - log N(y | merged)`` of the first and the second to
+    ``pair[3]`` and ``pair[4]`` (over ``padded(m)`` points, the last one repeated).
+
+    Returns ``sum log(1 + e)`` over the points.  The log probability of the allocations is then
+    ``sum over points of ([second] t - max(t, 0)) - sum log(1 + e)``, since ``log P1 = -max(t, 0) -
+    log(1 + e)`` and ``log P2 = log P1 + t``; each ``1 + e`` lies in [1, 2], so a product of 128 of
+    them is summed per log.
     """
-    lw1, m1, h1, lv1 = first
-    lw2, m2, h2, lv2 = second
-    m0, h0, lv0 = merged
-    d1 = yi - m1
-    d2 = yi - m2
-    d0 = yi - m0
-    g0 = -lv0 - h0 * d0 * d0
-    g1 = -lv1 - h1 * d1 * d1
-    g2 = -lv2 - h2 * d2 * d2
-    t = (lw2 + lik * g2) - (lw1 + lik * g1)
-    sp = max(t, 0.0) + math.log1p(math.exp(-abs(t)))
-    return t, -sp, g1 - g0, g2 - g0
+    lw1, m1, h1, lv1, lw2, m2, h2, lv2, m0, h0, lv0 = pair
+    ys, T, E, R1, R2 = wk.pair[0], wk.pair[1], wk.pair[2], wk.pair[3], wk.pair[4]
+    m8 = padded(m)                      # whole vectors: the padding repeats the last point
+    for p in range(m, m8):
+        ys[p] = ys[m - 1]
+    for p in range(m8):
+        yi = ys[p]
+        d1 = yi - m1
+        d2 = yi - m2
+        d0 = yi - m0
+        g0 = -lv0 - h0 * d0 * d0
+        g1 = -lv1 - h1 * d1 * d1
+        g2 = -lv2 - h2 * d2 * d2
+        t = (lw2 + lik * g2) - (lw1 + lik * g1)
+        T[p] = t
+        E[p] = exp_nonpos(-abs(t))
+        R1[p] = g1 - g0
+        R2[p] = g2 - g0
+    lsum = 0.0
+    for b in range(0, m, 128):
+        pr = 1.0
+        for p in range(b, min(b + 128, m)):
+            pr *= 1.0 + E[p]
+        lsum += math.log(pr)
+    return lsum
 
 
 @njit
-def _split(rng, c, cst, beta, st):
+def _pair_params(w1, m1, v1, w2, m2, v2, m0, v0):
+    """The tuple :func:`_pair_pass` takes."""
+    return (math.log(w1), m1, 0.5 / v1, 0.5 * math.log(v1), math.log(w2), m2, 0.5 / v2, 0.5 * math.log(v2),
+            m0, 0.5 / v0, 0.5 * math.log(v0))
+
+
+@njit
+def _split(rng, c, cst, beta, st, wk):
     """Split move; returns (buffer, move id, accepted, log A)."""
     y, lik, P = cst.y, cst.lik, cst.P
     W, MU, V, Z, NJ, K = st
@@ -108,7 +135,34 @@ def _split(rng, c, cst, beta, st):
     v2 = (1.0 - u3) * f / w2
     if not (w1 > 0.0 and w2 > 0.0 and v1 >= P[VAR_FLOOR] and v2 >= P[VAR_FLOOR] and m2 > m1):
         return c, MOVE_SPLIT, False, -np.inf        # numerically degenerate draw
-    # the proposal, in buffer s
+    # the points of component j, in order, without a data-dependent branch
+    zc = Z[c]
+    ys = wk.pair[0]
+    m = 0
+    for i in range(n):
+        ys[m] = y[i]
+        m += zc[i] == j
+    lsum = _pair_pass(m, _pair_params(w1, m1, v1, w2, m2, v2, m0, v0), lik, wk)
+    T, E, R1, R2 = wk.pair[1], wk.pair[2], wk.pair[3], wk.pair[4]
+    second = wk.second
+    l2 = 0
+    llr = 0.0
+    lin = 0.0
+    for p in range(m):                  # each point's draw: first with probability P1
+        t = T[p]
+        e = E[p]
+        p1 = (e if t > 0.0 else 1.0) / (1.0 + e)
+        sec = not rng.random() < p1
+        second[p] = sec
+        l2 += sec
+        lin += (t if sec else 0.0) - max(t, 0.0)
+        llr += lik * (R2[p] if sec else R1[p])
+    l1 = m - l2
+    la = log_split_ratio(cst, k, (w0, m0, v0), (w1, m1, v1), (w2, m2, v2), (u1, u2, u3),
+                         (l1, l2, llr, lin - lsum), beta)
+    if not math.log(rng.random()) < la:
+        return c, MOVE_SPLIT, False, la
+    # accepted: the proposal, in buffer s
     for jj in range(j):
         W[s, jj] = W[c, jj]
         MU[s, jj] = MU[c, jj]
@@ -119,46 +173,23 @@ def _split(rng, c, cst, beta, st):
         MU[s, jj + 1] = MU[c, jj]
         V[s, jj + 1] = V[c, jj]
         NJ[s, jj + 1] = NJ[c, jj]
-    W[s, j], MU[s, j], V[s, j] = w1, m1, v1
-    W[s, j + 1], MU[s, j + 1], V[s, j + 1] = w2, m2, v2
-    lw1 = math.log(w1)
-    lw2 = math.log(w2)
-    h0, h1, h2 = 0.5 / v0, 0.5 / v1, 0.5 / v2
-    lv0, lv1, lv2 = 0.5 * math.log(v0), 0.5 * math.log(v1), 0.5 * math.log(v2)
-    first, second, merged = (lw1, m1, h1, lv1), (lw2, m2, h2, lv2), (m0, h0, lv0)
-    l1 = 0
-    l2 = 0
-    llr = 0.0
-    lpa = 0.0
+    W[s, j], MU[s, j], V[s, j], NJ[s, j] = w1, m1, v1, l1
+    W[s, j + 1], MU[s, j + 1], V[s, j + 1], NJ[s, j + 1] = w2, m2, v2, l2
+    zs = Z[s]
+    p = 0
     for i in range(n):
-        zi = Z[c, i]
-        if zi < j:
-            Z[s, i] = zi
-        elif zi > j:
-            Z[s, i] = zi + 1
+        zi = zc[i]
+        if zi == j:
+            zs[i] = j + second[p]
+            p += 1
         else:
-            t, lp1, r1, r2 = _pair_terms(y[i], first, second, merged, lik)
-            if math.log(rng.random()) < lp1:
-                Z[s, i] = j
-                l1 += 1
-                lpa += lp1
-                llr += lik * r1
-            else:
-                Z[s, i] = j + 1
-                l2 += 1
-                lpa += lp1 + t
-                llr += lik * r2
-    NJ[s, j] = l1
-    NJ[s, j + 1] = l2
-    la = log_split_ratio(cst, k, (w0, m0, v0), (w1, m1, v1), (w2, m2, v2), (u1, u2, u3), (l1, l2, llr, lpa), beta)
-    if math.log(rng.random()) < la:
-        K[s] = k + 1
-        return s, MOVE_SPLIT, True, la
-    return c, MOVE_SPLIT, False, la
+            zs[i] = zi + (zi > j)
+    K[s] = k + 1
+    return s, MOVE_SPLIT, True, la
 
 
 @njit
-def _merge(rng, c, cst, beta, st):
+def _merge(rng, c, cst, beta, st, wk):
     """Merge move; returns (buffer, move id, accepted, log A_merge = -log A_split)."""
     y, lik = cst.y, cst.lik
     W, MU, V, Z, NJ, K = st
@@ -176,6 +207,32 @@ def _merge(rng, c, cst, beta, st):
     u3 = w1 * v1 / (w1 * v1 + w2 * v2)
     if not (0.0 < u1 < 1.0 and 0.0 < u2 < 1.0 and 0.0 < u3 < 1.0 and v0 > 0.0):
         return c, MOVE_MERGE, False, -np.inf        # numerically degenerate pair
+    # the points of components j and j + 1, in order, without a data-dependent branch
+    zc = Z[c]
+    ys = wk.pair[0]
+    second = wk.second
+    m = 0
+    for i in range(n):
+        d = zc[i] - j
+        ys[m] = y[i]
+        second[m] = d == 1
+        m += (d == 0) | (d == 1)
+    lsum = _pair_pass(m, _pair_params(w1, m1, v1, w2, m2, v2, m0, v0), lik, wk)
+    T, R1, R2 = wk.pair[1], wk.pair[3], wk.pair[4]
+    llr = 0.0
+    lin = 0.0
+    for p in range(m):
+        t = T[p]
+        sec = second[p]
+        lin += (t if sec else 0.0) - max(t, 0.0)
+        llr += lik * (R2[p] if sec else R1[p])
+    l1 = NJ[c, j]
+    l2 = NJ[c, j + 1]
+    la = -log_split_ratio(cst, k - 1, (w0, m0, v0), (w1, m1, v1), (w2, m2, v2), (u1, u2, u3),
+                          (l1, l2, llr, lin - lsum), beta)
+    if not math.log(rng.random()) < la:
+        return c, MOVE_MERGE, False, la
+    # accepted: the merged state, in buffer s
     for jj in range(j):
         W[s, jj] = W[c, jj]
         MU[s, jj] = MU[c, jj]
@@ -186,43 +243,19 @@ def _merge(rng, c, cst, beta, st):
         MU[s, jj - 1] = MU[c, jj]
         V[s, jj - 1] = V[c, jj]
         NJ[s, jj - 1] = NJ[c, jj]
-    W[s, j], MU[s, j], V[s, j] = w0, m0, v0
-    l1 = NJ[c, j]
-    l2 = NJ[c, j + 1]
-    NJ[s, j] = l1 + l2
-    lw1 = math.log(w1)
-    lw2 = math.log(w2)
-    h0, h1, h2 = 0.5 / v0, 0.5 / v1, 0.5 / v2
-    lv0, lv1, lv2 = 0.5 * math.log(v0), 0.5 * math.log(v1), 0.5 * math.log(v2)
-    first, second, merged = (lw1, m1, h1, lv1), (lw2, m2, h2, lv2), (m0, h0, lv0)
-    llr = 0.0
-    lpa = 0.0
+    W[s, j], MU[s, j], V[s, j], NJ[s, j] = w0, m0, v0, l1 + l2
+    zs = Z[s]
     for i in range(n):
-        zi = Z[c, i]
-        if zi < j:
-            Z[s, i] = zi
-        elif zi > j + 1:
-            Z[s, i] = zi - 1
-        else:
-            Z[s, i] = j
-            t, lp1, r1, r2 = _pair_terms(y[i], first, second, merged, lik)
-            if zi == j:
-                lpa += lp1
-                llr += lik * r1
-            else:
-                lpa += lp1 + t
-                llr += lik * r2
-    la = -log_split_ratio(cst, k - 1, (w0, m0, v0), (w1, m1, v1), (w2, m2, v2), (u1, u2, u3), (l1, l2, llr, lpa),
-                          beta)
-    if math.log(rng.random()) < la:
-        K[s] = k - 1
-        return s, MOVE_MERGE, True, la
-    return c, MOVE_MERGE, False, la
+        zi = zc[i]
+        zs[i] = zi - (zi > j)
+    K[s] = k - 1
+    return s, MOVE_MERGE, True, la
 
 
 @njit
-def split_merge(rng, c, cst, beta, st):
-    """(e) split (probability b_k) or merge; returns (buffer, move id, accepted, log A)."""
+def split_merge(rng, c, cst, beta, st, wk):
+    """(e) split (probability b_k) or merge; returns (buffer, move id, accepted, log A).  ``wk`` is
+    the chain's :class:`~samplers.families.normal1d.layout.Work` (its ``pair`` and ``second``)."""
     if rng.random() < birth_prob(st.K[c], cst.kmax):
-        return _split(rng, c, cst, beta, st)
-    return _merge(rng, c, cst, beta, st)
+        return _split(rng, c, cst, beta, st, wk)
+    return _merge(rng, c, cst, beta, st, wk)
