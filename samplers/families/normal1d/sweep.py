@@ -100,6 +100,6 @@ def new_state(n, kmax) -> tuple[State, Work]:
     st = State(W=np.zeros((2, kmax)), MU=np.zeros((2, kmax)), V=np.ones((2, kmax)),
                Z=np.zeros((2, n), dtype=np.int64), NJ=np.zeros((2, kmax), dtype=np.int64),
                K=np.ones(2, dtype=np.int64))
-    n8 = padded(n)
+    n8 = padded.py_func(n)  # (plain Python: no compiled call for a length)
     return st, Work(work=np.zeros((5, max(kmax, n8))), Q=np.zeros((kmax, n8)), pair=np.zeros((5, n8)),
                     second=np.zeros(n, dtype=np.int64), acc=np.zeros((4, kmax)))
