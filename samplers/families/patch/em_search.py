@@ -42,60 +42,35 @@ def window_of(geo, j, grid):
 
 
 @njit
-def _log_ps(pts, i, grid, comps, cb):
-    """``out[l]`` = log of component l's density at point i without weight and normaliser, for l in A
-    (``comps = (geo, k, A, kappa)``; ``cb = (idx, rho, hp, v, out)`` the column scratch and output)."""
-    geo, k, A, kappa = comps
-    sc_idx, sc_rho, sc_hp, sc_v, out = cb
-    phi = pts.phi[i]
-    for l in range(k):  # noqa: E741
-        if A[l]:
-            out[l] = -np.inf
-    m = dens_mod.column_setup(geo, k, phi, grid, sc_idx, sc_rho, sc_hp)
-    if m == 0:
-        return
-    dens_mod.column_visible(geo, sc_idx, m, sc_rho, sc_hp, pts.eps[i], grid, sc_v)
-    fp = dens_mod.field_phi(phi, grid)
-    if grid.lattice == 0:
-        fp *= dens_mod.field_eps(pts.eps[i], grid)
-    if fp <= 0.0:
-        return
-    for a in range(m):
-        l = sc_idx[a]  # noqa: E741
-        if not A[l] or sc_v[l] <= 0.0:
-            continue
-        q = dens_mod.detection(geo, l, phi, kappa, grid)
-        if q <= 0.0:
-            continue
-        t = geo[l, Geo.T]
-        dr = pts.r[i] - sc_rho[l] / pts.ceps[i]
-        out[l] = math.log(sc_v[l] * q * fp) - 0.5 * math.log(t) - 0.5 * dr * dr / t
-
-
-@njit
-def _in_band(pts, i, geo, zone, grid):
-    """Whether point i lies in the zone's elevation band (always, without one)."""
+def _in_band(phi, eps, geo, zone, w_eps):
+    """Whether a point at azimuth phi and elevation eps lies in the zone's elevation band (always,
+    without one).  Scalars and the geometry only: a call per point passes no tuple of arrays (each
+    array in an argument costs an atomic reference count in and out)."""
     if zone.band == 0:
         return True
     j = zone.j
-    phi = pts.phi[i]
     sn = math.sin(phi) * geo[j, Geo.CT] - math.cos(phi) * geo[j, Geo.ST]
     if sn == 0.0:
         return False
     rho = geo[j, Geo.C] / sn
     if rho <= 0.0:
         return False
-    t = dens_mod.TAIL * grid.w_eps
-    e = pts.eps[i]
-    return math.atan2(zone.z_a, rho) - t <= e <= math.atan2(zone.z_b, rho) + t
+    t = dens_mod.TAIL * w_eps
+    return math.atan2(zone.z_a, rho) - t <= eps <= math.atan2(zone.z_b, rho) + t
 
 
 @njit
 def zone_score(pts, R, zone, grid, comps, cb):
-    """Sum over the zone's points and the components l in A of R_nl times l's log density (as :func:`_log_ps`;
-    ``comps = (geo, k, A, kappa)``)."""
-    geo, k, A = comps[0], comps[1], comps[2]
-    out = cb[4]
+    """Sum over the zone's points and the components l in A of R_nl times l's log density without
+    weight and normaliser (``comps = (geo, k, A, kappa)``; ``cb = (idx, rho, hp, v, out)`` the
+    column scratch, ``out[l]`` each point's log density of l).
+
+    The arrays are unpacked once here, not per point: a per-point call taking these tuples cost
+    a dozen atomic reference counts a point, a quarter of a patch EM fit's time.
+    """
+    geo, k, A, kappa = comps
+    sc_idx, sc_rho, sc_hp, sc_v, out = cb
+    phis, epss, rs, cepss = pts.phi, pts.eps, pts.r, pts.ceps
     q = 0.0
     for rr in range(2):
         lo = zone.i0 if rr == 0 else zone.i2
@@ -106,9 +81,32 @@ def zone_score(pts, R, zone, grid, comps, cb):
                 if A[l] and R[i, 1 + l] > R_MIN:
                     held = True
                     break
-            if not held or not _in_band(pts, i, geo, zone, grid):
+            phi = phis[i]
+            eps = epss[i]
+            if not held or not _in_band(phi, eps, geo, zone, grid.w_eps):
                 continue
-            _log_ps(pts, i, grid, comps, cb)
+            # out[l] = l's log density at point i, for l in A
+            for l in range(k):  # noqa: E741
+                if A[l]:
+                    out[l] = -np.inf
+            m = dens_mod.column_setup(geo, k, phi, grid, sc_idx, sc_rho, sc_hp)
+            fp = 0.0
+            if m > 0:
+                dens_mod.column_visible(geo, sc_idx, m, sc_rho, sc_hp, eps, grid, sc_v)
+                fp = dens_mod.field_phi(phi, grid)
+                if grid.lattice == 0:
+                    fp *= dens_mod.field_eps(eps, grid)
+            if fp > 0.0:
+                for a in range(m):
+                    l = sc_idx[a]  # noqa: E741
+                    if not A[l] or sc_v[l] <= 0.0:
+                        continue
+                    dq = dens_mod.detection(geo, l, phi, kappa, grid)
+                    if dq <= 0.0:
+                        continue
+                    t = geo[l, Geo.T]
+                    dr = rs[i] - sc_rho[l] / cepss[i]
+                    out[l] = math.log(sc_v[l] * dq * fp) - 0.5 * math.log(t) - 0.5 * dr * dr / t
             for l in range(k):  # noqa: E741
                 r = R[i, 1 + l]
                 if A[l] and r > R_MIN:
