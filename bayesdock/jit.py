@@ -41,6 +41,12 @@ njit_exact = numba.njit(cache=True, nogil=True)
 must be bit-identical whether it was compiled in this process or loaded from the
 cache (an MCMC chain amplifies a last-bit difference into a different chain)."""
 
+njit_exact_unchecked = numba.njit(cache=True, nogil=True, error_model="numpy")
+""":data:`njit_exact` without the division-by-zero checks, for small kernels called once a point whose
+divisions are guarded (or by constants).  A check is an exception exit, and an exception exit keeps
+Numba's pruning pass from removing the reference counts of the arrays the function takes: an atomic
+add in and out for each array, each call (``benchmarks/refcounts.py`` counts them)."""
+
 pjit_exact = numba.njit(cache=True, nogil=True, parallel=True)
 """Parallel kernel decorator without fast-math (see :data:`njit_exact`)."""
 

@@ -394,3 +394,27 @@ def test_latency_quick_times_every_stage_and_the_loops_warm_start(tmp_path):
     assert warm["warm_start"]["from_k"] == pair["first"]["k"] and cold["warm_start"] is None
     assert len(warm["k_tried"]) < len(cold["k_tried"]) and warm["dock_found"] == cold["dock_found"]
     assert pair["ratio_to_second_cold"] > 0
+
+
+def test_refcounts_names_the_kernel_each_return_address_lies_in():
+    """benchmarks/refcounts.py's attribution: a slot's address is the base plus the slot times the
+    grain, and it belongs to the function whose code holds it (past every function or past the
+    histogram: '?')."""
+    from benchmarks import refcounts
+
+    g = 1 << refcounts.GRAIN_BITS
+    base = 0x10000
+    functions = [(base, "_ZN8samplers8families5patch9footprint14column_visibleB3v59B40c8tJTIeFIjxB2"),
+                 (base + 64 * g, "cfunc._ZN8samplers8families5patch10normaliser2_sB3v60B40c8"),
+                 (base + 100 * g, "_ZN9bayesdock2em6e_step12_estep_chunkB2v6B98c8")]
+    hist = np.zeros((2, 1 << 10), dtype=np.int32)
+    hist[0, 3] = 5                        # inside column_visible
+    hist[1, 70] = 7                       # inside the normaliser's wrapper
+    hist[0, 100] = 2                      # the last function's first bytes
+    hist[1, hist.shape[1] - 1] = 11       # the overflow slot
+    got = refcounts.attribute(hist, base, functions)
+    assert got[("samplers.families.patch.footprint.column_visible", "inc")] == 5
+    assert got[("cfunc.samplers.families.patch.normaliser._s", "dec")] == 7
+    assert got[("bayesdock.em.e_step._estep_chunk", "inc")] == 2
+    assert got[("?", "dec")] == 11
+    assert sum(got.values()) == 25

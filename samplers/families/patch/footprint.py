@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from bayesdock.jit import njit_exact as njit
+from bayesdock.jit import njit_exact_unchecked, njit_inline
 from samplers.families.patch.layout import Col, Geo
 
 #: soft edges are cut to exactly zero this many softness widths outside the hard edge
@@ -32,7 +33,7 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 
-@njit
+@njit_inline
 def wrap(x):
     """``x`` wrapped to ``(-pi, pi]``."""
     if -_PI < x <= _PI:
@@ -41,7 +42,7 @@ def wrap(x):
     return y if y > -_PI else y + _TWO_PI
 
 
-@njit
+@njit_inline
 def soft_box(x, lo, hi, w):
     """``Phi((x - lo)/w) - Phi((x - hi)/w)``, the box [lo, hi] convolved with N(0, w^2); 0 past the tails."""
     a = (x - lo) / w
@@ -57,13 +58,13 @@ def soft_box(x, lo, hi, w):
     return 1.0 - 0.5 * math.erfc(a * _SQRT1_2) - 0.5 * math.erfc(-b * _SQRT1_2)
 
 
-@njit
+@njit_inline
 def _iphi(x, s):
     """Integral of Phi(u / s) du from -inf to x."""
     return x * 0.5 * math.erfc(-x / s * _SQRT1_2) + s * _INV_SQRT_2PI * math.exp(-0.5 * (x / s) ** 2)
 
 
-@njit
+@njit_inline
 def soft_box_overlap(lo1, hi1, lo2, hi2, w):
     """Integral over the line of the product of two soft boxes of softness w (closed form)."""
     if hi1 <= lo1 or hi2 <= lo2:
@@ -102,7 +103,7 @@ def geometry(comp, k, grid, geo):
         geo[j, Geo.VALID] = 1.0 if abs(c) >= grid.c_min else 0.0
 
 
-@njit
+@njit_inline
 def _foot_phi(geo, j, phi, grid):
     """(h_phi, rho) of component j on the azimuth phi; h_phi = 0 outside its window or behind the sensor."""
     d = wrap(phi - geo[j, Geo.BETA])
@@ -121,13 +122,13 @@ def _foot_phi(geo, j, phi, grid):
     return soft_box(d, lo, hi, w), rho
 
 
-@njit
+@njit_inline
 def _foot_eps(geo, j, rho, eps, grid):
     """H_eps of component j at elevation eps, on a column where its plane is rho away."""
     return soft_box(eps, math.atan2(geo[j, Geo.ZLO], rho), math.atan2(geo[j, Geo.ZHI], rho), grid.w_eps)
 
 
-@njit
+@njit_inline
 def detection(geo, j, phi, kappa, grid):
     """q_j(phi): |cos i|^kappa times the soft cut-off at ``grid.i_max``."""
     s = abs(math.sin(phi) * geo[j, Geo.CT] - math.cos(phi) * geo[j, Geo.ST])
@@ -155,7 +156,7 @@ def field_eps(eps, grid):
     return soft_box(eps, grid.el_lo, grid.el_hi, grid.w_eps)
 
 
-@njit
+@njit_exact_unchecked
 def column_setup(geo, k, phi, grid, idx, rho, hp):
     """Components whose footprint reaches azimuth phi, sorted by distance: returns their number m.
 
@@ -178,7 +179,7 @@ def column_setup(geo, k, phi, grid, idx, rho, hp):
     return m
 
 
-@njit
+@njit_exact_unchecked
 def column_visible(geo, idx, m, rho, hp, eps, grid, v):
     """Visible footprints ``v[j]`` of the components ``idx[:m]`` at elevation eps on the column of :func:`column_setup`.
 

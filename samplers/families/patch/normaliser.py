@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from bayesdock.jit import njit_exact as njit
+from bayesdock.jit import njit_exact_unchecked, njit_inline
 from samplers.families.patch.footprint import TAIL, detection, soft_box, soft_box_overlap, wrap
 from samplers.families.patch.layout import Geo
 
@@ -25,12 +26,12 @@ PANEL = 0.25
 _FD_STEP = 0.003
 
 
-@njit
+@njit_inline
 def _band(geo, j, rho):
     return math.atan2(geo[j, Geo.ZLO], rho), math.atan2(geo[j, Geo.ZHI], rho)
 
 
-@njit
+@njit_inline
 def _lattice_sum(lo, hi, grid):
     """Sum over the channels of the soft box [lo, hi] (channels deep inside count 1 without an erfc)."""
     w = grid.w_eps
@@ -49,7 +50,7 @@ def _lattice_sum(lo, hi, grid):
     return tot
 
 
-@njit
+@njit_inline
 def _lattice_pair(lo1, hi1, lo2, hi2, grid):
     """Sum over the channels of the product of two soft boxes."""
     w = grid.w_eps
@@ -67,7 +68,7 @@ def _lattice_pair(lo1, hi1, lo2, hi2, grid):
     return tot
 
 
-@njit
+@njit_inline
 def _lattice_triple(lo1, hi1, lo2, hi2, lo3, hi3, grid):
     """Sum over the channels of the product of three soft boxes."""
     w = grid.w_eps
@@ -85,7 +86,7 @@ def _lattice_triple(lo1, hi1, lo2, hi2, lo3, hi3, grid):
     return tot
 
 
-@njit
+@njit_inline
 def _continuous_triple(lo1, hi1, lo2, hi2, lo3, hi3, grid):
     """Integral over elevation of three soft boxes and the field (midpoint rule: the integrand vanishes at its ends)."""
     w = grid.w_eps
@@ -105,7 +106,7 @@ def _continuous_triple(lo1, hi1, lo2, hi2, lo3, hi3, grid):
     return tot * h
 
 
-@njit
+@njit_inline
 def _nearer(geo, l, phi, rho, grid):
     """The distance of l's plane on azimuth phi when l is nearer than rho by the margin, else 0."""
     sl = math.sin(phi) * geo[l, Geo.CT] - math.cos(phi) * geo[l, Geo.ST]
@@ -123,7 +124,7 @@ def _nearer(geo, l, phi, rho, grid):
 _MODE_FREE, _MODE_PAIR, _MODE_TRIPLE = 0, 1, 2
 
 
-@njit
+@njit_exact_unchecked
 def _s(mode, geo, j, l, l2, d, kappa, grid):
     """The smooth factor of the azimuth integrand at d = phi - beta_j.
 
