@@ -12,21 +12,17 @@ from samplers.families.normal1d.special import LOG2PI, exp_nonpos, padded
 
 
 @njit
-def gibbs_alloc(rng, c, cst, st, wk):
-    """Allocation Gibbs step; returns (move id, True, observed-data log-likelihood).
-
-    The log-likelihood at the current (w, mu, sigma) comes from the same
-    normalisers, so it is free.  Laid out component-major in ``Q`` (k_max, n) so
-    that the loops over points vectorise (with :func:`exp_nonpos`), over a multiple of 8 points
-    (:func:`~samplers.families.normal1d.special.padded`): a loop's scalar remainder costs as much
-    as several vectors.
-    """
-    y, lik = cst.y, cst.lik
-    W, MU, V, Z, NJ, K = st
+def _probabilities(c, cst, st, wk):
+    """Each point's unnormalised probabilities of the k components into ``wk.Q[:k]`` (relative to
+    the largest, whose log is ``wk.work[3]``) and their sums into ``wk.work[4]``, over a multiple of 8
+    points (:func:`~samplers.families.normal1d.special.padded`: a loop's scalar remainder costs as
+    much as several vectors; the padding repeats the last point)."""
+    y = cst.y
+    W, MU, V = st.W, st.MU, st.V
     work, Q = wk.work, wk.Q
-    k = K[c]
+    k = st.K[c]
     n = y.shape[0]
-    n8 = padded(n)          # the passes run over whole vectors (the padding repeats the last point)
+    n8 = padded(n)
     a = work[0]
     b = work[1]
     yp = work[2]
@@ -35,12 +31,9 @@ def gibbs_alloc(rng, c, cst, st, wk):
     mu = MU[c]
     w = W[c]
     v = V[c]
-    z = Z[c]
-    nj = NJ[c]
     for j in range(k):
         a[j] = math.log(w[j]) - 0.5 * math.log(v[j])
         b[j] = 0.5 / v[j]
-        nj[j] = 0
     for i in range(n8):
         yp[i] = y[min(i, n - 1)]
         mx[i] = -np.inf
@@ -65,12 +58,34 @@ def gibbs_alloc(rng, c, cst, st, wk):
             e = exp_nonpos(qj[i] - mx[i])
             qj[i] = e
             tot[i] += e
+
+
+@njit
+def gibbs_alloc(rng, c, cst, st, wk):
+    """Allocation Gibbs step; returns (move id, True, observed-data log-likelihood).
+
+    The log-likelihood at the current (w, mu, sigma) comes from the same
+    normalisers, so it is free.  Laid out component-major in ``Q`` (k_max, n) so
+    that the loops over points vectorise (with :func:`exp_nonpos`; :func:`_probabilities`).
+    """
+    lik = cst.lik
+    Q, work = wk.Q, wk.work
+    k = st.K[c]
+    n = cst.y.shape[0]
+    w = st.W[c]
+    z = st.Z[c]
+    nj = st.NJ[c]
+    _probabilities(c, cst, st, wk)
+    mx = work[3]
+    tot = work[4]
+    for j in range(k):
+        nj[j] = 0
     # The log-likelihood is summed inside the (never vectorised) sampling loop so
     # that its summation order is fixed.  Every tot[i] lies in [1, k], so
     # products of 128 of them stay far below overflow: one log per 128 points.
     ll = 0.0
     pr = 1.0
-    cum = work[1]                        # b is no longer needed
+    cum = work[1]                        # (its halved precisions are no longer needed)
     s = 0.0
     if lik == 0.0:                       # prior only: P(z_i = j) = w_j
         for j in range(k):
