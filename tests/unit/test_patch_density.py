@@ -262,3 +262,17 @@ def test_a_hidden_component_has_no_normaliser_and_explains_no_return(lattice):
     front = strip.copy()
     front[Col.CY] = 1.0
     assert norms(np.stack([WALL, front, screen]), grid, 0.5)[1] > 0.0
+
+
+@pytest.mark.parametrize("field, value", [("azimuth_step", 0.0), ("elevation_step", -0.01),
+                                          ("azimuth_step", float("nan"))])
+def test_a_sensor_step_that_is_not_positive_is_refused_with_its_value(field, value):
+    """The footprint kernels divide by the soft edges' widths without a check (their divisions are
+    guarded here): a zero, negative or NaN step is an input error naming both steps."""
+    from dataclasses import replace
+
+    from bayesdock.errors import InputError
+
+    with pytest.raises(InputError, match="steps must be positive and finite") as e:
+        D.make_grid(replace(sensor(False), **{field: value}))
+    assert repr(value) in str(e.value)

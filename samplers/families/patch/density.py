@@ -44,6 +44,7 @@ import math
 
 import numpy as np
 
+from bayesdock.errors import InputError
 from bayesdock.jit import njit_exact as njit
 from bayesdock.sensor import sensor_coordinates
 from samplers.families.patch.footprint import (
@@ -270,6 +271,10 @@ def make_grid(sensor, *, softness: float = SOFTNESS):
     """
     w_phi = softness * float(sensor.azimuth_step)
     w_eps = softness * float(sensor.elevation_step)
+    if not (w_phi > 0.0 and w_eps > 0.0 and math.isfinite(w_phi) and math.isfinite(w_eps)):
+        # the footprint kernels divide by these without a check (jit.njit_exact_unchecked)
+        raise InputError(f"the sensor's azimuth and elevation steps must be positive and finite, got "
+                         f"{sensor.azimuth_step!r} and {sensor.elevation_step!r} rad")
     if sensor.lattice:
         chan = np.ascontiguousarray(np.sort(np.asarray(sensor.channels, dtype=np.float64)))
         area_eps = chan.size * float(sensor.elevation_step)
