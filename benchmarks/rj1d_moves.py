@@ -59,7 +59,7 @@ def _ticks(typingctx):
 
 
 @njit(cache=False)
-def _timed_sweeps(rng, cst, st, wk, cur, beta, n_sweeps, acc):
+def timed_sweeps(rng, cst, st, wk, cur, beta, n_sweeps, acc):
     """``n_sweeps`` sweeps as ``run_sweeps`` makes them; ``acc[m]`` += the ticks of move m, ``acc[7]``
     the ticks of the splits, ``acc[8]`` their number, ``acc[9]`` the sum of k."""
     P, kmax, K = cst.P, cst.kmax, st.K
@@ -106,10 +106,10 @@ def measure(name: str, sweeps: int, burn: int, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     beta = init_state(rng, cst, st)
     acc = np.zeros(10, dtype=np.int64)
-    cur, beta = _timed_sweeps(rng, cst, st, wk, 0, beta, burn, acc)
+    cur, beta = timed_sweeps(rng, cst, st, wk, 0, beta, burn, acc)
     acc[:] = 0
     t = time.perf_counter()
-    _timed_sweeps(rng, cst, st, wk, cur, beta, sweeps, acc)
+    timed_sweeps(rng, cst, st, wk, cur, beta, sweeps, acc)
     dt = time.perf_counter() - t
     per = {m: acc[i] / sweeps for i, m in enumerate(MOVES)}
     splits = int(acc[8])

@@ -418,3 +418,37 @@ def test_refcounts_names_the_kernel_each_return_address_lies_in():
     assert got[("bayesdock.em.e_step._estep_chunk", "inc")] == 2
     assert got[("?", "dec")] == 11
     assert sum(got.values()) == 25
+
+
+def test_rj1d_moves_times_the_samplers_own_chain():
+    """benchmarks/rj1d_moves.py writes the sweep out again to read the counter between the moves: it
+    must stay the sampler's sweep (the same draws, so the same state after the same sweeps as
+    ``run_sweeps``), or its shares describe another loop."""
+    from benchmarks import rj1d_moves
+    from samplers.families import normal1d as nd
+    from samplers.families.normal1d.layout import Consts, Trace
+    from samplers.families.normal1d.sweep import init_state, new_state, run_sweeps
+
+    y = nd.read_data(rj1d_moves.DATA / "galaxy.dat")
+    pri = nd.Normal1dPriors.from_data(y).validate()
+    cst = Consts(y, pri.as_array(), int(pri.k_max), 1.0, 0)
+    sweeps = 3000
+    ends = []
+    for timed in (False, True):
+        st, wk = new_state(y.size, cst.kmax)
+        rng = np.random.default_rng(4)
+        beta = init_state(rng, cst, st)
+        if timed:
+            acc = np.zeros(10, dtype=np.int64)
+            cur, beta = rj1d_moves.timed_sweeps(rng, cst, st, wk, 0, beta, sweeps, acc)
+            assert acc[:7].min() > 0 and acc[9] >= sweeps        # every move timed, k summed
+        else:
+            tr = Trace(k=np.zeros(sweeps, np.int16), k_empty=np.zeros(sweeps, np.int16), loglik=np.zeros(sweeps),
+                       beta=np.zeros(sweeps), mu_bar=np.zeros(sweeps), sum_prec=np.zeros(sweeps),
+                       move=np.zeros((sweeps, 2), np.int8), accepted=np.zeros((sweeps, 3), np.bool_),
+                       log_ratio=np.zeros((sweeps, 2)))
+            cur, beta = run_sweeps(rng, cst, st, wk, 0, beta, (sweeps, 0), tr)
+        k = int(st.K[cur])
+        ends.append((k, st.MU[cur, :k].copy(), st.Z[cur].copy(), beta, rng.random()))
+    (k0, mu0, z0, b0, u0), (k1, mu1, z1, b1, u1) = ends
+    assert k0 == k1 and np.array_equal(z0, z1) and np.array_equal(mu0, mu1) and b0 == b1 and u0 == u1
